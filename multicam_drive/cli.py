@@ -1,0 +1,83 @@
+"""`multicam-drive`: the one command for everything a user does.
+
+Each subcommand lives in its own module exposing ``add_arguments(parser)`` and
+``run(args) -> int``; modules are imported only when their subcommand runs, so ``--help``
+stays fast and never imports torch or rclpy.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from multicam_drive import __version__
+
+# name -> (module, one-line help). Order is the order shown in --help.
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    'demo': ('multicam_drive.demo', 'simulator + every node as separate processes over DDS; '
+             'writes a video and a report'),
+    'up': ('multicam_drive.up', 'start the node graph for a real robot from a params file'),
+    'dataset': ('multicam_drive.sim.dataset', 'generate labelled frames in the simulator'),
+    'sim': ('multicam_drive.sim.cli', 'simulator tools: snapshot | bench'),
+    'train': ('models.train', 'train the perception networks and MapNet (three stages)'),
+    'export': ('models.export', 'export trained checkpoints to ONNX'),
+    'evaluate-offline': ('models.evaluate_offline', 'Table I metrics on held-out data'),
+    'evaluate': ('multicam_drive.evaluate', 'closed-loop benchmark (Table II)'),
+    'bag': ('multicam_drive.bags', 'rosbag2 tools without a ROS install: record | play | info'),
+    'bench': ('multicam_drive.bench', 'pipeline throughput and latency over DDS'),
+    'bench-core': ('multicam_drive.bench_core', 'time one fusion + controller core step'),
+    'version': ('multicam_drive.cli', 'print the package version'),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:  # for `version`
+    del parser
+
+
+def run(args: argparse.Namespace) -> int:  # for `version`
+    del args
+    print(f'multicam_drive {__version__}')
+    return 0
+
+
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='multicam-drive',
+        description='Drive a robot from three cameras (multi-camera perception navigation).')
+    parser.add_argument('--version', action='version', version=f'multicam_drive {__version__}')
+    sub = parser.add_subparsers(dest='command', metavar='<command>')
+    wanted = next((a for a in argv if not a.startswith('-')), None)
+    for name, (module_name, help_text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name == wanted:
+            module = _load(module_name, name)
+            module.add_arguments(p)
+            p.set_defaults(_run=module.run)
+    return parser
+
+
+def _load(module_name: str, name: str):
+    try:
+        return importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name and module_name.startswith(exc.name):
+            raise SystemExit(f'multicam-drive {name}: not available in this version '
+                             f'({module_name} is not installed)') from None
+        raise
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
+    if not getattr(args, '_run', None):
+        parser.print_help()
+        return 0 if args.command is None else 2
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())
