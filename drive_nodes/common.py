@@ -1,0 +1,101 @@
+"""Plumbing shared by every node: parameter declaration with descriptors and ranges, QoS
+profiles, throttled per-fault logging, and the standard ``main()``."""
+from __future__ import annotations
+
+import signal
+import time
+from collections.abc import Callable
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
+from rclpy.signals import SignalHandlerOptions
+
+# Cameras and per-frame results: best effort, keep only the newest (a slow consumer never
+# builds a queue). Commands and indicators: reliable, depth 1 (only the latest matters).
+SENSOR_QOS = qos_profile_sensor_data
+RESULT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def declare(node: Node, name: str, default: Any, description: str,
+            lo: float | None = None, hi: float | None = None, step: float = 0.0,
+            read_only: bool = False) -> Any:
+    """Declare a parameter with a descriptor (and a range for numbers); return its value."""
+    desc = ParameterDescriptor(description=description, read_only=read_only)
+    if lo is not None and hi is not None:
+        if isinstance(default, bool):
+            pass
+        elif isinstance(default, int):
+            desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi),
+                                               step=int(step))]
+        elif isinstance(default, float):
+            desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                            to_value=float(hi), step=step)]
+    return node.declare_parameter(name, default, desc).value
+
+
+class FaultLog:
+    """One throttled log line per kind of fault, with a count of how many were dropped."""
+
+    def __init__(self, node: Node, period_s: float = 5.0):
+        self._node = node
+        self._period = period_s
+        self._last: dict[str, float] = {}
+        self.counts: dict[str, int] = {}
+
+    def report(self, kind: str, message: str) -> None:
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        now = time.monotonic()
+        if now - self._last.get(kind, -1e9) >= self._period:
+            self._last[kind] = now
+            self._node.get_logger().warning(
+                f'rejected input [{kind}] (x{self.counts[kind]} so far): {message}')
+
+
+def _raise_interrupt(signum, frame):  # SIGTERM -> the same clean path as Ctrl-C
+    del signum, frame
+    raise KeyboardInterrupt
+
+
+def run_node(factory: Callable[[], Node], args: list[str] | None = None,
+             on_shutdown: Callable[[Node], None] | None = None) -> None:
+    """init / spin / try_shutdown, as in ros2/demos.
+
+    rclpy's own signal handlers would shut the context down before we could publish, so
+    SIGINT and SIGTERM raise KeyboardInterrupt instead; ``on_shutdown`` then runs while the
+    context is still valid (the controller sends its final zero twist there).
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    node = None
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            if on_shutdown is not None:
+                try:
+                    on_shutdown(node)
+                except Exception:  # noqa: BLE001 - shutdown must finish
+                    pass
+            node.destroy_node()
+        rclpy.try_shutdown()
