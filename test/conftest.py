@@ -1,0 +1,99 @@
+"""Shared test fixtures.
+
+Every test process gets its own ROS_DOMAIN_ID and keeps DDS on loopback, so parallel runs
+(CI, several developers) never cross-talk. Node processes started by tests inherit both.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ['ROS_DOMAIN_ID'] = str(10 + os.getpid() % 90)
+os.environ.setdefault('MUJOCO_GL', 'egl')
+os.environ.setdefault('PYTHONUNBUFFERED', '1')
+
+BIN = Path(sys.executable).parent
+
+
+@pytest.fixture
+def ros_node() -> Iterator:
+    """An rclpy node in the test process (its own context), destroyed afterwards."""
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node(f'test_probe_{os.getpid()}', context=ctx)
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
+def spin_until(node, predicate: Callable[[], bool], timeout: float) -> bool:
+    """Spin ``node`` until ``predicate()`` is true or ``timeout`` seconds pass."""
+    import rclpy
+
+    deadline = time.monotonic() + timeout
+    executor = rclpy.executors.SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            executor.spin_once(timeout_sec=0.01)
+        return predicate()
+    finally:
+        executor.remove_node(node)
+
+
+class NodeProcess:
+    """A node (console script) running as a real process; output captured to a log file."""
+
+    def __init__(self, script: str, args: list[str], log_path: Path):
+        self.log_path = log_path
+        self._log = open(log_path, 'wb')  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen([str(BIN / script), *args], stdout=self._log,
+                                     stderr=subprocess.STDOUT, env=os.environ.copy())
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors='replace')
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self._log.close()
+        return self.proc.returncode
+
+
+@pytest.fixture
+def start_node(tmp_path) -> Iterator[Callable[..., NodeProcess]]:
+    """Start console-script nodes as processes; all are stopped at the end of the test."""
+    started: list[NodeProcess] = []
+
+    def _start(script: str, *args: str) -> NodeProcess:
+        p = NodeProcess(script, list(args), tmp_path / f'{script}_{len(started)}.log')
+        started.append(p)
+        return p
+
+    yield _start
+    for p in started:
+        p.stop()
