@@ -1,0 +1,193 @@
+"""rclpy side of ``multicam-drive bag play``: publish a rosbag2's messages on their schedule.
+
+Everything about the bag (opening, checking, selecting topics, QoS choice, the schedule)
+is in :mod:`multicam_drive.bagio`; this module creates the publishers and publishes the
+already-serialized CDR bytes (``Publisher.publish(bytes)`` -> ``publish_raw``), so nothing
+is deserialised on play. The whole bag is read once before anything is published, so a
+truncated or corrupted bag fails with one line and publishes nothing.
+"""
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import time
+from collections.abc import Sequence
+
+from multicam_drive.bagio import (
+    BagError,
+    PlaybackClock,
+    PlayTopic,
+    iter_messages,
+    open_reader,
+    parse_remaps,
+    qostime_to_ns,
+    select_topics,
+    verify,
+)
+
+SETTLE_S = 0.3      # after matching: let the subscriber side finish discovery too
+CHUNK_S = 0.02      # longest sleep between stop-flag checks
+
+
+def msg_class(msgtype: str, path: str = ''):
+    """The installed Python class for ``pkg/msg/Name``; :class:`BagError` if absent."""
+    pkg, _, name = msgtype.partition('/msg/')
+    if not name:
+        pkg, _, name = msgtype.partition('/')
+    try:
+        return getattr(importlib.import_module(f'{pkg}.msg'), name)
+    except (ImportError, AttributeError):
+        raise BagError(path, f'message type {msgtype} is not installed '
+                             f'(no Python module {pkg}.msg.{name})') from None
+
+
+def to_rclpy_qos(q):
+    """rosbags :class:`Qos` -> rclpy ``QoSProfile`` (same enum values as rmw)."""
+    from rclpy.duration import Duration
+    from rclpy.qos import (
+        DurabilityPolicy,
+        HistoryPolicy,
+        LivelinessPolicy,
+        QoSProfile,
+        ReliabilityPolicy,
+    )
+
+    kw = {}
+    for key in ('deadline', 'lifespan', 'liveliness_lease_duration'):
+        ns = qostime_to_ns(getattr(q, key))
+        if ns is not None:
+            kw[key] = Duration(nanoseconds=ns)
+    return QoSProfile(history=HistoryPolicy(q.history.value), depth=max(1, q.depth),
+                      reliability=ReliabilityPolicy(q.reliability.value),
+                      durability=DurabilityPolicy(q.durability.value),
+                      liveliness=LivelinessPolicy(q.liveliness.value), **kw)
+
+
+class _Stop:
+    flag = False
+
+    @classmethod
+    def set(cls, signum, frame):  # noqa: ARG003
+        del signum, frame
+        cls.flag = True
+
+
+def play(bag: str, rate: float = 1.0, loop: bool = False, start_s: float = 0.0,
+         remaps: Sequence[str] = (), topics: Sequence[str] | None = None,
+         clock: bool = False, clock_hz: float = 40.0, wait_s: float = 5.0,
+         quiet: bool = False) -> int:
+    """Play ``bag``; returns the exit status. Raises :class:`BagError` before publishing."""
+    if not rate > 0:
+        raise BagError(bag, f'--rate must be > 0, got {rate}')
+    try:
+        remap = parse_remaps(remaps)
+    except ValueError as exc:
+        raise BagError(bag, str(exc)) from None
+    reader = open_reader(bag)
+    try:
+        selected, conns = select_topics(reader, bag, topics, remap)
+        classes = {t.name: msg_class(t.type, bag) for t in selected}
+        total = verify(reader, bag, conns)
+        start_ns = reader.start_time + int(round(start_s * 1e9)) if total else 0
+        return _publish(reader, conns, selected, classes, start_ns, rate, loop, clock,
+                        clock_hz, wait_s, quiet)
+    finally:
+        reader.close()
+
+
+def _publish(reader, conns, selected: list[PlayTopic], classes, start_ns: int, rate: float,
+             loop: bool, clock: bool, clock_hz: float, wait_s: float, quiet: bool) -> int:
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.signals import SignalHandlerOptions
+
+    _Stop.flag = False
+    old = {s: signal.signal(s, _Stop.set) for s in (signal.SIGINT, signal.SIGTERM)}
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node('bag_player', context=ctx)
+    log = (lambda m: None) if quiet else (lambda m: print(m, flush=True))
+    try:
+        pubs = {t.name: node.create_publisher(classes[t.name], t.out_name, to_rclpy_qos(t.qos))
+                for t in selected}
+        clock_pub = None
+        if clock:
+            from rosgraph_msgs.msg import Clock
+
+            clock_pub = node.create_publisher(
+                Clock, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+        for t in selected:
+            log(f'playing {t.name}' + (f' -> {t.out_name}' if t.out_name != t.name else '')
+                + f' [{t.type}] {t.count} msgs, {t.qos.reliability.name.lower()}')
+        # bounded wait for at least one subscriber on every topic
+        deadline = time.monotonic() + wait_s
+        while (time.monotonic() < deadline and not _Stop.flag
+               and not all(p.get_subscription_count() > 0 for p in pubs.values())):
+            time.sleep(0.02)
+        unmatched = [n for n, p in pubs.items() if p.get_subscription_count() == 0]
+        if unmatched:
+            log(f'no subscriber after {wait_s:g}s on: {", ".join(unmatched)}; playing anyway')
+        time.sleep(SETTLE_S)
+        n = 0
+        t0 = time.monotonic()
+        while not _Stop.flag:
+            n += _play_once(reader, conns, pubs, clock_pub, start_ns, rate, clock_hz)
+            if not loop:
+                break
+        for p in pubs.values():  # reliable subscribers: wait (bounded) until delivered
+            p.wait_for_all_acked(rclpy.duration.Duration(seconds=2.0))
+        log(f'played {n} messages in {time.monotonic() - t0:.3f}s'
+            + (' (interrupted)' if _Stop.flag else ''))
+        return 0
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _play_once(reader, conns, pubs, clock_pub, start_ns: int, rate: float,
+               clock_hz: float) -> int:
+    """One pass through the bag on its schedule; returns the number published."""
+    sched = None
+    clock_period = int(1e9 / clock_hz) if clock_pub is not None and clock_hz > 0 else 0
+    next_clock = 0
+    n = 0
+    for topic, stamp, data in iter_messages(reader, conns, start_ns or None):
+        now = time.monotonic_ns()
+        if sched is None:
+            sched = PlaybackClock(start_ns or stamp, now, rate)
+        due = sched.due(stamp)
+        while not _Stop.flag:
+            now = time.monotonic_ns()
+            if clock_period and now >= next_clock:
+                _send_clock(clock_pub, min(sched.bag_time(now), stamp))
+                next_clock = now + clock_period
+            if now >= due:
+                break
+            wake = due if not clock_period else min(due, next_clock)
+            time.sleep(min(CHUNK_S, max(0.0, (wake - now) / 1e9)))
+        if _Stop.flag:
+            break
+        if clock_pub is not None:
+            _send_clock(clock_pub, stamp)
+        pubs[topic].publish(data)
+        n += 1
+    return n
+
+
+def _send_clock(pub, stamp_ns: int) -> None:
+    from rosgraph_msgs.msg import Clock
+
+    msg = Clock()
+    msg.clock.sec, msg.clock.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    pub.publish(msg)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry: the same as ``multicam-drive bag play``."""
+    from multicam_drive.cli import main as cli_main
+
+    return cli_main(['bag', 'play', *(sys.argv[1:] if argv is None else argv)])
