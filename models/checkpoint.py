@@ -1,0 +1,81 @@
+"""Checkpoint files: plain dicts of tensors and JSON-able values, so that
+``torch.load(path, weights_only=True)`` reads them. Every failure to read one, or a state
+dict that does not fit the network, becomes a one-line ``ModelFileError``.
+
+Layout: ``{'format': CHECKPOINT_FORMAT, 'kind': 'perception' | 'mapnet', 'config': {...},
+'state_dict': {...}, ...}``; training-stage files add ``optimizer``, ``epoch``, ``history``.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from models.errors import ModelFileError
+from models.networks import build_from_config
+
+CHECKPOINT_FORMAT = 'multicam_drive.checkpoint/1'
+KIND_ARCH = {'perception': 'PerceptionNet', 'mapnet': 'MapNet'}
+
+
+def save_checkpoint(path: str | Path, payload: dict) -> None:
+    """Write ``payload`` atomically (temp file + rename)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + '.tmp')
+    torch.save({'format': CHECKPOINT_FORMAT, **payload}, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | Path, kind: str | None = None) -> dict:
+    """Read a checkpoint with ``weights_only=True``; checks the format tag and ``kind``."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f'{path}: no such file (expected a {kind or "model"} checkpoint)')
+    try:
+        ckpt = torch.load(path, map_location='cpu', weights_only=True)
+    except Exception as exc:  # corrupt zip, pickle errors, unsupported globals ...
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ModelFileError(f'{path}: not a readable torch checkpoint (expected a dict saved '
+                             f'by multicam-drive train): {first}') from None
+    if not isinstance(ckpt, dict) or ckpt.get('format') != CHECKPOINT_FORMAT:
+        got = ckpt.get('format') if isinstance(ckpt, dict) else type(ckpt).__name__
+        raise ModelFileError(f'{path}: format {got!r}, expected {CHECKPOINT_FORMAT!r}')
+    for key in ('kind', 'config', 'state_dict'):
+        if key not in ckpt:
+            raise ModelFileError(f'{path}: missing {key!r} (expected keys kind, config, '
+                                 'state_dict)')
+    if kind is not None and ckpt['kind'] != kind:
+        raise ModelFileError(f'{path}: holds a {ckpt["kind"]!r} model, expected {kind!r}')
+    return ckpt
+
+
+def load_state(net: nn.Module, state_dict: dict, path: str | Path) -> None:
+    """``net.load_state_dict(state_dict)`` with a one-line ``ModelFileError`` on mismatch."""
+    try:
+        net.load_state_dict(state_dict, strict=True)
+    except (RuntimeError, KeyError, TypeError) as exc:
+        lines = [s.strip() for s in str(exc).splitlines() if s.strip()]
+        detail = '; '.join(lines[1:3]) if len(lines) > 1 else (lines or [''])[0]
+        raise ModelFileError(f'{path}: weights do not match {type(net).__name__}'
+                             f'({_describe(net)}): {detail[:300]}') from None
+
+
+def _describe(net: nn.Module) -> str:
+    cfg = net.config() if hasattr(net, 'config') else {}
+    return ', '.join(f'{k}={v}' for k, v in cfg.items() if k != 'arch')
+
+
+def load_model(path: str | Path, kind: str) -> tuple[nn.Module, dict]:
+    """Rebuild and load the network stored in a checkpoint; returns (net in eval mode, ckpt)."""
+    ckpt = load_checkpoint(path, kind)
+    config = ckpt['config']
+    if not isinstance(config, dict) or config.get('arch') != KIND_ARCH[kind]:
+        raise ModelFileError(f'{path}: config {config!r}, expected arch {KIND_ARCH[kind]!r}')
+    try:
+        net = build_from_config(config)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ModelFileError(f'{path}: bad config {config!r}: {exc}') from None
+    load_state(net, ckpt['state_dict'], path)
+    return net.eval(), ckpt

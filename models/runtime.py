@@ -1,0 +1,149 @@
+"""ONNX Runtime inference for the nodes: numpy in, numpy out, no torch import.
+
+``PerceptionRuntime`` runs the exported perception network (one model serves all three
+cameras; a triple is one batch of 3), ``CommandRuntime`` runs MapNet. Both check the file's
+inputs and outputs against the contract when they open it and raise ``ModelFileError``
+naming the file and what was expected.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from models import COMMANDS, ROUTE_MAP_SIZE, default_weights_dir
+from models.errors import ModelFileError
+
+__all__ = ['COMMANDS', 'CommandRuntime', 'ModelFileError', 'PerceptionOutput',
+           'PerceptionRuntime', 'default_weights_dir', 'default_perception_path',
+           'default_mapnet_path']
+
+PERCEPTION_OUTPUTS = ('bottom_rows', 'bottom_confidence', 'steering', 'p_intersection')
+MAPNET_OUTPUTS = ('command_probs',)
+
+
+def default_perception_path() -> Path:
+    """``models/weights/perception.onnx``."""
+    return default_weights_dir() / 'perception.onnx'
+
+
+def default_mapnet_path() -> Path:
+    """``models/weights/mapnet.onnx``."""
+    return default_weights_dir() / 'mapnet.onnx'
+
+
+@dataclass
+class PerceptionOutput:
+    """Per-image results of the perception network (N images of width W)."""
+
+    bottom_rows: np.ndarray        # float32 (N, W): argmax row per column, input pixels
+    bottom_confidence: np.ndarray  # float32 (N, W): max per-column softmax probability
+    steering: np.ndarray           # float32 (N,): [-1, 1], positive = LEFT
+    p_intersection: np.ndarray     # float32 (N,): [0, 1]
+
+
+def _open_session(path: str | Path, threads: int, what: str):
+    import onnxruntime as ort
+
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f'{path}: no such file (expected the {what} ONNX model)')
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = max(1, int(threads))
+    opts.inter_op_num_threads = 1
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    opts.log_severity_level = 3
+    try:
+        return ort.InferenceSession(str(path), opts, providers=['CPUExecutionProvider'])
+    except Exception as exc:  # onnxruntime raises its own exception types
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ModelFileError(f'{path}: not a loadable ONNX model (expected the {what} '
+                             f'model): {first}') from None
+
+
+def _check_io(session, path, in_name: str, in_rank: int, in_type: str,
+              outputs: tuple[str, ...]) -> list:
+    ins = session.get_inputs()
+    outs = [o.name for o in session.get_outputs()]
+    expected = (f"input {in_name!r} {in_type} rank {in_rank}, outputs {list(outputs)}")
+    if (len(ins) != 1 or ins[0].name != in_name or ins[0].type != in_type
+            or len(ins[0].shape) != in_rank or sorted(outs) != sorted(outputs)):
+        got = ', '.join(f'{i.name!r} {i.type} {i.shape}' for i in ins)
+        raise ModelFileError(f'{path}: inputs/outputs do not match: expected {expected}; '
+                             f'got inputs [{got}], outputs {outs}')
+    return list(ins[0].shape)
+
+
+def _metadata(session) -> dict:
+    props = session.get_modelmeta().custom_metadata_map
+    out = dict(props)
+    for k in ('config', 'train_seeds', 'val_seeds'):
+        if k in out:
+            try:
+                out[k] = json.loads(out[k])
+            except ValueError:
+                pass
+    return out
+
+
+class PerceptionRuntime:
+    """The perception ONNX model on ONNX Runtime (CPU).
+
+    ``infer(images)`` takes uint8 (N, H, W, 3) RGB at the model size (``width``, ``height``,
+    read from the file) and returns a ``PerceptionOutput``.
+    """
+
+    def __init__(self, path: str | Path | None = None, threads: int = 1):
+        self.path = Path(path) if path is not None else default_perception_path()
+        self.session = _open_session(self.path, threads, 'perception')
+        shape = _check_io(self.session, self.path, 'images', 4, 'tensor(uint8)',
+                          PERCEPTION_OUTPUTS)
+        h, w, c = shape[1:]
+        if not all(isinstance(v, int) for v in (h, w, c)) or c != 3:
+            raise ModelFileError(f'{self.path}: input "images" shape {shape}: expected '
+                                 '[batch, H, W, 3] with fixed H, W')
+        self.height, self.width = int(h), int(w)
+        self.metadata = _metadata(self.session)
+
+    def infer(self, images: np.ndarray) -> PerceptionOutput:
+        """Run a batch; a single (H, W, 3) image is treated as a batch of one."""
+        images = np.asarray(images)
+        if images.ndim == 3:
+            images = images[None]
+        if images.dtype != np.uint8 or images.shape[1:] != (self.height, self.width, 3):
+            raise ValueError(f'images: expected uint8 (N, {self.height}, {self.width}, 3), '
+                             f'got {images.dtype} {images.shape}')
+        res = self.session.run(list(PERCEPTION_OUTPUTS),
+                               {'images': np.ascontiguousarray(images)})
+        return PerceptionOutput(*(np.asarray(r, dtype=np.float32) for r in res))
+
+
+class CommandRuntime:
+    """MapNet on ONNX Runtime: ``infer(route_maps uint8 (N, 50, 50) 0/1) -> (N, 3)``
+    probabilities over ``COMMANDS``."""
+
+    def __init__(self, path: str | Path | None = None, threads: int = 1):
+        self.path = Path(path) if path is not None else default_mapnet_path()
+        self.session = _open_session(self.path, threads, 'MapNet')
+        shape = _check_io(self.session, self.path, 'route_map', 3, 'tensor(uint8)',
+                          MAPNET_OUTPUTS)
+        if shape[1:] != [ROUTE_MAP_SIZE, ROUTE_MAP_SIZE]:
+            raise ModelFileError(f'{self.path}: input "route_map" shape {shape}: expected '
+                                 f'[batch, {ROUTE_MAP_SIZE}, {ROUTE_MAP_SIZE}]')
+        self.size = ROUTE_MAP_SIZE
+        self.metadata = _metadata(self.session)
+
+    def infer(self, route_maps: np.ndarray) -> np.ndarray:
+        """Run a batch; a single (50, 50) map is treated as a batch of one. Nonzero = route."""
+        maps = np.asarray(route_maps)
+        if maps.ndim == 2:
+            maps = maps[None]
+        if maps.shape[1:] != (self.size, self.size):
+            raise ValueError(f'route_maps: expected (N, {self.size}, {self.size}), '
+                             f'got {maps.shape}')
+        maps = np.ascontiguousarray(maps > 0, dtype=np.uint8)
+        (probs,) = self.session.run(['command_probs'], {'route_map': maps})
+        return np.asarray(probs, dtype=np.float32)

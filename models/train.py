@@ -1,0 +1,495 @@
+"""`multicam-drive train`: the three training stages of METHOD.md section 1.
+
+1. encoder + bottom-pixel head, on every camera's images (softmax CE per column);
+2. encoder frozen; steering head (MSE, center images, hflip negates the label) and
+   intersection head (BCE, side images plus center images of intersections as positives);
+3. MapNet on the route map (softmax CE; hflip swaps turn_left and turn_right).
+
+Adam (lr 1e-4), batch 32, random brightness + salt-and-pepper on camera images, 20 % of the
+world seeds held out for validation. Each epoch ends with a checkpoint ``stage<N>.pt``
+(``--resume`` continues from it, bit-for-bit the same run as without the interruption), the
+final weights ``perception.pt`` / ``mapnet.pt``, ``history.json`` and ``curves.png``.
+
+Runs unchanged under ``torchrun`` (DistributedDataParallel, gloo): the batch of 32 is split
+over the ranks, rank 0 validates and writes the files.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from models.errors import DatasetError, ModelFileError
+
+DEFAULT_EPOCHS = {1: 6, 2: 4, 3: 10}
+STAGE_NAMES = {1: 'bottom_pixel', 2: 'steering_intersection', 3: 'mapnet'}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `multicam-drive train`."""
+    parser.add_argument('--data', required=True, help='data set folder (docs/DATASET.md)')
+    parser.add_argument('--out', required=True, help='folder for checkpoints and curves')
+    parser.add_argument('--stages', default='1,2,3', help='comma list of stages (default 1,2,3)')
+    parser.add_argument('--epochs', type=int, default=None,
+                        help='epochs for every stage (overrides the per-stage defaults '
+                             f'{DEFAULT_EPOCHS})')
+    for s in (1, 2, 3):
+        parser.add_argument(f'--epochs-{s}', type=int, default=None,
+                            help=f'epochs of stage {s} (default {DEFAULT_EPOCHS[s]})')
+    parser.add_argument('--batch-size', type=int, default=32)
+    parser.add_argument('--lr', type=float, default=1e-4)
+    parser.add_argument('--seed', type=int, default=0, help='one seed makes the run repeatable')
+    parser.add_argument('--val-fraction', type=float, default=0.2,
+                        help='fraction of world seeds held out for validation')
+    parser.add_argument('--resume', action='store_true',
+                        help='continue from the stage checkpoints in --out')
+    parser.add_argument('--max-steps', type=int, default=None,
+                        help='stop each stage after N optimiser steps (smoke runs)')
+    parser.add_argument('--threads', type=int, default=None,
+                        help='torch threads per process (default 2, 1 per rank under torchrun)')
+    parser.add_argument('--channels-last', action='store_true',
+                        help='channels_last memory format for the encoder (measured ~5 %% '
+                             'faster on 2 CPU cores)')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bars')
+    parser.add_argument('--json', action='store_true', help='print the summary as JSON')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point; returns the exit status (2 with one error line for bad data/weights)."""
+    try:
+        return _Trainer(args).train()
+    except (DatasetError, ModelFileError) as exc:
+        print(f'multicam-drive train: error: {exc}', file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        print(f'multicam-drive train: error: {exc}', file=sys.stderr)
+        return 2
+
+
+def _parse_stages(text: str) -> list[int]:
+    try:
+        stages = sorted({int(s) for s in text.split(',') if s.strip()})
+    except ValueError:
+        raise ValueError(f'--stages {text!r}: expected a comma list of 1, 2, 3') from None
+    if not stages or any(s not in (1, 2, 3) for s in stages):
+        raise ValueError(f'--stages {text!r}: expected a comma list of 1, 2, 3')
+    return stages
+
+
+class _Trainer:
+    def __init__(self, args: argparse.Namespace):
+        self.args = args
+        self.stages = _parse_stages(args.stages)
+        self.epochs = {s: (getattr(args, f'epochs_{s}') or args.epochs or DEFAULT_EPOCHS[s])
+                       for s in (1, 2, 3)}
+        if args.batch_size < 1:
+            raise ValueError(f'--batch-size {args.batch_size}: must be >= 1')
+        self.out = Path(args.out)
+
+    # ------------------------------------------------------------------ setup
+    def _setup(self) -> None:
+        import torch
+
+        from models.data import Dataset, split_seeds
+
+        self.world = int(os.environ.get('WORLD_SIZE', '1'))
+        self.rank = int(os.environ.get('RANK', '0'))
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.init_process_group('gloo')
+            self.rank, self.world = dist.get_rank(), dist.get_world_size()
+        threads = self.args.threads or max(1, 2 // self.world)
+        torch.set_num_threads(threads)
+        if self.args.batch_size < self.world:
+            raise ValueError(f'--batch-size {self.args.batch_size} is smaller than the '
+                             f'{self.world} ranks')
+        self.data = Dataset(self.args.data)
+        self.train_seeds, self.val_seeds = split_seeds(self.data.seeds, self.args.val_fraction,
+                                                       self.args.seed)
+        self.train_split = self.data.subset(self.train_seeds)
+        self.val_split = self.data.subset(self.val_seeds)
+        if len(self.train_split) < self.world:
+            raise DatasetError(f'{self.data.root}: {len(self.train_split)} training frames, '
+                               f'fewer than the {self.world} ranks')
+        if self.rank == 0:
+            self.out.mkdir(parents=True, exist_ok=True)
+        self.history: list[dict] = []
+        hist_path = self.out / 'history.json'
+        if self.args.resume and hist_path.is_file():
+            self.history = json.loads(hist_path.read_text()).get('epochs', [])
+
+    def _log(self, msg: str) -> None:
+        if self.rank == 0 and not self.args.json:
+            print(msg, flush=True)
+
+    def _barrier(self) -> None:
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.barrier()
+
+    # ------------------------------------------------------------------ main
+    def train(self) -> int:
+        import torch
+
+        from models.networks import MapNet, PerceptionNet
+
+        self._setup()
+        summary: dict = {'out': str(self.out), 'world_size': self.world,
+                         'train_seeds': self.train_seeds, 'val_seeds': self.val_seeds,
+                         'train_frames': len(self.train_split),
+                         'val_frames': len(self.val_split), 'stages': {}}
+        net = None
+        if 1 in self.stages or 2 in self.stages:
+            torch.manual_seed(self.args.seed)
+            net = PerceptionNet(self.data.width, self.data.height)
+        if 1 in self.stages:
+            summary['stages']['1'] = self._run_stage(1, net)
+        if 2 in self.stages:
+            if 1 not in self.stages:
+                self._load_prerequisite(net)
+            summary['stages']['2'] = self._run_stage(2, net)
+        if 3 in self.stages:
+            torch.manual_seed(self.args.seed + 3)
+            mapnet = MapNet(self.data.map_size)
+            summary['stages']['3'] = self._run_stage(3, mapnet)
+        if '1' in summary['stages']:
+            summary['stage1_images_per_s'] = summary['stages']['1']['images_per_s']
+        if self.rank == 0:
+            (self.out / 'train_summary.json').write_text(json.dumps(summary, indent=1))
+            if self.args.json:
+                print(json.dumps(summary))
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.barrier()
+            dist.destroy_process_group()
+        return 0
+
+    def _load_prerequisite(self, net) -> None:
+        from models.checkpoint import load_checkpoint, load_state
+
+        for name in ('stage1.pt', 'perception.pt'):
+            path = self.out / name
+            if path.is_file():
+                ckpt = load_checkpoint(path, 'perception')
+                load_state(net, ckpt['state_dict'], path)
+                return
+        raise ModelFileError(f'{self.out / "stage1.pt"}: no such file (stage 2 trains on the '
+                             'frozen stage-1 encoder; run --stages 1 first)')
+
+    # ------------------------------------------------------------------ stages
+    def _run_stage(self, stage: int, net) -> dict:
+        import torch
+
+        from models.checkpoint import load_checkpoint, load_state
+
+        params = self._trainable(stage, net)
+        opt = torch.optim.Adam(params, lr=self.args.lr)
+        path = self.out / f'stage{stage}.pt'
+        start_epoch, step, done, ips = 0, 0, False, None
+        if self.args.resume and path.is_file():
+            ckpt = load_checkpoint(path, 'mapnet' if stage == 3 else 'perception')
+            load_state(net, ckpt['state_dict'], path)
+            try:
+                opt.load_state_dict(ckpt['optimizer'])
+            except (KeyError, ValueError, RuntimeError) as exc:
+                raise ModelFileError(f'{path}: optimizer state does not match stage {stage} '
+                                     f'({exc})') from None
+            start_epoch, step = int(ckpt['epoch']), int(ckpt['step'])
+            done = bool(ckpt.get('done')) or start_epoch >= self.epochs[stage]
+            ips = ckpt.get('images_per_s')
+            self._log(f'stage {stage}: resumed from {path} after epoch {start_epoch}'
+                      + (' (done)' if done else ''))
+        self.history = [h for h in self.history
+                        if h['stage'] != stage or h['epoch'] <= start_epoch]
+        model = self._wrap(stage, net)
+        epochs = self.epochs[stage]
+        samples_seen, train_time = 0, 0.0
+        epoch = start_epoch
+        while not done and epoch < epochs:
+            t0 = time.perf_counter()
+            loss, n_samples, step, hit_cap = self._train_epoch(stage, net, model, opt, epoch,
+                                                               step)
+            train_time += time.perf_counter() - t0
+            samples_seen += n_samples
+            epoch += 1
+            done = hit_cap or epoch >= epochs
+            val = self._validate(stage, net) if self.rank == 0 else {}
+            total_samples = n_samples * self.world
+            ips = samples_seen * self.world / max(train_time, 1e-9)
+            record = {'stage': stage, 'epoch': epoch, 'step': step, 'train_loss': loss,
+                      'images_per_s': round(ips, 2), 'samples': total_samples, **val}
+            self.history.append(record)
+            if self.rank == 0:
+                self._save_stage(path, stage, net, opt, epoch, step, done, ips)
+                self._save_final(stage, net)
+                self._write_curves()
+                vals = ' '.join(f'{k}={v:.4g}' for k, v in val.items()
+                                if isinstance(v, float))
+                self._log(f'stage {stage} epoch {epoch}/{epochs}: train_loss={loss:.4g} '
+                          f'{vals} ({ips:.1f} samples/s)')
+            self._barrier()
+        print(f'train: rank {self.rank}/{self.world} stage {stage}: {step} steps, '
+              f'{samples_seen} samples on this rank', file=sys.stderr, flush=True)
+        if self.rank == 0 and not (self.out / ('mapnet.pt' if stage == 3 else
+                                                'perception.pt')).is_file():
+            self._save_final(stage, net)
+        last = next((h for h in reversed(self.history) if h['stage'] == stage), {})
+        return {'name': STAGE_NAMES[stage], 'epochs': epoch, 'steps': step,
+                'images_per_s': ips, 'checkpoint': str(path),
+                **{k: v for k, v in last.items() if k.startswith('val_')}}
+
+    def _trainable(self, stage: int, net) -> list:
+        if stage == 1:
+            return list(net.encoder.parameters()) + list(net.bottom.parameters())
+        if stage == 2:
+            for p in net.encoder.parameters():
+                p.requires_grad_(False)
+            return list(net.steering.parameters()) + list(net.intersection.parameters())
+        return list(net.parameters())
+
+    def _wrap(self, stage: int, net):
+        import torch
+        from torch import nn
+
+        if stage == 1:
+            if self.args.channels_last:
+                net.encoder.to(memory_format=torch.channels_last)
+
+            class Stage1(nn.Module):
+                def __init__(self, n):
+                    super().__init__()
+                    self.encoder, self.bottom = n.encoder, n.bottom
+
+                def forward(self, x):
+                    return self.bottom(self.encoder(x))
+
+            model = Stage1(net)
+        elif stage == 2:
+            class Stage2(nn.Module):
+                def __init__(self, n):
+                    super().__init__()
+                    self.steering, self.intersection = n.steering, n.intersection
+
+                def forward(self, fs, fi):
+                    return self.steering(fs)[:, 0], self.intersection(fi)[:, 0]
+
+            model = Stage2(net)
+        else:
+            model = net
+        if self.world > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            model = DistributedDataParallel(model)
+        return model
+
+    # ------------------------------------------------------------------ one epoch
+    def _samples(self, stage: int, split) -> dict:
+        n = len(split)
+        frames = np.arange(n)
+        if stage == 1:
+            return {'frames': np.repeat(frames, 3), 'cams': np.tile(np.arange(3), n)}
+        if stage == 2:
+            inter = split.labels['intersection']
+            pos_center = frames[inter[:, 1] > 0]
+            f_i = np.concatenate([frames, frames, pos_center])
+            c_i = np.concatenate([np.zeros(n, int), np.full(n, 2), np.ones(len(pos_center),
+                                                                           int)])
+            return {'frames': frames, 'inter_frames': f_i, 'inter_cams': c_i,
+                    'inter_labels': inter[f_i, c_i].astype(np.float32)}
+        return {'frames': frames}
+
+    def _batch_plan(self, n: int, rng: np.random.Generator) -> list[np.ndarray]:
+        b = self.args.batch_size
+        perm = rng.permutation(n)
+        steps = max(1, n // b)
+        return [perm[s * b:(s + 1) * b][self.rank::self.world] for s in range(steps)]
+
+    def _train_epoch(self, stage, net, model, opt, epoch, step):
+        import torch
+        import torch.nn.functional as F
+        from tqdm import tqdm
+
+        from models.augment import augment_images, flip_bottom
+        from models.networks import normalize_images
+
+        seed = [self.args.seed, stage, epoch]
+        rng = np.random.default_rng(seed)
+        gen = torch.Generator().manual_seed(int(np.random.default_rng(seed + [self.rank])
+                                                .integers(2**62)))
+        split = self.train_split
+        s = self._samples(stage, split)
+        plan = self._batch_plan(len(s['frames']), rng)
+        if stage == 2:
+            n_i = len(s['inter_frames'])
+            reps = math.ceil(len(plan) * self.args.batch_size / max(n_i, 1)) + 1
+            inter_perm = np.concatenate([rng.permutation(n_i) for _ in range(reps)])
+            per = self.args.batch_size
+            inter_plan = [inter_perm[k * per:(k + 1) * per][self.rank::self.world]
+                          for k in range(len(plan))]
+            net.encoder.eval()
+        model.train()
+        if stage == 2:
+            net.encoder.eval()
+        cap = self.args.max_steps
+        total, count, seen = 0.0, 0, 0
+        hit_cap = False
+        bar = tqdm(plan, desc=f'stage {stage} epoch {epoch + 1}/{self.epochs[stage]}',
+                   unit='batch', leave=False, dynamic_ncols=True,
+                   disable=self.rank != 0 or self.args.no_progress or None)
+        for k, idx in enumerate(bar):
+            if cap is not None and step >= cap:
+                hit_cap = True
+                break
+            if stage == 1:
+                frames, cams = s['frames'][idx], s['cams'][idx]
+                x = torch.from_numpy(split.images(frames, cams))
+                y = torch.from_numpy(split.labels['bottom'][frames, cams].astype(np.int64))
+                flip = torch.rand(len(idx), generator=gen) < 0.5
+                x = augment_images(x, gen, flip)
+                y = flip_bottom(y, flip).clamp_(0, split.height - 1)
+                x = normalize_images(x)
+                if self.args.channels_last:
+                    x = x.contiguous(memory_format=torch.channels_last)
+                loss = F.cross_entropy(model(x), y)
+            elif stage == 2:
+                frames = s['frames'][idx]
+                ii = inter_plan[k]
+                xs = torch.from_numpy(split.images(frames, np.ones(len(frames), int)))
+                ys = torch.from_numpy(split.labels['steering'][frames].astype(np.float32))
+                xi = torch.from_numpy(split.images(s['inter_frames'][ii], s['inter_cams'][ii]))
+                yi = torch.from_numpy(s['inter_labels'][ii])
+                flip = torch.rand(len(frames), generator=gen) < 0.5
+                xs = augment_images(xs, gen, flip)
+                ys = torch.where(flip, -ys, ys)
+                xi = augment_images(xi, gen, torch.zeros(len(ii), dtype=torch.bool))
+                with torch.no_grad():
+                    f = net.encoder(normalize_images(torch.cat([xs, xi])))
+                ps, pi = model(f[:len(frames)], f[len(frames):])
+                loss = (F.mse_loss(torch.tanh(ps), ys)
+                        + F.binary_cross_entropy_with_logits(pi, yi))
+            else:
+                frames = s['frames'][idx]
+                m = torch.from_numpy(split.labels['route_map'][frames].astype(np.float32))
+                y = torch.from_numpy(split.labels['command'][frames].astype(np.int64))
+                flip = torch.rand(len(idx), generator=gen) < 0.5
+                m = torch.where(flip[:, None, None], m.flip(2), m)
+                y = torch.where(flip, 2 - y, y)
+                loss = F.cross_entropy(model(m[:, None]), y)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            step += 1
+            total += float(loss.detach())
+            count += 1
+            seen += len(idx)
+            if count % 10 == 0 or count == 1:
+                bar.set_postfix(loss=f'{total / count:.4f}')
+        else:
+            hit_cap = cap is not None and step >= cap
+        bar.close()
+        return total / max(count, 1), seen, step, hit_cap
+
+    # ------------------------------------------------------------------ validation
+    def _validate(self, stage: int, net) -> dict:
+        """Validation metrics on the held-out seeds (rank 0)."""
+        import torch
+        import torch.nn.functional as F
+
+        from models.networks import normalize_images
+
+        split = self.val_split
+        if len(split) == 0:
+            return {}
+        net.eval()
+        s = self._samples(stage, split)
+        out: dict = {}
+        with torch.no_grad():
+            if stage == 1:
+                losses, errs = [], []
+                for i in range(0, len(s['frames']), 64):
+                    f, c = s['frames'][i:i + 64], s['cams'][i:i + 64]
+                    x = normalize_images(torch.from_numpy(split.images(f, c)))
+                    y = torch.from_numpy(split.labels['bottom'][f, c].astype(np.int64))
+                    logits = net.bottom(net.encoder(x))
+                    losses.append(float(F.cross_entropy(logits, y, reduction='sum')) / y.shape[1])
+                    errs.append((logits.argmax(1) - y).abs().float().mean(1))
+                out['val_loss'] = sum(losses) / len(s['frames'])
+                out['val_bottom_mae_px'] = float(torch.cat(errs).mean())
+            elif stage == 2:
+                sq, correct, total = [], 0, 0
+                for i in range(0, len(split), 32):
+                    f = np.arange(i, min(i + 32, len(split)))
+                    imgs = np.concatenate([split.images(f, np.full(len(f), c)) for c in range(3)])
+                    _, st, it = net(normalize_images(torch.from_numpy(imgs)))
+                    n = len(f)
+                    sq.append((torch.tanh(st[n:2 * n]) - torch.from_numpy(
+                        split.labels['steering'][f].astype(np.float32))) ** 2)
+                    lab = split.labels['intersection'][f][:, [0, 2]].T.reshape(-1)
+                    pred = torch.cat([it[:n], it[2 * n:]]) > 0
+                    correct += int((pred.numpy() == (lab > 0)).sum())
+                    total += len(lab)
+                out['val_steering_rmse'] = float(torch.cat(sq).mean().sqrt())
+                out['val_intersection_accuracy'] = correct / max(total, 1)
+                out['val_loss'] = out['val_steering_rmse'] ** 2 + (1 - out[
+                    'val_intersection_accuracy'])
+            else:
+                m = torch.from_numpy(split.labels['route_map'].astype(np.float32))[:, None]
+                y = torch.from_numpy(split.labels['command'].astype(np.int64))
+                logits = net(m)
+                out['val_loss'] = float(F.cross_entropy(logits, y))
+                out['val_command_accuracy'] = float((logits.argmax(1) == y).float().mean())
+        return out
+
+    # ------------------------------------------------------------------ files
+    def _save_stage(self, path, stage, net, opt, epoch, step, done, ips) -> None:
+        from models.checkpoint import save_checkpoint
+
+        save_checkpoint(path, {
+            'kind': 'mapnet' if stage == 3 else 'perception', 'config': net.config(),
+            'state_dict': net.state_dict(), 'optimizer': opt.state_dict(), 'stage': stage,
+            'epoch': epoch, 'epochs': self.epochs[stage], 'step': step, 'done': done,
+            'seed': self.args.seed, 'images_per_s': ips,
+            'train_seeds': self.train_seeds, 'val_seeds': self.val_seeds})
+        (self.out / 'history.json').write_text(json.dumps({'epochs': self.history}, indent=1))
+
+    def _save_final(self, stage, net) -> None:
+        from models.checkpoint import save_checkpoint
+
+        name = 'mapnet.pt' if stage == 3 else 'perception.pt'
+        last = next((h for h in reversed(self.history) if h['stage'] == stage), {})
+        save_checkpoint(self.out / name, {
+            'kind': 'mapnet' if stage == 3 else 'perception', 'config': net.config(),
+            'state_dict': net.state_dict(), 'stages': [stage] if stage == 3 else
+            list(range(1, stage + 1)), 'seed': self.args.seed,
+            'train_seeds': self.train_seeds, 'val_seeds': self.val_seeds,
+            'metrics': {k: v for k, v in last.items() if k.startswith('val_')}})
+
+    def _write_curves(self) -> None:
+        import matplotlib
+
+        matplotlib.use('Agg')
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
+        for ax, stage in zip(axes, (1, 2, 3)):
+            hs = [h for h in self.history if h['stage'] == stage]
+            ax.set_title(f'stage {stage}: {STAGE_NAMES[stage]}')
+            ax.set_xlabel('epoch')
+            if hs:
+                ep = [h['epoch'] for h in hs]
+                ax.plot(ep, [h['train_loss'] for h in hs], 'o-', label='train loss')
+                if 'val_loss' in hs[0]:
+                    ax.plot(ep, [h['val_loss'] for h in hs], 's-', label='val loss')
+                ax.legend()
+        fig.tight_layout()
+        fig.savefig(self.out / 'curves.png', dpi=80)
+        plt.close(fig)
