@@ -3,6 +3,7 @@ profiles, throttled per-fault logging, and the standard ``main()``."""
 from __future__ import annotations
 
 import signal
+import sys
 import time
 from collections.abc import Callable
 from typing import Any
@@ -20,11 +21,12 @@ from rclpy.qos import (
 )
 from rclpy.signals import SignalHandlerOptions
 
-# Cameras and per-frame results: best effort, keep only the newest (a slow consumer never
-# builds a queue). Commands and indicators: reliable, depth 1 (only the latest matters).
+# Cameras: the sensor-data profile (best effort, shallow: a slow consumer never builds a
+# queue). Per-frame results and indicators: small messages, reliable (compatible with any
+# subscriber, nothing lost in lock-step runs), shallow. Commands: reliable, depth 1.
 SENSOR_QOS = qos_profile_sensor_data
-RESULT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                        reliability=ReliabilityPolicy.BEST_EFFORT,
+RESULT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
+                        reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
@@ -75,13 +77,19 @@ def _raise_interrupt(signum, frame):  # SIGTERM -> the same clean path as Ctrl-C
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None,
-             on_shutdown: Callable[[Node], None] | None = None) -> None:
+             on_shutdown: Callable[[Node], None] | None = None,
+             help_text: str | None = None) -> None:
     """init / spin / try_shutdown, as in ros2/demos.
 
     rclpy's own signal handlers would shut the context down before we could publish, so
     SIGINT and SIGTERM raise KeyboardInterrupt instead; ``on_shutdown`` then runs while the
     context is still valid (the controller sends its final zero twist there).
     """
+    argv = sys.argv[1:] if args is None else args
+    user_args = argv[:argv.index('--ros-args')] if '--ros-args' in argv else argv
+    if {'-h', '--help'} & set(user_args):
+        print(help_text or 'usage: <node> [--ros-args -p name:=value -r from:=to ...]')
+        raise SystemExit(0)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGTERM, _raise_interrupt)
     node = None

@@ -1,0 +1,140 @@
+"""drive_controller: Algorithm 1 (the rule-based controller) -> cmd_vel, with safety.
+
+Subscribes (relative names): indicators (sensor_msgs/JointState from indicator_fusion),
+  center/steering (sensor_msgs/JointState), estop (std_msgs/Bool: true stops at once and
+  holds until false), enable (std_msgs/Bool: gates driving; the node starts disabled unless
+  start_enabled:=true).
+Publishes: cmd_vel (geometry_msgs/Twist, or TwistStamped with stamped:=true), /diagnostics.
+Parameters: v_max, max_yaw_rate, max_accel, max_decel, max_yaw_accel, sigma, m_eps, timeout,
+  rate_hz, stamped, frame_id, start_enabled.
+
+Zero velocity whenever an input is older than ``timeout`` (node clock; sim time with
+use_sim_time), when disabled or e-stopped; the last command on shutdown is a zero twist.
+A fresh indicators message produces one command at once (event-driven, so lock-stepped
+simulation advances one step per frame); a watchdog at rate_hz keeps sending zeros while the
+robot must not move.
+"""
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Twist, TwistStamped
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+
+from drive_nodes.common import COMMAND_QOS, RESULT_QOS, FaultLog, declare, run_node
+from msg_bridges import BridgeError
+from msg_bridges.control import DIAG_ERROR, DIAG_OK, DIAG_WARN, diagnostics_msg, velocity_to_msg
+from msg_bridges.results import make_header, msg_to_indicators, msg_to_steering
+from multicam_drive.controller import ControllerParams, DriveSupervisor, ShaperParams
+
+
+class DriveController(Node):
+    def __init__(self):
+        super().__init__('drive_controller')
+        shaper = ShaperParams(
+            v_max=declare(self, 'v_max', 1.0, 'top forward speed (m/s) at Lc = 1', 0.0, 5.0),
+            max_yaw_rate=declare(self, 'max_yaw_rate', 1.5, 'yaw rate (rad/s) at steering 1',
+                                 0.0, 10.0),
+            max_accel=declare(self, 'max_accel', 1.0, 'speed-up limit (m/s^2)', 0.01, 20.0),
+            max_decel=declare(self, 'max_decel', 2.0, 'slow-down limit (m/s^2)', 0.01, 50.0),
+            max_yaw_accel=declare(self, 'max_yaw_accel', 6.0, 'yaw-rate change limit (rad/s^2)',
+                                  0.01, 100.0))
+        params = ControllerParams(
+            sigma=declare(self, 'sigma', 0.5, 'Lc below this = obstacle avoidance', 0.0, 1.0),
+            m_eps=declare(self, 'm_eps', 0.1, 'navigation threshold on M_l/M_r', 0.0, 1.0))
+        timeout = declare(self, 'timeout', 0.5, 'inputs older than this (s) -> zero velocity',
+                          0.01, 10.0)
+        rate = declare(self, 'rate_hz', 20.0, 'watchdog rate (Hz) for zero commands', 1.0,
+                       500.0)
+        self.stamped = declare(self, 'stamped', False, 'publish TwistStamped instead of Twist')
+        self.frame_id = declare(self, 'frame_id', 'base_link', 'frame_id of TwistStamped')
+        enabled = declare(self, 'start_enabled', False, 'drive without waiting for enable')
+        self.sup = DriveSupervisor(params, shaper, timeout, enabled)
+        self.faults = FaultLog(self)
+        self.state = 'starting'
+        self.sent = 0
+        self.pub = self.create_publisher(TwistStamped if self.stamped else Twist, 'cmd_vel',
+                                         COMMAND_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(JointState, 'indicators', self.on_indicators, RESULT_QOS)
+        self.create_subscription(JointState, 'center/steering', self.on_steering, RESULT_QOS)
+        self.create_subscription(Bool, 'estop', self.on_estop, COMMAND_QOS)
+        self.create_subscription(Bool, 'enable', self.on_enable, COMMAND_QOS)
+        self.create_timer(1.0 / rate, self.watchdog)
+        self.create_timer(1.0, self.publish_diagnostics)
+        if not enabled:
+            self.get_logger().info("disabled until std_msgs/Bool true arrives on 'enable'")
+
+    def now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def send(self, v: float, w: float) -> None:
+        header = make_header(self.get_clock().now().nanoseconds, self.frame_id) \
+            if self.stamped else None
+        self.pub.publish(velocity_to_msg(v, w, header))
+        self.sent += 1
+
+    def step(self) -> None:
+        v, w, state = self.sup.command(self.now())
+        if state != self.state and state != 'driving':
+            self.get_logger().warning(f'stopping: {state}')
+        self.state = state
+        self.send(v, w)
+
+    def on_indicators(self, msg: JointState) -> None:
+        try:
+            _, ind, _ = msg_to_indicators(msg)
+        except BridgeError as exc:
+            self.faults.report(exc.kind, str(exc))
+            return
+        self.sup.set_indicators(ind, self.now())
+        self.step()
+
+    def on_steering(self, msg: JointState) -> None:
+        try:
+            _, s = msg_to_steering(msg)
+        except BridgeError as exc:
+            self.faults.report(exc.kind, str(exc))
+            return
+        self.sup.set_steering(s, self.now())
+
+    def on_estop(self, msg: Bool) -> None:
+        self.sup.set_estop(msg.data)
+        if msg.data:
+            self.step()
+
+    def on_enable(self, msg: Bool) -> None:
+        self.sup.set_enabled(msg.data)
+        self.get_logger().info('enabled' if msg.data else 'disabled')
+        if not msg.data:
+            self.step()
+
+    def watchdog(self) -> None:
+        now = self.now()
+        if self.sup.estopped or not self.sup.enabled or self.sup.stale(now):
+            self.step()
+
+    def publish_diagnostics(self) -> None:
+        level = {'driving': DIAG_OK, 'disabled': DIAG_OK, 'estop': DIAG_WARN}.get(
+            self.state, DIAG_ERROR)
+        d = self.sup.decision
+        values = {'state': self.state, 'commands_sent': self.sent,
+                  'branch': d.branch if d else '-', 'enabled': int(self.sup.enabled),
+                  'estop': int(self.sup.estopped),
+                  **{f'rejected_{k}': n for k, n in self.faults.counts.items()}}
+        self.diag_pub.publish(diagnostics_msg(self.get_fully_qualified_name(), level,
+                                              self.state, values,
+                                              make_header(self.get_clock().now().nanoseconds)))
+
+
+def _final_zero(node: DriveController) -> None:
+    node.send(0.0, 0.0)
+
+
+def main(args=None):
+    run_node(DriveController, args, on_shutdown=_final_zero, help_text=__doc__)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,196 @@
+"""indicator_fusion: the three cameras' perception results -> navigation indicators.
+
+Subscribes (relative names, remap freely):
+  center/bottom_pixels, left/bottom_pixels, right/bottom_pixels   sensor_msgs/Image 32FC1
+  center/steering                                                 sensor_msgs/JointState
+  left/intersection, right/intersection                           sensor_msgs/JointState
+  command    sensor_msgs/JointState  route command (turn_left | go_forward | turn_right)
+  odom       nav_msgs/Odometry       current forward speed
+Publishes:
+  indicators    sensor_msgs/JointState  Lc, L_l, L_r, G, M, window means, theta_l/r, the
+                                        decision and its ratios (msg_bridges.results)
+  /diagnostics  diagnostic_msgs/DiagnosticArray
+Parameters: image_height, alpha, beta, gamma, sigma, m_eps, stamp_tolerance, side_timeout,
+  sync_wait, command_timeout, odom_timeout, assumed_speed (see --ros-args -p name:=value).
+
+A side camera silent for longer than side_timeout makes fusion fall back to the center-only
+rule (logged once, ``center_only`` = 1 in the indicators, WARN in /diagnostics). Without
+center frames nothing is published, so the controller's input goes stale and it stops.
+"""
+from __future__ import annotations
+
+from functools import partial
+
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from sensor_msgs.msg import Image, JointState
+
+from drive_nodes.common import COMMAND_QOS, RESULT_QOS, FaultLog, declare, run_node
+from msg_bridges import BridgeError
+from msg_bridges.control import DIAG_ERROR, DIAG_OK, DIAG_WARN, diagnostics_msg, odom_to_speed
+from msg_bridges.results import (
+    indicators_to_msg,
+    make_header,
+    msg_to_bottom_pixels,
+    msg_to_command,
+    msg_to_intersection,
+    msg_to_steering,
+)
+from multicam_drive.controller import ControllerParams, decide
+from multicam_drive.fusion import SIDES, FrameMatcher
+from multicam_drive.indicators import IndicatorParams, compute_indicators
+
+NS = 1_000_000_000
+
+
+class IndicatorFusion(Node):
+    def __init__(self):
+        super().__init__('indicator_fusion')
+        self.height = declare(self, 'image_height', 128, 'height H of the model input the '
+                              'bottom-pixel rows refer to', 8, 4096)
+        self.iparams = IndicatorParams(
+            alpha=declare(self, 'alpha', 20.0, 'sigmoid gain of the safety indicators',
+                          0.1, 200.0),
+            beta=declare(self, 'beta', 0.25, 'longitudinal free-space threshold', 0.0, 1.0),
+            gamma=declare(self, 'gamma', 0.15, 'lateral free-space threshold', 0.0, 1.0))
+        self.cparams = ControllerParams(
+            sigma=declare(self, 'sigma', 0.5, 'Lc below this = obstacle avoidance (keep equal '
+                          'to drive_controller)', 0.0, 1.0),
+            m_eps=declare(self, 'm_eps', 0.1, 'navigation threshold on M_l/M_r (keep equal to '
+                          'drive_controller)', 0.0, 1.0))
+        tol = declare(self, 'stamp_tolerance', 0.05, 'max stamp difference (s) between '
+                      'matched camera results', 0.0, 1.0)
+        self.side_timeout = declare(self, 'side_timeout', 0.5, 'a side camera silent this long '
+                                    '(s) -> center-only rule', 0.05, 10.0)
+        wait = declare(self, 'sync_wait', 0.1, 'how long (s) a center frame waits for matching '
+                       'side frames', 0.0, 1.0)
+        self.command_timeout = declare(self, 'command_timeout', 2.0, 'route command older than '
+                                       'this (s) -> go_forward', 0.1, 60.0)
+        self.odom_timeout = declare(self, 'odom_timeout', 0.5, 'odometry older than this (s) '
+                                    '-> assumed_speed', 0.05, 10.0)
+        self.assumed_speed = declare(self, 'assumed_speed', 1.0, 'forward speed (m/s) used '
+                                     'without fresh odometry (high = cautious)', 0.0, 10.0)
+        self.matcher = FrameMatcher(int(tol * NS), int(self.side_timeout * NS), int(wait * NS))
+        self.faults = FaultLog(self)
+        self.command = ('go_forward', 0)
+        self.speed = (self.assumed_speed, None)
+        self.fused = 0
+        self.center_only = False
+        self.last_fused_rx: int | None = None
+
+        self.pub = self.create_publisher(JointState, 'indicators', RESULT_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(Image, 'center/bottom_pixels', self.on_center_rows, RESULT_QOS)
+        self.create_subscription(JointState, 'center/steering', self.on_steering, RESULT_QOS)
+        for side in SIDES:
+            self.create_subscription(Image, f'{side}/bottom_pixels',
+                                     partial(self.on_side_rows, side), RESULT_QOS)
+            self.create_subscription(JointState, f'{side}/intersection',
+                                     partial(self.on_side_prob, side), RESULT_QOS)
+        self.create_subscription(JointState, 'command', self.on_command, COMMAND_QOS)
+        self.create_subscription(Odometry, 'odom', self.on_odom, 10)
+        self.create_timer(0.02, self.try_publish)
+        self.create_timer(1.0, self.publish_diagnostics)
+
+    def now(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _guard(self, fn, msg) -> None:
+        try:
+            fn(msg)
+        except BridgeError as exc:
+            self.faults.report(exc.kind, str(exc))
+            return
+        self.try_publish()
+
+    def on_center_rows(self, msg: Image) -> None:
+        def take(m):
+            stamp, rows = msg_to_bottom_pixels(m, self.height)
+            self.matcher.add_center_rows(stamp.ns, stamp.frame_id, rows, self.now())
+        self._guard(take, msg)
+
+    def on_steering(self, msg: JointState) -> None:
+        def take(m):
+            stamp, s = msg_to_steering(m)
+            self.matcher.add_center_steering(stamp.ns, s, self.now())
+        self._guard(take, msg)
+
+    def on_side_rows(self, side: str, msg: Image) -> None:
+        def take(m):
+            stamp, rows = msg_to_bottom_pixels(m, self.height)
+            self.matcher.add_side_rows(side, stamp.ns, rows, self.now())
+        self._guard(take, msg)
+
+    def on_side_prob(self, side: str, msg: JointState) -> None:
+        def take(m):
+            stamp, p = msg_to_intersection(m)
+            self.matcher.add_side_probability(side, stamp.ns, p, self.now())
+        self._guard(take, msg)
+
+    def on_command(self, msg: JointState) -> None:
+        try:
+            _, cmd, _ = msg_to_command(msg)
+        except BridgeError as exc:
+            self.faults.report(exc.kind, str(exc))
+            return
+        self.command = (cmd, self.now())
+
+    def on_odom(self, msg: Odometry) -> None:
+        try:
+            self.speed = (odom_to_speed(msg), self.now())
+        except BridgeError as exc:
+            self.faults.report(exc.kind, str(exc))
+
+    def _fresh(self, value_rx: tuple, timeout: float, default):
+        value, rx = value_rx
+        if rx is None or not 0 <= self.now() - rx <= timeout * NS:
+            return default
+        return value
+
+    def try_publish(self) -> None:
+        now = self.now()
+        frame = self.matcher.poll(now)
+        if frame is None:
+            return
+        if frame.center_only != self.center_only:
+            self.center_only = frame.center_only
+            missing = [s for s in SIDES if self.matcher.side_missing(s, now)]
+            if self.center_only:
+                self.get_logger().warning(f'side camera(s) {missing} silent for > '
+                                          f'{self.side_timeout} s: center-only rule')
+            else:
+                self.get_logger().info('both side cameras back: full three-camera rule')
+        command = self._fresh(self.command, self.command_timeout, 'go_forward')
+        speed = self._fresh(self.speed, self.odom_timeout, self.assumed_speed)
+        ind = compute_indicators(frame.center, frame.left, frame.right, self.height, command,
+                                 frame.p_left, frame.p_right, speed, self.iparams)
+        decision = decide(ind, frame.steering, self.cparams)
+        self.pub.publish(indicators_to_msg(ind, decision, make_header(frame.stamp,
+                                                                      frame.frame_id)))
+        self.fused += 1
+        self.last_fused_rx = now
+
+    def publish_diagnostics(self) -> None:
+        now = self.now()
+        age = None if self.last_fused_rx is None else (now - self.last_fused_rx) / NS
+        if age is None or age > self.side_timeout:
+            level, text = DIAG_ERROR, 'no center-camera frames: nothing fused'
+        elif self.center_only:
+            level, text = DIAG_WARN, 'side camera missing: center-only rule'
+        else:
+            level, text = DIAG_OK, 'fusing three cameras'
+        values = {'frames_fused': self.fused, 'center_only': int(self.center_only),
+                  'last_fused_age_s': 'never' if age is None else f'{age:.3f}',
+                  'approximate_matches': self.matcher.approximate_count,
+                  **{f'rejected_{k}': n for k, n in self.faults.counts.items()}}
+        self.diag_pub.publish(diagnostics_msg(self.get_fully_qualified_name(), level, text,
+                                              values, make_header(now)))
+
+
+def main(args=None):
+    run_node(IndicatorFusion, args, help_text=__doc__)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,207 @@
+"""The rule-based controller (METHOD.md section 3, the paper's Algorithm 1) and the output
+shaping the paper leaves open (limits on speed, yaw rate and their rates of change). No ROS.
+
+REP-103 throughout: positive steering / ``angular.z`` turns LEFT.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from multicam_drive.indicators import Indicators
+
+BRANCHES = ('keep', 'avoid', 'navigate')
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    sigma: float = 0.5   # Lc below this: obstacle avoidance instead of intersection turns
+    m_eps: float = 0.1   # M_i above this takes the navigation branch (METHOD.md "Why m_eps")
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The outcome of Algorithm 1 for one step.
+
+    ``steering`` is in [-1, 1]; ``velocity_scale`` = Lc, so linear.x = Lc * v_max.
+    ``ratios`` = (left, center, right): each camera's share of the indicators that decided
+    the step (the paper's Fig. 5), summing to 1. Navigation branches: center = Mc, the chosen
+    side = M_i. Keep branch: center = 1 (its steering and Lc decide), the damping side =
+    1 - L_i (how much that camera cut the turn back).
+    """
+
+    branch: str
+    side: str
+    steering: float
+    velocity_scale: float
+    ratios: tuple[float, float, float]
+
+
+def _shares(left: float, center: float, right: float) -> tuple[float, float, float]:
+    total = left + center + right
+    if total <= 0.0:
+        return (0.0, 1.0, 0.0)
+    return (left / total, center / total, right / total)
+
+
+def _pick(*margins: float, s_p: float) -> str:
+    """'left' for the first clearly positive margin, 'right' for a clearly negative one;
+    all tied: the side the network steers to (as the keep branch does)."""
+    for m in margins:
+        if m > 1e-12:
+            return 'left'
+        if m < -1e-12:
+            return 'right'
+    return 'left' if s_p > 0 else 'right'
+
+
+def decide(ind: Indicators, s_p: float, params: ControllerParams = ControllerParams()
+           ) -> Decision:
+    """Algorithm 1: pick the branch and the steering from the indicators and the center
+    camera's predicted steering ``s_p`` (in [-1, 1], positive = left)."""
+    s_p = max(-1.0, min(1.0, float(s_p)))
+    if ind.M_l > params.m_eps or ind.M_r > params.m_eps:
+        # exact ties fall through to the next criterion, then to the network's steering,
+        # so mirrored inputs always give mirrored outputs
+        if ind.Lc < params.sigma:
+            branch = 'avoid'
+            side = _pick(ind.mean_W2_l - ind.mean_W2_r, ind.M_l - ind.M_r, s_p=s_p)
+        else:
+            branch = 'navigate'
+            side = _pick(ind.M_l - ind.M_r, s_p=s_p)
+        m_i, theta_i = (ind.M_l, ind.theta_l) if side == 'left' else (ind.M_r, ind.theta_r)
+        # vector Mc at 0 deg plus vector M_i at theta_i; steering = its angle / 90 deg
+        theta_t = math.atan2(m_i * math.sin(theta_i), ind.Mc + m_i * math.cos(theta_i))
+        steering = max(-1.0, min(1.0, theta_t / (math.pi / 2.0)))
+        ratios = _shares(m_i if side == 'left' else 0.0, ind.Mc,
+                         m_i if side == 'right' else 0.0)
+    else:
+        branch = 'keep'
+        side = 'left' if s_p > 0 else 'right'
+        l_i = ind.L_l if side == 'left' else ind.L_r
+        steering = s_p * l_i
+        damp = (1.0 - l_i) if s_p != 0.0 else 0.0
+        ratios = _shares(damp if side == 'left' else 0.0, 1.0,
+                         damp if side == 'right' else 0.0)
+    return Decision(branch=branch, side=side, steering=steering,
+                    velocity_scale=max(0.0, min(1.0, ind.Lc)), ratios=ratios)
+
+
+@dataclass(frozen=True)
+class ShaperParams:
+    """Output limits. v_max and max_yaw_rate size the command; the others bound its change."""
+
+    v_max: float = 1.0          # m/s
+    max_yaw_rate: float = 1.5   # rad/s at |steering| = 1
+    max_accel: float = 1.0      # m/s^2, speeding up
+    max_decel: float = 2.0      # m/s^2, slowing down
+    max_yaw_accel: float = 6.0  # rad/s^2
+
+
+def target_command(decision: Decision, v_max: float, max_yaw_rate: float
+                   ) -> tuple[float, float]:
+    """(linear.x, angular.z) before rate limiting."""
+    return decision.velocity_scale * v_max, decision.steering * max_yaw_rate
+
+
+def _approach(current: float, target: float, up: float, down: float) -> float:
+    """Move ``current`` toward ``target`` by at most ``up`` (away from 0) / ``down``
+    (toward 0)."""
+    delta = target - current
+    toward_zero = abs(target) < abs(current) or (current != 0 and target * current < 0)
+    limit = down if toward_zero else up
+    return current + max(-limit, min(limit, delta))
+
+
+class CommandShaper:
+    """Rate- and magnitude-limits the commands; stateful (the last output)."""
+
+    def __init__(self, params: ShaperParams = ShaperParams()):
+        self.params = params
+        self.v = 0.0
+        self.w = 0.0
+
+    def reset(self) -> None:
+        self.v = 0.0
+        self.w = 0.0
+
+    def shape(self, v_target: float, w_target: float, dt: float) -> tuple[float, float]:
+        p = self.params
+        dt = max(0.0, min(float(dt), 0.25))  # a long gap never allows a jump
+        v_target = max(0.0, min(p.v_max, v_target))
+        w_target = max(-p.max_yaw_rate, min(p.max_yaw_rate, w_target))
+        self.v = _approach(self.v, v_target, p.max_accel * dt, p.max_decel * dt)
+        self.w = _approach(self.w, w_target, p.max_yaw_accel * dt, p.max_yaw_accel * dt)
+        return self.v, self.w
+
+
+class DriveSupervisor:
+    """Safety around Algorithm 1: stale inputs -> zero, e-stop wins, enable gating, limits.
+
+    Times are seconds on the node's clock. ``command(now)`` returns ``(v, w, state)`` where
+    state is one of ``'driving'``, ``'estop'``, ``'disabled'``, ``'stale'``.
+    A clock that runs backwards (sim reset, bag loop) drops every input (-> stale).
+    """
+
+    def __init__(self, params: ControllerParams = ControllerParams(),
+                 shaper: ShaperParams = ShaperParams(), timeout: float = 0.5,
+                 enabled: bool = False):
+        self.params = params
+        self.shaper = CommandShaper(shaper)
+        self.timeout = timeout
+        self.enabled = enabled
+        self.estopped = False
+        self.indicators: Indicators | None = None
+        self.steering: float | None = None
+        self._rx_ind = self._rx_steer = None
+        self._last_t: float | None = None
+        self.decision: Decision | None = None
+
+    def _clock(self, now: float) -> None:
+        if self._last_t is not None and now < self._last_t:
+            self.indicators = self.steering = None
+            self._rx_ind = self._rx_steer = None
+            self._last_t = None
+            self.shaper.reset()
+
+    def set_indicators(self, ind: Indicators, now: float) -> None:
+        self._clock(now)
+        self.indicators, self._rx_ind = ind, now
+
+    def set_steering(self, s: float, now: float) -> None:
+        self._clock(now)
+        self.steering, self._rx_steer = s, now
+
+    def set_estop(self, active: bool) -> None:
+        self.estopped = bool(active)
+        if self.estopped:
+            self.shaper.reset()
+
+    def set_enabled(self, enabled: bool) -> None:
+        self.enabled = bool(enabled)
+        if not self.enabled:
+            self.shaper.reset()
+
+    def stale(self, now: float) -> bool:
+        return any(rx is None or not 0.0 <= now - rx <= self.timeout
+                   for rx in (self._rx_ind, self._rx_steer))
+
+    def command(self, now: float) -> tuple[float, float, str]:
+        self._clock(now)
+        dt = 0.0 if self._last_t is None else now - self._last_t
+        self._last_t = now
+        if self.estopped:
+            state = 'estop'
+        elif not self.enabled:
+            state = 'disabled'
+        elif self.stale(now):
+            state = 'stale'
+        else:
+            self.decision = decide(self.indicators, self.steering, self.params)
+            p = self.shaper.params
+            v, w = self.shaper.shape(*target_command(self.decision, p.v_max, p.max_yaw_rate),
+                                     dt)
+            return v, w, 'driving'
+        self.shaper.reset()
+        self.decision = None
+        return 0.0, 0.0, state

@@ -1,0 +1,152 @@
+"""Frame matching for indicator fusion: which results of the three cameras belong to one step.
+
+Pure Python (no ROS). Times are seconds on one clock: message stamps for matching, the
+receiving node's clock (``now``) for staleness. The center camera drives the pipeline: a
+step is produced for each center frame (bottom pixels and steering with one stamp). Each side
+camera's bottom pixels and P(intersection) are matched to it by stamp within ``tolerance``;
+a side whose newest result is older than ``side_timeout`` (receive time) is missing, and the
+step falls back to the center-only rule. If both sides are alive but neither has a result
+within tolerance after ``sync_wait``, the nearest results are used and the step is flagged
+``approximate``. A clock that jumps backwards (sim reset, bag loop) clears everything.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+SIDES = ('left', 'right')
+
+
+@dataclass
+class FusedFrame:
+    """Inputs of one fused step."""
+
+    stamp: float
+    frame_id: str
+    center: np.ndarray
+    steering: float
+    left: np.ndarray | None
+    right: np.ndarray | None
+    p_left: float
+    p_right: float
+    approximate: bool = False
+
+    @property
+    def center_only(self) -> bool:
+        return self.left is None or self.right is None
+
+
+@dataclass
+class _Side:
+    rows: deque = field(default_factory=lambda: deque(maxlen=8))   # (stamp, rows)
+    probs: deque = field(default_factory=lambda: deque(maxlen=8))  # (stamp, p)
+    last_rx: float | None = None
+
+
+def _nearest(history: deque, stamp: float) -> tuple[float, object] | None:
+    if not history:
+        return None
+    return min(history, key=lambda item: abs(item[0] - stamp))
+
+
+class FrameMatcher:
+    """Collects per-camera results and emits :class:`FusedFrame` s."""
+
+    def __init__(self, tolerance: float = 0.05, side_timeout: float = 0.5,
+                 sync_wait: float = 0.1):
+        self.tolerance = tolerance
+        self.side_timeout = side_timeout
+        self.sync_wait = sync_wait
+        self.reset()
+
+    def reset(self) -> None:
+        self._sides = {s: _Side() for s in SIDES}
+        self._center_rows: dict[float, tuple[str, np.ndarray]] = {}
+        self._center_steer: dict[float, float] = {}
+        self._pending: tuple[float, str, np.ndarray, float, float] | None = None
+        self._last_emitted: float | None = None
+        self._last_now: float | None = None
+        self.approximate_count = 0
+
+    def _clock(self, now: float) -> None:
+        if self._last_now is not None and now < self._last_now:
+            self.reset()
+        self._last_now = now
+
+    def _stale_center(self, stamp: float) -> bool:
+        return self._last_emitted is not None and stamp <= self._last_emitted
+
+    def add_center_rows(self, stamp: float, frame_id: str, rows: np.ndarray, now: float
+                        ) -> None:
+        self._clock(now)
+        if self._stale_center(stamp):
+            return
+        self._center_rows[stamp] = (frame_id, rows)
+        self._complete_center(stamp, now)
+
+    def add_center_steering(self, stamp: float, steering: float, now: float) -> None:
+        self._clock(now)
+        if self._stale_center(stamp):
+            return
+        self._center_steer[stamp] = steering
+        self._complete_center(stamp, now)
+
+    def _complete_center(self, stamp: float, now: float) -> None:
+        if stamp in self._center_rows and stamp in self._center_steer:
+            frame_id, rows = self._center_rows.pop(stamp)
+            steer = self._center_steer.pop(stamp)
+            self._pending = (stamp, frame_id, rows, steer, now)
+            # drop anything older than the newest complete frame
+            for d in (self._center_rows, self._center_steer):
+                for k in [k for k in d if k <= stamp]:
+                    del d[k]
+        for d in (self._center_rows, self._center_steer):
+            while len(d) > 8:
+                del d[min(d)]
+
+    def add_side_rows(self, side: str, stamp: float, rows: np.ndarray, now: float) -> None:
+        self._clock(now)
+        s = self._sides[side]
+        s.rows.append((stamp, rows))
+        s.last_rx = now
+
+    def add_side_probability(self, side: str, stamp: float, p: float, now: float) -> None:
+        self._clock(now)
+        self._sides[side].probs.append((stamp, p))
+
+    def side_missing(self, side: str, now: float) -> bool:
+        last = self._sides[side].last_rx
+        return last is None or now - last > self.side_timeout
+
+    def poll(self, now: float) -> FusedFrame | None:
+        """The next fused step, if one is ready at ``now``; else None."""
+        self._clock(now)
+        if self._pending is None:
+            return None
+        stamp, frame_id, rows, steer, rx = self._pending
+        matched: dict[str, tuple[np.ndarray, float] | None] = {}
+        approximate = False
+        for side in SIDES:
+            if self.side_missing(side, now):
+                matched[side] = None
+                continue
+            s = self._sides[side]
+            best = _nearest(s.rows, stamp)
+            if abs(best[0] - stamp) > self.tolerance:
+                if now - rx < self.sync_wait:
+                    return None  # wait a little for the matching side frame
+                approximate = True
+            best_p = _nearest(s.probs, best[0])
+            p = float(best_p[1]) if best_p and abs(best_p[0] - best[0]) <= self.tolerance \
+                else 0.0
+            matched[side] = (best[1], p)
+        self._pending = None
+        self._last_emitted = stamp
+        if approximate:
+            self.approximate_count += 1
+        if matched['left'] is None or matched['right'] is None:
+            return FusedFrame(stamp, frame_id, rows, steer, None, None, 0.0, 0.0, approximate)
+        (lr, pl), (rr, pr) = matched['left'], matched['right']
+        return FusedFrame(stamp, frame_id, rows, steer, lr, rr, pl, pr, approximate)

@@ -1,0 +1,198 @@
+"""Navigation indicators (METHOD.md section 2) as pure numpy functions. No ROS.
+
+Inputs are the per-column bottom-pixel rows of one frame of each camera (``left``,
+``center``, ``right``; arrays of length W holding a row in [0, H-1]), the route command,
+the side cameras' P(intersection) and the current forward speed. Everything is in the ROS
+convention (REP-103): positive bearings and steering point LEFT.
+
+Windows (column index ranges of a W-column camera):
+
+* ``Wc``  : center camera, columns [W/4, 3W/4)
+* ``W1_l``: left camera, its inner half [W/2, W) (the columns nearest the front);
+  ``W1_r``: right camera [0, W/2)
+* ``W2_l``: the whole left camera plus the center camera's left half [0, W/2);
+  ``W2_r``: the whole right camera plus the center camera's right half [W/2, W)
+* ``W3_l``: a sliding window of width W/4 over the left camera, largest mean wins, ties
+  (within ``tie_eps``) broken toward the front; ``theta_l`` is its centre column's bearing.
+  ``W3_r`` mirrors it on the right camera.
+
+Center-only rule (the single-view ablation "SV", and fusion's fallback when a side camera is
+missing): the side windows come from the center camera alone, W1_l = [0, W/4),
+W2_l = [0, W/2), W3_l slides over [0, W/2) with the center camera's bearings, and
+G_l = G_r = 0 (no side intersection detector); mirrored on the right.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from multicam_drive.camera import CAMERA_YAWS_DEG, PinholeCamera
+
+COMMANDS = ('turn_left', 'go_forward', 'turn_right')
+
+
+@dataclass(frozen=True)
+class IndicatorParams:
+    """The constants of METHOD.md; every one is a ROS parameter with this default."""
+
+    alpha: float = 20.0   # sigmoid gain
+    beta: float = 0.25    # longitudinal free-space threshold
+    gamma: float = 0.15   # lateral free-space threshold
+    tie_eps: float = 1e-6  # sliding-window tie tolerance
+
+
+@dataclass(frozen=True)
+class Indicators:
+    """One fused step. Angles in radians (REP-103), free-space values in [0, 1]."""
+
+    Lc: float
+    L_l: float
+    L_r: float
+    G_l: float
+    G_r: float
+    Mc: float
+    M_l: float
+    M_r: float
+    mean_Wc: float
+    min_Wc: float
+    min_W1_l: float
+    min_W1_r: float
+    mean_W2_l: float
+    mean_W2_r: float
+    mean_W3_l: float
+    mean_W3_r: float
+    theta_l: float
+    theta_r: float
+    speed: float
+    center_only: bool = False
+
+    def as_dict(self) -> dict[str, float]:
+        return {k: float(v) for k, v in asdict(self).items()}
+
+
+def sigmoid(x: float) -> float:
+    # numerically safe for large |x|
+    if x >= 0:
+        return 1.0 / (1.0 + math.exp(-x))
+    e = math.exp(x)
+    return e / (1.0 + e)
+
+
+def free_space(rows: np.ndarray, height: int) -> np.ndarray:
+    """w = clip((H - 1 - r) / (0.75 H - 1), 0, 1): 1 = free to the top-quarter line."""
+    return np.clip((height - 1 - np.asarray(rows, dtype=np.float64)) / (0.75 * height - 1.0),
+                   0.0, 1.0)
+
+
+class _CameraGeometry:
+    """Cached per-size geometry: column bearings and sliding-window centre bearings."""
+
+    _cache: dict[tuple[int, int], _CameraGeometry] = {}
+
+    def __init__(self, width: int, height: int):
+        self.width, self.height = width, height
+        self.k = width // 4
+        cams = {n: PinholeCamera(width=width, height=height, yaw_deg=y)
+                for n, y in CAMERA_YAWS_DEG.items()}
+        half = width // 2
+        k = self.k
+        # window centres (u of the centre column) for start positions s: s + (k - 1) / 2
+        def centres(n_cols: int) -> np.ndarray:
+            return np.arange(n_cols - k + 1, dtype=np.float64) + (k - 1) / 2.0
+        self.theta_side = {
+            'left': np.array([cams['left'].bearing_rad(u) for u in centres(width)]),
+            'right': np.array([cams['right'].bearing_rad(u) for u in centres(width)]),
+        }
+        # center-only: left half [0, W/2) and right half [W/2, W) of the center camera
+        self.theta_center_only = {
+            'left': np.array([cams['center'].bearing_rad(u) for u in centres(half)]),
+            'right': np.array([cams['center'].bearing_rad(u + half) for u in centres(half)]),
+        }
+
+    @classmethod
+    def get(cls, width: int, height: int) -> _CameraGeometry:
+        key = (width, height)
+        if key not in cls._cache:
+            cls._cache[key] = cls(width, height)
+        return cls._cache[key]
+
+
+def sliding_window(w: np.ndarray, k: int, bearings: np.ndarray,
+                   tie_eps: float = 1e-6) -> tuple[float, float]:
+    """Best window of width ``k`` over ``w``: (mean, centre bearing).
+
+    Largest mean wins; means within ``tie_eps`` of the best are ties, broken toward the
+    front (smallest |bearing|), so left and right are mirror images.
+    """
+    means = np.lib.stride_tricks.sliding_window_view(w, k).mean(axis=1)
+    best = means.max()
+    ties = np.flatnonzero(means >= best - tie_eps)
+    pick = ties[np.argmin(np.abs(bearings[ties]))]
+    return float(means[pick]), float(bearings[pick])
+
+
+def global_indicators(command: str, p_left: float, p_right: float) -> tuple[float, float]:
+    """G_l, G_r from the route command and the side cameras' P(intersection)."""
+    if command == 'turn_left':
+        return float(p_left), 0.0
+    if command == 'turn_right':
+        return 0.0, float(p_right)
+    if command == 'go_forward':
+        return 0.0, 0.0
+    raise ValueError(f'unknown route command {command!r}; expected one of {COMMANDS}')
+
+
+def compute_indicators(center: np.ndarray, left: np.ndarray | None, right: np.ndarray | None,
+                       height: int, command: str = 'go_forward', p_left: float = 0.0,
+                       p_right: float = 0.0, speed: float = 0.0,
+                       params: IndicatorParams = IndicatorParams()) -> Indicators:
+    """All indicators of one step. ``left``/``right`` None -> the center-only rule."""
+    center = np.asarray(center)
+    width = center.shape[-1]
+    geo = _CameraGeometry.get(width, height)
+    k, half, q = geo.k, width // 2, width // 4
+    wc_all = free_space(center, height)
+    center_only = left is None or right is None
+    if center_only:
+        w1_l, w1_r = wc_all[:q], wc_all[width - q:]
+        w2_l, w2_r = wc_all[:half], wc_all[half:]
+        w3_l, th_l = sliding_window(wc_all[:half], k, geo.theta_center_only['left'],
+                                    params.tie_eps)
+        w3_r, th_r = sliding_window(wc_all[half:], k, geo.theta_center_only['right'],
+                                    params.tie_eps)
+        g_l = g_r = 0.0
+        if command not in COMMANDS:
+            global_indicators(command, 0.0, 0.0)  # raises the same error
+    else:
+        wl, wr = free_space(left, height), free_space(right, height)
+        if wl.shape != wc_all.shape or wr.shape != wc_all.shape:
+            raise ValueError(f'camera widths differ: left {wl.shape}, center {wc_all.shape}, '
+                             f'right {wr.shape}')
+        w1_l, w1_r = wl[half:], wr[:half]
+        w2_l = np.concatenate((wl, wc_all[:half]))
+        w2_r = np.concatenate((wr, wc_all[half:]))
+        w3_l, th_l = sliding_window(wl, k, geo.theta_side['left'], params.tie_eps)
+        w3_r, th_r = sliding_window(wr, k, geo.theta_side['right'], params.tie_eps)
+        g_l, g_r = global_indicators(command, p_left, p_right)
+    wc = wc_all[q:width - q]
+    min_wc, mean_wc = float(wc.min()), float(wc.mean())
+    min_w1_l, min_w1_r = float(w1_l.min()), float(w1_r.min())
+    a = params.alpha
+    lc = min(1.0, sigmoid(a * (min_wc - params.beta)))
+    # (1 - v) raises lateral safety at low speed; clipped at 0 for v > 1 m/s
+    l_l = min(1.0, max(0.0, sigmoid(a * (min_w1_l - params.gamma)) + (1.0 - speed)))
+    l_r = min(1.0, max(0.0, sigmoid(a * (min_w1_r - params.gamma)) + (1.0 - speed)))
+    mc = mean_wc * lc
+    if lc < 0.5:
+        m_l = w3_l * (1.0 - lc) * l_l
+        m_r = w3_r * (1.0 - lc) * l_r
+    else:
+        m_l = w3_l * g_l * l_l
+        m_r = w3_r * g_r * l_r
+    return Indicators(Lc=lc, L_l=l_l, L_r=l_r, G_l=g_l, G_r=g_r, Mc=mc, M_l=m_l, M_r=m_r,
+                      mean_Wc=mean_wc, min_Wc=min_wc, min_W1_l=min_w1_l, min_W1_r=min_w1_r,
+                      mean_W2_l=float(w2_l.mean()), mean_W2_r=float(w2_r.mean()),
+                      mean_W3_l=w3_l, mean_W3_r=w3_r, theta_l=th_l, theta_r=th_r,
+                      speed=float(speed), center_only=center_only)

@@ -1,0 +1,262 @@
+"""The indicator and controller core against hand-computed cases (METHOD.md sections 2-3).
+
+Geometry used by the hand computations (W = 160, H = 128): fx = 80 / tan 30 deg = 138.564,
+cx = 79.5; free-space w = (127 - r) / 95; the top-quarter line is row 32 (w = 1). A fully free
+left camera puts the W3_l window (width 40) at its front end, columns 120..159, centre
+u = 139.5: theta_l = 60 + atan((79.5 - 139.5) / 138.564) = 60 - 23.413 = 36.587 deg.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from multicam_drive.controller import (
+    CommandShaper,
+    ControllerParams,
+    DriveSupervisor,
+    ShaperParams,
+    decide,
+)
+from multicam_drive.indicators import (
+    IndicatorParams,
+    compute_indicators,
+    free_space,
+    sigmoid,
+    sliding_window,
+)
+
+W, H = 160, 128
+THETA_FRONT_L = math.radians(60.0 - math.degrees(math.atan(60.0 / (80 / math.tan(math.pi / 6)))))
+
+
+def rows(value: float) -> np.ndarray:
+    return np.full(W, float(value))
+
+
+FREE = 32.0
+
+
+def step(center, left, right, command='go_forward', p_left=0.0, p_right=0.0, speed=1.0,
+         s_p=0.0):
+    ind = compute_indicators(center, left, right, H, command, p_left, p_right, speed)
+    return ind, decide(ind, s_p)
+
+
+def test_free_space_normalisation():
+    # r = 32 (top-quarter line) -> 1; r = 127 (bottom row) -> 0; r = 79.5 -> 0.5; above the
+    # top-quarter line clips to 1
+    np.testing.assert_allclose(free_space([32, 127, 79.5, 0], H), [1.0, 0.0, 0.5, 1.0])
+
+
+def test_theta_of_free_left_camera_is_front_edge():
+    assert math.degrees(THETA_FRONT_L) == pytest.approx(36.587, abs=1e-3)
+    ind, _ = step(rows(FREE), rows(FREE), rows(FREE))
+    assert ind.theta_l == pytest.approx(THETA_FRONT_L, abs=1e-9)
+    assert ind.theta_r == pytest.approx(-THETA_FRONT_L, abs=1e-9)
+
+
+def test_sliding_window_prefers_largest_mean_then_front():
+    bearings = np.arange(5, dtype=float)[::-1] + 1.0  # front = last position
+    w = np.array([0, 1, 1, 0, 0, 1, 1], dtype=float)  # windows of 3: means .67 .67 .33 .33 .67
+    mean, bearing = sliding_window(w, 3, bearings)
+    assert mean == pytest.approx(2 / 3)
+    assert bearing == 1.0  # the tie at positions 0, 1, 4 goes to the front (smallest |b|)
+
+
+def test_clear_road_keeps_lane_with_network_steering():
+    # all free, go_forward: Lc = sig(20 * 0.75) = 0.9999997, L = 1, M_l = M_r = 0 -> keep
+    ind, d = step(rows(FREE), rows(FREE), rows(FREE), s_p=0.2)
+    assert d.branch == 'keep'
+    assert ind.Lc == pytest.approx(sigmoid(15.0))
+    assert d.steering == pytest.approx(0.2)
+    assert d.velocity_scale == pytest.approx(1.0, abs=1e-6)
+
+
+def _obstacle_ahead():
+    c = rows(FREE)
+    c[40:120] = 110.0  # w = 17/95 = 0.17895
+    return c
+
+
+def test_obstacle_ahead_left_freer_turns_left():
+    # min(Wc) = 0.17895 -> Lc = sig(20 * (0.17895 - 0.25)) = sig(-1.4211) = 0.19447
+    # M_l = 1 * (1 - Lc) * 1 = 0.80553; W2 means: left 0.8632 > right 0.3860 -> avoid left
+    # Mc = 0.17895 * 0.19447 = 0.034801
+    # theta_t = atan2(0.80553 sin 36.587, 0.034801 + 0.80553 cos 36.587) = 35.15 deg
+    ind, d = step(_obstacle_ahead(), rows(FREE), rows(100.0))
+    assert ind.Lc == pytest.approx(0.19447, abs=1e-4)
+    assert ind.mean_W2_l == pytest.approx((160 + 40 + 40 * 17 / 95) / 240, abs=1e-9)
+    assert d.branch == 'avoid' and d.side == 'left'
+    expected = math.atan2(0.80553 * math.sin(THETA_FRONT_L),
+                          0.034801 + 0.80553 * math.cos(THETA_FRONT_L)) / (math.pi / 2)
+    assert expected == pytest.approx(0.3906, abs=1e-3)
+    assert d.steering == pytest.approx(expected, abs=1e-4)
+    assert d.velocity_scale == pytest.approx(0.19447, abs=1e-4)
+    assert sum(d.ratios) == pytest.approx(1.0)
+    assert d.ratios[2] == 0.0 and d.ratios[0] > 0.9
+
+
+def test_obstacle_ahead_right_freer_turns_right():
+    _, d = step(_obstacle_ahead(), rows(100.0), rows(FREE))
+    assert d.branch == 'avoid' and d.side == 'right'
+    assert d.steering == pytest.approx(-0.3906, abs=1e-3)
+
+
+def test_intersection_turn_left_steers_toward_left_bearing():
+    # Lc = 1 -> navigate: M_l = 1 * 0.9 * 1 = 0.9, Mc = 1
+    # theta_t = atan2(0.9 sin 36.587, 1 + 0.9 cos 36.587) = 17.29 deg -> steering 0.1921
+    ind, d = step(rows(FREE), rows(FREE), rows(90.0), 'turn_left', p_left=0.9)
+    assert d.branch == 'navigate' and d.side == 'left'
+    assert ind.G_l == 0.9 and ind.G_r == 0.0
+    assert ind.M_l == pytest.approx(0.9, abs=1e-6)
+    assert d.steering == pytest.approx(0.1921, abs=1e-3)
+    assert d.steering * 90.0 == pytest.approx(math.degrees(ind.theta_l) / 2, abs=1.5)
+    assert d.velocity_scale == pytest.approx(1.0, abs=1e-6)
+
+
+def test_intersection_side_road_only_steers_harder():
+    # only the side road is open: the left camera is blocked except its outer columns
+    left = rows(110.0)
+    left[:40] = FREE  # window 0..39, centre u = 19.5 -> theta = 60 + atan(60/138.56) = 83.4
+    _, d_open = step(rows(FREE), rows(FREE), rows(90.0), 'turn_left', p_left=0.9)
+    ind, d_side = step(rows(FREE), left, rows(90.0), 'turn_left', p_left=0.9, speed=0.2)
+    assert math.degrees(ind.theta_l) == pytest.approx(83.41, abs=0.01)
+    assert d_side.branch == 'navigate'
+    assert d_side.steering > d_open.steering
+
+
+def test_turn_command_with_low_p_intersection_keeps_lane():
+    # M_l = 1 * 0.05 * 1 = 0.05 < m_eps = 0.1 -> keep
+    _, d = step(rows(FREE), rows(FREE), rows(90.0), 'turn_left', p_left=0.05, s_p=-0.3)
+    assert d.branch == 'keep'
+    assert d.steering == pytest.approx(-0.3 * compute_indicators(
+        rows(FREE), rows(FREE), rows(90.0), H, 'turn_left', 0.05, 0.0, 1.0).L_r)
+
+
+def test_blocked_everywhere_stops():
+    # w = 7/95 = 0.07368: Lc = sig(20 * (0.07368 - 0.25)) = sig(-3.526) = 0.02857
+    _, d = step(rows(120.0), rows(120.0), rows(120.0), speed=0.3)
+    assert d.velocity_scale == pytest.approx(0.02857, abs=1e-4)
+
+
+def test_slow_speed_raises_lateral_safety():
+    # inner half of the left camera blocked at row 124: w = 3/95 = 0.03158
+    # sig(20 * (0.03158 - 0.15)) = sig(-2.3684) = 0.08566; + (1 - v)
+    left = rows(FREE)
+    left[80:] = 124.0
+    ind_fast, d_fast = step(rows(FREE), left, rows(FREE), speed=0.9, s_p=0.5)
+    assert ind_fast.L_l == pytest.approx(0.08566 + 0.1, abs=1e-4)
+    assert d_fast.steering == pytest.approx(0.5 * 0.18566, abs=1e-4)
+    ind_slow, d_slow = step(rows(FREE), left, rows(FREE), speed=0.2, s_p=0.5)
+    assert ind_slow.L_l == pytest.approx(0.88566, abs=1e-4)
+    ind_stop, _ = step(rows(FREE), left, rows(FREE), speed=0.0, s_p=0.5)
+    assert ind_stop.L_l == 1.0
+    assert d_slow.steering > d_fast.steering
+
+
+def test_center_only_rule_uses_center_halves_and_no_turns():
+    c = rows(FREE)
+    c[:40] = 120.0  # left quarter blocked -> W1_l min = 7/95
+    ind = compute_indicators(c, None, None, H, 'turn_left', 0.99, 0.99, 1.0)
+    assert ind.center_only
+    assert ind.G_l == 0.0 and ind.G_r == 0.0
+    assert ind.min_W1_l == pytest.approx(7 / 95)
+    assert ind.mean_W2_l == pytest.approx((40 * 7 / 95 + 40) / 80)
+    assert 0.0 <= ind.theta_l <= math.radians(30.0)
+    assert -math.radians(30.0) <= ind.theta_r <= 0.0
+
+
+def test_unknown_command_is_rejected():
+    with pytest.raises(ValueError, match='unknown route command'):
+        compute_indicators(rows(FREE), rows(FREE), rows(FREE), H, 'turn_around')
+
+
+row_arrays = arrays(np.float64, W, elements=st.floats(0.0, H - 1.0))
+
+
+@settings(max_examples=300, deadline=None)
+@given(c=row_arrays, lft=row_arrays, r=row_arrays,
+       command=st.sampled_from(['turn_left', 'go_forward', 'turn_right']),
+       pl=st.floats(0, 1), pr=st.floats(0, 1), v=st.floats(0, 2), s_p=st.floats(-1, 1))
+def test_outputs_always_in_range(c, lft, r, command, pl, pr, v, s_p):
+    ind, d = step(c, lft, r, command, pl, pr, v, s_p)
+    for name in ('Lc', 'L_l', 'L_r', 'Mc', 'M_l', 'M_r', 'mean_Wc', 'mean_W3_l'):
+        assert 0.0 <= getattr(ind, name) <= 1.0, name
+    assert math.radians(30) - 1e-9 <= ind.theta_l <= math.radians(90) + 1e-9
+    assert -math.radians(90) - 1e-9 <= ind.theta_r <= -math.radians(30) + 1e-9
+    assert -1.0 <= d.steering <= 1.0
+    assert 0.0 <= d.velocity_scale <= 1.0
+    assert sum(d.ratios) == pytest.approx(1.0)
+    assert all(x >= 0 for x in d.ratios)
+
+
+MIRROR = {'turn_left': 'turn_right', 'turn_right': 'turn_left', 'go_forward': 'go_forward'}
+
+
+@settings(max_examples=300, deadline=None)
+@given(c=row_arrays, lft=row_arrays, r=row_arrays,
+       command=st.sampled_from(['turn_left', 'go_forward', 'turn_right']),
+       pl=st.floats(0, 1), pr=st.floats(0, 1), v=st.floats(0, 2), s_p=st.floats(-1, 1))
+def test_mirrored_inputs_mirror_the_steering(c, lft, r, command, pl, pr, v, s_p):
+    assume(s_p != 0.0)
+    _, d = step(c, lft, r, command, pl, pr, v, s_p)
+    _, m = step(c[::-1].copy(), r[::-1].copy(), lft[::-1].copy(), MIRROR[command], pr, pl, v,
+                -s_p)
+    assert m.steering == pytest.approx(-d.steering, abs=1e-9)
+    assert m.velocity_scale == pytest.approx(d.velocity_scale, abs=1e-12)
+    assert m.branch == d.branch
+
+
+def test_shaper_limits_rate_and_magnitude():
+    sh = CommandShaper(ShaperParams(v_max=1.0, max_yaw_rate=1.5, max_accel=1.0, max_decel=2.0,
+                                    max_yaw_accel=6.0))
+    v, w = sh.shape(5.0, 9.0, 0.1)    # +0.1 m/s, +0.6 rad/s per 0.1 s
+    assert (v, w) == pytest.approx((0.1, 0.6))
+    for _ in range(30):
+        v, w = sh.shape(5.0, 9.0, 0.1)
+    assert (v, w) == pytest.approx((1.0, 1.5))  # clamped at v_max and max_yaw_rate
+    v, _ = sh.shape(0.0, 0.0, 0.1)    # braking at 2 m/s^2
+    assert v == pytest.approx(0.8)
+    v, _ = sh.shape(1.0, 0.0, 10.0)   # a long gap is capped at 0.25 s
+    assert v == pytest.approx(1.0)
+    assert sh.shape(0.0, 0.0, 0.25)[0] == pytest.approx(0.5)
+
+
+def _ind(**kw):
+    ind, _ = step(rows(FREE), rows(FREE), rows(FREE), **kw)
+    return ind
+
+
+def test_supervisor_stale_estop_enable():
+    sup = DriveSupervisor(ControllerParams(), ShaperParams(max_accel=100.0), timeout=0.5,
+                          enabled=False)
+    sup.set_indicators(_ind(), 10.0)
+    sup.set_steering(0.2, 10.0)
+    assert sup.command(10.0)[2] == 'disabled'
+    sup.set_enabled(True)
+    sup.command(10.05)
+    v, w, state = sup.command(10.1)
+    assert state == 'driving' and v == pytest.approx(1.0, abs=1e-3) and w > 0
+    v, w, state = sup.command(10.61)            # inputs 0.61 s old > timeout 0.5
+    assert (v, w, state) == (0.0, 0.0, 'stale')
+    sup.set_indicators(_ind(), 10.7)
+    sup.set_steering(0.2, 10.7)
+    sup.set_estop(True)
+    assert sup.command(10.7) == (0.0, 0.0, 'estop')
+    sup.set_estop(False)
+    assert sup.command(10.75)[2] == 'driving'
+    # clock jumps back (sim reset): every input is dropped
+    assert sup.command(1.0) == (0.0, 0.0, 'stale')
+
+
+def test_indicator_params_change_thresholds():
+    c = rows(FREE)
+    c[40:120] = 100.0  # w = 27/95 = 0.284: above beta 0.25, below beta 0.4
+    a = compute_indicators(c, rows(FREE), rows(FREE), H)
+    b = compute_indicators(c, rows(FREE), rows(FREE), H, params=IndicatorParams(beta=0.4))
+    assert a.Lc > 0.5 > b.Lc
