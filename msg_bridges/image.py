@@ -332,6 +332,10 @@ _CODECS = {'jpeg': '.jpg', 'jpg': '.jpg', 'jpe': '.jpg', 'png': '.png', 'bmp': '
            'dib': '.bmp', 'tif': '.tif', 'tiff': '.tif', 'sr': '.sr', 'ras': '.ras',
            'pbm': '.pbm', 'pgm': '.pgm', 'ppm': '.ppm', 'jp2': '.jp2'}
 _CANON = {'jpg': 'jpeg', 'jpe': 'jpeg'}
+#: sample types each codec stores without OpenCV silently squashing them to 8 bit
+_CODEC_DTYPES = {'.png': ('uint8', 'uint16'), '.jp2': ('uint8', 'uint16'),
+                 '.pgm': ('uint8', 'uint16'), '.ppm': ('uint8', 'uint16'),
+                 '.tif': ('uint8', 'uint16', 'int8', 'int16', 'int32', 'float32', 'float64')}
 
 
 def parse_compressed_format(fmt: str) -> tuple[str | None, str | None, str | None]:
@@ -445,6 +449,10 @@ def numpy_to_compressed(arr: np.ndarray, dst_format: str = 'jpeg', encoding: str
         fmt = f'{resolved}; {canon} compressed {target}'
     if not image.dtype.isnative:
         image = image.astype(image.dtype.newbyteorder('='))
+    allowed = _CODEC_DTYPES.get(ext, ('uint8',))
+    if image.dtype.name not in allowed:
+        raise BridgeError('encode', f'dst_format {dst_format!r}: cannot store dtype '
+                                    f'{image.dtype} (allowed: {", ".join(allowed)})')
     try:
         ok, buf = cv2.imencode(ext, image)
     except cv2.error as e:
