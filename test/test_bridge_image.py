@@ -490,6 +490,10 @@ def test_image_to_rgb8():
     assert np.array_equal(image_to_rgb8(numpy_to_image(g, 'mono8')), np.dstack([g, g, g]))
     g16 = g.astype(np.uint16) * 257
     assert np.array_equal(image_to_rgb8(numpy_to_image(g16, 'mono16')), np.dstack([g, g, g]))
+    for e, src in (('rgb8', rgb), ('bgr8', rgb[..., ::-1])):     # padded step (rows of 500 B)
+        pad = np.zeros((128, 500), np.uint8)
+        pad[:, :480] = src.reshape(128, 480)
+        assert np.array_equal(image_to_rgb8(_msg(e, 128, 160, 500, pad.tobytes())), rgb)
     small = image_to_rgb8(numpy_to_image(rgb, 'rgb8'), width=80, height=64)
     assert small.shape == (64, 80, 3) and small.dtype == np.uint8
     assert np.array_equal(small, cv2.resize(rgb, (80, 64), interpolation=cv2.INTER_AREA))
@@ -595,6 +599,10 @@ def test_numpy_to_compressed_errors():
     assert ei.value.kind == 'encode'
     with pytest.raises(TypeError):
         numpy_to_compressed('x', 'png')
+    # OpenCV returns ok=False (PPM wants BGR): reported, not a cv2.error or an empty payload
+    with pytest.raises(BridgeError) as ei:
+        numpy_to_compressed(np.zeros((4, 4), np.uint8), 'ppm', encoding='passthrough')
+    assert ei.value.kind == 'encode' and 'ppm' in str(ei.value)
 
 
 # ============================================================== own: validation
