@@ -1,0 +1,210 @@
+"""`multicam-drive evaluate-offline`: the paper's Table I on held-out world seeds.
+
+Accuracy figures come from the shipped ONNX files through ``models.runtime`` (what the nodes
+run): steering RMSE (center camera), intersection accuracy and F1 (side cameras, p > 0.5),
+route-command accuracy and confusion matrix (MapNet), bottom-pixel MAE in pixels (all
+cameras, all columns). Speed: frames per second of one camera (batch 1) and of a triple
+(batch 3) for torch eager and for ONNX Runtime, with the same thread count.
+
+Shards whose world seed is in the ONNX metadata's ``train_seeds`` are skipped (training never
+saw the rest) unless ``--all-seeds``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from models import COMMANDS
+from models.errors import DatasetError, ModelFileError
+
+REQUIRED_KEYS = ('steering_rmse', 'intersection_accuracy', 'command_accuracy',
+                 'bottom_pixel_mae_px', 'fps_torch', 'fps_onnxruntime')
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `multicam-drive evaluate-offline`."""
+    parser.add_argument('--data', required=True, help='data set folder (docs/DATASET.md)')
+    parser.add_argument('--weights', default=None,
+                        help='folder with perception.onnx and mapnet.onnx '
+                             '(default models/weights)')
+    parser.add_argument('--checkpoints', default=None,
+                        help='train --out folder; its perception.pt is the torch-eager model '
+                             'timed for fps_torch (default: same architecture, random weights; '
+                             'speed does not depend on the weights)')
+    parser.add_argument('--all-seeds', action='store_true',
+                        help='also evaluate shards whose seed was used in training')
+    parser.add_argument('--threads', type=int, default=2,
+                        help='threads for both torch and ONNX Runtime (default 2)')
+    parser.add_argument('--fps-seconds', type=float, default=2.0,
+                        help='time spent on each FPS measurement (default 2 s)')
+    parser.add_argument('--batch', type=int, default=32, help='frames per inference batch')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--json', action='store_true', help='print the report as JSON')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point; bad data or weights give one error line and exit status 2."""
+    try:
+        report = evaluate(args)
+    except (ModelFileError, DatasetError) as exc:
+        print(f'multicam-drive evaluate-offline: error: {exc}', file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(report))
+    else:
+        _print_table(report)
+    return 0
+
+
+def _fps(fn, seconds: float) -> float:
+    """Calls per second of ``fn``: 1 / the median call time over ``seconds`` (the median
+    keeps a shared machine's load spikes out of the figure)."""
+    for _ in range(3):
+        fn()
+    times: list[float] = []
+    t_end = time.perf_counter() + seconds
+    while True:
+        t0 = time.perf_counter()
+        fn()
+        t1 = time.perf_counter()
+        times.append(t1 - t0)
+        if t1 >= t_end and len(times) >= 5:
+            return float(1.0 / np.median(times))
+
+
+def binary_metrics(pred: np.ndarray, label: np.ndarray) -> dict:
+    """Accuracy, precision, recall and F1 of boolean predictions."""
+    pred, label = pred.astype(bool), label.astype(bool)
+    tp = int((pred & label).sum())
+    fp = int((pred & ~label).sum())
+    fn = int((~pred & label).sum())
+    precision = tp / (tp + fp) if tp + fp else 0.0
+    recall = tp / (tp + fn) if tp + fn else 0.0
+    f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+    return {'accuracy': float((pred == label).mean()) if len(pred) else float('nan'),
+            'precision': precision, 'recall': recall, 'f1': f1, 'positives': int(label.sum())}
+
+
+def evaluate(args: argparse.Namespace) -> dict:
+    """Compute the report dict (see the module docstring)."""
+    from tqdm import tqdm
+
+    from models import default_weights_dir
+    from models.data import CENTER, LEFT, RIGHT, Dataset
+    from models.runtime import CommandRuntime, PerceptionRuntime
+
+    weights = Path(args.weights) if args.weights else default_weights_dir()
+    threads = max(1, args.threads)
+    perc = PerceptionRuntime(weights / 'perception.onnx', threads=threads)
+    cmd = CommandRuntime(weights / 'mapnet.onnx', threads=threads)
+    data = Dataset(args.data)
+    if (data.width, data.height) != (perc.width, perc.height):
+        raise ModelFileError(f'{perc.path}: model input {perc.width}x{perc.height}, but the '
+                             f'data set {data.root} has {data.width}x{data.height} images')
+    trained = set(perc.metadata.get('train_seeds') or []) | set(
+        cmd.metadata.get('train_seeds') or [])
+    seeds = data.seeds if args.all_seeds else [s for s in data.seeds if s not in trained]
+    if not seeds:
+        raise DatasetError(f'{data.root}: every world seed {data.seeds} was used in training '
+                           '(pass --all-seeds to evaluate anyway)')
+    split = data.subset(seeds)
+    n, w = len(split), split.width
+    rows = np.empty((n, 3, w), np.float32)
+    steer = np.empty(n, np.float32)
+    p_int = np.empty((n, 3), np.float32)
+    batches = range(0, n, max(1, args.batch))
+    for i in tqdm(batches, desc='evaluate-offline', unit='batch',
+                  disable=args.no_progress or None, leave=False):
+        f = np.arange(i, min(i + args.batch, n))
+        k = len(f)
+        imgs = split.images(np.repeat(f, 3), np.tile(np.arange(3), k))
+        o = perc.infer(imgs)
+        rows[f] = o.bottom_rows.reshape(k, 3, w)
+        steer[f] = o.steering.reshape(k, 3)[:, CENTER]
+        p_int[f] = o.p_intersection.reshape(k, 3)
+    lab = split.labels
+    bottom_err = np.abs(rows - lab['bottom'].astype(np.float32))
+    steering_rmse = float(np.sqrt(np.mean((steer - lab['steering']) ** 2)))
+    side = [LEFT, RIGHT]
+    inter = binary_metrics(p_int[:, side].reshape(-1) > 0.5,
+                           lab['intersection'][:, side].reshape(-1) > 0)
+    probs = cmd.infer(lab['route_map'])
+    pred_cmd = probs.argmax(1)
+    true_cmd = lab['command'].astype(np.int64)
+    confusion = np.zeros((3, 3), np.int64)
+    np.add.at(confusion, (true_cmd, pred_cmd), 1)
+
+    fps = _measure_fps(args, perc, threads)
+    report = {
+        'steering_rmse': steering_rmse,
+        'intersection_accuracy': inter['accuracy'],
+        'intersection_f1': inter['f1'],
+        'intersection_precision': inter['precision'],
+        'intersection_recall': inter['recall'],
+        'intersection_positives': inter['positives'],
+        'command_accuracy': float((pred_cmd == true_cmd).mean()),
+        'command_confusion': {'labels': list(COMMANDS), 'rows_true_cols_pred':
+                              confusion.tolist()},
+        'bottom_pixel_mae_px': float(bottom_err.mean()),
+        'bottom_pixel_mae_px_per_camera': {
+            name: float(bottom_err[:, c].mean()) for c, name in enumerate(('left', 'center',
+                                                                           'right'))},
+        **fps,
+        'frames': n, 'seeds': seeds, 'excluded_train_seeds': sorted(trained & set(data.seeds)),
+        'weights': str(weights), 'threads': threads,
+    }
+    return report
+
+
+def _measure_fps(args, perc, threads: int) -> dict:
+    import torch
+
+    from models.networks import PerceptionExport, PerceptionNet
+
+    torch.set_num_threads(threads)
+    if args.checkpoints:
+        from models.checkpoint import load_model
+
+        net, _ = load_model(Path(args.checkpoints) / 'perception.pt', 'perception')
+        torch_weights = str(Path(args.checkpoints) / 'perception.pt')
+    else:
+        torch.manual_seed(0)
+        net = PerceptionNet(perc.width, perc.height)
+        torch_weights = 'random init (same architecture; speed only)'
+    model = PerceptionExport(net).eval()
+    rng = np.random.default_rng(0)
+    out = {}
+    inputs = {name: rng.integers(0, 256, (batch, perc.height, perc.width, 3), dtype=np.uint8)
+              for name, batch in (('', 1), ('_triple', 3))}
+    # torch first, then ONNX Runtime: ORT's worker threads spin after a run and would steal
+    # the cores from torch if the two were interleaved
+    with torch.no_grad():
+        for name, x in inputs.items():
+            xt = torch.from_numpy(x)
+            out[f'fps_torch{name}'] = _fps(lambda xt=xt: model(xt), args.fps_seconds)
+    for name, x in inputs.items():
+        out[f'fps_onnxruntime{name}'] = _fps(lambda x=x: perc.infer(x), args.fps_seconds)
+    out['ort_speedup'] = out['fps_onnxruntime'] / out['fps_torch']
+    out['ort_speedup_triple'] = out['fps_onnxruntime_triple'] / out['fps_torch_triple']
+    out['torch_weights'] = torch_weights
+    return out
+
+
+def _print_table(r: dict) -> None:
+    print(f'held-out seeds {r["seeds"]} ({r["frames"]} frames), threads {r["threads"]}')
+    print(f'  steering RMSE           {r["steering_rmse"]:.4f}   (paper 0.108)')
+    print(f'  intersection accuracy   {100 * r["intersection_accuracy"]:.2f} %  '
+          f'F1 {r["intersection_f1"]:.3f}   (paper 94.74 %)')
+    print(f'  command accuracy        {100 * r["command_accuracy"]:.2f} %   (paper 94.74 %)')
+    print(f'  confusion (rows true, cols pred {list(COMMANDS)}): '
+          f'{r["command_confusion"]["rows_true_cols_pred"]}')
+    print(f'  bottom-pixel MAE        {r["bottom_pixel_mae_px"]:.2f} px   (paper 2.88 px)')
+    print(f'  FPS one camera          torch {r["fps_torch"]:.1f}   ONNX Runtime '
+          f'{r["fps_onnxruntime"]:.1f}   (x{r["ort_speedup"]:.2f})')
+    print(f'  FPS triple              torch {r["fps_torch_triple"]:.1f}   ONNX Runtime '
+          f'{r["fps_onnxruntime_triple"]:.1f}   (x{r["ort_speedup_triple"]:.2f})')

@@ -1,0 +1,116 @@
+"""`multicam-drive export`: trained checkpoints -> ONNX files for ONNX Runtime.
+
+``perception.onnx``: input ``images`` uint8 (N, H, W, 3) RGB, outputs ``bottom_rows``,
+``bottom_confidence`` (N, W), ``steering``, ``p_intersection`` (N,); normalisation, the NCHW
+transpose, the argmax row, the confidence and the head activations are inside the graph.
+``mapnet.onnx``: input ``route_map`` uint8 (N, 50, 50), output ``command_probs`` (N, 3).
+Both have a dynamic batch axis and carry the training config and seeds as metadata. Each
+export is checked against torch on random input (max abs difference printed).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from models.errors import ModelFileError
+
+OPSET = 17
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `multicam-drive export`."""
+    parser.add_argument('--checkpoints', required=True,
+                        help='folder with perception.pt and/or mapnet.pt (from train --out)')
+    parser.add_argument('--out', default=None, help='output folder (default models/weights)')
+    parser.add_argument('--only', choices=('perception', 'mapnet'), default=None,
+                        help='export one of the two')
+    parser.add_argument('--json', action='store_true', help='print the result as JSON')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point; a bad checkpoint gives one error line and exit status 2."""
+    from models import default_weights_dir
+
+    out = Path(args.out) if args.out else default_weights_dir()
+    ck = Path(args.checkpoints)
+    kinds = [args.only] if args.only else ['perception', 'mapnet']
+    result: dict = {}
+    try:
+        present = [k for k in kinds if (ck / f'{k}.pt').is_file()]
+        if not present:
+            raise ModelFileError(f'{ck}: none of {[f"{k}.pt" for k in kinds]} found '
+                                 '(expected the --out folder of multicam-drive train)')
+        out.mkdir(parents=True, exist_ok=True)
+        for kind in present:
+            result[kind] = export_checkpoint(ck / f'{kind}.pt', out / f'{kind}.onnx', kind)
+    except ModelFileError as exc:
+        print(f'multicam-drive export: error: {exc}', file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for kind, r in result.items():
+            print(f'{kind}: {r["onnx"]} (max |onnx - torch| = {r["max_abs_diff"]:.2e})')
+    return 0
+
+
+def export_module(module, example, path: str | Path, input_name: str,
+                  output_names: list[str], metadata: dict) -> None:
+    """Export ``module`` (an ``*Export`` wrapper) to ONNX with a dynamic batch axis and
+    string metadata."""
+    import onnx
+    import torch
+
+    path = Path(path)
+    dyn = {input_name: {0: 'batch'}, **{n: {0: 'batch'} for n in output_names}}
+    tmp = path.with_name(path.name + '.tmp')
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')
+        torch.onnx.export(module, (example,), str(tmp), input_names=[input_name],
+                          output_names=output_names, dynamic_axes=dyn, opset_version=OPSET,
+                          dynamo=False, do_constant_folding=True)
+    model = onnx.load(str(tmp))
+    for k, v in metadata.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = k, v if isinstance(v, str) else json.dumps(v)
+    onnx.save(model, str(tmp))
+    tmp.replace(path)
+
+
+def export_checkpoint(ckpt_path: str | Path, onnx_path: str | Path, kind: str) -> dict:
+    """Export one checkpoint; returns {'onnx', 'max_abs_diff', 'config'}."""
+    import torch
+
+    from models.checkpoint import load_model
+    from models.networks import MapNetExport, PerceptionExport
+    from models.runtime import CommandRuntime, PerceptionRuntime
+
+    net, ckpt = load_model(ckpt_path, kind)
+    meta = {'format': 'multicam_drive.onnx/1', 'kind': kind, 'config': ckpt['config'],
+            'train_seeds': ckpt.get('train_seeds', []), 'val_seeds': ckpt.get('val_seeds', []),
+            'stages': ckpt.get('stages', [])}
+    gen = torch.Generator().manual_seed(0)
+    if kind == 'perception':
+        wrapper = PerceptionExport(net).eval()
+        example = torch.randint(0, 256, (3, net.height, net.width, 3), dtype=torch.uint8,
+                                generator=gen)
+        export_module(wrapper, example, onnx_path, 'images',
+                      ['bottom_rows', 'bottom_confidence', 'steering', 'p_intersection'], meta)
+        with torch.no_grad():
+            ref = [t.numpy() for t in wrapper(example)]
+        o = PerceptionRuntime(onnx_path).infer(example.numpy())
+        got = [o.bottom_rows, o.bottom_confidence, o.steering, o.p_intersection]
+    else:
+        wrapper = MapNetExport(net).eval()
+        example = (torch.rand(3, net.size, net.size, generator=gen) < 0.2).to(torch.uint8)
+        export_module(wrapper, example, onnx_path, 'route_map', ['command_probs'], meta)
+        with torch.no_grad():
+            ref = [wrapper(example).numpy()]
+        got = [CommandRuntime(onnx_path).infer(example.numpy())]
+    diff = max(float(np.max(np.abs(a - b))) for a, b in zip(ref, got))
+    return {'onnx': str(onnx_path), 'max_abs_diff': diff, 'config': ckpt['config']}
