@@ -32,7 +32,7 @@ from msg_bridges import encodings as enc
 from msg_bridges.errors import BridgeError
 
 __all__ = ['BridgeTypeError', 'image_to_numpy', 'numpy_to_image', 'image_to_rgb8',
-           'compressed_to_numpy', 'numpy_to_compressed', 'convert_encoding',
+           'compressed_to_numpy', 'compressed_to_rgb8', 'numpy_to_compressed', 'convert_encoding',
            'conversion_steps', 'parse_compressed_format', 'MAX_DIM']
 
 #: largest accepted width / height (anything bigger is a corrupt header, not a camera)
@@ -306,21 +306,30 @@ def image_to_rgb8(msg: Image, width: int | None = None, height: int | None = Non
     bgr8 is one cv2 channel swap. ``width``/``height`` must be given together; a resize uses
     ``cv2.INTER_AREA``.
     """
-    if (width is None) != (height is None):
-        raise BridgeError('size', f'width, height: give both or neither (got {width}, {height})')
-    if width is not None:
-        try:
-            width, height = int(width), int(height)
-        except (TypeError, ValueError):
-            raise BridgeError('size', f'width, height: not integers ({width!r}, '
-                                      f'{height!r})') from None
-        if not (0 < width <= MAX_DIM and 0 < height <= MAX_DIM):
-            raise BridgeError('size', f'width x height: {width} x {height} not in 1..{MAX_DIM}')
+    width, height = _check_size(width, height)
     arr = image_to_numpy(msg)
     if msg.encoding == enc.BGR8:
         arr = cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)
     elif msg.encoding != enc.RGB8:
         arr = convert_encoding(arr, msg.encoding, enc.RGB8)
+    return _resize(arr, width, height)
+
+
+def _check_size(width, height) -> tuple[int | None, int | None]:
+    if (width is None) != (height is None):
+        raise BridgeError('size', f'width, height: give both or neither (got {width}, {height})')
+    if width is None:
+        return None, None
+    try:
+        width, height = int(width), int(height)
+    except (TypeError, ValueError):
+        raise BridgeError('size', f'width, height: not integers ({width!r}, {height!r})') from None
+    if not (0 < width <= MAX_DIM and 0 < height <= MAX_DIM):
+        raise BridgeError('size', f'width x height: {width} x {height} not in 1..{MAX_DIM}')
+    return width, height
+
+
+def _resize(arr: np.ndarray, width: int | None, height: int | None) -> np.ndarray:
     if width is not None and (arr.shape[1] != width or arr.shape[0] != height):
         arr = cv2.resize(arr, (width, height), interpolation=cv2.INTER_AREA)
     return arr
@@ -415,6 +424,13 @@ def compressed_to_numpy(msg: CompressedImage, desired_encoding: str = 'passthrou
     if desired_encoding in PASSTHROUGH:
         return im
     return convert_encoding(im, _decoded_encoding(im, original, target), desired_encoding)
+
+
+def compressed_to_rgb8(msg: CompressedImage, width: int | None = None,
+                       height: int | None = None) -> np.ndarray:
+    """Like :func:`image_to_rgb8` for a CompressedImage: decode, to HxWx3 uint8 RGB, resize."""
+    width, height = _check_size(width, height)
+    return _resize(compressed_to_numpy(msg, enc.RGB8), width, height)
 
 
 def numpy_to_compressed(arr: np.ndarray, dst_format: str = 'jpeg', encoding: str = 'bgr8',

@@ -18,6 +18,7 @@ from msg_bridges import encodings as enc
 from msg_bridges.image import (
     BridgeTypeError,
     compressed_to_numpy,
+    compressed_to_rgb8,
     conversion_steps,
     image_to_numpy,
     image_to_rgb8,
@@ -550,6 +551,12 @@ def test_jpeg_round_trip_and_formats():
     assert parse_compressed_format('rgb8; jpeg compressed bgr8') == ('rgb8', 'jpeg', 'bgr8')
     assert parse_compressed_format('mono8; jpeg compressed ') == ('mono8', 'jpeg', None)
     assert parse_compressed_format('jpg') == (None, 'jpeg', None)
+    assert np.array_equal(compressed_to_rgb8(png), rgb)
+    half = compressed_to_rgb8(png, width=40, height=32)
+    assert np.array_equal(half, cv2.resize(rgb, (40, 32), interpolation=cv2.INTER_AREA))
+    with pytest.raises(BridgeError) as ei:
+        compressed_to_rgb8(png, height=3)
+    assert ei.value.kind == 'size'
     gray = numpy_to_compressed(rgb[..., 0].copy(), 'jpeg', encoding='mono8')
     assert gray.format == 'mono8; jpeg compressed mono8'
     assert compressed_to_numpy(gray).shape == (64, 80)
