@@ -10,6 +10,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import InvalidParameterValueException, ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import (
@@ -98,6 +99,11 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except (ParameterException, InvalidParameterValueException) as exc:
+        # one clear line (which parameter, what is allowed), no traceback, non-zero exit
+        print(f'error: {exc}', file=sys.stderr)
+        rclpy.try_shutdown()
+        raise SystemExit(2) from None
     finally:
         if node is not None:
             if on_shutdown is not None:

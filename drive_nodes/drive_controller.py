@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
+from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
@@ -130,6 +131,8 @@ class DriveController(Node):
 
 def _final_zero(node: DriveController) -> None:
     node.send(0.0, 0.0)
+    # reliable QoS: wait (bounded) until subscribers have the zero before going away
+    node.pub.wait_for_all_acked(Duration(seconds=1.0))
 
 
 def main(args=None):

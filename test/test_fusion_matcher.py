@@ -1,0 +1,71 @@
+"""FrameMatcher: stamp matching, waiting, approximate matches, fallback, clock jumps."""
+import numpy as np
+
+from multicam_drive.fusion import FrameMatcher
+
+R = np.zeros(4)
+
+
+def feed_center(m, stamp, now, rows=R, steer=0.1):
+    m.add_center_rows(stamp, 'c', rows, now)
+    m.add_center_steering(stamp, steer, now)
+
+
+def feed_side(m, side, stamp, now, p=0.5):
+    m.add_side_rows(side, stamp, R + (1 if side == 'left' else 2), now)
+    m.add_side_probability(side, stamp, p, now)
+
+
+def test_exact_match_emits_once_with_both_sides():
+    m = FrameMatcher(tolerance=5, side_timeout=100, sync_wait=10)
+    feed_side(m, 'left', 1000, 0, p=0.7)
+    feed_side(m, 'right', 1003, 0, p=0.2)
+    feed_center(m, 1001, 1)
+    f = m.poll(1)
+    assert f is not None and not f.center_only and not f.approximate
+    assert (f.p_left, f.p_right, f.steering) == (0.7, 0.2, 0.1)
+    assert f.left[0] == 1 and f.right[0] == 2
+    assert m.poll(2) is None  # the same frame is never emitted twice
+
+
+def test_center_needs_rows_and_steering_of_one_stamp():
+    m = FrameMatcher(tolerance=5, side_timeout=100, sync_wait=10)
+    feed_side(m, 'left', 1000, 0)
+    feed_side(m, 'right', 1000, 0)
+    m.add_center_rows(1000, 'c', R, 0)
+    m.add_center_steering(990, 0.3, 0)
+    assert m.poll(1) is None
+    m.add_center_steering(1000, 0.3, 1)
+    assert m.poll(1).steering == 0.3
+
+
+def test_waits_for_late_side_then_goes_approximate():
+    m = FrameMatcher(tolerance=5, side_timeout=100, sync_wait=10)
+    feed_side(m, 'left', 900, 0)
+    feed_side(m, 'right', 1000, 0)
+    feed_center(m, 1000, 0)
+    assert m.poll(5) is None          # left is 100 away: wait up to sync_wait
+    f = m.poll(11)
+    assert f is not None and f.approximate and m.approximate_count == 1
+
+
+def test_side_silent_longer_than_timeout_gives_center_only():
+    m = FrameMatcher(tolerance=5, side_timeout=50, sync_wait=10)
+    feed_side(m, 'left', 1000, 0)
+    feed_side(m, 'right', 1000, 0)
+    feed_side(m, 'right', 1100, 100)
+    feed_center(m, 1100, 100)
+    f = m.poll(100)
+    assert f is not None and f.center_only and f.left is None and f.p_left == 0.0
+
+
+def test_old_center_frames_are_ignored_and_clock_jump_resets():
+    m = FrameMatcher(tolerance=5, side_timeout=100, sync_wait=10)
+    feed_side(m, 'left', 1000, 0)
+    feed_side(m, 'right', 1000, 0)
+    feed_center(m, 1000, 1)
+    assert m.poll(1) is not None
+    feed_center(m, 999, 2)
+    assert m.poll(2) is None          # older than what was already fused
+    feed_center(m, 5, 0)              # receive clock went backwards: state cleared
+    assert m.poll(0) is not None and m.poll(0) is None

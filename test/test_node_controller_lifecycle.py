@@ -1,0 +1,65 @@
+"""drive_controller alone, as a process: TwistStamped output, start disabled until `enable`,
+/diagnostics, and a zero twist as the last command on shutdown (SIGINT and SIGTERM)."""
+from __future__ import annotations
+
+import signal
+
+import numpy as np
+import pytest
+from conftest import spin_until
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TwistStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool
+
+from drive_nodes.common import COMMAND_QOS, RESULT_QOS
+from msg_bridges.results import indicators_to_msg, make_header, steering_to_msg
+from multicam_drive.controller import decide
+from multicam_drive.indicators import compute_indicators
+
+pytestmark = pytest.mark.timeout(120)
+FREE = np.full(160, 32.0)
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_disabled_until_enable_then_zero_twist_on_shutdown(ros_node, start_node, sig):
+    ctrl = start_node('drive_controller', '--ros-args', '-p', 'stamped:=true',
+                      '-p', 'frame_id:=base_footprint', '-p', 'max_accel:=20.0',
+                      '-p', 'max_yaw_accel:=100.0')
+    got: list[TwistStamped] = []
+    diags: list[DiagnosticArray] = []
+    ros_node.create_subscription(TwistStamped, 'cmd_vel', got.append, COMMAND_QOS)
+    ros_node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
+    ind_pub = ros_node.create_publisher(JointState, 'indicators', RESULT_QOS)
+    steer_pub = ros_node.create_publisher(JointState, 'center/steering', RESULT_QOS)
+    enable_pub = ros_node.create_publisher(Bool, 'enable', COMMAND_QOS)
+    assert spin_until(ros_node, lambda: ind_pub.get_subscription_count() > 0
+                      and enable_pub.get_subscription_count() > 0
+                      and ros_node.count_publishers('cmd_vel') > 0, 20.0), ctrl.output()
+
+    ind = compute_indicators(FREE, FREE, FREE, 128, speed=1.0)
+
+    def feed(n: int) -> None:
+        for _ in range(n):
+            h = make_header(ros_node.get_clock().now().nanoseconds, 'center_camera')
+            steer_pub.publish(steering_to_msg(0.4, h))
+            ind_pub.publish(indicators_to_msg(ind, decide(ind, 0.4), h))
+            spin_until(ros_node, lambda: False, 0.05)
+
+    feed(10)
+    assert got and all(m.twist.linear.x == 0.0 for m in got), 'drove while disabled'
+    assert got[-1].header.frame_id == 'base_footprint'
+    enable_pub.publish(Bool(data=True))
+    spin_until(ros_node, lambda: False, 0.2)
+    got.clear()
+    feed(25)  # 1.25 s: at least one 1 Hz diagnostics message while driving
+    assert got[-1].twist.linear.x == pytest.approx(1.0, abs=1e-3)
+    assert got[-1].twist.angular.z == pytest.approx(0.4 * 1.5, abs=1e-3)
+    states = [s.message for d in diags for s in d.status if s.name == '/drive_controller']
+    assert 'driving' in states, states
+    got.clear()
+    assert ctrl.stop(sig) == 0
+    spin_until(ros_node, lambda: bool(got) and got[-1].twist.linear.x == 0.0, 2.0)
+    assert got, 'nothing received at shutdown'
+    last = got[-1].twist
+    assert (last.linear.x, last.angular.z) == (0.0, 0.0)
