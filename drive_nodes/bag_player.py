@@ -26,7 +26,7 @@ from multicam_drive.bagio import (
     verify,
 )
 
-SETTLE_S = 0.3      # after matching: let the subscriber side finish discovery too
+ACK_WAIT_S = 1.0    # at the end, how long to wait for reliable subscribers' acks
 CHUNK_S = 0.02      # longest sleep between stop-flag checks
 
 
@@ -76,8 +76,13 @@ class _Stop:
 def play(bag: str, rate: float = 1.0, loop: bool = False, start_s: float = 0.0,
          remaps: Sequence[str] = (), topics: Sequence[str] | None = None,
          clock: bool = False, clock_hz: float = 40.0, wait_s: float = 5.0,
-         quiet: bool = False) -> int:
-    """Play ``bag``; returns the exit status. Raises :class:`BagError` before publishing."""
+         delay_s: float = 0.5, quiet: bool = False) -> int:
+    """Play ``bag``; returns the exit status. Raises :class:`BagError` before publishing.
+
+    Waits up to ``wait_s`` for a subscriber on every topic, then ``delay_s`` more (the
+    subscriber's side of discovery: a best-effort sample sent before the reader has matched
+    the writer is dropped), then publishes each message at its bag time / ``rate``.
+    """
     if not rate > 0:
         raise BagError(bag, f'--rate must be > 0, got {rate}')
     try:
@@ -91,13 +96,14 @@ def play(bag: str, rate: float = 1.0, loop: bool = False, start_s: float = 0.0,
         total = verify(reader, bag, conns)
         start_ns = reader.start_time + int(round(start_s * 1e9)) if total else 0
         return _publish(reader, conns, selected, classes, start_ns, rate, loop, clock,
-                        clock_hz, wait_s, quiet)
+                        clock_hz, wait_s, delay_s, quiet)
     finally:
         reader.close()
 
 
 def _publish(reader, conns, selected: list[PlayTopic], classes, start_ns: int, rate: float,
-             loop: bool, clock: bool, clock_hz: float, wait_s: float, quiet: bool) -> int:
+             loop: bool, clock: bool, clock_hz: float, wait_s: float, delay_s: float,
+             quiet: bool) -> int:
     import rclpy
     from rclpy.context import Context
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -129,16 +135,21 @@ def _publish(reader, conns, selected: list[PlayTopic], classes, start_ns: int, r
         unmatched = [n for n, p in pubs.items() if p.get_subscription_count() == 0]
         if unmatched:
             log(f'no subscriber after {wait_s:g}s on: {", ".join(unmatched)}; playing anyway')
-        time.sleep(SETTLE_S)
+        time.sleep(max(0.0, delay_s))
         n = 0
         t0 = time.monotonic()
         while not _Stop.flag:
             n += _play_once(reader, conns, pubs, clock_pub, start_ns, rate, clock_hz)
             if not loop:
                 break
-        for p in pubs.values():  # reliable subscribers: wait (bounded) until delivered
-            p.wait_for_all_acked(rclpy.duration.Duration(seconds=2.0))
-        log(f'played {n} messages in {time.monotonic() - t0:.3f}s'
+        played_s = time.monotonic() - t0
+        # reliable subscribers: wait (bounded, ACK_WAIT_S in all) until delivered
+        ack_deadline = time.monotonic() + ACK_WAIT_S
+        for p in pubs.values():
+            left = ack_deadline - time.monotonic()
+            if left <= 0 or not p.wait_for_all_acked(rclpy.duration.Duration(seconds=left)):
+                break
+        log(f'played {n} messages in {played_s:.3f}s'
             + (' (interrupted)' if _Stop.flag else ''))
         return 0
     finally:

@@ -48,6 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     play.add_argument('--clock-hz', type=float, default=40.0)
     play.add_argument('--wait', type=float, default=5.0, metavar='S',
                       help='wait up to S seconds for a subscriber on every topic (default 5)')
+    play.add_argument('--delay', type=float, default=0.5, metavar='S',
+                      help='then sleep S seconds more before the first message (default 0.5)')
     play.add_argument('--quiet', '-q', action='store_true')
 
     info = sub.add_parser('info', help='storage, duration, start/end, counts per topic')
@@ -81,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
 
             return play(args.bag, rate=args.rate, loop=args.loop, start_s=args.start,
                         remaps=args.remap, topics=args.topics, clock=args.clock,
-                        clock_hz=args.clock_hz, wait_s=args.wait, quiet=args.quiet)
+                        clock_hz=args.clock_hz, wait_s=args.wait, delay_s=args.delay,
+                        quiet=args.quiet)
         if cmd == 'record':
             from drive_nodes.bag_recorder import record
 
