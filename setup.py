@@ -9,6 +9,7 @@ PACKAGE = 'multicam_drive'
 NODES = {
     'indicator_fusion': 'drive_nodes.indicator_fusion:main',
     'drive_controller': 'drive_nodes.drive_controller:main',
+    'sim_vehicle': 'drive_nodes.sim_vehicle:main',
 }
 
 setup(

@@ -26,6 +26,11 @@ from rclpy.signals import SignalHandlerOptions
 # queue). Per-frame results and indicators: small messages, reliable (compatible with any
 # subscriber, nothing lost in lock-step runs), shallow. Commands: reliable, depth 1.
 SENSOR_QOS = qos_profile_sensor_data
+# Camera publishers: reliable depth 1 is compatible with sensor-data (best effort) and
+# reliable subscribers alike, and loses no frame in lock-step runs.
+SENSOR_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.VOLATILE)
 RESULT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)

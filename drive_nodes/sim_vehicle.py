@@ -1,0 +1,221 @@
+"""sim_vehicle: the MuJoCo stand-in robot (multicam_drive.sim.SimEnv) on the ROS graph.
+
+Subscribes: cmd_vel (geometry_msgs/Twist, or TwistStamped with stamped:=true).
+Publishes (relative names):
+  left|center|right/image_raw    sensor_msgs/Image rgb8 (stamp = sim time)
+  left|center|right/camera_info  sensor_msgs/CameraInfo
+  odom                           nav_msgs/Odometry (ground-truth pose and twist)
+  route_map                      sensor_msgs/Image mono8 50x50, 0/255, around the noisy GPS
+  /clock                         rosgraph_msgs/Clock (publish_clock:=true)
+  <cam>/gt/bottom_pixels, center/gt/steering, left|right/gt/intersection, gt/command
+                                 exact labels, in the perception topics' layouts (an oracle
+                                 for testing fusion + control without networks)
+  top_down                       sensor_msgs/Image rgb8 map view (publish_top_down:=true)
+  episode_metrics                std_msgs/String JSON (latched) when an episode ends
+  events                         std_msgs/String JSON (interventions, collisions)
+Parameters: seed, scenario (simple|complex), task (no_map|with_map), width, height,
+  randomize, gps_noise_m, dt, mode (lockstep|realtime), rate_hz, lockstep_timeout,
+  cmd_timeout, duration, episodes, exit_on_done, metrics_path, stamped.
+
+lockstep: one simulation step of dt per cmd_vel received (or, if none arrives within
+lockstep_timeout wall seconds, one step with a zero command), so a run is deterministic and
+as fast as the graph allows. realtime: a timer at rate_hz steps with the newest command (zero
+once it is older than cmd_timeout).
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import String
+
+from drive_nodes.common import (
+    COMMAND_QOS,
+    LATCHED_QOS,
+    RESULT_QOS,
+    SENSOR_PUB_QOS,
+    FaultLog,
+    declare,
+    run_node,
+)
+from msg_bridges import BridgeError
+from msg_bridges.control import msg_to_velocity
+from msg_bridges.image import numpy_to_image
+from msg_bridges.results import (
+    bottom_pixels_to_msg,
+    command_to_msg,
+    intersection_to_msg,
+    make_header,
+    steering_to_msg,
+)
+from msg_bridges.state import (
+    camera_info_msg,
+    clock_msg,
+    json_msg,
+    odometry_msg,
+    route_map_to_msg,
+)
+from multicam_drive.camera import CAMERA_NAMES
+from multicam_drive.sim import COMMANDS, SimEnv
+
+NS = 1_000_000_000
+
+
+class SimVehicle(Node):
+    def __init__(self):
+        super().__init__('sim_vehicle')
+        seed = declare(self, 'seed', 0, 'world seed', 0, 2**31 - 1)
+        scenario = declare(self, 'scenario', 'complex', 'simple | complex')
+        task = declare(self, 'task', 'with_map', 'no_map | with_map')
+        width = declare(self, 'width', 160, 'camera width (px)', 16, 1920)
+        height = declare(self, 'height', 128, 'camera height (px)', 16, 1080)
+        randomize = declare(self, 'randomize', True, 'domain randomisation')
+        gps = declare(self, 'gps_noise_m', 1.0, 'route-map GPS noise (m)', 0.0, 20.0)
+        self.dt = declare(self, 'dt', 0.05, 'simulation step (s)', 0.005, 0.5)
+        self.mode = declare(self, 'mode', 'lockstep', 'lockstep | realtime')
+        rate = declare(self, 'rate_hz', 20.0, 'realtime step rate (Hz)', 1.0, 200.0)
+        self.lockstep_timeout = declare(self, 'lockstep_timeout', 0.5, 'wall seconds without '
+                                        'cmd_vel before a zero-command step', 0.01, 10.0)
+        self.cmd_timeout = declare(self, 'cmd_timeout', 0.5, 'realtime: commands older than '
+                                   'this (s) count as zero', 0.01, 10.0)
+        self.duration = declare(self, 'duration', 0.0, 'episode limit in sim seconds (0 = the '
+                                "task's own)", 0.0, 3600.0)
+        self.episodes = declare(self, 'episodes', 1, 'episodes to run', 1, 10000)
+        self.exit_on_done = declare(self, 'exit_on_done', True, 'exit after the last episode')
+        self.metrics_path = declare(self, 'metrics_path', '', 'write each episode\'s metrics '
+                                    'JSON here (appended, one line each)')
+        stamped = declare(self, 'stamped', False, 'cmd_vel is TwistStamped')
+        self.publish_clock = declare(self, 'publish_clock', True, 'publish /clock')
+        self.publish_top_down = declare(self, 'publish_top_down', False, 'publish top_down')
+        if scenario not in ('simple', 'complex') or task not in ('no_map', 'with_map') \
+                or self.mode not in ('lockstep', 'realtime'):
+            raise ValueError(f'scenario/task/mode must be simple|complex, no_map|with_map, '
+                             f'lockstep|realtime; got {scenario!r}, {task!r}, {self.mode!r}')
+
+        # MuJoCo's EGL context belongs to this (the spinning) thread: step only from callbacks
+        self.env = SimEnv(seed, scenario, task, width, height, randomize, gps_noise_m=gps)
+        self.faults = FaultLog(self)
+        self.episode = 0
+        self.t_offset = 0.0       # sim time of earlier episodes: stamps stay monotonic
+        self.cmd = (0.0, 0.0)
+        self.cmd_rx = None
+        self.last_pub_wall = time.monotonic()
+        self.waiting = False
+        self.steps = 0
+        self.finished = False
+        self.pubs_img = {c: self.create_publisher(Image, f'{c}/image_raw', SENSOR_PUB_QOS)
+                         for c in CAMERA_NAMES}
+        self.pubs_info = {c: self.create_publisher(CameraInfo, f'{c}/camera_info',
+                                                   SENSOR_PUB_QOS) for c in CAMERA_NAMES}
+        self.infos = {c: self.env.camera_info(c) for c in CAMERA_NAMES}
+        self.pub_odom = self.create_publisher(Odometry, 'odom', 10)
+        self.pub_map = self.create_publisher(Image, 'route_map', SENSOR_PUB_QOS)
+        self.pub_clock = self.create_publisher(Clock, '/clock', 10)
+        self.pub_gt_rows = {c: self.create_publisher(Image, f'{c}/gt/bottom_pixels', RESULT_QOS)
+                            for c in CAMERA_NAMES}
+        self.pub_gt_steer = self.create_publisher(JointState, 'center/gt/steering', RESULT_QOS)
+        self.pub_gt_int = {c: self.create_publisher(JointState, f'{c}/gt/intersection',
+                                                    RESULT_QOS) for c in ('left', 'right')}
+        self.pub_gt_cmd = self.create_publisher(JointState, 'gt/command', COMMAND_QOS)
+        self.pub_top = self.create_publisher(Image, 'top_down', SENSOR_PUB_QOS)
+        self.pub_metrics = self.create_publisher(String, 'episode_metrics', LATCHED_QOS)
+        self.pub_events = self.create_publisher(String, 'events', 10)
+        self.create_subscription(TwistStamped if stamped else Twist, 'cmd_vel', self.on_cmd,
+                                 COMMAND_QOS)
+        self.publish_observation(self.env.reset(0))
+        if self.mode == 'lockstep':
+            self.create_timer(0.01, self.lockstep_watchdog)
+        else:
+            self.create_timer(1.0 / rate, self.realtime_step)
+        self.get_logger().info(f'seed {seed} {scenario}/{task}, {self.mode}, dt {self.dt} s')
+
+    # -------------------------------------------------------------- stepping
+    def on_cmd(self, msg) -> None:
+        try:
+            self.cmd = msg_to_velocity(msg)
+        except BridgeError as exc:
+            self.faults.report(exc.kind, str(exc))
+            self.cmd = (0.0, 0.0)   # never drive on a bad message
+        self.cmd_rx = time.monotonic()
+        if self.mode == 'lockstep':
+            self.advance(*self.cmd)
+
+    def lockstep_watchdog(self) -> None:
+        if time.monotonic() - self.last_pub_wall > self.lockstep_timeout:
+            self.advance(0.0, 0.0)
+
+    def realtime_step(self) -> None:
+        fresh = self.cmd_rx is not None and time.monotonic() - self.cmd_rx <= self.cmd_timeout
+        self.advance(*(self.cmd if fresh else (0.0, 0.0)))
+
+    def advance(self, v: float, w: float) -> None:
+        if self.finished:
+            return
+        obs = self.env.step(v, w, self.dt)
+        self.steps += 1
+        if obs.events:
+            self.pub_events.publish(json_msg({'time': self.t_offset + obs.time,
+                                              'events': obs.events}))
+        limit_hit = self.duration > 0 and obs.time >= self.duration - 1e-9
+        if obs.done or limit_hit:
+            self.finish_episode()
+            return
+        self.publish_observation(obs)
+
+    def finish_episode(self) -> None:
+        m = self.env.metrics()
+        m['episode'] = self.episode
+        self.pub_metrics.publish(json_msg(m))
+        if self.metrics_path:
+            with open(Path(self.metrics_path), 'a') as f:
+                f.write(json.dumps(m) + '\n')
+        self.get_logger().info(f'episode {self.episode} done: ' + json.dumps(
+            {k: m[k] for k in ('driving_length_m', 'driving_time_s', 'interventions',
+                               'missed_intersections', 'route_completion')}))
+        self.t_offset += self.env.t + self.dt
+        self.episode += 1
+        if self.episode >= self.episodes:
+            if self.exit_on_done:
+                self.pub_metrics.wait_for_all_acked()
+                raise SystemExit(0)
+            self.finished = True   # idle: nothing more to simulate
+            return
+        self.publish_observation(self.env.reset(self.episode))
+
+    # -------------------------------------------------------------- publishing
+    def publish_observation(self, obs) -> None:
+        stamp = int(round((self.t_offset + obs.time) * NS))
+        if self.publish_clock:
+            self.pub_clock.publish(clock_msg(stamp))
+        for i, c in enumerate(CAMERA_NAMES):
+            h = make_header(stamp, f'{c}_camera')
+            self.pubs_img[c].publish(numpy_to_image(obs.images[c], 'rgb8', header=h))
+            self.pubs_info[c].publish(camera_info_msg(self.infos[c], h))
+            self.pub_gt_rows[c].publish(bottom_pixels_to_msg(obs.bottom[i], h))
+            if c != 'center':
+                self.pub_gt_int[c].publish(intersection_to_msg(float(obs.intersection[i]), h))
+        hc = make_header(stamp, 'center_camera')
+        self.pub_gt_steer.publish(steering_to_msg(float(obs.steering), hc))
+        self.pub_gt_cmd.publish(command_to_msg(COMMANDS[obs.command], 1.0, hc))
+        hb = make_header(stamp, 'base_link')
+        self.pub_map.publish(route_map_to_msg(obs.route_map, hb))
+        x, y, yaw = obs.pose
+        self.pub_odom.publish(odometry_msg(x, y, yaw, obs.twist[0], obs.twist[1],
+                                           make_header(stamp, 'odom')))
+        if self.publish_top_down:
+            self.pub_top.publish(numpy_to_image(self.env.top_down(), 'rgb8', header=hb))
+        self.last_pub_wall = time.monotonic()
+
+
+def main(args=None):
+    run_node(SimVehicle, args, help_text=__doc__)
+
+
+if __name__ == '__main__':
+    main()

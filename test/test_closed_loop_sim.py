@@ -1,0 +1,43 @@
+"""A short closed loop in the simulator over DDS: sim_vehicle (lock-stepped) -> the exact
+labels in the perception topics' layouts (an oracle standing in for the networks) ->
+indicator_fusion -> drive_controller -> cmd_vel -> sim_vehicle. Proves the graph drives:
+the robot keeps its lane for 20 s of simulated time without an intervention."""
+from __future__ import annotations
+
+import json
+
+import pytest
+from conftest import NodeProcess
+
+pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]
+
+GT = ['-r', 'center/bottom_pixels:=center/gt/bottom_pixels',
+      '-r', 'left/bottom_pixels:=left/gt/bottom_pixels',
+      '-r', 'right/bottom_pixels:=right/gt/bottom_pixels',
+      '-r', 'center/steering:=center/gt/steering',
+      '-r', 'left/intersection:=left/gt/intersection',
+      '-r', 'right/intersection:=right/gt/intersection', '-r', 'command:=gt/command']
+
+
+def test_oracle_closed_loop_keeps_lane(tmp_path):
+    metrics = tmp_path / 'metrics.jsonl'
+    fusion = NodeProcess('indicator_fusion', ['--ros-args', '-p', 'use_sim_time:=true', *GT],
+                         tmp_path / 'fusion.log')
+    ctrl = NodeProcess('drive_controller', ['--ros-args', '-p', 'use_sim_time:=true',
+                                            '-p', 'start_enabled:=true',
+                                            '-r', 'center/steering:=center/gt/steering'],
+                       tmp_path / 'controller.log')
+    sim = NodeProcess('sim_vehicle', ['--ros-args', '-p', 'scenario:=simple', '-p', 'seed:=0',
+                                      '-p', 'duration:=20.0',
+                                      '-p', f'metrics_path:={metrics}'], tmp_path / 'sim.log')
+    try:
+        sim.proc.wait(180)
+    finally:
+        for p in (sim, fusion, ctrl):
+            p.stop()
+    assert sim.proc.returncode == 0, sim.output()
+    m = json.loads(metrics.read_text().splitlines()[-1])
+    assert m['driving_time_s'] == pytest.approx(20.0, abs=0.06)
+    assert m['interventions'] == 0, m
+    assert m['driving_length_m'] > 15.0, m          # v_max 1 m/s, less while slowing
+    assert m['centerline_deviation_m'] < 0.2, m
