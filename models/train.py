@@ -53,9 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='stop each stage after N optimiser steps (smoke runs)')
     parser.add_argument('--threads', type=int, default=None,
                         help='torch threads per process (default 2, 1 per rank under torchrun)')
-    parser.add_argument('--channels-last', action='store_true',
-                        help='channels_last memory format for the encoder (measured ~5 %% '
-                             'faster on 2 CPU cores)')
+    parser.add_argument('--channels-last', action=argparse.BooleanOptionalAction, default=True,
+                        help='channels_last memory format for stage 1 (default on: measured '
+                             '~5 %% faster on 2 CPU cores, and DDP gradient buckets match)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bars')
     parser.add_argument('--json', action='store_true', help='print the summary as JSON')
 
@@ -204,7 +204,7 @@ class _Trainer:
                 raise ModelFileError(f'{path}: optimizer state does not match stage {stage} '
                                      f'({exc})') from None
             start_epoch, step = int(ckpt['epoch']), int(ckpt['step'])
-            done = bool(ckpt.get('done')) or start_epoch >= self.epochs[stage]
+            done = start_epoch >= self.epochs[stage]
             ips = ckpt.get('images_per_s')
             self._log(f'stage {stage}: resumed from {path} after epoch {start_epoch}'
                       + (' (done)' if done else ''))

@@ -1,0 +1,116 @@
+"""`multicam-drive train`: a few steps of every stage, resume, repeatability, torchrun, and
+clean errors for bad checkpoints. Tiny synthetic data at 64 x 48 to stay fast."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from models.synthetic import make_synthetic_dataset
+from multicam_drive import cli
+
+BIN = Path(sys.executable).parent
+TINY = ['--batch-size', '8', '--no-progress', '--threads', '1']
+
+
+@pytest.fixture(scope='module')
+def tiny_data(tmp_path_factory) -> Path:
+    return make_synthetic_dataset(tmp_path_factory.mktemp('data'), seeds=(1, 2, 3, 4, 5),
+                                  frames=4, width=64, height=48)
+
+
+def _train(data, out, *extra, capsys=None):
+    rc = cli.main(['train', '--data', str(data), '--out', str(out), *TINY, *extra])
+    return rc
+
+
+def test_every_stage_smoke(tiny_data, tmp_path, capsys):
+    out = tmp_path / 'run'
+    rc = _train(tiny_data, out, '--max-steps', '2', '--json')
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    summary = json.loads(captured.out.strip().splitlines()[-1])
+    assert set(summary['stages']) == {'1', '2', '3'}
+    assert all(summary['stages'][s]['steps'] == 2 for s in '123')
+    assert summary['stage1_images_per_s'] > 0
+    assert len(summary['val_seeds']) == 1 and len(summary['train_seeds']) == 4
+    for name in ('stage1.pt', 'stage2.pt', 'stage3.pt', 'perception.pt', 'mapnet.pt',
+                 'curves.png', 'history.json'):
+        assert (out / name).is_file(), name
+    s1 = torch.load(out / 'stage1.pt', weights_only=True)
+    s2 = torch.load(out / 'stage2.pt', weights_only=True)
+    final = torch.load(out / 'perception.pt', weights_only=True)
+    assert final['config'] == {'arch': 'PerceptionNet', 'width': 64, 'height': 48}
+    enc = [k for k in s1['state_dict'] if k.startswith('encoder.')]
+    heads = [k for k in s1['state_dict'] if k.startswith(('steering.', 'intersection.'))]
+    # stage 2 froze the encoder (weights and BN statistics) and trained the heads
+    assert all(torch.equal(s1['state_dict'][k], s2['state_dict'][k]) for k in enc)
+    assert all(torch.equal(final['state_dict'][k], s2['state_dict'][k]) for k in enc + heads)
+    assert any(not torch.equal(s1['state_dict'][k], s2['state_dict'][k]) for k in heads)
+    hist = json.loads((out / 'history.json').read_text())['epochs']
+    assert [h['stage'] for h in hist] == [1, 2, 3]
+    assert 0 <= hist[0]['val_bottom_mae_px'] <= 47
+    assert 0 <= hist[1]['val_intersection_accuracy'] <= 1
+    assert 0 <= hist[2]['val_command_accuracy'] <= 1
+    assert 'train: rank 0/1 stage 1: 2 steps' in captured.err
+
+
+def test_resume_continues_the_same_run(tiny_data, tmp_path):
+    straight, resumed = tmp_path / 'a', tmp_path / 'b'
+    common = ['--stages', '1', '--seed', '3']
+    assert _train(tiny_data, straight, *common, '--epochs-1', '2') == 0
+    assert _train(tiny_data, resumed, *common, '--epochs-1', '1') == 0
+    first = torch.load(resumed / 'stage1.pt', weights_only=True)
+    assert first['epoch'] == 1 and first['done']
+    assert _train(tiny_data, resumed, *common, '--epochs-1', '2', '--resume') == 0
+    a = torch.load(straight / 'stage1.pt', weights_only=True)
+    b = torch.load(resumed / 'stage1.pt', weights_only=True)
+    assert a['epoch'] == b['epoch'] == 2 and a['step'] == b['step'] == 2 * first['step']
+    for k, v in a['state_dict'].items():
+        assert torch.equal(v, b['state_dict'][k]), k
+    assert not torch.equal(first['state_dict']['bottom.duc.weight'],
+                           b['state_dict']['bottom.duc.weight'])
+    hist = json.loads((resumed / 'history.json').read_text())['epochs']
+    assert [h['epoch'] for h in hist] == [1, 2]
+
+
+def test_stage2_without_stage1_weights_fails_cleanly(tiny_data, tmp_path, capsys):
+    rc = _train(tiny_data, tmp_path / 'empty', '--stages', '2', '--max-steps', '1')
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1
+    assert 'stage1.pt: no such file' in err[0] and 'run --stages 1 first' in err[0]
+
+
+def test_corrupt_resume_checkpoint_fails_cleanly(tiny_data, tmp_path, capsys):
+    out = tmp_path / 'run'
+    out.mkdir()
+    (out / 'stage3.pt').write_bytes(b'PK\x03\x04 this is not a checkpoint')
+    rc = _train(tiny_data, out, '--stages', '3', '--resume')
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and 'Traceback' not in err[0]
+    assert 'stage3.pt: not a readable torch checkpoint' in err[0]
+
+
+@pytest.mark.slow
+def test_torchrun_two_ranks(tiny_data, tmp_path):
+    out = tmp_path / 'ddp'
+    env = {**os.environ, 'OMP_NUM_THREADS': '1'}
+    proc = subprocess.run(
+        [str(BIN / 'torchrun'), '--standalone', '--nproc_per_node', '2', '-m',
+         'multicam_drive.cli', 'train', '--data', str(tiny_data), '--out', str(out),
+         '--max-steps', '2', *TINY], capture_output=True, text=True, timeout=240, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for rank in (0, 1):
+        for stage in (1, 2, 3):
+            assert f'train: rank {rank}/2 stage {stage}: 2 steps' in proc.stderr
+    summary = json.loads((out / 'train_summary.json').read_text())
+    assert summary['world_size'] == 2
+    ckpt = torch.load(out / 'perception.pt', weights_only=True)
+    assert ckpt['config']['width'] == 64
+    assert torch.load(out / 'stage1.pt', weights_only=True)['step'] == 2
+    assert (out / 'mapnet.pt').is_file()
