@@ -12,8 +12,7 @@ import torch
 from models.augment import augment_images, flip_bottom
 from models.data import Dataset, load_npz_mmap, split_seeds
 from models.errors import DatasetError
-from models.networks import (MapNet, MapNetExport, PerceptionExport, PerceptionNet,
-                             build_from_config)
+from models.networks import MapNet, MapNetExport, PerceptionExport, PerceptionNet, build_from_config
 from models.synthetic import make_synthetic_dataset
 
 
