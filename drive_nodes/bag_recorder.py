@@ -22,12 +22,11 @@ from multicam_drive.bagio import (
     QosReliability,
     duration_to_qostime,
     record_qos,
+    should_record,
 )
 
 from .bag_player import msg_class, to_rclpy_qos
 
-# never recorded by --all (the recorder's own logging would feed itself)
-SKIP_ALL = frozenset({'/rosout', '/parameter_events'})
 DISCOVERY_PERIOD_S = 0.1
 
 
@@ -104,6 +103,8 @@ def record(out: str, topics: Sequence[str] = (), all_topics: bool = False,
                           f'{", ".join(missing)} (still waiting)', flush=True)
             executor.spin_once(timeout_sec=0.02)
         ok = True
+    except Exception as exc:  # noqa: BLE001 - one line, partial bag removed below
+        raise BagError(out, f'recording failed: {type(exc).__name__}: {exc}') from None
     finally:
         for s in subs.values():
             if s is not None:
@@ -128,7 +129,7 @@ def _discover(node, writer: BagWriter, subs: dict, wanted: list[str], all_topics
     for name, types in node.get_topic_names_and_types():
         if name in subs or not types:
             continue
-        if not (name in wanted or (all_topics and name not in SKIP_ALL)):
+        if not should_record(name, wanted, all_topics):
             continue
         msgtype = types[0]
         infos = node.get_publishers_info_by_topic(name)

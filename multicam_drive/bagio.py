@@ -40,6 +40,7 @@ STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 SENSOR_DEPTH = 5
 RELIABLE_DEPTH = 10
 RECORD_DEPTH = 100  # subscriber-side queue while the writer catches up
+SKIP_ALL = frozenset({'/rosout', '/parameter_events'})
 
 
 class BagError(Exception):
@@ -118,6 +119,20 @@ def qostime_to_ns(t: QosTime) -> int | None:
     if (t.sec, t.nsec) in {(INFINITE.sec, INFINITE.nsec), (0, 0)}:
         return None
     return t.sec * 1_000_000_000 + t.nsec
+
+
+def should_record(topic: str, wanted: Sequence[str], all_topics: bool) -> bool:
+    """Whether the recorder subscribes ``topic``.
+
+    Named topics always; with ``--all`` every topic except hidden ones (a name component
+    starting with ``_``, e.g. action internals) and /rosout, /parameter_events (the
+    recorder's own logging would feed itself), as ``ros2 bag record --all`` does.
+    """
+    if topic in wanted:
+        return True
+    if not all_topics or topic in SKIP_ALL:
+        return False
+    return not any(part.startswith('_') for part in topic.split('/'))
 
 
 # --------------------------------------------------------------------------- info
@@ -315,10 +330,16 @@ def verify(reader: Reader, path: str | os.PathLike, conns: Sequence[Connection])
     Checks that the storage can be read to its end and that the per-topic counts equal the
     ones in metadata.yaml. Returns the number of messages.
     """
+    from tqdm import tqdm
+
     counts: dict[int, int] = {}
+    expected = sum(c.msgcount for c in conns)
     try:
-        for c, _t, _data in reader.messages(connections=conns):
-            counts[c.id] = counts.get(c.id, 0) + 1
+        with tqdm(total=expected, desc='checking bag', unit='msg', leave=False,
+                  disable=None if expected > 5000 else True) as bar:
+            for c, _t, _data in reader.messages(connections=conns):
+                counts[c.id] = counts.get(c.id, 0) + 1
+                bar.update()
     except Exception as exc:  # noqa: BLE001 - any parse failure means a corrupt storage file
         raise BagError(path, f'corrupted or truncated bag: {type(exc).__name__}: '
                              f'{_one_line(exc)}') from None

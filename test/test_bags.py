@@ -5,8 +5,8 @@ Bags in the formats ros2 jazzy writes (mcap with metadata v9, sqlite3 with v8, f
 a ROS 1 bag is written with ``rosbags.rosbag1.Writer`` and converted. The test process
 subscribes with ``raw=True`` so received bytes are compared exactly with the bag's.
 
-Timing tolerance: every message's arrival time relative to the first arrival must be within
-TIMING_TOL_S of its bag time offset divided by the play rate.
+Timing tolerance: with d = arrival time - (bag time offset / play rate) for each message,
+the spread max(d) - min(d) over all messages must be below TIMING_TOL_S (75 ms).
 """
 from __future__ import annotations
 
@@ -29,6 +29,7 @@ from multicam_drive.bagio import (
     parse_remaps,
     play_qos,
     record_qos,
+    should_record,
     write_bag,
 )
 
@@ -174,13 +175,21 @@ def _play(node, start_node, bag: Path, topics: dict[str, str], n_expected: int,
 
 
 def _check_schedule(got: list, expected: list, rate: float) -> None:
-    got_ids = [(n, d) for n, _, d in got]
-    exp_ids = [(n, d) for n, _, _, d in expected]
-    assert got_ids == exp_ids, [exp_ids.index(g) if g in exp_ids else None for g in got_ids]
-    t_first, b_first = got[0][1], expected[0][2]
-    errors = [abs((g[1] - t_first) - (e[2] - b_first) / 1e9 / rate)
-              for g, e in zip(got, expected)]
-    assert max(errors) < TIMING_TOL_S, errors
+    """Every message exactly once, each topic in recorded order, timing as scheduled.
+
+    Across topics, messages a few ms apart may be handed to the test's callbacks in either
+    order (one executor, several subscriptions), so global order is checked through timing:
+    with d = arrival - bag_offset / rate, max(d) - min(d) < TIMING_TOL_S.
+    """
+    for topic in {e[0] for e in expected}:
+        assert [d for n, _, d in got if n == topic] == [
+            e[3] for e in expected if e[0] == topic], topic
+    assert len(got) == len(expected)
+    index = {(e[0], e[3]): k for k, e in enumerate(expected)}
+    assert len(index) == len(expected)  # messages are unique, so arrivals map back
+    b0 = expected[0][2]
+    d = [g[1] - (expected[index[(g[0], g[2])]][2] - b0) / 1e9 / rate for g in got]
+    assert max(d) - min(d) < TIMING_TOL_S, (max(d) - min(d), d)
 
 
 # --------------------------------------------------------------------------- pure parts
@@ -212,6 +221,14 @@ def test_qos_rules():
     assert record_qos(IMAGE, [rel]).reliability.name == 'BEST_EFFORT'
     assert record_qos(TWIST, [rel]).reliability.name == 'RELIABLE'
     assert record_qos(TWIST, [rel, be]).reliability.name == 'BEST_EFFORT'
+
+
+def test_record_topic_selection():
+    assert should_record('/a', ['/a'], False) and not should_record('/b', ['/a'], False)
+    assert should_record('/cam/left', [], True)
+    for hidden in ('/rosout', '/parameter_events', '/nav/_action/status', '/_hidden'):
+        assert not should_record(hidden, [], True), hidden
+    assert should_record('/rosout', ['/rosout'], True)  # named explicitly: recorded
 
 
 def test_info_json(bags):
@@ -351,12 +368,19 @@ def test_play_loop_and_start(bags, ros_node, start_node):
     _subscribe(ros_node, {'/cam': IMAGE, '/cmd': TWIST}, got)
     proc = start_node('multicam-drive', 'bag', 'play', str(bag), '--loop', '--start', '0.25',
                       '--rate', '2')
-    assert spin_until(ros_node, lambda: len(got) >= 2 * len(tail), 20), proc.output()
+    need = {t: 2 * sum(1 for m in tail if m[0] == t) for t in ('/cam', '/cmd')}
+    assert spin_until(ros_node, lambda: all(
+        sum(1 for g in got if g[0] == t) >= k for t, k in need.items()), 20), proc.output()
     assert proc.stop(signal.SIGTERM) == 0
-    n = len(tail)
-    assert [d for _, _, d in got[:n]] == [m[3] for m in tail]
-    assert [d for _, _, d in got[n:2 * n]] == [m[3] for m in tail]
-    _check_schedule(got[n:2 * n], tail, 2.0)
+    passes: list[list] = [[], []]
+    for topic in ('/cam', '/cmd'):
+        mine = [g for g in got if g[0] == topic]
+        k = sum(1 for m in tail if m[0] == topic)
+        assert len(mine) >= 2 * k
+        passes[0] += mine[:k]
+        passes[1] += mine[k:2 * k]
+    for p in passes:  # each pass: the tail of the bag, in order, on schedule
+        _check_schedule(sorted(p, key=lambda g: g[1]), tail, 2.0)
 
 
 # --------------------------------------------------------------------------- record
