@@ -1,0 +1,55 @@
+"""The simulated stand-in: MuJoCo worlds from a seed, exact labels, an expert, metrics.
+
+ROS-free core (numpy, OpenCV, MuJoCo). ``MUJOCO_GL`` defaults to ``egl`` before MuJoCo is
+imported. The EGL context belongs to the thread that built a ``SimEnv``: create and step it on
+one thread (in a node: the spinning thread or one dedicated thread).
+
+API
+---
+``SimEnv(seed, scenario='simple'|'complex', task='no_map'|'with_map', width=160, height=128,
+randomize=True, gps_noise_m=1.0, perturb_start=False, episode=0, render=True)``
+    One seed's world (``env.world``, see ``world.World``) with the ego robot (0.6 x 0.5 m
+    differential drive, limits ``V_MIN..V_MAX`` = -0.5..1.5 m/s, ``W_MAX`` = 2 rad/s,
+    ``A_MAX`` = 1.5 m/s^2, ``ALPHA_MAX`` = 6 rad/s^2) and three cameras (camera.py rig).
+    The same (seed, scenario, task, episode) always gives the same world and episode.
+
+``env.reset(episode=None) -> Observation``
+``env.step(v_cmd, omega_cmd, dt=0.05) -> Observation``
+    REP-103: ``v_cmd`` = linear.x m/s, ``omega_cmd`` = angular.z rad/s, positive = left.
+    Lock-stepped: call with the simulated ``dt``; real time: call with the elapsed wall time.
+``Observation``: ``images`` {'left','center','right': HxWx3 uint8 RGB}, ``bottom`` (3, W)
+    int16 in [H/4, H-1], ``intersection`` (3,) uint8, ``steering`` float in [-1, 1],
+    ``command`` int (index into ``COMMANDS``), ``route_map`` (50, 50) uint8 0/1,
+    ``pose`` (x, y, yaw), ``twist`` (v, omega), ``time`` (sim s), ``done``, ``events``
+    (e.g. ``'intervention:collision:static'``), ``labels`` (dict of the four labels).
+``env.metrics() -> dict``: ``METRIC_KEYS`` = driving_length_m, driving_time_s, interventions,
+    missed_intersections, route_completion (None for no_map), collisions_per_km,
+    centerline_deviation_m, heading_deviation_deg, wrong_lane_s, min_clearance_m; plus
+    ``collisions`` (by type: static, pedestrian, car, building), ``goal_reached``, ``seed``,
+    ``scenario``, ``task``.
+``env.camera_info(name) -> dict`` (width, height, fx, fy, cx, cy, k, d, p, distortion_model),
+``env.top_down(px_per_m=12) -> RGB`` north-up map with vehicle, obstacles and route,
+``env.gps_pose()``, ``env.clearance()``, ``env.moving_obstacles()``, ``env.close()``.
+
+Interventions (collision, > 1 s off the road surface, or |v| < 0.05 m/s for > 5 s) are
+counted and the robot is put back on the lane centre; ``with_map`` goes on to the goal (or
+its time limit), ``no_map`` ends at the first intervention or after 120 s. Taking a junction
+exit other than the route's counts a missed intersection and re-plans to the goal.
+
+Policies (``multicam_drive.sim.expert``): ``Expert(env)`` (privileged lane-centre pure pursuit,
+static-obstacle avoidance by lateral offsets, yielding to moving obstacles, route turns) and
+``StraightPolicy()``; both ``act(env) -> (v, omega)``. ``DriftInjector`` perturbs commands for
+recovery data.
+
+CLI: ``multicam-drive sim snapshot|bench|expert-check`` (``sim/cli.py``) and
+``multicam-drive dataset`` (``sim/dataset.py``, docs/DATASET.md format).
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault('MUJOCO_GL', 'egl')
+
+from multicam_drive.sim.env import COMMANDS, METRIC_KEYS, Observation, SimEnv  # noqa: E402
+
+__all__ = ['COMMANDS', 'METRIC_KEYS', 'Observation', 'SimEnv']

@@ -1,0 +1,852 @@
+"""SimEnv: one seed's MuJoCo world, the ego vehicle, exact labels and episode metrics.
+
+ROS-free. One ``mujoco.Renderer`` renders the three cameras (RGB + segmentation); the EGL
+context belongs to the thread that built the env, so create and step it on one thread.
+"""
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+
+os.environ.setdefault('MUJOCO_GL', 'egl')
+
+import cv2  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from multicam_drive.camera import CAMERA_NAMES, MOUNT_HEIGHT_M, PinholeCamera, rig  # noqa: E402
+from multicam_drive.sim import world as W  # noqa: E402
+
+COMMANDS = ('turn_left', 'go_forward', 'turn_right')
+TASKS = ('no_map', 'with_map')
+METRIC_KEYS = ('driving_length_m', 'driving_time_s', 'interventions', 'missed_intersections',
+               'route_completion', 'collisions_per_km', 'centerline_deviation_m',
+               'heading_deviation_deg', 'wrong_lane_s', 'min_clearance_m')
+
+# vehicle limits (AgileX Scout mini class, kinematic differential drive)
+V_MAX = 1.5          # m/s forward
+V_MIN = -0.5         # m/s reverse
+W_MAX = 2.0          # rad/s
+A_MAX = 1.5          # m/s^2
+ALPHA_MAX = 6.0      # rad/s^2
+# labels
+STEER_YAW_RATE = 1.5     # steering label = pure-pursuit yaw rate at 1 m/s / this (rad/s)
+STEER_LOOKAHEAD = 1.2    # m
+COMMAND_DISTANCE = 6.0   # m of route before a turn at which the command switches
+FOOTPRINT_RANGE = 8.0    # m, ground footprint of a camera for intersection labels
+MAP_SIZE = 50
+MAP_SCALE = 0.4          # m per route-map pixel
+MAP_EGO_ROW = 35         # the vehicle's row in the heading-up crop
+# interventions
+OFFROAD_S = 1.0
+STUCK_S = 5.0
+NO_MAP_LIMIT_S = 120.0
+
+# segmentation classes
+C_SKY, C_GROUND, C_BUILDING, C_STATIC, C_PED, C_CAR, C_EGO = -1, 0, 1, 2, 3, 4, 5
+CLASS_NAMES = {C_BUILDING: 'building', C_STATIC: 'static', C_PED: 'pedestrian', C_CAR: 'car'}
+
+
+@dataclass
+class Observation:
+    """What one step returns. Images are HxWx3 uint8 RGB keyed by camera name."""
+
+    images: dict[str, np.ndarray]
+    bottom: np.ndarray            # (3, W) int16, rows in [H/4, H-1]
+    intersection: np.ndarray      # (3,) uint8
+    steering: float               # expert lane-keeping steering label in [-1, 1], + = left
+    command: int                  # index into COMMANDS
+    route_map: np.ndarray         # (50, 50) uint8 0/1
+    pose: np.ndarray              # (3,) x, y, yaw
+    twist: np.ndarray             # (2,) v, omega
+    time: float
+    done: bool
+    events: list[str] = field(default_factory=list)   # interventions/collisions this step
+
+    @property
+    def labels(self) -> dict:
+        return {'bottom': self.bottom, 'intersection': self.intersection,
+                'steering': self.steering, 'command': self.command}
+
+
+class SimEnv:
+    """A drivable world from ``seed`` with a three-camera differential-drive robot.
+
+    See the package docstring (``multicam_drive.sim``) for the full API.
+    """
+
+    def __init__(self, seed: int, scenario: str = 'simple', task: str = 'with_map',
+                 width: int = 160, height: int = 128, randomize: bool = True,
+                 gps_noise_m: float = 1.0, perturb_start: bool = False, episode: int = 0,
+                 render: bool = True):
+        if task not in TASKS:
+            raise ValueError(f'task must be one of {TASKS}, got {task!r}')
+        self.seed, self.scenario, self.task = int(seed), scenario, task
+        self.width, self.height = int(width), int(height)
+        self.randomize = randomize
+        self.gps_noise_m = float(gps_noise_m)
+        self.perturb_start = perturb_start
+        self.episode = episode
+        self.do_render = render
+        self.world = W.make_world(self.seed, scenario, randomize)
+        self.cams: dict[str, PinholeCamera] = rig(self.width, self.height)
+        self._car_paths = [W.lane_path(self.world, c.nodes) for c in self.world.cars]
+        self._car_pts = []
+        for cp in self._car_paths:
+            off = W.avoidance_offsets(cp, self.world.obstacles, 0.25, 0.1)
+            self._car_pts.append(W.offset_points(cp, off))
+        self._build_model()
+        self._precompute_rays()
+        self.renderer = None
+        if render:
+            self.renderer = mujoco.Renderer(self.model, self.height, self.width,
+                                            max_geom=self.model.ngeom + 50)
+            self._opt = mujoco.MjvOption()
+        self.reset()
+
+    # ------------------------------------------------------------------ model
+    def _build_model(self) -> None:
+        w = self.world
+        app = w.appearance
+        tmp = tempfile.mkdtemp(prefix='mcd_sim_')
+        tex_path = os.path.join(tmp, 'ground.png')
+        # MuJoCo maps image row 0 to +y (north): flip the south-first raster
+        cv2.imwrite(tex_path, cv2.cvtColor(w.texture[::-1], cv2.COLOR_RGB2BGR))
+        cam = self.cams['center']
+        fovy = cam.vfov_deg
+        pitch = cam.pitch_rad
+
+        sky = (0.55, 0.7, 0.9, 0.85, 0.9, 0.95)
+        if self.randomize:
+            g = np.random.default_rng([w.seed, 11])
+            top = np.clip(np.array([0.45, 0.6, 0.85]) + g.uniform(-0.2, 0.1)
+                          + g.uniform(-0.05, 0.05, 3), 0, 1)
+            sky = (*top, *np.clip(top + 0.2, 0, 1))
+
+        def rgba(c):
+            return f'{c[0]:.3f} {c[1]:.3f} {c[2]:.3f} {c[3]:.3f}'
+
+        xml = [f'''<mujoco model="multicam_world_{w.seed}">
+<compiler angle="radian"/>
+<option timestep="0.05" gravity="0 0 0"/>
+<statistic extent="30" center="{w.size / 2} {w.size / 2} 0"/>
+<visual>
+  <global offwidth="{self.width}" offheight="{self.height}"/>
+  <quality shadowsize="0" offsamples="0"/>
+  <headlight ambient="{app.ambient:.3f} {app.ambient:.3f} {app.ambient:.3f}"
+    diffuse="{app.headlight:.3f} {app.headlight:.3f} {app.headlight:.3f}" specular="0 0 0"/>
+  <map znear="0.002" zfar="4"/>
+</visual>
+<default><geom contype="1" conaffinity="1" friction="0 0 0"/></default>
+<asset>
+  <texture name="sky" type="skybox" builtin="gradient" rgb1="{sky[0]:.3f} {sky[1]:.3f} {sky[2]:.3f}"
+    rgb2="{sky[3]:.3f} {sky[4]:.3f} {sky[5]:.3f}" width="32" height="32"/>
+  <texture name="ground" type="2d" file="{tex_path}"/>
+  <material name="ground" texture="ground" texrepeat="1 1" texuniform="false" specular="0"
+    shininess="0" reflectance="0"/>
+</asset>
+<worldbody>
+  <light directional="true" castshadow="false" pos="0 0 10"
+    dir="{app.light_dir[0]:.3f} {app.light_dir[1]:.3f} {app.light_dir[2]:.3f}"
+    diffuse="{app.light_diffuse:.3f} {app.light_diffuse:.3f} {app.light_diffuse:.3f}"
+    specular="0 0 0"/>
+  <geom name="ground" type="plane" size="{w.size / 2} {w.size / 2} 5"
+    pos="{w.size / 2} {w.size / 2} 0" material="ground" contype="0" conaffinity="0"/>
+''']
+        for i, b in enumerate(w.buildings):
+            xml.append(f'  <geom name="bld{i}" type="box" size="{b.hx} {b.hy} {b.hz}" '
+                       f'pos="{b.x} {b.y} {b.hz}" rgba="{rgba(b.rgba)}"/>\n')
+        for i, ob in enumerate(w.obstacles):
+            xml.append(f'  <body name="obs{i}" pos="{ob.x} {ob.y} 0" euler="0 0 {ob.yaw}">\n')
+            for j, (typ, size, pos, col) in enumerate(ob.parts):
+                sz = ' '.join(f'{v:.4f}' for v in size if v) if typ != 'box' else \
+                    ' '.join(f'{v:.4f}' for v in size)
+                xml.append(f'    <geom name="obs{i}_{j}" type="{typ}" size="{sz}" '
+                           f'pos="{pos[0]:.4f} {pos[1]:.4f} {pos[2]:.4f}" rgba="{rgba(col)}"/>\n')
+            xml.append('  </body>\n')
+        for i, p in enumerate(w.pedestrians):
+            hb = (p.height - 0.25) / 2
+            xml.append(f'''  <body name="ped{i}" mocap="true" pos="{p.a[0]} {p.a[1]} 0">
+    <geom name="ped{i}_body" type="capsule" size="{p.radius:.3f} {max(hb - p.radius, 0.05):.3f}"
+      pos="0 0 {hb:.3f}" rgba="{rgba(p.rgba)}"/>
+    <geom name="ped{i}_head" type="sphere" size="0.11" pos="0 0 {p.height - 0.11:.3f}"
+      rgba="0.85 0.7 0.55 1"/>
+  </body>
+''')
+        for i, c in enumerate(w.cars):
+            hl, hw = c.half
+            xml.append(f'''  <body name="car{i}" mocap="true" pos="0 0 0">
+    <geom name="car{i}_body" type="box" size="{hl} {hw} {c.height * 0.35:.3f}"
+      pos="0 0 {c.height * 0.35 + 0.06:.3f}" rgba="{rgba(c.rgba)}"/>
+    <geom name="car{i}_cab" type="box" size="{hl * 0.5:.3f} {hw * 0.9:.3f} {c.height * 0.2:.3f}"
+      pos="{-hl * 0.1:.3f} 0 {c.height * 0.9:.3f}" rgba="0.15 0.2 0.25 1"/>
+  </body>
+''')
+        cams = []
+        for name in CAMERA_NAMES:
+            yaw = math.radians(self.cams[name].yaw_deg)
+            xa = (math.sin(yaw), -math.cos(yaw), 0.0)
+            ya = (math.sin(pitch) * math.cos(yaw), math.sin(pitch) * math.sin(yaw),
+                  math.cos(pitch))
+            cams.append(f'    <camera name="{name}" pos="0 0 {MOUNT_HEIGHT_M}" fovy="{fovy:.6f}" '
+                        f'xyaxes="{xa[0]:.9f} {xa[1]:.9f} 0 {ya[0]:.9f} {ya[1]:.9f} '
+                        f'{ya[2]:.9f}"/>\n')
+        xml.append(f'''  <body name="ego" pos="0 0 0">
+    <joint name="ego_x" type="slide" axis="1 0 0"/>
+    <joint name="ego_y" type="slide" axis="0 1 0"/>
+    <joint name="ego_yaw" type="hinge" axis="0 0 1"/>
+    <geom name="ego" type="box" size="{W.EGO_HALF_L} {W.EGO_HALF_W} 0.1" pos="0 0 0.13"
+      group="3" rgba="0.2 0.2 0.9 1"/>
+{''.join(cams)}  </body>
+  <body name="topcam" pos="{w.size / 2} {w.size / 2} 40"><camera name="top" fovy="60"/></body>
+</worldbody>
+</mujoco>
+''')
+        self.model = mujoco.MjModel.from_xml_string(''.join(xml))
+        try:
+            os.remove(tex_path)
+            os.rmdir(tmp)
+        except OSError:
+            pass
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        gid = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g): g for g in range(m.ngeom)}
+        cls = np.full(m.ngeom, C_STATIC, dtype=np.int64)
+        for name, g in gid.items():
+            if name == 'ground':
+                cls[g] = C_GROUND
+            elif name.startswith('bld'):
+                cls[g] = C_BUILDING
+            elif name.startswith('ped'):
+                cls[g] = C_PED
+            elif name.startswith('car'):
+                cls[g] = C_CAR
+            elif name == 'ego':
+                cls[g] = C_EGO
+        self.geom_class = cls
+        self._ego_geom = gid['ego']
+        self._obstacle_geoms = np.array([g for g in range(m.ngeom)
+                                         if cls[g] in (C_STATIC, C_PED, C_CAR)], dtype=np.int64)
+        self._ped_mocap = [m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY,
+                                                            f'ped{i}')]
+                           for i in range(len(w.pedestrians))]
+        self._car_mocap = [m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY,
+                                                            f'car{i}')]
+                           for i in range(len(w.cars))]
+
+    def _precompute_rays(self) -> None:
+        """Per camera: the flat-ground point (vehicle frame) of every pixel below the horizon."""
+        h, w = self.height, self.width
+        self._r0 = h // 4 + 1                     # first row strictly below the horizon
+        rows = np.arange(self._r0, h)
+        uu, rr = np.meshgrid(np.arange(w), rows)
+        self._ground_pts = np.stack([self.cams[n].ground_points(uu, rr) for n in CAMERA_NAMES])
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, episode: int | None = None) -> Observation:
+        """Start the episode (same seed + episode index -> same episode)."""
+        if episode is not None:
+            self.episode = episode
+        w = self.world
+        self.rng = np.random.default_rng([self.seed, 1 if self.scenario == 'complex' else 0,
+                                          int(self.episode), 7])
+        if self.task == 'with_map':
+            seq = W.plan_route(w, self.rng, 3)
+        else:
+            a, b = w.edges[int(self.rng.integers(len(w.edges)))]
+            if w.degree(b) == 1:
+                a, b = b, a
+            seq = W.random_walk(w, self.rng, a, b, 40, avoid_dead_ends=False)
+        self._set_route(seq)
+        self.route_length0 = self.route.length
+        self.time_limit = NO_MAP_LIMIT_S if self.task == 'no_map' else \
+            max(60.0, self.route_length0 / 0.3 + 30.0)
+        self.t = 0.0
+        self.v = 0.0
+        self.omega = 0.0
+        # start pose
+        s_start = 1.0
+        idx = self._clear_index(self.route.index_at(s_start), 0.7)
+        self._prog = idx
+        x, y = self.route.pts[idx]
+        yaw = float(self.route.heading[idx])
+        if self.perturb_start:
+            lat = float(self.rng.uniform(-0.35, 0.35))
+            x += -math.sin(yaw) * lat
+            y += math.cos(yaw) * lat
+            yaw += float(self.rng.uniform(-0.35, 0.35))
+        self.x, self.y, self.yaw = float(x), float(y), float(yaw)
+        # agents
+        self._ped_u = np.array([(p.phase * p.speed / np.linalg.norm(p.b - p.a)) % 1.0
+                                for p in w.pedestrians])
+        self._ped_dir = np.array([1.0 if (int(p.phase * 10) % 2) else -1.0
+                                  for p in w.pedestrians])
+        self._ped_pause = np.zeros(len(w.pedestrians))
+        self._car_s = np.array([c.s0 for c in w.cars], dtype=np.float64)
+        self._car_v = np.zeros(len(w.cars))
+        self._ped_xy = np.zeros((len(w.pedestrians), 2))
+        self._ped_vel = np.zeros((len(w.pedestrians), 2))
+        self._car_xy = np.zeros((len(w.cars), 2))
+        self._car_yaw = np.zeros(len(w.cars))
+        self._update_agents(0.0)
+        # gps error (OU process)
+        self._gps_err = self.rng.normal(0, self.gps_noise_m, 2) if self.gps_noise_m > 0 \
+            else np.zeros(2)
+        self._noise_bank = None
+        sig = w.appearance.noise_sigma if self.randomize else 0.0
+        if sig > 0:
+            self._noise_bank = self.rng.normal(0, sig, (4, self.height, self.width, 3)
+                                               ).astype(np.int16)
+        # metrics
+        self.m = dict(length=0.0, time=0.0, interventions=0, missed=0, collisions={},
+                      dev_sum=0.0, head_sum=0.0, n=0, wrong_lane=0.0, min_clear=math.inf,
+                      goal=False)
+        self._offroad_t = 0.0
+        self._stuck_t = 0.0
+        self._in_contact = False
+        self._junction = None
+        self.done = False
+        self._apply_pose()
+        return self._observe([])
+
+    def _set_route(self, seq: list[int]) -> None:
+        self.route = W.lane_path(self.world, seq)
+        self._passages = []
+        for k in range(1, len(seq) - 1):
+            if self.world.degree(seq[k]) >= 3:
+                idx = np.nonzero(self.route.edge_of == k)[0]
+                s_at = float(self.route.s[idx[0]]) if len(idx) else self.route.length
+                self._passages.append((seq[k], seq[k + 1], s_at))
+        self._pass_ptr = 0
+
+    def _clear_index(self, idx: int, clearance: float) -> int:
+        """First route index >= idx whose point is on road and ``clearance`` from obstacles."""
+        pts = self.route.pts
+        for i in range(idx, len(pts), 4):
+            if self._point_clearance(pts[i]) >= clearance:
+                return i
+        return idx
+
+    def _point_clearance(self, p: np.ndarray) -> float:
+        best = math.inf
+        for ob in self.world.obstacles:
+            best = min(best, math.hypot(ob.x - p[0], ob.y - p[1]) - max(ob.half))
+        for q in getattr(self, '_ped_xy', np.zeros((0, 2))):
+            best = min(best, math.hypot(q[0] - p[0], q[1] - p[1]) - 0.2)
+        for q in getattr(self, '_car_xy', np.zeros((0, 2))):
+            best = min(best, math.hypot(q[0] - p[0], q[1] - p[1]) - 0.5)
+        return best - W.EGO_HALF_L
+
+    # ------------------------------------------------------------------ agents
+    def _update_agents(self, dt: float) -> None:
+        w = self.world
+        ego = np.array([self.x, self.y]) if hasattr(self, 'x') else np.array([-99.0, -99.0])
+        for i, p in enumerate(w.pedestrians):
+            span = float(np.linalg.norm(p.b - p.a))
+            walk = (p.b - p.a) / span * self._ped_dir[i]
+            pos = p.a + (p.b - p.a) * self._ped_u[i]
+            moving = True
+            if self._ped_pause[i] > 0:
+                self._ped_pause[i] -= dt
+                moving = False
+            else:
+                rel = ego - pos
+                dist = float(np.linalg.norm(rel))
+                if dist < 1.5 and float(rel @ walk) > 0.5 * dist:
+                    moving = False           # yield to the robot in its way
+            if moving and dt > 0:
+                du = p.speed * dt / span * self._ped_dir[i]
+                u = self._ped_u[i] + du
+                if u >= 1.0 or u <= 0.0:
+                    u = min(max(u, 0.0), 1.0)
+                    self._ped_dir[i] *= -1
+                    self._ped_pause[i] = p.pause
+                self._ped_u[i] = u
+            self._ped_xy[i] = p.a + (p.b - p.a) * self._ped_u[i]
+            self._ped_vel[i] = walk * p.speed if moving else 0.0
+            mid = self._ped_mocap[i]
+            self.data.mocap_pos[mid] = [self._ped_xy[i][0], self._ped_xy[i][1], 0.0]
+        for i, c in enumerate(w.cars):
+            pts = self._car_pts[i]
+            path = self._car_paths[i]
+            k = path.index_at(self._car_s[i])
+            pos = pts[k]
+            hd = float(path.heading[k])
+            fwd = np.array([math.cos(hd), math.sin(hd)])
+            lef = np.array([-fwd[1], fwd[0]])
+            blockers = [ego] + [self._car_xy[j] for j in range(i)]
+            stop = False
+            for q in blockers:
+                rel = q - pos
+                ax, lat = float(rel @ fwd), float(rel @ lef)
+                if 0.0 < ax < c.half[0] + 1.6 and abs(lat) < 0.75:
+                    stop = True
+            v = 0.0 if stop else c.speed
+            self._car_v[i] = v
+            self._car_s[i] = min(self._car_s[i] + v * dt, path.length)
+            k = path.index_at(self._car_s[i])
+            self._car_xy[i] = pts[k]
+            k2 = min(k + 6, len(pts) - 1)
+            k1 = max(k2 - 12, 0)
+            d = pts[k2] - pts[k1]
+            self._car_yaw[i] = math.atan2(d[1], d[0]) if np.linalg.norm(d) > 1e-6 else hd
+            mid = self._car_mocap[i]
+            self.data.mocap_pos[mid] = [self._car_xy[i][0], self._car_xy[i][1], 0.0]
+            cy, sy = math.cos(self._car_yaw[i] / 2), math.sin(self._car_yaw[i] / 2)
+            self.data.mocap_quat[mid] = [cy, 0, 0, sy]
+
+    def moving_obstacles(self) -> list[tuple[np.ndarray, np.ndarray, float]]:
+        """(position xy, velocity xy, radius) of every moving obstacle (cars as two discs)."""
+        out = []
+        for i in range(len(self.world.pedestrians)):
+            out.append((self._ped_xy[i].copy(), self._ped_vel[i].copy(),
+                        self.world.pedestrians[i].radius + 0.05))
+        for i, c in enumerate(self.world.cars):
+            fwd = np.array([math.cos(self._car_yaw[i]), math.sin(self._car_yaw[i])])
+            vel = fwd * self._car_v[i]
+            for sgn in (-1.0, 1.0):
+                out.append((self._car_xy[i] + fwd * sgn * c.half[0] * 0.5, vel,
+                            math.hypot(c.half[0] * 0.5, c.half[1])))
+        return out
+
+    # ------------------------------------------------------------------ stepping
+    def _apply_pose(self) -> None:
+        self.data.qpos[:3] = [self.x, self.y, self.yaw]
+        mujoco.mj_fwdPosition(self.model, self.data)
+
+    def step(self, v_cmd: float, omega_cmd: float, dt: float = 0.05) -> Observation:
+        """Advance ``dt`` seconds under the command (REP-103: v forward m/s, omega + = left)."""
+        if self.done:
+            return self._observe([])
+        dt = float(dt)
+        v_cmd = float(np.clip(v_cmd, V_MIN, V_MAX)) if np.isfinite(v_cmd) else 0.0
+        w_cmd = float(np.clip(omega_cmd, -W_MAX, W_MAX)) if np.isfinite(omega_cmd) else 0.0
+        n_sub = max(int(math.ceil(dt / 0.02)), 1)
+        h = dt / n_sub
+        dist = 0.0
+        for _ in range(n_sub):
+            self.v += float(np.clip(v_cmd - self.v, -A_MAX * h, A_MAX * h))
+            self.omega += float(np.clip(w_cmd - self.omega, -ALPHA_MAX * h, ALPHA_MAX * h))
+            if abs(self.omega) > 1e-6:
+                r = self.v / self.omega
+                ny = self.yaw + self.omega * h
+                self.x += r * (math.sin(ny) - math.sin(self.yaw))
+                self.y -= r * (math.cos(ny) - math.cos(self.yaw))
+                self.yaw = ny
+            else:
+                self.x += self.v * h * math.cos(self.yaw)
+                self.y += self.v * h * math.sin(self.yaw)
+            dist += abs(self.v) * h
+        self.yaw = (self.yaw + math.pi) % (2 * math.pi) - math.pi
+        self.t += dt
+        self._update_agents(dt)
+        self._apply_pose()
+        self._gps_step(dt)
+        events = self._account(dt, dist)
+        return self._observe(events)
+
+    def _gps_step(self, dt: float) -> None:
+        if self.gps_noise_m <= 0:
+            return
+        tau = 5.0
+        self._gps_err += (-self._gps_err * dt / tau
+                          + self.gps_noise_m * math.sqrt(2 * dt / tau) * self.rng.normal(0, 1, 2))
+
+    # ------------------------------------------------------------------ metrics
+    def _project(self) -> int:
+        p = np.array([self.x, self.y])
+        lo = max(self._prog - 40, 0)
+        hi = min(self._prog + 200, len(self.route.pts))
+        d = np.linalg.norm(self.route.pts[lo:hi] - p, axis=1)
+        self._prog = lo + int(np.argmin(d))
+        return self._prog
+
+    def _account(self, dt: float, dist: float) -> list[str]:
+        m = self.m
+        events: list[str] = []
+        m['length'] += dist
+        m['time'] += dt
+        k = self._project()
+        rp = self.route.pts[k]
+        hd = float(self.route.heading[k])
+        lat = -(self.x - rp[0]) * math.sin(hd) + (self.y - rp[1]) * math.cos(hd)
+        m['dev_sum'] += abs(lat)
+        m['head_sum'] += abs((self.yaw - hd + math.pi) % (2 * math.pi) - math.pi)
+        m['n'] += 1
+        if self.route.edge_of[k] >= 0 and lat > W.LANE_W / 2:
+            m['wrong_lane'] += dt
+        m['min_clear'] = min(m['min_clear'], self.clearance())
+        self._track_junctions()
+        # interventions
+        reason = None
+        contact_cls = self._contact_class()
+        if contact_cls is not None:
+            if not self._in_contact:
+                name = CLASS_NAMES.get(contact_cls, 'static')
+                m['collisions'][name] = m['collisions'].get(name, 0) + 1
+                reason = f'collision:{name}'
+            self._in_contact = True
+        else:
+            self._in_contact = False
+        on_road = bool(self.world.on_road(np.array([self.x, self.y])))
+        self._offroad_t = 0.0 if on_road else self._offroad_t + dt
+        if reason is None and self._offroad_t > OFFROAD_S:
+            reason = 'off_road'
+        self._stuck_t = self._stuck_t + dt if abs(self.v) < 0.05 else 0.0
+        if reason is None and self._stuck_t > STUCK_S:
+            reason = 'stuck'
+        if reason is not None:
+            m['interventions'] += 1
+            events.append(f'intervention:{reason}')
+            if self.task == 'no_map':
+                self.done = True
+            else:
+                self._reset_to_lane(ahead=0.6 if reason != 'off_road' else 0.0)
+        if self.task == 'with_map' and self.route.length - float(self.route.s[self._prog]) < 0.5:
+            m['goal'] = True
+            self.done = True
+        if self.t >= self.time_limit - 1e-9:
+            self.done = True
+        if self.task == 'no_map' and self.route.length - float(self.route.s[self._prog]) < 20:
+            self._extend_walk()
+        return events
+
+    def _extend_walk(self) -> None:
+        seq = self.route.nodes
+        more = W.random_walk(self.world, self.rng, seq[-2], seq[-1], 20, avoid_dead_ends=False)
+        s_now = float(self.route.s[self._prog])
+        p = self.route.pts[self._prog].copy()
+        self._set_route(seq[:-1] + more[1:])
+        d = np.linalg.norm(self.route.pts - p, axis=1)
+        cand = np.nonzero(np.abs(self.route.s - s_now) < 1.0)[0]
+        self._prog = int(cand[np.argmin(d[cand])]) if len(cand) else int(np.argmin(d))
+
+    def _reset_to_lane(self, ahead: float) -> None:
+        s0 = float(self.route.s[self._prog]) + ahead
+        idx = self._clear_index(self.route.index_at(s0), 0.5)
+        self._prog = idx
+        self.x, self.y = (float(v) for v in self.route.pts[idx])
+        self.yaw = float(self.route.heading[idx])
+        self.v = self.omega = 0.0
+        self._offroad_t = self._stuck_t = 0.0
+        self._junction = None
+        self._pass_ptr = next((i for i, ps in enumerate(self._passages)
+                               if ps[2] > self.route.s[idx]), len(self._passages))
+        self._apply_pose()
+        self._in_contact = self._contact_class() is not None
+
+    def _track_junctions(self) -> None:
+        w = self.world
+        p = np.array([self.x, self.y])
+        cur = None
+        for j in w.junctions():
+            if np.all(np.abs(p - w.nodes[j]) <= W.ROAD_HALF + 0.3):
+                cur = j
+                break
+        prev = self._junction
+        self._junction = cur
+        if prev is None or cur == prev:
+            return
+        # left junction `prev`: which exit?
+        rel = p - w.nodes[prev]
+        rel = rel / max(np.linalg.norm(rel), 1e-9)
+        best, best_dot = None, 0.7
+        for n in w.adj[prev]:
+            dd = float(w.direction(prev, n) @ rel)
+            if dd > best_dot:
+                best, best_dot = n, dd
+        if best is None:
+            return
+        if self._pass_ptr < len(self._passages) and self._passages[self._pass_ptr][0] == prev:
+            expected = self._passages[self._pass_ptr][1]
+            if best == expected:
+                self._pass_ptr += 1
+                return
+        elif self.task == 'with_map':
+            # not the junction the route expected next: on route elsewhere, nothing to judge
+            seq = self.route.nodes
+            on_route = any(seq[k] == prev and seq[k + 1] == best for k in range(len(seq) - 1))
+            if on_route:
+                return
+        if self.task == 'with_map':
+            self.m['missed'] += 1
+            seq = self.route.nodes
+            new = W.shortest_route(w, prev, best, seq[-2], seq[-1])
+            if new is None:
+                return
+            done_len = float(self.route.s[self._prog])
+            old_remaining = self.route.length - done_len
+            self._set_route(new)
+            self._prog = 0
+            self._project()
+            self.route_length0 += max(self.route.length - float(self.route.s[self._prog])
+                                      - old_remaining, 0.0)
+        else:
+            more = W.random_walk(w, self.rng, prev, best, 30, avoid_dead_ends=False)
+            self._set_route(more)
+            self._prog = 0
+            self._project()
+
+    def _contact_class(self) -> int | None:
+        d = self.data
+        best = None
+        for i in range(d.ncon):
+            c = d.contact[i]
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if self._ego_geom not in (g1, g2):
+                continue
+            other = g2 if g1 == self._ego_geom else g1
+            cls = int(self.geom_class[other])
+            if cls in CLASS_NAMES and c.dist < 0:
+                best = cls
+        return best
+
+    def clearance(self, distmax: float = 3.0) -> float:
+        """Minimum distance (m) between the ego footprint and any obstacle, capped at distmax."""
+        ego = np.array([self.x, self.y])
+        best = distmax
+        xpos = self.data.geom_xpos
+        for g in self._obstacle_geoms:
+            if np.linalg.norm(xpos[g][:2] - ego) > distmax + 1.0:
+                continue
+            dd = mujoco.mj_geomDistance(self.model, self.data, self._ego_geom, int(g),
+                                        distmax, None)
+            best = min(best, dd)
+        return float(best)
+
+    def metrics(self) -> dict:
+        """Episode metrics so far, with the project's keys (plus a few extras)."""
+        m = self.m
+        n = max(m['n'], 1)
+        ncol = sum(m['collisions'].values())
+        km = m['length'] / 1000.0
+        if self.task == 'with_map':
+            done_len = float(self.route.s[self._prog])
+            remaining = 0.0 if m['goal'] else max(self.route.length - done_len, 0.0)
+            completion = float(np.clip(1.0 - remaining / max(self.route_length0, 1e-9), 0, 1))
+        else:
+            completion = None
+        out = {
+            'driving_length_m': round(m['length'], 3),
+            'driving_time_s': round(m['time'], 3),
+            'interventions': int(m['interventions']),
+            'missed_intersections': int(m['missed']),
+            'route_completion': None if completion is None else round(completion, 4),
+            'collisions_per_km': round(ncol / km, 3) if km > 1e-6 else 0.0,
+            'centerline_deviation_m': round(float(m['dev_sum']) / n, 4),
+            'heading_deviation_deg': round(math.degrees(float(m['head_sum']) / n), 3),
+            'wrong_lane_s': round(m['wrong_lane'], 3),
+            'min_clearance_m': round(m['min_clear'], 4) if math.isfinite(m['min_clear'])
+            else None,
+            'collisions': dict(m['collisions']),
+            'goal_reached': bool(m['goal']),
+            'seed': self.seed, 'scenario': self.scenario, 'task': self.task,
+        }
+        return out
+
+    # ------------------------------------------------------------------ observation
+    def _observe(self, events: list[str]) -> Observation:
+        images = {}
+        bottom = np.full((3, self.width), self.height - 1, np.int16)
+        if self.do_render:
+            images, seg = self._render()
+            bottom = self.bottom_labels(seg)
+        return Observation(images=images, bottom=bottom, intersection=self.intersection_labels(),
+                           steering=self.steering_label(), command=self.command_label(),
+                           route_map=self.route_map(), pose=np.array([self.x, self.y, self.yaw]),
+                           twist=np.array([self.v, self.omega]), time=self.t, done=self.done,
+                           events=events)
+
+    def _render(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        r = self.renderer
+        images = {}
+        app = self.world.appearance
+        for name in CAMERA_NAMES:
+            r.update_scene(self.data, camera=name, scene_option=self._opt)
+            img = r.render()
+            if self.randomize and (app.gain != 1.0 or self._noise_bank is not None):
+                f = img.astype(np.int16)
+                if app.gain != 1.0:
+                    f = (f * app.gain).astype(np.int16)
+                if self._noise_bank is not None:
+                    f += self._noise_bank[int(self.rng.integers(4))]
+                img = np.clip(f, 0, 255).astype(np.uint8)
+            images[name] = img
+        r.enable_segmentation_rendering()
+        seg = np.empty((3, self.height, self.width), np.int64)
+        for k, name in enumerate(CAMERA_NAMES):
+            r.update_scene(self.data, camera=name, scene_option=self._opt)
+            ids = r.render()[..., 0]
+            seg[k] = np.where(ids >= 0, self.geom_class[np.maximum(ids, 0)], C_SKY)
+        r.disable_segmentation_rendering()
+        return images, seg
+
+    def bottom_labels(self, seg: np.ndarray) -> np.ndarray:
+        """Exact bottom pixels (3, W) from segmentation classes (3, H, W) and the road mask."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        g = self._ground_pts
+        wx = self.x + g[..., 0] * c - g[..., 1] * s
+        wy = self.y + g[..., 0] * s + g[..., 1] * c
+        road = self.world.on_road(np.stack([wx, wy], axis=-1))
+        trav = road & (seg[:, self._r0:, :] == C_GROUND)
+        rev = trav[:, ::-1, :]                       # index 0 = bottom row
+        first_bad = np.argmax(~rev, axis=1)
+        all_ok = rev.all(axis=1)
+        rows = (self.height - 1 - first_bad).astype(np.int16)
+        rows[all_ok] = self.height // 4
+        return np.clip(rows, self.height // 4, self.height - 1).astype(np.int16)
+
+    def _local(self, p: np.ndarray) -> np.ndarray:
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        d = np.asarray(p) - np.array([self.x, self.y])
+        return np.stack([d[..., 0] * c + d[..., 1] * s, -d[..., 0] * s + d[..., 1] * c], -1)
+
+    def intersection_labels(self) -> np.ndarray:
+        """(3,) uint8: a junction branch on that camera's side inside its footprint."""
+        w = self.world
+        out = np.zeros(3, np.uint8)
+        p = np.array([self.x, self.y])
+        e, _, _ = w.edge_query(p)
+        near = set(w.edges[e])
+        for j in w.junctions():
+            if np.all(np.abs(p - w.nodes[j]) <= W.ROAD_HALF + 0.3):
+                near.add(j)
+        for j in near:
+            if w.degree(j) < 3:
+                continue
+            jl = self._local(w.nodes[j])
+            if _in_footprint(jl, 0.0):
+                out[1] = 1
+            for n in w.adj[j]:
+                bd = w.direction(j, n)
+                rel = math.atan2(bd[1], bd[0]) - self.yaw
+                srel = math.sin(rel)
+                if abs(srel) < 0.7:
+                    continue
+                k = 0 if srel > 0 else 2
+                perp = np.array([-bd[1], bd[0]])
+                pts = [w.nodes[j] + bd * (W.ROAD_HALF + dd) + perp * t
+                       for dd in (0.0, 1.0) for t in (-0.8, -0.4, 0.0, 0.4, 0.8)]
+                loc = self._local(np.array(pts))
+                yaw_cam = 60.0 if k == 0 else -60.0
+                if any(_in_footprint(q, yaw_cam) for q in loc):
+                    out[k] = 1
+        return out
+
+    def steering_label(self) -> float:
+        """Pure pursuit on the route's lane centre: yaw rate at 1 m/s / STEER_YAW_RATE."""
+        k = self._prog
+        path = self.route
+        s_t = float(path.s[k]) + STEER_LOOKAHEAD
+        j = path.index_at(s_t)
+        tgt = self._local(path.pts[j])
+        ld = max(float(np.hypot(*tgt)), 0.3)
+        alpha = math.atan2(tgt[1], tgt[0])
+        kappa = 2.0 * math.sin(alpha) / ld
+        return float(np.clip(kappa * 1.0 / STEER_YAW_RATE, -1.0, 1.0))
+
+    def command_label(self) -> int:
+        """The route's turn at its next node within COMMAND_DISTANCE (else go_forward)."""
+        path = self.route
+        k = self._prog
+        s_end = float(path.s[k]) + COMMAND_DISTANCE
+        hi = path.index_at(s_end)
+        idx = np.nonzero(path.node_of[k:hi + 1] >= 0)[0]
+        if len(idx) == 0:
+            return 1
+        t = int(path.node_of[k + idx[0]])
+        seq = path.nodes
+        if t <= 0 or t >= len(seq) - 1:
+            return 1
+        return W.turn_of(self.world, seq[t - 1], seq[t], seq[t + 1])
+
+    def gps_pose(self) -> np.ndarray:
+        """The noisy GPS position (x, y) and heading the route map is drawn around."""
+        return np.array([self.x + self._gps_err[0], self.y + self._gps_err[1], self.yaw])
+
+    def route_map(self) -> np.ndarray:
+        """(50, 50) uint8 heading-up binary crop of the route ahead around the GPS position."""
+        gx, gy, gyaw = self.gps_pose()
+        path = self.route
+        k = self._prog
+        lo = path.index_at(float(path.s[k]) - 4.0)
+        hi = path.index_at(float(path.s[k]) + 25.0)
+        pts = path.pts[lo:hi + 1:4]
+        c, s = math.cos(gyaw), math.sin(gyaw)
+        d = pts - np.array([gx, gy])
+        fx = d[:, 0] * c + d[:, 1] * s
+        fy = -d[:, 0] * s + d[:, 1] * c
+        col = (MAP_SIZE - 1) / 2.0 - fy / MAP_SCALE
+        row = MAP_EGO_ROW - fx / MAP_SCALE
+        img = np.zeros((MAP_SIZE, MAP_SIZE), np.uint8)
+        poly = np.round(np.stack([col, row], 1) * 16).astype(np.int32)
+        cv2.polylines(img, [poly], False, 1, 2, cv2.LINE_8, shift=4)
+        return img
+
+    # ------------------------------------------------------------------ extras
+    def camera_info(self, name: str) -> dict:
+        """Pinhole intrinsics of camera ``name`` (for sensor_msgs/CameraInfo)."""
+        cam = self.cams[name]
+        k = [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0]
+        return {'width': cam.width, 'height': cam.height, 'fx': cam.fx, 'fy': cam.fy,
+                'cx': cam.cx, 'cy': cam.cy, 'k': k, 'd': [0.0] * 5,
+                'p': [cam.fx, 0.0, cam.cx, 0.0, 0.0, cam.fy, cam.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+                'distortion_model': 'plumb_bob', 'yaw_deg': cam.yaw_deg,
+                'pitch_rad': cam.pitch_rad, 'mount_height_m': cam.mount_height_m}
+
+    def top_down(self, px_per_m: float = 12.0) -> np.ndarray:
+        """RGB top-down map (north up): roads, buildings, obstacles, route, vehicle."""
+        w = self.world
+        n = int(round(w.size * px_per_m))
+        img = cv2.resize(w.texture, (n, n), interpolation=cv2.INTER_AREA).copy()
+
+        def px(p):
+            return (int(round(p[0] * px_per_m)), int(round(p[1] * px_per_m)))
+
+        for b in w.buildings:
+            cv2.rectangle(img, px((b.x - b.hx, b.y - b.hy)), px((b.x + b.hx, b.y + b.hy)),
+                          tuple(int(255 * v) for v in b.rgba[:3]), -1)
+        for ob in w.obstacles:
+            poly = np.round(W.obstacle_corners(ob) * px_per_m).astype(np.int32)
+            cv2.fillPoly(img, [poly], (255, 60, 0))
+        route = np.round(self.route.pts * px_per_m).astype(np.int32)
+        cv2.polylines(img, [route], False, (0, 220, 255), max(1, int(px_per_m / 8)))
+        end = self.route.pts[-1]
+        cv2.circle(img, px(end), int(px_per_m * 0.6), (255, 0, 255), -1)
+        for q in self._ped_xy:
+            cv2.circle(img, px(q), max(int(px_per_m * 0.25), 2), (255, 255, 0), -1)
+        for i, c in enumerate(w.cars):
+            cy, sy = math.cos(self._car_yaw[i]), math.sin(self._car_yaw[i])
+            loc = np.array([[c.half[0], c.half[1]], [c.half[0], -c.half[1]],
+                            [-c.half[0], -c.half[1]], [-c.half[0], c.half[1]]])
+            poly = loc @ np.array([[cy, -sy], [sy, cy]]).T + self._car_xy[i]
+            cv2.fillPoly(img, [np.round(poly * px_per_m).astype(np.int32)], (200, 0, 200))
+        cy, sy = math.cos(self.yaw), math.sin(self.yaw)
+        tri = np.array([[0.45, 0], [-0.3, 0.28], [-0.3, -0.28]])
+        poly = tri @ np.array([[cy, -sy], [sy, cy]]).T + np.array([self.x, self.y])
+        cv2.fillPoly(img, [np.round(poly * px_per_m).astype(np.int32)], (30, 30, 255))
+        return np.ascontiguousarray(img[::-1])
+
+    def close(self) -> None:
+        """Free the renderer (its EGL context)."""
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _in_footprint(q: np.ndarray, yaw_deg: float) -> bool:
+    """Is vehicle-frame point ``q`` inside a camera's ground footprint (bearing, range)?"""
+    rng_ = float(np.hypot(q[0], q[1]))
+    if rng_ < 0.6 or rng_ > FOOTPRINT_RANGE:
+        return False
+    bearing = math.degrees(math.atan2(q[1], q[0])) - yaw_deg
+    bearing = (bearing + 180.0) % 360.0 - 180.0
+    return abs(bearing) <= 30.0

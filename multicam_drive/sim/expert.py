@@ -1,0 +1,129 @@
+"""Driving policies for the simulator: the privileged expert, a straight-line contrast, drift.
+
+Each policy exposes ``act(env) -> (v, omega)`` (REP-103, m/s and rad/s, positive = left) and
+reads the ``SimEnv``'s privileged state (route, obstacles, moving agents) directly.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from multicam_drive.sim import world as W
+
+
+class Expert:
+    """Lane-centre pure pursuit along the route with static-obstacle offsets and yielding.
+
+    Static obstacles: the route's lane centre is shifted left (cosine ramps) so the robot's
+    footprint passes each obstacle with ``margin``. Moving obstacles: the speed is limited so the
+    robot can stop before the first point of its path that any pedestrian or car (now or at
+    its constant-velocity prediction 0.5 / 1 / 1.5 s ahead) comes near.
+    """
+
+    def __init__(self, v_max: float = 1.0, omega_max: float = 1.5, lookahead: float = 0.7,
+                 a_lat: float = 0.6, margin: float = 0.2):
+        self.v_max = v_max
+        self.omega_max = omega_max
+        self.lookahead = lookahead
+        self.a_lat = a_lat
+        self.margin = margin
+        self._route_id = None
+        self._pts = None
+
+    def _path(self, env) -> np.ndarray:
+        if self._route_id is not id(env.route):
+            off = W.avoidance_offsets(env.route, env.world.obstacles, W.EGO_HALF_W, self.margin)
+            self._pts = W.offset_points(env.route, off)
+            self._route_id = id(env.route)
+        return self._pts
+
+    def act(self, env) -> tuple[float, float]:
+        pts = self._path(env)
+        path = env.route
+        k = env._prog
+        v_now = max(env.v, 0.0)
+        ld = self.lookahead + 0.4 * v_now
+        j = path.index_at(float(path.s[k]) + ld)
+        tgt = env._local(pts[j])
+        alpha = math.atan2(tgt[1], tgt[0])
+        dist = max(float(np.hypot(*tgt)), 0.2)
+        if abs(alpha) > math.radians(75):           # badly misaligned: turn on the spot
+            return 0.0, math.copysign(self.omega_max, alpha)
+        kappa = 2.0 * math.sin(alpha) / dist
+        # curvature ahead limits speed
+        hi = path.index_at(float(path.s[k]) + 1.5)
+        kmax = max(float(np.abs(path.curvature[k:hi + 1]).max()) if hi >= k else 0.0,
+                   abs(kappa))
+        v = self.v_max
+        if kmax > 1e-6:
+            v = min(v, math.sqrt(self.a_lat / kmax), self.omega_max / kmax)
+        v = min(v, self._v_obstacles(env, pts, k))
+        omega = kappa * v
+        if abs(omega) > self.omega_max:
+            omega = math.copysign(self.omega_max, omega)
+        if v < 0.05:
+            omega = 0.0 if abs(alpha) < math.radians(20) else omega
+        return float(v), float(omega)
+
+    def _v_obstacles(self, env, pts: np.ndarray, k: int) -> float:
+        movers = env.moving_obstacles()
+        if not movers:
+            return self.v_max
+        path = env.route
+        hi = path.index_at(float(path.s[k]) + 4.0)
+        idx = np.arange(k, hi + 1, 2)
+        cor = pts[idx]
+        along = path.s[idx] - path.s[k]
+        d_free = math.inf
+        for pos, vel, rad in movers:
+            for tau in (0.0, 0.5, 1.0, 1.5):
+                q = pos + vel * tau
+                d = np.linalg.norm(cor - q, axis=1)
+                hit = np.nonzero(d < W.EGO_HALF_W + rad + 0.15)[0]
+                if len(hit):
+                    d_free = min(d_free, float(along[hit[0]]))
+        if not math.isfinite(d_free):
+            return self.v_max
+        return min(self.v_max, math.sqrt(2 * 0.8 * max(d_free - W.EGO_HALF_L - 0.35, 0.0)))
+
+
+class StraightPolicy:
+    """Always drive straight ahead at ``v``: the contrast that shows what the metrics punish."""
+
+    def __init__(self, v: float = 1.0):
+        self.v = v
+
+    def act(self, env) -> tuple[float, float]:
+        del env
+        return self.v, 0.0
+
+
+class DriftInjector:
+    """Perturbs executed commands (not the labels) so recorded data contains recoveries.
+
+    Every few seconds a drift episode of 0.5-1.5 s adds a constant yaw-rate bias of
+    0.4-0.9 rad/s of random sign; between episodes a small OU noise is added.
+    """
+
+    def __init__(self, rng: np.random.Generator, rate_hz: float = 0.25, ou_sigma: float = 0.1):
+        self.rng = rng
+        self.rate = rate_hz
+        self.ou_sigma = ou_sigma
+        self._bias = 0.0
+        self._left = 0.0
+        self._ou = 0.0
+
+    def __call__(self, v: float, omega: float, dt: float) -> tuple[float, float]:
+        if self._left > 0:
+            self._left -= dt
+        else:
+            self._bias = 0.0
+            if self.rng.random() < self.rate * dt:
+                self._left = float(self.rng.uniform(0.5, 1.5))
+                self._bias = float(self.rng.choice([-1, 1]) * self.rng.uniform(0.4, 0.9))
+        self._ou += -self._ou * dt / 0.5 + self.ou_sigma * math.sqrt(dt) * \
+            float(self.rng.normal())
+        if v < 0.05:
+            return v, omega
+        return v, omega + self._bias + self._ou
