@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import importlib
 import signal
-import sys
 import time
 from collections.abc import Sequence
 
@@ -32,6 +31,12 @@ CHUNK_S = 0.02      # longest sleep between stop-flag checks
 
 def msg_class(msgtype: str, path: str = ''):
     """The installed Python class for ``pkg/msg/Name``; :class:`BagError` if absent."""
+    try:  # rosidl_runtime_py where a ROS install provides it; else import by name
+        from rosidl_runtime_py.utilities import get_message
+
+        return get_message(msgtype)
+    except (ImportError, AttributeError, ValueError, ModuleNotFoundError):
+        pass
     pkg, _, name = msgtype.partition('/msg/')
     if not name:
         pkg, _, name = msgtype.partition('/')
@@ -195,10 +200,3 @@ def _send_clock(pub, stamp_ns: int) -> None:
     msg = Clock()
     msg.clock.sec, msg.clock.nanosec = divmod(int(stamp_ns), 1_000_000_000)
     pub.publish(msg)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Console entry: the same as ``multicam-drive bag play``."""
-    from multicam_drive.cli import main as cli_main
-
-    return cli_main(['bag', 'play', *(sys.argv[1:] if argv is None else argv)])

@@ -40,9 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     play.add_argument('--loop', '-l', action='store_true', help='repeat until Ctrl-C')
     play.add_argument('--start', type=float, default=0.0, metavar='S',
                       help='start S seconds into the bag')
-    play.add_argument('--remap', nargs='+', default=[], metavar='FROM:=TO',
+    play.add_argument('--remap', nargs='+', action='extend', default=[], metavar='FROM:=TO',
                       help='publish topic FROM on TO')
-    play.add_argument('--topics', nargs='+', default=None, metavar='TOPIC',
+    play.add_argument('--topics', nargs='+', action='extend', default=None, metavar='TOPIC',
                       help='play only these topics (each must be in the bag)')
     play.add_argument('--clock', action='store_true', help='publish /clock from bag time')
     play.add_argument('--clock-hz', type=float, default=40.0)

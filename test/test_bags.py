@@ -68,8 +68,8 @@ def _messages() -> list[tuple[str, str, int, bytes]]:
     out = []
     for i, ms in enumerate(OFFSETS_MS):
         t = T0 + ms * 1_000_000
-        out.append(('/cam', IMAGE, t, serialize_message(_image(i))))
-        out.append(('/cmd', TWIST, t + 10_000_000, serialize_message(_twist(i))))
+        out.append(('/bagtest/cam', IMAGE, t, serialize_message(_image(i))))
+        out.append(('/bagtest/cmd', TWIST, t + 10_000_000, serialize_message(_twist(i))))
     assert len({m[2] for m in out}) == len(out)  # no ties: play order is unambiguous
     return sorted(out, key=lambda m: m[2])
 
@@ -97,7 +97,7 @@ def _recorded_qos():
     """Offered QoS as ros2 bag records it from DDS (history unknown, depth 0)."""
     cam = make_qos('best_effort', 'volatile', 0, 'unknown')
     cmd = make_qos('reliable', 'transient_local', 0, 'unknown')
-    return {'/cam': [cam], '/cmd': [cmd]}
+    return {'/bagtest/cam': [cam], '/bagtest/cmd': [cmd]}
 
 
 @pytest.fixture(scope='module')
@@ -127,8 +127,8 @@ def _ros1_bag(root: Path) -> tuple[Path, list]:
     T = ts.types
     src = root / 'ros1.bag'
     with Writer(src) as w:
-        cc = w.add_connection('/cmd', TWIST, typestore=ts)
-        ci = w.add_connection('/cam', IMAGE, typestore=ts)
+        cc = w.add_connection('/bagtest/cmd', TWIST, typestore=ts)
+        ci = w.add_connection('/bagtest/cam', IMAGE, typestore=ts)
         for i, ms in enumerate(OFFSETS_MS[:8]):
             t = T0 + ms * 1_000_000
             v = T['geometry_msgs/msg/Vector3']
@@ -244,8 +244,8 @@ def test_info_json(bags):
         assert d['start_ns'] == T0 and d['end_ns'] == T0 + 610_000_000
         assert d['duration_s'] == pytest.approx(0.61)
         counts = {t['name']: (t['type'], t['count']) for t in d['topics']}
-        assert counts == {'/cam': (IMAGE, 12), '/cmd': (TWIST, 12)}
-        cmd = next(t for t in d['topics'] if t['name'] == '/cmd')
+        assert counts == {'/bagtest/cam': (IMAGE, 12), '/bagtest/cmd': (TWIST, 12)}
+        cmd = next(t for t in d['topics'] if t['name'] == '/bagtest/cmd')
         assert cmd['offered_qos'][0]['durability'] == 'transient_local'
         assert len(msgs) == 24
     text = subprocess.run([CLI, 'bag', 'info', str(bags['ros1'][0])], capture_output=True,
@@ -291,12 +291,15 @@ def test_errors_one_line_nonzero(bags, tmp_path):
         'sqlite truncated': (['play', str(_damage(tmp_path, sql, 'truncated'))], 'malformed'),
         'sqlite garbage': (['play', str(_damage(tmp_path, sql, 'garbage'))], 'database'),
         'count mismatch': (['play', str(_damage(tmp_path, mcap, 'count'))], 'truncated bag'),
-        'absent topic': (['play', str(mcap), '--topics', '/cam', '/lidar'],
+        'absent topic': (['play', str(mcap), '--topics', '/bagtest/cam', '/lidar'],
                          'topic(s) not in bag: /lidar'),
         'info truncated': (['info', str(_damage(tmp_path, sql, 'truncated'))], 'malformed'),
-        'record over existing': (['record', '--out', str(mcap), '/cmd'], 'exists already'),
+        'record over existing': (['record', '--out', str(mcap), '/bagtest/cmd'], 'exists already'),
         'ros1 unconverted': (['play', str(tmp_path.parent / 'nothing.bag')], 'does not exist'),
     }
+    custom = tmp_path / 'custom_type'
+    write_bag(custom, [('/x', 'foo_msgs/msg/Bar', T0, b'\x00\x01\x00\x00')], 'mcap')
+    cases['type not installed'] = (['play', str(custom)], 'foo_msgs/msg/Bar is not installed')
     for name, (args, needle) in cases.items():
         r = _bag_cli(*args)
         lines = r.stderr.strip().splitlines()
@@ -317,7 +320,7 @@ def test_errors_one_line_nonzero(bags, tmp_path):
                                        ('mcap', 2.0)])
 def test_play_order_and_timing(bags, ros_node, start_node, name, rate):
     bag, expected = bags[name]
-    got, rc, out = _play(ros_node, start_node, bag, {'/cam': IMAGE, '/cmd': TWIST},
+    got, rc, out = _play(ros_node, start_node, bag, {'/bagtest/cam': IMAGE, '/bagtest/cmd': TWIST},
                          len(expected), '--rate', str(rate))
     assert rc == 0, out
     assert len(got) == len(expected), out
@@ -330,28 +333,30 @@ def test_play_remap_topics_clock_qos(bags, ros_node, start_node):
     from rosgraph_msgs.msg import Clock
 
     bag, msgs = bags['mcap']
-    expected = [m for m in msgs if m[0] == '/cmd']
+    expected = [m for m in msgs if m[0] == '/bagtest/cmd']
     clocks: list[int] = []
     ros_node.create_subscription(
         Clock, '/clock', lambda m: clocks.append(m.clock.sec * 10**9 + m.clock.nanosec), 100)
     qos_seen = []
 
     def durability_seen() -> bool:
-        infos = ros_node.get_publishers_info_by_topic('/robot/cmd')
+        infos = ros_node.get_publishers_info_by_topic('/bagtest/robot/cmd')
         qos_seen.extend(i.qos_profile.durability for i in infos)
         return bool(infos)
 
     got: list = []
-    _subscribe(ros_node, {'/robot/cmd': TWIST, '/cam': IMAGE, '/cmd': TWIST}, got)
-    proc = start_node('multicam-drive', 'bag', 'play', str(bag), '--remap', '/cmd:=/robot/cmd',
-                      '--topics', '/cmd', '--clock', '--wait', '20')
+    _subscribe(ros_node, {'/bagtest/robot/cmd': TWIST, '/bagtest/cam': IMAGE,
+                          '/bagtest/cmd': TWIST}, got)
+    proc = start_node('multicam-drive', 'bag', 'play', str(bag),
+                      '--remap', '/bagtest/cmd:=/bagtest/robot/cmd', '--topics', '/bagtest/cmd',
+                      '--clock', '--wait', '20')
     assert spin_until(ros_node, durability_seen, 15)
     spin_until(ros_node, lambda: not proc.alive() and len(got) >= len(expected), 20)
     spin_until(ros_node, lambda: False, 0.2)
     assert proc.stop() == 0, proc.log_path.read_text()
     # only the selected topic, only under its new name, bytes and schedule as recorded
-    assert {n for n, _, _ in got} == {'/robot/cmd'}
-    _check_schedule(got, [('/robot/cmd', *m[1:]) for m in expected], 1.0)
+    assert {n for n, _, _ in got} == {'/bagtest/robot/cmd'}
+    _check_schedule(got, [('/bagtest/robot/cmd', *m[1:]) for m in expected], 1.0)
     # the bag's recorded offered QoS (transient local) is what the player offers
     assert qos_seen[0] == DurabilityPolicy.TRANSIENT_LOCAL
     # /clock: bag time, never going backwards, ending at the last message's stamp
@@ -365,15 +370,15 @@ def test_play_loop_and_start(bags, ros_node, start_node):
     # --start 0.25 s: the first message played is the one at 260 ms
     tail = [m for m in msgs if m[2] >= T0 + 250_000_000]
     got: list = []
-    _subscribe(ros_node, {'/cam': IMAGE, '/cmd': TWIST}, got)
+    _subscribe(ros_node, {'/bagtest/cam': IMAGE, '/bagtest/cmd': TWIST}, got)
     proc = start_node('multicam-drive', 'bag', 'play', str(bag), '--loop', '--start', '0.25',
                       '--rate', '2')
-    need = {t: 2 * sum(1 for m in tail if m[0] == t) for t in ('/cam', '/cmd')}
+    need = {t: 2 * sum(1 for m in tail if m[0] == t) for t in ('/bagtest/cam', '/bagtest/cmd')}
     assert spin_until(ros_node, lambda: all(
         sum(1 for g in got if g[0] == t) >= k for t, k in need.items()), 20), proc.output()
     assert proc.stop(signal.SIGTERM) == 0
     passes: list[list] = [[], []]
-    for topic in ('/cam', '/cmd'):
+    for topic in ('/bagtest/cam', '/bagtest/cmd'):
         mine = [g for g in got if g[0] == topic]
         k = sum(1 for m in tail if m[0] == topic)
         assert len(mine) >= 2 * k
@@ -396,42 +401,42 @@ def test_record_reads_back(tmp_path, ros_node, start_node, storage, sig, select)
     from sensor_msgs.msg import Image
 
     out = tmp_path / f'recorded_{storage}'
-    pub_img = ros_node.create_publisher(Image, '/rec/cam', qos_profile_sensor_data)
-    pub_cmd = ros_node.create_publisher(Twist, '/rec/cmd', 10)
-    topics = ['/rec/cam', '/rec/cmd'] if select == 'topics' else ['--all']
+    pub_img = ros_node.create_publisher(Image, '/bagtest/rec/cam', qos_profile_sensor_data)
+    pub_cmd = ros_node.create_publisher(Twist, '/bagtest/rec/cmd', 10)
+    topics = ['/bagtest/rec/cam', '/bagtest/rec/cmd'] if select == 'topics' else ['--all']
     proc = start_node('multicam-drive', 'bag', 'record', '--out', str(out), '--storage', storage,
                       *topics)
     assert spin_until(ros_node, lambda: pub_img.get_subscription_count() > 0
                       and pub_cmd.get_subscription_count() > 0, 20), proc.output()
     spin_until(ros_node, lambda: False, 0.3)  # recorder side of discovery settles
-    sent = {'/rec/cam': [], '/rec/cmd': []}
+    sent = {'/bagtest/rec/cam': [], '/bagtest/rec/cmd': []}
     for i in range(15):
         img, cmd = _image(i), _twist(i)
         pub_img.publish(img)
         pub_cmd.publish(cmd)
-        sent['/rec/cam'].append(img)
-        sent['/rec/cmd'].append(cmd)
+        sent['/bagtest/rec/cam'].append(img)
+        sent['/bagtest/rec/cmd'].append(cmd)
         spin_until(ros_node, lambda: False, 0.03)
     spin_until(ros_node, lambda: False, 0.5)
     assert proc.stop(sig) == 0, proc.log_path.read_text()
     log = proc.log_path.read_text()
-    assert '/rec/cam=15' in log and '/rec/cmd=15' in log, log
+    assert '/bagtest/rec/cam=15' in log and '/bagtest/rec/cmd=15' in log, log
 
     info = bag_info(out)
     counts = {t.name: t.count for t in info.topics}
     assert info.storage == storage and info.message_count == sum(counts.values())
-    assert {k: v for k, v in counts.items() if k.startswith('/rec/')} == {
-        '/rec/cam': 15, '/rec/cmd': 15}
+    assert {k: v for k, v in counts.items() if k.startswith('/bagtest/rec/')} == {
+        '/bagtest/rec/cam': 15, '/bagtest/rec/cmd': 15}
     assert '/rosout' not in counts and '/parameter_events' not in counts
-    cmd_qos = next(t for t in info.topics if t.name == '/rec/cmd').offered_qos
-    cam_qos = next(t for t in info.topics if t.name == '/rec/cam').offered_qos
+    cmd_qos = next(t for t in info.topics if t.name == '/bagtest/rec/cmd').offered_qos
+    cam_qos = next(t for t in info.topics if t.name == '/bagtest/rec/cam').offered_qos
     assert cmd_qos[0]['reliability'] == 'reliable'
     assert cam_qos[0]['reliability'] == 'best_effort'
     with Reader(out) as r:
-        got = {'/rec/cam': [], '/rec/cmd': []}
+        got = {'/bagtest/rec/cam': [], '/bagtest/rec/cmd': []}
         stamps = []
         for c, t, d in r.messages(connections=[c for c in r.connections
-                                               if c.topic.startswith('/rec/')]):
+                                               if c.topic.startswith('/bagtest/rec/')]):
             cls = Image if c.msgtype == IMAGE else Twist
             got[c.topic].append(deserialize_message(bytes(d), cls))
             stamps.append(t)
