@@ -161,13 +161,17 @@ def test_msg_to_scan_rejects_bad_layouts():
 
 def test_near_obstacle_at_the_image_edge_wins_over_the_background():
     # near the image edges a low (near) row has a wider azimuth than a high (far) row of
-    # the same column, so the outline folds back; each ray must take the nearest return
+    # the same column, so the outline folds back: the far wall right of the near obstacle
+    # covers some of the same angles; each ray must take the nearest return
     cam = rig()['center']
-    rows = np.full(W, 50.0)
-    rows[148:] = 120.0
+    rows = np.full(W, 120.0)
+    rows[148:] = 50.0
     scan = ScanGeometry(cam).scan(rows)
     az, rng = column_ranges(cam, rows)
-    for u in range(150, W - 1):
+    assert az[148] > az[147]                               # folded
+    both = (scan.angles < az[148]) & (scan.angles > az[147])
+    assert both.sum() >= 4
+    assert np.all(scan.ranges[both] < 1.0) and rng[148:].min() > 4.0
+    for u in range(120, 147):
         k = int(np.argmin(np.abs(scan.angles - az[u])))
-        assert scan.ranges[k] == pytest.approx(rng[u], rel=0.02)
-    assert scan.ranges[0] == pytest.approx(rng[W - 1], rel=0.02)
+        assert scan.ranges[k] == pytest.approx(rng[u], rel=0.01)
