@@ -29,8 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--scenario', choices=('simple', 'complex', 'both'), default='both')
     parser.add_argument('--workers', type=int, default=2, help='parallel worker processes')
     parser.add_argument('--frames-per-shard', type=int, default=200)
-    parser.add_argument('--every', type=int, default=2,
-                        help='record every k-th 0.05 s step (default 2: 10 Hz)')
+    parser.add_argument('--every', type=int, default=4,
+                        help='record every k-th 0.05 s step (default 4: 5 Hz)')
     parser.add_argument('--width', type=int, default=160)
     parser.add_argument('--height', type=int, default=128)
     parser.add_argument('--no-randomize', action='store_true',
@@ -101,8 +101,8 @@ def record_shard(job: dict) -> dict:
                 i += 1
             v, om = expert.act(env)
             v, om = drift(v, om, DT)
-            obs = env.step(v, om, DT)
             step += 1
+            obs = env.step(v, om, DT, render=step % job['every'] == 0)
     finally:
         env.close()
     np.savez(job['path'], **arrays)

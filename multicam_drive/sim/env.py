@@ -80,7 +80,7 @@ class SimEnv:
     def __init__(self, seed: int, scenario: str = 'simple', task: str = 'with_map',
                  width: int = 160, height: int = 128, randomize: bool = True,
                  gps_noise_m: float = 1.0, perturb_start: bool = False, episode: int = 0,
-                 render: bool = True):
+                 render: bool = True, world: W.World | None = None):
         if task not in TASKS:
             raise ValueError(f'task must be one of {TASKS}, got {task!r}')
         self.seed, self.scenario, self.task = int(seed), scenario, task
@@ -90,7 +90,7 @@ class SimEnv:
         self.perturb_start = perturb_start
         self.episode = episode
         self.do_render = render
-        self.world = W.make_world(self.seed, scenario, randomize)
+        self.world = world if world is not None else W.make_world(self.seed, scenario, randomize)
         self.cams: dict[str, PinholeCamera] = rig(self.width, self.height)
         self._car_paths = [W.lane_path(self.world, c.nodes) for c in self.world.cars]
         self._car_pts = []
@@ -311,6 +311,16 @@ class SimEnv:
         self._apply_pose()
         return self._observe([])
 
+    def set_pose(self, x: float, y: float, yaw: float) -> Observation:
+        """Teleport the robot (at rest) to a pose and observe; metrics are not touched."""
+        self.x, self.y, self.yaw = float(x), float(y), float(yaw)
+        self.v = self.omega = 0.0
+        d = np.linalg.norm(self.route.pts - np.array([self.x, self.y]), axis=1)
+        self._prog = int(np.argmin(d))
+        self._junction = None
+        self._apply_pose()
+        return self._observe([])
+
     def _set_route(self, seq: list[int]) -> None:
         self.route = W.lane_path(self.world, seq)
         self._passages = []
@@ -416,10 +426,15 @@ class SimEnv:
         self.data.qpos[:3] = [self.x, self.y, self.yaw]
         mujoco.mj_fwdPosition(self.model, self.data)
 
-    def step(self, v_cmd: float, omega_cmd: float, dt: float = 0.05) -> Observation:
-        """Advance ``dt`` seconds under the command (REP-103: v forward m/s, omega + = left)."""
+    def step(self, v_cmd: float, omega_cmd: float, dt: float = 0.05,
+             render: bool | None = None) -> Observation:
+        """Advance ``dt`` seconds under the command (REP-103: v forward m/s, omega + = left).
+
+        ``render=False`` skips the cameras (``images`` empty, ``bottom`` all H-1) for steps
+        nobody looks at; None renders if the env was built with ``render=True``.
+        """
         if self.done:
-            return self._observe([])
+            return self._observe([], render)
         dt = float(dt)
         v_cmd = float(np.clip(v_cmd, V_MIN, V_MAX)) if np.isfinite(v_cmd) else 0.0
         w_cmd = float(np.clip(omega_cmd, -W_MAX, W_MAX)) if np.isfinite(omega_cmd) else 0.0
@@ -445,7 +460,7 @@ class SimEnv:
         self._apply_pose()
         self._gps_step(dt)
         events = self._account(dt, dist)
-        return self._observe(events)
+        return self._observe(events, render)
 
     def _gps_step(self, dt: float) -> None:
         if self.gps_noise_m <= 0:
@@ -647,10 +662,10 @@ class SimEnv:
         return out
 
     # ------------------------------------------------------------------ observation
-    def _observe(self, events: list[str]) -> Observation:
+    def _observe(self, events: list[str], render: bool | None = None) -> Observation:
         images = {}
         bottom = np.full((3, self.width), self.height - 1, np.int16)
-        if self.do_render:
+        if self.do_render and render is not False:
             images, seg = self._render()
             bottom = self.bottom_labels(seg)
         return Observation(images=images, bottom=bottom, intersection=self.intersection_labels(),
