@@ -168,10 +168,18 @@ def _play(node, start_node, bag: Path, topics: dict[str, str], n_expected: int,
     got: list = []
     _subscribe(node, topics, got)
     proc = start_node('multicam-drive', 'bag', 'play', str(bag), *args)
-    spin_until(node, lambda: not proc.alive() and len(got) >= n_expected, timeout)
+    offered: dict[str, str] = {}  # topic -> the player's offered reliability
+
+    def done() -> bool:
+        for t in topics:
+            if t not in offered and (infos := node.get_publishers_info_by_topic(t)):
+                offered[t] = infos[0].qos_profile.reliability.name
+        return not proc.alive() and len(got) >= n_expected
+
+    spin_until(node, done, timeout)
     spin_until(node, lambda: False, 0.2)  # anything extra would show up here
     rc = proc.stop()
-    return got, rc, proc.log_path.read_text()
+    return got, rc, proc.log_path.read_text() + f'\noffered: {dict(sorted(offered.items()))}'
 
 
 def _check_schedule(got: list, expected: list, rate: float) -> None:
@@ -320,9 +328,12 @@ def test_errors_one_line_nonzero(bags, tmp_path):
                                        ('mcap', 2.0)])
 def test_play_order_and_timing(bags, ros_node, start_node, name, rate):
     bag, expected = bags[name]
-    got, rc, out = _play(ros_node, start_node, bag, {'/bagtest/cam': IMAGE, '/bagtest/cmd': TWIST},
+    got, rc, out = _play(ros_node, start_node, bag,
+                         {'/bagtest/cam': IMAGE, '/bagtest/cmd': TWIST},
                          len(expected), '--rate', str(rate))
     assert rc == 0, out
+    # images: sensor-data QoS (by type for the converted bag, as recorded for the others)
+    assert "offered: {'/bagtest/cam': 'BEST_EFFORT', '/bagtest/cmd': 'RELIABLE'}" in out, out
     assert len(got) == len(expected), out
     _check_schedule(got, expected, rate)
     assert f'played {len(expected)} messages' in out
