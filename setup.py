@@ -9,7 +9,11 @@ PACKAGE = 'multicam_drive'
 NODES = {
     'indicator_fusion': 'drive_nodes.indicator_fusion:main',
     'drive_controller': 'drive_nodes.drive_controller:main',
+    'camera_ingest': 'drive_nodes.camera_ingest:main',
+    'perception': 'drive_nodes.perception:main',
+    'route_command': 'drive_nodes.route_command:main',
     'sim_vehicle': 'drive_nodes.sim_vehicle:main',
+    'demo_recorder': 'drive_nodes.demo_recorder:main',
 }
 
 setup(

@@ -1,0 +1,63 @@
+"""Randomly initialised (seeded) perception and MapNet ONNX files for the node tests.
+
+Trained weights are not shipped with the tests, so the node tests export fresh networks with
+the models package's own export code (``models.export.export_module`` and the ``*Export``
+wrappers) once per test session into a temporary folder. Tests may import torch; the nodes
+under test never do.
+
+Use in a test module::
+
+    from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
+
+    def test_x(onnx_models):
+        onnx_models.perception, onnx_models.mapnet   # paths
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+SEED = 1234
+_CACHE: dict = {}
+
+
+@dataclass(frozen=True)
+class Models:
+    """Paths of the exported ONNX files."""
+
+    perception: Path
+    mapnet: Path
+
+
+def export_random_models(folder: Path, seed: int = SEED) -> Models:
+    """Export a seeded random PerceptionNet (160x128) and MapNet to ``folder``."""
+    import torch
+
+    from models.export import export_module
+    from models.networks import MapNet, MapNetExport, PerceptionExport, PerceptionNet
+
+    torch.manual_seed(seed)
+    gen = torch.Generator().manual_seed(seed)
+    meta = {'format': 'multicam_drive.onnx/1', 'config': {'random_init_seed': seed}}
+    net = PerceptionNet(160, 128).eval()
+    example = torch.randint(0, 256, (3, 128, 160, 3), dtype=torch.uint8, generator=gen)
+    perception = folder / 'perception.onnx'
+    export_module(PerceptionExport(net).eval(), example, perception, 'images',
+                  ['bottom_rows', 'bottom_confidence', 'steering', 'p_intersection'],
+                  {**meta, 'kind': 'perception'})
+    mnet = MapNet().eval()
+    maps = (torch.rand(3, 50, 50, generator=gen) < 0.2).to(torch.uint8)
+    mapnet = folder / 'mapnet.onnx'
+    export_module(MapNetExport(mnet).eval(), maps, mapnet, 'route_map', ['command_probs'],
+                  {**meta, 'kind': 'mapnet'})
+    return Models(perception, mapnet)
+
+
+@pytest.fixture(scope='session')
+def onnx_models(tmp_path_factory) -> Models:
+    """One export per session, shared by every module that imports this fixture."""
+    if 'models' not in _CACHE:
+        _CACHE['models'] = export_random_models(tmp_path_factory.mktemp('onnx_models'))
+    return _CACHE['models']
