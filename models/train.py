@@ -27,7 +27,13 @@ import numpy as np
 
 from models.errors import DatasetError, ModelFileError
 
-DEFAULT_EPOCHS = {1: 6, 2: 4, 3: 10}
+# Without --epochs*, each stage runs as many epochs as fit its image budget (at least 2, at
+# most 30): stage 1 counts trained images (all cameras), stage 2 images through the frozen
+# encoder (steering + intersection batches). Sized for the 60-minute target on 2 CPU cores
+# (stage 1 ~50 img/s, stage 2 ~200 img/s, measured); stage 3 (MapNet) is cheap.
+IMAGE_BUDGET = {1: 90_000, 2: 150_000}
+DEFAULT_EPOCHS_3 = 10
+EPOCH_RANGE = (2, 30)
 STAGE_NAMES = {1: 'bottom_pixel', 2: 'steering_intersection', 3: 'mapnet'}
 
 
@@ -37,11 +43,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', required=True, help='folder for checkpoints and curves')
     parser.add_argument('--stages', default='1,2,3', help='comma list of stages (default 1,2,3)')
     parser.add_argument('--epochs', type=int, default=None,
-                        help='epochs for every stage (overrides the per-stage defaults '
-                             f'{DEFAULT_EPOCHS})')
+                        help='epochs for every stage (default: stages 1 and 2 fit an image '
+                             f'budget of {IMAGE_BUDGET} images, stage 3 {DEFAULT_EPOCHS_3})')
     for s in (1, 2, 3):
         parser.add_argument(f'--epochs-{s}', type=int, default=None,
-                            help=f'epochs of stage {s} (default {DEFAULT_EPOCHS[s]})')
+                            help=f'epochs of stage {s}')
     parser.add_argument('--batch-size', type=int, default=32)
     parser.add_argument('--lr', type=float, default=1e-4)
     parser.add_argument('--seed', type=int, default=0, help='one seed makes the run repeatable')
@@ -89,8 +95,7 @@ class _Trainer:
     def __init__(self, args: argparse.Namespace):
         self.args = args
         self.stages = _parse_stages(args.stages)
-        self.epochs = {s: (getattr(args, f'epochs_{s}') or args.epochs or DEFAULT_EPOCHS[s])
-                       for s in (1, 2, 3)}
+        self.epochs: dict[int, int] = {}
         if args.batch_size < 1:
             raise ValueError(f'--batch-size {args.batch_size}: must be >= 1')
         self.out = Path(args.out)
@@ -121,6 +126,16 @@ class _Trainer:
         if len(self.train_split) < self.world:
             raise DatasetError(f'{self.data.root}: {len(self.train_split)} training frames, '
                                f'fewer than the {self.world} ranks')
+        n = len(self.train_split)
+        per_epoch = {1: 3 * n, 2: 2 * self.args.batch_size * max(1, n // self.args.batch_size)}
+        for s in (1, 2, 3):
+            given = getattr(self.args, f'epochs_{s}') or self.args.epochs
+            if given:
+                self.epochs[s] = given
+            elif s == 3:
+                self.epochs[s] = DEFAULT_EPOCHS_3
+            else:
+                self.epochs[s] = int(np.clip(round(IMAGE_BUDGET[s] / per_epoch[s]), *EPOCH_RANGE))
         if self.rank == 0:
             self.out.mkdir(parents=True, exist_ok=True)
         self.history: list[dict] = []
@@ -148,7 +163,8 @@ class _Trainer:
         summary: dict = {'out': str(self.out), 'world_size': self.world,
                          'train_seeds': self.train_seeds, 'val_seeds': self.val_seeds,
                          'train_frames': len(self.train_split),
-                         'val_frames': len(self.val_split), 'stages': {}}
+                         'val_frames': len(self.val_split),
+                         'epochs': {str(k): v for k, v in self.epochs.items()}, 'stages': {}}
         net = None
         if 1 in self.stages or 2 in self.stages:
             torch.manual_seed(self.args.seed)
