@@ -101,9 +101,7 @@ class SimEnv:
         self._precompute_rays()
         self.renderer = None
         if render:
-            self.renderer = mujoco.Renderer(self.model, self.height, self.width,
-                                            max_geom=self.model.ngeom + 50)
-            self._opt = mujoco.MjvOption()
+            self.renderer = _TripleRenderer(self.model, self.width, self.height)
         self.reset()
 
     # ------------------------------------------------------------------ model
@@ -133,7 +131,7 @@ class SimEnv:
 <option timestep="0.05" gravity="0 0 0"/>
 <statistic extent="30" center="{w.size / 2} {w.size / 2} 0"/>
 <visual>
-  <global offwidth="{self.width}" offheight="{self.height}"/>
+  <global offwidth="{3 * self.width}" offheight="{self.height}"/>
   <quality shadowsize="0" offsamples="0"/>
   <headlight ambient="{app.ambient:.3f} {app.ambient:.3f} {app.ambient:.3f}"
     diffuse="{app.headlight:.3f} {app.headlight:.3f} {app.headlight:.3f}" specular="0 0 0"/>
@@ -675,12 +673,11 @@ class SimEnv:
                            events=events)
 
     def _render(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
-        r = self.renderer
+        rgb, ids = self.renderer.render(self.data)
         images = {}
         app = self.world.appearance
-        for name in CAMERA_NAMES:
-            r.update_scene(self.data, camera=name, scene_option=self._opt)
-            img = r.render()
+        for k, name in enumerate(CAMERA_NAMES):
+            img = rgb[:, k * self.width:(k + 1) * self.width]
             if self.randomize and (app.gain != 1.0 or self._noise_bank is not None):
                 f = img.astype(np.int16)
                 if app.gain != 1.0:
@@ -688,14 +685,10 @@ class SimEnv:
                 if self._noise_bank is not None:
                     f += self._noise_bank[int(self.rng.integers(4))]
                 img = np.clip(f, 0, 255).astype(np.uint8)
+            else:
+                img = np.ascontiguousarray(img)
             images[name] = img
-        r.enable_segmentation_rendering()
-        seg = np.empty((3, self.height, self.width), np.int64)
-        for k, name in enumerate(CAMERA_NAMES):
-            r.update_scene(self.data, camera=name, scene_option=self._opt)
-            ids = r.render()[..., 0]
-            seg[k] = np.where(ids >= 0, self.geom_class[np.maximum(ids, 0)], C_SKY)
-        r.disable_segmentation_rendering()
+        seg = np.where(ids >= 0, self.geom_class[np.maximum(ids, 0)], C_SKY)
         return images, seg
 
     def bottom_labels(self, seg: np.ndarray) -> np.ndarray:
@@ -855,6 +848,69 @@ class SimEnv:
 
     def __exit__(self, *exc):
         self.close()
+
+
+class _TripleRenderer:
+    """The three cameras rendered side by side into one offscreen buffer, read back once.
+
+    RGB and segmentation: two ``mjr_readPixels`` per step instead of six. Built on the GL and
+    MjrContext of a ``mujoco.Renderer`` (3W x H), so it owns the thread's EGL context.
+    """
+
+    def __init__(self, model: mujoco.MjModel, width: int, height: int):
+        self.model = model
+        self.w, self.h = width, height
+        self._base = mujoco.Renderer(model, height, 3 * width, max_geom=model.ngeom + 50)
+        self._ctx = self._base._mjr_context
+        self._gl = self._base._gl_context
+        self._opt = mujoco.MjvOption()
+        self._pert = mujoco.MjvPerturb()
+        self._scenes = [mujoco.MjvScene(model, maxgeom=model.ngeom + 50) for _ in range(3)]
+        self._cams = []
+        for name in CAMERA_NAMES:
+            c = mujoco.MjvCamera()
+            c.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            c.fixedcamid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+            self._cams.append(c)
+        self._rects = [mujoco.MjrRect(k * width, 0, width, height) for k in range(3)]
+        self._full = mujoco.MjrRect(0, 0, 3 * width, height)
+        self._rgb = np.empty((height, 3 * width, 3), np.uint8)
+        self._segbuf = np.empty((height, 3 * width, 3), np.uint8)
+
+    def render(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
+        """(RGB (H, 3W, 3) uint8, geom ids (3, H, W) int64, -1 = background)."""
+        if self._gl:
+            self._gl.make_current()
+        cat = mujoco.mjtCatBit.mjCAT_ALL
+        for sc, cam in zip(self._scenes, self._cams):
+            mujoco.mjv_updateScene(self.model, data, self._opt, self._pert, cam, cat, sc)
+        for sc, rect in zip(self._scenes, self._rects):
+            mujoco.mjr_render(rect, sc, self._ctx)
+        mujoco.mjr_readPixels(self._rgb, None, self._full, self._ctx)
+        seg_flag = mujoco.mjtRndFlag.mjRND_SEGMENT
+        id_flag = mujoco.mjtRndFlag.mjRND_IDCOLOR
+        for sc, rect in zip(self._scenes, self._rects):
+            sc.flags[seg_flag] = True
+            sc.flags[id_flag] = True
+            mujoco.mjr_render(rect, sc, self._ctx)
+            sc.flags[seg_flag] = False
+            sc.flags[id_flag] = False
+        mujoco.mjr_readPixels(self._segbuf, None, self._full, self._ctx)
+        rgb = self._rgb[::-1]
+        raw = self._segbuf[::-1].astype(np.int64)
+        segimg = raw[..., 0] + raw[..., 1] * 256 + raw[..., 2] * 65536
+        ids = np.empty((3, self.h, self.w), np.int64)
+        for k, sc in enumerate(self._scenes):
+            lut = np.full(sc.ngeom + 2, -1, np.int64)
+            for g in sc.geoms[:sc.ngeom]:
+                if g.segid != -1 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
+                    lut[g.segid + 1] = g.objid
+            part = segimg[:, k * self.w:(k + 1) * self.w]
+            ids[k] = lut[np.minimum(part, sc.ngeom + 1)]
+        return rgb, ids
+
+    def close(self) -> None:
+        self._base.close()
 
 
 def _in_footprint(q: np.ndarray, yaw_deg: float) -> bool:

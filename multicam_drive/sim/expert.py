@@ -32,7 +32,7 @@ class Expert:
         self._pts = None
 
     def _path(self, env) -> np.ndarray:
-        if self._route_id is not id(env.route):
+        if self._route_id != id(env.route):
             off = W.avoidance_offsets(env.route, env.world.obstacles, W.EGO_HALF_W, self.margin)
             self._pts = W.offset_points(env.route, off)
             self._route_id = id(env.route)
