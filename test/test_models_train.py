@@ -24,9 +24,8 @@ def tiny_data(tmp_path_factory) -> Path:
                                   frames=4, width=64, height=48)
 
 
-def _train(data, out, *extra, capsys=None):
-    rc = cli.main(['train', '--data', str(data), '--out', str(out), *TINY, *extra])
-    return rc
+def _train(data, out, *extra) -> int:
+    return cli.main(['train', '--data', str(data), '--out', str(out), *TINY, *extra])
 
 
 def test_every_stage_smoke(tiny_data, tmp_path, capsys):
@@ -58,6 +57,23 @@ def test_every_stage_smoke(tiny_data, tmp_path, capsys):
     assert 0 <= hist[1]['val_intersection_accuracy'] <= 1
     assert 0 <= hist[2]['val_command_accuracy'] <= 1
     assert 'train: rank 0/1 stage 1: 2 steps' in captured.err
+    # the same folder exports and evaluates on the one seed training never saw
+    assert cli.main(['export', '--checkpoints', str(out), '--out', str(out / 'onnx')]) == 0
+    capsys.readouterr()
+    assert cli.main(['evaluate-offline', '--data', str(tiny_data), '--weights',
+                     str(out / 'onnx'), '--checkpoints', str(out), '--fps-seconds', '0.05',
+                     '--threads', '1', '--no-progress', '--json']) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report['seeds'] == summary['val_seeds'] and report['frames'] == 4
+    assert report['excluded_train_seeds'] == summary['train_seeds']
+    assert report['bottom_pixel_mae_px'] == pytest.approx(hist[0]['val_bottom_mae_px'],
+                                                          abs=1e-3)
+
+
+def test_bad_stages_option(tiny_data, tmp_path, capsys):
+    assert _train(tiny_data, tmp_path, '--stages', '1,4') == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["multicam-drive train: error: --stages '1,4': expected a comma list of 1, 2, 3"]
 
 
 def test_resume_continues_the_same_run(tiny_data, tmp_path):
