@@ -46,6 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument('--task', choices=('with_map', 'no_map'), default='with_map')
     p.add_argument('--policy', choices=('expert', 'straight'), default='expert')
     p.add_argument('--json', action='store_true')
+    p.add_argument('--json-out', help='also write the JSON report to this file')
     p.set_defaults(_sim=_expert_check)
 
 
@@ -203,6 +204,9 @@ def _expert_check(args: argparse.Namespace) -> int:
                       unit='episode', file=sys.stderr):
             rows.append(run_episode(s, sc, args.task, args.policy))
         report['scenarios'][sc] = {'episodes': rows, 'mean': summarize(rows)}
+    if args.json_out:
+        with open(args.json_out, 'w') as f:
+            json.dump(report, f, indent=1)
     if args.json:
         print(json.dumps(report))
         return 0
