@@ -1,0 +1,166 @@
+"""camera_ingest: one camera -> model-size rgb8 images (run one per camera, in a namespace
+left | center | right).
+
+Source (parameter ``source``):
+  topic (default)  subscribes image_raw (sensor_msgs/Image, any encoding msg_bridges
+                   converts) or, with transport:=compressed, image_raw/compressed
+                   (sensor_msgs/CompressedImage); stamp and frame_id are kept. Sensor QoS,
+                   depth 1: only the newest frame is processed, a flood never builds a queue.
+  /dev/videoN      a V4L2 device
+  <file>           a video file (paced at rate_hz, or the file's rate when rate_hz is 0)
+  <folder>         an image folder: sorted files played at rate_hz, loop:=true repeats
+  Local sources: a capture thread writes a latest-only slot, a timer publishes the newest
+  frame; stamp = capture time on the node clock, frame_id = the frame_id parameter; frames
+  overwritten before publishing are counted as dropped (in /diagnostics).
+Publishes:
+  image         sensor_msgs/Image rgb8, width x height (optional centre crop to that aspect
+                first, then cv2.INTER_AREA resize)
+  /diagnostics  diagnostic_msgs/DiagnosticArray  frames in / out / dropped, rejected frames
+Parameters: source, transport (raw | compressed), width (160), height (128), crop (false),
+  rate_hz (30), loop (false), frame_id (camera).
+
+Bad frames (unsupported encoding, truncated data, undecodable JPEG, unreadable file) are
+skipped with one throttled log line per kind of fault.
+"""
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CompressedImage, Image
+
+from drive_nodes.common import SENSOR_QOS, FaultLog, declare, run_node
+from msg_bridges import BridgeError
+from msg_bridges.control import DIAG_ERROR, DIAG_OK, DIAG_WARN, diagnostics_msg
+from msg_bridges.image import compressed_to_rgb8, image_to_rgb8, numpy_to_image
+from msg_bridges.results import make_header, read_header
+from multicam_drive.sources import (
+    CaptureThread,
+    LatestSlot,
+    SourceError,
+    open_source,
+    prepare_frame,
+)
+
+NS = 1_000_000_000
+# newest frame only (a driver flooding us never builds a queue in the reader)
+LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.BEST_EFFORT,
+                        durability=DurabilityPolicy.VOLATILE)
+
+
+class CameraIngest(Node):
+    def __init__(self):
+        super().__init__('camera_ingest')
+        self.source_spec = declare(self, 'source', 'topic', "'topic', a V4L2 device "
+                                   '(/dev/videoN), a video file or an image folder',
+                                   read_only=True)
+        transport = declare(self, 'transport', 'raw', "topic source: 'raw' (image_raw) or "
+                            "'compressed' (image_raw/compressed)", read_only=True)
+        if transport not in ('raw', 'compressed'):
+            raise InvalidParameterValueException('transport', transport,
+                                                 "must be 'raw' or 'compressed'")
+        self.width = declare(self, 'width', 160, 'output width (px)', 8, 4096, read_only=True)
+        self.height = declare(self, 'height', 128, 'output height (px)', 8, 4096,
+                              read_only=True)
+        self.crop = declare(self, 'crop', False, 'centre-crop to the output aspect before '
+                            'resizing', read_only=True)
+        rate = declare(self, 'rate_hz', 30.0, 'local sources: playback rate (Hz) of folders '
+                       'and video files (0 = the file rate)', 0.0, 1000.0, read_only=True)
+        loop = declare(self, 'loop', False, 'local sources: restart at the end',
+                       read_only=True)
+        self.frame_id = declare(self, 'frame_id', 'camera', 'local sources: frame_id of the '
+                                'published images')
+        self.faults = FaultLog(self)
+        self.frames_in = 0
+        self.frames_out = 0
+        self.last_out: int | None = None
+        self.capture: CaptureThread | None = None
+        self.slot: LatestSlot | None = None
+        self.pub = self.create_publisher(Image, 'image', SENSOR_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        if self.source_spec == 'topic':
+            if transport == 'compressed':
+                self.create_subscription(CompressedImage, 'image_raw/compressed',
+                                         self.on_compressed, LATEST_QOS)
+            else:
+                self.create_subscription(Image, 'image_raw', self.on_image, LATEST_QOS)
+        else:
+            try:
+                source = open_source(self.source_spec, rate, loop)
+            except SourceError as exc:
+                raise InvalidParameterValueException('source', self.source_spec,
+                                                     str(exc)) from None
+            self.slot = LatestSlot()
+            self.capture = CaptureThread(
+                source, self.slot, lambda: self.get_clock().now().nanoseconds,
+                transform=lambda rgb: prepare_frame(rgb, self.width, self.height, self.crop),
+                on_fault=self.faults.report)
+            poll_hz = min(500.0, max(50.0, 4.0 * rate))
+            self.create_timer(1.0 / poll_hz, self.publish_latest)
+            self.capture.start()
+            self.get_logger().info(f'playing {self.source_spec}')
+        self.create_timer(1.0, self.publish_diagnostics)
+
+    def _publish(self, rgb, header) -> None:
+        self.pub.publish(numpy_to_image(rgb, 'rgb8', header))
+        self.frames_out += 1
+        self.last_out = self.get_clock().now().nanoseconds
+
+    def _convert(self, convert, msg) -> None:
+        self.frames_in += 1
+        try:
+            read_header(msg.header, 'image_raw.header')
+            if self.crop:
+                rgb = prepare_frame(convert(msg), self.width, self.height, crop=True)
+            else:
+                rgb = convert(msg, self.width, self.height)
+        except (BridgeError, SourceError) as exc:
+            self.faults.report(exc.kind, str(exc))
+            return
+        self._publish(rgb, msg.header)
+
+    def on_image(self, msg: Image) -> None:
+        self._convert(image_to_rgb8, msg)
+
+    def on_compressed(self, msg: CompressedImage) -> None:
+        self._convert(compressed_to_rgb8, msg)
+
+    def publish_latest(self) -> None:
+        item = self.slot.take()
+        if item is None:
+            return
+        rgb, stamp = item
+        self.frames_in = self.slot.written
+        self._publish(rgb, make_header(stamp, self.frame_id))
+
+    def publish_diagnostics(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        age = None if self.last_out is None else (now - self.last_out) / NS
+        if self.capture is not None and self.capture.ended:
+            level, text = DIAG_WARN, f'source {self.source_spec} ended'
+        elif age is None or age > 2.0:
+            level, text = DIAG_ERROR, 'no frames'
+        else:
+            level, text = DIAG_OK, 'publishing'
+        values = {'source': self.source_spec, 'frames_in': self.frames_in,
+                  'frames_out': self.frames_out,
+                  'dropped': self.slot.dropped if self.slot is not None else 'n/a (topic)',
+                  'last_frame_age_s': 'never' if age is None else f'{age:.3f}',
+                  **{f'rejected_{k}': n for k, n in self.faults.counts.items()}}
+        self.diag_pub.publish(diagnostics_msg(self.get_fully_qualified_name(), level, text,
+                                              values, make_header(now)))
+
+    def destroy_node(self):
+        if self.capture is not None:
+            self.capture.stop()
+        return super().destroy_node()
+
+
+def main(args=None):
+    run_node(CameraIngest, args, help_text=__doc__)
+
+
+if __name__ == '__main__':
+    main()

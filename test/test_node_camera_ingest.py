@@ -1,0 +1,235 @@
+"""camera_ingest as real processes over DDS: driver topics (raw and compressed), an image
+folder at its rate, bad frames, and a flood that must not build a queue."""
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+import pytest
+from conftest import NodeProcess, spin_until
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CompressedImage, Image
+
+from drive_nodes.common import SENSOR_QOS
+from msg_bridges.image import (
+    compressed_to_rgb8,
+    image_to_numpy,
+    numpy_to_compressed,
+    numpy_to_image,
+)
+from msg_bridges.results import make_header
+
+pytestmark = pytest.mark.timeout(240)
+NS = 1_000_000_000
+W, H = 160, 128
+LATEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                    reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+def stamp_of(msg) -> int:
+    return msg.header.stamp.sec * NS + msg.header.stamp.nanosec
+
+
+class Probe:
+    def __init__(self, node):
+        self.node = node
+        self.raw = node.create_publisher(Image, '/raw/image_raw', SENSOR_QOS)
+        self.jpeg = node.create_publisher(CompressedImage, '/jpeg/image_raw/compressed',
+                                          SENSOR_QOS)
+        self.got: dict[str, list[tuple[float, Image]]] = {}
+        for ns in ('raw', 'jpeg', 'folder'):
+            topic = f'/{ns}/image'
+            self.got[topic] = []
+            node.create_subscription(
+                Image, topic, lambda m, t=topic: self.got[t].append((time.time(), m)),
+                SENSOR_QOS)
+        self.diag: list[DiagnosticArray] = []
+        node.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, 10)
+
+    def by_stamp(self, topic: str, stamp: int):
+        return next((m for _, m in self.got[topic] if stamp_of(m) == stamp), None)
+
+    def send(self, pub, msg, topic, timeout=10.0):
+        stamp = stamp_of(msg)
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            pub.publish(msg)
+            if spin_until(self.node, lambda: self.by_stamp(topic, stamp) is not None, 0.3):
+                return self.by_stamp(topic, stamp)
+        raise AssertionError(f'no image on {topic} for stamp {stamp}')
+
+
+@pytest.fixture(scope='module')
+def folder(tmp_path_factory):
+    """12 frames 320x200 whose green channel = 20 * index; magenta side bands that a centre
+    crop to 1.25 (250x200) removes."""
+    d = tmp_path_factory.mktemp('frames')
+    for i in range(12):
+        rgb = np.zeros((200, 320, 3), np.uint8)
+        rgb[:, 35:285, 1] = 20 * i
+        rgb[:, :35] = rgb[:, 285:] = (255, 0, 255)
+        cv2.imwrite(str(d / f'{i:04d}.png'), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    return d
+
+
+@pytest.fixture(scope='module')
+def graph(folder, tmp_path_factory):
+    import rclpy
+    from rclpy.context import Context
+
+    logs = tmp_path_factory.mktemp('ingest')
+    procs = {
+        'raw': NodeProcess('camera_ingest', ['--ros-args', '-r', '__ns:=/raw'],
+                           logs / 'raw.log'),
+        'jpeg': NodeProcess('camera_ingest', ['--ros-args', '-r', '__ns:=/jpeg',
+                                              '-p', 'transport:=compressed'],
+                            logs / 'jpeg.log'),
+        'folder': NodeProcess('camera_ingest', [
+            '--ros-args', '-r', '__ns:=/folder', '-p', f'source:={folder}',
+            '-p', 'rate_hz:=10.0', '-p', 'loop:=true', '-p', 'crop:=true',
+            '-p', 'frame_id:=folder_cam'], logs / 'folder.log'),
+    }
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node('ingest_probe', context=ctx)
+    probe = Probe(node)
+    try:
+        ok = spin_until(node, lambda: probe.raw.get_subscription_count() > 0
+                        and probe.jpeg.get_subscription_count() > 0
+                        and all(node.count_publishers(t) > 0 for t in probe.got), 30.0)
+        assert ok, 'camera_ingest nodes did not connect'
+        yield probe, procs
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+        for p in procs.values():
+            p.stop()
+
+
+def test_bgr8_driver_image_becomes_rgb8_model_size(graph):
+    probe, _ = graph
+    bgr = np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    stamp = 2000 * NS + 77
+    msg = numpy_to_image(bgr, 'bgr8', make_header(stamp, 'left_camera_optical'))
+    out = probe.send(probe.raw, msg, '/raw/image')
+    assert (out.encoding, out.width, out.height, out.step) == ('rgb8', W, H, 3 * W)
+    assert out.header.frame_id == 'left_camera_optical'
+    want = cv2.resize(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), (W, H),
+                      interpolation=cv2.INTER_AREA)
+    np.testing.assert_array_equal(image_to_numpy(out), want)
+
+
+def test_jpeg_compressed_image(graph):
+    probe, _ = graph
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    rgb[:, :320] = (200, 30, 30)
+    rgb[:, 320:] = (20, 40, 220)
+    stamp = 2001 * NS
+    msg = numpy_to_compressed(rgb, 'jpeg', 'rgb8', make_header(stamp, 'center_optical'))
+    out = probe.send(probe.jpeg, msg, '/jpeg/image')
+    assert (out.encoding, out.width, out.height) == ('rgb8', W, H)
+    assert out.header.frame_id == 'center_optical'
+    got = image_to_numpy(out)
+    np.testing.assert_array_equal(got, compressed_to_rgb8(msg, W, H))
+    assert np.abs(got[64, 20].astype(int) - (200, 30, 30)).max() < 12
+    assert np.abs(got[64, 140].astype(int) - (20, 40, 220)).max() < 12
+
+
+def test_bad_frames_are_logged_once_per_kind_and_skipped(graph):
+    probe, procs = graph
+    bad = [Image(encoding='bogus8', height=4, width=4, step=12, data=bytes(48)),
+           Image(encoding='bgr8', height=480, width=640, step=1920, data=bytes(1000))]
+    for _ in range(3):
+        for m in bad:
+            m.header = make_header(2002 * NS)
+            probe.raw.publish(m)
+            spin_until(probe.node, lambda: False, 0.05)
+        broken = CompressedImage(header=make_header(2002 * NS), format='jpeg',
+                                 data=b'\xff\xd8 not really a jpeg')
+        probe.jpeg.publish(broken)
+        spin_until(probe.node, lambda: False, 0.05)
+    good = numpy_to_image(np.zeros((48, 64, 3), np.uint8), 'bgr8',
+                          make_header(2003 * NS, 'x'))
+    probe.send(probe.raw, good, '/raw/image')
+    assert probe.by_stamp('/raw/image', 2002 * NS) is None
+    assert procs['raw'].alive() and procs['jpeg'].alive()
+    assert spin_until(probe.node, lambda: 'rejected input [decode]' in procs['jpeg'].output(),
+                      5.0)
+    raw_log = procs['raw'].output()
+    assert raw_log.count('rejected input [encoding]') == 1, raw_log
+    assert raw_log.count('rejected input [size]') == 1, raw_log
+    assert procs['jpeg'].output().count('rejected input [decode]') == 1
+
+
+def test_image_folder_plays_at_its_rate(graph):
+    probe, _ = graph
+    got = probe.got['/folder/image']
+    assert spin_until(probe.node, lambda: len(got) >= 16, 10.0)
+    frames = [m for _, m in got]
+    assert all(m.header.frame_id == 'folder_cam' and m.encoding == 'rgb8'
+               and (m.width, m.height) == (W, H) for m in frames)
+    imgs = [image_to_numpy(m) for m in frames]
+    # the crop removed the magenta bands: the red channel is zero everywhere
+    assert max(int(im[..., 0].max()) for im in imgs) == 0
+    index = [int(round(im[64, 80, 1] / 20)) for im in imgs]
+    steps = [(b - a) % 12 for a, b in zip(index, index[1:])]
+    assert steps.count(1) >= len(steps) - 1, index          # in order, looping
+    stamps = np.array([stamp_of(m) for m in frames]) * 1e-9
+    period = np.diff(stamps)
+    assert np.all(period > 0)
+    assert float(np.median(period)) == pytest.approx(0.1, abs=0.02)
+    rx = np.array([t for t, _ in got])
+    assert float(np.median(np.diff(rx))) == pytest.approx(0.1, abs=0.03)
+
+
+def test_folder_diagnostics_count_frames(graph):
+    probe, _ = graph
+    probe.diag.clear()
+
+    def vals():
+        for arr in probe.diag:
+            for st in arr.status:
+                if st.name == '/folder/camera_ingest':
+                    return {kv.key: kv.value for kv in st.values}
+        return None
+
+    assert spin_until(probe.node, lambda: vals() is not None, 5.0)
+    v = vals()
+    assert int(v['frames_out']) > 0 and int(v['dropped']) >= 0
+    assert int(v['frames_in']) >= int(v['frames_out'])
+
+
+def test_flood_does_not_build_a_queue(graph):
+    """640x480 bgr8 as fast as the test can publish for 3 s: the latency of what comes out
+    (receive time - source stamp) stays bounded instead of growing with a backlog."""
+    probe, _ = graph
+    got = probe.got['/raw/image']
+    got.clear()
+    # a shallow probe subscription so the probe's own queue does not count
+    lat: list[tuple[float, float]] = []
+    probe.node.create_subscription(
+        Image, '/raw/image',
+        lambda m: lat.append((time.time(), time.time() - stamp_of(m) * 1e-9)), LATEST)
+    bgr = np.random.default_rng(1).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    msg = numpy_to_image(bgr, 'bgr8')
+    assert spin_until(probe.node, lambda: probe.node.count_publishers('/raw/image') > 0, 5.0)
+    sent = 0
+    executor = SingleThreadedExecutor(context=probe.node.context)
+    executor.add_node(probe.node)
+    try:
+        t0 = time.time()
+        while time.time() - t0 < 3.0:
+            msg.header = make_header(int(time.time() * NS), 'flood')
+            probe.raw.publish(msg)
+            sent += 1
+            executor.spin_once(timeout_sec=0.0)
+    finally:
+        executor.remove_node(probe.node)
+    spin_until(probe.node, lambda: False, 0.5)
+    late = [d for t, d in lat if t - t0 > 1.5]
+    assert len(late) >= 5, (sent, len(lat))
+    assert max(late) < 0.5, (sent, len(lat), max(late))
+    assert float(np.median(late)) < 0.25
