@@ -1,0 +1,73 @@
+# multicam_drive on a real robot: `multicam-drive up --params config/robot.yaml` or
+# `ros2 launch multicam_drive drive.launch.py params_file:=<this file>`.
+#
+# A normal ROS 2 params file (node: ros__parameters: {...}) plus a `remap:` section that
+# `up` and the launch file read (rcl itself refuses unknown sections, so the nodes get a copy
+# without it). Keys: `node` (root namespace), `/ns/node`, `/**/node` (any namespace), `/**`.
+# The graph: camera_ingest x3 (namespaces left, center, right) -> perception (role all)
+# -> indicator_fusion -> drive_controller -> cmd_vel; route_command only when `remap:` names
+# its route_map source (without one, fusion's route command defaults to go_forward).
+# Values are checked against the nodes' own declared ranges before anything starts.
+
+# --- cameras: one camera_ingest per camera, resizing to the model input ----------------
+/**/camera_ingest:
+  ros__parameters:
+    source: topic          # 'topic' (a driver's image_raw), /dev/videoN, a video file, a folder
+    transport: raw         # raw: sensor_msgs/Image; compressed: image_raw/compressed (JPEG)
+    width: 160             # model input size (perception resizes anything else, slower)
+    height: 128
+    crop: false            # centre-crop to 160:128 before resizing (wide-angle drivers)
+
+# --- perception: one process, one batched inference per stamp-matched triple ----------
+perception:
+  ros__parameters:
+    model: ''              # '' = the shipped models/weights/perception.onnx
+    threads: 2             # ONNX Runtime intra-op threads
+    stamp_tolerance: 0.02  # s: the three drivers' stamps of one triple may differ this much
+    debug: false           # true: publish <cam>/debug_image overlays (costs CPU)
+
+# --- route command (MapNet): runs only with a route_map source in remap: below ---------
+route_command:
+  ros__parameters:
+    model: ''              # '' = the shipped models/weights/mapnet.onnx
+    threads: 1
+
+# --- fusion (METHOD.md section 2) --------------------------------------------------------
+indicator_fusion:
+  ros__parameters:
+    image_height: 128      # must equal camera_ingest height (the model input height)
+    stamp_tolerance: 0.05  # s, max stamp difference of matched camera results
+    side_timeout: 0.5      # s, a silent side camera -> center-only rule
+    command_timeout: 2.0   # s, route command older than this -> go_forward
+    odom_timeout: 0.5      # s, odometry older than this -> assumed_speed
+    assumed_speed: 0.5     # m/s used without odometry (high = cautious)
+
+# --- controller (Algorithm 1) + safety ----------------------------------------------------
+drive_controller:
+  ros__parameters:
+    v_max: 0.5             # m/s at Lc = 1: start slow on a real robot
+    max_yaw_rate: 1.0      # rad/s at steering 1
+    max_accel: 0.5         # m/s^2
+    max_decel: 1.5         # m/s^2
+    timeout: 0.5           # s, stale inputs -> zero velocity
+    stamped: false         # true: geometry_msgs/TwistStamped (e.g. ros2_control diff drive)
+    start_enabled: false   # drive only after `std_msgs/Bool true` on /enable
+
+# --- remaps: process -> {topic in the node: topic on the robot} --------------------------
+remap:
+  # usb_cam (one node per camera, namespaced):   /left_camera/image_raw
+  # v4l2_camera:                                   /left/image_raw (then no remap needed)
+  left/camera_ingest:
+    image_raw: /left_camera/image_raw
+  center/camera_ingest:
+    image_raw: /center_camera/image_raw
+  right/camera_ingest:
+    image_raw: /right_camera/image_raw
+  indicator_fusion:
+    odom: /odom            # the base's odometry (speed for the safety indicators)
+  drive_controller:
+    cmd_vel: /cmd_vel      # the base's velocity input (e.g. /diff_drive_controller/cmd_vel)
+    enable: /enable
+    estop: /estop
+  # route_command:
+  #   route_map: /route_map  # a 50x50 mono8 route crop from your navigation stack

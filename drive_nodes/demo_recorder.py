@@ -1,0 +1,243 @@
+"""demo_recorder: records what the demo report and video need (plumbing only).
+
+Subscribes (relative names; remap like indicator_fusion, e.g. to the simulator's gt topics):
+  left|center|right/image_raw     sensor_msgs/Image  (receive time per stamp; every
+                                  frame_stride-th triple kept as JPEG for the video)
+  left|center|right/bottom_pixels sensor_msgs/Image 32FC1 (kept frames)
+  indicators                      sensor_msgs/JointState (every frame)
+  command                         sensor_msgs/JointState route command
+  cmd_vel                         geometry_msgs/Twist (publish and receive wall times)
+  odom                            nav_msgs/Odometry (the driven path)
+  episode_metrics                 std_msgs/String JSON (latched)
+  /diagnostics                    perception's inference times (infer_ms_last)
+Writes into out_dir: ``recording.json`` (the numbers) and ``frames.npz`` (kept frames) when
+the episode's metrics arrive and again on shutdown; ``progress.json`` (sim time, publisher
+counts of the inputs, done) every 0.3 wall seconds. Latencies and rates are computed from
+these by multicam_drive.report.
+Parameters: out_dir, frame_stride, keep_images, image_height, jpeg_quality.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from functools import partial
+from pathlib import Path
+
+import cv2
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import String
+
+from drive_nodes.common import COMMAND_QOS, LATCHED_QOS, RESULT_QOS, SENSOR_QOS, declare, run_node
+from msg_bridges import BridgeError
+from msg_bridges.control import msg_to_velocity
+from msg_bridges.image import image_to_rgb8
+from msg_bridges.results import (
+    INDICATOR_FIELDS,
+    msg_to_bottom_pixels,
+    msg_to_command,
+    read_header,
+)
+from msg_bridges.state import msg_to_json, odometry_to_pose
+from multicam_drive.camera import CAMERA_NAMES
+
+
+def _times(info) -> tuple[int, int]:
+    """(source, received) wall timestamps (ns) of a message; now() where DDS gives none."""
+    now = time.time_ns()
+    if isinstance(info, dict):
+        return int(info.get('source_timestamp') or now), int(info.get('received_timestamp')
+                                                              or now)
+    return now, now
+
+
+class DemoRecorder(Node):
+    def __init__(self):
+        super().__init__('demo_recorder')
+        self.out = Path(declare(self, 'out_dir', '.', 'where recording.json / frames.npz go'))
+        self.stride = declare(self, 'frame_stride', 2, 'keep every n-th camera triple', 1, 1000)
+        self.keep_images = declare(self, 'keep_images', True, 'keep JPEG frames for the video')
+        self.height = declare(self, 'image_height', 128, 'bottom-pixel image height', 8, 4096)
+        self.quality = declare(self, 'jpeg_quality', 85, 'JPEG quality of kept frames', 10, 100)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.image_rx: dict[int, int] = {}        # center stamp -> receive wall ns
+        self.seen: dict[int, int] = {}            # stamp -> index among distinct stamps
+        self.kept: dict[int, dict] = {}           # stamp -> {'jpeg': {cam: bytes}, 'rows': {}}
+        self.ind: dict[int, tuple[int, list[float]]] = {}
+        self.cmds: list[tuple[int, int, float, float]] = []
+        self.odom: dict[int, list[float]] = {}
+        self.command: dict[int, str] = {}
+        self.infer_ms: list[float] = []
+        self.metrics: dict | None = None
+        self.faults: dict[str, int] = {}
+        self.sim_time = 0.0
+        self.last_progress = 0.0
+        for c in CAMERA_NAMES:
+            self.create_subscription(Image, f'{c}/image_raw', partial(self.on_image, c),
+                                     SENSOR_QOS)
+            self.create_subscription(Image, f'{c}/bottom_pixels', partial(self.on_rows, c),
+                                     RESULT_QOS)
+        self.create_subscription(JointState, 'indicators', self.on_indicators, RESULT_QOS)
+        self.create_subscription(JointState, 'command', self.on_command, COMMAND_QOS)
+        self.create_subscription(Twist, 'cmd_vel', self.on_cmd, COMMAND_QOS)
+        self.create_subscription(Odometry, 'odom', self.on_odom, 10)
+        self.create_subscription(String, 'episode_metrics', self.on_metrics, LATCHED_QOS)
+        self.create_subscription(DiagnosticArray, '/diagnostics', self.on_diag, 10)
+        # wall-clock timer: progress and graph matching are reported before sim time starts
+        self.create_timer(0.3, lambda: self.write_progress(force=True),
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.write_progress(force=True)
+
+    def _fault(self, kind: str) -> None:
+        self.faults[kind] = self.faults.get(kind, 0) + 1
+
+    def _index(self, stamp: int) -> int:
+        if stamp not in self.seen:
+            self.seen[stamp] = len(self.seen)
+        return self.seen[stamp]
+
+    def on_image(self, cam: str, msg: Image, info=None) -> None:
+        _, rx = _times(info)
+        try:
+            stamp = read_header(msg.header).ns
+            if cam == 'center':
+                self.image_rx[stamp] = rx
+            if self.keep_images and self._index(stamp) % self.stride == 0:
+                rgb = image_to_rgb8(msg)
+                ok, buf = cv2.imencode('.jpg', cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                                       [cv2.IMWRITE_JPEG_QUALITY, int(self.quality)])
+                if ok:
+                    self.kept.setdefault(stamp, {'jpeg': {}, 'rows': {}})['jpeg'][cam] = \
+                        buf.tobytes()
+        except BridgeError as exc:
+            self._fault(exc.kind)
+
+    def on_rows(self, cam: str, msg: Image) -> None:
+        try:
+            stamp, rows = msg_to_bottom_pixels(msg, self.height)
+        except BridgeError as exc:
+            self._fault(exc.kind)
+            return
+        if self._index(stamp.ns) % self.stride == 0:
+            self.kept.setdefault(stamp.ns, {'jpeg': {}, 'rows': {}})['rows'][cam] = \
+                [round(float(r), 2) for r in rows]
+
+    def on_indicators(self, msg: JointState, info=None) -> None:
+        src, _ = _times(info)
+        try:
+            stamp = read_header(msg.header).ns
+        except BridgeError as exc:
+            self._fault(exc.kind)
+            return
+        if tuple(msg.name) == INDICATOR_FIELDS:
+            self.ind[stamp] = (src, [float(v) for v in msg.position])
+
+    def on_command(self, msg: JointState) -> None:
+        try:
+            stamp, cmd, _ = msg_to_command(msg)
+        except BridgeError as exc:
+            self._fault(exc.kind)
+            return
+        self.command[stamp.ns] = cmd
+
+    def on_cmd(self, msg: Twist, info=None) -> None:
+        src, rx = _times(info)
+        try:
+            v, w = msg_to_velocity(msg)
+        except BridgeError as exc:
+            self._fault(exc.kind)
+            return
+        self.cmds.append((src, rx, v, w))
+
+    def on_odom(self, msg: Odometry) -> None:
+        try:
+            stamp = read_header(msg.header).ns
+            x, y, yaw = odometry_to_pose(msg)
+        except BridgeError as exc:
+            self._fault(exc.kind)
+            return
+        self.odom[stamp] = [x, y, yaw, float(msg.twist.twist.linear.x),
+                            float(msg.twist.twist.angular.z)]
+        self.sim_time = stamp * 1e-9
+        self.write_progress()
+
+    def on_diag(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if 'perception' not in st.name:
+                continue
+            for kv in st.values:
+                if kv.key == 'infer_ms_last':
+                    try:
+                        self.infer_ms.append(float(kv.value))
+                    except ValueError:
+                        pass
+
+    def on_metrics(self, msg: String) -> None:
+        try:
+            self.metrics = msg_to_json(msg)
+        except BridgeError as exc:
+            self._fault(exc.kind)
+            return
+        self.dump()
+
+    def write_progress(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now - self.last_progress > 0.3:
+            self.last_progress = now
+            tmp = self.out / 'progress.json.tmp'
+            pubs = {t: self.count_publishers(self.resolve_topic_name(t))
+                    for t in ('indicators', 'cmd_vel', 'center/bottom_pixels', 'command')}
+            tmp.write_text(json.dumps({'sim_time': self.sim_time, 'publishers': pubs,
+                                       'done': self.metrics is not None}))
+            os.replace(tmp, self.out / 'progress.json')
+
+    def dump(self) -> None:
+        """Write recording.json and frames.npz (atomically: tmp file, then rename)."""
+        rec = {
+            'indicator_fields': list(INDICATOR_FIELDS),
+            'image_rx_ns': {str(k): v for k, v in sorted(self.image_rx.items())},
+            'indicators': {str(k): v for k, v in sorted(self.ind.items())},
+            'cmd_vel': self.cmds,
+            'odom': {str(k): v for k, v in sorted(self.odom.items())},
+            'command': {str(k): v for k, v in sorted(self.command.items())},
+            'perception_infer_ms': self.infer_ms,
+            'metrics': self.metrics,
+            'rejected': self.faults,
+        }
+        tmp = self.out / 'recording.json.tmp'
+        tmp.write_text(json.dumps(rec))
+        stamps = sorted(s for s, k in self.kept.items()
+                        if len(k['jpeg']) == len(CAMERA_NAMES))
+        if stamps:
+            blobs, offsets, rows = [], [0], []
+            width = None
+            for s in stamps:
+                for c in CAMERA_NAMES:
+                    blobs.append(np.frombuffer(self.kept[s]['jpeg'][c], np.uint8))
+                    offsets.append(offsets[-1] + blobs[-1].size)
+                    r = self.kept[s]['rows'].get(c)
+                    width = width or (len(r) if r else None)
+                    rows.append(r)
+            width = width or 1
+            rows_a = np.array([r if r and len(r) == width else [np.nan] * width for r in rows],
+                              np.float32).reshape(len(stamps), len(CAMERA_NAMES), width)
+            ftmp = self.out / 'frames.tmp.npz'
+            np.savez(ftmp, stamps=np.array(stamps, np.int64), jpeg=np.concatenate(blobs),
+                     offsets=np.array(offsets, np.int64), rows=rows_a)
+            os.replace(ftmp, self.out / 'frames.npz')
+        os.replace(tmp, self.out / 'recording.json')
+        self.write_progress(force=True)
+
+
+def main(args=None):
+    run_node(DemoRecorder, args, on_shutdown=lambda n: n.dump(), help_text=__doc__)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,253 @@
+"""`multicam-drive demo`: the simulator and every node as separate processes over DDS, then a
+report (report.json, report.md, trajectory.png) and a video (run.mp4).
+
+The graph is :func:`multicam_drive.graph.sim_graph`: with ``--perception onnx`` camera images
+-> perception -> indicator_fusion -> drive_controller -> cmd_vel -> sim_vehicle, route_map ->
+route_command -> command; with ``oracle`` fusion and the controller read the simulator's
+exact labels (``<cam>/gt/...``) and no network runs; ``auto`` picks onnx when both model
+files exist. Nodes run with use_sim_time:=true (the simulator is the clock) on
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a fresh ROS_DOMAIN_ID unless one is set. Node
+logs go to ``DIR/logs/``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from multicam_drive import graph, report
+
+START_TIMEOUT_S = 90.0      # nodes up and discovered (2 shared cores, rclpy + onnxruntime)
+FINISH_TIMEOUT_S = 20.0     # recorder has written the episode after the simulator exits
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``multicam-drive demo``."""
+    parser.add_argument('--out', default='demo_out', help='output folder (default demo_out)')
+    parser.add_argument('--seed', type=int, default=0)
+    parser.add_argument('--scenario', choices=('simple', 'complex'), default='complex')
+    parser.add_argument('--task', choices=('no_map', 'with_map'), default='with_map')
+    parser.add_argument('--duration', type=float, default=120.0,
+                        help='episode limit in simulated seconds (default 120)')
+    parser.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep')
+    parser.add_argument('--perception', choices=('auto', 'onnx', 'oracle'), default='auto')
+    parser.add_argument('--per-camera', action='store_true',
+                        help='onnx: three perception processes (roles left/center/right) '
+                        'instead of one role:=all')
+    parser.add_argument('--perception-model', default='', help='perception ONNX file '
+                        '(default models/weights/perception.onnx)')
+    parser.add_argument('--mapnet-model', default='', help='MapNet ONNX file '
+                        '(default models/weights/mapnet.onnx)')
+    parser.add_argument('--threads', type=int, default=1, help='ONNX Runtime threads')
+    parser.add_argument('--params', default=None, metavar='FILE',
+                        help='ROS params file for the nodes (default config/sim.yaml; '
+                        "'' for none)")
+    parser.add_argument('--param', action='append', default=[], metavar='PROC.NAME=VALUE',
+                        help='extra node parameter, e.g. drive_controller.v_max=0.8 '
+                        '(repeatable)')
+    parser.add_argument('--no-video', action='store_true', help='skip run.mp4')
+    parser.add_argument('--fps', type=float, default=10.0, help='video frame rate')
+    parser.add_argument('--frame-stride', type=int, default=2,
+                        help='video: keep every n-th simulation step (default 2)')
+    parser.add_argument('--json', action='store_true', help='print report.json to stdout')
+
+
+def parse_params(items: list[str]) -> dict[str, dict]:
+    """``['drive_controller.v_max=0.8']`` -> ``{'drive_controller': {'v_max': 0.8}}``."""
+    out: dict[str, dict] = {}
+    for item in items:
+        key, sep, value = item.partition('=')
+        proc, dot, name = key.rpartition('.')
+        if not sep or not dot or not proc or not name:
+            raise ValueError(f'--param {item!r}: expected PROC.NAME=VALUE')
+        out.setdefault(proc, {})[name] = yaml.safe_load(value) if value else ''
+    return out
+
+
+def resolve_perception(mode: str, perception_model: str, mapnet_model: str) -> str:
+    """auto -> onnx when both model files exist, else oracle (with a printed notice);
+    onnx with a missing file -> ValueError naming it."""
+    from models.runtime import default_mapnet_path, default_perception_path
+
+    files = [Path(perception_model) if perception_model else default_perception_path(),
+             Path(mapnet_model) if mapnet_model else default_mapnet_path()]
+    missing = [str(f) for f in files if not f.is_file()]
+    if mode == 'auto':
+        if missing:
+            print(f'notice: no trained model ({", ".join(missing)} missing): running the '
+                  'ORACLE demo (fusion and control on the simulator\'s exact labels, no '
+                  'network). Train and export models, or pass --perception onnx.',
+                  file=sys.stderr)
+            return 'oracle'
+        return 'onnx'
+    if mode == 'onnx' and missing:
+        raise ValueError(f'--perception onnx: model file {missing[0]} does not exist '
+                         '(train + export first, or pass --perception-model/--mapnet-model)')
+    return mode
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _fail(group: graph.ProcessGroup, name: str, message: str) -> int:
+    group.stop(timeout=5.0)
+    tail = group.tail(name, 6)
+    print(f'error: {name}: {message}' + (f'\n--- last lines of {group.log_path(name)}:\n'
+                                          f'{tail}' if tail else ''), file=sys.stderr)
+    print('all other processes stopped.', file=sys.stderr)
+    return 1
+
+
+def _required_publishers(perception: str) -> tuple[str, ...]:
+    return ('indicators', 'cmd_vel') + (('center/bottom_pixels', 'command')
+                                         if perception == 'onnx' else ())
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the demo; 0 when the episode ran to its end and the report was written."""
+    from tqdm import tqdm
+
+    t_start = time.monotonic()
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        extra = parse_params(args.param)
+        perception = resolve_perception(args.perception, args.perception_model,
+                                        args.mapnet_model)
+    except ValueError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    params_file = ''
+    pf = graph.config_path('sim.yaml') if args.params is None else \
+        (Path(args.params) if args.params else None)
+    if pf is not None and (args.params is not None or pf.is_file()):
+        try:
+            pcfg = graph.load_params_file(pf)
+        except graph.ConfigError as exc:
+            print(f'error: {exc}', file=sys.stderr)
+            return 2
+        if pcfg.ros_params:
+            params_file = str(graph.write_ros_params(pcfg, out / 'logs'))
+    for name in ('recording.json', 'frames.npz', 'progress.json', 'metrics.jsonl',
+                 'report.json', 'report.md', 'trajectory.png', 'run.mp4'):
+        (out / name).unlink(missing_ok=True)
+    cfg = graph.DemoConfig(seed=args.seed, scenario=args.scenario, task=args.task,
+                           duration=args.duration, mode=args.mode, perception=perception,
+                           per_camera=args.per_camera, perception_model=args.perception_model,
+                           mapnet_model=args.mapnet_model, threads=args.threads,
+                           out_dir=str(out), metrics_path=str(out / 'metrics.jsonl'),
+                           frame_stride=args.frame_stride, video=not args.no_video,
+                           params_file=params_file, extra_params=extra)
+    try:
+        specs = graph.sim_graph(cfg)
+    except ValueError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    env = graph.ros_env()
+    group = graph.ProcessGroup(out / 'logs', env)
+    print(f'demo: {perception} perception, seed {args.seed} {args.scenario}/{args.task}, '
+          f'{args.duration:g} s {args.mode}; ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}; '
+          f'{len(specs)} processes; logs in {out / "logs"}', file=sys.stderr)
+    sim = specs[-1]
+    try:
+        for s in specs[:-1]:
+            group.start(s)
+        # wait until the recorder sees fusion + controller (+ perception) on the graph
+        need = _required_publishers(perception)
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while True:
+            dead = group.exited()
+            if dead:
+                name, rc = next(iter(dead.items()))
+                return _fail(group, name, f'exited during start-up (exit code {rc})')
+            prog = _read_json(out / 'progress.json') or {}
+            pubs = prog.get('publishers', {})
+            if all(pubs.get(t, 0) >= 1 for t in need):
+                break
+            if time.monotonic() > deadline:
+                missing = [t for t in need if pubs.get(t, 0) < 1]
+                return _fail(group, 'demo_recorder', f'no publisher of {missing} appeared '
+                             f'within {START_TIMEOUT_S:g} s')
+            time.sleep(0.2)
+        t_sim = time.monotonic()
+        group.start(sim)
+        bar = tqdm(total=round(args.duration, 1), unit='sim s', desc='demo',
+                   bar_format='{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<'
+                   '{remaining}]')
+        last_rss = 0.0
+        try:
+            while True:
+                dead = group.exited()
+                if sim.name in dead:
+                    break
+                if dead:
+                    name, rc = next(iter(dead.items()))
+                    return _fail(group, name, f'exited while the episode ran (exit code {rc})')
+                prog = _read_json(out / 'progress.json') or {}
+                t = min(float(prog.get('sim_time', 0.0)), args.duration)
+                bar.update(max(0.0, round(t, 1) - bar.n))
+                if time.monotonic() - last_rss > 1.0:
+                    group.sample_rss()
+                    last_rss = time.monotonic()
+                time.sleep(0.25)
+        finally:
+            bar.close()
+        wall_episode = time.monotonic() - t_sim
+        rc = group.procs[sim.name].returncode
+        if rc != 0:
+            return _fail(group, sim.name, f'the simulator failed (exit code {rc})')
+        deadline = time.monotonic() + FINISH_TIMEOUT_S
+        while not (_read_json(out / 'progress.json') or {}).get('done') \
+                and time.monotonic() < deadline and not group.exited().get('demo_recorder'):
+            time.sleep(0.2)
+        group.sample_rss()
+    except graph.StartError as exc:
+        return _fail(group, exc.name, str(exc).split(': ', 1)[1])
+    except KeyboardInterrupt:
+        group.stop(timeout=5.0)
+        print('interrupted: all processes stopped.', file=sys.stderr)
+        return 130
+    group.stop(timeout=10.0)
+
+    lines = (out / 'metrics.jsonl').read_text().splitlines() \
+        if (out / 'metrics.jsonl').is_file() else []
+    if not lines:
+        print(f'error: sim_vehicle wrote no episode metrics to {out / "metrics.jsonl"}',
+              file=sys.stderr)
+        return 1
+    metrics = json.loads(lines[-1])
+    rec = report.load_recording(out)
+    meta = {'perception_mode': perception, 'seed': args.seed, 'scenario': args.scenario,
+            'task': args.task, 'mode': args.mode, 'duration_s': args.duration,
+            'ros_domain_id': int(env['ROS_DOMAIN_ID']),
+            'command_line': shlex.join(['multicam-drive', 'demo', *sys.argv[2:]])
+            if Path(sys.argv[0]).name == 'multicam-drive' else shlex.join(sys.argv),
+            'processes': [s.name for s in specs], 'wall_time_s': round(wall_episode, 2)}
+    rep = report.build_report(metrics, rec, meta, group.rss)
+    base = report.world_map(args.seed, args.scenario, args.task)
+    report.trajectory_png(out / 'trajectory.png', base, rec)
+    frames = None if args.no_video else report.load_frames(out)
+    if not args.no_video:
+        if frames is None:
+            print('warning: no frames were recorded: run.mp4 not written', file=sys.stderr)
+        else:
+            report.write_video(out / 'run.mp4', frames, rec, base, fps=args.fps)
+    rep['total_wall_time_s'] = round(time.monotonic() - t_start, 2)
+    (out / 'report.json').write_text(json.dumps(rep, indent=2) + '\n')
+    report.write_markdown(rep, out / 'report.md')
+    if args.json:
+        print(json.dumps(rep, indent=2))
+    else:
+        print(report.format_table(rep))
+        print(f'wrote {out}/report.json, report.md, trajectory.png'
+              + ('' if args.no_video or frames is None else ', run.mp4'))
+    return 0

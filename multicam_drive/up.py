@@ -1,0 +1,95 @@
+"""`multicam-drive up`: the node graph for a real robot, from a params file.
+
+camera_ingest x3 (namespaces left / center / right, remapped to the robot's driver topics),
+perception (role all), route_command (only with a route_map source), indicator_fusion,
+drive_controller: :func:`multicam_drive.graph.robot_graph`, the same graph the launch file
+starts. The params file is validated (node names, parameter names, types and ranges) before
+anything starts; ``--dry-run`` prints the exact commands instead of running them.
+
+Environment: the caller's ROS_DOMAIN_ID is kept (unset = ROS's default 0, the drivers'
+domain); ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST (drivers on this computer).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from multicam_drive import graph
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``multicam-drive up``."""
+    parser.add_argument('--params', default=None, metavar='FILE',
+                        help='params file (default: the shipped config/robot.yaml)')
+    parser.add_argument('--dry-run', action='store_true',
+                        help='print the processes it would start, start nothing')
+    parser.add_argument('--run-dir', default=None, help='where the nodes\' params file copy '
+                        'and logs go (default: a new folder under the temp dir)')
+
+
+def up_env() -> dict:
+    """Environment for the robot's nodes (see the module docstring)."""
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE') \
+        or 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def run(args: argparse.Namespace) -> int:
+    """Validate, then start (or print) the graph; 0 on Ctrl-C, 1 if a node dies."""
+    path = Path(args.params) if args.params else graph.config_path('robot.yaml')
+    try:
+        cfg = graph.load_robot_config(path)
+    except graph.ConfigError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    run_dir = Path(args.run_dir) if args.run_dir else \
+        Path(tempfile.mkdtemp(prefix='multicam_drive_up_'))
+    ros_file = graph.write_ros_params(cfg, run_dir)
+    specs = graph.robot_graph(cfg, ros_file)
+    env = up_env()
+    bin_dir = Path(sys.executable).parent
+    missing = [s for s in specs if not (bin_dir / s.script).exists()]
+    if args.dry_run:
+        print(f'# params {path} -> {ros_file}')
+        route = (f'on, route_map from {cfg.route_map_source}' if cfg.route_map_source
+                 else 'off (no route_map source in remap:; command = go_forward)')
+        print(f'# route_command: {route}')
+        print('# env ROS_AUTOMATIC_DISCOVERY_RANGE='
+              f'{env["ROS_AUTOMATIC_DISCOVERY_RANGE"]} ROS_DOMAIN_ID='
+              f'{env.get("ROS_DOMAIN_ID", "(unset: 0)")}')
+        for s in specs:
+            print(f'{s.name}: {shlex.join(s.argv(bin_dir))}')
+        for s in missing:
+            print(f'# warning: console script {s.script!r} is not installed', file=sys.stderr)
+        return 0
+    if missing:
+        print(f'error: {missing[0].name}: console script {missing[0].script!r} is not '
+              f'installed ({bin_dir / missing[0].script})', file=sys.stderr)
+        return 1
+    group = graph.ProcessGroup(run_dir, env, bin_dir)
+    print(f'up: {len(specs)} processes ({", ".join(s.name for s in specs)}); logs in '
+          f'{run_dir}; Ctrl-C stops', file=sys.stderr)
+    try:
+        for s in specs:
+            group.start(s)
+        while True:
+            dead = group.exited()
+            if dead:
+                name, rc = next(iter(dead.items()))
+                group.stop(timeout=5.0)
+                print(f'error: {name} exited (exit code {rc}); all other processes '
+                      f'stopped.\n--- last lines of {group.log_path(name)}:\n'
+                      f'{group.tail(name, 6)}', file=sys.stderr)
+                return 1
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        group.stop(timeout=10.0)
+        print('stopped.', file=sys.stderr)
+        return 0

@@ -1,0 +1,318 @@
+"""multicam_drive.graph: the demo / up / launch node graphs, params-file validation, the
+process supervisor, and `multicam-drive up --dry-run`."""
+from __future__ import annotations
+
+import os
+import runpy
+import sys
+import time
+import types
+from pathlib import Path
+
+import pytest
+
+from multicam_drive import graph
+from multicam_drive.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+ROBOT_YAML = ROOT / 'config' / 'robot.yaml'
+
+
+def by_name(specs):
+    return {s.name: s for s in specs}
+
+
+# ------------------------------------------------------------------- demo graph
+
+def test_oracle_graph_reads_gt_topics_and_runs_no_network():
+    specs = graph.sim_graph(graph.DemoConfig(seed=3, scenario='simple', duration=8.0,
+                                             perception='oracle', metrics_path='/m.jsonl',
+                                             params_file='/p.yaml'))
+    assert [s.name for s in specs] == ['demo_recorder', 'indicator_fusion',
+                                       'drive_controller', 'sim_vehicle']
+    n = by_name(specs)
+    assert dict(n['indicator_fusion'].remaps) == {
+        'center/bottom_pixels': 'center/gt/bottom_pixels',
+        'left/bottom_pixels': 'left/gt/bottom_pixels',
+        'right/bottom_pixels': 'right/gt/bottom_pixels',
+        'center/steering': 'center/gt/steering', 'left/intersection': 'left/gt/intersection',
+        'right/intersection': 'right/gt/intersection', 'command': 'gt/command'}
+    assert n['demo_recorder'].remaps == n['indicator_fusion'].remaps
+    assert n['drive_controller'].remaps == [('center/steering', 'center/gt/steering')]
+    assert n['drive_controller'].params['start_enabled'] is True
+    for s in specs[:-1]:
+        assert s.params['use_sim_time'] is True, s.name
+    sim = n['sim_vehicle']
+    assert 'use_sim_time' not in sim.params          # the clock source runs on wall time
+    assert sim.argv('/b') == [
+        '/b/sim_vehicle', '--ros-args', '--params-file', '/p.yaml', '-p', 'seed:=3',
+        '-p', 'scenario:=simple', '-p', 'task:=with_map', '-p', 'duration:=8.0',
+        '-p', 'mode:=lockstep', '-p', 'exit_on_done:=true', '-p', 'metrics_path:=/m.jsonl']
+
+
+def test_onnx_graph_runs_perception_and_route_command():
+    specs = graph.sim_graph(graph.DemoConfig(perception='onnx', perception_model='/w/p.onnx'))
+    n = by_name(specs)
+    assert [s.name for s in specs] == ['demo_recorder', 'perception', 'route_command',
+                                       'indicator_fusion', 'drive_controller', 'sim_vehicle']
+    p = n['perception']
+    assert p.params['role'] == 'all' and p.params['model'] == '/w/p.onnx'
+    assert p.remaps == [('left/image', 'left/image_raw'), ('center/image', 'center/image_raw'),
+                        ('right/image', 'right/image_raw')]
+    assert 'model' not in n['route_command'].params           # the shipped default
+    assert n['indicator_fusion'].remaps == [] and n['drive_controller'].remaps == []
+    assert n['demo_recorder'].remaps == []
+
+
+def test_per_camera_perception_runs_three_namespaced_processes():
+    specs = graph.sim_graph(graph.DemoConfig(perception='onnx', per_camera=True))
+    cams = [s for s in specs if s.script == 'perception']
+    assert [(s.name, s.namespace, s.params['role']) for s in cams] == [
+        ('left/perception', 'left', 'left'), ('center/perception', 'center', 'center'),
+        ('right/perception', 'right', 'right')]
+    assert cams[0].ros_args()[:3] == ['--ros-args', '-r', '__ns:=/left']
+    assert ('image', 'image_raw') in cams[0].remaps
+
+
+def test_extra_params_go_to_the_named_process_only():
+    specs = graph.sim_graph(graph.DemoConfig(extra_params={'drive_controller': {'v_max': 0.4}}))
+    assert by_name(specs)['drive_controller'].params['v_max'] == 0.4
+    assert 'v_max' not in by_name(specs)['indicator_fusion'].params
+    with pytest.raises(ValueError, match='perception'):
+        graph.sim_graph(graph.DemoConfig(extra_params={'perception': {'threads': 2}}))
+
+
+# ------------------------------------------------------------------- robot graph + file
+
+def test_robot_graph_from_the_shipped_params_file(tmp_path):
+    cfg = graph.load_robot_config(ROBOT_YAML)
+    specs = graph.robot_graph(cfg, tmp_path / 'r.yaml')
+    n = by_name(specs)
+    assert list(n) == ['left/camera_ingest', 'center/camera_ingest', 'right/camera_ingest',
+                       'perception', 'indicator_fusion', 'drive_controller']
+    for c in graph.CAMERAS:
+        s = n[f'{c}/camera_ingest']
+        assert s.namespace == c and s.remaps == [('image_raw', f'/{c}_camera/image_raw')]
+    assert n['perception'].params == {'role': 'all'}
+    assert ('center/image', '/center/image') in n['perception'].remaps
+    assert ('cmd_vel', '/cmd_vel') in n['drive_controller'].remaps
+    assert all(s.params_files == [str(tmp_path / 'r.yaml')] for s in specs)
+
+
+def test_route_command_runs_only_with_a_route_map_source(tmp_path):
+    f = tmp_path / 'r.yaml'
+    f.write_text('remap:\n  route_command: {route_map: /nav/route_map}\n')
+    specs = graph.robot_graph(graph.load_robot_config(f), 'x.yaml')
+    rc = by_name(specs)['route_command']
+    assert rc.remaps == [('route_map', '/nav/route_map')]
+
+
+def test_ros_copy_of_params_file_drops_remap_section(tmp_path):
+    cfg = graph.load_robot_config(ROBOT_YAML)
+    out = graph.write_ros_params(cfg, tmp_path)
+    import yaml
+
+    data = yaml.safe_load(out.read_text())
+    assert 'remap' not in data
+    assert data['drive_controller']['ros__parameters']['v_max'] == 0.5
+    assert data['/**/camera_ingest']['ros__parameters']['width'] == 160
+
+
+@pytest.mark.parametrize('body, key, what', [
+    ('drive_controller:\n  ros__parameters:\n    v_max: 9.0\n',
+     'drive_controller.ros__parameters.v_max', 'outside the allowed range [0, 5]'),
+    ('drive_control:\n  ros__parameters:\n    v_max: 1.0\n', 'drive_control', 'unknown node'),
+    ('/left/perception:\n  ros__parameters:\n    role: diagonal\n',
+     '/left/perception.ros__parameters.role', 'must be one of left, center, right, all'),
+    ('indicator_fusion:\n  ros__parameters:\n    alpah: 3.0\n',
+     'indicator_fusion.ros__parameters.alpah', "has no parameter 'alpah'"),
+    ('indicator_fusion:\n  ros__parameters:\n    image_height: 12.5\n',
+     'indicator_fusion.ros__parameters.image_height', 'must be an integer'),
+    ('/up/camera_ingest:\n  ros__parameters:\n    width: 160\n', '/up/camera_ingest',
+     "unknown namespace 'up'"),
+    ('perception:\n  threads: 2\n', 'perception', 'ros__parameters'),
+    ('remap:\n  camera: {image_raw: /x}\n', 'remap.camera', 'unknown process'),
+    ('sim_vehicle:\n  ros__parameters:\n    seed: 1\n', 'sim_vehicle', 'unknown node'),
+    ('drive_controller: [1, 2\n', '-', 'not valid YAML'),
+])
+def test_bad_params_file_names_file_and_key(tmp_path, body, key, what):
+    f = tmp_path / 'bad.yaml'
+    f.write_text(body)
+    with pytest.raises(graph.ConfigError) as err:
+        graph.load_robot_config(f)
+    assert err.value.key == key
+    assert str(err.value).startswith(f'{f}: {key}: ')
+    assert what in str(err.value)
+
+
+def test_demo_params_file_may_configure_the_simulator(tmp_path):
+    f = tmp_path / 's.yaml'
+    f.write_text('sim_vehicle:\n  ros__parameters:\n    dt: 0.05\n')
+    assert graph.load_params_file(f).ros_params['sim_vehicle']['ros__parameters']['dt'] == 0.05
+    f.write_text('sim_vehicle:\n  ros__parameters:\n    dt: 2.0\n')
+    with pytest.raises(graph.ConfigError, match=r'dt: 2.0 is outside .*\[0.005, 0.5\]'):
+        graph.load_params_file(f)
+    graph.load_params_file(ROOT / 'config' / 'sim.yaml')
+
+
+# ------------------------------------------------------------------- schemas
+
+def test_schema_parser_reads_declare_calls():
+    src = ("LIMIT = 2**31 - 1\nRANGE = 7.5\n"
+           "def f(self):\n"
+           "    declare(self, 'seed', 0, 'd', 0, LIMIT)\n"
+           "    declare(self, 'gain', 1.0, 'd', 0.1, 200.0, read_only=True)\n"
+           "    declare(self, 'far', RANGE, 'd', 0.1, 1000.0)\n"
+           "    declare(self, 'name', 'x', 'd')\n"
+           "    declare(self, 'imported', OTHER, 'd', 1, 9)\n")
+    s = graph.schema_from_source(src)
+    assert s['seed'] == graph.ParamSpec(0, 0.0, 2147483647.0)
+    assert s['gain'] == graph.ParamSpec(1.0, 0.1, 200.0)
+    assert s['far'] == graph.ParamSpec(7.5, 0.1, 1000.0)
+    assert s['name'] == graph.ParamSpec('x')
+    assert s['imported'].check(10) and not s['imported'].check(5)
+    assert s['gain'].check(0.05) and not s['gain'].check(3)
+    assert s['seed'].check(True) and s['seed'].check(1.5) and not s['seed'].check(7)
+
+
+def test_schema_matches_the_running_nodes_declarations():
+    """The ranges read from the source are the ones the nodes really declare."""
+    import rclpy
+
+    from drive_nodes.demo_recorder import DemoRecorder
+    from drive_nodes.drive_controller import DriveController
+    from drive_nodes.indicator_fusion import IndicatorFusion
+
+    rclpy.init(args=['--ros-args', '-p', 'out_dir:=/tmp'])
+    try:
+        for cls, script in ((DriveController, 'drive_controller'),
+                            (IndicatorFusion, 'indicator_fusion'),
+                            (DemoRecorder, 'demo_recorder')):
+            node = cls()
+            try:
+                schema = graph.node_schema(script)
+                names = set(node._parameters) - set(graph.COMMON_PARAMS)
+                assert names == set(schema), script
+                for name in names:
+                    d = node.describe_parameter(name)
+                    r = list(d.floating_point_range) + list(d.integer_range)
+                    spec = schema[name]
+                    if r:
+                        assert (spec.lo, spec.hi) == (r[0].from_value, r[0].to_value), name
+                    else:
+                        assert spec.lo is None, name
+                    assert type(node.get_parameter(name).value) is type(spec.default), name
+            finally:
+                node.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
+# ------------------------------------------------------------------- up --dry-run
+
+def test_up_dry_run_prints_the_exact_processes(tmp_path, capsys):
+    assert main(['up', '--params', str(ROBOT_YAML), '--dry-run',
+                 '--run-dir', str(tmp_path)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    cmds = [line for line in out if not line.startswith('#')]
+    b = Path(sys.executable).parent
+    f = tmp_path / 'robot.ros.yaml'
+    assert f.is_file()
+    assert cmds[0] == (f'left/camera_ingest: {b}/camera_ingest --ros-args -r __ns:=/left '
+                       f'--params-file {f} -r image_raw:=/left_camera/image_raw')
+    assert cmds[3] == (f'perception: {b}/perception --ros-args --params-file {f} '
+                       '-p role:=all -r left/image:=/left/image -r center/image:=/center/image '
+                       '-r right/image:=/right/image')
+    assert [c.split(':')[0] for c in cmds] == ['left/camera_ingest', 'center/camera_ingest',
+                                               'right/camera_ingest', 'perception',
+                                               'indicator_fusion', 'drive_controller']
+    assert any('route_command: off' in line for line in out)
+
+
+def test_up_bad_params_file_exits_non_zero_naming_the_key(tmp_path, capsys):
+    f = tmp_path / 'robot.yaml'
+    f.write_text(ROBOT_YAML.read_text().replace('v_max: 0.5', 'v_max: -1.0'))
+    assert main(['up', '--params', str(f), '--run-dir', str(tmp_path / 'run')]) == 2
+    err = capsys.readouterr().err
+    assert f'{f}: drive_controller.ros__parameters.v_max: -1.0 is outside' in err
+    assert not (tmp_path / 'run').exists()          # nothing was started or written
+
+
+# ------------------------------------------------------------------- launch file
+
+def _stub_launch(monkeypatch):
+    made = {}
+
+    class Action:
+        def __init__(self, *a, **kw):
+            self.args, self.kwargs = a, kw
+
+    class LaunchConfiguration:
+        def __init__(self, name):
+            self.name = name
+
+        def perform(self, context):
+            return context[self.name]
+
+    mods = {'launch': types.ModuleType('launch'),
+            'launch.actions': types.ModuleType('launch.actions'),
+            'launch.substitutions': types.ModuleType('launch.substitutions'),
+            'launch_ros': types.ModuleType('launch_ros'),
+            'launch_ros.actions': types.ModuleType('launch_ros.actions')}
+    mods['launch'].LaunchDescription = lambda actions: actions
+    mods['launch.actions'].DeclareLaunchArgument = type('Declare', (Action,), {})
+    mods['launch.actions'].OpaqueFunction = type('Opaque', (Action,), {})
+    mods['launch.substitutions'].LaunchConfiguration = LaunchConfiguration
+    mods['launch_ros.actions'].Node = type('Node', (Action,), {})
+    for k, v in mods.items():
+        monkeypatch.setitem(sys.modules, k, v)
+    return made
+
+
+def test_launch_file_starts_the_same_graph_as_up(monkeypatch, tmp_path):
+    _stub_launch(monkeypatch)
+    ns = runpy.run_path(str(ROOT / 'launch' / 'drive.launch.py'))
+    declare, opaque = ns['generate_launch_description']()
+    assert declare.args[0] == 'params_file'
+    assert Path(declare.kwargs['default_value']).name == 'robot.yaml'
+    nodes = opaque.kwargs['function']({'params_file': str(ROBOT_YAML)})
+    expected = graph.robot_graph(graph.load_robot_config(ROBOT_YAML), 'x')
+    assert [(n.kwargs['executable'], n.kwargs['namespace'], n.kwargs['remappings'])
+            for n in nodes] == [(s.script, s.namespace, s.remaps) for s in expected]
+    assert nodes[3].kwargs['parameters'][-1] == {'role': 'all'}
+    ros_file = Path(nodes[0].kwargs['parameters'][0])
+    assert 'remap:' not in ros_file.read_text() and 'v_max: 0.5' in ros_file.read_text()
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('drive_controller:\n  ros__parameters:\n    v_max: 99.0\n')
+    with pytest.raises(RuntimeError, match='v_max: 99.0 is outside'):
+        opaque.kwargs['function']({'params_file': str(bad)})
+
+
+# ------------------------------------------------------------------- supervisor
+
+def test_process_group_reports_exit_and_rss(tmp_path):
+    group = graph.ProcessGroup(tmp_path, graph.ros_env(domain_id=7),
+                               bin_dir=Path(sys.executable).parent)
+    with pytest.raises(graph.StartError, match="'no_such_node' is not installed"):
+        group.start(graph.NodeSpec('x', 'no_such_node'))
+    spec = graph.NodeSpec('python', Path(sys.executable).name)
+    spec.ros_args = lambda: ['-c', 'import sys, time; print("hi"); time.sleep(30)']
+    p = group.start(spec)
+    deadline = time.monotonic() + 20
+    while group.tail('python') != 'hi' and time.monotonic() < deadline:
+        time.sleep(0.05)
+    group.sample_rss()
+    assert 1.0 < group.rss['python'] < 500.0
+    assert group.exited() == {}
+    rc = group.stop(timeout=5.0)
+    assert p.poll() is not None and rc['python'] != 0
+    log = group.log_path('python').read_text()
+    assert log.startswith('hi\n') and log.rstrip().endswith('KeyboardInterrupt')  # SIGINT
+
+
+def test_ros_env_keeps_a_given_domain_and_picks_one_otherwise():
+    env = graph.ros_env({'ROS_DOMAIN_ID': '42'})
+    assert env['ROS_DOMAIN_ID'] == '42' and env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    fresh = graph.ros_env({})
+    assert 1 <= int(fresh['ROS_DOMAIN_ID']) <= 100
+    assert graph.rss_mb(os.getpid()) > 1.0
