@@ -322,24 +322,29 @@ def random_walk(world: World, rng: np.random.Generator, a: int, b: int, n_edges:
 def plan_route(world: World, rng: np.random.Generator, min_junctions: int = 3
                ) -> list[int]:
     """A route visiting >= ``min_junctions`` junction passages, never into a dead end."""
-    dir_edges = [(a, b) for a, b in world.edges] + [(b, a) for a, b in world.edges]
-    dir_edges = [(a, b) for a, b in dir_edges if world.degree(a) > 1 and world.degree(b) > 1]
-    for _ in range(200):
-        a, b = dir_edges[int(rng.integers(len(dir_edges)))]
-        seq = [a, b]
-        passes = 0
-        while len(seq) < 40:
-            prev, cur = seq[-2], seq[-1]
-            if world.degree(cur) >= 3:
-                passes += 1
-                if passes > min_junctions:
+    all_edges = [(a, b) for a, b in world.edges] + [(b, a) for a, b in world.edges]
+    for allow_dead_ends in (False, True):   # U-turns at dead ends only if nothing else works
+        dir_edges = [(a, b) for a, b in all_edges
+                     if allow_dead_ends or (world.degree(a) > 1 and world.degree(b) > 1)]
+        for _ in range(200):
+            a, b = dir_edges[int(rng.integers(len(dir_edges)))]
+            seq = [a, b]
+            passes = 0
+            while len(seq) < 40:
+                prev, cur = seq[-2], seq[-1]
+                if world.degree(cur) >= 3:
+                    passes += 1
+                    if passes > min_junctions:
+                        break
+                exits = [n for n in world.adj[cur]
+                         if n != prev and (allow_dead_ends or world.degree(n) > 1)]
+                if not exits and allow_dead_ends:
+                    exits = [prev]
+                if not exits:
                     break
-            exits = [n for n in world.adj[cur] if n != prev and world.degree(n) > 1]
-            if not exits:
-                break
-            seq.append(int(exits[int(rng.integers(len(exits)))]))
-        if passes > min_junctions:
-            return seq
+                seq.append(int(exits[int(rng.integers(len(exits)))]))
+            if passes > min_junctions:
+                return seq
     raise RuntimeError(f'world {world.seed}: no route with {min_junctions} junctions')
 
 
