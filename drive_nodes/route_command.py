@@ -1,0 +1,106 @@
+"""route_command: the route map around the robot -> a route command (MapNet).
+
+Subscribes (relative names):
+  route_map   sensor_msgs/Image, one channel (mono8 / 8UC1 / mono16 ...), 50x50, values
+              0/255 or 0/1; pixels > threshold are route
+Publishes:
+  command       sensor_msgs/JointState  argmax of MapNet (turn_left | go_forward | turn_right)
+                with its probability as the confidence, with the map's header
+  /diagnostics  diagnostic_msgs/DiagnosticArray
+Parameters: model (default models/weights/mapnet.onnx), threads (1), threshold (0).
+
+A missing or unloadable model file: one error line naming the file, exit status 2. Bad maps
+are skipped with one throttled log line per kind of fault.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from collections import deque
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from sensor_msgs.msg import Image, JointState
+
+from drive_nodes.common import COMMAND_QOS, FaultLog, declare, run_node
+from models.errors import ModelFileError
+from models.runtime import COMMANDS, CommandRuntime
+from msg_bridges import BridgeError
+from msg_bridges.control import DIAG_ERROR, DIAG_OK, diagnostics_msg
+from msg_bridges.image import image_to_numpy
+from msg_bridges.results import command_to_msg, make_header, read_header
+
+NS = 1_000_000_000
+
+
+class RouteCommand(Node):
+    def __init__(self):
+        super().__init__('route_command')
+        model = declare(self, 'model', '', 'MapNet ONNX file (empty = the shipped '
+                        'models/weights/mapnet.onnx)', read_only=True)
+        threads = declare(self, 'threads', 1, 'ONNX Runtime intra-op threads', 1, 64,
+                          read_only=True)
+        self.threshold = declare(self, 'threshold', 0.0, 'route pixels are > threshold',
+                                 0.0, 65535.0)
+        self.runtime = CommandRuntime(model or None, threads)
+        self.faults = FaultLog(self)
+        self.sent = 0
+        self.last_rx: int | None = None
+        self.infer_ms: deque[float] = deque(maxlen=200)
+        self.pub = self.create_publisher(JointState, 'command', COMMAND_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(Image, 'route_map', self.on_map, COMMAND_QOS)
+        self.create_timer(1.0, self.publish_diagnostics)
+
+    def decode(self, msg: Image) -> np.ndarray:
+        """The binarised (S, S) uint8 route map of a message (BridgeError if malformed)."""
+        read_header(msg.header, 'route_map.header')
+        arr = image_to_numpy(msg)
+        size = self.runtime.size
+        if arr.ndim != 2:
+            raise BridgeError('encoding', f'route_map.encoding {msg.encoding!r}: expected one '
+                                          'channel (mono8)')
+        if arr.shape != (size, size):
+            raise BridgeError('size', f'route_map is {arr.shape[1]}x{arr.shape[0]}, expected '
+                                      f'{size}x{size}')
+        return (arr > self.threshold).astype(np.uint8)
+
+    def on_map(self, msg: Image) -> None:
+        try:
+            route = self.decode(msg)
+        except BridgeError as exc:
+            self.faults.report(exc.kind, str(exc))
+            return
+        t0 = time.perf_counter()
+        probs = self.runtime.infer(route)[0]
+        self.infer_ms.append((time.perf_counter() - t0) * 1e3)
+        k = int(np.argmax(probs))
+        self.pub.publish(command_to_msg(COMMANDS[k], float(probs[k]), msg.header))
+        self.sent += 1
+        self.last_rx = self.get_clock().now().nanoseconds
+
+    def publish_diagnostics(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        age = None if self.last_rx is None else (now - self.last_rx) / NS
+        level, text = ((DIAG_ERROR, 'no route maps') if age is None
+                       else (DIAG_OK, 'publishing route commands'))
+        ms = np.asarray(self.infer_ms, dtype=np.float64)
+        values = {'model': str(self.runtime.path), 'commands_sent': self.sent,
+                  'infer_ms_mean': f'{ms.mean():.3f}' if ms.size else 'n/a',
+                  'last_map_age_s': 'never' if age is None else f'{age:.3f}',
+                  **{f'rejected_{k}': n for k, n in self.faults.counts.items()}}
+        self.diag_pub.publish(diagnostics_msg(self.get_fully_qualified_name(), level, text,
+                                              values, make_header(now)))
+
+
+def main(args=None):
+    try:
+        run_node(RouteCommand, args, help_text=__doc__)
+    except ModelFileError as exc:
+        print(f'route_command: error: {exc}', file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+if __name__ == '__main__':
+    main()
