@@ -103,3 +103,34 @@ def test_drift_injector_perturbs_commands_deterministically():
     outs_b = [b(1.0, 0.0, 0.05)[1] for _ in range(400)]
     assert outs_a == outs_b
     assert max(abs(x) for x in outs_a) > 0.3       # at least one drift episode in 20 s
+
+
+def test_wrong_exit_counts_missed_intersection_and_replans():
+    for seed in range(20):
+        env = SimEnv(seed, 'simple', task='with_map', render=False)
+        w = env.world
+        seq = env.route.nodes
+        found = None
+        for k in range(1, len(seq) - 1):
+            a, j, e = seq[k - 1], seq[k], seq[k + 1]
+            if w.degree(j) < 3:
+                continue
+            d = w.direction(a, j)
+            straight = [n for n in w.adj[j] if float(w.direction(j, n) @ d) > 0.9]
+            if straight and straight[0] != e:
+                found = (a, j, straight[0])
+                break
+        if found:
+            break
+    assert found, 'no route with a turn at an X/T junction in 20 seeds'
+    a, j, s_exit = found
+    d = w.direction(a, j)
+    r = np.array([d[1], -d[0]])
+    start = w.nodes[j] - d * (W.ROAD_HALF + 1.0) + r * W.LANE_W / 2
+    env.set_pose(start[0], start[1], math.atan2(d[1], d[0]))
+    for _ in range(120):                     # ~5.5 m straight through the junction
+        env.step(1.0, 0.0, 0.05)
+    m = env.metrics()
+    assert m['missed_intersections'] == 1
+    assert env.route.nodes[:2] == [j, s_exit]        # re-planned from the exit taken
+    assert env.route.nodes[-2:] == seq[-2:]           # to the same goal

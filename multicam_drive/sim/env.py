@@ -316,6 +316,9 @@ class SimEnv:
         d = np.linalg.norm(self.route.pts - np.array([self.x, self.y]), axis=1)
         self._prog = int(np.argmin(d))
         self._junction = None
+        s_here = float(self.route.s[self._prog])
+        self._pass_ptr = next((i for i, ps in enumerate(self._passages) if ps[2] > s_here),
+                              len(self._passages))
         self._apply_pose()
         return self._observe([])
 
