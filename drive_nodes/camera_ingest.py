@@ -148,7 +148,7 @@ class CameraIngest(Node):
                   'frames_out': self.frames_out,
                   'dropped': self.slot.dropped if self.slot is not None else 'n/a (topic)',
                   'last_frame_age_s': 'never' if age is None else f'{age:.3f}',
-                  **{f'rejected_{k}': n for k, n in self.faults.counts.items()}}
+                  **{f'rejected_{k}': n for k, n in dict(self.faults.counts).items()}}
         self.diag_pub.publish(diagnostics_msg(self.get_fully_qualified_name(), level, text,
                                               values, make_header(now)))
 
