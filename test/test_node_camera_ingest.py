@@ -236,3 +236,18 @@ def test_flood_does_not_build_a_queue(graph):
     # median ~0.5 s); latest-only keeps it at a few ms
     assert float(np.median(late)) < 0.2, (sent, len(lat), late)
     assert float(np.percentile(late, 90)) < 0.4, (sent, len(lat), late)
+
+
+def test_bad_source_or_transport_exits_2_with_one_line(tmp_path):
+    import subprocess
+
+    from conftest import BIN
+
+    for params, words in (([f'source:={tmp_path / "nope"}'], ('nope', 'no such device')),
+                          (['transport:=foo'], ('transport', "'raw' or 'compressed'"))):
+        r = subprocess.run([str(BIN / 'camera_ingest'), '--ros-args',
+                            *[a for p in params for a in ('-p', p)]],
+                           capture_output=True, text=True, timeout=60)
+        lines = [ln for ln in (r.stdout + r.stderr).splitlines() if ln.strip()]
+        assert r.returncode == 2 and len(lines) == 1, r.stderr
+        assert all(w in lines[0] for w in words), lines[0]
