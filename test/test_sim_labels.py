@@ -162,3 +162,23 @@ def test_vehicle_limits():
     for _ in range(40):
         env.step(10.0, 0.0, 0.1)
     assert abs(env.v - 1.5) < 1e-9
+
+
+def test_rendering_does_not_change_the_episode():
+    def run(render):
+        env = SimEnv(5, 'complex', task='no_map', render=render)
+        ex = Expert()
+        env.reset()
+        poses, maps = [], []
+        for _ in range(100):
+            v, om = ex.act(env)
+            obs = env.step(v, om, 0.05)
+            poses.append(obs.pose.copy())
+            maps.append(obs.route_map.copy())
+        m = env.metrics()
+        env.close()
+        return np.array(poses), np.array(maps), m
+
+    pa, ma, xa = run(True)
+    pb, mb, xb = run(False)
+    assert np.array_equal(pa, pb) and np.array_equal(ma, mb) and xa == xb

@@ -248,8 +248,11 @@ class SimEnv:
         if episode is not None:
             self.episode = episode
         w = self.world
-        self.rng = np.random.default_rng([self.seed, 1 if self.scenario == 'complex' else 0,
-                                          int(self.episode), 7])
+        key = [self.seed, 1 if self.scenario == 'complex' else 0, int(self.episode)]
+        # separate streams, so rendering or not never changes routes, GPS error or metrics
+        self.rng = np.random.default_rng(key + [7])
+        self._gps_rng = np.random.default_rng(key + [8])
+        self._img_rng = np.random.default_rng(key + [9])
         if self.task == 'with_map':
             seq = W.plan_route(w, self.rng, 3)
         else:
@@ -290,13 +293,13 @@ class SimEnv:
         self._car_yaw = np.zeros(len(w.cars))
         self._update_agents(0.0)
         # gps error (OU process)
-        self._gps_err = self.rng.normal(0, self.gps_noise_m, 2) if self.gps_noise_m > 0 \
+        self._gps_err = self._gps_rng.normal(0, self.gps_noise_m, 2) if self.gps_noise_m > 0 \
             else np.zeros(2)
         self._noise_bank = None
         sig = w.appearance.noise_sigma if self.randomize else 0.0
         if sig > 0:
-            self._noise_bank = self.rng.normal(0, sig, (4, self.height, self.width, 3)
-                                               ).astype(np.int16)
+            self._noise_bank = self._img_rng.normal(0, sig, (4, self.height, self.width, 3)
+                                                    ).astype(np.int16)
         # metrics
         self.m = dict(length=0.0, time=0.0, interventions=0, missed=0, collisions={},
                       dev_sum=0.0, head_sum=0.0, n=0, wrong_lane=0.0, min_clear=math.inf,
@@ -468,7 +471,8 @@ class SimEnv:
             return
         tau = 5.0
         self._gps_err += (-self._gps_err * dt / tau
-                          + self.gps_noise_m * math.sqrt(2 * dt / tau) * self.rng.normal(0, 1, 2))
+                          + self.gps_noise_m * math.sqrt(2 * dt / tau)
+                          * self._gps_rng.normal(0, 1, 2))
 
     # ------------------------------------------------------------------ metrics
     def _project(self) -> int:
@@ -686,7 +690,7 @@ class SimEnv:
                 if app.gain != 1.0:
                     f = (f * app.gain).astype(np.int16)
                 if self._noise_bank is not None:
-                    f += self._noise_bank[int(self.rng.integers(4))]
+                    f += self._noise_bank[int(self._img_rng.integers(4))]
                 img = np.clip(f, 0, 255).astype(np.uint8)
             else:
                 img = np.ascontiguousarray(img)
