@@ -2,12 +2,13 @@
 folder at its rate, bad frames, and a flood that must not build a queue."""
 from __future__ import annotations
 
+import subprocess
 import time
 
 import cv2
 import numpy as np
 import pytest
-from conftest import NodeProcess, spin_until
+from conftest import BIN, NodeProcess, spin_until
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -239,10 +240,6 @@ def test_flood_does_not_build_a_queue(graph):
 
 
 def test_bad_source_or_transport_exits_2_with_one_line(tmp_path):
-    import subprocess
-
-    from conftest import BIN
-
     for params, words in (([f'source:={tmp_path / "nope"}'], ('nope', 'no such device')),
                           (['transport:=foo'], ('transport', "'raw' or 'compressed'"))):
         r = subprocess.run([str(BIN / 'camera_ingest'), '--ros-args',
