@@ -223,7 +223,8 @@ class _Trainer:
                 raise ModelFileError(f'{path}: optimizer state does not match stage {stage} '
                                      f'({exc})') from None
             start_epoch, step = int(ckpt['epoch']), int(ckpt['step'])
-            done = start_epoch >= self.epochs[stage]
+            cap = self.args.max_steps
+            done = start_epoch >= self.epochs[stage] or (cap is not None and step >= cap)
             ips = ckpt.get('images_per_s')
             self._log(f'stage {stage}: resumed from {path} after epoch {start_epoch}'
                       + (' (done)' if done else ''))
