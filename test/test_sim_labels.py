@@ -182,3 +182,16 @@ def test_rendering_does_not_change_the_episode():
     pa, ma, xa = run(True)
     pb, mb, xb = run(False)
     assert np.array_equal(pa, pb) and np.array_equal(ma, mb) and xa == xb
+
+
+def test_reset_is_independent_of_history():
+    a = SimEnv(8, 'complex', render=False, episode=1)
+    b = SimEnv(8, 'complex', render=False, episode=0)
+    ex = Expert()
+    for _ in range(50):
+        b.step(*ex.act(b), 0.05)
+    oa = a.reset()
+    ob = b.reset(1)
+    assert np.array_equal(oa.pose, ob.pose) and oa.command == ob.command
+    assert a.route.nodes == b.route.nodes
+    assert np.array_equal(a._ped_xy, b._ped_xy) and np.array_equal(a._car_xy, b._car_xy)

@@ -267,18 +267,6 @@ class SimEnv:
         self.t = 0.0
         self.v = 0.0
         self.omega = 0.0
-        # start pose
-        s_start = 1.0
-        idx = self._clear_index(self.route.index_at(s_start), 0.7)
-        self._prog = idx
-        x, y = self.route.pts[idx]
-        yaw = float(self.route.heading[idx])
-        if self.perturb_start:
-            lat = float(self.rng.uniform(-0.35, 0.35))
-            x += -math.sin(yaw) * lat
-            y += math.cos(yaw) * lat
-            yaw += float(self.rng.uniform(-0.35, 0.35))
-        self.x, self.y, self.yaw = float(x), float(y), float(yaw)
         # agents
         self._ped_u = np.array([(p.phase * p.speed / np.linalg.norm(p.b - p.a)) % 1.0
                                 for p in w.pedestrians])
@@ -291,7 +279,20 @@ class SimEnv:
         self._ped_vel = np.zeros((len(w.pedestrians), 2))
         self._car_xy = np.zeros((len(w.cars), 2))
         self._car_yaw = np.zeros(len(w.cars))
+        self.x, self.y = -1e3, -1e3          # agents first, with the robot out of the way
         self._update_agents(0.0)
+        # start pose
+        s_start = 1.0
+        idx = self._clear_index(self.route.index_at(s_start), 0.7)
+        self._prog = idx
+        x, y = self.route.pts[idx]
+        yaw = float(self.route.heading[idx])
+        if self.perturb_start:
+            lat = float(self.rng.uniform(-0.35, 0.35))
+            x += -math.sin(yaw) * lat
+            y += math.cos(yaw) * lat
+            yaw += float(self.rng.uniform(-0.35, 0.35))
+        self.x, self.y, self.yaw = float(x), float(y), float(yaw)
         # gps error (OU process)
         self._gps_err = self._gps_rng.normal(0, self.gps_noise_m, 2) if self.gps_noise_m > 0 \
             else np.zeros(2)
