@@ -1,0 +1,497 @@
+"""`multicam-drive bench`: pipeline throughput and latency over DDS (a benchmark, not a test).
+
+Plays a three-camera bag (``--bag``, or one generated on the fly in the simulator) as fast as
+the graph accepts it through camera_ingest x3 -> perception (x3, or one ``role all`` with
+``--perception all``) -> indicator_fusion -> drive_controller (``start_enabled:=true``), all
+separate processes over DDS, and prints:
+
+* ``triples_per_s``: pipelined phase (``--inflight`` triples in flight), and
+  ``triples_per_s_lockstep`` (one triple in flight: each waits for its cmd_vel);
+* ``latency_ms_p50`` / ``latency_ms_p99``: wall time from publishing a triple (restamped
+  with the bench's clock) to receiving the cmd_vel it causes, in the lock-step phase (the
+  controller answers each fresh indicators message at once; the j-th cmd_vel after the
+  warm-up answers the j-th indicators message, whose stamp names the triple);
+* ``perception_ms_onnxruntime`` / ``perception_ms_torch`` and ``ort_speedup``: one frame
+  (batch 1, the bag's frames, 1 thread each), the same weights in both;
+* ``rss_mb``: peak resident memory per node process; ``sim_steps_per_s`` of the simulator.
+
+Weights: ``--model`` (an ONNX file, with ``--checkpoint`` for the torch side), else the
+shipped ``models/weights/perception.onnx`` (+ ``perception.pt`` next to it if present), else
+a seeded random PerceptionNet exported here (torch then times that very network).
+Without a checkpoint for a given ONNX file, torch times a random-weight network of the same
+architecture and the JSON says so (``torch_weights``).
+
+Errors (a bag that is missing, corrupt or lacks the camera topics; a bad model file; a node
+that dies at start-up) print one line naming the file / node and exit 1.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+CAMERAS = ('left', 'center', 'right')
+TOPICS = tuple(f'/{c}/image_raw' for c in CAMERAS)
+IMAGE_TYPE = 'sensor_msgs/msg/Image'
+SEED = 1234
+NS = 1_000_000_000
+
+
+class BenchError(RuntimeError):
+    """A problem that ends the bench with one line (names the file or node)."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``multicam-drive bench``."""
+    parser.add_argument('--bag', default=None, help='three-camera bag (topics '
+                        f'{", ".join(TOPICS)}, {IMAGE_TYPE}); default: generate one')
+    parser.add_argument('--frames', type=int, default=40,
+                        help='generated bag: simulator steps (triples) to record')
+    parser.add_argument('--triples', type=int, default=300,
+                        help='triples timed in each phase (the bag is looped, restamped)')
+    parser.add_argument('--warmup', type=int, default=20, help='untimed triples first')
+    parser.add_argument('--inflight', type=int, default=3,
+                        help='pipelined phase: triples in flight at once')
+    parser.add_argument('--perception', choices=('per-camera', 'all'), default='per-camera',
+                        help='three perception processes, or one batched role-all process')
+    parser.add_argument('--model', default=None, help='perception ONNX file')
+    parser.add_argument('--checkpoint', default=None,
+                        help='perception.pt holding the same weights (torch timing)')
+    parser.add_argument('--infer-repeats', type=int, default=60,
+                        help='frames timed per runtime for the ORT vs torch figure')
+    parser.add_argument('--sim-steps', type=int, default=150,
+                        help='simulator steps timed for sim_steps_per_s (0 = skip)')
+    parser.add_argument('--timeout', type=float, default=2.0,
+                        help='a triple with no cmd_vel after this many seconds is lost')
+    parser.add_argument('--work-dir', default=None,
+                        help='bag, models and node logs (default: a new temp folder)')
+    parser.add_argument('--json', action='store_true', help='print JSON only')
+
+
+# ------------------------------------------------------------------ pure helpers
+
+def latency_summary(latencies_s: list[float]) -> dict:
+    """p50 / p99 / mean / max in ms of a list of latencies in seconds (None when empty)."""
+    if not latencies_s:
+        return {'latency_ms_p50': None, 'latency_ms_p99': None, 'latency_ms_mean': None,
+                'latency_ms_max': None}
+    ms = np.asarray(latencies_s, dtype=np.float64) * 1e3
+    return {'latency_ms_p50': round(float(np.percentile(ms, 50)), 3),
+            'latency_ms_p99': round(float(np.percentile(ms, 99)), 3),
+            'latency_ms_mean': round(float(ms.mean()), 3),
+            'latency_ms_max': round(float(ms.max()), 3)}
+
+
+def pair_commands(ind_stamps: list[int], cmd_times: list[float],
+                  sent: dict[int, float]) -> dict[int, float]:
+    """Latency (s) per triple stamp: the j-th cmd_vel answers the j-th indicators message.
+
+    Only stamps the bench published count (``sent``: stamp -> publish time).
+    """
+    out = {}
+    for stamp, t in zip(ind_stamps, cmd_times):
+        if stamp in sent and t >= sent[stamp]:
+            out[stamp] = t - sent[stamp]
+    return out
+
+
+def generate_bag(path: Path, frames: int, seed: int = 0, width: int = 160,
+                 height: int = 128) -> Path:
+    """A small three-camera bag from the simulator (expert driving, rgb8 at ``width`` x
+    ``height``, 20 Hz stamps)."""
+    from rclpy.serialization import serialize_message
+    from tqdm import tqdm
+
+    from msg_bridges.image import numpy_to_image
+    from msg_bridges.results import make_header
+    from multicam_drive.bagio import write_bag
+    from multicam_drive.sim import SimEnv
+    from multicam_drive.sim.expert import Expert
+
+    env = SimEnv(seed, 'simple', task='with_map', width=width, height=height)
+    records = []
+    try:
+        ex = Expert()
+        env.reset()
+        t0 = 1_000 * NS
+        for i in tqdm(range(frames), desc='simulating bag', unit='step', leave=False,
+                      disable=None):
+            obs = env.step(*ex.act(env), 0.05)
+            stamp = t0 + i * 50_000_000
+            for cam in CAMERAS:
+                msg = numpy_to_image(obs.images[cam], 'rgb8',
+                                     make_header(stamp, f'{cam}_camera'))
+                records.append((f'/{cam}/image_raw', IMAGE_TYPE, stamp,
+                                serialize_message(msg)))
+    finally:
+        env.close()
+    write_bag(path, records)
+    return path
+
+
+def read_triples(path: str | Path) -> list[tuple]:
+    """The bag's (left, center, right) Image messages, matched by header stamp.
+
+    Raises :class:`multicam_drive.bagio.BagError` (file + problem) for a missing, corrupt or
+    truncated bag, camera topics that are absent or of the wrong type, or no complete triple.
+    """
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import Image
+
+    from multicam_drive.bagio import BagError, open_reader, select_topics, verify
+
+    reader = open_reader(path)
+    try:
+        selected, conns = select_topics(reader, path, list(TOPICS), {})
+        wrong = [f'{t.name} is {t.type}' for t in selected if t.type != IMAGE_TYPE]
+        if wrong:
+            raise BagError(path, f'camera topics must be {IMAGE_TYPE}: {", ".join(wrong)}')
+        verify(reader, path, conns)
+        by_stamp: dict[int, dict[str, Image]] = {}
+        for c, _t, data in reader.messages(connections=conns):
+            try:
+                msg = deserialize_message(bytes(data), Image)
+            except Exception as exc:  # noqa: BLE001 - any CDR failure = corrupt record
+                raise BagError(path, f'{c.topic}: record is not a valid {IMAGE_TYPE}: '
+                                     f'{exc}') from None
+            ns = msg.header.stamp.sec * NS + msg.header.stamp.nanosec
+            by_stamp.setdefault(ns, {})[c.topic.split('/')[1]] = msg
+    finally:
+        reader.close()
+    triples = [tuple(d[c] for c in CAMERAS) for _, d in sorted(by_stamp.items())
+               if len(d) == 3]
+    if not triples:
+        raise BagError(path, 'no complete camera triple (left, center, right with one '
+                             'header stamp)')
+    return triples
+
+
+def resolve_models(model: str | None, checkpoint: str | None, work: Path) -> dict:
+    """ONNX path + the torch module with the same weights (or a random one, flagged)."""
+    import torch
+
+    from models.networks import PerceptionExport, PerceptionNet
+    from models.runtime import PerceptionRuntime, default_perception_path
+
+    if model is None and default_perception_path().is_file():
+        model = str(default_perception_path())
+        pt = default_perception_path().with_suffix('.pt')
+        checkpoint = checkpoint or (str(pt) if pt.is_file() else None)
+    if model is None:
+        from models.export import export_module
+
+        torch.manual_seed(SEED)
+        net = PerceptionNet(160, 128).eval()
+        onnx_path = work / 'perception_random.onnx'
+        example = torch.randint(0, 256, (3, 128, 160, 3), dtype=torch.uint8,
+                                generator=torch.Generator().manual_seed(SEED))
+        export_module(PerceptionExport(net).eval(), example, onnx_path, 'images',
+                      ['bottom_rows', 'bottom_confidence', 'steering', 'p_intersection'],
+                      {'format': 'multicam_drive.onnx/1', 'kind': 'perception',
+                       'config': {'random_init_seed': SEED}})
+        return {'onnx': onnx_path, 'torch': PerceptionExport(net).eval(),
+                'torch_weights': f'same as the ONNX file (random init, seed {SEED}; no '
+                                 'trained weights shipped)'}
+    runtime = PerceptionRuntime(model)   # ModelFileError names the file
+    if checkpoint:
+        from models.checkpoint import load_model
+
+        net, _ = load_model(checkpoint, 'perception')
+        return {'onnx': Path(model), 'torch': PerceptionExport(net).eval(),
+                'torch_weights': f'same weights ({checkpoint})'}
+    torch.manual_seed(SEED)
+    net = PerceptionNet(runtime.width, runtime.height).eval()
+    return {'onnx': Path(model), 'torch': PerceptionExport(net).eval(),
+            'torch_weights': 'random init of the same architecture (no checkpoint for '
+                             f'{model}); speed only'}
+
+
+def time_perception(onnx_path: Path, torch_module, frames: np.ndarray, repeats: int) -> dict:
+    """ms per frame (batch 1, 1 thread) of ONNX Runtime and torch eager on ``frames``."""
+    import torch
+
+    from models.runtime import PerceptionRuntime
+
+    torch.set_num_threads(1)
+    n = max(1, repeats)
+    idx = [i % len(frames) for i in range(n)]
+    # torch first: ORT's worker threads would spin and steal the core if interleaved
+    with torch.no_grad():
+        for i in idx[:5]:
+            torch_module(torch.from_numpy(frames[i:i + 1]))
+        t0 = time.perf_counter()
+        for i in idx:
+            torch_module(torch.from_numpy(frames[i:i + 1]))
+        torch_ms = (time.perf_counter() - t0) / n * 1e3
+    rt = PerceptionRuntime(onnx_path, threads=1)
+    for i in idx[:5]:
+        rt.infer(frames[i:i + 1])
+    t0 = time.perf_counter()
+    for i in idx:
+        rt.infer(frames[i:i + 1])
+    ort_ms = (time.perf_counter() - t0) / n * 1e3
+    return {'perception_ms_onnxruntime': round(ort_ms, 3),
+            'perception_ms_torch': round(torch_ms, 3),
+            'ort_speedup': round(torch_ms / ort_ms, 2), 'perception_threads': 1,
+            'perception_frames_timed': n}
+
+
+# ------------------------------------------------------------------ the graph
+
+def graph_specs(onnx_path: Path, perception: str) -> list:
+    """camera_ingest x3, perception (x3 or role all), fusion, controller (enabled)."""
+    from multicam_drive.graph import NodeSpec
+
+    specs = [NodeSpec(f'{c}/camera_ingest', 'camera_ingest', c) for c in CAMERAS]
+    if perception == 'all':
+        specs.append(NodeSpec('perception', 'perception', '',
+                              {'role': 'all', 'model': str(onnx_path)}))
+    else:
+        specs += [NodeSpec(f'{c}/perception', 'perception', c,
+                           {'role': c, 'model': str(onnx_path)}) for c in CAMERAS]
+    # the bench's triples carry one exact stamp: fuse exactly matched frames only
+    specs.append(NodeSpec('indicator_fusion', 'indicator_fusion', '',
+                          {'stamp_tolerance': 0.0}))
+    specs.append(NodeSpec('drive_controller', 'drive_controller', '',
+                          {'start_enabled': True, 'timeout': 1.0}))
+    return specs
+
+
+class _Probe:
+    """The bench's own node: camera publishers, indicators + cmd_vel subscribers."""
+
+    def __init__(self):
+        import rclpy
+        from geometry_msgs.msg import Twist
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import Image, JointState
+
+        from drive_nodes.common import COMMAND_QOS, RESULT_QOS, SENSOR_PUB_QOS
+
+        self.ctx = Context()
+        rclpy.init(args=[], context=self.ctx)
+        self.node = rclpy.create_node('bench_probe', context=self.ctx)
+        self.pubs = [self.node.create_publisher(Image, t, SENSOR_PUB_QOS) for t in TOPICS]
+        self.ind_stamps: list[int] = []
+        self.cmd_times: list[float] = []
+        self.node.create_subscription(JointState, '/indicators', self._on_ind, RESULT_QOS)
+        self.node.create_subscription(Twist, '/cmd_vel', self._on_cmd, COMMAND_QOS)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+
+    def _on_ind(self, msg) -> None:
+        self.ind_stamps.append(msg.header.stamp.sec * NS + msg.header.stamp.nanosec)
+
+    def _on_cmd(self, msg) -> None:
+        del msg
+        self.cmd_times.append(time.perf_counter())
+
+    def spin(self, seconds: float) -> None:
+        end = time.perf_counter() + seconds
+        while True:
+            self.executor.spin_once(timeout_sec=max(0.0, min(0.005, end - time.perf_counter())))
+            if time.perf_counter() >= end:
+                return
+
+    def connected(self) -> bool:
+        return (all(p.get_subscription_count() > 0 for p in self.pubs)
+                and self.node.count_publishers('/cmd_vel') > 0
+                and self.node.count_publishers('/indicators') > 0)
+
+    def publish(self, triple, stamp_ns: int) -> float:
+        sec, nsec = divmod(stamp_ns, NS)
+        for pub, msg in zip(self.pubs, triple):
+            msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nsec
+            pub.publish(msg)
+        return time.perf_counter()
+
+    def close(self) -> None:
+        import rclpy
+
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def run_phase(probe: _Probe, triples: list, count: int, inflight: int, timeout: float,
+              group, rss: dict, check_alive) -> dict:
+    """Publish ``count`` triples keeping ``inflight`` in flight; latency per answered one."""
+    from tqdm import tqdm
+
+    from multicam_drive.graph import rss_mb
+
+    probe.spin(0.3)                     # quiescent: no triple in flight
+    probe.ind_stamps.clear()
+    probe.cmd_times.clear()
+    sent: dict[int, float] = {}
+    pending: dict[int, float] = {}
+    answered: dict[int, float] = {}
+    lost = 0
+    stamp = time.time_ns()
+    t_start = time.perf_counter()
+    last_rss = 0.0
+    with tqdm(total=count, desc=f'bench (in flight {inflight})', unit='triple', leave=False,
+              disable=None) as bar:
+        i = 0
+        while i < count or pending:
+            if i < count and len(pending) < inflight:
+                stamp = max(stamp + 1_000_000, time.time_ns())
+                t = probe.publish(triples[i % len(triples)], stamp)
+                sent[stamp] = pending[stamp] = t
+                i += 1
+                continue
+            probe.executor.spin_once(timeout_sec=0.002)
+            new = pair_commands(probe.ind_stamps, probe.cmd_times, sent)
+            now = time.perf_counter()
+            for s in list(pending):
+                if s in new:
+                    answered[s] = new[s]
+                    del pending[s]
+                    bar.update()
+                elif now - pending[s] > timeout or (
+                        probe.ind_stamps and s < probe.ind_stamps[-1]
+                        and len(probe.cmd_times) >= len(probe.ind_stamps)):
+                    del pending[s]       # dropped on the way (or never answered)
+                    lost += 1
+                    bar.update()
+            if now - last_rss > 0.5:
+                last_rss = now
+                check_alive()
+                for name, p in group.procs.items():
+                    v = rss_mb(p.pid)
+                    if v is not None:
+                        rss[name] = max(rss.get(name, 0.0), round(v, 1))
+    elapsed = time.perf_counter() - t_start
+    done = len(answered)
+    return {'triples': count, 'answered': done, 'lost': lost, 'elapsed_s': round(elapsed, 3),
+            'triples_per_s': round(done / elapsed, 2) if elapsed > 0 else None,
+            **latency_summary(list(answered.values()))}
+
+
+def run_graph(args, triples: list, onnx_path: Path, work: Path) -> dict:
+    """Start the graph, warm up, run the lock-step and the pipelined phase."""
+    from multicam_drive import graph
+
+    env = graph.ros_env()
+    os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
+    group = graph.ProcessGroup(work / 'logs', env)
+    rss: dict[str, float] = {}
+
+    def check_alive() -> None:
+        dead = group.exited()
+        if dead:
+            name, rc = next(iter(dead.items()))
+            raise BenchError(f'node {name} exited (code {rc}): {group.tail(name, 3)}')
+
+    probe = None
+    try:
+        for spec in graph_specs(onnx_path, args.perception):
+            group.start(spec)
+        probe = _Probe()
+        deadline = time.monotonic() + 60.0
+        while not probe.connected():
+            check_alive()
+            if time.monotonic() > deadline:
+                raise BenchError('the graph did not connect within 60 s (logs in '
+                                 f'{work / "logs"})')
+            probe.spin(0.1)
+        # warm-up: until cmd_vel answers triples (all six perception outputs are flowing)
+        stamp = time.time_ns()
+        got = 0
+        deadline = time.monotonic() + 60.0
+        while got < max(3, args.warmup):
+            check_alive()
+            if time.monotonic() > deadline:
+                raise BenchError('no cmd_vel answered the warm-up triples within 60 s')
+            stamp = max(stamp + 1_000_000, time.time_ns())
+            n0 = len(probe.ind_stamps)
+            probe.publish(triples[got % len(triples)], stamp)
+            probe.spin(0.1)
+            got += len(probe.ind_stamps) > n0 and probe.ind_stamps[-1] == stamp
+        lock = run_phase(probe, triples, args.triples, 1, args.timeout, group, rss,
+                         check_alive)
+        pipe = run_phase(probe, triples, args.triples, max(1, args.inflight), args.timeout,
+                         group, rss, check_alive)
+        return {'lockstep': lock, 'pipelined': pipe, 'rss_mb': rss}
+    finally:
+        if probe is not None:
+            probe.close()
+        group.stop(timeout=10.0)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the bench; print the figures (JSON with ``--json``). 1 on a bad input / node."""
+    from models.errors import ModelFileError
+    from multicam_drive.bagio import BagError
+
+    os.environ.setdefault('OMP_NUM_THREADS', '1')
+    work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(
+        prefix='multicam_drive_bench_'))
+    work.mkdir(parents=True, exist_ok=True)
+    try:
+        if args.bag:
+            bag = Path(args.bag)
+        else:
+            bag = work / 'bench_bag'
+            if not bag.exists():
+                generate_bag(bag, max(1, args.frames))
+        triples = read_triples(bag)
+        models = resolve_models(args.model, args.checkpoint, work)
+        frames = np.stack([_rgb(m) for t in triples for m in t])
+        timing = time_perception(models['onnx'], models['torch'], frames, args.infer_repeats)
+        del models['torch']
+        sim = {}
+        if args.sim_steps > 0:
+            from multicam_drive.sim.cli import bench as sim_bench
+
+            s = sim_bench(args.sim_steps, 0, 'complex')
+            sim = {'sim_steps_per_s': s['sim_steps_per_s'], 'sim_scenario': s['scenario']}
+        g = run_graph(args, triples, models['onnx'], work)
+    except (BagError, ModelFileError, BenchError) as exc:
+        print(f'multicam-drive bench: error: {exc}', file=sys.stderr)
+        return 1
+    lock, pipe = g['lockstep'], g['pipelined']
+    result = {
+        'triples_per_s': pipe['triples_per_s'],
+        'triples_per_s_lockstep': lock['triples_per_s'],
+        'latency_ms_p50': lock['latency_ms_p50'], 'latency_ms_p99': lock['latency_ms_p99'],
+        'latency_ms_mean': lock['latency_ms_mean'], 'latency_ms_max': lock['latency_ms_max'],
+        'pipelined_latency_ms_p50': pipe['latency_ms_p50'],
+        'pipelined_latency_ms_p99': pipe['latency_ms_p99'],
+        **timing, 'torch_weights': models['torch_weights'],
+        'rss_mb': g['rss_mb'], **sim,
+        'lost_lockstep': lock['lost'], 'lost_pipelined': pipe['lost'],
+        'triples_timed': args.triples, 'inflight': args.inflight,
+        'perception': args.perception, 'bag': str(bag), 'bag_triples': len(triples),
+        'model': str(models['onnx']), 'cpu_count': os.cpu_count(),
+    }
+    if args.json:
+        print(json.dumps(result))
+    else:
+        _print_table(result)
+    return 0
+
+
+def _rgb(msg) -> np.ndarray:
+    from msg_bridges.image import image_to_rgb8
+
+    return np.ascontiguousarray(image_to_rgb8(msg, 160, 128))
+
+
+def _print_table(r: dict) -> None:
+    print(f"pipeline ({r['perception']} perception, {r['triples_timed']} triples): "
+          f"{r['triples_per_s']} triples/s pipelined (in flight {r['inflight']}), "
+          f"{r['triples_per_s_lockstep']} lock-step")
+    print(f"latency camera publish -> cmd_vel: p50 {r['latency_ms_p50']} ms, "
+          f"p99 {r['latency_ms_p99']} ms (lost {r['lost_lockstep']} / {r['lost_pipelined']})")
+    print(f"perception one frame: ONNX Runtime {r['perception_ms_onnxruntime']} ms, torch "
+          f"{r['perception_ms_torch']} ms (x{r['ort_speedup']}; torch: {r['torch_weights']})")
+    print('rss_mb: ' + ', '.join(f'{k} {v}' for k, v in r['rss_mb'].items()))
+    if 'sim_steps_per_s' in r:
+        print(f"sim_steps_per_s {r['sim_steps_per_s']} ({r['sim_scenario']})")
