@@ -24,6 +24,10 @@ from multicam_drive import graph, report
 
 START_TIMEOUT_S = 90.0      # nodes up and discovered (2 shared cores, rclpy + onnxruntime)
 FINISH_TIMEOUT_S = 20.0     # recorder has written the episode after the simulator exits
+# After the episode the simulator (the /clock source) is gone; nodes on sim time whose only
+# timers are sim-time timers then never wake up to see SIGINT (drive_nodes.common.run_node
+# spins without a wall-clock wakeup), so they are SIGKILLed after this grace period.
+STOP_TIMEOUT_S = 3.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -216,7 +220,8 @@ def run(args: argparse.Namespace) -> int:
         group.stop(timeout=5.0)
         print('interrupted: all processes stopped.', file=sys.stderr)
         return 130
-    group.stop(timeout=10.0)
+    rcs = group.stop(timeout=STOP_TIMEOUT_S)
+    killed = [n for n, rc in rcs.items() if rc == -9]
 
     lines = (out / 'metrics.jsonl').read_text().splitlines() \
         if (out / 'metrics.jsonl').is_file() else []
@@ -231,7 +236,8 @@ def run(args: argparse.Namespace) -> int:
             'ros_domain_id': int(env['ROS_DOMAIN_ID']),
             'command_line': shlex.join(['multicam-drive', 'demo', *sys.argv[2:]])
             if Path(sys.argv[0]).name == 'multicam-drive' else shlex.join(sys.argv),
-            'processes': [s.name for s in specs], 'wall_time_s': round(wall_episode, 2)}
+            'processes': [s.name for s in specs], 'stopped_by_sigkill': killed,
+            'wall_time_s': round(wall_episode, 2)}
     rep = report.build_report(metrics, rec, meta, group.rss)
     base = report.world_map(args.seed, args.scenario, args.task)
     report.trajectory_png(out / 'trajectory.png', base, rec)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 
 from multicam_drive import demo, report
 
@@ -81,6 +82,31 @@ def test_short_oracle_demo_writes_a_sane_report(tmp_path):
     assert 70 <= n <= 82                                # every 2nd of 160 steps
     assert reader.get_data(0).shape == (576, 960, 3)
     reader.close()
+    assert 'sim_vehicle' not in rep['stopped_by_sigkill']     # it exits by itself
+    assert processes_mentioning(str(out)) == []
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_onnx_demo_runs_the_networks_over_dds(tmp_path, onnx_models):  # noqa: F811
+    """The onnx graph on seeded random networks: it will not drive well, but every frame
+    goes camera -> perception -> fusion -> controller -> cmd_vel and the report has
+    perception's inference time."""
+    out = tmp_path / 'onnx'
+    r = run_demo(out, '--perception', 'onnx', '--perception-model', str(onnx_models.perception),
+                 '--mapnet-model', str(onnx_models.mapnet), '--scenario', 'simple',
+                 '--duration', '4', '--no-video', '--json')
+    assert r.returncode == 0, r.stderr[-3000:]
+    rep = json.loads(r.stdout)
+    assert rep['perception_mode'] == 'onnx'
+    assert set(rep['processes']) == {'demo_recorder', 'perception', 'route_command',
+                                     'indicator_fusion', 'drive_controller', 'sim_vehicle'}
+    assert set(rep['rss_mb']) == set(rep['processes'])
+    assert 0 < rep['perception_latency_ms'] < 1000
+    assert rep['latency_ms_p50'] > rep['perception_latency_ms'] * 0.5
+    assert rep['latency_samples'] > 50                  # 80 steps, each answered
+    assert rep['control_rate_sim_hz'] == pytest.approx(20.0, rel=0.1)
+    assert rep['driving_time_s'] == pytest.approx(4.0, abs=0.06)
     assert processes_mentioning(str(out)) == []
 
 
