@@ -41,6 +41,30 @@ def up_env() -> dict:
     return env
 
 
+def _param(cfg: graph.RobotConfig, node: str, name: str, default):
+    """A root-namespace node's parameter as rcl resolves it (``node`` over ``/**``)."""
+    value = default
+    for key in ('/**', '**', f'/**/{node}', node, f'/{node}'):
+        params = (cfg.ros_params.get(key) or {}).get('ros__parameters') or {}
+        value = params.get(name, value)
+    return value
+
+
+def _missing_model(cfg: graph.RobotConfig) -> str | None:
+    """'<key>: <file> does not exist' for the first missing ONNX file, else None."""
+    from models.runtime import default_mapnet_path, default_perception_path
+
+    wanted = [('perception', default_perception_path())]
+    if cfg.route_map_source:
+        wanted.append(('route_command', default_mapnet_path()))
+    for node, default in wanted:
+        f = Path(_param(cfg, node, 'model', '') or default)
+        if not f.is_file():
+            return (f'{node}.ros__parameters.model: {f} does not exist (train + export the '
+                    'models, or set model: to your ONNX file)')
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     """Validate, then start (or print) the graph; 0 on Ctrl-C, 1 if a node dies."""
     path = Path(args.params) if args.params else graph.config_path('robot.yaml')
@@ -48,6 +72,10 @@ def run(args: argparse.Namespace) -> int:
         cfg = graph.load_robot_config(path)
     except graph.ConfigError as exc:
         print(f'error: {exc}', file=sys.stderr)
+        return 2
+    missing_model = _missing_model(cfg)
+    if missing_model and not args.dry_run:
+        print(f'error: {path}: {missing_model}', file=sys.stderr)
         return 2
     run_dir = Path(args.run_dir) if args.run_dir else \
         Path(tempfile.mkdtemp(prefix='multicam_drive_up_'))
@@ -66,6 +94,8 @@ def run(args: argparse.Namespace) -> int:
               f'{env.get("ROS_DOMAIN_ID", "(unset: 0)")}')
         for s in specs:
             print(f'{s.name}: {shlex.join(s.argv(bin_dir))}')
+        if missing_model:
+            print(f'# warning: {missing_model}', file=sys.stderr)
         for s in missing:
             print(f'# warning: console script {s.script!r} is not installed', file=sys.stderr)
         return 0

@@ -10,6 +10,7 @@ import types
 from pathlib import Path
 
 import pytest
+from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 
 from multicam_drive import graph
 from multicam_drive.cli import main
@@ -316,3 +317,61 @@ def test_ros_env_keeps_a_given_domain_and_picks_one_otherwise():
     fresh = graph.ros_env({})
     assert 1 <= int(fresh['ROS_DOMAIN_ID']) <= 100
     assert graph.rss_mb(os.getpid()) > 1.0
+
+
+# ------------------------------------------------------------------- up, for real
+
+def _robot_yaml_with_models(tmp_path, perception, mapnet=None) -> Path:
+    text = ROBOT_YAML.read_text().replace(
+        "perception:\n  ros__parameters:\n    model: ''", f"perception:\n  ros__parameters:\n"
+        f"    model: '{perception}'")
+    if mapnet is not None:
+        text = text.replace("route_command:\n  ros__parameters:\n    model: ''",
+                            f"route_command:\n  ros__parameters:\n    model: '{mapnet}'")
+        text = text.replace('  # route_command:\n  #   route_map: /route_map',
+                            '  route_command:\n    route_map: /route_map')
+    f = tmp_path / 'robot.yaml'
+    f.write_text(text)
+    return f
+
+
+def test_up_with_a_missing_model_starts_nothing(tmp_path, capsys):
+    f = _robot_yaml_with_models(tmp_path, tmp_path / 'none.onnx')
+    assert main(['up', '--params', str(f), '--run-dir', str(tmp_path / 'run')]) == 2
+    err = capsys.readouterr().err
+    assert f'perception.ros__parameters.model: {tmp_path / "none.onnx"} does not exist' in err
+    assert not (tmp_path / 'run').exists()
+
+
+@pytest.mark.timeout(120)
+def test_up_starts_the_robot_graph_and_stops_on_ctrl_c(tmp_path, onnx_models):  # noqa: F811
+    import signal
+    import subprocess
+
+    f = _robot_yaml_with_models(tmp_path, onnx_models.perception, onnx_models.mapnet)
+    run = tmp_path / 'run'
+    p = subprocess.Popen([str(Path(sys.executable).parent / 'multicam-drive'), 'up',
+                          '--params', str(f), '--run-dir', str(run)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        logs = ['left_camera_ingest', 'center_camera_ingest', 'right_camera_ingest',
+                'perception', 'route_command', 'indicator_fusion', 'drive_controller']
+        deadline = time.monotonic() + 60
+        # every node has logged its start-up line (the controller: 'disabled until ...')
+        while time.monotonic() < deadline and not (
+                (run / 'drive_controller.log').is_file()
+                and 'disabled until' in (run / 'drive_controller.log').read_text()):
+            assert p.poll() is None, p.communicate()
+            time.sleep(0.2)
+        time.sleep(2.0)
+        assert p.poll() is None, p.communicate()
+        assert sorted(x.stem for x in run.glob('*.log')) == sorted(logs)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, err
+    assert 'stopped.' in err
+    text = (run / 'robot.ros.yaml').read_text()
+    assert str(onnx_models.perception) in text and 'route_map' not in text
