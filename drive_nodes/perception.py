@@ -161,11 +161,13 @@ class Perception(Node):
             else:
                 head = float(out.p_intersection[i])
                 cam.head_pub.publish(intersection_to_msg(head, header))
-            scan = cam.geometry.scan(rows, out.bottom_confidence[i])
-            scan_header = make_header(header.stamp.sec * NS + header.stamp.nanosec,
-                                      self.scan_frame)
-            cam.scan_pub.publish(scan_to_msg(scan, scan_header))
-            if cam.debug_pub is not None:
+            # the scan costs about half an inference: only build it for a listener
+            if cam.scan_pub.get_subscription_count() > 0:
+                scan = cam.geometry.scan(rows, out.bottom_confidence[i])
+                scan_header = make_header(header.stamp.sec * NS + header.stamp.nanosec,
+                                          self.scan_frame)
+                cam.scan_pub.publish(scan_to_msg(scan, scan_header))
+            if cam.debug_pub is not None and cam.debug_pub.get_subscription_count() > 0:
                 img = draw_overlay(rgbs[i], rows,
                                    steering=head if name == 'center' else None,
                                    p_intersection=None if name == 'center' else head)
