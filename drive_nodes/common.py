@@ -2,6 +2,7 @@
 profiles, throttled per-fault logging, and the standard ``main()``."""
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import time
@@ -82,6 +83,35 @@ def _raise_interrupt(signum, frame):  # SIGTERM -> the same clean path as Ctrl-C
     raise KeyboardInterrupt
 
 
+EXECUTOR_ENV = 'MULTICAM_DRIVE_EXECUTOR'
+
+
+def _spin(node: Node) -> None:
+    """Spin ``node``: ``rclpy.spin`` (SingleThreadedExecutor), or with
+    ``MULTICAM_DRIVE_EXECUTOR=events`` rclpy's C++ EventsExecutor (rclpy.experimental), which
+    costs far less per callback (``multicam-drive bench`` measures both).
+
+    The EventsExecutor catches exceptions raised inside callbacks, so there SIGINT / SIGTERM
+    only set a flag, checked between ``spin_once`` calls (at most 0.1 s apart); the node then
+    leaves through the same KeyboardInterrupt path (``on_shutdown`` runs)."""
+    if os.environ.get(EXECUTOR_ENV, '') != 'events':
+        rclpy.spin(node)
+        return
+    from rclpy.experimental import EventsExecutor
+
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop.append(signum))
+    executor = EventsExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while node.context.ok() and not stop:
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.remove_node(node)
+    raise KeyboardInterrupt
+
+
 def run_node(factory: Callable[[], Node], args: list[str] | None = None,
              on_shutdown: Callable[[Node], None] | None = None,
              help_text: str | None = None) -> None:
@@ -101,7 +131,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
     node = None
     try:
         node = factory()
-        rclpy.spin(node)
+        _spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ParameterException, InvalidParameterValueException) as exc:
