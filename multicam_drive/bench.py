@@ -60,6 +60,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='pipelined phase: triples in flight at once')
     parser.add_argument('--perception', choices=('per-camera', 'all'), default='per-camera',
                         help='three perception processes, or one batched role-all process')
+    parser.add_argument('--executor', choices=('events', 'single'), default='events',
+                        help="nodes' executor: rclpy's C++ EventsExecutor or the default "
+                        'SingleThreadedExecutor (MULTICAM_DRIVE_EXECUTOR)')
     parser.add_argument('--model', default=None, help='perception ONNX file')
     parser.add_argument('--checkpoint', default=None,
                         help='perception.pt holding the same weights (torch timing)')
@@ -379,6 +382,7 @@ def run_graph(args, triples: list, onnx_path: Path, work: Path) -> dict:
     from multicam_drive import graph
 
     env = graph.ros_env()
+    env['MULTICAM_DRIVE_EXECUTOR'] = args.executor
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
     group = graph.ProcessGroup(work / 'logs', env)
     rss: dict[str, float] = {}
@@ -468,7 +472,8 @@ def run(args: argparse.Namespace) -> int:
         'rss_mb': g['rss_mb'], **sim,
         'lost_lockstep': lock['lost'], 'lost_pipelined': pipe['lost'],
         'triples_timed': args.triples, 'inflight': args.inflight,
-        'perception': args.perception, 'bag': str(bag), 'bag_triples': len(triples),
+        'perception': args.perception, 'executor': args.executor, 'bag': str(bag),
+        'bag_triples': len(triples),
         'model': str(models['onnx']), 'cpu_count': os.cpu_count(),
     }
     if args.json:
@@ -485,7 +490,8 @@ def _rgb(msg) -> np.ndarray:
 
 
 def _print_table(r: dict) -> None:
-    print(f"pipeline ({r['perception']} perception, {r['triples_timed']} triples): "
+    print(f"pipeline ({r['perception']} perception, {r['executor']} executor, "
+          f"{r['triples_timed']} triples): "
           f"{r['triples_per_s']} triples/s pipelined (in flight {r['inflight']}), "
           f"{r['triples_per_s_lockstep']} lock-step")
     print(f"latency camera publish -> cmd_vel: p50 {r['latency_ms_p50']} ms, "
