@@ -26,6 +26,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'bag': ('multicam_drive.bags', 'rosbag2 tools without a ROS install: record | play | info'),
     'bench': ('multicam_drive.bench', 'pipeline throughput and latency over DDS'),
     'bench-core': ('multicam_drive.bench_core', 'time one fusion + controller core step'),
+    'fuzz': ('multicam_drive.fuzz', 'malformed messages through msg_bridges and running nodes'),
     'version': ('multicam_drive.cli', 'print the package version'),
 }
 
