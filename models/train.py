@@ -76,18 +76,22 @@ def run(args: argparse.Namespace) -> int:
     except (DatasetError, ModelFileError) as exc:
         print(f'multicam-drive train: error: {exc}', file=sys.stderr)
         return 2
-    except ValueError as exc:
+    except UsageError as exc:
         print(f'multicam-drive train: error: {exc}', file=sys.stderr)
         return 2
+
+
+class UsageError(ValueError):
+    """A bad option value (reported as one line, exit status 2)."""
 
 
 def _parse_stages(text: str) -> list[int]:
     try:
         stages = sorted({int(s) for s in text.split(',') if s.strip()})
     except ValueError:
-        raise ValueError(f'--stages {text!r}: expected a comma list of 1, 2, 3') from None
+        raise UsageError(f'--stages {text!r}: expected a comma list of 1, 2, 3') from None
     if not stages or any(s not in (1, 2, 3) for s in stages):
-        raise ValueError(f'--stages {text!r}: expected a comma list of 1, 2, 3')
+        raise UsageError(f'--stages {text!r}: expected a comma list of 1, 2, 3')
     return stages
 
 
@@ -97,7 +101,7 @@ class _Trainer:
         self.stages = _parse_stages(args.stages)
         self.epochs: dict[int, int] = {}
         if args.batch_size < 1:
-            raise ValueError(f'--batch-size {args.batch_size}: must be >= 1')
+            raise UsageError(f'--batch-size {args.batch_size}: must be >= 1')
         self.out = Path(args.out)
 
     # ------------------------------------------------------------------ setup
@@ -116,7 +120,7 @@ class _Trainer:
         threads = self.args.threads or max(1, 2 // self.world)
         torch.set_num_threads(threads)
         if self.args.batch_size < self.world:
-            raise ValueError(f'--batch-size {self.args.batch_size} is smaller than the '
+            raise UsageError(f'--batch-size {self.args.batch_size} is smaller than the '
                              f'{self.world} ranks')
         self.data = Dataset(self.args.data)
         self.train_seeds, self.val_seeds = split_seeds(self.data.seeds, self.args.val_fraction,
@@ -168,7 +172,10 @@ class _Trainer:
         net = None
         if 1 in self.stages or 2 in self.stages:
             torch.manual_seed(self.args.seed)
-            net = PerceptionNet(self.data.width, self.data.height)
+            try:
+                net = PerceptionNet(self.data.width, self.data.height)
+            except ValueError as exc:
+                raise DatasetError(f'{self.data.root / "meta.json"}: {exc}') from None
         if 1 in self.stages:
             summary['stages']['1'] = self._run_stage(1, net)
         if 2 in self.stages:
