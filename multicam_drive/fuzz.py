@@ -132,7 +132,7 @@ def valid_message(topic: str, r: random.Random):
 
 _BAD_FLOATS = (math.nan, math.inf, -math.inf)
 _BAD_ENCODINGS = ('', 'rgb9', 'RGB8', 'jpeg', 'bgr8 ', '8UC9', '32FC0', 'yuv999', 'x' * 300,
-                  'mono8\x00', 'bayer_xyzw8', '\u00e9ncoding')
+                  'mono8 ', 'bayer_xyzw8', '\u00e9ncoding')
 
 
 def _bad_stamp(msg, r: random.Random) -> None:
@@ -420,7 +420,7 @@ def fuzz_nodes(count: int, model: Path, work: Path, seed: int = 0, rate_hz: floa
     from sensor_msgs.msg import CompressedImage, Image, JointState
     from tqdm import tqdm
 
-    from drive_nodes.common import COMMAND_QOS, RESULT_QOS, SENSOR_PUB_QOS
+    from drive_nodes.common import COMMAND_QOS, RESULT_QOS, SENSOR_PUB_QOS, SENSOR_QOS
     from multicam_drive import graph
 
     env = graph.ros_env()
@@ -450,9 +450,9 @@ def fuzz_nodes(count: int, model: Path, work: Path, seed: int = 0, rate_hz: floa
         node.create_subscription(Twist, '/cmd_vel',
                                  lambda m: cmds.append((m.linear.x, m.angular.z)), COMMAND_QOS)
         node.create_subscription(Image, '/raw/image', lambda m: outputs.append('raw'),
-                                 RESULT_QOS)
+                                 SENSOR_QOS)
         node.create_subscription(Image, '/jpeg/image', lambda m: outputs.append('jpeg'),
-                                 RESULT_QOS)
+                                 SENSOR_QOS)
         node.create_subscription(JointState, '/cam/steering',
                                  lambda m: outputs.append('perception'), RESULT_QOS)
         node.create_subscription(JointState, '/indicators_out',
@@ -488,6 +488,7 @@ def fuzz_nodes(count: int, model: Path, work: Path, seed: int = 0, rate_hz: floa
         result['cmd_vel'] = len(cmds)
         result['nonzero_cmd_vel'] = sum(1 for v, w in cmds if v != 0.0 or w != 0.0)
         result['outputs_from_bad'] = len(outputs)
+        result['output_topics'] = sorted(set(outputs))
         result['died'] = group.exited()
     finally:
         if node is not None:
