@@ -16,6 +16,9 @@ Publishes:
   image         sensor_msgs/Image rgb8, width x height (optional centre crop to that aspect
                 first, then cv2.INTER_AREA resize)
   /diagnostics  diagnostic_msgs/DiagnosticArray  frames in / out / dropped, rejected frames
+                (topic source: dropped = gaps in the publisher's sequence numbers, i.e.
+                frames the depth-1 reader overwrote while busy; n/a under the
+                EventsExecutor, which cannot deliver message info)
 Parameters: source, transport (raw | compressed), width (160), height (128), crop (false),
   rate_hz (30), loop (false), frame_id (camera).
 
@@ -23,6 +26,8 @@ Bad frames (unsupported encoding, truncated data, undecodable JPEG, unreadable f
 skipped with one throttled log line per kind of fault.
 """
 from __future__ import annotations
+
+import os
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.exceptions import InvalidParameterValueException
@@ -76,16 +81,22 @@ class CameraIngest(Node):
         self.frames_in = 0
         self.frames_out = 0
         self.last_out: int | None = None
+        # topic source: frames lost between the driver and us (sequence-number gaps)
+        self.topic_dropped = 0
+        self._last_seq: int | None = None
+        self.with_info = with_info = os.environ.get('MULTICAM_DRIVE_EXECUTOR', '') != 'events'
         self.capture: CaptureThread | None = None
         self.slot: LatestSlot | None = None
         self.pub = self.create_publisher(Image, 'image', SENSOR_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         if self.source_spec == 'topic':
             if transport == 'compressed':
-                self.create_subscription(CompressedImage, 'image_raw/compressed',
-                                         self.on_compressed, LATEST_QOS)
+                cb = self.on_compressed_info if with_info else self.on_compressed
+                self.create_subscription(CompressedImage, 'image_raw/compressed', cb,
+                                         LATEST_QOS)
             else:
-                self.create_subscription(Image, 'image_raw', self.on_image, LATEST_QOS)
+                cb = self.on_image_info if with_info else self.on_image
+                self.create_subscription(Image, 'image_raw', cb, LATEST_QOS)
         else:
             try:
                 source = open_source(self.source_spec, rate, loop)
@@ -127,6 +138,22 @@ class CameraIngest(Node):
     def on_compressed(self, msg: CompressedImage) -> None:
         self._convert(compressed_to_rgb8, msg)
 
+    def _count_gap(self, info) -> None:
+        seq = info.get('publication_sequence_number') if isinstance(info, dict) else None
+        if not seq:
+            return
+        if self._last_seq is not None and seq > self._last_seq + 1:
+            self.topic_dropped += seq - self._last_seq - 1
+        self._last_seq = seq   # a restarted driver (lower number) starts a new baseline
+
+    def on_image_info(self, msg: Image, info) -> None:
+        self._count_gap(info)
+        self.on_image(msg)
+
+    def on_compressed_info(self, msg: CompressedImage, info) -> None:
+        self._count_gap(info)
+        self.on_compressed(msg)
+
     def publish_latest(self) -> None:
         item = self.slot.take()
         if item is None:
@@ -146,7 +173,8 @@ class CameraIngest(Node):
             level, text = DIAG_OK, 'publishing'
         values = {'source': self.source_spec, 'frames_in': self.frames_in,
                   'frames_out': self.frames_out,
-                  'dropped': self.slot.dropped if self.slot is not None else 'n/a (topic)',
+                  'dropped': self.slot.dropped if self.slot is not None else (
+                      self.topic_dropped if self.with_info else 'n/a (events executor)'),
                   'last_frame_age_s': 'never' if age is None else f'{age:.3f}',
                   **{f'rejected_{k}': n for k, n in dict(self.faults.counts).items()}}
         self.diag_pub.publish(diagnostics_msg(self.get_fully_qualified_name(), level, text,
