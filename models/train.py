@@ -62,6 +62,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--channels-last', action=argparse.BooleanOptionalAction, default=True,
                         help='channels_last memory format for stage 1 (default on: measured '
                              '~5 %% faster on 2 CPU cores, and DDP gradient buckets match)')
+    parser.add_argument('--select', choices=('best', 'last'), default='best',
+                        help='weights each stage hands on (to the next stage and to '
+                             'perception.pt / mapnet.pt): the epoch with the lowest validation '
+                             'loss (default) or the last epoch')
     parser.add_argument('--compile', action='store_true',
                         help='torch.compile the stage-1 model (about 90 s of compiling; '
                              'measured 1.2-2x faster steps on 2 CPU cores)')
@@ -202,7 +206,10 @@ class _Trainer:
     def _load_prerequisite(self, net) -> None:
         from models.checkpoint import load_checkpoint, load_state
 
-        for name in ('stage1.pt', 'perception.pt'):
+        names = ('stage1.pt', 'perception.pt')
+        if self.args.select == 'best':
+            names = ('best_stage1.pt', *names)
+        for name in names:
             path = self.out / name
             if path.is_file():
                 ckpt = load_checkpoint(path, 'perception')
@@ -257,7 +264,11 @@ class _Trainer:
             self.history.append(record)
             if self.rank == 0:
                 self._save_stage(path, stage, net, opt, epoch, step, done, ips)
-                self._save_final(stage, net)
+                best = self._best_epoch(stage)
+                if self.args.select == 'last' or best is None or best == epoch:
+                    self._save_final(stage, net)
+                if best == epoch:
+                    self._save_best(stage, net, epoch)
                 self._write_curves()
                 vals = ' '.join(f'{k}={v:.4g}' for k, v in val.items()
                                 if isinstance(v, float))
@@ -266,11 +277,22 @@ class _Trainer:
             self._barrier()
         print(f'train: rank {self.rank}/{self.world} stage {stage}: {step} steps, '
               f'{samples_seen} samples on this rank', file=sys.stderr, flush=True)
+        self._barrier()
+        best_path = self.out / f'best_stage{stage}.pt'
+        best = self._best_epoch(stage)
+        if (self.args.select == 'best' and best is not None and best != epoch
+                and best_path.is_file()):
+            ckpt = load_checkpoint(best_path, 'mapnet' if stage == 3 else 'perception')
+            load_state(net, ckpt['state_dict'], best_path)
+            self._log(f'stage {stage}: handing on epoch {best} (lowest validation loss)')
         if self.rank == 0 and not (self.out / ('mapnet.pt' if stage == 3 else
                                                 'perception.pt')).is_file():
             self._save_final(stage, net)
         last = next((h for h in reversed(self.history) if h['stage'] == stage), {})
+        if self.args.select == 'best' and best is not None:
+            last = next(h for h in self.history if h['stage'] == stage and h['epoch'] == best)
         return {'name': STAGE_NAMES[stage], 'epochs': epoch, 'steps': step,
+                'selected_epoch': best if self.args.select == 'best' and best else epoch,
                 'images_per_s': ips, 'checkpoint': str(path),
                 **{k: v for k, v in last.items() if k.startswith('val_')}}
 
@@ -490,11 +512,26 @@ class _Trainer:
             'train_seeds': self.train_seeds, 'val_seeds': self.val_seeds})
         (self.out / 'history.json').write_text(json.dumps({'epochs': self.history}, indent=1))
 
+    def _best_epoch(self, stage: int) -> int | None:
+        """The epoch of ``stage`` with the lowest validation loss (first on ties), if any."""
+        hs = [h for h in self.history if h['stage'] == stage and 'val_loss' in h]
+        return min(hs, key=lambda h: (h['val_loss'], h['epoch']))['epoch'] if hs else None
+
+    def _save_best(self, stage, net, epoch) -> None:
+        from models.checkpoint import save_checkpoint
+
+        save_checkpoint(self.out / f'best_stage{stage}.pt', {
+            'kind': 'mapnet' if stage == 3 else 'perception', 'config': net.config(),
+            'state_dict': net.state_dict(), 'epoch': epoch})
+
     def _save_final(self, stage, net) -> None:
         from models.checkpoint import save_checkpoint
 
         name = 'mapnet.pt' if stage == 3 else 'perception.pt'
         last = next((h for h in reversed(self.history) if h['stage'] == stage), {})
+        best = self._best_epoch(stage)
+        if self.args.select == 'best' and best is not None:
+            last = next(h for h in self.history if h['stage'] == stage and h['epoch'] == best)
         save_checkpoint(self.out / name, {
             'kind': 'mapnet' if stage == 3 else 'perception', 'config': net.config(),
             'state_dict': net.state_dict(), 'stages': [stage] if stage == 3 else

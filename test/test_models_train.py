@@ -130,3 +130,22 @@ def test_torchrun_two_ranks(tiny_data, tmp_path):
     assert ckpt['config']['width'] == 64
     assert torch.load(out / 'stage1.pt', weights_only=True)['step'] == 2
     assert (out / 'mapnet.pt').is_file()
+
+
+def test_best_validation_epoch_is_handed_on(tiny_data, tmp_path, capsys):
+    out = tmp_path / 'run'
+    assert _train(tiny_data, out, '--stages', '1', '--epochs-1', '3', '--lr', '3e-3',
+                  '--json') == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    hist = json.loads((out / 'history.json').read_text())['epochs']
+    losses = [h['val_loss'] for h in hist]
+    best = 1 + losses.index(min(losses))
+    assert summary['stages']['1']['selected_epoch'] == best
+    assert summary['stages']['1']['val_loss'] == min(losses)
+    final = torch.load(out / 'perception.pt', weights_only=True)['state_dict']
+    chosen = torch.load(out / 'best_stage1.pt', weights_only=True)
+    last = torch.load(out / 'stage1.pt', weights_only=True)
+    assert chosen['epoch'] == best and last['epoch'] == 3
+    assert all(torch.equal(v, chosen['state_dict'][k]) for k, v in final.items())
+    same_as_last = all(torch.equal(v, last['state_dict'][k]) for k, v in final.items())
+    assert same_as_last == (best == 3)
