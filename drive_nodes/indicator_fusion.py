@@ -16,6 +16,8 @@ Parameters: image_height, alpha, beta, gamma, sigma, m_eps, stamp_tolerance, sid
 A side camera silent for longer than side_timeout makes fusion fall back to the center-only
 rule (logged once, ``center_only`` = 1 in the indicators, WARN in /diagnostics). Without
 center frames nothing is published, so the controller's input goes stale and it stops.
+Center stamps that jump back by more than 1 s (a bag loop, a restarted driver) restart the
+frame matching (logged once per jump); a node clock that runs backwards (sim reset) does too.
 """
 from __future__ import annotations
 
@@ -42,6 +44,7 @@ from multicam_drive.fusion import SIDES, FrameMatcher
 from multicam_drive.indicators import IndicatorParams, compute_indicators
 
 NS = 1_000_000_000
+STAMP_JUMP_NS = NS   # center stamps this far behind the newest one = the source restarted
 
 
 class IndicatorFusion(Node):
@@ -78,6 +81,8 @@ class IndicatorFusion(Node):
         self.fused = 0
         self.center_only = False
         self.last_fused_rx: int | None = None
+        self.newest_center: int | None = None
+        self.stamp_jumps = 0
 
         self.pub = self.create_publisher(JointState, 'indicators', RESULT_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -104,15 +109,29 @@ class IndicatorFusion(Node):
             return
         self.try_publish()
 
+    def _center_stamp(self, stamp_ns: int) -> None:
+        """Restart matching when the center stamps jump back (else every later frame would
+        count as older than the last fused one and be ignored until the stamps catch up)."""
+        if self.newest_center is not None and stamp_ns < self.newest_center - STAMP_JUMP_NS:
+            self.stamp_jumps += 1
+            self.get_logger().warning(
+                f'center stamps jumped back by {(self.newest_center - stamp_ns) / NS:.3f} s '
+                '(bag loop or restarted source): frame matching restarted')
+            self.matcher.reset()
+            self.newest_center = stamp_ns
+        self.newest_center = max(stamp_ns, self.newest_center or stamp_ns)
+
     def on_center_rows(self, msg: Image) -> None:
         def take(m):
             stamp, rows = msg_to_bottom_pixels(m, self.height)
+            self._center_stamp(stamp.ns)
             self.matcher.add_center_rows(stamp.ns, stamp.frame_id, rows, self.now())
         self._guard(take, msg)
 
     def on_steering(self, msg: JointState) -> None:
         def take(m):
             stamp, s = msg_to_steering(m)
+            self._center_stamp(stamp.ns)
             self.matcher.add_center_steering(stamp.ns, s, self.now())
         self._guard(take, msg)
 
@@ -183,6 +202,7 @@ class IndicatorFusion(Node):
         values = {'frames_fused': self.fused, 'center_only': int(self.center_only),
                   'last_fused_age_s': 'never' if age is None else f'{age:.3f}',
                   'approximate_matches': self.matcher.approximate_count,
+                  'stamp_jumps': self.stamp_jumps,
                   **{f'rejected_{k}': n for k, n in self.faults.counts.items()}}
         self.diag_pub.publish(diagnostics_msg(self.get_fully_qualified_name(), level, text,
                                               values, make_header(now)))
