@@ -1,0 +1,455 @@
+"""Faults in the running graph, each over real processes and DDS.
+
+* a side camera stops -> fusion's center-only rule within side_timeout, flagged in the
+  indicators and WARN in /diagnostics;
+* the center camera stops, or its perception process is SIGKILLed -> cmd_vel zero within
+  0.5 s (controller timeout 0.35 s + one 20 Hz watchdog period);
+* the controller is SIGKILLed and restarted -> disabled until ``enable`` (the default
+  start_enabled:=false), never a stale command, not even when enabled without fresh inputs;
+* a camera floods at 10x its rate -> bounded latency, flat memory, frames dropped and the
+  drop count in camera_ingest's /diagnostics;
+* clock jumps (sim time reset; a bag loop restarting the stamps) -> no crash, zero commands
+  until fresh inputs, then driving again.
+
+Perception runs the seeded random ONNX network (test/models_fixture.py); its outputs are
+arbitrary but deterministic, so "driving" is any nonzero cmd_vel and "stopped" is (0, 0).
+"""
+from __future__ import annotations
+
+import signal
+import time
+
+import numpy as np
+import pytest
+from conftest import NodeProcess, spin_until
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import Twist
+from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import Bool
+
+from drive_nodes.common import COMMAND_QOS, RESULT_QOS, SENSOR_QOS
+from msg_bridges.image import numpy_to_image
+from msg_bridges.results import (
+    bottom_pixels_to_msg,
+    intersection_to_msg,
+    make_header,
+    steering_to_msg,
+)
+from multicam_drive.camera import CAMERA_NAMES
+from multicam_drive.graph import rss_mb
+
+pytestmark = pytest.mark.timeout(240)
+NS = 1_000_000_000
+W, H = 160, 128
+CTRL_TIMEOUT = 0.35
+RG = '/rg'   # namespace of the fusion + controller graphs fed with synthetic results
+IN_RG = ['-r', f'__ns:={RG}']
+FAST = ['-p', 'max_accel:=20.0', '-p', 'max_decel:=50.0', '-p', 'max_yaw_accel:=100.0',
+        '-p', 'rate_hz:=20.0']
+LATEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                    reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+class Probe:
+    """The test's node: camera / result publishers, cmd_vel + indicators + diagnostics."""
+
+    def __init__(self, node, ns: str = ''):
+        self.node = node
+        self.ex = SingleThreadedExecutor(context=node.context)
+        self.ex.add_node(node)
+        self.cams = {c: node.create_publisher(Image, f'{ns}/{c}/image', SENSOR_QOS)
+                     for c in CAMERA_NAMES}
+        self.cmds: list[tuple[float, float, float]] = []
+        self.indicators: list[tuple[float, dict]] = []
+        self.diags: list[tuple[float, object]] = []
+        node.create_subscription(Twist, f'{ns}/cmd_vel', lambda m: self.cmds.append(
+            (time.monotonic(), m.linear.x, m.angular.z)), COMMAND_QOS)
+        node.create_subscription(JointState, f'{ns}/indicators', lambda m: self.indicators.append(
+            (time.monotonic(), dict(zip(m.name, m.position)))), RESULT_QOS)
+        node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: self.diags.extend(
+            (time.monotonic(), s) for s in m.status), 50)
+        rng = np.random.default_rng(5)
+        self.images = {c: numpy_to_image(rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
+                                         'rgb8') for c in CAMERA_NAMES}
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.005)
+
+    def until(self, pred, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if pred():
+                return True
+            self.ex.spin_once(timeout_sec=0.005)
+        return pred()
+
+    def feed(self, seconds: float, cams=CAMERA_NAMES, rate: float = 20.0) -> float:
+        """Publish camera frames (one stamp per triple) at ``rate``; returns the time of the
+        last publication."""
+        end = time.monotonic() + seconds
+        last = time.monotonic()
+        while time.monotonic() < end:
+            h = make_header(self.node.get_clock().now().nanoseconds)
+            for c in cams:
+                msg = self.images[c]
+                msg.header = make_header(h.stamp.sec * NS + h.stamp.nanosec, f'{c}_camera')
+                self.cams[c].publish(msg)
+            last = time.monotonic()
+            self.spin(1.0 / rate)
+        return last
+
+    def first_zero_after(self, t: float) -> float | None:
+        return next((tc for tc, v, w in self.cmds if tc >= t and v == 0.0 and w == 0.0), None)
+
+    def diag(self, name: str, since: float) -> list:
+        return [s for t, s in self.diags if t >= since and s.name == name]
+
+
+def driving(probe: Probe) -> bool:
+    return bool(probe.cmds) and any(v != 0.0 or w != 0.0 for _, v, w in probe.cmds[-3:])
+
+
+def _context_node(name: str):
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    return ctx, rclpy.create_node(name, context=ctx)
+
+
+@pytest.fixture(scope='module')
+def chain(onnx_models, tmp_path_factory):  # noqa: F811
+    """perception x3 -> indicator_fusion -> drive_controller (enabled), camera images from
+    the test."""
+    import rclpy
+
+    logs = tmp_path_factory.mktemp('faults')
+    procs = {c: NodeProcess('perception', ['--ros-args', '-r', f'__ns:=/{c}', '-p',
+                                           f'role:={c}', '-p',
+                                           f'model:={onnx_models.perception}'],
+                            logs / f'perception_{c}.log') for c in CAMERA_NAMES}
+    procs['fusion'] = NodeProcess('indicator_fusion', ['--ros-args', '-p', 'side_timeout:=0.5'],
+                                  logs / 'fusion.log')
+    procs['controller'] = NodeProcess('drive_controller', [
+        '--ros-args', '-p', 'start_enabled:=true', '-p', f'timeout:={CTRL_TIMEOUT}', *FAST],
+        logs / 'controller.log')
+    ctx, node = _context_node('faults_probe')
+    probe = Probe(node)
+    try:
+        ok = probe.until(lambda: all(p.get_subscription_count() > 0
+                                     for p in probe.cams.values())
+                         and node.count_publishers('/cmd_vel') > 0
+                         and node.count_publishers('/indicators') > 0, 40.0)
+        assert ok, {n: p.output()[-500:] for n, p in procs.items()}
+        probe.cmds.clear()
+        probe.feed(1.0)
+        assert probe.until(lambda: driving(probe), 10.0) or (probe.feed(2.0) and driving(probe))
+        yield probe, procs, logs, onnx_models
+    finally:
+        probe.ex.remove_node(node)
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+        for p in procs.values():
+            p.stop()
+
+
+def test_side_camera_stops_center_only_rule_flagged(chain):
+    probe, procs, *_ = chain
+    probe.feed(0.5)
+    assert probe.indicators and probe.indicators[-1][1]['center_only'] == 0.0
+    assert driving(probe)
+    t_stop = time.monotonic()
+    probe.indicators.clear()
+    probe.feed(2.2, cams=('center', 'right'))          # the left camera has stopped
+    first = next((t for t, d in probe.indicators if d['center_only'] == 1.0), None)
+    assert first is not None, 'fusion never fell back to the center-only rule'
+    assert first - t_stop <= 0.5 + 0.2                  # side_timeout + a frame or two
+    assert all(d['center_only'] == 1.0 for t, d in probe.indicators if t > first + 0.1)
+    assert driving(probe)                               # the center-only rule still drives
+    warn = probe.diag('/indicator_fusion', t_stop + 0.6)
+    assert warn, 'no fusion diagnostics'
+    assert warn[-1].level == DiagnosticStatus.WARN, warn[-1]
+    assert warn[-1].message == 'side camera missing: center-only rule'
+    assert {kv.key: kv.value for kv in warn[-1].values}['center_only'] == '1'
+    assert "side camera(s) ['left'] silent" in procs['fusion'].output()
+    probe.indicators.clear()
+    probe.feed(0.6)                                     # back: the three-camera rule
+    assert probe.indicators[-1][1]['center_only'] == 0.0
+
+
+def test_center_camera_stops_zero_within_half_a_second(chain):
+    probe, *_ = chain
+    probe.feed(0.6)
+    assert driving(probe)
+    t_last = probe.feed(0.05, cams=('center', 'left', 'right'))
+    probe.feed(1.0, cams=('left', 'right'))             # the center camera has stopped
+    zero = probe.first_zero_after(t_last)
+    assert zero is not None and zero - t_last <= 0.5, (zero, t_last)
+    assert all(v == 0.0 and w == 0.0 for t, v, w in probe.cmds if t >= zero)
+    probe.feed(0.6)
+    assert driving(probe), 'did not drive again once the center camera came back'
+
+
+def test_center_perception_sigkill_zero_within_half_a_second(chain):
+    probe, procs, logs, models = chain
+    probe.feed(0.6)
+    assert driving(probe)
+    procs['center'].proc.send_signal(signal.SIGKILL)
+    t_kill = time.monotonic()
+    probe.feed(1.0)
+    zero = probe.first_zero_after(t_kill)
+    assert zero is not None and zero - t_kill <= 0.5, (zero, t_kill)
+    assert all(v == 0.0 and w == 0.0 for t, v, w in probe.cmds if t >= zero)
+    assert procs['fusion'].alive() and procs['controller'].alive()
+    # a restarted perception brings driving back
+    procs['center'].stop()
+    procs['center'] = NodeProcess('perception', [
+        '--ros-args', '-r', '__ns:=/center', '-p', 'role:=center', '-p',
+        f'model:={models.perception}'], logs / 'perception_center_2.log')
+    assert probe.until(lambda: probe.cams['center'].get_subscription_count() > 0, 30.0)
+    assert feed_until_driving(probe, 15.0), procs['center'].output()[-500:]
+
+
+def feed_until_driving(probe: Probe, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        probe.feed(0.5)
+        if driving(probe):
+            return True
+    return False
+
+
+# ----------------------------------------------------------------- controller restart
+
+class ResultRig:
+    """Synthetic perception results (free road, steering 0.3) for fusion + controller."""
+
+    def __init__(self, probe: Probe, ns: str):
+        node = probe.node
+        self.probe = probe
+        self.pubs = {t: node.create_publisher(Image if t.endswith('bottom_pixels') else
+                                              JointState, ns + t, RESULT_QOS)
+                     for t in ('/center/bottom_pixels', '/center/steering',
+                               '/left/bottom_pixels', '/left/intersection',
+                               '/right/bottom_pixels', '/right/intersection')}
+        self.enable = node.create_publisher(Bool, f'{ns}/enable', COMMAND_QOS)
+        self.clock = node.create_publisher(Clock, '/clock', 10)
+        self.sim_ns: int | None = None
+
+    def publish(self, stamp_ns: int) -> None:
+        rows = np.full(W, 32.0)
+        for side in ('left', 'right'):
+            h = make_header(stamp_ns, f'{side}_camera')
+            self.pubs[f'/{side}/bottom_pixels'].publish(bottom_pixels_to_msg(rows, h))
+            self.pubs[f'/{side}/intersection'].publish(intersection_to_msg(0.0, h))
+        h = make_header(stamp_ns, 'center_camera')
+        self.pubs['/center/steering'].publish(steering_to_msg(0.3, h))
+        self.pubs['/center/bottom_pixels'].publish(bottom_pixels_to_msg(rows, h))
+
+    def feed(self, seconds: float, rate: float = 20.0, stamp0: int | None = None,
+             sim: bool = False) -> None:
+        """Results at ``rate``; stamps = wall clock, or a bag-like sequence from ``stamp0``,
+        or (``sim``) the simulated clock, advanced and published on /clock each frame."""
+        end = time.monotonic() + seconds
+        i = 0
+        while time.monotonic() < end:
+            if sim:
+                self.sim_ns += int(NS / rate)
+                c = Clock()
+                c.clock.sec, c.clock.nanosec = divmod(self.sim_ns, NS)
+                self.clock.publish(c)
+                stamp = self.sim_ns
+            elif stamp0 is not None:
+                stamp = stamp0 + i * int(NS / rate)
+            else:
+                stamp = self.probe.node.get_clock().now().nanoseconds
+            self.publish(stamp)
+            i += 1
+            self.probe.spin(1.0 / rate)
+
+
+@pytest.fixture
+def results_graph(tmp_path):
+    import rclpy
+
+    ctx, node = _context_node('faults_results_probe')
+    probe = Probe(node, RG)
+    rig = ResultRig(probe, RG)
+    procs: dict[str, NodeProcess] = {}
+    try:
+        yield probe, rig, procs, tmp_path
+    finally:
+        probe.ex.remove_node(node)
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+        for p in procs.values():
+            p.stop()
+
+
+def _wait_graph(probe: Probe, rig: ResultRig, procs) -> None:
+    ok = probe.until(lambda: all(p.get_subscription_count() > 0 for p in rig.pubs.values())
+                     and rig.enable.get_subscription_count() > 0
+                     and probe.node.count_publishers(f'{RG}/cmd_vel') > 0, 30.0)
+    assert ok, {n: p.output()[-400:] for n, p in procs.items()}
+
+
+def test_controller_killed_and_restarted_comes_back_disabled(results_graph):
+    probe, rig, procs, tmp = results_graph
+    ctrl_args = ['--ros-args', *IN_RG, '-p', f'timeout:={CTRL_TIMEOUT}', *FAST]  # disabled
+    procs['fusion'] = NodeProcess('indicator_fusion', ['--ros-args', *IN_RG],
+                                  tmp / 'fusion.log')
+    procs['ctrl'] = NodeProcess('drive_controller', ctrl_args, tmp / 'ctrl.log')
+    _wait_graph(probe, rig, procs)
+    rig.feed(0.5)
+    assert probe.cmds and not driving(probe)            # disabled at start
+    rig.enable.publish(Bool(data=True))
+    rig.feed(0.6)
+    assert probe.cmds[-1][1] == pytest.approx(1.0, abs=1e-3)
+    assert probe.cmds[-1][2] == pytest.approx(0.3 * 1.5, abs=1e-3)
+
+    procs['ctrl'].proc.send_signal(signal.SIGKILL)
+    procs['ctrl'].stop()
+    rig.feed(0.3)
+    t_restart = time.monotonic()
+    procs['ctrl2'] = NodeProcess('drive_controller', ctrl_args, tmp / 'ctrl2.log')
+    assert probe.until(lambda: any(t > t_restart for t, *_ in probe.cmds), 30.0)
+    rig.feed(1.5)                                       # fresh inputs, yet disabled
+    after = [(v, w) for t, v, w in probe.cmds if t > t_restart]
+    assert len(after) >= 10 and all(c == (0.0, 0.0) for c in after), after[:5]
+    assert "disabled until std_msgs/Bool true arrives on 'enable'" in procs['ctrl2'].output()
+    states = [s.message for s in probe.diag(f'{RG}/drive_controller', t_restart)]
+    assert states and set(states) == {'disabled'}, states
+    # enabled while the inputs are stale: still no command from old data
+    probe.spin(CTRL_TIMEOUT + 0.3)
+    t_enable = time.monotonic()
+    rig.enable.publish(Bool(data=True))
+    probe.spin(0.5)
+    stale = [(v, w) for t, v, w in probe.cmds if t > t_enable]
+    assert stale and all(c == (0.0, 0.0) for c in stale), stale[:5]
+    rig.feed(0.6)                                       # fresh inputs: drives
+    assert probe.cmds[-1][1] == pytest.approx(1.0, abs=1e-3)
+
+
+# ----------------------------------------------------------------- clock jumps
+
+def test_sim_time_reset_no_crash_no_stale_driving(results_graph):
+    probe, rig, procs, tmp = results_graph
+    sim = [*IN_RG, '-p', 'use_sim_time:=true']
+    procs['fusion'] = NodeProcess('indicator_fusion', ['--ros-args', *sim], tmp / 'fusion.log')
+    procs['ctrl'] = NodeProcess('drive_controller', [
+        '--ros-args', *sim, '-p', 'start_enabled:=true', '-p', f'timeout:={CTRL_TIMEOUT}',
+        *FAST], tmp / 'ctrl.log')
+    _wait_graph(probe, rig, procs)
+    rig.sim_ns = 100 * NS
+    rig.feed(1.0, sim=True)
+    assert driving(probe)
+    # 1) sim time reset to 0 (a new episode): the old inputs are dropped, nothing drives
+    #    from them; fresh frames on the new clock drive again
+    rig.sim_ns = 0
+    t_jump = time.monotonic()
+    c = Clock()
+    rig.clock.publish(c)
+    probe.spin(0.3)
+    jumped = [(v, w) for t, v, w in probe.cmds if t > t_jump + 0.05]
+    assert all(cmd == (0.0, 0.0) for cmd in jumped), jumped[:5]
+    rig.feed(1.0, sim=True)
+    assert driving(probe), 'no driving after the sim-time reset'
+    for name, p in procs.items():
+        assert p.alive() and 'Traceback' not in p.output(), (name, p.output()[-800:])
+
+
+def test_bag_loop_stamps_jump_back_no_crash_drives_again(results_graph):
+    probe, rig, procs, tmp = results_graph
+    procs['fusion2'] = NodeProcess('indicator_fusion', ['--ros-args', *IN_RG],
+                                   tmp / 'fusion2.log')
+    procs['ctrl2'] = NodeProcess('drive_controller', [
+        '--ros-args', *IN_RG, '-p', 'start_enabled:=true', '-p', f'timeout:={CTRL_TIMEOUT}',
+        *FAST], tmp / 'ctrl2.log')
+    _wait_graph(probe, rig, procs)
+    t0 = time.monotonic()
+    assert probe.until(lambda: any(t > t0 for t, *_ in probe.cmds), 30.0)
+    now = probe.node.get_clock().now().nanoseconds
+    rig.feed(1.0, stamp0=now)
+    assert driving(probe)
+    probe.cmds.clear()
+    probe.indicators.clear()
+    rig.feed(1.5, stamp0=now - 30 * NS)                 # the loop: stamps jump back
+    assert driving(probe), ('fusion ignored the looped bag for good', len(probe.indicators))
+    assert 'center stamps jumped back by 30.' in procs['fusion2'].output()
+    for name, p in procs.items():
+        if name in ('fusion2', 'ctrl2'):
+            assert p.alive(), (name, p.output()[-500:])
+        assert 'Traceback' not in p.output(), (name, p.output()[-800:])
+
+
+# ----------------------------------------------------------------- camera flood
+
+def test_camera_flood_bounded_latency_flat_memory_drops_reported(onnx_models, tmp_path):  # noqa: F811
+    import rclpy
+
+    ingest = NodeProcess('camera_ingest', ['--ros-args', '-r', '__ns:=/center'],
+                         tmp_path / 'ingest.log')
+    perc = NodeProcess('perception', ['--ros-args', '-r', '__ns:=/center', '-p',
+                                      'role:=center', '-p',
+                                      f'model:={onnx_models.perception}'],
+                       tmp_path / 'perception.log')
+    ctx, node = _context_node('flood_probe')
+    ex = None
+    try:
+        raw = node.create_publisher(Image, '/center/image_raw', SENSOR_QOS)
+        lat: list[tuple[float, float]] = []
+        node.create_subscription(Image, '/center/bottom_pixels', lambda m: lat.append(
+            (time.time(), time.time() - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9))),
+            LATEST)
+        diags: list = []
+        node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diags.extend(
+            s for s in m.status if s.name == '/center/camera_ingest'), 50)
+        assert spin_until(node, lambda: raw.get_subscription_count() > 0
+                          and node.count_publishers('/center/bottom_pixels') > 0, 40.0)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        bgr = np.random.default_rng(2).integers(0, 256, (256, 320, 3), dtype=np.uint8)
+        msg = numpy_to_image(bgr, 'bgr8')
+        rate = 300.0                                    # 10x a 30 Hz camera
+        sent = 0
+        rss: dict[str, list[float]] = {'ingest': [], 'perception': []}
+        t0 = time.time()
+        next_rss = t0 + 1.0
+        while time.time() - t0 < 4.0:
+            msg.header = make_header(int(time.time() * NS), 'center_camera')
+            raw.publish(msg)
+            sent += 1
+            while time.time() < t0 + sent / rate:
+                ex.spin_once(timeout_sec=0.0005)
+            if time.time() >= next_rss:
+                next_rss += 1.0
+                rss['ingest'].append(rss_mb(ingest.proc.pid))
+                rss['perception'].append(rss_mb(perc.proc.pid))
+        end = time.monotonic() + 2.5                    # one more diagnostics period
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.01)
+        late = [d for t, d in lat if t - t0 > 1.0]
+        assert len(late) >= 20, (sent, len(lat))
+        assert float(np.median(late)) < 0.1 and float(np.percentile(late, 90)) < 0.25, late
+        assert len(lat) < 0.8 * sent                    # frames were dropped on the way
+        for name, series in rss.items():                # memory flat: no queue grows
+            assert max(series) - series[0] < 15.0, (name, series)
+        values = {kv.key: kv.value for kv in diags[-1].values}
+        frames_in, dropped = int(values['frames_in']), int(values['dropped'])
+        assert dropped > 0, values
+        assert frames_in + dropped == pytest.approx(sent, rel=0.05), (values, sent)
+        assert ingest.alive() and perc.alive()
+    finally:
+        if ex is not None:
+            ex.remove_node(node)
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+        ingest.stop()
+        perc.stop()
