@@ -12,7 +12,7 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterValueException, ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -95,7 +95,15 @@ def _spin(node: Node) -> None:
     only set a flag, checked between ``spin_once`` calls (at most 0.1 s apart); the node then
     leaves through the same KeyboardInterrupt path (``on_shutdown`` runs)."""
     if os.environ.get(EXECUTOR_ENV, '') != 'events':
-        rclpy.spin(node)
+        # spin_once with a wall-clock timeout: SIGINT / SIGTERM are handled within 0.1 s even
+        # when no timer can fire (use_sim_time while /clock has stopped)
+        executor = SingleThreadedExecutor(context=node.context)
+        executor.add_node(node)
+        try:
+            while node.context.ok():
+                executor.spin_once(timeout_sec=0.1)
+        finally:
+            executor.remove_node(node)
         return
     from rclpy.experimental import EventsExecutor
 
