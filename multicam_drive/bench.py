@@ -435,17 +435,21 @@ def run(args: argparse.Namespace) -> int:
     from multicam_drive.bagio import BagError
 
     os.environ.setdefault('OMP_NUM_THREADS', '1')
-    work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(
-        prefix='multicam_drive_bench_'))
-    work.mkdir(parents=True, exist_ok=True)
     try:
-        if args.bag:
-            bag = Path(args.bag)
-        else:
-            bag = work / 'bench_bag'
+        # inputs are checked before anything is written (a bad bag or model leaves no folder)
+        triples = read_triples(args.bag) if args.bag else None
+        if args.model:
+            from models.runtime import PerceptionRuntime
+
+            PerceptionRuntime(args.model)
+        work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(
+            prefix='multicam_drive_bench_'))
+        work.mkdir(parents=True, exist_ok=True)
+        bag = Path(args.bag) if args.bag else work / 'bench_bag'
+        if triples is None:
             if not bag.exists():
                 generate_bag(bag, max(1, args.frames))
-        triples = read_triples(bag)
+            triples = read_triples(bag)
         models = resolve_models(args.model, args.checkpoint, work)
         frames = np.stack([_rgb(m) for t in triples for m in t])
         timing = time_perception(models['onnx'], models['torch'], frames, args.infer_repeats)
