@@ -34,6 +34,7 @@ ALPHA_MAX = 6.0      # rad/s^2
 # labels
 STEER_YAW_RATE = 1.5     # steering label = pure-pursuit yaw rate at 1 m/s / this (rad/s)
 STEER_LOOKAHEAD = 1.2    # m
+LABEL_AVOID_MARGIN = 0.2  # m, the expert's clearance past static obstacles
 COMMAND_DISTANCE = 6.0   # m of route before a turn at which the command switches
 FOOTPRINT_RANGE = 8.0    # m, ground footprint of a camera for intersection labels
 MAP_SIZE = 50
@@ -752,16 +753,27 @@ class SimEnv:
         return out
 
     def steering_label(self) -> float:
-        """Pure pursuit on the route's lane centre: yaw rate at 1 m/s / STEER_YAW_RATE."""
+        """Pure pursuit on the route's lane centre, shifted around static obstacles as the
+        expert drives it (a careful driver keeps the lane but passes a parked car): yaw rate at
+        1 m/s / STEER_YAW_RATE."""
         k = self._prog
         path = self.route
         s_t = float(path.s[k]) + STEER_LOOKAHEAD
         j = path.index_at(s_t)
-        tgt = self._local(path.pts[j])
+        tgt = self._local(self._label_path()[j])
         ld = max(float(np.hypot(*tgt)), 0.3)
         alpha = math.atan2(tgt[1], tgt[0])
         kappa = 2.0 * math.sin(alpha) / ld
         return float(np.clip(kappa * 1.0 / STEER_YAW_RATE, -1.0, 1.0))
+
+    def _label_path(self) -> np.ndarray:
+        """The route's lane centre with the expert's static-obstacle offsets (cached)."""
+        if getattr(self, '_label_route', None) is not self.route:
+            off = W.avoidance_offsets(self.route, self.world.obstacles, W.EGO_HALF_W,
+                                      LABEL_AVOID_MARGIN)
+            self._label_pts = W.offset_points(self.route, off)
+            self._label_route = self.route
+        return self._label_pts
 
     def command_label(self) -> int:
         """The route's turn at its next node within COMMAND_DISTANCE (else go_forward)."""
