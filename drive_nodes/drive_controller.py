@@ -9,7 +9,8 @@ Parameters: v_max, max_yaw_rate, max_accel, max_decel, max_yaw_accel, sigma, m_e
   rate_hz, stamped, frame_id, start_enabled.
 
 Zero velocity whenever an input is older than ``timeout`` (node clock; sim time with
-use_sim_time), when disabled or e-stopped; the last command on shutdown is a zero twist.
+use_sim_time; a one-shot timer re-armed by every input sends it the moment they go stale),
+when disabled or e-stopped; the last command on shutdown is a zero twist.
 A fresh indicators message produces one command at once (event-driven, so lock-stepped
 simulation advances one step per frame); a watchdog at rate_hz keeps sending zeros while the
 robot must not move.
@@ -63,6 +64,9 @@ class DriveController(Node):
         self.create_subscription(Bool, 'estop', self.on_estop, COMMAND_QOS)
         self.create_subscription(Bool, 'enable', self.on_enable, COMMAND_QOS)
         self.create_timer(1.0 / rate, self.watchdog)
+        # fires `timeout` after the newest input (reset on each one): the zero goes out at the
+        # moment the inputs go stale, not up to one watchdog period later
+        self.stale_timer = self.create_timer(timeout, self.watchdog)
         self.create_timer(1.0, self.publish_diagnostics)
         if not enabled:
             self.get_logger().info("disabled until std_msgs/Bool true arrives on 'enable'")
@@ -90,6 +94,7 @@ class DriveController(Node):
             self.faults.report(exc.kind, str(exc))
             return
         self.sup.set_indicators(ind, self.now())
+        self.stale_timer.reset()
         self.step()
 
     def on_steering(self, msg: JointState) -> None:
@@ -99,6 +104,7 @@ class DriveController(Node):
             self.faults.report(exc.kind, str(exc))
             return
         self.sup.set_steering(s, self.now())
+        self.stale_timer.reset()
 
     def on_estop(self, msg: Bool) -> None:
         self.sup.set_estop(msg.data)

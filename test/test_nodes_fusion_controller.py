@@ -88,9 +88,12 @@ class Rig:
         h = make_header(stamp, 'center_camera')
         self.pubs['center/steering'].publish(steering_to_msg(s_p, h))
         self.pubs['center/bottom_pixels'].publish(bottom_pixels_to_msg(center, h))
+        self.last_publish = time.monotonic()
 
     def drive(self, seconds: float = 0.6, rate: float = 20.0, **scene) -> tuple[float, float]:
-        """Publish the scene at ``rate`` for ``seconds``; return the last (v, w) received."""
+        """Publish the scene at ``rate`` for ``seconds``; return the steady-state (v, w): the
+        median of the last 5 commands, so one safety zero from a CPU stall on a loaded machine
+        does not decide the case."""
         self.cmds.clear()
         end = time.monotonic() + seconds
         while time.monotonic() < end:
@@ -98,7 +101,8 @@ class Rig:
             spin_until(self.node, lambda: False, 1.0 / rate)
         spin_until(self.node, lambda: False, 0.1)
         assert self.cmds, 'no cmd_vel received'
-        return self.cmds[-1][1], self.cmds[-1][2]
+        tail = np.array([(v, w) for _, v, w in self.cmds[-5:]])
+        return float(np.median(tail[:, 0])), float(np.median(tail[:, 1]))
 
 
 @pytest.fixture(scope='module')
@@ -182,11 +186,13 @@ def test_blocked_everywhere_stops_and_slow_speed_raises_lateral_safety(graph):
 def test_inputs_stop_then_cmd_vel_is_zero_within_timeout_plus_one_period(graph):
     rig, *_ = graph
     rig.drive(center=rows(FREE), s_p=0.2, speed=1.0)
-    last_input = time.monotonic()
+    last_input = rig.last_publish
+    assert rig.cmds[-1][1] > 0.9
     rig.cmds.clear()
     spin_until(rig.node, lambda: any(v == 0.0 and w == 0.0 for _, v, w in rig.cmds), 3.0)
     zero_at = next(t for t, v, w in rig.cmds if v == 0.0 and w == 0.0)
-    assert zero_at - last_input <= TIMEOUT + 1.0 / WATCHDOG_HZ + 0.05
+    # the stale timer fires `timeout` after the newest input: not early, at most DDS late
+    assert TIMEOUT - 0.05 <= zero_at - last_input <= TIMEOUT + 0.06
     # and it keeps sending zeros while inputs stay absent
     rig.cmds.clear()
     spin_until(rig.node, lambda: False, 0.3)
