@@ -18,7 +18,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
              'writes a video and a report'),
     'up': ('multicam_drive.up', 'start the node graph for a real robot from a params file'),
     'dataset': ('multicam_drive.sim.dataset', 'generate labelled frames in the simulator'),
-    'sim': ('multicam_drive.sim.cli', 'simulator tools: snapshot | bench'),
+    'sim': ('multicam_drive.sim.cli', 'simulator tools: snapshot | bench | expert-check'),
     'train': ('models.train', 'train the perception networks and MapNet (three stages)'),
     'export': ('models.export', 'export trained checkpoints to ONNX'),
     'evaluate-offline': ('models.evaluate_offline', 'Table I metrics on held-out data'),
