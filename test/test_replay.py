@@ -6,6 +6,9 @@ Live run: sim_vehicle (lockstep, simple scenario, 6 s of sim time) -> perception
 ``multicam-drive bag record`` records ``/left|center|right/image_raw``, ``/clock`` and
 ``/odom``. Replay: ``multicam-drive bag play`` of that bag (rate 0.5, the recorded ``/clock``
 drives the nodes' sim time) into a fresh perception + fusion + controller; no simulator.
+Fusion matches stamps exactly (``stamp_tolerance:=0``: the default 0.05 s equals the frame
+period, so a center frame can be fused with the previous side frame while the side's own
+frame is still in flight).
 
 The perception model is a small hand-built ONNX graph (:func:`build_free_space_model`), not
 the seeded random network of ``models_fixture`` (whose outputs are the same for every sim
@@ -16,20 +19,38 @@ tanh(gain * (free space in the left half - right half)); P(intersection) grows w
 free space. Its outputs follow the images, so the commands vary as the robot drives.
 
 Matching: a probe logs ``indicators`` (header stamp = the source frame's stamp) and
-``cmd_vel`` in arrival order; the controller answers each indicators message at once, so
-the first command after indicators k is frame k's answer (:mod:`multicam_drive.replay`).
+``cmd_vel`` in arrival order, and keeps each frame's indicators and center steering by stamp.
+The controller answers each indicators message at once with Algorithm 1 on it and the newest
+center steering it has; arrival order across topics is not reliable (the probe may see an
+answer before its indicators), so :func:`multicam_drive.replay.attribute` gives each command
+to the nearby frame whose Algorithm 1 command (with a steering frame within 3 frames, the
+frame's own first) it equals. Start-up and watchdog zeros, and a rate-limited command right
+after one, explain no frame and answer none.
 
-Tolerance: TOL = 1e-9 (m/s and rad/s). Same frames in -> same commands out, bit for bit:
-the replay gives perception the recorded image bytes, ONNX Runtime runs one thread on the
-same machine (deterministic), fusion and Algorithm 1 are float64 arithmetic on the same
-values, odometry is the recorded message, and Twist carries float64 exactly. The controller's
-rate limits are set far above anything one 0.05 s step needs (max_accel 20 m/s^2 -> 1 m/s
-per step >= v_max), so a command equals Algorithm 1's target and does not depend on timing;
-only an answer right after a watchdog/start-up zero (the limiter restarts from zero with an
-unknown dt) depends on timing, and those frames (:func:`multicam_drive.replay.restarts`, a
-handful at start-up) are left out. Any real input difference (a frame off by one, another
-odometry sample) moves angular.z by far more than TOL: the negative control below shows the
-comparison rejects the live stream shifted by one frame.
+What must hold (the assertions): >= 100 of the 120 live steps answered; >= 90 % of the live
+answers matched by frame stamp in the replay; for every matched frame the same center
+steering and, unless fusion fused another odometry sample, all the same indicators; every
+matched frame with the same inputs (same odometry sample, same steering frame used by the
+controller; >= 50 % of them) has the same command within TOL; the compared angular.z varies
+(std > 0.02 rad/s, range > 0.1 rad/s) and the robot drives (linear.x > 0.3 m/s); the live
+stream one frame off is rejected (negative control).
+
+Two inputs are timing, not data, and the frames where they differ are counted and left
+out: (1) the controller's center steering is the newest it received, which is the previous
+frame's when it handles a frame's indicators before that frame's steering (a few frames per
+run); (2) fusion fuses the newest odometry, and the simulator publishes odom after the
+images, so in the replay (perception is fast) fusion may fuse frame k before odom k arrives
+(about 10-20 frames per run, mostly while the robot accelerates).
+
+Tolerance: TOL = 1e-9 (m/s, rad/s, and indicator units). Same inputs -> same numbers, bit
+for bit (observed max difference 0 m/s, <= 7e-18 rad/s): the replay gives perception the
+recorded image bytes, ONNX Runtime runs one thread on the same machine, fusion and
+Algorithm 1 are float64 arithmetic on the same values, and Twist carries float64 exactly.
+The controller's rate limits are set far above anything one 0.05 s step needs (max_accel
+20 m/s^2 -> 1 m/s per step >= v_max; max_yaw_accel 100 rad/s^2 -> 5 rad/s per step), so a
+command equals Algorithm 1's target and does not depend on the time between commands. Any
+real input difference moves the command by far more than TOL (one frame's change in
+angular.z is typically 1e-3 to 1e-1 rad/s; the negative control asserts > 1e-4).
 """
 from __future__ import annotations
 
@@ -289,6 +310,8 @@ def _stop(procs: list) -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_replayed_bag_gives_the_live_commands(tmp_path, ros_node, start_node):
+    from geometry_msgs.msg import Twist
+
     model = build_free_space_model(tmp_path / 'free_space.onnx')
     bag = tmp_path / 'live_bag'
     probe = Probe(ros_node)
@@ -302,8 +325,6 @@ def test_replayed_bag_gives_the_live_commands(tmp_path, ros_node, start_node):
     sim = start_node('sim_vehicle', '--ros-args', '-p', 'seed:=0', '-p', 'scenario:=simple',
                      '-p', f'duration:={SIM_DURATION_S}', '-p', 'mode:=lockstep',
                      '-p', 'exit_on_done:=true', '-p', 'lockstep_timeout:=5.0')
-    from geometry_msgs.msg import Twist
-
     kick = ros_node.create_publisher(Twist, '/cmd_vel', 1)
     subscribers = {'/left/image_raw': 2, '/center/image_raw': 2, '/right/image_raw': 2,
                    '/clock': 4, '/odom': 2}      # /clock: the 3 nodes on sim time + recorder
@@ -379,6 +400,7 @@ def test_replayed_bag_gives_the_live_commands(tmp_path, ros_node, start_node):
                 exclude=set(frames) - set(same))
     report.update(max_abs_diff_v=c.max_abs_diff_v, max_abs_diff_w=c.max_abs_diff_w,
                   mismatches=len(c.mismatches))
+    report['missing_in_replay_s'] = sorted(k / 1e9 for k in set(live) - set(replay))
     print(report)
     assert c.matched == len(same) >= 0.5 * len(frames), report
     assert c.ok, (report, c.mismatches[:5])             # same inputs -> same commands
