@@ -42,15 +42,17 @@ run); (2) fusion fuses the newest odometry, and the simulator publishes odom aft
 images, so in the replay (perception is fast) fusion may fuse frame k before odom k arrives
 (about 10-20 frames per run, mostly while the robot accelerates).
 
-Tolerance: TOL = 1e-9 (m/s, rad/s, and indicator units). Same inputs -> same numbers, bit
-for bit (observed max difference 0 m/s, <= 7e-18 rad/s): the replay gives perception the
-recorded image bytes, ONNX Runtime runs one thread on the same machine, fusion and
-Algorithm 1 are float64 arithmetic on the same values, and Twist carries float64 exactly.
-The controller's rate limits are set far above anything one 0.05 s step needs (max_accel
-20 m/s^2 -> 1 m/s per step >= v_max; max_yaw_accel 100 rad/s^2 -> 5 rad/s per step), so a
-command equals Algorithm 1's target and does not depend on the time between commands. Any
-real input difference moves the command by far more than TOL (one frame's change in
-angular.z is typically 1e-3 to 1e-1 rad/s; the negative control asserts > 1e-4).
+Tolerance: TOL = 1e-9 (m/s, rad/s, and indicator units). Same inputs -> the same numbers up
+to float64 round-off: the replay gives perception the recorded image bytes, ONNX Runtime runs
+one thread on the same machine, fusion and Algorithm 1 are float64 arithmetic on the same
+values, and Twist carries float64 exactly. The controller's rate limits are set far above
+anything one 0.05 s step needs (max_accel 20 m/s^2 -> 1 m/s per step >= v_max;
+max_yaw_accel 100 rad/s^2 -> 5 rad/s per step), so a command equals Algorithm 1's target and
+does not depend on the time between commands; the limiter still computes it as
+``previous + (target - previous)``, which differs from the target by round-off that depends
+on the previous command (observed: 0 m/s and <= 7e-18 rad/s). Any real input difference
+moves the command by far more than TOL (one frame's change in angular.z is typically 1e-3 to
+1e-1 rad/s; the negative control asserts > 1e-4).
 """
 from __future__ import annotations
 
