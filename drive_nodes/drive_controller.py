@@ -89,21 +89,21 @@ class DriveController(Node):
 
     def on_indicators(self, msg: JointState) -> None:
         try:
-            _, ind, _ = msg_to_indicators(msg)
+            stamp, ind, _ = msg_to_indicators(msg)
         except BridgeError as exc:
             self.faults.report(exc.kind, str(exc))
             return
-        self.sup.set_indicators(ind, self.now())
+        self.sup.set_indicators(ind, self.now(), stamp.ns)
         self.stale_timer.reset()
         self.step()
 
     def on_steering(self, msg: JointState) -> None:
         try:
-            _, s = msg_to_steering(msg)
+            stamp, s = msg_to_steering(msg)
         except BridgeError as exc:
             self.faults.report(exc.kind, str(exc))
             return
-        self.sup.set_steering(s, self.now())
+        self.sup.set_steering(s, self.now(), stamp.ns)
         self.stale_timer.reset()
 
     def on_estop(self, msg: Bool) -> None:

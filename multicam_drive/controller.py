@@ -153,6 +153,8 @@ class DriveSupervisor:
         self.estopped = False
         self.indicators: Indicators | None = None
         self.steering: float | None = None
+        self._steer_by_stamp: dict[int, float] = {}
+        self._ind_stamp: int | None = None
         self._rx_ind = self._rx_steer = None
         self._last_t: float | None = None
         self.decision: Decision | None = None
@@ -161,16 +163,27 @@ class DriveSupervisor:
         if self._last_t is not None and now < self._last_t:
             self.indicators = self.steering = None
             self._rx_ind = self._rx_steer = None
+            self._steer_by_stamp.clear()
             self._last_t = None
             self.shaper.reset()
 
-    def set_indicators(self, ind: Indicators, now: float) -> None:
+    def set_indicators(self, ind: Indicators, now: float, stamp: int | None = None) -> None:
+        """``stamp``: the source frame's; the steering of that frame is used if it came."""
         self._clock(now)
         self.indicators, self._rx_ind = ind, now
+        self._ind_stamp = stamp
 
-    def set_steering(self, s: float, now: float) -> None:
+    def set_steering(self, s: float, now: float, stamp: int | None = None) -> None:
         self._clock(now)
         self.steering, self._rx_steer = s, now
+        if stamp is not None:
+            self._steer_by_stamp[stamp] = s
+            while len(self._steer_by_stamp) > 16:
+                del self._steer_by_stamp[min(self._steer_by_stamp)]
+
+    def _frame_steering(self) -> float:
+        """The center steering of the indicators' own frame, else the newest one."""
+        return self._steer_by_stamp.get(self._ind_stamp, self.steering)
 
     def set_estop(self, active: bool) -> None:
         self.estopped = bool(active)
@@ -197,7 +210,7 @@ class DriveSupervisor:
         elif self.stale(now):
             state = 'stale'
         else:
-            self.decision = decide(self.indicators, self.steering, self.params)
+            self.decision = decide(self.indicators, self._frame_steering(), self.params)
             p = self.shaper.params
             v, w = self.shaper.shape(*target_command(self.decision, p.v_max, p.max_yaw_rate),
                                      dt)

@@ -3,7 +3,10 @@
 Pure Python (no ROS). Times are seconds on one clock: message stamps for matching, the
 receiving node's clock (``now``) for staleness. The center camera drives the pipeline: a
 step is produced for each center frame (bottom pixels and steering with one stamp). Each side
-camera's bottom pixels and P(intersection) are matched to it by stamp within ``tolerance``;
+camera's bottom pixels and P(intersection) are matched to it by stamp within ``tolerance``
+(an inexact match waits up to ``sync_wait`` when that side's next frame, judged by its frame
+period, will be closer: in lock-step simulation all cameras share one stamp and the previous
+side frame must not stand in for the one still on its way);
 a side whose newest result is older than ``side_timeout`` (receive time) is missing, and the
 step falls back to the center-only rule. If both sides are alive but neither has a result
 within tolerance after ``sync_wait``, the nearest results are used and the step is flagged
@@ -116,6 +119,17 @@ class FrameMatcher:
         self._clock(now)
         self._sides[side].probs.append((stamp, p))
 
+    @staticmethod
+    def _closer_may_come(side: _Side, stamp: float) -> bool:
+        """True when the side's next frame (newest + its frame period) will be nearer to
+        ``stamp`` than anything it has sent: its newest frame is older than ``stamp`` by more
+        than half a period. Unknown period (fewer than 3 frames): False."""
+        stamps = sorted(item[0] for item in side.rows)
+        if len(stamps) < 3 or stamps[-1] >= stamp:
+            return False
+        period = float(np.median(np.diff(stamps)))
+        return stamp - stamps[-1] > period / 2.0
+
     def side_missing(self, side: str, now: float) -> bool:
         last = self._sides[side].last_rx
         return last is None or now - last > self.side_timeout
@@ -138,6 +152,8 @@ class FrameMatcher:
                 if now - rx < self.sync_wait:
                     return None  # wait a little for the matching side frame
                 approximate = True
+            elif self._closer_may_come(s, stamp) and now - rx < self.sync_wait:
+                return None  # within tolerance, but that side's next frame will be closer
             best_p = _nearest(s.probs, best[0])
             p = float(best_p[1]) if best_p and abs(best_p[0] - best[0]) <= self.tolerance \
                 else 0.0

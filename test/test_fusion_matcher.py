@@ -69,3 +69,36 @@ def test_old_center_frames_are_ignored_and_clock_jump_resets():
     assert m.poll(2) is None          # older than what was already fused
     feed_center(m, 5, 0)              # receive clock went backwards: state cleared
     assert m.poll(0) is not None and m.poll(0) is None
+
+
+def test_inexact_match_waits_for_a_closer_side_frame():
+    m = FrameMatcher(tolerance=50, side_timeout=1000, sync_wait=100)
+    for t in (850, 900, 950):                 # left runs at a 50 period; 950 is within
+        feed_side(m, 'left', t, 0, p=0.1)     # tolerance of 1000, but frame 1000 is due
+    feed_side(m, 'right', 1000, 0)
+    feed_center(m, 1000, 0)
+    assert m.poll(10) is None                 # left's own frame 1000 may still come
+    feed_side(m, 'left', 1000, 20, p=0.9)
+    f = m.poll(20)
+    assert f is not None and f.p_left == 0.9 and not f.approximate
+
+
+def test_inexact_match_is_used_when_nothing_closer_can_come():
+    m = FrameMatcher(tolerance=50, side_timeout=1000, sync_wait=100)
+    feed_side(m, 'left', 880, 0, p=0.1)
+    feed_side(m, 'left', 930, 0, p=0.2)
+    feed_side(m, 'left', 980, 0, p=0.3)
+    feed_side(m, 'left', 1030, 0, p=0.4)      # newer than the center: no better match later
+    feed_side(m, 'right', 1000, 0)
+    feed_center(m, 1000, 0)
+    f = m.poll(1)
+    assert f is not None and f.p_left == 0.3  # 980 is nearer than 1030
+
+
+def test_unsynchronised_side_a_little_older_is_used_at_once():
+    m = FrameMatcher(tolerance=20, side_timeout=1000, sync_wait=100)
+    for t in (934, 967, 1000):               # 33-unit period, 5 older than the center:
+        feed_side(m, 'left', t, 0)           # its next frame (1033) would be farther
+        feed_side(m, 'right', t + 3, 0)
+    feed_center(m, 1005, 0)
+    assert m.poll(1) is not None

@@ -260,3 +260,18 @@ def test_indicator_params_change_thresholds():
     a = compute_indicators(c, rows(FREE), rows(FREE), H)
     b = compute_indicators(c, rows(FREE), rows(FREE), H, params=IndicatorParams(beta=0.4))
     assert a.Lc > 0.5 > b.Lc
+
+
+def test_supervisor_uses_the_steering_of_the_indicators_frame():
+    sup = DriveSupervisor(ControllerParams(), ShaperParams(max_accel=100.0,
+                                                           max_yaw_accel=1000.0),
+                          timeout=0.5, enabled=True)
+    sup.set_steering(0.2, 1.0, stamp=100)
+    sup.set_steering(-0.4, 1.0, stamp=200)   # a newer frame's steering arrived first
+    sup.set_indicators(_ind(), 1.0, stamp=100)
+    sup.command(1.0)
+    _, w, _ = sup.command(1.05)
+    assert w == pytest.approx(0.2 * 1.5)     # frame 100's steering, not the newest
+    sup.set_indicators(_ind(), 1.1, stamp=300)  # its steering never came: the newest
+    _, w, _ = sup.command(1.15)
+    assert w == pytest.approx(-0.4 * 1.5)
