@@ -126,7 +126,9 @@ def sliding_window(w: np.ndarray, k: int, bearings: np.ndarray,
     Largest mean wins; means within ``tie_eps`` of the best are ties, broken toward the
     front (smallest |bearing|), so left and right are mirror images.
     """
-    means = np.lib.stride_tricks.sliding_window_view(w, k).mean(axis=1)
+    # each window summed directly (no running-sum cancellation), so a window of ones has
+    # mean exactly 1 and no mean exceeds the largest value
+    means = np.convolve(w, np.ones(k), mode='valid') / k
     best = means.max()
     ties = np.flatnonzero(means >= best - tie_eps)
     pick = ties[np.argmin(np.abs(bearings[ties]))]
@@ -157,7 +159,7 @@ def compute_indicators(center: np.ndarray, left: np.ndarray | None, right: np.nd
     center_only = left is None or right is None
     if center_only:
         w1_l, w1_r = wc_all[:q], wc_all[width - q:]
-        w2_l, w2_r = wc_all[:half], wc_all[half:]
+        w2_l, w2_r = wc_all[:half].mean(), wc_all[half:].mean()
         w3_l, th_l = sliding_window(wc_all[:half], k, geo.theta_center_only['left'],
                                     params.tie_eps)
         w3_r, th_r = sliding_window(wc_all[half:], k, geo.theta_center_only['right'],
@@ -171,8 +173,8 @@ def compute_indicators(center: np.ndarray, left: np.ndarray | None, right: np.nd
             raise ValueError(f'camera widths differ: left {wl.shape}, center {wc_all.shape}, '
                              f'right {wr.shape}')
         w1_l, w1_r = wl[half:], wr[:half]
-        w2_l = np.concatenate((wl, wc_all[:half]))
-        w2_r = np.concatenate((wr, wc_all[half:]))
+        w2_l = (wl.sum() + wc_all[:half].sum()) / (width + half)
+        w2_r = (wr.sum() + wc_all[half:].sum()) / (width + width - half)
         w3_l, th_l = sliding_window(wl, k, geo.theta_side['left'], params.tie_eps)
         w3_r, th_r = sliding_window(wr, k, geo.theta_side['right'], params.tie_eps)
         g_l, g_r = global_indicators(command, p_left, p_right)
@@ -193,6 +195,6 @@ def compute_indicators(center: np.ndarray, left: np.ndarray | None, right: np.nd
         m_r = w3_r * g_r * l_r
     return Indicators(Lc=lc, L_l=l_l, L_r=l_r, G_l=g_l, G_r=g_r, Mc=mc, M_l=m_l, M_r=m_r,
                       mean_Wc=mean_wc, min_Wc=min_wc, min_W1_l=min_w1_l, min_W1_r=min_w1_r,
-                      mean_W2_l=float(w2_l.mean()), mean_W2_r=float(w2_r.mean()),
+                      mean_W2_l=float(w2_l), mean_W2_r=float(w2_r),
                       mean_W3_l=w3_l, mean_W3_r=w3_r, theta_l=th_l, theta_r=th_r,
                       speed=float(speed), center_only=center_only)
