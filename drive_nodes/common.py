@@ -122,7 +122,8 @@ def _spin(node: Node) -> None:
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None,
              on_shutdown: Callable[[Node], None] | None = None,
-             help_text: str | None = None) -> None:
+             help_text: str | None = None,
+             fatal: tuple[type[Exception], ...] = ()) -> None:
     """init / spin / try_shutdown, as in ros2/demos.
 
     rclpy's own signal handlers would shut the context down before we could publish, so
@@ -142,9 +143,11 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
         _spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (ParameterException, InvalidParameterValueException) as exc:
-        # one clear line (which parameter, what is allowed), no traceback, non-zero exit
-        print(f'error: {exc}', file=sys.stderr)
+    except (ParameterException, InvalidParameterValueException, *fatal) as exc:
+        # one clear line (which parameter or file, what is allowed), no traceback, exit 2;
+        # ``fatal`` names the node's own start-up errors (e.g. a bad model file)
+        prog = os.path.basename(sys.argv[0]) if args is None else 'node'
+        print(f'{prog}: error: {exc}', file=sys.stderr)
         rclpy.try_shutdown()
         raise SystemExit(2) from None
     finally:

@@ -24,7 +24,6 @@ are skipped with one throttled log line per kind of fault.
 """
 from __future__ import annotations
 
-import sys
 import time
 from collections import deque
 from functools import partial
@@ -194,11 +193,7 @@ class Perception(Node):
 
 
 def main(args=None):
-    try:
-        run_node(Perception, args, help_text=__doc__)
-    except ModelFileError as exc:
-        print(f'perception: error: {exc}', file=sys.stderr)
-        raise SystemExit(2) from None
+    run_node(Perception, args, help_text=__doc__, fatal=(ModelFileError,))
 
 
 if __name__ == '__main__':

@@ -14,7 +14,6 @@ are skipped with one throttled log line per kind of fault.
 """
 from __future__ import annotations
 
-import sys
 import time
 from collections import deque
 
@@ -95,11 +94,7 @@ class RouteCommand(Node):
 
 
 def main(args=None):
-    try:
-        run_node(RouteCommand, args, help_text=__doc__)
-    except ModelFileError as exc:
-        print(f'route_command: error: {exc}', file=sys.stderr)
-        raise SystemExit(2) from None
+    run_node(RouteCommand, args, help_text=__doc__, fatal=(ModelFileError,))
 
 
 if __name__ == '__main__':
