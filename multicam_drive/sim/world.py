@@ -596,6 +596,19 @@ def _place_buildings(world: World, rng: np.random.Generator, randomize: bool) ->
                                         rgba))
 
 
+def _sample_on_edge(world: World, rng: np.random.Generator, margin: float):
+    """A random edge and an arc length on it at least ``margin`` past both junction areas:
+    (edge, start point, direction, right normal, s), or None when the edge is too short."""
+    e = int(rng.integers(len(world.edges)))
+    a, b = world.edges[e]
+    p_a, d, r, length = _edge_frame(world, e)
+    lo = world.trim(a) + margin
+    hi = length - world.trim(b) - margin
+    if hi <= lo:
+        return None
+    return e, p_a, d, r, float(rng.uniform(lo, hi))
+
+
 def _edge_frame(world: World, e: int):
     a, b = world.edges[e]
     d = world.direction(a, b)
@@ -613,14 +626,10 @@ def _place_obstacles(world: World, rng: np.random.Generator, scenario: str,
     for _ in range(200):
         if len(world.obstacles) >= n_static:
             break
-        e = int(rng.integers(len(world.edges)))
-        a, b = world.edges[e]
-        p_a, d, r, length = _edge_frame(world, e)
-        lo = world.trim(a) + 3.2
-        hi = length - world.trim(b) - 3.2
-        if hi <= lo:
+        picked = _sample_on_edge(world, rng, 3.2)
+        if picked is None:
             continue
-        s = rng.uniform(lo, hi)
+        e, p_a, d, r, s = picked
         kind = kinds[int(rng.integers(len(kinds)))] if not complex_ else \
             ('barricade' if rng.random() < 0.5 else kinds[int(rng.integers(1, 4))])
         side = 1.0 if rng.random() < 0.5 else -1.0      # which lane (+1: the a->b lane)
@@ -647,14 +656,10 @@ def _place_obstacles(world: World, rng: np.random.Generator, scenario: str,
     for _ in range(100):
         if len(world.pedestrians) >= n_ped:
             break
-        e = int(rng.integers(len(world.edges)))
-        a, b = world.edges[e]
-        p_a, d, r, length = _edge_frame(world, e)
-        lo = world.trim(a) + 1.5
-        hi = length - world.trim(b) - 1.5
-        if hi <= lo:
+        picked = _sample_on_edge(world, rng, 1.5)
+        if picked is None:
             continue
-        s = rng.uniform(lo, hi)
+        e, p_a, d, r, s = picked
         c = p_a + d * s
         if any(np.linalg.norm(c - q) < 3.5 for q in placed):
             continue
