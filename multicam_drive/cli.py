@@ -22,7 +22,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'train': ('models.train', 'train the perception networks and MapNet (three stages)'),
     'export': ('models.export', 'export trained checkpoints to ONNX'),
     'evaluate-offline': ('models.evaluate_offline', 'Table I metrics on held-out data'),
-    'evaluate': ('multicam_drive.evaluate', 'closed-loop benchmark (Table II)'),
+    'evaluate': ('multicam_drive.evaluate', 'closed-loop benchmark (Table II; not built yet)'),
     'bag': ('multicam_drive.bags', 'rosbag2 tools without a ROS install: record | play | info'),
     'bench': ('multicam_drive.bench', 'pipeline throughput and latency over DDS'),
     'bench-core': ('multicam_drive.bench_core', 'time one fusion + controller core step'),
