@@ -81,14 +81,13 @@ def _adapt(offered: Sequence[Qos], depth: int, default_reliability: str) -> Qos:
 
 
 def record_qos(msgtype: str, offered: Sequence[Qos]) -> Qos:
-    """The subscription profile the recorder uses for a topic.
-
-    Sensor types (images, camera info, scans): sensor-data QoS (best effort, volatile) with
-    a deep queue. Others: adapted to the publishers' offers (reliable when all are).
+    """The subscription profile the recorder uses for a topic: adapted to the publishers'
+    offers with a deep queue, as ``ros2 bag record`` does: reliable when every publisher
+    offers reliable (nothing is lost on a loaded machine), else best effort. Before any
+    publisher is seen, sensor types (images, camera info, scans) default to best effort.
     """
-    if msgtype in SENSOR_TYPES:
-        return make_qos('best_effort', 'volatile', RECORD_DEPTH)
-    return _adapt(offered, RECORD_DEPTH, 'reliable')
+    default = 'best_effort' if msgtype in SENSOR_TYPES else 'reliable'
+    return _adapt(offered, RECORD_DEPTH, default)
 
 
 def play_qos(msgtype: str, offered: Sequence[Qos]) -> Qos:

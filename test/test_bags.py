@@ -225,10 +225,15 @@ def test_qos_rules():
     assert play_qos(TWIST, [rel, be]).reliability.name == 'BEST_EFFORT'
     q = play_qos(TWIST, [latched])
     assert q.durability.name == 'TRANSIENT_LOCAL' and q.depth == 10
-    # record: images always sensor-data; others reliable only if every publisher is
-    assert record_qos(IMAGE, [rel]).reliability.name == 'BEST_EFFORT'
+    # record (as ros2 bag record): reliable only if every publisher is, for every type;
+    # with no publisher seen yet, sensor types best effort, others reliable
+    assert record_qos(IMAGE, [rel]).reliability.name == 'RELIABLE'
+    assert record_qos(IMAGE, [rel, be]).reliability.name == 'BEST_EFFORT'
+    assert record_qos(IMAGE, []).reliability.name == 'BEST_EFFORT'
+    assert record_qos(TWIST, []).reliability.name == 'RELIABLE'
     assert record_qos(TWIST, [rel]).reliability.name == 'RELIABLE'
     assert record_qos(TWIST, [rel, be]).reliability.name == 'BEST_EFFORT'
+    assert record_qos(IMAGE, [rel]).depth == record_qos(TWIST, [rel]).depth >= 100
 
 
 def test_record_topic_selection():
