@@ -486,23 +486,27 @@ def _road_shape(world: World, canvas: np.ndarray, half: float, value) -> None:
         q1 = p1 + d * extra_b
         poly = np.array([q0 + r * half, q1 + r * half, q1 - r * half, q0 - r * half]) / res
         cv2.fillPoly(canvas, [np.round(poly).astype(np.int32)], value)
+    for cen, base in _corner_arcs(world, P):
+        rin, rout = CORNER_RADIUS - half, CORNER_RADIUS + half
+        # annulus sector facing the node
+        ang = base + np.linspace(-math.pi / 4, math.pi / 4, 181)
+        outer = cen + rout * np.stack([np.cos(ang), np.sin(ang)], 1)
+        inner = cen + max(rin, 0.0) * np.stack([np.cos(ang[::-1]), np.sin(ang[::-1])], 1)
+        poly = np.concatenate([outer, inner]) / res
+        cv2.fillPoly(canvas, [np.round(poly).astype(np.int32)], value)
+
+
+def _corner_arcs(world: World, P):
+    """For each corner node: the centre of its CORNER_RADIUS arc and the bearing (rad) from
+    that centre toward the node, the middle of the 90-degree sector the road follows."""
     for n in world.adj:
         if world.kind(n) != 'corner':
             continue
         a, b = world.adj[n]
         d1 = world.direction(n, a)
         d2 = world.direction(n, b)
-        cen = P[n] + (d1 + d2) * CORNER_RADIUS
-        ang = np.linspace(0, 2 * math.pi, 721)
-        rin, rout = CORNER_RADIUS - half, CORNER_RADIUS + half
-        # annulus sector facing the node
         to_node = -(d1 + d2)
-        base = math.atan2(to_node[1], to_node[0])
-        ang = base + np.linspace(-math.pi / 4, math.pi / 4, 181)
-        outer = cen + rout * np.stack([np.cos(ang), np.sin(ang)], 1)
-        inner = cen + max(rin, 0.0) * np.stack([np.cos(ang[::-1]), np.sin(ang[::-1])], 1)
-        poly = np.concatenate([outer, inner]) / res
-        cv2.fillPoly(canvas, [np.round(poly).astype(np.int32)], value)
+        yield P[n] + (d1 + d2) * CORNER_RADIUS, math.atan2(to_node[1], to_node[0])
 
 
 def _draw_rasters(world: World, rng: np.random.Generator, randomize: bool) -> None:
@@ -551,15 +555,8 @@ def _draw_rasters(world: World, rng: np.random.Generator, randomize: bool) -> No
             p1 = P[a] + d * (ta + e)
             cv2.line(marks, _px(world, p0), _px(world, p1), 1, w_px)
             s += 1.6
-    for nn in world.adj:
-        if world.kind(nn) != 'corner':
-            continue
-        a, b = world.adj[nn]
-        d1 = world.direction(nn, a)
-        d2 = world.direction(nn, b)
-        cen = P[nn] + (d1 + d2) * CORNER_RADIUS
-        to_node = -(d1 + d2)
-        base = math.degrees(math.atan2(to_node[1], to_node[0]))
+    for cen, base_rad in _corner_arcs(world, P):
+        base = math.degrees(base_rad)
         c = _px(world, cen)
         rr = int(round(CORNER_RADIUS / world.res))
         cv2.ellipse(marks, c, (rr, rr), 0, base - 45, base + 45, 1, w_px)
