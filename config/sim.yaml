@@ -11,6 +11,7 @@ sim_vehicle:
     randomize: true        # domain randomisation of colours and light
     gps_noise_m: 1.0       # noise of the GPS behind the route map
     lockstep_timeout: 0.5  # wall s without cmd_vel before a zero-command step
+    wait_subscribers: 0    # hold the first frame until this many matched subscribers
     rate_hz: 20.0          # realtime mode step rate
 
 indicator_fusion:

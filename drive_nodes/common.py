@@ -27,9 +27,11 @@ from rclpy.signals import SignalHandlerOptions
 # queue). Per-frame results and indicators: small messages, reliable (compatible with any
 # subscriber, nothing lost in lock-step runs), shallow. Commands: reliable, depth 1.
 SENSOR_QOS = qos_profile_sensor_data
-# Camera publishers: reliable depth 1 is compatible with sensor-data (best effort) and
-# reliable subscribers alike, and loses no frame in lock-step runs.
-SENSOR_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+# Camera publishers: reliable is compatible with sensor-data (best effort) and reliable
+# subscribers alike; a depth of 5 lets a slow reliable reader (a bag recorder on a loaded
+# machine) get a lost fragment resent before the sample is overwritten. Depth-1 readers
+# still see only the newest frame, so this adds no latency.
+SENSOR_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
                             reliability=ReliabilityPolicy.RELIABLE,
                             durability=DurabilityPolicy.VOLATILE)
 RESULT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,

@@ -15,7 +15,11 @@ Publishes (relative names):
   events                         std_msgs/String JSON (interventions, collisions)
 Parameters: seed, scenario (simple|complex), task (no_map|with_map), width, height,
   randomize, gps_noise_m, dt, mode (lockstep|realtime), rate_hz, lockstep_timeout,
-  cmd_timeout, duration, episodes, exit_on_done, metrics_path, stamped.
+  cmd_timeout, duration, episodes, exit_on_done, metrics_path, stamped, wait_subscribers.
+
+wait_subscribers:=N holds the first observation (and every step) until each camera image,
+odom and /clock publisher has N matched subscriptions at the DDS level, so a lock-stepped
+run that is recorded or measured loses no frame to late discovery.
 
 lockstep: one simulation step of dt per cmd_vel received (or, if none arrives within
 lockstep_timeout wall seconds, one step with a zero command), so a run is deterministic and
@@ -91,6 +95,10 @@ class SimVehicle(Node):
         self.metrics_path = declare(self, 'metrics_path', '', 'write each episode\'s metrics '
                                     'JSON here (appended, one line each)')
         stamped = declare(self, 'stamped', False, 'cmd_vel is TwistStamped')
+        self.wait_subscribers = declare(self, 'wait_subscribers', 0, 'hold the first '
+                                        'observation until every camera, odom and clock '
+                                        'publisher has this many matched subscriptions',
+                                        0, 100)
         self.publish_clock = declare(self, 'publish_clock', True, 'publish /clock')
         self.publish_top_down = declare(self, 'publish_top_down', False, 'publish top_down')
         if scenario not in ('simple', 'complex') or task not in ('no_map', 'with_map') \
@@ -128,7 +136,9 @@ class SimVehicle(Node):
         self.pub_events = self.create_publisher(String, 'events', 10)
         self.create_subscription(TwistStamped if stamped else Twist, 'cmd_vel', self.on_cmd,
                                  COMMAND_QOS)
-        self.publish_observation(self.env.reset(0))
+        self.held = self.env.reset(0)     # the first observation, until subscribers match
+        self.hold_timer = self.create_timer(0.02, self.release_when_matched)
+        self.release_when_matched()
         if self.mode == 'lockstep':
             self.create_timer(0.01, self.lockstep_watchdog)
         else:
@@ -136,6 +146,23 @@ class SimVehicle(Node):
         self.get_logger().info(f'seed {seed} {scenario}/{task}, {self.mode}, dt {self.dt} s')
 
     # -------------------------------------------------------------- stepping
+    def release_when_matched(self) -> None:
+        """Publish the held first observation once every watched publisher is matched."""
+        if self.held is None:
+            return
+        watched = [*self.pubs_img.values(), self.pub_odom]
+        if self.publish_clock:
+            watched.append(self.pub_clock)
+        if min(p.get_subscription_count() for p in watched) < self.wait_subscribers:
+            self.get_logger().info(
+                f'waiting for {self.wait_subscribers} subscribers on '
+                + ', '.join(f'{p.topic_name}={p.get_subscription_count()}' for p in watched),
+                throttle_duration_sec=5.0)
+            return
+        obs, self.held = self.held, None
+        self.destroy_timer(self.hold_timer)
+        self.publish_observation(obs)
+
     def on_cmd(self, msg) -> None:
         try:
             self.cmd = msg_to_velocity(msg)
@@ -143,11 +170,11 @@ class SimVehicle(Node):
             self.faults.report(exc.kind, str(exc))
             self.cmd = (0.0, 0.0)   # never drive on a bad message
         self.cmd_rx = time.monotonic()
-        if self.mode == 'lockstep':
+        if self.mode == 'lockstep' and self.held is None:
             self.advance(*self.cmd)
 
     def lockstep_watchdog(self) -> None:
-        if time.monotonic() - self.last_pub_wall > self.lockstep_timeout:
+        if self.held is None and time.monotonic() - self.last_pub_wall > self.lockstep_timeout:
             self.advance(0.0, 0.0)
 
     def realtime_step(self) -> None:
@@ -155,7 +182,7 @@ class SimVehicle(Node):
         self.advance(*(self.cmd if fresh else (0.0, 0.0)))
 
     def advance(self, v: float, w: float) -> None:
-        if self.finished:
+        if self.finished or self.held is not None:
             return
         obs = self.env.step(v, w, self.dt)
         self.steps += 1

@@ -41,3 +41,38 @@ def test_oracle_closed_loop_keeps_lane(tmp_path):
     assert m['interventions'] == 0, m
     assert m['driving_length_m'] > 15.0, m          # v_max 1 m/s, less while slowing
     assert m['centerline_deviation_m'] < 0.2, m
+
+
+def test_sim_holds_its_first_frame_until_subscribers_match(ros_node, start_node):
+    """wait_subscribers:=1 -> nothing is published (and nothing steps, even on the watchdog)
+    until every camera, odom and clock publisher is matched; then the first frame (t = 0)
+    arrives, not a later one."""
+    import time
+
+    from conftest import spin_until
+    from nav_msgs.msg import Odometry
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Image
+
+    from drive_nodes.common import SENSOR_QOS
+
+    sim = start_node('sim_vehicle', '--ros-args', '-p', 'scenario:=simple', '-p', 'seed:=0',
+                     '-p', 'lockstep_timeout:=0.05', '-p', 'wait_subscribers:=1')
+    assert spin_until(ros_node, lambda: ros_node.count_publishers('/center/image_raw') > 0,
+                      60), sim.output()
+    spin_until(ros_node, lambda: False, 1.0)   # 20 watchdog periods: a free sim would step
+    assert sim.alive() and 'waiting for 1 subscribers' in sim.output(), sim.output()
+    subs = [ros_node.create_subscription(Image, f'/{c}/image_raw', lambda m: None, SENSOR_QOS)
+            for c in ('left', 'right')]
+    subs += [ros_node.create_subscription(Odometry, '/odom', lambda m: None, 10),
+             ros_node.create_subscription(Clock, '/clock', lambda m: None, 10)]
+    spin_until(ros_node, lambda: False, 1.0)   # the center camera is still unmatched
+    stamps = []
+    ros_node.create_subscription(Image, '/center/image_raw',
+                                 lambda m: stamps.append(m.header.stamp.sec * 10**9
+                                                         + m.header.stamp.nanosec), SENSOR_QOS)
+    assert spin_until(ros_node, lambda: len(stamps) >= 3, 60), sim.output()
+    t0 = time.monotonic()
+    assert stamps[0] == 0, stamps                  # the held frame, not the 20th step
+    assert stamps[1] == 50_000_000, stamps         # then one dt per zero-command step
+    assert time.monotonic() - t0 < 60

@@ -322,11 +322,13 @@ def test_replayed_bag_gives_the_live_commands(tmp_path, ros_node, start_node):
     live_nodes = _start_pipeline(start_node, model)
     _wait_ready(ros_node, probe, live_nodes)
     recorder = start_node('multicam-drive', 'bag', 'record', '--out', str(bag), *RECORDED)
-    # the simulator publishes its first frame and then waits for a cmd_vel (lockstep); the
-    # probe sends one zero once the recorder subscribes to every recorded topic
+    # the simulator holds its first frame until perception and the recorder are matched on
+    # every camera (wait_subscribers), then waits for a cmd_vel (lockstep); the probe also
+    # sends one zero once the recorder subscribes to every recorded topic
     sim = start_node('sim_vehicle', '--ros-args', '-p', 'seed:=0', '-p', 'scenario:=simple',
                      '-p', f'duration:={SIM_DURATION_S}', '-p', 'mode:=lockstep',
-                     '-p', 'exit_on_done:=true', '-p', 'lockstep_timeout:=5.0')
+                     '-p', 'exit_on_done:=true', '-p', 'lockstep_timeout:=5.0',
+                     '-p', 'wait_subscribers:=2')
     kick = ros_node.create_publisher(Twist, '/cmd_vel', 1)
     subscribers = {'/left/image_raw': 2, '/center/image_raw': 2, '/right/image_raw': 2,
                    '/clock': 4, '/odom': 2}      # /clock: the 3 nodes on sim time + recorder
@@ -347,9 +349,10 @@ def test_replayed_bag_gives_the_live_commands(tmp_path, ros_node, start_node):
     info = bag_info(bag)
     counts = {t.name: t.count for t in info.topics}
     assert set(counts) == set(RECORDED), counts
-    # 121 observations (t = 0 .. 6 s); the first may be published before anyone matched
+    # 120 observations (t = 0 .. 5.95 s; the step that reaches 6 s ends the episode), none
+    # published before the recorder matched; allow two lost to a pathological machine
     for cam in RECORDED[:3]:
-        assert 110 <= counts[cam] <= 121, counts
+        assert 118 <= counts[cam] <= 120, counts
 
     # ---- replay: the bag into fresh nodes (no simulator), sim time from the recorded /clock
     probe.reset()
