@@ -13,6 +13,7 @@ sim_vehicle:
     lockstep_timeout: 0.5  # wall s without cmd_vel before a zero-command step
     wait_subscribers: 0    # hold the first frame until this many matched subscribers
     rate_hz: 20.0          # realtime mode step rate
+    stereo: false          # also publish the forward stereo pair (stereo/left|right/...)
 
 indicator_fusion:
   ros__parameters:

@@ -4,6 +4,8 @@ Subscribes: cmd_vel (geometry_msgs/Twist, or TwistStamped with stamped:=true).
 Publishes (relative names):
   left|center|right/image_raw    sensor_msgs/Image rgb8 (stamp = sim time)
   left|center|right/camera_info  sensor_msgs/CameraInfo
+  stereo/left|right/image_raw    the forward stereo pair (stereo:=true), rgb8, same QoS
+  stereo/left|right/camera_info  (the right one's P has Tx = -fx * 0.11 m, ROS stereo style)
   odom                           nav_msgs/Odometry (ground-truth pose and twist)
   route_map                      sensor_msgs/Image mono8 50x50, 0/255, around the noisy GPS
   /clock                         rosgraph_msgs/Clock (publish_clock:=true)
@@ -13,13 +15,23 @@ Publishes (relative names):
   top_down                       sensor_msgs/Image rgb8 map view (publish_top_down:=true)
   episode_metrics                std_msgs/String JSON (latched) when an episode ends
   events                         std_msgs/String JSON (interventions, collisions)
-Parameters: seed, scenario (simple|complex), task (no_map|with_map), width, height,
+Parameters: seed, scenario (simple|complex), task (no_map|with_map|avoid), width, height,
   randomize, gps_noise_m, dt, mode (lockstep|realtime), rate_hz, lockstep_timeout,
-  cmd_timeout, duration, episodes, exit_on_done, metrics_path, stamped, wait_subscribers.
+  cmd_timeout, duration, episodes, exit_on_done, metrics_path, trajectory_path, stamped,
+  wait_subscribers, stereo, obstacle_kind, obstacle_distance.
 
-wait_subscribers:=N holds the first observation (and every step) until each camera image,
-odom and /clock publisher has N matched subscriptions at the DDS level, so a lock-stepped
-run that is recorded or measured loses no frame to late discovery.
+task:=avoid: one obstacle (obstacle_kind: box, cone, barricade, parked_car or pedestrian, a
+person standing still) on the lane centre of a straight stretch, obstacle_distance (1-2 m) ahead
+of the robot's front; the episode ends at the first collision, 2 m past the obstacle or after
+15 s; the metrics gain avoided, obstacle_kind, obstacle_distance_m (multicam_drive.sim).
+
+trajectory_path: at each episode end one JSON line {"episode", "t", "x", "y", "yaw"} (every
+step of the episode, t in episode sim seconds) is appended there, for trajectory plots.
+
+wait_subscribers:=N holds the first observation (and every step) until each camera image
+(the stereo pair's too with stereo:=true), odom and /clock publisher has N matched
+subscriptions at the DDS level, so a lock-stepped run that is recorded or measured loses no
+frame to late discovery.
 
 lockstep: one simulation step of dt per cmd_vel received (or, if none arrives within
 lockstep_timeout wall seconds, one step with a zero command), so a run is deterministic and
@@ -65,8 +77,10 @@ from msg_bridges.state import (
     odometry_msg,
     route_map_to_msg,
 )
-from multicam_drive.camera import CAMERA_NAMES
+from multicam_drive.camera import CAMERA_NAMES, STEREO_NAMES
 from multicam_drive.sim import COMMANDS, SimEnv
+from multicam_drive.sim.env import TASKS
+from multicam_drive.sim.world import AVOID_DISTANCE_RANGE, AVOID_KINDS
 
 NS = 1_000_000_000
 
@@ -76,7 +90,7 @@ class SimVehicle(Node):
         super().__init__('sim_vehicle')
         seed = declare(self, 'seed', 0, 'world seed', 0, 2**31 - 1)
         scenario = declare(self, 'scenario', 'complex', 'simple | complex')
-        task = declare(self, 'task', 'with_map', 'no_map | with_map')
+        task = declare(self, 'task', 'with_map', ' | '.join(TASKS))
         width = declare(self, 'width', 160, 'camera width (px)', 16, 1920)
         height = declare(self, 'height', 128, 'camera height (px)', 16, 1080)
         randomize = declare(self, 'randomize', True, 'domain randomisation')
@@ -101,13 +115,22 @@ class SimVehicle(Node):
                                         0, 100)
         self.publish_clock = declare(self, 'publish_clock', True, 'publish /clock')
         self.publish_top_down = declare(self, 'publish_top_down', False, 'publish top_down')
-        if scenario not in ('simple', 'complex') or task not in ('no_map', 'with_map') \
-                or self.mode not in ('lockstep', 'realtime'):
-            raise ValueError(f'scenario/task/mode must be simple|complex, no_map|with_map, '
-                             f'lockstep|realtime; got {scenario!r}, {task!r}, {self.mode!r}')
+        self.trajectory_path = declare(self, 'trajectory_path', '', "append each episode's "
+                                       'trajectory (t, x, y, yaw) here, one JSON line each')
+        self.stereo = declare(self, 'stereo', False, 'render and publish the forward stereo '
+                              'pair (stereo/left|right/image_raw)')
+        kind = declare(self, 'obstacle_kind', 'box', 'task avoid: ' + ' | '.join(AVOID_KINDS))
+        distance = declare(self, 'obstacle_distance', 1.5, 'task avoid: free gap from the '
+                           "robot's front to the obstacle (m)", *AVOID_DISTANCE_RANGE)
+        if scenario not in ('simple', 'complex') or task not in TASKS \
+                or self.mode not in ('lockstep', 'realtime') or kind not in AVOID_KINDS:
+            raise ValueError(f'scenario/task/mode/obstacle_kind must be simple|complex, '
+                             f'{"|".join(TASKS)}, lockstep|realtime, {"|".join(AVOID_KINDS)}; '
+                             f'got {scenario!r}, {task!r}, {self.mode!r}, {kind!r}')
 
         # MuJoCo's EGL context belongs to this (the spinning) thread: step only from callbacks
-        self.env = SimEnv(seed, scenario, task, width, height, randomize, gps_noise_m=gps)
+        self.env = SimEnv(seed, scenario, task, width, height, randomize, gps_noise_m=gps,
+                          stereo=self.stereo, obstacle_kind=kind, obstacle_distance=distance)
         self.faults = FaultLog(self)
         self.episode = 0
         self.t_offset = 0.0       # sim time of earlier episodes: stamps stay monotonic
@@ -121,7 +144,13 @@ class SimVehicle(Node):
                          for c in CAMERA_NAMES}
         self.pubs_info = {c: self.create_publisher(CameraInfo, f'{c}/camera_info',
                                                    SENSOR_PUB_QOS) for c in CAMERA_NAMES}
-        self.infos = {c: self.env.camera_info(c) for c in CAMERA_NAMES}
+        self.stereo_topics = {n: n.replace('_', '/') for n in STEREO_NAMES} if self.stereo \
+            else {}          # stereo_left -> stereo/left
+        for n, topic in self.stereo_topics.items():
+            self.pubs_img[n] = self.create_publisher(Image, f'{topic}/image_raw', SENSOR_PUB_QOS)
+            self.pubs_info[n] = self.create_publisher(CameraInfo, f'{topic}/camera_info',
+                                                      SENSOR_PUB_QOS)
+        self.infos = {c: self.env.camera_info(c) for c in self.pubs_img}
         self.pub_odom = self.create_publisher(Odometry, 'odom', 10)
         self.pub_map = self.create_publisher(Image, 'route_map', SENSOR_PUB_QOS)
         self.pub_clock = self.create_publisher(Clock, '/clock', 10)
@@ -137,6 +166,8 @@ class SimVehicle(Node):
         self.create_subscription(TwistStamped if stamped else Twist, 'cmd_vel', self.on_cmd,
                                  COMMAND_QOS)
         self.held = self.env.reset(0)     # the first observation, until subscribers match
+        self.trajectory = {k: [] for k in ('t', 'x', 'y', 'yaw')}
+        self.record(self.held)
         self.hold_timer = self.create_timer(0.02, self.release_when_matched)
         self.release_when_matched()
         if self.mode == 'lockstep':
@@ -186,6 +217,7 @@ class SimVehicle(Node):
             return
         obs = self.env.step(v, w, self.dt)
         self.steps += 1
+        self.record(obs)
         if obs.events:
             self.pub_events.publish(json_msg({'time': self.t_offset + obs.time,
                                               'events': obs.events}))
@@ -195,6 +227,11 @@ class SimVehicle(Node):
             return
         self.publish_observation(obs)
 
+    def record(self, obs) -> None:
+        """One trajectory sample (episode sim time, pose) for trajectory_path."""
+        for k, v in zip(('t', 'x', 'y', 'yaw'), (obs.time, *obs.pose)):
+            self.trajectory[k].append(round(float(v), 5))
+
     def finish_episode(self) -> None:
         m = self.env.metrics()
         m['episode'] = self.episode
@@ -202,9 +239,14 @@ class SimVehicle(Node):
         if self.metrics_path:
             with open(Path(self.metrics_path), 'a') as f:
                 f.write(json.dumps(m) + '\n')
+        if self.trajectory_path:
+            with open(Path(self.trajectory_path), 'a') as f:
+                f.write(json.dumps({'episode': self.episode, **self.trajectory}) + '\n')
+        self.trajectory = {k: [] for k in self.trajectory}
         self.get_logger().info(f'episode {self.episode} done: ' + json.dumps(
             {k: m[k] for k in ('driving_length_m', 'driving_time_s', 'interventions',
-                               'missed_intersections', 'route_completion')}))
+                               'missed_intersections', 'route_completion', 'avoided')
+             if k in m}))
         self.t_offset += self.env.t + self.dt
         self.episode += 1
         if self.episode >= self.episodes:
@@ -213,7 +255,9 @@ class SimVehicle(Node):
                 raise SystemExit(0)
             self.finished = True   # idle: nothing more to simulate
             return
-        self.publish_observation(self.env.reset(self.episode))
+        obs = self.env.reset(self.episode)
+        self.record(obs)
+        self.publish_observation(obs)
 
     # -------------------------------------------------------------- publishing
     def publish_observation(self, obs) -> None:
@@ -227,6 +271,10 @@ class SimVehicle(Node):
             self.pub_gt_rows[c].publish(bottom_pixels_to_msg(obs.bottom[i], h))
             if c != 'center':
                 self.pub_gt_int[c].publish(intersection_to_msg(float(obs.intersection[i]), h))
+        for n in self.stereo_topics:
+            h = make_header(stamp, f'{n}_camera')
+            self.pubs_img[n].publish(numpy_to_image(obs.images[n], 'rgb8', header=h))
+            self.pubs_info[n].publish(camera_info_msg(self.infos[n], h))
         hc = make_header(stamp, 'center_camera')
         self.pub_gt_steer.publish(steering_to_msg(float(obs.steering), hc))
         self.pub_gt_cmd.publish(command_to_msg(COMMANDS[obs.command], 1.0, hc))

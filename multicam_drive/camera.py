@@ -120,3 +120,18 @@ def rig(width: int = MODEL_WIDTH, height: int = MODEL_HEIGHT) -> dict[str, Pinho
     """The three cameras of METHOD.md: 60 deg HFOV each at yaw +60 / 0 / -60 deg."""
     return {name: PinholeCamera(width=width, height=height, yaw_deg=CAMERA_YAWS_DEG[name])
             for name in CAMERA_NAMES}
+
+
+# The optional forward stereo pair (for stereo end-to-end baselines): two cameras at the center
+# camera's position, STEREO_BASELINE_M apart across the vehicle (left at +B/2, REP-103), both
+# looking forward with the center camera's intrinsics and pitch.
+STEREO_NAMES = ('stereo_left', 'stereo_right')
+STEREO_BASELINE_M = 0.11
+
+
+def stereo_pair(width: int = MODEL_WIDTH, height: int = MODEL_HEIGHT,
+                baseline_m: float = STEREO_BASELINE_M) -> dict[str, PinholeCamera]:
+    """The forward stereo pair: yaw 0, optical centres at y = +B/2 (left) and -B/2 (right)."""
+    half = baseline_m / 2.0
+    return {'stereo_left': PinholeCamera(width=width, height=height, offset_xy=(0.0, half)),
+            'stereo_right': PinholeCamera(width=width, height=height, offset_xy=(0.0, -half))}

@@ -5,7 +5,9 @@
 - ``bench [--json] [--steps N]``: lock-stepped ``SimEnv.step`` rate with three RGB +
   three segmentation renders and all labels: ``{"sim_steps_per_s": ...}``.
 - ``expert-check --seeds 20 --scenario X --task with_map [--policy expert|straight] [--json]``:
-  full episodes on seeds 0..N-1 and their metrics table (mean row last).
+  full episodes on seeds 0..N-1 and their metrics table (mean row last); ``--task avoid
+  --obstacle-kind K --obstacle-distance D`` runs the avoid task (the mean row counts
+  ``avoided`` episodes).
 """
 from __future__ import annotations
 
@@ -17,7 +19,8 @@ import time
 
 import numpy as np
 
-from multicam_drive.sim.env import METRIC_KEYS
+from multicam_drive.sim.env import METRIC_KEYS, TASKS
+from multicam_drive.sim.world import AVOID_KINDS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -43,7 +46,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument('--seeds', type=int, default=20, help='number of seeds (0..N-1 + --seed0)')
     p.add_argument('--seed0', type=int, default=0)
     p.add_argument('--scenario', choices=('simple', 'complex', 'both'), default='simple')
-    p.add_argument('--task', choices=('with_map', 'no_map'), default='with_map')
+    p.add_argument('--task', choices=TASKS, default='with_map')
+    p.add_argument('--obstacle-kind', choices=AVOID_KINDS, default='box', help='task avoid')
+    p.add_argument('--obstacle-distance', type=float, default=1.5,
+                   help='task avoid: free gap ahead of the robot, 1-2 m')
     p.add_argument('--policy', choices=('expert', 'straight'), default='expert')
     p.add_argument('--json', action='store_true')
     p.add_argument('--json-out', help='also write the JSON report to this file')
@@ -168,12 +174,13 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 # ----------------------------------------------------------------------------- expert-check
-def run_episode(seed: int, scenario: str, task: str, policy: str) -> dict:
-    """One full episode without rendering (metrics do not depend on the cameras)."""
+def run_episode(seed: int, scenario: str, task: str, policy: str, **kw) -> dict:
+    """One full episode without rendering (metrics do not depend on the cameras); ``kw``
+    goes to SimEnv (obstacle_kind, obstacle_distance for task avoid)."""
     from multicam_drive.sim.env import SimEnv
     from multicam_drive.sim.expert import Expert, StraightPolicy
 
-    env = SimEnv(seed, scenario, task=task, render=False)
+    env = SimEnv(seed, scenario, task=task, render=False, **kw)
     pol = Expert() if policy == 'expert' else StraightPolicy()
     obs = env.reset()
     while not obs.done:
@@ -190,6 +197,8 @@ def summarize(rows: list[dict]) -> dict:
         out[k] = round(float(np.mean(vals)), 4) if vals else None
     out['episodes'] = len(rows)
     out['goal_reached'] = sum(bool(r.get('goal_reached')) for r in rows)
+    if any('avoided' in r for r in rows):
+        out['avoided'] = sum(bool(r.get('avoided')) for r in rows)
     return out
 
 
@@ -202,7 +211,9 @@ def _expert_check(args: argparse.Namespace) -> int:
         rows = []
         for s in tqdm(range(args.seed0, args.seed0 + args.seeds), desc=f'{sc} {args.policy}',
                       unit='episode', file=sys.stderr):
-            rows.append(run_episode(s, sc, args.task, args.policy))
+            kw = dict(obstacle_kind=args.obstacle_kind,
+                      obstacle_distance=args.obstacle_distance) if args.task == 'avoid' else {}
+            rows.append(run_episode(s, sc, args.task, args.policy, **kw))
         report['scenarios'][sc] = {'episodes': rows, 'mean': summarize(rows)}
     if args.json_out:
         with open(args.json_out, 'w') as f:
@@ -225,4 +236,7 @@ def _expert_check(args: argparse.Namespace) -> int:
                 cells.append(f'{"-":>8}' if v is None or (isinstance(v, float) and
                                                         math.isnan(v)) else f'{v:8.3g}')
             print(f'{str(r["seed"]):>4}  ' + ' '.join(cells))
+        if 'avoided' in rep['mean']:
+            print(f"avoided {rep['mean']['avoided']} of {rep['mean']['episodes']} "
+                  f'({args.obstacle_kind} at {args.obstacle_distance} m)')
     return 0

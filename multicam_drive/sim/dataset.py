@@ -35,6 +35,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--height', type=int, default=128)
     parser.add_argument('--no-randomize', action='store_true',
                         help='switch domain randomisation off')
+    parser.add_argument('--stereo', action='store_true',
+                        help='also record the forward stereo pair (the `stereo` key)')
     parser.add_argument('--json', action='store_true', help='print the summary as JSON')
 
 
@@ -58,7 +60,7 @@ def record_shard(job: dict) -> dict:
     """Drive one world and record ``job['frames']`` frames into ``job['path']``."""
     os.environ['LP_NUM_THREADS'] = '1'
     os.environ.setdefault('MUJOCO_GL', 'egl')
-    from multicam_drive.camera import CAMERA_NAMES
+    from multicam_drive.camera import CAMERA_NAMES, STEREO_NAMES
     from multicam_drive.sim.env import SimEnv
     from multicam_drive.sim.expert import DriftInjector, Expert
 
@@ -74,8 +76,11 @@ def record_shard(job: dict) -> dict:
         'speed': np.zeros(n, np.float32),
         'pose': np.zeros((n, 3), np.float32),
     }
+    stereo = bool(job.get('stereo', False))
+    if stereo:
+        arrays['stereo'] = np.zeros((n, 2, h, w, 3), np.uint8)
     env = SimEnv(job['seed'], job['scenario'], task='with_map', width=w, height=h,
-                 randomize=job['randomize'], perturb_start=True, episode=0)
+                 randomize=job['randomize'], perturb_start=True, episode=0, stereo=stereo)
     rng = np.random.default_rng([job['seed'], 99])
     expert = Expert(v_max=float(rng.uniform(0.7, 1.0)))
     drift = DriftInjector(rng)
@@ -98,6 +103,8 @@ def record_shard(job: dict) -> dict:
                 arrays['route_map'][i] = obs.route_map
                 arrays['speed'][i] = obs.twist[0]
                 arrays['pose'][i] = obs.pose
+                if stereo:
+                    arrays['stereo'][i] = np.stack([obs.images[c] for c in STEREO_NAMES])
                 i += 1
             v, om = expert.act(env)
             v, om = drift(v, om, DT)
@@ -110,13 +117,17 @@ def record_shard(job: dict) -> dict:
             'turn_commands': int((arrays['command'] != 1).sum())}
 
 
-def write_meta(out: Path, shards: list[dict], width: int, height: int) -> dict:
+def write_meta(out: Path, shards: list[dict], width: int, height: int,
+               stereo: bool = False) -> dict:
     """Write ``meta.json`` (DATASET.md) for ``shards`` and return it."""
+    from multicam_drive.camera import STEREO_BASELINE_M
+
     meta = {'format': FORMAT, 'width': width, 'height': height,
             'cameras': ['left', 'center', 'right'], 'camera_yaws_deg': [60, 0, -60],
-            'hfov_deg': 60, 'route_map_size': 50,
+            'hfov_deg': 60, 'route_map_size': 50, 'stereo': bool(stereo),
             'commands': ['turn_left', 'go_forward', 'turn_right'],
             'frames': int(sum(s['frames'] for s in shards)),
+            **({'stereo_baseline_m': STEREO_BASELINE_M} if stereo else {}),
             'shards': [{k: s[k] for k in ('file', 'seed', 'scenario', 'frames')} for s in shards]}
     (out / 'meta.json').write_text(json.dumps(meta, indent=1))
     return meta
@@ -137,15 +148,15 @@ def load_shard(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per_shard: int,
-             every: int, width: int, height: int, randomize: bool, progress: bool = True
-             ) -> dict:
+             every: int, width: int, height: int, randomize: bool, progress: bool = True,
+             stereo: bool = False) -> dict:
     """Generate the data set; returns a summary with frames/s."""
     from tqdm import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
     shards = plan_shards(frames, seed, scenario, per_shard)
     jobs = [dict(s, path=str(out / s['file']), width=width, height=height, every=every,
-                 randomize=randomize) for s in shards]
+                 randomize=randomize, stereo=stereo) for s in shards]
     os.environ['LP_NUM_THREADS'] = '1'
     t0 = time.perf_counter()
     results = []
@@ -164,7 +175,7 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
                 bar.update(r['frames'])
     bar.close()
     elapsed = time.perf_counter() - t0
-    write_meta(out, shards, width, height)
+    write_meta(out, shards, width, height, stereo)
     return {'out': str(out), 'frames': frames, 'shards': len(shards),
             'seconds': round(elapsed, 2), 'frames_per_s': round(frames / max(elapsed, 1e-9), 2),
             'intersection_positives': int(sum(r['intersections'] for r in results)),
@@ -178,7 +189,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     summary = generate(Path(args.out), args.frames, args.seed, args.scenario,
                        max(1, args.workers), max(1, args.frames_per_shard), max(1, args.every),
-                       args.width, args.height, not args.no_randomize)
+                       args.width, args.height, not args.no_randomize,
+                       stereo=args.stereo)
     if args.json:
         print(json.dumps(summary))
     else:

@@ -16,11 +16,19 @@ import cv2  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from multicam_drive.camera import CAMERA_NAMES, MOUNT_HEIGHT_M, PinholeCamera, rig  # noqa: E402
+from multicam_drive.camera import (  # noqa: E402
+    CAMERA_NAMES,
+    MOUNT_HEIGHT_M,
+    STEREO_BASELINE_M,
+    STEREO_NAMES,
+    PinholeCamera,
+    rig,
+    stereo_pair,
+)
 from multicam_drive.sim import world as W  # noqa: E402
 
 COMMANDS = ('turn_left', 'go_forward', 'turn_right')
-TASKS = ('no_map', 'with_map')
+TASKS = ('no_map', 'with_map', 'avoid')
 METRIC_KEYS = ('driving_length_m', 'driving_time_s', 'interventions', 'missed_intersections',
                'route_completion', 'collisions_per_km', 'centerline_deviation_m',
                'heading_deviation_deg', 'wrong_lane_s', 'min_clearance_m')
@@ -31,6 +39,7 @@ V_MIN = -0.5         # m/s reverse
 W_MAX = 2.0          # rad/s
 A_MAX = 1.5          # m/s^2
 ALPHA_MAX = 6.0      # rad/s^2
+EGO_HALF_H = 0.24    # m: the collision box spans 0.03-0.51 m, body up to the camera mast
 # labels
 STEER_YAW_RATE = 1.5     # steering label = pure-pursuit yaw rate at 1 m/s / this (rad/s)
 STEER_LOOKAHEAD = 1.2    # m
@@ -44,6 +53,7 @@ MAP_EGO_ROW = 35         # the vehicle's row in the heading-up crop
 OFFROAD_S = 1.0
 STUCK_S = 5.0
 NO_MAP_LIMIT_S = 120.0
+AVOID_LIMIT_S = 15.0
 
 # segmentation classes
 C_SKY, C_GROUND, C_BUILDING, C_STATIC, C_PED, C_CAR, C_EGO = -1, 0, 1, 2, 3, 4, 5
@@ -52,7 +62,8 @@ CLASS_NAMES = {C_BUILDING: 'building', C_STATIC: 'static', C_PED: 'pedestrian', 
 
 @dataclass
 class Observation:
-    """What one step returns. Images are HxWx3 uint8 RGB keyed by camera name."""
+    """What one step returns. Images are HxWx3 uint8 RGB keyed by camera name (left, center,
+    right; plus stereo_left, stereo_right with ``stereo=True``)."""
 
     images: dict[str, np.ndarray]
     bottom: np.ndarray            # (3, W) int16, rows in [H/4, H-1]
@@ -75,13 +86,17 @@ class Observation:
 class SimEnv:
     """A drivable world from ``seed`` with a three-camera differential-drive robot.
 
+    ``stereo=True`` adds the forward stereo pair (camera.py ``stereo_pair``); off, it costs
+    nothing. ``task='avoid'`` uses ``obstacle_kind`` (world.AVOID_KINDS: box, cone, barricade,
+    parked_car, pedestrian) and ``obstacle_distance`` (1-2 m), see ``world.avoid_course``.
     See the package docstring (``multicam_drive.sim``) for the full API.
     """
 
     def __init__(self, seed: int, scenario: str = 'simple', task: str = 'with_map',
                  width: int = 160, height: int = 128, randomize: bool = True,
                  gps_noise_m: float = 1.0, perturb_start: bool = False, episode: int = 0,
-                 render: bool = True, world: W.World | None = None):
+                 render: bool = True, world: W.World | None = None, stereo: bool = False,
+                 obstacle_kind: str = 'box', obstacle_distance: float = 1.5):
         if task not in TASKS:
             raise ValueError(f'task must be one of {TASKS}, got {task!r}')
         self.seed, self.scenario, self.task = int(seed), scenario, task
@@ -92,7 +107,14 @@ class SimEnv:
         self.episode = episode
         self.do_render = render
         self.world = world if world is not None else W.make_world(self.seed, scenario, randomize)
-        self.cams: dict[str, PinholeCamera] = rig(self.width, self.height)
+        self.course: W.AvoidCourse | None = None
+        if task == 'avoid':
+            self.world, self.course = W.avoid_course(self.world, obstacle_kind,
+                                                     obstacle_distance, randomize)
+        self.stereo = bool(stereo)
+        self.camera_names = CAMERA_NAMES + (STEREO_NAMES if self.stereo else ())
+        self.cams: dict[str, PinholeCamera] = {**rig(self.width, self.height),
+                                               **stereo_pair(self.width, self.height)}
         self._car_paths = [W.lane_path(self.world, c.nodes) for c in self.world.cars]
         self._car_pts = []
         for cp in self._car_paths:
@@ -102,7 +124,8 @@ class SimEnv:
         self._precompute_rays()
         self.renderer = None
         if render:
-            self.renderer = _TripleRenderer(self.model, self.width, self.height)
+            self.renderer = _RigRenderer(self.model, self.width, self.height,
+                                         self.camera_names, len(CAMERA_NAMES))
         self.reset()
 
     # ------------------------------------------------------------------ model
@@ -132,7 +155,7 @@ class SimEnv:
 <option timestep="0.05" gravity="0 0 0"/>
 <statistic extent="30" center="{w.size / 2} {w.size / 2} 0"/>
 <visual>
-  <global offwidth="{3 * self.width}" offheight="{self.height}"/>
+  <global offwidth="{len(self.camera_names) * self.width}" offheight="{self.height}"/>
   <quality shadowsize="0" offsamples="0"/>
   <headlight ambient="{app.ambient:.3f} {app.ambient:.3f} {app.ambient:.3f}"
     diffuse="{app.headlight:.3f} {app.headlight:.3f} {app.headlight:.3f}" specular="0 0 0"/>
@@ -192,11 +215,17 @@ class SimEnv:
             cams.append(f'    <camera name="{name}" pos="0 0 {MOUNT_HEIGHT_M}" fovy="{fovy:.6f}" '
                         f'xyaxes="{xa[0]:.9f} {xa[1]:.9f} 0 {ya[0]:.9f} {ya[1]:.9f} '
                         f'{ya[2]:.9f}"/>\n')
+        for name in STEREO_NAMES if self.stereo else ():
+            ya = (math.sin(pitch), 0.0, math.cos(pitch))
+            cams.append(f'    <camera name="{name}" pos="0 {self.cams[name].offset_xy[1]:.4f} '
+                        f'{MOUNT_HEIGHT_M}" fovy="{fovy:.6f}" '
+                        f'xyaxes="0 -1 0 {ya[0]:.9f} {ya[1]:.9f} {ya[2]:.9f}"/>\n')
         xml.append(f'''  <body name="ego" pos="0 0 0">
     <joint name="ego_x" type="slide" axis="1 0 0"/>
     <joint name="ego_y" type="slide" axis="0 1 0"/>
     <joint name="ego_yaw" type="hinge" axis="0 0 1"/>
-    <geom name="ego" type="box" size="{W.EGO_HALF_L} {W.EGO_HALF_W} 0.1" pos="0 0 0.13"
+    <geom name="ego" type="box" size="{W.EGO_HALF_L} {W.EGO_HALF_W} {EGO_HALF_H}"
+      pos="0 0 {0.03 + EGO_HALF_H}"
       group="3" rgba="0.2 0.2 0.9 1"/>
 {''.join(cams)}  </body>
   <body name="topcam" pos="{w.size / 2} {w.size / 2} 40"><camera name="top" fovy="60"/></body>
@@ -216,6 +245,9 @@ class SimEnv:
         for name, g in gid.items():
             if name == 'ground':
                 cls[g] = C_GROUND
+            elif name.startswith('obs') and \
+                    w.obstacles[int(name[3:].split('_')[0])].kind == 'pedestrian':
+                cls[g] = C_PED
             elif name.startswith('bld'):
                 cls[g] = C_BUILDING
             elif name.startswith('ped'):
@@ -254,8 +286,11 @@ class SimEnv:
         self.rng = np.random.default_rng(key + [7])
         self._gps_rng = np.random.default_rng(key + [8])
         self._img_rng = np.random.default_rng(key + [9])
+        self._stereo_rng = np.random.default_rng(key + [10])
         if self.task == 'with_map':
             seq = W.plan_route(w, self.rng, 3)
+        elif self.task == 'avoid':
+            seq = self.course.nodes
         else:
             a, b = w.edges[int(self.rng.integers(len(w.edges)))]
             if w.degree(b) == 1:
@@ -263,8 +298,8 @@ class SimEnv:
             seq = W.random_walk(w, self.rng, a, b, 40, avoid_dead_ends=False)
         self._set_route(seq)
         self.route_length0 = self.route.length
-        self.time_limit = NO_MAP_LIMIT_S if self.task == 'no_map' else \
-            max(60.0, self.route_length0 / 0.3 + 30.0)
+        self.time_limit = {'no_map': NO_MAP_LIMIT_S, 'avoid': AVOID_LIMIT_S}.get(
+            self.task, max(60.0, self.route_length0 / 0.3 + 30.0))
         self.t = 0.0
         self.v = 0.0
         self.omega = 0.0
@@ -283,8 +318,10 @@ class SimEnv:
         self.x, self.y = -1e3, -1e3          # agents first, with the robot out of the way
         self._update_agents(0.0)
         # start pose
-        s_start = 1.0
-        idx = self._clear_index(self.route.index_at(s_start), 0.7)
+        if self.course is not None:
+            idx = self.route.index_at(self.course.start_s)
+        else:
+            idx = self._clear_index(self.route.index_at(1.0), 0.7)
         self._prog = idx
         x, y = self.route.pts[idx]
         yaw = float(self.route.heading[idx])
@@ -305,7 +342,7 @@ class SimEnv:
         # metrics
         self.m = dict(length=0.0, time=0.0, interventions=0, missed=0, collisions={},
                       dev_sum=0.0, head_sum=0.0, n=0, wrong_lane=0.0, min_clear=math.inf,
-                      goal=False)
+                      goal=False, passed=False)
         self._offroad_t = 0.0
         self._stuck_t = 0.0
         self._in_contact = False
@@ -500,7 +537,8 @@ class SimEnv:
         if self.route.edge_of[k] >= 0 and lat > W.LANE_W / 2:
             m['wrong_lane'] += dt
         m['min_clear'] = min(m['min_clear'], self.clearance())
-        self._track_junctions()
+        if self.task != 'avoid':
+            self._track_junctions()
         # interventions
         reason = None
         contact_cls = self._contact_class()
@@ -517,17 +555,21 @@ class SimEnv:
         if reason is None and self._offroad_t > OFFROAD_S:
             reason = 'off_road'
         self._stuck_t = self._stuck_t + dt if abs(self.v) < 0.05 else 0.0
-        if reason is None and self._stuck_t > STUCK_S:
+        if reason is None and self._stuck_t > STUCK_S and self.task != 'avoid':
             reason = 'stuck'
         if reason is not None:
             m['interventions'] += 1
             events.append(f'intervention:{reason}')
-            if self.task == 'no_map':
-                self.done = True
+            if self.task != 'with_map':
+                self.done = True         # no_map and avoid end at the first intervention
             else:
                 self._reset_to_lane(ahead=0.6 if reason != 'off_road' else 0.0)
         if self.task == 'with_map' and self.route.length - float(self.route.s[self._prog]) < 0.5:
             m['goal'] = True
+            self.done = True
+        if self.course is not None and not m['collisions'] and \
+                float(self.route.s[self._prog]) >= self.course.pass_s:
+            m['passed'] = True
             self.done = True
         if self.t >= self.time_limit - 1e-9:
             self.done = True
@@ -666,6 +708,10 @@ class SimEnv:
             'goal_reached': bool(m['goal']),
             'seed': self.seed, 'scenario': self.scenario, 'task': self.task,
         }
+        if self.course is not None:
+            out.update(avoided=bool(m['passed'] and ncol == 0),
+                       obstacle_kind=self.course.obstacle.kind,
+                       obstacle_distance_m=round(self.course.distance, 4))
         return out
 
     # ------------------------------------------------------------------ observation
@@ -685,14 +731,17 @@ class SimEnv:
         rgb, ids = self.renderer.render(self.data)
         images = {}
         app = self.world.appearance
-        for k, name in enumerate(CAMERA_NAMES):
+        for k, name in enumerate(self.camera_names):
             img = rgb[:, k * self.width:(k + 1) * self.width]
             if self.randomize and (app.gain != 1.0 or self._noise_bank is not None):
                 f = img.astype(np.int16)
                 if app.gain != 1.0:
                     f = (f * app.gain).astype(np.int16)
                 if self._noise_bank is not None:
-                    f += self._noise_bank[int(self._img_rng.integers(4))]
+                    # the stereo pair draws from its own stream: stereo on or off, the three
+                    # cameras' images stay the same
+                    g = self._img_rng if name in CAMERA_NAMES else self._stereo_rng
+                    f += self._noise_bank[int(g.integers(4))]
                 img = np.clip(f, 0, 255).astype(np.uint8)
             else:
                 img = np.ascontiguousarray(img)
@@ -815,14 +864,17 @@ class SimEnv:
 
     # ------------------------------------------------------------------ extras
     def camera_info(self, name: str) -> dict:
-        """Pinhole intrinsics of camera ``name`` (for sensor_msgs/CameraInfo)."""
+        """Pinhole intrinsics of camera ``name`` (for sensor_msgs/CameraInfo); the stereo pair
+        follows the ROS stereo convention: the right camera's P has Tx = -fx * baseline."""
         cam = self.cams[name]
         k = [cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0]
+        tx = -cam.fx * STEREO_BASELINE_M if name == 'stereo_right' else 0.0
         return {'width': cam.width, 'height': cam.height, 'fx': cam.fx, 'fy': cam.fy,
                 'cx': cam.cx, 'cy': cam.cy, 'k': k, 'd': [0.0] * 5,
-                'p': [cam.fx, 0.0, cam.cx, 0.0, 0.0, cam.fy, cam.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+                'p': [cam.fx, 0.0, cam.cx, tx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
                 'distortion_model': 'plumb_bob', 'yaw_deg': cam.yaw_deg,
-                'pitch_rad': cam.pitch_rad, 'mount_height_m': cam.mount_height_m}
+                'pitch_rad': cam.pitch_rad, 'mount_height_m': cam.mount_height_m,
+                'offset_xy': list(cam.offset_xy)}
 
     def top_down(self, px_per_m: float = 12.0) -> np.ndarray:
         """RGB top-down map (north up): roads, buildings, obstacles, route, vehicle."""
@@ -870,35 +922,39 @@ class SimEnv:
         self.close()
 
 
-class _TripleRenderer:
-    """The three cameras rendered side by side into one offscreen buffer, read back once.
+class _RigRenderer:
+    """The rig's cameras rendered side by side into one offscreen buffer, read back once.
 
-    RGB and segmentation: two ``mjr_readPixels`` per step instead of six. Built on the GL and
-    MjrContext of a ``mujoco.Renderer`` (3W x H), so it owns the thread's EGL context.
+    RGB for every camera in ``names`` (N x W wide), segmentation for the first ``n_seg`` only
+    (the labelled rig), so two ``mjr_readPixels`` per step however many cameras. Built on the
+    GL and MjrContext of a ``mujoco.Renderer`` (N*W x H), so it owns the thread's EGL context.
     """
 
-    def __init__(self, model: mujoco.MjModel, width: int, height: int):
+    def __init__(self, model: mujoco.MjModel, width: int, height: int,
+                 names: tuple[str, ...] = CAMERA_NAMES, n_seg: int = len(CAMERA_NAMES)):
         self.model = model
         self.w, self.h = width, height
-        self._base = mujoco.Renderer(model, height, 3 * width, max_geom=model.ngeom + 50)
+        self.n, self.n_seg = len(names), n_seg
+        self._base = mujoco.Renderer(model, height, self.n * width, max_geom=model.ngeom + 50)
         self._ctx = self._base._mjr_context
         self._gl = self._base._gl_context
         self._opt = mujoco.MjvOption()
         self._pert = mujoco.MjvPerturb()
-        self._scenes = [mujoco.MjvScene(model, maxgeom=model.ngeom + 50) for _ in range(3)]
+        self._scenes = [mujoco.MjvScene(model, maxgeom=model.ngeom + 50) for _ in names]
         self._cams = []
-        for name in CAMERA_NAMES:
+        for name in names:
             c = mujoco.MjvCamera()
             c.type = mujoco.mjtCamera.mjCAMERA_FIXED
             c.fixedcamid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
             self._cams.append(c)
-        self._rects = [mujoco.MjrRect(k * width, 0, width, height) for k in range(3)]
-        self._full = mujoco.MjrRect(0, 0, 3 * width, height)
-        self._rgb = np.empty((height, 3 * width, 3), np.uint8)
-        self._segbuf = np.empty((height, 3 * width, 3), np.uint8)
+        self._rects = [mujoco.MjrRect(k * width, 0, width, height) for k in range(self.n)]
+        self._full = mujoco.MjrRect(0, 0, self.n * width, height)
+        self._seg_rect = mujoco.MjrRect(0, 0, n_seg * width, height)
+        self._rgb = np.empty((height, self.n * width, 3), np.uint8)
+        self._segbuf = np.empty((height, n_seg * width, 3), np.uint8)
 
     def render(self, data: mujoco.MjData) -> tuple[np.ndarray, np.ndarray]:
-        """(RGB (H, 3W, 3) uint8, geom ids (3, H, W) int64, -1 = background)."""
+        """(RGB (H, N*W, 3) uint8, geom ids (n_seg, H, W) int64, -1 = background)."""
         if self._gl:
             self._gl.make_current()
         cat = mujoco.mjtCatBit.mjCAT_ALL
@@ -909,18 +965,19 @@ class _TripleRenderer:
         mujoco.mjr_readPixels(self._rgb, None, self._full, self._ctx)
         seg_flag = mujoco.mjtRndFlag.mjRND_SEGMENT
         id_flag = mujoco.mjtRndFlag.mjRND_IDCOLOR
-        for sc, rect in zip(self._scenes, self._rects):
+        seg_scenes = self._scenes[:self.n_seg]
+        for sc, rect in zip(seg_scenes, self._rects):
             sc.flags[seg_flag] = True
             sc.flags[id_flag] = True
             mujoco.mjr_render(rect, sc, self._ctx)
             sc.flags[seg_flag] = False
             sc.flags[id_flag] = False
-        mujoco.mjr_readPixels(self._segbuf, None, self._full, self._ctx)
+        mujoco.mjr_readPixels(self._segbuf, None, self._seg_rect, self._ctx)
         rgb = self._rgb[::-1]
         raw = self._segbuf[::-1].astype(np.int64)
         segimg = raw[..., 0] + raw[..., 1] * 256 + raw[..., 2] * 65536
-        ids = np.empty((3, self.h, self.w), np.int64)
-        for k, sc in enumerate(self._scenes):
+        ids = np.empty((self.n_seg, self.h, self.w), np.int64)
+        for k, sc in enumerate(seg_scenes):
             lut = np.full(sc.ngeom + 2, -1, np.int64)
             for g in sc.geoms[:sc.ngeom]:
                 if g.segid != -1 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:

@@ -16,7 +16,9 @@ class Expert:
     """Lane-centre pure pursuit along the route with static-obstacle offsets and yielding.
 
     Static obstacles: the route's lane centre is shifted left (cosine ramps) so the robot's
-    footprint passes each obstacle with ``margin``. Moving obstacles: the speed is limited so the
+    footprint passes each obstacle with ``margin``; with one closer than 1.5 m in the corridor
+    straight ahead it slows down and tracks the shifted path with a short lookahead, so it
+    clears an obstacle 1 m in front (the avoid task). Moving obstacles: the speed is limited so the
     robot can stop before the first point of its path that any pedestrian or car (now or at
     its constant-velocity prediction 0.5 / 1 / 1.5 s ahead) comes near.
     """
@@ -43,7 +45,10 @@ class Expert:
         path = env.route
         k = env._prog
         v_now = max(env.v, 0.0)
+        gap = self._static_gap(env)
         ld = self.lookahead + 0.4 * v_now
+        if gap < 1.5:          # a close static obstacle ahead: track the offset path tightly
+            ld = min(ld, 0.35)
         j = path.index_at(float(path.s[k]) + ld)
         tgt = env._local(pts[j])
         alpha = math.atan2(tgt[1], tgt[0])
@@ -59,12 +64,31 @@ class Expert:
         if kmax > 1e-6:
             v = min(v, math.sqrt(self.a_lat / kmax), self.omega_max / kmax)
         v = min(v, self._v_obstacles(env, pts, k))
+        if math.isfinite(gap):    # slow near a static obstacle ahead: a tight enough turn
+            v = min(v, 0.3 + 0.5 * max(gap - 0.3, 0.0))
         omega = kappa * v
         if abs(omega) > self.omega_max:
             omega = math.copysign(self.omega_max, omega)
         if v < 0.05:
             omega = 0.0 if abs(alpha) < math.radians(20) else omega
         return float(v), float(omega)
+
+    def _static_gap(self, env) -> float:
+        """Free distance from the robot's front to the nearest static obstacle in the corridor
+        straight ahead (the robot's width + 2 margins), inf if none within 4 m."""
+        gap = math.inf
+        half = W.EGO_HALF_W + self.margin
+        t = np.linspace(0.0, 1.0, 6)[:-1, None, None]
+        for ob in env.world.obstacles:
+            if math.hypot(ob.x - env.x, ob.y - env.y) > 4.0:
+                continue
+            c = W.obstacle_corners(ob)
+            outline = (c[None] * (1 - t) + np.roll(c, -1, axis=0)[None] * t).reshape(-1, 2)
+            loc = env._local(outline)
+            ahead = (loc[:, 0] > 0) & (np.abs(loc[:, 1]) < half)
+            if ahead.any():
+                gap = min(gap, float(loc[ahead, 0].min()) - W.EGO_HALF_L)
+        return gap
 
     def _v_obstacles(self, env, pts: np.ndarray, k: int) -> float:
         movers = env.moving_obstacles()

@@ -13,7 +13,7 @@ the southern edge).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -34,13 +34,19 @@ EGO_HALF_W = 0.25        # ego half width (AgileX Scout mini class), m
 EGO_HALF_L = 0.3         # ego half length, m
 
 SCENARIOS = ('simple', 'complex')
+OBSTACLE_KINDS = ('box', 'cone', 'barricade', 'parked_car')   # the static obstacles
+AVOID_KINDS = OBSTACLE_KINDS + ('pedestrian',)                # the avoid task's obstacles
+AVOID_DISTANCE_RANGE = (1.0, 2.0)   # m, free gap from the robot's front to the obstacle
+AVOID_PASS_M = 2.0                  # m past the obstacle's far side: the avoid task is passed
+AVOID_START_S = 0.5                 # m, the robot centre's arc length on the course at the start
+AVOID_CLEAR_M = 4.0                 # m, no other obstacle this close to the course
 
 
 @dataclass
 class Obstacle:
     """A static obstacle: an oriented box footprint plus the boxes/cylinders that draw it."""
 
-    kind: str                      # box | cone | barricade | parked_car
+    kind: str                      # OBSTACLE_KINDS, or 'pedestrian' (standing, avoid task)
     x: float
     y: float
     yaw: float
@@ -630,7 +636,7 @@ def _place_obstacles(world: World, rng: np.random.Generator, scenario: str,
         kind = kinds[int(rng.integers(len(kinds)))] if not complex_ else \
             ('barricade' if rng.random() < 0.5 else kinds[int(rng.integers(1, 4))])
         side = 1.0 if rng.random() < 0.5 else -1.0      # which lane (+1: the a->b lane)
-        ob = _make_obstacle(rng, kind, complex_, randomize)
+        ob = make_obstacle(rng, kind, complex_, randomize)
         # lateral extent into the lane from its kerb
         lat_half = ob.half[1] if abs(math.sin(ob.yaw)) < 0.5 else ob.half[0]
         kerb_side = complex_ or kind == 'parked_car' or rng.random() < 0.5
@@ -678,8 +684,10 @@ def _place_obstacles(world: World, rng: np.random.Generator, scenario: str,
                               height=float(rng.uniform(0.3, 0.45)), rgba=_rand_color(rng)))
 
 
-def _make_obstacle(rng: np.random.Generator, kind: str, complex_: bool,
-                   randomize: bool) -> Obstacle:
+def make_obstacle(rng: np.random.Generator, kind: str, complex_: bool,
+                  randomize: bool) -> Obstacle:
+    """A static obstacle of ``kind`` (OBSTACLE_KINDS or 'pedestrian', a person standing still)
+    at the origin; the caller places it (x, y) and adds the road heading to its yaw."""
     u = (lambda lo, hi: float(rng.uniform(lo, hi))) if randomize else \
         (lambda lo, hi: (lo + hi) / 2)
     col = _rand_color(rng) if randomize else (0.7, 0.4, 0.2, 1.0)
@@ -711,7 +719,15 @@ def _make_obstacle(rng: np.random.Generator, kind: str, complex_: bool,
                  ('box', (0.05, 0.08, (h - 0.1) / 2), (-length / 2 + 0.05, 0, (h - 0.1) / 2),
                   col)]
         return Obstacle(kind, 0, 0, yaw, (length / 2, 0.08), h, red, parts=parts)
-    # parked car
+    if kind == 'pedestrian':
+        r, height = u(0.14, 0.2), u(1.2, 1.75)
+        hb = (height - 0.25) / 2
+        parts = [('capsule', (r, max(hb - r, 0.05), 0), (0, 0, hb), col),
+                 ('sphere', (0.11, 0, 0), (0, 0, height - 0.11), (0.85, 0.7, 0.55, 1.0))]
+        return Obstacle(kind, 0, 0, 0.0, (r, r), height, col, parts=parts)
+    if kind != 'parked_car':
+        raise ValueError(f"obstacle kind must be one of {OBSTACLE_KINDS} or 'pedestrian', "
+                         f'got {kind!r}')
     hl, hw, h = u(0.4, 0.5), u(0.2, 0.25), u(0.3, 0.4)
     parts = [('box', (hl, hw, h * 0.35), (0, 0, h * 0.35 + 0.06), col),
              ('box', (hl * 0.55, hw * 0.9, h * 0.25), (-hl * 0.1, 0, h * 0.7 + 0.06),
@@ -772,3 +788,56 @@ def offset_points(path: LanePath, off: np.ndarray) -> np.ndarray:
     """Path points shifted left by ``off`` (N,)."""
     left = np.stack([-np.sin(path.heading), np.cos(path.heading)], axis=1)
     return path.pts + left * off[:, None]
+
+
+@dataclass
+class AvoidCourse:
+    """The avoid task's setup: one obstacle on the lane centre of a straight lane stretch."""
+
+    nodes: list[int]            # the lane path's node sequence (one directed edge)
+    obstacle: Obstacle
+    distance: float             # m, free gap from the robot's front to the obstacle at the start
+    start_s: float              # arc lengths along lane_path(world, nodes): robot centre start,
+    near_s: float               # the obstacle's near and far side,
+    far_s: float
+    pass_s: float               # and where the robot centre has passed (far side + AVOID_PASS_M)
+
+
+def avoid_course(world: World, kind: str, distance: float, randomize: bool = True
+                 ) -> tuple[World, AvoidCourse]:
+    """The avoid task of ``world``'s seed: a copy of the world without cars, pedestrians and
+    static obstacles near the course, plus ONE obstacle of ``kind`` (AVOID_KINDS) on the lane
+    centre of a straight stretch, its near side ``distance`` m (AVOID_DISTANCE_RANGE) ahead of
+    the robot's front. The stretch depends on the seed only, the obstacle's shape on the seed
+    and kind: the same seed gives the same course."""
+    if kind not in AVOID_KINDS:
+        raise ValueError(f'obstacle_kind must be one of {AVOID_KINDS}, got {kind!r}')
+    lo, hi = AVOID_DISTANCE_RANGE
+    if not lo <= float(distance) <= hi:
+        raise ValueError(f'obstacle_distance must be in [{lo}, {hi}] m, got {distance!r}')
+    key = [int(world.seed), SCENARIOS.index(world.scenario)]
+    # the longest obstacle extent along the lane is 1 m: one stretch for every kind/distance
+    need = AVOID_START_S + EGO_HALF_L + hi + 1.0 + AVOID_PASS_M + 1.0
+    cands = [(p, q) for a, b in world.edges for p, q in ((a, b), (b, a))
+             if lane_path(world, [p, q]).length >= need]
+    if not cands:
+        raise ValueError(f'world {world.seed} has no straight stretch of {need:.1f} m')
+    p, q = cands[int(np.random.default_rng(key + [21]).integers(len(cands)))]
+    path = lane_path(world, [p, q])
+    ob = make_obstacle(np.random.default_rng(key + [22, AVOID_KINDS.index(kind)]), kind,
+                       False, randomize)
+    along = abs(math.cos(ob.yaw)) * ob.half[0] + abs(math.sin(ob.yaw)) * ob.half[1]
+    near = AVOID_START_S + EGO_HALF_L + float(distance)
+    k = path.index_at(near + along)
+    ob.x, ob.y = (float(v) for v in path.pts[k])
+    ob.yaw = float(path.heading[k] + ob.yaw)
+    ob.edge = next(i for i, e in enumerate(world.edges) if set(e) == {p, q})
+    pass_s = near + 2 * along + AVOID_PASS_M
+    span = path.pts[:path.index_at(pass_s + 1.0) + 1]
+    others = [o for o in world.obstacles
+              if float(np.linalg.norm(span - np.array([o.x, o.y]), axis=1).min())
+              - max(o.half) > AVOID_CLEAR_M]
+    course = AvoidCourse(nodes=[p, q], obstacle=ob, distance=float(distance),
+                         start_s=AVOID_START_S, near_s=near, far_s=near + 2 * along,
+                         pass_s=pass_s)
+    return replace(world, obstacles=others + [ob], pedestrians=[], cars=[]), course
