@@ -2,7 +2,7 @@
 ``torch.load(path, weights_only=True)`` reads them. Every failure to read one, or a state
 dict that does not fit the network, becomes a one-line ``ModelFileError``.
 
-Layout: ``{'format': CHECKPOINT_FORMAT, 'kind': 'perception' | 'mapnet', 'config': {...},
+Layout: ``{'format': CHECKPOINT_FORMAT, 'kind': 'perception' | 'mapnet' | 'e2e', 'config': {...},
 'state_dict': {...}, ...}``; training-stage files add ``optimizer``, ``epoch``, ``history``.
 """
 from __future__ import annotations
@@ -17,7 +17,7 @@ from models.errors import ModelFileError
 from models.networks import build_from_config
 
 CHECKPOINT_FORMAT = 'multicam_drive.checkpoint/1'
-KIND_ARCH = {'perception': 'PerceptionNet', 'mapnet': 'MapNet'}
+KIND_ARCH = {'perception': 'PerceptionNet', 'mapnet': 'MapNet', 'e2e': 'E2E'}
 
 
 def save_checkpoint(path: str | Path, payload: dict) -> None:

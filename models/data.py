@@ -93,7 +93,7 @@ class Dataset:
 
     def _open_shard(self, entry: dict) -> Shard:
         path = self.root / entry['file']
-        arrays = load_npz_mmap(path)
+        arrays = load_npz_mmap(path, ('images', 'stereo'))
         n = arrays.get('steering', np.zeros(0)).shape[0]
         h, w, s = self.height, self.width, self.map_size
         expected = {'images': ((n, 3, h, w, 3), np.uint8), 'bottom': ((n, 3, w), None),
@@ -151,6 +151,25 @@ class Split:
 
     def __len__(self) -> int:
         return int(self._shard_of.shape[0])
+
+    def concat(self, key: str) -> np.ndarray:
+        """Every shard's (small) array ``key`` concatenated in frame order (e.g. ``speed``);
+        DatasetError naming the shard when one lacks it."""
+        for shard in self.shards:
+            if key not in shard.arrays:
+                raise DatasetError(f'{shard.file}: array {key!r} missing')
+        return np.concatenate([np.asarray(s.arrays[key]) for s in self.shards])
+
+    def frame_arrays(self, key: str, frames: np.ndarray) -> np.ndarray:
+        """Rows ``frames`` of every shard's array ``key`` (e.g. ``speed``, ``stereo``),
+        stacked; DatasetError naming the shard when one lacks it."""
+        rows = []
+        for f in np.asarray(frames, dtype=np.int64):
+            shard = self.shards[self._shard_of[f]]
+            if key not in shard.arrays:
+                raise DatasetError(f'{shard.file}: array {key!r} missing')
+            rows.append(shard.arrays[key][self._local[f]])
+        return np.stack(rows) if rows else np.zeros(0)
 
     def images(self, frames: np.ndarray, cams: np.ndarray) -> np.ndarray:
         """uint8 (B, H, W, 3) images for frame indices ``frames`` and camera indices ``cams``."""

@@ -8,7 +8,15 @@ cameras, all columns). Speed: frames per second of one camera (batch 1) and of a
 
 Shards whose world seed is in the ONNX metadata's ``train_seeds`` are skipped (training never
 saw the rest) unless ``--all-seeds``.
+
+``--policy NAME [--model e2e_NAME.onnx]`` evaluates an end-to-end baseline instead (through
+``models.runtime.PolicyRuntime``), on the output branch of each frame's route command
+(``policy_metrics``): steering RMSE (clipped to [-1, 1]; DAVE: left - right) and three-bin
+agreement (``multicam_drive.e2e.three_bin``) for the steering policies, DroNet collision
+accuracy / precision / recall / F1 (logit > 0), MVE2E speed RMSE, five-action accuracy,
+confusion matrix and per-class precision / recall / F1; plus ONNX Runtime FPS (batch 1).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -45,16 +53,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--batch', type=int, default=32, help='frames per inference batch')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     parser.add_argument('--json', action='store_true', help='print the report as JSON')
+    parser.add_argument('--policy', default=None,
+                        choices=('pilotnet', 'dronet', 'mve2e', 'dave', 'five_action'),
+                        help='evaluate an end-to-end baseline policy instead')
+    parser.add_argument('--model', default=None,
+                        help='the policy ONNX file (default WEIGHTS/e2e_<policy>.onnx)')
 
 
 def run(args: argparse.Namespace) -> int:
     """Entry point; bad data or weights give one error line and exit status 2."""
     try:
-        report = evaluate(args)
+        report = evaluate_policy(args) if args.policy else evaluate(args)
     except (ModelFileError, DatasetError) as exc:
         print(f'multicam-drive evaluate-offline: error: {exc}', file=sys.stderr)
         return 2
-    if args.json:
+    if args.json or args.policy:
         print(json.dumps(report))
     else:
         _print_table(report)
@@ -88,6 +101,80 @@ def binary_metrics(pred: np.ndarray, label: np.ndarray) -> dict:
     f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
     return {'accuracy': float((pred == label).mean()) if len(pred) else float('nan'),
             'precision': precision, 'recall': recall, 'f1': f1, 'positives': int(label.sum())}
+
+
+def policy_metrics(name: str, outputs: np.ndarray, target: np.ndarray,
+                   command: np.ndarray) -> dict:
+    """Offline metrics of an e2e policy: raw ``outputs`` (N, 3, K), ``target`` and ``command``
+    as ``multicam_drive.e2e.labels`` gives them; only the command's branch is scored."""
+    from multicam_drive.e2e import ACTIONS, three_bin
+
+    o = np.asarray(outputs, dtype=np.float64)[np.arange(len(command)), command]
+    t = np.asarray(target)
+    out: dict = {'frames': int(len(o))}
+    if name == 'five_action':
+        pred, true = o.argmax(1), t.astype(np.int64)
+        confusion = np.zeros((len(ACTIONS), len(ACTIONS)), np.int64)
+        np.add.at(confusion, (true, pred), 1)
+        out['accuracy'] = float((pred == true).mean())
+        per = {a: binary_metrics(pred == i, true == i) for i, a in enumerate(ACTIONS)}
+        out['per_class'] = {a: {k: m[k] for k in ('precision', 'recall', 'f1', 'positives')}
+                            for a, m in per.items()}
+        present = [m['f1'] for m in per.values() if m['positives']]   # classes in the labels
+        out['macro_f1'] = float(np.mean(present)) if present else float('nan')
+        out['confusion'] = {'labels': list(ACTIONS), 'rows_true_cols_pred': confusion.tolist()}
+        return out
+    if name == 'dave':
+        s_pred, s_true = np.clip(o[:, 0] - o[:, 1], -1, 1), t[:, 0] - t[:, 1]
+    else:
+        s_pred, s_true = np.clip(o[:, 0], -1, 1), t[:, 0]
+    out['steering_rmse'] = float(np.sqrt(np.mean((s_pred - s_true) ** 2)))
+    out['three_bin_agreement'] = float((three_bin(s_pred) == three_bin(s_true)).mean())
+    if name == 'dronet':
+        m = binary_metrics(o[:, 1] > 0, t[:, 1] > 0.5)
+        out.update({f'collision_{k}': (float(v) if k != 'positives' else v)
+                    for k, v in m.items()})
+    if name == 'mve2e':
+        out['speed_rmse'] = float(np.sqrt(np.mean((o[:, 1] - t[:, 1]) ** 2)))
+    return out
+
+
+def evaluate_policy(args: argparse.Namespace) -> dict:
+    """The e2e report (``--policy``): ``policy_metrics`` on the held-out frames + FPS."""
+    from tqdm import tqdm
+
+    from models import default_weights_dir
+    from models.data import Dataset
+    from models.runtime import PolicyRuntime
+    from models.train_e2e import load_frames, split_targets
+    from multicam_drive.e2e import preprocess_batch
+
+    name = args.policy
+    weights = Path(args.weights) if args.weights else default_weights_dir()
+    model = Path(args.model) if args.model else weights / f'e2e_{name}.onnx'
+    threads = max(1, args.threads)
+    rt = PolicyRuntime(model, threads=threads, expected_policy=name)
+    data = Dataset(args.data)
+    trained = set(rt.metadata.get('train_seeds') or [])
+    seeds = data.seeds if args.all_seeds else [s for s in data.seeds if s not in trained]
+    if not seeds:
+        raise DatasetError(f'{data.root}: every world seed {data.seeds} was used in training '
+                           '(pass --all-seeds to evaluate anyway)')
+    split = data.subset(seeds)
+    targets = split_targets(split, name)
+    n = len(split)
+    outs = []
+    for i in tqdm(range(0, n, max(1, args.batch)), desc=f'evaluate-offline {name}',
+                  unit='batch', disable=args.no_progress or None, leave=False):
+        f = np.arange(i, min(i + args.batch, n))
+        outs.append(rt.run_batch(preprocess_batch(name, load_frames(split, name, f))))
+    report = {'policy': name, **policy_metrics(name, np.concatenate(outs), targets['target'],
+                                               targets['command'])}
+    x = preprocess_batch(name, load_frames(split, name, np.zeros(1, np.int64)))
+    report['fps_onnxruntime'] = _fps(lambda: rt.run(x), args.fps_seconds)
+    report.update({'seeds': seeds, 'excluded_train_seeds': sorted(trained & set(data.seeds)),
+                   'model': str(model), 'threads': threads})
+    return report
 
 
 def evaluate(args: argparse.Namespace) -> dict:

@@ -6,6 +6,12 @@ transpose, the argmax row, the confidence and the head activations are inside th
 ``mapnet.onnx``: input ``route_map`` uint8 (N, 50, 50), output ``command_probs`` (N, 3).
 Both have a dynamic batch axis and carry the training config and seeds as metadata. Each
 export is checked against torch on random input (max abs difference printed).
+
+End-to-end policies (``export_e2e``, called by ``multicam-drive train-e2e``): ``e2e_<name>.onnx``
+with input ``image`` float32 (N, *multicam_drive.e2e.SPECS[name].input_shape), already
+preprocessed by ``multicam_drive.e2e.preprocess``, output ``outputs`` float32 (N, 3, K) (raw:
+one branch per route command), metadata ``policy``, ``k``, ``input_shape``, ``cameras``,
+``config``, ``train_seeds``, ``val_seeds``, ``metrics``.
 """
 from __future__ import annotations
 
@@ -114,3 +120,60 @@ def export_checkpoint(ckpt_path: str | Path, onnx_path: str | Path, kind: str) -
         got = [CommandRuntime(onnx_path).infer(example.numpy())]
     diff = max(float(np.max(np.abs(a - b))) for a, b in zip(ref, got))
     return {'onnx': str(onnx_path), 'max_abs_diff': diff, 'config': ckpt['config']}
+
+
+E2E_FORMAT = 'multicam_drive.onnx/1'
+
+
+def e2e_metadata(net, extra: dict | None = None) -> dict:
+    """The e2e ONNX contract's metadata: ``policy``, ``k``, ``input_shape``, ``cameras``,
+    ``config`` (+ ``extra``)."""
+    from multicam_drive.e2e import spec
+
+    sp = spec(net.policy)
+    return {'format': E2E_FORMAT, 'kind': 'e2e', 'policy': sp.name, 'k': str(sp.k),
+            'input_shape': list(sp.input_shape), 'cameras': list(sp.cameras),
+            'config': net.config(), **(extra or {})}
+
+
+def export_policy(net, path: str | Path, extra_metadata: dict | None = None,
+                  seed: int = 0) -> float:
+    """Export an e2e network (``models.baselines``) to ONNX: input ``image`` float32
+    (batch, *input_shape), output ``outputs`` float32 (batch, 3, K), ``e2e_metadata``.
+    Returns max |onnx - torch| on a seeded random batch of 2."""
+    import torch
+
+    from models.runtime import PolicyRuntime
+
+    net = net.eval()
+    gen = torch.Generator().manual_seed(seed)
+    example = torch.rand(2, *net.input_shape, generator=gen) * 2 - 1
+    export_module(net, example, path, 'image', ['outputs'], e2e_metadata(net, extra_metadata))
+    with torch.no_grad():
+        ref = net(example).numpy()
+    got = PolicyRuntime(path).run_batch(example.numpy())
+    return float(np.max(np.abs(ref - got)))
+
+
+def export_e2e(ckpt_path: str | Path, onnx_path: str | Path) -> dict:
+    """Export an e2e checkpoint (``multicam-drive train-e2e``); returns
+    {'onnx', 'policy', 'max_abs_diff', 'config'}."""
+    from models.checkpoint import load_model
+
+    net, ckpt = load_model(ckpt_path, 'e2e')
+    extra = {'train_seeds': ckpt.get('train_seeds', []), 'val_seeds': ckpt.get('val_seeds', []),
+             'metrics': ckpt.get('metrics', {}), 'init': ckpt.get('init') or ''}
+    diff = export_policy(net, onnx_path, extra)
+    return {'onnx': str(onnx_path), 'policy': net.policy, 'max_abs_diff': diff,
+            'config': ckpt['config']}
+
+
+def export_random_policy(name: str, path: str | Path, seed: int = 0) -> Path:
+    """A seeded, randomly initialised policy network exported to ``path`` (test fixtures)."""
+    import torch
+
+    from models.baselines import build_policy
+
+    torch.manual_seed(seed)
+    export_policy(build_policy(name), path, {'random_init_seed': str(seed)})
+    return Path(path)

@@ -216,4 +216,8 @@ def build_from_config(config: dict) -> nn.Module:
         return PerceptionNet(int(config['width']), int(config['height']))
     if arch == 'MapNet':
         return MapNet(int(config['size']))
-    raise ValueError(f'unknown arch {arch!r} (expected PerceptionNet or MapNet)')
+    if arch == 'E2E':
+        from models.baselines import build_from_config as build_e2e
+
+        return build_e2e(config)
+    raise ValueError(f'unknown arch {arch!r} (expected PerceptionNet, MapNet or E2E)')

@@ -1,9 +1,10 @@
 """ONNX Runtime inference for the nodes: numpy in, numpy out, no torch import.
 
 ``PerceptionRuntime`` runs the exported perception network (one model serves all three
-cameras; a triple is one batch of 3), ``CommandRuntime`` runs MapNet. Both check the file's
-inputs and outputs against the contract when they open it and raise ``ModelFileError``
-naming the file and what was expected.
+cameras; a triple is one batch of 3), ``CommandRuntime`` runs MapNet, ``PolicyRuntime`` an
+end-to-end baseline policy (``models.export.export_e2e``). Each checks the file's inputs and
+outputs against the contract when it opens it and raises ``ModelFileError`` naming the file
+and what was expected.
 """
 from __future__ import annotations
 
@@ -17,11 +18,12 @@ from models import COMMANDS, ROUTE_MAP_SIZE, default_weights_dir
 from models.errors import ModelFileError
 
 __all__ = ['COMMANDS', 'CommandRuntime', 'ModelFileError', 'PerceptionOutput',
-           'PerceptionRuntime', 'default_weights_dir', 'default_perception_path',
-           'default_mapnet_path']
+           'PerceptionRuntime', 'PolicyRuntime', 'default_weights_dir',
+           'default_perception_path', 'default_mapnet_path', 'default_policy_path']
 
 PERCEPTION_OUTPUTS = ('bottom_rows', 'bottom_confidence', 'steering', 'p_intersection')
 MAPNET_OUTPUTS = ('command_probs',)
+POLICY_OUTPUTS = ('outputs',)
 
 
 def default_perception_path() -> Path:
@@ -32,6 +34,11 @@ def default_perception_path() -> Path:
 def default_mapnet_path() -> Path:
     """``models/weights/mapnet.onnx``."""
     return default_weights_dir() / 'mapnet.onnx'
+
+
+def default_policy_path(policy: str) -> Path:
+    """``models/weights/e2e_<policy>.onnx``."""
+    return default_weights_dir() / f'e2e_{policy}.onnx'
 
 
 @dataclass
@@ -80,7 +87,7 @@ def _check_io(session, path, in_name: str, in_rank: int, in_type: str,
 def _metadata(session) -> dict:
     props = session.get_modelmeta().custom_metadata_map
     out = dict(props)
-    for k in ('config', 'train_seeds', 'val_seeds'):
+    for k in ('config', 'train_seeds', 'val_seeds', 'input_shape', 'cameras', 'metrics'):
         if k in out:
             try:
                 out[k] = json.loads(out[k])
@@ -147,3 +154,58 @@ class CommandRuntime:
         maps = np.ascontiguousarray(maps > 0, dtype=np.uint8)
         (probs,) = self.session.run(['command_probs'], {'route_map': maps})
         return np.asarray(probs, dtype=np.float32)
+
+
+class PolicyRuntime:
+    """An end-to-end policy ONNX model (``e2e_<policy>.onnx``) on ONNX Runtime (CPU).
+
+    ``policy`` and ``k`` come from the file's metadata and must match
+    ``multicam_drive.e2e.SPECS`` (input ``image`` float32 (batch, *input_shape), output
+    ``outputs`` (batch, 3, K)); ``expected_policy`` makes a file of another policy an error.
+    ``run(x)`` takes one preprocessed frame (``multicam_drive.e2e.preprocess``, with or without
+    the batch axis of 1) and returns float32 (3, K); ``run_batch(x)`` (N, 3, K).
+    """
+
+    def __init__(self, path: str | Path, threads: int = 1, expected_policy: str | None = None):
+        from multicam_drive.e2e import SPECS
+
+        self.path = Path(path)
+        what = f'e2e {expected_policy}' if expected_policy else 'e2e policy'
+        self.session = _open_session(self.path, threads, what)
+        self.metadata = _metadata(self.session)
+        policy = self.metadata.get('policy')
+        if policy not in SPECS:
+            raise ModelFileError(f'{self.path}: metadata policy {policy!r}, expected one of '
+                                 f'{", ".join(SPECS)} (an e2e model from multicam-drive '
+                                 'train-e2e)')
+        if expected_policy is not None and policy != expected_policy:
+            raise ModelFileError(f'{self.path}: holds policy {policy!r}, expected '
+                                 f'{expected_policy!r}')
+        spec = SPECS[policy]
+        shape = _check_io(self.session, self.path, 'image', len(spec.input_shape) + 1,
+                          'tensor(float)', POLICY_OUTPUTS)
+        k = self.metadata.get('k')
+        if list(shape[1:]) != list(spec.input_shape) or str(k) != str(spec.k):
+            raise ModelFileError(f'{self.path}: input "image" {shape}, k {k!r}: expected '
+                                 f'[batch, {", ".join(map(str, spec.input_shape))}], k '
+                                 f'{spec.k} for policy {policy!r}')
+        self.policy, self.k, self.spec = policy, spec.k, spec
+        self.input_shape = spec.input_shape
+
+    def run_batch(self, x: np.ndarray) -> np.ndarray:
+        """float32 (N, *input_shape) -> (N, 3, K) raw outputs."""
+        x = np.asarray(x, dtype=np.float32)
+        if x.shape[1:] != self.input_shape:
+            raise ValueError(f'image: expected float32 (N, *{self.input_shape}), '
+                             f'got {x.shape}')
+        (out,) = self.session.run(list(POLICY_OUTPUTS), {'image': np.ascontiguousarray(x)})
+        return np.asarray(out, dtype=np.float32)
+
+    def run(self, x: np.ndarray) -> np.ndarray:
+        """One frame (*input_shape) or (1, *input_shape) -> (3, K)."""
+        x = np.asarray(x, dtype=np.float32)
+        if x.shape == self.input_shape:
+            x = x[None]
+        if x.shape[0] != 1:
+            raise ValueError(f'image: expected one frame, got {x.shape}')
+        return self.run_batch(x)[0]

@@ -64,8 +64,9 @@ def _frame(rng: np.random.Generator, width: int, height: int, size: int):
 
 def make_synthetic_dataset(root: str | Path, seeds=(1, 2, 3, 4, 5), frames: int = 8,
                            width: int = 160, height: int = 128, scenario: str = 'simple',
-                           rng_seed: int = 0) -> Path:
-    """Write ``len(seeds)`` shards of ``frames`` frames each into ``root``; returns ``root``."""
+                           rng_seed: int = 0, stereo: bool = False) -> Path:
+    """Write ``len(seeds)`` shards of ``frames`` frames each into ``root``; returns ``root``.
+    ``stereo`` adds the optional ``stereo`` pair: the center image shifted 2 px each way."""
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     size = ROUTE_MAP_SIZE
@@ -74,8 +75,13 @@ def make_synthetic_dataset(root: str | Path, seeds=(1, 2, 3, 4, 5), frames: int 
         rng = np.random.default_rng([rng_seed, seed])
         parts = [_frame(rng, width, height, size) for _ in range(frames)]
         name = f'shard_{scenario}_{seed:06d}.npz'
-        np.savez(root / name,
-                 images=np.stack([p[0] for p in parts]),
+        images = np.stack([p[0] for p in parts])
+        extra = {}
+        if stereo:
+            extra['stereo'] = np.stack([np.roll(images[:, 1], 2, axis=2),
+                                        np.roll(images[:, 1], -2, axis=2)], axis=1)
+        np.savez(root / name, **extra,
+                 images=images,
                  bottom=np.stack([p[1] for p in parts]),
                  intersection=np.stack([p[2] for p in parts]),
                  steering=np.array([p[3] for p in parts], np.float32),

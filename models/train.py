@@ -540,22 +540,29 @@ class _Trainer:
             'metrics': {k: v for k, v in last.items() if k.startswith('val_')}})
 
     def _write_curves(self) -> None:
-        import matplotlib
+        write_curves(self.out / 'curves.png',
+                     [(f'stage {stage}: {STAGE_NAMES[stage]}',
+                       [h for h in self.history if h['stage'] == stage]) for stage in (1, 2, 3)])
 
-        matplotlib.use('Agg')
-        import matplotlib.pyplot as plt
 
-        fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
-        for ax, stage in zip(axes, (1, 2, 3)):
-            hs = [h for h in self.history if h['stage'] == stage]
-            ax.set_title(f'stage {stage}: {STAGE_NAMES[stage]}')
-            ax.set_xlabel('epoch')
-            if hs:
-                ep = [h['epoch'] for h in hs]
-                ax.plot(ep, [h['train_loss'] for h in hs], 'o-', label='train loss')
-                if 'val_loss' in hs[0]:
-                    ax.plot(ep, [h['val_loss'] for h in hs], 's-', label='val loss')
-                ax.legend()
-        fig.tight_layout()
-        fig.savefig(self.out / 'curves.png', dpi=80)
-        plt.close(fig)
+def write_curves(path: Path, panels: list[tuple[str, list[dict]]]) -> None:
+    """One panel per (title, epoch records with ``epoch``, ``train_loss`` and optionally
+    ``val_loss``): train and validation loss against the epoch, saved as a PNG."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.5), squeeze=False)
+    for ax, (title, hs) in zip(axes[0], panels):
+        ax.set_title(title)
+        ax.set_xlabel('epoch')
+        if hs:
+            ep = [h['epoch'] for h in hs]
+            ax.plot(ep, [h['train_loss'] for h in hs], 'o-', label='train loss')
+            if 'val_loss' in hs[0]:
+                ax.plot(ep, [h['val_loss'] for h in hs], 's-', label='val loss')
+            ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)

@@ -20,9 +20,11 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'dataset': ('multicam_drive.sim.dataset', 'generate labelled frames in the simulator'),
     'sim': ('multicam_drive.sim.cli', 'simulator tools: snapshot | bench | expert-check'),
     'train': ('models.train', 'train the perception networks and MapNet (three stages)'),
+    'train-e2e': ('models.train_e2e', 'train an end-to-end baseline policy (pilotnet, dronet, '
+                  'mve2e, dave, five_action)'),
     'export': ('models.export', 'export trained checkpoints to ONNX'),
     'evaluate-offline': ('models.evaluate_offline', 'Table I metrics on held-out data'),
-    'evaluate': ('multicam_drive.evaluate', 'closed-loop benchmark (Table II; not built yet)'),
+    'evaluate': ('multicam_drive.evaluate', 'closed-loop benchmark: Table II, avoidance rate'),
     'bag': ('multicam_drive.bags', 'rosbag2 tools without a ROS install: record | play | info'),
     'bench': ('multicam_drive.bench', 'pipeline throughput and latency over DDS'),
     'bench-core': ('multicam_drive.bench_core', 'time one fusion + controller core step'),
