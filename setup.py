@@ -14,6 +14,7 @@ NODES = {
     'route_command': 'drive_nodes.route_command:main',
     'sim_vehicle': 'drive_nodes.sim_vehicle:main',
     'demo_recorder': 'drive_nodes.demo_recorder:main',
+    'e2e_policy': 'drive_nodes.e2e_policy:main',
 }
 
 setup(

@@ -31,9 +31,13 @@ from msg_bridges.results import make_header, msg_to_indicators, msg_to_steering
 from multicam_drive.controller import ControllerParams, DriveSupervisor, ShaperParams
 
 
-class DriveController(Node):
-    def __init__(self):
-        super().__init__('drive_controller')
+class SupervisedDriver(Node):
+    """cmd_vel under a supervisor: the output limits, e-stop / enable, the stale timer, the
+    watchdog and /diagnostics. Shared by drive_controller and e2e_policy; a subclass feeds
+    ``self.sup`` and calls ``step()``."""
+
+    def __init__(self, name: str, supervisor_factory):
+        super().__init__(name)
         shaper = ShaperParams(
             v_max=declare(self, 'v_max', 1.0, 'top forward speed (m/s) at Lc = 1', 0.0, 5.0),
             max_yaw_rate=declare(self, 'max_yaw_rate', 1.5, 'yaw rate (rad/s) at steering 1',
@@ -42,9 +46,6 @@ class DriveController(Node):
             max_decel=declare(self, 'max_decel', 2.0, 'slow-down limit (m/s^2)', 0.01, 50.0),
             max_yaw_accel=declare(self, 'max_yaw_accel', 6.0, 'yaw-rate change limit (rad/s^2)',
                                   0.01, 100.0))
-        params = ControllerParams(
-            sigma=declare(self, 'sigma', 0.5, 'Lc below this = obstacle avoidance', 0.0, 1.0),
-            m_eps=declare(self, 'm_eps', 0.1, 'navigation threshold on M_l/M_r', 0.0, 1.0))
         timeout = declare(self, 'timeout', 0.5, 'inputs older than this (s) -> zero velocity',
                           0.01, 10.0)
         rate = declare(self, 'rate_hz', 20.0, 'watchdog rate (Hz) for zero commands', 1.0,
@@ -52,15 +53,13 @@ class DriveController(Node):
         self.stamped = declare(self, 'stamped', False, 'publish TwistStamped instead of Twist')
         self.frame_id = declare(self, 'frame_id', 'base_link', 'frame_id of TwistStamped')
         enabled = declare(self, 'start_enabled', False, 'drive without waiting for enable')
-        self.sup = DriveSupervisor(params, shaper, timeout, enabled)
+        self.sup = supervisor_factory(shaper, timeout, enabled)
         self.faults = FaultLog(self)
         self.state = 'starting'
         self.sent = 0
         self.pub = self.create_publisher(TwistStamped if self.stamped else Twist, 'cmd_vel',
                                          COMMAND_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, 'indicators', self.on_indicators, RESULT_QOS)
-        self.create_subscription(JointState, 'center/steering', self.on_steering, RESULT_QOS)
         self.create_subscription(Bool, 'estop', self.on_estop, COMMAND_QOS)
         self.create_subscription(Bool, 'enable', self.on_enable, COMMAND_QOS)
         self.create_timer(1.0 / rate, self.watchdog)
@@ -87,6 +86,51 @@ class DriveController(Node):
         self.state = state
         self.send(v, w)
 
+    def on_estop(self, msg: Bool) -> None:
+        self.sup.set_estop(msg.data)
+        if msg.data:
+            self.step()
+
+    def on_enable(self, msg: Bool) -> None:
+        self.sup.set_enabled(msg.data)
+        self.get_logger().info('enabled' if msg.data else 'disabled')
+        if not msg.data:
+            self.step()
+
+    def watchdog(self) -> None:
+        now = self.now()
+        if self.sup.estopped or not self.sup.enabled or self.sup.stale(now):
+            self.step()
+
+    def diagnostic_values(self) -> dict:
+        return {}
+
+    def publish_diagnostics(self) -> None:
+        level = {'driving': DIAG_OK, 'disabled': DIAG_OK, 'estop': DIAG_WARN}.get(
+            self.state, DIAG_ERROR)
+        values = {'state': self.state, 'commands_sent': self.sent,
+                  **self.diagnostic_values(), 'enabled': int(self.sup.enabled),
+                  'estop': int(self.sup.estopped),
+                  **{f'rejected_{k}': n for k, n in self.faults.counts.items()}}
+        self.diag_pub.publish(diagnostics_msg(self.get_fully_qualified_name(), level,
+                                              self.state, values,
+                                              make_header(self.get_clock().now().nanoseconds)))
+
+
+class DriveController(SupervisedDriver):
+    def __init__(self):
+        # sigma / m_eps are declared after the shared parameters (order kept for --help)
+        super().__init__('drive_controller', self._supervisor)
+        self.create_subscription(JointState, 'indicators', self.on_indicators, RESULT_QOS)
+        self.create_subscription(JointState, 'center/steering', self.on_steering, RESULT_QOS)
+
+    def _supervisor(self, shaper: ShaperParams, timeout: float, enabled: bool
+                    ) -> DriveSupervisor:
+        params = ControllerParams(
+            sigma=declare(self, 'sigma', 0.5, 'Lc below this = obstacle avoidance', 0.0, 1.0),
+            m_eps=declare(self, 'm_eps', 0.1, 'navigation threshold on M_l/M_r', 0.0, 1.0))
+        return DriveSupervisor(params, shaper, timeout, enabled)
+
     def on_indicators(self, msg: JointState) -> None:
         try:
             stamp, ind, _ = msg_to_indicators(msg)
@@ -106,36 +150,12 @@ class DriveController(Node):
         self.sup.set_steering(s, self.now(), stamp.ns)
         self.stale_timer.reset()
 
-    def on_estop(self, msg: Bool) -> None:
-        self.sup.set_estop(msg.data)
-        if msg.data:
-            self.step()
-
-    def on_enable(self, msg: Bool) -> None:
-        self.sup.set_enabled(msg.data)
-        self.get_logger().info('enabled' if msg.data else 'disabled')
-        if not msg.data:
-            self.step()
-
-    def watchdog(self) -> None:
-        now = self.now()
-        if self.sup.estopped or not self.sup.enabled or self.sup.stale(now):
-            self.step()
-
-    def publish_diagnostics(self) -> None:
-        level = {'driving': DIAG_OK, 'disabled': DIAG_OK, 'estop': DIAG_WARN}.get(
-            self.state, DIAG_ERROR)
+    def diagnostic_values(self) -> dict:
         d = self.sup.decision
-        values = {'state': self.state, 'commands_sent': self.sent,
-                  'branch': d.branch if d else '-', 'enabled': int(self.sup.enabled),
-                  'estop': int(self.sup.estopped),
-                  **{f'rejected_{k}': n for k, n in self.faults.counts.items()}}
-        self.diag_pub.publish(diagnostics_msg(self.get_fully_qualified_name(), level,
-                                              self.state, values,
-                                              make_header(self.get_clock().now().nanoseconds)))
+        return {'branch': d.branch if d else '-'}
 
 
-def _final_zero(node: DriveController) -> None:
+def _final_zero(node: SupervisedDriver) -> None:
     node.send(0.0, 0.0)
     # reliable QoS: wait (bounded) until subscribers have the zero before going away
     node.pub.wait_for_all_acked(Duration(seconds=1.0))

@@ -210,11 +210,33 @@ class DriveSupervisor:
         elif self.stale(now):
             state = 'stale'
         else:
-            self.decision = decide(self.indicators, self._frame_steering(), self.params)
-            p = self.shaper.params
-            v, w = self.shaper.shape(*target_command(self.decision, p.v_max, p.max_yaw_rate),
-                                     dt)
+            v, w = self.shaper.shape(*self._target(), dt)
             return v, w, 'driving'
         self.shaper.reset()
         self.decision = None
         return 0.0, 0.0, state
+
+    def _target(self) -> tuple[float, float]:
+        """(v, w) before shaping, from the fresh inputs: Algorithm 1."""
+        self.decision = decide(self.indicators, self._frame_steering(), self.params)
+        p = self.shaper.params
+        return target_command(self.decision, p.v_max, p.max_yaw_rate)
+
+
+class TargetSupervisor(DriveSupervisor):
+    """The same safety (stale -> zero, e-stop wins, enable gating, clock jumps, limits) for a
+    policy that yields (v, w) itself (the end-to-end baselines): ``set_target`` is its one
+    input and goes stale ``timeout`` after it arrived."""
+
+    def __init__(self, shaper: ShaperParams = ShaperParams(), timeout: float = 0.5,
+                 enabled: bool = False):
+        super().__init__(ControllerParams(), shaper, timeout, enabled)
+        self.target = (0.0, 0.0)
+
+    def set_target(self, v: float, w: float, now: float) -> None:
+        self._clock(now)
+        self.target = (float(v), float(w))
+        self._rx_ind = self._rx_steer = now
+
+    def _target(self) -> tuple[float, float]:
+        return self.target

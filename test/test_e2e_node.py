@@ -1,0 +1,162 @@
+"""e2e_policy as a real process over DDS, on a tiny PilotNet-contract ONNX model whose output
+is known: per branch (turn_left, go_forward, turn_right) s = (0.2, 0.5, -0.4) + mean(Y) - 0.4,
+so a uniform gray 102 image (Y = 0.4) gives exactly the branch constant.
+
+PilotNet's law: v = 0.6 v_max, w = clip(s) max_yaw_rate (v_max 1, max_yaw_rate 1.5); the
+limits are set high so the output equals the law's target from the second frame on.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from conftest import NodeProcess, spin_until
+from geometry_msgs.msg import Twist
+from sensor_msgs.msg import Image, JointState
+
+from drive_nodes.common import COMMAND_QOS, SENSOR_PUB_QOS
+from msg_bridges.image import numpy_to_image
+from msg_bridges.results import command_to_msg, make_header
+
+pytestmark = pytest.mark.timeout(180)
+
+BRANCHES = (0.2, 0.5, -0.4)
+TIMEOUT = 0.4
+
+
+@pytest.fixture(scope='module')
+def tiny_pilotnet(tmp_path_factory):
+    import torch
+
+    from models.export import export_module
+
+    class Tiny(torch.nn.Module):
+        def forward(self, image):
+            y = image[:, 0].mean(dim=(1, 2)).view(-1, 1, 1)
+            return torch.tensor(BRANCHES).view(1, 3, 1) + y - 0.4
+
+    path = tmp_path_factory.mktemp('e2e') / 'e2e_pilotnet.onnx'
+    export_module(Tiny().eval(), torch.zeros(1, 3, 66, 200), path, 'image', ['outputs'],
+                  {'policy': 'pilotnet', 'k': '1'})
+    return path
+
+
+def _gray(value: int, stamp_ns: int) -> Image:
+    img = np.full((128, 160, 3), value, np.uint8)
+    return numpy_to_image(img, 'rgb8', header=make_header(stamp_ns, 'center_camera'))
+
+
+class Rig:
+    def __init__(self, node):
+        self.node = node
+        self.img_pub = node.create_publisher(Image, 'center/image_raw', SENSOR_PUB_QOS)
+        self.cmd_pub = node.create_publisher(JointState, 'command', COMMAND_QOS)
+        self.cmds: list[tuple[float, float, float]] = []
+        node.create_subscription(Twist, 'cmd_vel', lambda m: self.cmds.append(
+            (time.monotonic(), m.linear.x, m.angular.z)), COMMAND_QOS)
+        self.stamp = 1_000_000_000
+
+    def frames(self, n: int, value: int = 102, period: float = 0.05, msg=None) -> None:
+        """Publish n frames and wait for each frame's answer."""
+        for _ in range(n):
+            before = len(self.cmds)
+            self.stamp += 50_000_000
+            self.img_pub.publish(msg if msg is not None else _gray(value, self.stamp))
+            spin_until(self.node, lambda b=before: len(self.cmds) > b, 2.0)
+            spin_until(self.node, lambda: False, period)
+
+    def wait_matched(self, proc: NodeProcess) -> None:
+        assert spin_until(self.node, lambda: self.img_pub.get_subscription_count() > 0
+                          and self.node.count_publishers('cmd_vel') > 0, 30.0), proc.output()
+
+
+def _start(tiny, *extra):
+    from pathlib import Path
+
+    log = Path(tiny).with_name(f'node_{time.monotonic_ns()}.log')
+    return NodeProcess('e2e_policy', ['--ros-args', '-p', 'policy:=pilotnet', '-p',
+                                      f'model:={tiny}', '-p', 'start_enabled:=true',
+                                      '-p', f'timeout:={TIMEOUT}', '-p', 'max_accel:=20.0',
+                                      '-p', 'max_yaw_accel:=100.0', *extra], log)
+
+
+def test_images_in_expected_cmd_vel_branch_by_command_stale_bad_image_shutdown(
+        ros_node, tiny_pilotnet):
+    rig = Rig(ros_node)
+    proc = _start(tiny_pilotnet)
+    try:
+        rig.wait_matched(proc)
+        # no command yet: go_forward -> s 0.5
+        rig.frames(4)
+        assert len(rig.cmds) >= 4, proc.output()
+        _, v, w = rig.cmds[-1]
+        assert v == pytest.approx(0.6, abs=1e-4) and w == pytest.approx(0.75, abs=1e-4)
+        # the image reaches the network: gray 153 (Y = 0.6) adds 0.2 -> s 0.7
+        rig.frames(3, value=153)
+        assert rig.cmds[-1][2] == pytest.approx(0.7 * 1.5, abs=1e-3)
+        # a route command picks its branch: turn_right -> s -0.4
+        rig.cmd_pub.publish(command_to_msg('turn_right', 1.0, make_header(rig.stamp)))
+        spin_until(ros_node, lambda: False, 0.3)
+        rig.frames(4)
+        assert rig.cmds[-1][2] == pytest.approx(-0.6, abs=1e-3)
+        assert rig.cmds[-1][1] == pytest.approx(0.6, abs=1e-4)
+
+        # stale: no frames -> zero within timeout (+ slack), then zeros keep coming
+        t_last = time.monotonic()
+        n0 = len(rig.cmds)
+        assert spin_until(ros_node, lambda: any(c[1] == 0.0 and c[2] == 0.0
+                                                for c in rig.cmds[n0:]), 3.0)
+        first_zero = next(c for c in rig.cmds[n0:] if c[1] == 0.0 and c[2] == 0.0)
+        assert first_zero[0] - t_last < TIMEOUT + 0.35
+        spin_until(ros_node, lambda: False, 0.3)
+        assert all(c[1] == 0.0 and c[2] == 0.0 for c in rig.cmds[-3:])
+
+        # driving again, then a bad image (wrong step): zero at once, no crash
+        rig.frames(4)
+        assert rig.cmds[-1][1] > 0.5
+        bad = _gray(102, rig.stamp + 50_000_000)
+        bad.step = 7
+        n1 = len(rig.cmds)
+        rig.frames(1, msg=bad)
+        assert rig.cmds[n1:] and rig.cmds[n1][1:] == (0.0, 0.0)
+        assert proc.alive()
+        rig.frames(3)
+        assert rig.cmds[-1][1] == pytest.approx(0.6, abs=1e-4), 'drives on good frames again'
+        assert 'rejected input [' in proc.output()
+
+        # shutdown: the last command is zero
+        n2 = len(rig.cmds)
+        assert proc.stop() == 0
+        spin_until(ros_node, lambda: len(rig.cmds) > n2 and rig.cmds[-1][1:] == (0.0, 0.0),
+                   3.0)
+        assert rig.cmds[-1][1:] == (0.0, 0.0)
+    finally:
+        proc.stop()
+
+
+def test_estop_wins_and_wrong_model_exits_2(ros_node, tiny_pilotnet, tmp_path):
+    from std_msgs.msg import Bool
+
+    rig = Rig(ros_node)
+    estop = ros_node.create_publisher(Bool, 'estop', COMMAND_QOS)
+    proc = _start(tiny_pilotnet)
+    try:
+        rig.wait_matched(proc)
+        rig.frames(3)
+        assert rig.cmds[-1][1] > 0.5
+        assert spin_until(ros_node, lambda: estop.get_subscription_count() > 0, 10.0)
+        estop.publish(Bool(data=True))
+        spin_until(ros_node, lambda: False, 0.3)
+        n = len(rig.cmds)
+        rig.frames(3)
+        assert len(rig.cmds) > n and all(c[1:] == (0.0, 0.0) for c in rig.cmds[n:])
+    finally:
+        proc.stop()
+    # a model of another policy: one line naming the file, exit 2
+    wrong = NodeProcess('e2e_policy', ['--ros-args', '-p', 'policy:=dronet', '-p',
+                                       f'model:={tiny_pilotnet}'], tmp_path / 'wrong.log')
+    wrong.proc.wait(30)
+    assert wrong.proc.returncode == 2
+    assert str(tiny_pilotnet) in wrong.output() and "expected 'dronet'" in wrong.output()
+    wrong.stop()
