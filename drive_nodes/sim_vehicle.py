@@ -31,7 +31,9 @@ step of the episode, t in episode sim seconds) is appended there, for trajectory
 wait_subscribers:=N holds the first observation (and every step) until each camera image
 (the stereo pair's too with stereo:=true), odom and /clock publisher has N matched
 subscriptions at the DDS level, so a lock-stepped run that is recorded or measured loses no
-frame to late discovery.
+frame to late discovery. wait_topics (comma-separated, e.g. 'center/image_raw,/clock')
+narrows the watch to the topics a graph actually reads (a center-camera policy never
+subscribes to the side cameras).
 
 lockstep: one simulation step of dt per cmd_vel received (or, if none arrives within
 lockstep_timeout wall seconds, one step with a zero command), so a run is deterministic and
@@ -113,6 +115,9 @@ class SimVehicle(Node):
                                         'observation until every camera, odom and clock '
                                         'publisher has this many matched subscriptions',
                                         0, 100)
+        self.wait_topics = [t.strip() for t in declare(
+            self, 'wait_topics', '', 'comma-separated topics wait_subscribers watches (empty: '
+            'every camera image, odom and clock)').split(',') if t.strip()]
         self.publish_clock = declare(self, 'publish_clock', True, 'publish /clock')
         self.publish_top_down = declare(self, 'publish_top_down', False, 'publish top_down')
         self.trajectory_path = declare(self, 'trajectory_path', '', "append each episode's "
@@ -168,6 +173,7 @@ class SimVehicle(Node):
         self.held = self.env.reset(0)     # the first observation, until subscribers match
         self.trajectory = {k: [] for k in ('t', 'x', 'y', 'yaw')}
         self.record(self.held)
+        self.watched = self.watched_publishers()
         self.hold_timer = self.create_timer(0.02, self.release_when_matched)
         self.release_when_matched()
         if self.mode == 'lockstep':
@@ -177,13 +183,26 @@ class SimVehicle(Node):
         self.get_logger().info(f'seed {seed} {scenario}/{task}, {self.mode}, dt {self.dt} s')
 
     # -------------------------------------------------------------- stepping
+    def watched_publishers(self) -> list:
+        """The publishers ``wait_subscribers`` watches (``wait_topics``, else the defaults)."""
+        default = [*self.pubs_img.values(), self.pub_odom]
+        if self.publish_clock:
+            default.append(self.pub_clock)
+        if not self.wait_topics:
+            return default
+        ns = self.get_namespace().rstrip('/')
+        full = {t if t.startswith('/') else f'{ns}/{t}' for t in self.wait_topics}
+        watched = {p.topic_name: p for p in self.publishers if p.topic_name in full}
+        unknown = full - set(watched)
+        if unknown:
+            raise ValueError(f'wait_topics: this simulator publishes no {sorted(unknown)}')
+        return list(watched.values())
+
     def release_when_matched(self) -> None:
         """Publish the held first observation once every watched publisher is matched."""
         if self.held is None:
             return
-        watched = [*self.pubs_img.values(), self.pub_odom]
-        if self.publish_clock:
-            watched.append(self.pub_clock)
+        watched = self.watched
         if min(p.get_subscription_count() for p in watched) < self.wait_subscribers:
             self.get_logger().info(
                 f'waiting for {self.wait_subscribers} subscribers on '
@@ -289,7 +308,7 @@ class SimVehicle(Node):
 
 
 def main(args=None):
-    run_node(SimVehicle, args, help_text=__doc__)
+    run_node(SimVehicle, args, help_text=__doc__, fatal=(ValueError,))
 
 
 if __name__ == '__main__':

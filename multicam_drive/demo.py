@@ -95,6 +95,18 @@ def resolve_perception(mode: str, perception_model: str, mapnet_model: str) -> s
     return mode
 
 
+def ros_params_file(params: str | None, directory: Path) -> str:
+    """``--params``: None -> config/sim.yaml (when shipped), '' -> none, else that file.
+    Validated (raises graph.ConfigError); returns the rcl-readable copy written to
+    ``directory`` ('' when there is none)."""
+    pf = graph.config_path('sim.yaml') if params is None else \
+        (Path(params) if params else None)
+    if pf is None or (params is None and not pf.is_file()):
+        return ''
+    pcfg = graph.load_params_file(pf)
+    return str(graph.write_ros_params(pcfg, directory)) if pcfg.ros_params else ''
+
+
 def _read_json(path: Path) -> dict | None:
     try:
         return json.loads(path.read_text())
@@ -130,17 +142,11 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
-    params_file = ''
-    pf = graph.config_path('sim.yaml') if args.params is None else \
-        (Path(args.params) if args.params else None)
-    if pf is not None and (args.params is not None or pf.is_file()):
-        try:
-            pcfg = graph.load_params_file(pf)
-        except graph.ConfigError as exc:
-            print(f'error: {exc}', file=sys.stderr)
-            return 2
-        if pcfg.ros_params:
-            params_file = str(graph.write_ros_params(pcfg, out / 'logs'))
+    try:
+        params_file = ros_params_file(args.params, out / 'logs')
+    except graph.ConfigError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
     for name in ('recording.json', 'frames.npz', 'progress.json', 'metrics.jsonl',
                  'report.json', 'report.md', 'trajectory.png', 'run.mp4'):
         (out / name).unlink(missing_ok=True)

@@ -68,7 +68,7 @@ ENUMS: dict[tuple[str, str], tuple[str, ...]] = {
     ('perception', 'role'): ('left', 'center', 'right', 'all'),
     ('camera_ingest', 'transport'): ('raw', 'compressed'),
     ('sim_vehicle', 'scenario'): ('simple', 'complex'),
-    ('sim_vehicle', 'task'): ('no_map', 'with_map'),
+    ('sim_vehicle', 'task'): ('no_map', 'with_map', 'avoid'),
     ('sim_vehicle', 'mode'): ('lockstep', 'realtime'),
 }
 COMMON_PARAMS = ('use_sim_time', 'start_type_description_service')  # every rclpy node
@@ -181,15 +181,125 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
         'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
         'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
         'metrics_path': str(cfg.metrics_path)}))
+    return _finish(specs, cfg.params_file, cfg.extra_params)
+
+
+def _finish(specs: list[NodeSpec], params_file: str, extra_params: dict[str, dict]
+            ) -> list[NodeSpec]:
+    """Give every process the params file and apply ``--param PROC.NAME=VALUE`` extras."""
     for s in specs:
-        s.params_files = [str(cfg.params_file)] if cfg.params_file else []
+        s.params_files = [str(params_file)] if params_file else []
     by_name = {s.name: s for s in specs}
-    for proc, extra in cfg.extra_params.items():
+    for proc, extra in extra_params.items():
         if proc not in by_name:
             raise ValueError(f'--param: no process {proc!r} in this graph '
                              f'(have: {", ".join(by_name)})')
         by_name[proc].params.update(extra)
     return specs
+
+
+# ------------------------------------------------------------------- the benchmark graphs
+
+# ``multicam-drive evaluate``: ours (three cameras), sv (our pipeline on the center camera
+# alone: fusion's center-only rule) and the end-to-end baselines (multicam_drive.e2e).
+E2E_POLICIES = ('pilotnet', 'dronet', 'mve2e', 'dave', 'five_action')
+EVAL_POLICIES = ('ours', 'sv', *E2E_POLICIES)
+# the simulator cameras each graph reads (for wait_subscribers)
+POLICY_CAMERAS: dict[str, tuple[str, ...]] = {
+    'ours': CAMERAS, 'sv': ('center',), 'pilotnet': ('center',), 'dronet': ('center',),
+    'mve2e': CAMERAS, 'dave': ('stereo_left', 'stereo_right'), 'five_action': ('center',)}
+
+
+@dataclass
+class EvalConfig:
+    """One benchmark episode: a policy on one world."""
+
+    policy: str = 'ours'
+    seed: int = 0
+    scenario: str = 'complex'
+    task: str = 'with_map'              # no_map | with_map | avoid
+    duration: float = 120.0
+    mode: str = 'lockstep'
+    perception: str = 'onnx'            # onnx | oracle (ours/sv: exact labels; e2e: the
+    #                                     simulator's route command instead of MapNet)
+    model: str = ''                     # e2e policy ONNX (default e2e_<policy>.onnx)
+    perception_model: str = ''
+    mapnet_model: str = ''
+    threads: int = 1
+    metrics_path: str = ''
+    trajectory_path: str = ''
+    params_file: str = ''
+    obstacle_kind: str = ''             # task avoid
+    obstacle_distance: float = 0.0
+    extra_params: dict[str, dict] = field(default_factory=dict)
+
+
+def _sim_params(cfg: EvalConfig) -> dict:
+    """The simulator's benchmark parameters. ``wait_subscribers`` 1 with ``wait_topics`` =
+    the cameras the policy reads (odom for the oracle, which reads no image) and /clock holds
+    the first frame until the graph is matched, so no episode loses its first frame."""
+    stereo = cfg.policy == 'dave'
+    if cfg.perception == 'onnx' or cfg.policy in E2E_POLICIES:
+        wait = [f'stereo/{c.removeprefix("stereo_")}/image_raw' if c.startswith('stereo_')
+                else f'{c}/image_raw' for c in POLICY_CAMERAS[cfg.policy]]
+    else:
+        wait = ['odom']
+    p = {'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
+         'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
+         'metrics_path': str(cfg.metrics_path), 'wait_subscribers': 1,
+         'wait_topics': ','.join([*wait, '/clock'])}
+    if cfg.trajectory_path:
+        p['trajectory_path'] = str(cfg.trajectory_path)
+    if stereo:
+        p['stereo'] = True
+    if cfg.task == 'avoid':
+        p['obstacle_kind'] = cfg.obstacle_kind
+        p['obstacle_distance'] = float(cfg.obstacle_distance)
+    return p
+
+
+def eval_graph(cfg: EvalConfig) -> list[NodeSpec]:
+    """Processes of one benchmark episode, in start order (the simulator last).
+
+    ``ours``: the demo's graph (:func:`sim_graph`, three-camera perception) without the
+    recorder; ``sv``: the same with one perception process, role center (no side results, so
+    fusion uses its center-only rule from the first frame); an e2e policy: ``e2e_policy``
+    (+ ``route_command`` with the map) and the simulator (``stereo:=true`` for dave)."""
+    if cfg.policy not in EVAL_POLICIES:
+        raise ValueError(f'unknown policy {cfg.policy!r}; one of {", ".join(EVAL_POLICIES)}')
+    sim_time = {'use_sim_time': True}
+    oracle = cfg.perception == 'oracle'
+    if cfg.policy in ('ours', 'sv'):
+        demo = DemoConfig(seed=cfg.seed, scenario=cfg.scenario, task=cfg.task,
+                          duration=cfg.duration, mode=cfg.mode, perception=cfg.perception,
+                          per_camera=cfg.policy == 'sv',
+                          perception_model=cfg.perception_model, mapnet_model=cfg.mapnet_model,
+                          threads=cfg.threads, metrics_path=cfg.metrics_path)
+        specs = [s for s in sim_graph(demo)[:-1] if s.script != 'demo_recorder']
+        if cfg.policy == 'sv':
+            specs = [s for s in specs if s.name not in ('left/perception', 'right/perception')]
+            side = {f'{c}/{t}' for c in ('left', 'right') for t in ('bottom_pixels',
+                                                                    'intersection')}
+            for s in specs:
+                s.remaps = [(a, b) for a, b in s.remaps if a not in side]
+    else:
+        specs = []
+        eparams = {**sim_time, 'policy': cfg.policy, 'threads': int(cfg.threads),
+                   'start_enabled': True}
+        if cfg.model:
+            eparams['model'] = str(cfg.model)
+        remaps = []
+        if cfg.task == 'with_map':
+            if oracle:
+                remaps = [('command', 'gt/command')]
+            else:
+                rparams = {**sim_time, 'threads': 1}
+                if cfg.mapnet_model:
+                    rparams['model'] = str(cfg.mapnet_model)
+                specs.append(NodeSpec('route_command', 'route_command', '', rparams))
+        specs.append(NodeSpec('e2e_policy', 'e2e_policy', '', eparams, remaps))
+    specs.append(NodeSpec('sim_vehicle', 'sim_vehicle', '', _sim_params(cfg)))
+    return _finish(specs, cfg.params_file, cfg.extra_params)
 
 
 # ------------------------------------------------------------------- the robot graph

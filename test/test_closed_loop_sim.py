@@ -76,3 +76,30 @@ def test_sim_holds_its_first_frame_until_subscribers_match(ros_node, start_node)
     assert stamps[0] == 0, stamps                  # the held frame, not the 20th step
     assert stamps[1] == 50_000_000, stamps         # then one dt per zero-command step
     assert time.monotonic() - t0 < 60
+
+
+def test_wait_topics_narrows_the_hold_to_the_topics_a_graph_reads(ros_node, start_node):
+    """A center-camera graph: wait_topics center/image_raw,/clock releases the first frame
+    with the side cameras and odom unsubscribed; an unknown topic is one error line, exit 2."""
+    from conftest import spin_until
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Image
+
+    from drive_nodes.common import SENSOR_QOS
+
+    bad = start_node('sim_vehicle', '--ros-args', '-p', 'wait_subscribers:=1',
+                     '-p', 'wait_topics:=center/image_raw,no/such/topic')
+    assert bad.proc.wait(60) == 2, bad.output()
+    assert "publishes no ['/no/such/topic']" in bad.output(), bad.output()
+    assert 'Traceback' not in bad.output(), bad.output()
+
+    sim = start_node('sim_vehicle', '--ros-args', '-p', 'scenario:=simple', '-p', 'seed:=0',
+                     '-p', 'lockstep_timeout:=0.05', '-p', 'wait_subscribers:=1',
+                     '-p', 'wait_topics:=center/image_raw,/clock')
+    stamps = []
+    ros_node.create_subscription(Clock, '/clock', lambda m: None, 10)
+    ros_node.create_subscription(Image, '/center/image_raw',
+                                 lambda m: stamps.append(m.header.stamp.sec * 10**9
+                                                         + m.header.stamp.nanosec), SENSOR_QOS)
+    assert spin_until(ros_node, lambda: len(stamps) >= 2, 60), sim.output()
+    assert stamps[:2] == [0, 50_000_000], stamps

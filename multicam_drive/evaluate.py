@@ -1,0 +1,433 @@
+"""`multicam-drive evaluate`: the closed-loop benchmark (the paper's Table II) over the node
+graphs of :func:`multicam_drive.graph.eval_graph`.
+
+For every policy x task x scenario, ``--runs`` episodes on worlds ``--seed-base + i``, each a
+lock-stepped simulator + the policy's nodes as separate processes over DDS, on its own
+ROS_DOMAIN_ID (``--workers`` episodes at a time). Each episode's metrics come from
+sim_vehicle's ``metrics_path``, its trajectory from ``trajectory_path``. A failed episode
+(a node died, no metrics, past its wall-time limit) is retried once, then reported in
+``failed`` (never silently dropped). ``--avoidance`` adds the avoidance-rate test (task
+avoid: ``--avoid-runs`` per obstacle kind, distances spread over 1-2 m).
+
+Writes OUT/report.json, OUT/report.md, OUT/bars.png, OUT/trajectories/*.png
+(multicam_drive.benchmark_report) and OUT/episodes/<id>/ (metrics, trajectory, node logs);
+``--report-only OUT`` rebuilds the report from OUT/report.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import shlex
+import sys
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from multicam_drive import graph
+from multicam_drive.demo import STOP_TIMEOUT_S, parse_params, ros_params_file
+
+TASKS = ('no_map', 'with_map')
+SCENARIOS = ('simple', 'complex')
+# the metrics aggregated per cell (sim_vehicle's episode metrics keys)
+METRICS = ('driving_length_m', 'driving_time_s', 'interventions', 'missed_intersections',
+           'route_completion', 'collisions_per_km', 'centerline_deviation_m',
+           'heading_deviation_deg', 'wrong_lane_s')
+
+
+def _avoid_constants() -> tuple[tuple[str, ...], tuple[float, float]]:
+    from multicam_drive.sim import world
+
+    return (tuple(getattr(world, 'AVOID_KINDS', world.OBSTACLE_KINDS)),
+            tuple(getattr(world, 'AVOID_DISTANCE_RANGE', (1.0, 2.0))))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``multicam-drive evaluate``."""
+    parser.add_argument('--policies', default=','.join(graph.EVAL_POLICIES),
+                        help=f'comma list of {", ".join(graph.EVAL_POLICIES)} (default all)')
+    parser.add_argument('--tasks', default=','.join(TASKS))
+    parser.add_argument('--scenarios', default=','.join(SCENARIOS))
+    parser.add_argument('--runs', type=int, default=10, help='episodes per cell (default 10)')
+    parser.add_argument('--seed-base', type=int, default=100,
+                        help='run i uses world seed SEED_BASE + i (default 100)')
+    parser.add_argument('--workers', type=int, default=2, help='episodes in parallel')
+    parser.add_argument('--duration', type=float, default=120.0,
+                        help='episode limit in simulated seconds (default 120)')
+    parser.add_argument('--avoidance', action='store_true',
+                        help='also run the avoidance-rate test (task avoid)')
+    parser.add_argument('--avoid-runs', type=int, default=10,
+                        help='avoidance episodes per obstacle kind (default 10)')
+    parser.add_argument('--no-benchmark', action='store_true',
+                        help='skip the Table II episodes (with --avoidance: only that test)')
+    parser.add_argument('--perception', choices=('onnx', 'oracle'), default='onnx',
+                        help='oracle: ours/sv on the exact labels, e2e on the simulator\'s '
+                        'route command (a test of the harness, not a result)')
+    parser.add_argument('--model', action='append', default=[], metavar='POLICY=FILE',
+                        help='e2e model file for a policy (default models/weights/'
+                        'e2e_<policy>.onnx; repeatable)')
+    parser.add_argument('--threads', type=int, default=1, help='ONNX Runtime threads per node')
+    parser.add_argument('--params', default=None, metavar='FILE',
+                        help="ROS params file (default config/sim.yaml; '' for none)")
+    parser.add_argument('--param', action='append', default=[], metavar='PROC.NAME=VALUE',
+                        help='extra node parameter (repeatable)')
+    parser.add_argument('--episode-timeout', type=float, default=0.0,
+                        help='wall seconds per episode before it counts as failed '
+                        '(default 60 + 20 x duration)')
+    parser.add_argument('--out', default='eval_out', help='output folder (default eval_out)')
+    parser.add_argument('--report-only', metavar='DIR', default=None,
+                        help='rebuild the report of DIR/report.json and exit')
+    parser.add_argument('--resume', action='store_true',
+                        help='reuse every episode of OUT that already finished with the same '
+                        'policy, world seed, scenario and task (an interrupted or extended run '
+                        'goes on where it stopped)')
+    parser.add_argument('--json', action='store_true', help='print report.json to stdout')
+
+
+# ------------------------------------------------------------------- episodes
+
+@dataclass
+class Episode:
+    """One episode to run: a cell (policy, task, scenario) and a run index."""
+
+    policy: str
+    task: str
+    scenario: str
+    run: int
+    seed: int
+    obstacle_kind: str = ''
+    obstacle_distance: float = 0.0
+
+    @property
+    def id(self) -> str:
+        extra = f'_{self.obstacle_kind}' if self.obstacle_kind else ''
+        return f'{self.policy}_{self.task}_{self.scenario}{extra}_{self.run:02d}'
+
+
+class EpisodeError(RuntimeError):
+    pass
+
+
+# set on Ctrl-C: every running episode stops its graph, no queued one starts
+STOPPING = threading.Event()
+
+
+def plan(policies, tasks, scenarios, runs: int, seed_base: int) -> list[Episode]:
+    """The Table II episodes, cell by cell."""
+    return [Episode(p, t, s, i, seed_base + i) for p in policies for t in tasks
+            for s in scenarios for i in range(runs)]
+
+
+def plan_avoidance(policies, runs: int, seed_base: int, kinds=None, distances=None
+                   ) -> list[Episode]:
+    """``runs`` avoid-task episodes per policy and obstacle kind, distances evenly spread
+    over the task's range (1-2 m)."""
+    k_default, d_range = _avoid_constants()
+    kinds = k_default if kinds is None else kinds
+    lo, hi = d_range if distances is None else distances
+    ds = np.linspace(lo, hi, runs) if runs > 1 else np.array([(lo + hi) / 2])
+    return [Episode(p, 'avoid', 'simple', i, seed_base + i, k, round(float(ds[i]), 3))
+            for p in policies for k in kinds for i in range(runs)]
+
+
+def read_trajectory(path: Path) -> np.ndarray | None:
+    """(N, 4) t, x, y, yaw from sim_vehicle's trajectory file (JSON lines ``{"episode", "t",
+    "x", "y", "yaw"}``, JSON or NPZ), else None."""
+    try:
+        if path.suffix == '.npz':
+            with np.load(path) as z:
+                d = {k: z[k] for k in z.files}
+        else:       # JSON, or JSON lines (one per episode): the last episode's
+            lines = path.read_text().strip().splitlines()
+            d = json.loads(lines[-1]) if len(lines) > 1 else json.loads(lines[0])
+    except (OSError, ValueError, IndexError):
+        return None
+    if isinstance(d, dict) and 'samples' in d:
+        d = d['samples']
+    if isinstance(d, dict):
+        if all(k in d for k in ('x', 'y')):
+            n = len(d['x'])
+            cols = [d.get('t', np.arange(n)), d['x'], d['y'], d.get('yaw', np.zeros(n))]
+            return np.asarray(np.stack([np.asarray(c, np.float64) for c in cols], 1))
+        for key in ('trajectory', 'txyy', 'pose'):
+            if key in d:
+                d = d[key]
+                break
+    a = np.asarray(d, dtype=np.float64)
+    return a if a.ndim == 2 and a.shape[1] >= 3 else None
+
+
+def run_episode(cfg: graph.EvalConfig, work: Path, domain_id: int, timeout_s: float) -> dict:
+    """Run one episode; its metrics dict (+ ``trajectory`` path, ``wall_time_s``).
+    Raises EpisodeError naming what failed (the group is always stopped)."""
+    work.mkdir(parents=True, exist_ok=True)
+    for name in ('metrics.jsonl', 'trajectory.json'):
+        (work / name).unlink(missing_ok=True)
+    specs = graph.eval_graph(cfg)
+    env = graph.ros_env({**os.environ, 'ROS_DOMAIN_ID': str(domain_id)})
+    group = graph.ProcessGroup(work / 'logs', env)
+    sim = specs[-1]
+    try:
+        # all at once: the simulator holds its first frame until the policy's camera topics
+        # are matched (wait_subscribers), and the nodes subscribe once their models load
+        for s in specs:
+            group.start(s)
+        t_sim = time.monotonic()
+        while True:
+            dead = group.exited()
+            if sim.name in dead:
+                break
+            if dead:
+                name, rc = next(iter(dead.items()))
+                raise EpisodeError(f'{name} exited during the episode (exit code {rc}): '
+                                   f'{group.tail(name, 3)}')
+            if time.monotonic() - t_sim > timeout_s:
+                raise EpisodeError(f'episode not done after {timeout_s:g} wall s')
+            if STOPPING.is_set():
+                raise EpisodeError('interrupted')
+            time.sleep(0.2)
+        wall = time.monotonic() - t_sim
+        rc = group.procs[sim.name].returncode
+        if rc != 0:
+            raise EpisodeError(f'sim_vehicle failed (exit code {rc}): {group.tail(sim.name, 3)}')
+    except graph.StartError as exc:
+        raise EpisodeError(str(exc)) from None
+    finally:
+        group.stop(timeout=STOP_TIMEOUT_S)
+    lines = (work / 'metrics.jsonl').read_text().splitlines() \
+        if (work / 'metrics.jsonl').is_file() else []
+    if not lines:
+        raise EpisodeError('sim_vehicle wrote no episode metrics')
+    m = json.loads(lines[-1])
+    m['wall_time_s'] = round(wall, 2)
+    m['trajectory'] = str(work / 'trajectory.json') \
+        if (work / 'trajectory.json').is_file() else None
+    (work / 'result.json').write_text(json.dumps(m) + '\n')
+    return m
+
+
+def finished_result(ep: Episode, work: Path) -> dict | None:
+    """The saved result of an episode that already ran with ``ep``'s world, or None."""
+    try:
+        m = json.loads((work / 'result.json').read_text())
+    except (OSError, ValueError):
+        return None
+    same = (m.get('seed'), m.get('scenario'), m.get('task')) == (ep.seed, ep.scenario, ep.task)
+    if ep.task == 'avoid':
+        same = same and m.get('obstacle_kind') == ep.obstacle_kind and \
+            abs(float(m.get('obstacle_distance_m') or 0.0) - ep.obstacle_distance) < 1e-6
+    return m if same else None
+
+
+# ------------------------------------------------------------------- aggregation
+
+def mean_std(values) -> tuple[float | None, float | None]:
+    """Mean and sample standard deviation (ddof 1; 0 for one value) of the non-None values;
+    (None, None) when there are none."""
+    v = np.asarray([x for x in values if x is not None], dtype=np.float64)
+    if v.size == 0:
+        return None, None
+    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
+
+
+def aggregate(runs: list[dict], keys=METRICS) -> dict:
+    """One cell: mean and std of each metric over its runs, the runs themselves."""
+    mean, std = {}, {}
+    for k in keys:
+        mean[k], std[k] = mean_std(r.get(k) for r in runs)
+    walls = [r['wall_time_s'] for r in runs if r.get('wall_time_s') is not None]
+    return {'n': len(runs), 'mean': mean, 'std': std, 'runs': runs,
+            'wall_time_s': {'mean': mean_std(walls)[0], 'total': float(sum(walls))}}
+
+
+def avoidance_summary(runs: list[dict]) -> dict:
+    """Avoidance rate (share of runs with ``avoided``) and the runs."""
+    ok = [bool(r.get('avoided')) for r in runs]
+    return {'n': len(runs), 'avoided': int(sum(ok)),
+            'rate': float(np.mean(ok)) if ok else None, 'runs': runs}
+
+
+def build_results(done: dict[str, dict], episodes: list[Episode]) -> dict:
+    """``results[policy][task][scenario]`` cells (and ``avoidance[policy][kind]``) from the
+    finished episodes (episode id -> metrics)."""
+    results: dict = {}
+    avoid: dict = {}
+    for ep in episodes:
+        m = done.get(ep.id)
+        if m is None:
+            continue
+        row = {'run': ep.run, 'seed': ep.seed, **m}
+        if ep.task == 'avoid':
+            row['obstacle_distance'] = ep.obstacle_distance
+            avoid.setdefault(ep.policy, {}).setdefault(ep.obstacle_kind, []).append(row)
+        else:
+            results.setdefault(ep.policy, {}).setdefault(ep.task, {}).setdefault(
+                ep.scenario, []).append(row)
+    return {
+        'results': {p: {t: {s: aggregate(r) for s, r in ts.items()} for t, ts in tasks.items()}
+                    for p, tasks in results.items()},
+        'avoidance': {p: {k: avoidance_summary(r) for k, r in kinds.items()}
+                      for p, kinds in avoid.items()},
+    }
+
+
+# ------------------------------------------------------------------- the command
+
+def _split(text: str, allowed: tuple[str, ...], what: str) -> list[str]:
+    items = [x.strip() for x in text.split(',') if x.strip()]
+    bad = [x for x in items if x not in allowed]
+    if bad or not items:
+        raise ValueError(f'--{what}: {", ".join(bad) or "(empty)"} not among '
+                         f'{", ".join(allowed)}')
+    return items
+
+
+def _models(items: list[str]) -> dict[str, str]:
+    out = {}
+    for item in items:
+        name, sep, path = item.partition('=')
+        if not sep or name not in graph.E2E_POLICIES or not path:
+            raise ValueError(f'--model {item!r}: expected POLICY=FILE with POLICY one of '
+                             f'{", ".join(graph.E2E_POLICIES)}')
+        out[name] = str(Path(path).resolve())
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from multicam_drive import benchmark_report
+
+    if args.report_only:
+        out = Path(args.report_only)
+        try:
+            rep = json.loads((out / 'report.json').read_text())
+        except (OSError, ValueError) as exc:
+            print(f'error: {out / "report.json"}: {exc}', file=sys.stderr)
+            return 1
+        benchmark_report.write_all(rep, out)
+        print(benchmark_report.markdown(rep) if not args.json else json.dumps(rep, indent=2))
+        return 0
+    try:
+        policies = _split(args.policies, graph.EVAL_POLICIES, 'policies')
+        tasks = _split(args.tasks, TASKS, 'tasks')
+        scenarios = _split(args.scenarios, SCENARIOS, 'scenarios')
+        models = _models(args.model)
+        extra = parse_params(args.param)
+        if args.runs < 1 or args.workers < 1 or args.duration <= 0:
+            raise ValueError('--runs, --workers and --duration must be positive')
+    except ValueError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        params_file = ros_params_file(args.params, out / 'logs')
+    except graph.ConfigError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    episodes = [] if args.no_benchmark else plan(policies, tasks, scenarios, args.runs,
+                                                 args.seed_base)
+    if args.avoidance:
+        episodes += plan_avoidance(policies, args.avoid_runs, args.seed_base)
+    timeout_s = args.episode_timeout or 60.0 + 20.0 * args.duration
+
+    def config(ep: Episode) -> graph.EvalConfig:
+        work = out / 'episodes' / ep.id
+        cfg = graph.EvalConfig(
+            policy=ep.policy, seed=ep.seed, scenario=ep.scenario, task=ep.task,
+            duration=args.duration if ep.task != 'avoid' else 0.0, perception=args.perception,
+            model=models.get(ep.policy, ''), threads=args.threads,
+            metrics_path=str(work / 'metrics.jsonl'),
+            trajectory_path=str(work / 'trajectory.json'), params_file=params_file,
+            obstacle_kind=ep.obstacle_kind, obstacle_distance=ep.obstacle_distance)
+        names = {s.name for s in graph.eval_graph(cfg)}
+        # --param PROC.NAME=VALUE applies to the graphs that have PROC
+        cfg.extra_params = {p: dict(v) for p, v in extra.items() if p in names}
+        return cfg
+
+    try:
+        procs = set()
+        for ep in episodes:                     # every graph builds before anything starts
+            procs |= {s.name for s in graph.eval_graph(config(ep))}
+        unknown = sorted(set(extra) - procs)
+        if unknown:
+            raise ValueError(f'--param: no process {unknown[0]!r} in any graph '
+                             f'(have: {", ".join(sorted(procs))})')
+    except ValueError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    base = int(graph.ros_env()['ROS_DOMAIN_ID'])
+    domains: queue.Queue[int] = queue.Queue()
+    for i in range(args.workers):
+        domains.put((base - 1 + i) % 100 + 1)
+
+    def attempt(ep: Episode) -> tuple[Episode, dict | None, list[str]]:
+        errors = []
+        if args.resume and (m := finished_result(ep, out / 'episodes' / ep.id)) is not None:
+            return ep, m, errors
+        for _ in range(2):                      # one retry
+            if STOPPING.is_set():
+                return ep, None, [*errors, 'interrupted']
+            d = domains.get()
+            try:
+                return ep, run_episode(config(ep), out / 'episodes' / ep.id, d,
+                                       timeout_s), errors
+            except EpisodeError as exc:
+                errors.append(str(exc))
+            finally:
+                domains.put(d)
+        return ep, None, errors
+
+    t0 = time.monotonic()
+    done: dict[str, dict] = {}
+    failed: list[dict] = []
+    retried: list[dict] = []
+    print(f'evaluate: {len(episodes)} episodes, {args.workers} at a time, ROS_DOMAIN_ID '
+          f'{base}..; {out}', file=sys.stderr)
+    STOPPING.clear()
+    pool = ThreadPoolExecutor(max_workers=args.workers)
+    try:
+        with tqdm(total=len(episodes), unit='episode', desc='evaluate') as bar:
+            futures = [pool.submit(attempt, ep) for ep in episodes]
+            for fut in as_completed(futures):
+                ep, m, errors = fut.result()
+                if m is None:
+                    failed.append({'episode': ep.id, **asdict(ep), 'errors': errors})
+                    tqdm.write(f'FAILED {ep.id} (after a retry): {errors[-1]}', file=sys.stderr)
+                else:
+                    done[ep.id] = m
+                    if errors:
+                        retried.append({'episode': ep.id, 'errors': errors})
+                bar.update(1)
+    except KeyboardInterrupt:
+        STOPPING.set()                          # running graphs stop, queued episodes skip
+        pool.shutdown(wait=True, cancel_futures=True)
+        print('interrupted: every episode graph stopped; --resume goes on from here',
+              file=sys.stderr)
+        return 130
+    pool.shutdown()
+    rep = {
+        'config': {'policies': policies, 'tasks': tasks, 'scenarios': scenarios,
+                   'runs': args.runs, 'seed_base': args.seed_base, 'duration_s': args.duration,
+                   'workers': args.workers, 'perception': args.perception,
+                   'avoidance': bool(args.avoidance), 'avoid_runs': args.avoid_runs,
+                   'mode': 'lockstep', 'models': models,
+                   'command_line': shlex.join(sys.argv)},
+        **build_results(done, episodes),
+        'failed': failed, 'retried': retried,
+        'episodes': len(episodes), 'wall_time_s': round(time.monotonic() - t0, 2),
+    }
+    (out / 'report.json').write_text(json.dumps(rep, indent=2) + '\n')
+    benchmark_report.write_all(rep, out)
+    if args.json:
+        print(json.dumps(rep, indent=2))
+    else:
+        print(benchmark_report.markdown(rep))
+        print(f'wrote {out}/report.json, report.md, bars.png, trajectories/')
+    return 1 if failed else 0
