@@ -20,6 +20,7 @@ import json
 import os
 import queue
 import shlex
+import signal
 import sys
 import threading
 import time
@@ -118,9 +119,10 @@ STOPPING = threading.Event()
 
 
 def plan(policies, tasks, scenarios, runs: int, seed_base: int) -> list[Episode]:
-    """The Table II episodes, cell by cell."""
-    return [Episode(p, t, s, i, seed_base + i) for p in policies for t in tasks
-            for s in scenarios for i in range(runs)]
+    """The Table II episodes, run index first: a run cut short (Ctrl-C, then ``--resume``
+    later) has the same number of runs in every cell so far."""
+    return [Episode(p, t, s, i, seed_base + i) for i in range(runs) for p in policies
+            for t in tasks for s in scenarios]
 
 
 def plan_avoidance(policies, runs: int, seed_base: int, kinds=None, distances=None
@@ -391,6 +393,11 @@ def run(args: argparse.Namespace) -> int:
     print(f'evaluate: {len(episodes)} episodes, {args.workers} at a time, ROS_DOMAIN_ID '
           f'{base}..; {out}', file=sys.stderr)
     STOPPING.clear()
+
+    def _terminate(signum, frame):              # SIGTERM (a job manager) stops like Ctrl-C
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, _terminate)
     pool = ThreadPoolExecutor(max_workers=args.workers)
     try:
         with tqdm(total=len(episodes), unit='episode', desc='evaluate') as bar:
@@ -411,6 +418,8 @@ def run(args: argparse.Namespace) -> int:
         print('interrupted: every episode graph stopped; --resume goes on from here',
               file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     pool.shutdown()
     rep = {
         'config': {'policies': policies, 'tasks': tasks, 'scenarios': scenarios,
