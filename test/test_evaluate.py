@@ -220,3 +220,38 @@ def test_failed_episode_is_retried_then_reported(tmp_path, monkeypatch):
     assert 'e2e_policy exited during the episode (exit code 2)' in f['errors'][0]
     assert 'missing.onnx' in f['errors'][0]
     assert '- pilotnet_no_map_simple_00: e2e_policy exited' in (out / 'report.md').read_text()
+
+
+def test_sigterm_stops_every_graph_and_resume_goes_on(tmp_path, monkeypatch):
+    """SIGTERM (or Ctrl-C) in the middle of an episode: exit 130 within seconds, no node left
+    running; nothing half-done is saved, so --resume would rerun that episode."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
+    out = tmp_path / 'eval'
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'multicam_drive.cli', 'evaluate', '--policies', 'ours',
+         '--tasks', 'no_map', '--scenarios', 'simple', '--runs', '2', '--duration', '120',
+         '--perception', 'oracle', '--out', str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env={**os.environ, 'MUJOCO_GL': 'egl'})
+    sim_log = out / 'episodes' / 'ours_no_map_simple_00' / 'logs' / 'sim_vehicle.log'
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline and 'dt 0.05 s' not in (
+            sim_log.read_text(errors='replace') if sim_log.is_file() else ''):
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.communicate()[0]
+    time.sleep(2.0)                                  # the episode is under way
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    text = proc.communicate(timeout=60)[0]
+    assert proc.returncode == 130, text
+    assert time.monotonic() - t0 < 30, text
+    assert 'interrupted' in text
+    left = subprocess.run(['pgrep', '-f', str(out)], capture_output=True, text=True).stdout
+    assert left.strip() == '', left                  # every node of both graphs stopped
+    assert not list(out.glob('episodes/*/result.json'))
