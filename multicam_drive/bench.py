@@ -388,9 +388,8 @@ def run_graph(args, triples: list, onnx_path: Path, work: Path) -> dict:
     rss: dict[str, float] = {}
 
     def check_alive() -> None:
-        dead = group.exited()
-        if dead:
-            name, rc = next(iter(dead.items()))
+        if (dead := group.unexpected_exit()) is not None:
+            name, rc = dead
             raise BenchError(f'node {name} exited (code {rc}): {group.tail(name, 3)}')
 
     probe = None

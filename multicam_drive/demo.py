@@ -175,9 +175,8 @@ def run(args: argparse.Namespace) -> int:
         need = _required_publishers(perception)
         deadline = time.monotonic() + START_TIMEOUT_S
         while True:
-            dead = group.exited()
-            if dead:
-                name, rc = next(iter(dead.items()))
+            if (dead := group.unexpected_exit()) is not None:
+                name, rc = dead
                 return _fail(group, name, f'exited during start-up (exit code {rc})')
             prog = _read_json(out / 'progress.json') or {}
             pubs = prog.get('publishers', {})
@@ -195,12 +194,9 @@ def run(args: argparse.Namespace) -> int:
                    '{remaining}]')
         last_rss = 0.0
         try:
-            while True:
-                dead = group.exited()
-                if sim.name in dead:
-                    break
-                if dead:
-                    name, rc = next(iter(dead.items()))
+            while sim.name not in group.exited():
+                if (dead := group.unexpected_exit((sim.name,))) is not None:
+                    name, rc = dead
                     return _fail(group, name, f'exited while the episode ran (exit code {rc})')
                 prog = _read_json(out / 'progress.json') or {}
                 t = min(float(prog.get('sim_time', 0.0)), args.duration)

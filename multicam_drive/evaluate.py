@@ -180,12 +180,9 @@ def run_episode(cfg: graph.EvalConfig, work: Path, domain_id: int, timeout_s: fl
         for s in specs:
             group.start(s)
         t_sim = time.monotonic()
-        while True:
-            dead = group.exited()
-            if sim.name in dead:
-                break
-            if dead:
-                name, rc = next(iter(dead.items()))
+        while sim.name not in group.exited():
+            if (dead := group.unexpected_exit((sim.name,))) is not None:
+                name, rc = dead
                 raise EpisodeError(f'{name} exited during the episode (exit code {rc}): '
                                    f'{group.tail(name, 3)}')
             if time.monotonic() - t_sim > timeout_s:

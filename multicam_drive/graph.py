@@ -628,6 +628,10 @@ class ProcessGroup:
         """Processes that have ended: name -> return code."""
         return {n: p.returncode for n, p in self.procs.items() if p.poll() is not None}
 
+    def unexpected_exit(self, expected: tuple[str, ...] = ()) -> tuple[str, int] | None:
+        """The first process that ended other than those ``expected`` to: (name, code)."""
+        return next(((n, rc) for n, rc in self.exited().items() if n not in expected), None)
+
     def sample_rss(self) -> None:
         """Record each live process's current VmRSS (kept after it exits)."""
         for n, p in self.procs.items():

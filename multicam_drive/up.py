@@ -110,9 +110,8 @@ def run(args: argparse.Namespace) -> int:
         for s in specs:
             group.start(s)
         while True:
-            dead = group.exited()
-            if dead:
-                name, rc = next(iter(dead.items()))
+            if (dead := group.unexpected_exit()) is not None:
+                name, rc = dead
                 group.stop(timeout=5.0)
                 print(f'error: {name} exited (exit code {rc}); all other processes '
                       f'stopped.\n--- last lines of {group.log_path(name)}:\n'
