@@ -62,6 +62,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='episode limit in simulated seconds (default 120)')
     parser.add_argument('--avoidance', action='store_true',
                         help='also run the avoidance-rate test (task avoid)')
+    parser.add_argument('--avoid-policies', default=None, metavar='LIST',
+                        help='policies of the avoidance test (default: --policies)')
     parser.add_argument('--avoid-runs', type=int, default=10,
                         help='avoidance episodes per obstacle kind (default 10)')
     parser.add_argument('--no-benchmark', action='store_true',
@@ -316,6 +318,8 @@ def run(args: argparse.Namespace) -> int:
         policies = _split(args.policies, graph.EVAL_POLICIES, 'policies')
         tasks = _split(args.tasks, TASKS, 'tasks')
         scenarios = _split(args.scenarios, SCENARIOS, 'scenarios')
+        avoid_policies = policies if args.avoid_policies is None else \
+            _split(args.avoid_policies, graph.EVAL_POLICIES, 'avoid-policies')
         models = _models(args.model)
         extra = parse_params(args.param)
         if args.runs < 1 or args.workers < 1 or args.duration <= 0:
@@ -333,7 +337,7 @@ def run(args: argparse.Namespace) -> int:
     episodes = [] if args.no_benchmark else plan(policies, tasks, scenarios, args.runs,
                                                  args.seed_base)
     if args.avoidance:
-        episodes += plan_avoidance(policies, args.avoid_runs, args.seed_base)
+        episodes += plan_avoidance(avoid_policies, args.avoid_runs, args.seed_base)
     timeout_s = args.episode_timeout or 60.0 + 20.0 * args.duration
 
     def config(ep: Episode) -> graph.EvalConfig:
@@ -423,6 +427,7 @@ def run(args: argparse.Namespace) -> int:
                    'runs': args.runs, 'seed_base': args.seed_base, 'duration_s': args.duration,
                    'workers': args.workers, 'perception': args.perception,
                    'avoidance': bool(args.avoidance), 'avoid_runs': args.avoid_runs,
+                   'avoid_policies': avoid_policies if args.avoidance else [],
                    'mode': 'lockstep', 'models': models,
                    'command_line': shlex.join(sys.argv)},
         **build_results(done, episodes),

@@ -87,6 +87,12 @@ def test_unknown_policy_and_param_process_are_errors():
                                           extra_params={'drive_controller': {'v_max': 1.0}}))
 
 
+def test_avoid_policies_error_names_the_bad_one(tmp_path, capsys):
+    rc = main(['evaluate', '--avoidance', '--avoid-policies', 'ours,nope', '--out',
+               str(tmp_path)])
+    assert rc == 2 and '--avoid-policies: nope not among ours, sv' in capsys.readouterr().err
+
+
 # ------------------------------------------------------------------- aggregation, report
 
 def test_mean_std_and_aggregate_on_hand_made_metrics():
