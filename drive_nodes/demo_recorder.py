@@ -153,7 +153,8 @@ class DemoRecorder(Node):
         except BridgeError as exc:
             self._fault(exc.kind)
             return
-        self.cmds.append((src, rx, v, w))
+        if self.odom:   # the episode has begun: the controller's zeros while the simulator
+            self.cmds.append((src, rx, v, w))   # builds its world are not control
 
     def on_odom(self, msg: Odometry) -> None:
         try:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
+from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -62,7 +63,10 @@ class SupervisedDriver(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(Bool, 'estop', self.on_estop, COMMAND_QOS)
         self.create_subscription(Bool, 'enable', self.on_enable, COMMAND_QOS)
-        self.create_timer(1.0 / rate, self.watchdog)
+        # the watchdog runs on the steady clock: zeros keep coming while /clock stands still,
+        # and in a lock-stepped simulation a stale controller's zeros step the world at this
+        # wall rate (not once per simulated step, which would outrun the pipeline for ever)
+        self.create_timer(1.0 / rate, self.watchdog, clock=Clock(clock_type=ClockType.STEADY_TIME))
         # fires `timeout` after the newest input (reset on each one): the zero goes out at the
         # moment the inputs go stale, not up to one watchdog period later
         self.stale_timer = self.create_timer(timeout, self.watchdog)

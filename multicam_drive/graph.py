@@ -145,6 +145,12 @@ class DemoConfig:
     extra_params: dict[str, dict] = field(default_factory=dict)   # process -> {param: v}
 
 
+def wait_params(topics: list[str]) -> dict:
+    """sim_vehicle holds its first frame until ``topics`` and /clock have a matched
+    subscriber: the graph is connected before the first step, so no frame is lost."""
+    return {'wait_subscribers': 1, 'wait_topics': ','.join([*topics, '/clock'])}
+
+
 def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
     """Processes of the demo, in start order (the simulator last)."""
     if cfg.perception not in ('onnx', 'oracle'):
@@ -180,7 +186,8 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
     specs.append(NodeSpec('sim_vehicle', 'sim_vehicle', '', {
         'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
         'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
-        'metrics_path': str(cfg.metrics_path)}))
+        'metrics_path': str(cfg.metrics_path),
+        **wait_params(['odom'] if oracle else [f'{c}/image_raw' for c in CAMERAS])}))
     return _finish(specs, cfg.params_file, cfg.extra_params)
 
 
@@ -246,8 +253,7 @@ def _sim_params(cfg: EvalConfig) -> dict:
         wait = ['odom']
     p = {'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
          'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
-         'metrics_path': str(cfg.metrics_path), 'wait_subscribers': 1,
-         'wait_topics': ','.join([*wait, '/clock'])}
+         'metrics_path': str(cfg.metrics_path), **wait_params(wait)}
     if cfg.trajectory_path:
         p['trajectory_path'] = str(cfg.trajectory_path)
     if stereo:
