@@ -300,6 +300,18 @@ def _wait_graph(probe: Probe, rig: ResultRig, procs) -> None:
     assert ok, {n: p.output()[-400:] for n, p in procs.items()}
 
 
+def feed_until_full_speed(probe, rig, timeout: float = 5.0) -> bool:
+    """Feed fresh results (0.6 s at least) until the last cmd_vel is v = 1, w = 0.45."""
+    end = time.monotonic() + timeout
+    rig.feed(0.6)
+    while time.monotonic() < end:
+        if probe.cmds and abs(probe.cmds[-1][1] - 1.0) < 1e-3 \
+                and abs(probe.cmds[-1][2] - 0.45) < 1e-3:
+            return True
+        rig.feed(0.2)
+    return False
+
+
 def test_controller_killed_and_restarted_comes_back_disabled(results_graph):
     probe, rig, procs, tmp = results_graph
     ctrl_args = ['--ros-args', *IN_RG, '-p', f'timeout:={CTRL_TIMEOUT}', *FAST]  # disabled
@@ -310,7 +322,9 @@ def test_controller_killed_and_restarted_comes_back_disabled(results_graph):
     rig.feed(0.5)
     assert probe.cmds and not driving(probe)            # disabled at start
     rig.enable.publish(Bool(data=True))
-    rig.feed(0.6)
+    # enabled with fresh inputs: full speed (a loaded machine may stall the feed for longer
+    # than the 0.35 s timeout, which zeroes and re-ramps: feed until it settles, 5 s at most)
+    assert feed_until_full_speed(probe, rig), probe.cmds[-5:]
     assert probe.cmds[-1][1] == pytest.approx(1.0, abs=1e-3)
     assert probe.cmds[-1][2] == pytest.approx(0.3 * 1.5, abs=1e-3)
 
@@ -333,7 +347,7 @@ def test_controller_killed_and_restarted_comes_back_disabled(results_graph):
     probe.spin(0.5)
     stale = [(v, w) for t, v, w in probe.cmds if t > t_enable]
     assert stale and all(c == (0.0, 0.0) for c in stale), stale[:5]
-    rig.feed(0.6)                                       # fresh inputs: drives
+    assert feed_until_full_speed(probe, rig), probe.cmds[-5:]    # fresh inputs: drives
     assert probe.cmds[-1][1] == pytest.approx(1.0, abs=1e-3)
 
 
