@@ -41,6 +41,7 @@ from msg_bridges.image import image_to_rgb8
 from msg_bridges.results import msg_to_command, read_header
 from multicam_drive import e2e
 from multicam_drive.controller import TargetSupervisor
+from multicam_drive.fusion import fresh
 from multicam_drive.sources import TripleMatcher
 
 NS = 1_000_000_000
@@ -98,10 +99,7 @@ class E2EPolicy(SupervisedDriver):
         self.command = (COMMANDS.index(name), self.now())
 
     def current_command(self) -> int:
-        index, rx = self.command
-        if rx is None or not 0.0 <= self.now() - rx <= self.command_timeout:
-            return GO_FORWARD
-        return index
+        return fresh(*self.command, self.now(), self.command_timeout, GO_FORWARD)
 
     def on_image(self, cam: str, msg: Image) -> None:
         try:

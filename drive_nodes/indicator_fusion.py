@@ -40,7 +40,7 @@ from msg_bridges.results import (
     msg_to_steering,
 )
 from multicam_drive.controller import ControllerParams, decide
-from multicam_drive.fusion import SIDES, FrameMatcher
+from multicam_drive.fusion import SIDES, FrameMatcher, fresh
 from multicam_drive.indicators import IndicatorParams, compute_indicators
 
 NS = 1_000_000_000
@@ -161,12 +161,6 @@ class IndicatorFusion(Node):
         except BridgeError as exc:
             self.faults.report(exc.kind, str(exc))
 
-    def _fresh(self, value_rx: tuple, timeout: float, default):
-        value, rx = value_rx
-        if rx is None or not 0 <= self.now() - rx <= timeout * NS:
-            return default
-        return value
-
     def try_publish(self) -> None:
         now = self.now()
         frame = self.matcher.poll(now)
@@ -180,8 +174,8 @@ class IndicatorFusion(Node):
                                           f'{self.side_timeout} s: center-only rule')
             else:
                 self.get_logger().info('both side cameras back: full three-camera rule')
-        command = self._fresh(self.command, self.command_timeout, 'go_forward')
-        speed = self._fresh(self.speed, self.odom_timeout, self.assumed_speed)
+        command = fresh(*self.command, now, self.command_timeout * NS, 'go_forward')
+        speed = fresh(*self.speed, now, self.odom_timeout * NS, self.assumed_speed)
         ind = compute_indicators(frame.center, frame.left, frame.right, self.height, command,
                                  frame.p_left, frame.p_right, speed, self.iparams)
         decision = decide(ind, frame.steering, self.cparams)

@@ -32,9 +32,9 @@ from functools import lru_cache
 import numpy as np
 
 from multicam_drive.camera import PinholeCamera
+from multicam_drive.indicators import COMMANDS
 
 POLICIES = ('pilotnet', 'dronet', 'mve2e', 'dave', 'five_action')
-COMMANDS = ('turn_left', 'go_forward', 'turn_right')   # == multicam_drive.sim.COMMANDS
 TURN_LEFT, GO_FORWARD, TURN_RIGHT = 0, 1, 2
 ACTIONS = ('forward', 'forward_left', 'forward_right', 'rotate_left', 'rotate_right')
 # (fraction of v_max, fraction of max_yaw_rate) per action

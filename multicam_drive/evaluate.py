@@ -44,8 +44,7 @@ METRICS = ('driving_length_m', 'driving_time_s', 'interventions', 'missed_inters
 def _avoid_constants() -> tuple[tuple[str, ...], tuple[float, float]]:
     from multicam_drive.sim import world
 
-    return (tuple(getattr(world, 'AVOID_KINDS', world.OBSTACLE_KINDS)),
-            tuple(getattr(world, 'AVOID_DISTANCE_RANGE', (1.0, 2.0))))
+    return world.AVOID_KINDS, world.AVOID_DISTANCE_RANGE
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -48,6 +48,13 @@ class _Side:
     last_rx: float | None = None
 
 
+def fresh(value, rx, now, timeout, default):
+    """``value`` if it arrived (at ``rx``) at most ``timeout`` before ``now`` and not after
+    it (a clock that jumped back), else ``default`` (also when it never arrived: ``rx``
+    None). Any time unit, the same for all three."""
+    return value if rx is not None and 0 <= now - rx <= timeout else default
+
+
 def _nearest(history: deque, stamp: float) -> tuple[float, object] | None:
     if not history:
         return None

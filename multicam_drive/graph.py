@@ -33,6 +33,8 @@ from pathlib import Path
 
 import yaml
 
+from multicam_drive import e2e
+
 CAMERAS = ('left', 'center', 'right')
 
 # Oracle mode: fusion (and the recorder) read the simulator's exact labels instead of the
@@ -209,12 +211,11 @@ def _finish(specs: list[NodeSpec], params_file: str, extra_params: dict[str, dic
 
 # ``multicam-drive evaluate``: ours (three cameras), sv (our pipeline on the center camera
 # alone: fusion's center-only rule) and the end-to-end baselines (multicam_drive.e2e).
-E2E_POLICIES = ('pilotnet', 'dronet', 'mve2e', 'dave', 'five_action')
+E2E_POLICIES = e2e.POLICIES
 EVAL_POLICIES = ('ours', 'sv', *E2E_POLICIES)
 # the simulator cameras each graph reads (for wait_subscribers)
 POLICY_CAMERAS: dict[str, tuple[str, ...]] = {
-    'ours': CAMERAS, 'sv': ('center',), 'pilotnet': ('center',), 'dronet': ('center',),
-    'mve2e': CAMERAS, 'dave': ('stereo_left', 'stereo_right'), 'five_action': ('center',)}
+    'ours': CAMERAS, 'sv': ('center',), **{p: e2e.SPECS[p].cameras for p in E2E_POLICIES}}
 
 
 @dataclass

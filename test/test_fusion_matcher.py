@@ -1,7 +1,7 @@
 """FrameMatcher: stamp matching, waiting, approximate matches, fallback, clock jumps."""
 import numpy as np
 
-from multicam_drive.fusion import FrameMatcher
+from multicam_drive.fusion import FrameMatcher, fresh
 
 R = np.zeros(4)
 
@@ -102,3 +102,10 @@ def test_unsynchronised_side_a_little_older_is_used_at_once():
         feed_side(m, 'right', t + 3, 0)
     feed_center(m, 1005, 0)
     assert m.poll(1) is not None
+
+
+def test_fresh_keeps_a_value_only_inside_its_timeout():
+    assert fresh('turn_left', 10, 12, 2, 'go_forward') == 'turn_left'     # 2 old, limit 2
+    assert fresh('turn_left', 10, 12.5, 2, 'go_forward') == 'go_forward'  # too old
+    assert fresh('turn_left', 10, 9, 2, 'go_forward') == 'go_forward'     # clock went back
+    assert fresh('turn_left', None, 0, 2, 'go_forward') == 'go_forward'   # never arrived
