@@ -32,7 +32,7 @@ from models.errors import DatasetError, ModelFileError
 # encoder (steering + intersection batches). Sized for the 60-minute target on 2 CPU cores
 # (stage 1 ~50 img/s, stage 2 ~200 img/s, measured); stage 3 (MapNet) is cheap.
 IMAGE_BUDGET = {1: 90_000, 2: 150_000}
-DEFAULT_EPOCHS_3 = 10
+DEFAULT_EPOCHS_3 = 20
 EPOCH_RANGE = (2, 30)
 STAGE_NAMES = {1: 'bottom_pixel', 2: 'steering_intersection', 3: 'mapnet'}
 
@@ -107,6 +107,7 @@ class _Trainer:
         if args.batch_size < 1:
             raise UsageError(f'--batch-size {args.batch_size}: must be >= 1')
         self.out = Path(args.out)
+        self.calibration: dict = {}
 
     # ------------------------------------------------------------------ setup
     def _setup(self) -> None:
@@ -285,8 +286,9 @@ class _Trainer:
             ckpt = load_checkpoint(best_path, 'mapnet' if stage == 3 else 'perception')
             load_state(net, ckpt['state_dict'], best_path)
             self._log(f'stage {stage}: handing on epoch {best} (lowest validation loss)')
-        if self.rank == 0 and not (self.out / ('mapnet.pt' if stage == 3 else
-                                                'perception.pt')).is_file():
+        calibrated = stage == 2 and self._calibrate_intersection(net)
+        if self.rank == 0 and (calibrated or not (self.out / ('mapnet.pt' if stage == 3 else
+                                                               'perception.pt')).is_file()):
             self._save_final(stage, net)
         last = next((h for h in reversed(self.history) if h['stage'] == stage), {})
         if self.args.select == 'best' and best is not None:
@@ -295,6 +297,43 @@ class _Trainer:
                 'selected_epoch': best if self.args.select == 'best' and best else epoch,
                 'images_per_s': ips, 'checkpoint': str(path),
                 **{k: v for k, v in last.items() if k.startswith('val_')}}
+
+    def _calibrate_intersection(self, net) -> bool:
+        """Shift the intersection head's output bias so that the decision threshold p = 0.5
+        maximises the side-camera accuracy on the validation seeds.
+
+        Stage 2 adds the center camera's intersection frames as extra positives (METHOD.md),
+        so the training prior of "intersection" is higher than a side camera's: the raw head
+        over-calls intersections. The shift is one scalar folded into ``fc.bias`` (the
+        exported graph is unchanged); every rank computes the same value from the same
+        validation frames. Returns False (nothing changed) without validation frames.
+        """
+        import torch
+
+        from models.networks import normalize_images
+
+        split = self.val_split
+        if len(split) == 0:
+            return False
+        net.eval()
+        logits, labels = [], []
+        with torch.no_grad():
+            for i in range(0, len(split), 32):
+                f = np.arange(i, min(i + 32, len(split)))
+                for cam in (0, 2):
+                    x = normalize_images(torch.from_numpy(split.images(f, np.full(len(f), cam))))
+                    logits.append(net.intersection(net.encoder(x))[:, 0].numpy())
+                    labels.append(split.labels['intersection'][f, cam] > 0)
+        z, y = np.concatenate(logits), np.concatenate(labels)
+        shift, acc0, acc = best_threshold(z, y)
+        with torch.no_grad():
+            net.intersection.fc.bias -= float(shift)
+        self.calibration = {'val_intersection_logit_shift': float(shift),
+                            'val_intersection_accuracy_uncalibrated': acc0,
+                            'val_intersection_accuracy_calibrated': acc}
+        self._log(f'stage 2: intersection threshold calibrated on the validation seeds: logit '
+                  f'shift {shift:+.3f}, side-camera accuracy {acc0:.4f} -> {acc:.4f}')
+        return True
 
     def _trainable(self, stage: int, net) -> list:
         if stage == 1:
@@ -537,12 +576,38 @@ class _Trainer:
             'state_dict': net.state_dict(), 'stages': [stage] if stage == 3 else
             list(range(1, stage + 1)), 'seed': self.args.seed,
             'train_seeds': self.train_seeds, 'val_seeds': self.val_seeds,
-            'metrics': {k: v for k, v in last.items() if k.startswith('val_')}})
+            'metrics': {**{k: v for k, v in last.items() if k.startswith('val_')},
+                        **(self.calibration if stage == 2 else {})}})
 
     def _write_curves(self) -> None:
         write_curves(self.out / 'curves.png',
                      [(f'stage {stage}: {STAGE_NAMES[stage]}',
                        [h for h in self.history if h['stage'] == stage]) for stage in (1, 2, 3)])
+
+
+def best_threshold(logits: np.ndarray, labels: np.ndarray) -> tuple[float, float, float]:
+    """The logit threshold that classifies ``labels`` (bool) best from ``logits``, as
+    ``(threshold, accuracy at 0, accuracy at threshold)``. Candidates are 0 and the midpoints
+    between sorted logits; ties go to the candidate closest to 0."""
+    z = np.asarray(logits, np.float64)
+    y = np.asarray(labels, bool)
+    acc0 = float(((z > 0) == y).mean()) if len(z) else 0.0
+    if len(z) == 0:
+        return 0.0, acc0, acc0
+    order = np.argsort(z)
+    zs, ys = z[order], y[order]
+    # threshold between zs[k-1] and zs[k]: predict positive for indices >= k
+    pos_above = np.concatenate([np.cumsum(ys[::-1])[::-1], [0]])       # positives at >= k
+    neg_below = np.concatenate([[0], np.cumsum(~ys)])                  # negatives at < k
+    correct = pos_above + neg_below
+    cand = np.concatenate([[zs[0] - 1.0], (zs[1:] + zs[:-1]) / 2, [zs[-1] + 1.0]])
+    best = correct.max()
+    ks = np.nonzero(correct == best)[0]
+    k = ks[np.argmin(np.abs(cand[ks]))]
+    t = float(cand[k])
+    if int(((z > 0) == y).sum()) >= best:
+        t = 0.0
+    return t, acc0, float(((z > t) == y).mean())
 
 
 def write_curves(path: Path, panels: list[tuple[str, list[dict]]]) -> None:

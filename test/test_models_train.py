@@ -8,10 +8,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from models.synthetic import make_synthetic_dataset
+from models.train import best_threshold
 from multicam_drive import cli
 
 BIN = Path(sys.executable).parent
@@ -49,7 +51,14 @@ def test_every_stage_smoke(tiny_data, tmp_path, capsys):
     heads = [k for k in s1['state_dict'] if k.startswith(('steering.', 'intersection.'))]
     # stage 2 froze the encoder (weights and BN statistics) and trained the heads
     assert all(torch.equal(s1['state_dict'][k], s2['state_dict'][k]) for k in enc)
-    assert all(torch.equal(final['state_dict'][k], s2['state_dict'][k]) for k in enc + heads)
+    calibrated = [k for k in heads if k != 'intersection.fc.bias']
+    assert all(torch.equal(final['state_dict'][k], s2['state_dict'][k]) for k in enc + calibrated)
+    # ... except the intersection bias, shifted by the threshold calibrated on validation
+    shift = final['metrics']['val_intersection_logit_shift']
+    assert torch.allclose(final['state_dict']['intersection.fc.bias'],
+                          s2['state_dict']['intersection.fc.bias'] - shift)
+    assert final['metrics']['val_intersection_accuracy_calibrated'] >= \
+        final['metrics']['val_intersection_accuracy_uncalibrated']
     assert any(not torch.equal(s1['state_dict'][k], s2['state_dict'][k]) for k in heads)
     hist = json.loads((out / 'history.json').read_text())['epochs']
     assert [h['stage'] for h in hist] == [1, 2, 3]
@@ -68,6 +77,26 @@ def test_every_stage_smoke(tiny_data, tmp_path, capsys):
     assert report['excluded_train_seeds'] == summary['train_seeds']
     assert report['bottom_pixel_mae_px'] == pytest.approx(hist[0]['val_bottom_mae_px'],
                                                           abs=1e-3)
+    # the held-out seed is the validation seed: the calibrated accuracy is what it measures
+    assert report['intersection_accuracy'] == pytest.approx(
+        final['metrics']['val_intersection_accuracy_calibrated'])
+
+
+def test_best_threshold_on_hand_made_logits():
+    # positives at logits 2 and 3, negatives at -2, -1, 0.5, 1: the raw threshold 0 gets
+    # 4 of 6 right, any threshold in (1, 2) all six; the midpoint 1.5 is chosen
+    z = np.array([-2.0, -1.0, 0.5, 1.0, 2.0, 3.0])
+    y = np.array([0, 0, 0, 0, 1, 1], bool)
+    assert best_threshold(z, y) == (1.5, pytest.approx(4 / 6), 1.0)
+    # already perfect at 0: no shift
+    assert best_threshold(np.array([-1.0, 1.0]), np.array([False, True])) == (0.0, 1.0, 1.0)
+    # all positive but every logit negative: the threshold moves below the lowest logit
+    t, acc0, acc = best_threshold(np.array([-3.0, -2.0]), np.array([True, True]))
+    assert (t < -3.0, acc0, acc) == (True, 0.0, 1.0)
+    # a tie goes to the threshold nearest 0: -2 and 3 both get 2 of 3 right
+    t, acc0, acc = best_threshold(np.array([-3.0, -1.0, 2.0]), np.array([False, True, False]))
+    assert (t, acc0, acc) == (-2.0, pytest.approx(1 / 3), pytest.approx(2 / 3))
+    assert best_threshold(np.array([]), np.array([], bool)) == (0.0, 0.0, 0.0)
 
 
 def test_bad_stages_option(tiny_data, tmp_path, capsys):
