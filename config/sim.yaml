@@ -27,6 +27,12 @@ drive_controller:
     max_yaw_rate: 1.5
     timeout: 0.5
 
+e2e_policy:                # the benchmark's end-to-end baselines (`policy` is set per graph)
+  ros__parameters:
+    v_max: 1.0             # m/s, the same top speed as drive_controller's
+    max_yaw_rate: 1.5
+    timeout: 0.5
+
 /**/perception:
   ros__parameters:
     debug: false

@@ -33,7 +33,7 @@ from msg_bridges.errors import BridgeError
 
 __all__ = ['BridgeTypeError', 'image_to_numpy', 'numpy_to_image', 'image_to_rgb8',
            'compressed_to_numpy', 'compressed_to_rgb8', 'numpy_to_compressed', 'convert_encoding',
-           'conversion_steps', 'parse_compressed_format', 'MAX_DIM']
+           'conversion_steps', 'parse_compressed_format', 'compressed_dims', 'MAX_DIM']
 
 #: largest accepted width / height (anything bigger is a corrupt header, not a camera)
 MAX_DIM = 1 << 15
@@ -400,6 +400,38 @@ def _decoded_encoding(im: np.ndarray, original: str | None, target: str | None) 
     return enc.generic_encoding(im.dtype, n)
 
 
+_JPEG_SOF = frozenset({0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD,
+                       0xCE, 0xCF})
+
+
+def compressed_dims(buf: bytes | np.ndarray) -> tuple[int, int] | None:
+    """(width, height) from a PNG's IHDR or a JPEG's start-of-frame header, read without
+    decoding; None for other formats or a header that could not be read."""
+    b = bytes(buf[:1 << 16]) if not isinstance(buf, bytes) else buf[:1 << 16]
+    if b[:8] == b'\x89PNG\r\n\x1a\n' and len(b) >= 24 and b[12:16] == b'IHDR':
+        return int.from_bytes(b[16:20], 'big'), int.from_bytes(b[20:24], 'big')
+    if b[:2] != b'\xff\xd8':
+        return None
+    i = 2
+    while i + 9 <= len(b):
+        if b[i] != 0xFF:
+            return None
+        marker = b[i + 1]
+        if marker == 0xFF:              # fill byte
+            i += 1
+            continue
+        if marker in (0x01, *range(0xD0, 0xD8)):     # markers without a length
+            i += 2
+            continue
+        length = int.from_bytes(b[i + 2:i + 4], 'big')
+        if marker in _JPEG_SOF:
+            return int.from_bytes(b[i + 7:i + 9], 'big'), int.from_bytes(b[i + 5:i + 7], 'big')
+        if length < 2:
+            return None
+        i += 2 + length
+    return None
+
+
 def compressed_to_numpy(msg: CompressedImage, desired_encoding: str = 'passthrough') -> np.ndarray:
     """sensor_msgs/CompressedImage -> numpy (cv_bridge ``compressed_imgmsg_to_cv2``).
 
@@ -414,6 +446,12 @@ def compressed_to_numpy(msg: CompressedImage, desired_encoding: str = 'passthrou
         raise BridgeError('decode', f'data: empty payload (format {msg.format!r})')
     if buf.size > MAX_BYTES:
         raise BridgeError('size', f'data: {buf.size} bytes exceeds {MAX_BYTES}')
+    dims = compressed_dims(buf)
+    if dims is not None and not (0 < dims[0] <= MAX_DIM and 0 < dims[1] <= MAX_DIM):
+        # checked before decoding: a small file may declare a frame of gigabytes
+        raise BridgeError('size', f'data: the {msg.format!r} header declares {dims[0]} x '
+                                  f'{dims[1]} pixels, not in 1..{MAX_DIM} (refused before '
+                                  'decoding)')
     try:
         im = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
     except cv2.error:

@@ -172,25 +172,27 @@ def _runs_of(rep: dict, policy: str, task: str, scenario: str) -> list[dict]:
 
 
 def trajectory_plots(rep: dict, out_dir: str | Path, read_trajectory) -> list[Path]:
-    """OUT/trajectories/<scenario>_<task>.png: the first run's seed of each cell, every
-    policy's path (that seed) over its world map, with a legend. Returns the files."""
+    """OUT/trajectories/<scenario>_<task>.png: one seed of each cell, every policy's path
+    (that seed) over its world map, with a legend. The seed is the one with the most readable
+    trajectories (ties: the lowest run index), so a report merged from several calls whose
+    older trajectory files are gone still draws every policy it can. Returns the files."""
     out_dir = Path(out_dir) / 'trajectories'
     written = []
     for task in _tasks(rep):
         for sc in _scenarios(rep):
-            paths = []
-            seed = None
+            by_seed: dict[int, list] = {}
+            order: dict[int, int] = {}
             for p in _policies(rep):
-                runs = sorted(_runs_of(rep, p, task, sc), key=lambda r: r['run'])
-                if seed is None and runs:
-                    seed = runs[0]['seed']
-                run = next((r for r in runs if r['seed'] == seed), None)
-                traj = read_trajectory(Path(run['trajectory'])) \
-                    if run and run.get('trajectory') else None
-                if traj is not None and len(traj) >= 2:
-                    paths.append((p, traj[:, 1:3]))
-            if seed is None or not paths:
+                for run in _runs_of(rep, p, task, sc):
+                    order[run['seed']] = min(order.get(run['seed'], run['run']), run['run'])
+                    traj = read_trajectory(Path(run['trajectory'])) \
+                        if run.get('trajectory') else None
+                    if traj is not None and len(traj) >= 2:
+                        by_seed.setdefault(run['seed'], []).append((p, traj[:, 1:3]))
+            if not by_seed:
                 continue
+            seed = min(by_seed, key=lambda sd: (-len(by_seed[sd]), order[sd]))
+            paths = by_seed[seed]
             img = report.world_map(seed, sc, task)[:, :, ::-1].copy()     # BGR
             n = img.shape[0]
             for i, (p, xy) in enumerate(paths):

@@ -62,7 +62,7 @@ ROBOT_PROCESSES: dict[str, tuple[str, str]] = {
 OPTIONAL_PROCESSES = ('route_command',)
 # Nodes a params file may configure (node names; a namespace prefix selects instances).
 PARAM_NODES = ('camera_ingest', 'perception', 'route_command', 'indicator_fusion',
-               'drive_controller', 'sim_vehicle', 'demo_recorder')
+               'drive_controller', 'e2e_policy', 'sim_vehicle', 'demo_recorder')
 ROBOT_NODES = tuple(dict.fromkeys(script for script, _ in ROBOT_PROCESSES.values()))
 NAMESPACES = ('', *CAMERAS)
 # String parameters with a fixed set of values (the nodes check them at start-up too).
@@ -72,6 +72,7 @@ ENUMS: dict[tuple[str, str], tuple[str, ...]] = {
     ('sim_vehicle', 'scenario'): ('simple', 'complex'),
     ('sim_vehicle', 'task'): ('no_map', 'with_map', 'avoid'),
     ('sim_vehicle', 'mode'): ('lockstep', 'realtime'),
+    ('e2e_policy', 'policy'): e2e.POLICIES,
 }
 COMMON_PARAMS = ('use_sim_time', 'start_type_description_service')  # every rclpy node
 
@@ -473,11 +474,14 @@ def _module_constants(tree: ast.Module) -> dict[str, object]:
     return out
 
 
-def schema_from_source(source: str) -> dict[str, ParamSpec]:
+def schema_from_source(source: str, cls: str | None = None) -> dict[str, ParamSpec]:
     """Parameters declared in a node's source by ``declare(self, name, default, desc,
-    lo, hi)`` (drive_nodes.common.declare)."""
+    lo, hi)`` (drive_nodes.common.declare); only inside class ``cls`` when given."""
     tree = ast.parse(source)
     consts = _module_constants(tree)
+    if cls is not None:
+        tree = next((n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == cls),
+                    ast.Module(body=[], type_ignores=[]))
 
     def value(n):
         if isinstance(n, ast.Name) and n.id in consts:
@@ -511,6 +515,8 @@ def schema_from_source(source: str) -> dict[str, ParamSpec]:
 
 
 _SCHEMAS: dict[str, dict[str, ParamSpec] | None] = {}
+# Nodes whose class inherits declared parameters: script -> (module, base class).
+BASE_PARAMS = {'e2e_policy': ('drive_nodes.drive_controller', 'SupervisedDriver')}
 
 
 def node_module(script: str) -> str | None:
@@ -521,18 +527,27 @@ def node_module(script: str) -> str | None:
     return None
 
 
+def _module_source(module: str) -> str | None:
+    try:
+        spec = importlib.util.find_spec(module)
+    except (ImportError, ValueError):
+        spec = None
+    if spec is None or not spec.origin or not Path(spec.origin).is_file():
+        return None
+    return Path(spec.origin).read_text()
+
+
 def node_schema(script: str) -> dict[str, ParamSpec] | None:
-    """Declared parameters of a node (None when its source can't be found)."""
+    """Declared parameters of a node, its base class's included (None when its source
+    can't be found)."""
     if script not in _SCHEMAS:
-        module = node_module(script) or f'drive_nodes.{script}'
-        try:
-            spec = importlib.util.find_spec(module)
-        except (ImportError, ValueError):
-            spec = None
-        if spec is None or not spec.origin or not Path(spec.origin).is_file():
-            _SCHEMAS[script] = None
-        else:
-            _SCHEMAS[script] = schema_from_source(Path(spec.origin).read_text())
+        source = _module_source(node_module(script) or f'drive_nodes.{script}')
+        schema = None if source is None else schema_from_source(source)
+        if schema is not None and script in BASE_PARAMS:
+            module, cls = BASE_PARAMS[script]
+            base = _module_source(module)
+            schema = None if base is None else {**schema_from_source(base, cls), **schema}
+        _SCHEMAS[script] = schema
     return _SCHEMAS[script]
 
 

@@ -17,6 +17,7 @@ from msg_bridges import BridgeError
 from msg_bridges import encodings as enc
 from msg_bridges.image import (
     BridgeTypeError,
+    compressed_dims,
     compressed_to_numpy,
     compressed_to_rgb8,
     conversion_steps,
@@ -590,6 +591,30 @@ def test_corrupt_compressed_payloads():
         with pytest.raises(BridgeError) as ei:
             compressed_to_numpy(m)
         assert ei.value.kind == 'decode' and 'data' in str(ei.value)
+
+
+def test_decompression_bomb_is_refused_before_decoding():
+    """Own: a header that declares more than MAX_DIM pixels a side -> BridgeError('size'),
+    read from the PNG IHDR / JPEG SOF without decoding."""
+    img = np.full((24, 32, 3), 90, np.uint8)
+    for fmt in ('jpeg', 'png'):
+        data = bytes(numpy_to_compressed(img, fmt).data)
+        assert compressed_dims(data) == (32, 24), fmt
+    png = bytearray(numpy_to_compressed(img, 'png').data)
+    png[16:24] = (40000).to_bytes(4, 'big') + (40000).to_bytes(4, 'big')
+    jpg = bytearray(numpy_to_compressed(img, 'jpeg').data)
+    sof = next(i for i in range(2, len(jpg) - 1) if jpg[i] == 0xFF and jpg[i + 1] == 0xC0)
+    jpg[sof + 5:sof + 7] = (65000).to_bytes(2, 'big')
+    for fmt, payload, dims in (('png', png, '40000 x 40000'), ('jpeg', jpg, '32 x 65000')):
+        assert compressed_dims(bytes(payload)) is not None
+        m = CompressedImage()
+        m.format = fmt
+        m.data = bytes(payload)
+        with pytest.raises(BridgeError) as ei:
+            compressed_to_numpy(m)
+        assert ei.value.kind == 'size' and dims in str(ei.value)
+        assert 'refused before decoding' in str(ei.value)
+    assert compressed_dims(b'GIF89a' + bytes(20)) is None
 
 
 def test_numpy_to_compressed_errors():

@@ -158,6 +158,21 @@ def test_demo_params_file_may_configure_the_simulator(tmp_path):
     graph.load_params_file(ROOT / 'config' / 'sim.yaml')
 
 
+def test_params_file_may_configure_the_e2e_policy_with_its_inherited_parameters(tmp_path):
+    f = tmp_path / 'e.yaml'
+    # v_max is declared by the SupervisedDriver base (drive_controller.py), policy by e2e_policy
+    f.write_text('e2e_policy:\n  ros__parameters:\n    v_max: 0.8\n    policy: dronet\n')
+    assert graph.load_params_file(f).ros_params['e2e_policy']['ros__parameters'] == \
+        {'v_max': 0.8, 'policy': 'dronet'}
+    for body, what in (('v_max: 9.0', r'outside the allowed range \[0, 5\]'),
+                       ('policy: alexnet', 'must be one of pilotnet, dronet, mve2e, dave, '
+                                           'five_action'),
+                       ('sigma: 0.5', "e2e_policy has no parameter 'sigma'")):
+        f.write_text(f'e2e_policy:\n  ros__parameters:\n    {body}\n')
+        with pytest.raises(graph.ConfigError, match=what):
+            graph.load_params_file(f)
+
+
 # ------------------------------------------------------------------- schemas
 
 def test_schema_parser_reads_declare_calls():
@@ -184,13 +199,14 @@ def test_schema_matches_the_running_nodes_declarations():
 
     from drive_nodes.demo_recorder import DemoRecorder
     from drive_nodes.drive_controller import DriveController
+    from drive_nodes.e2e_policy import E2EPolicy
     from drive_nodes.indicator_fusion import IndicatorFusion
 
     rclpy.init(args=['--ros-args', '-p', 'out_dir:=/tmp'])
     try:
         for cls, script in ((DriveController, 'drive_controller'),
                             (IndicatorFusion, 'indicator_fusion'),
-                            (DemoRecorder, 'demo_recorder')):
+                            (DemoRecorder, 'demo_recorder'), (E2EPolicy, 'e2e_policy')):
             node = cls()
             try:
                 schema = graph.node_schema(script)
