@@ -32,3 +32,26 @@ def augment_images(images: torch.Tensor, gen: torch.Generator,
 def flip_bottom(labels: torch.Tensor, flip: torch.Tensor) -> torch.Tensor:
     """Mirror the per-column bottom-pixel label rows (B, W) where ``flip`` is set."""
     return torch.where(flip[:, None], labels.flip(1), labels)
+
+
+def shift_maps(maps: torch.Tensor, gen: torch.Generator, max_shift: int) -> torch.Tensor:
+    """Translate each route map (B, S, S) by a random whole number of pixels in
+    [-max_shift, max_shift] along both axes, filling with 0 (no route).
+
+    A route map is drawn around a noisy GPS fix, so the ego position in the crop is uncertain
+    by a few pixels while the drawn route itself (whose start lies a fixed distance behind the
+    true position) fixes the distance to the next turn: shifting the whole crop keeps the
+    command label exact and teaches MapNet to read the route, not the crop centre.
+    """
+    if max_shift <= 0:
+        return maps
+    b, s = maps.shape[0], maps.shape[-1]
+    d = torch.randint(-max_shift, max_shift + 1, (b, 2), generator=gen)
+    idx = torch.arange(s)
+    rows = idx[None, :] - d[:, :1]                      # source row of each output row
+    cols = idx[None, :] - d[:, 1:]
+    valid = ((rows >= 0) & (rows < s))[:, :, None] & ((cols >= 0) & (cols < s))[:, None, :]
+    r = rows.clamp(0, s - 1)[:, :, None].expand(b, s, s)
+    c = cols.clamp(0, s - 1)[:, None, :].expand(b, s, s)
+    out = maps[torch.arange(b)[:, None, None], r, c]
+    return torch.where(valid, out, torch.zeros((), dtype=maps.dtype))

@@ -32,7 +32,8 @@ from models.errors import DatasetError, ModelFileError
 # encoder (steering + intersection batches). Sized for the 60-minute target on 2 CPU cores
 # (stage 1 ~50 img/s, stage 2 ~200 img/s, measured); stage 3 (MapNet) is cheap.
 IMAGE_BUDGET = {1: 90_000, 2: 150_000}
-DEFAULT_EPOCHS_3 = 20
+DEFAULT_EPOCHS_3 = 50
+MAP_SHIFT = 3
 EPOCH_RANGE = (2, 30)
 STAGE_NAMES = {1: 'bottom_pixel', 2: 'steering_intersection', 3: 'mapnet'}
 
@@ -48,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     for s in (1, 2, 3):
         parser.add_argument(f'--epochs-{s}', type=int, default=None,
                             help=f'epochs of stage {s}')
+    parser.add_argument('--map-shift', type=int, default=MAP_SHIFT, metavar='PX',
+                        help='stage 3: translate each route map by up to PX pixels (both '
+                             f'axes; the label stays exact; default {MAP_SHIFT}, 0 = off)')
     parser.add_argument('--batch-size', type=int, default=32)
     parser.add_argument('--lr', type=float, default=1e-4)
     parser.add_argument('--seed', type=int, default=0, help='one seed makes the run repeatable')
@@ -408,7 +412,7 @@ class _Trainer:
         import torch.nn.functional as F
         from tqdm import tqdm
 
-        from models.augment import augment_images, flip_bottom
+        from models.augment import augment_images, flip_bottom, shift_maps
         from models.networks import normalize_images
 
         seed = [self.args.seed, stage, epoch]
@@ -472,6 +476,7 @@ class _Trainer:
                 y = torch.from_numpy(split.labels['command'][frames].astype(np.int64))
                 flip = torch.rand(len(idx), generator=gen) < 0.5
                 m = torch.where(flip[:, None, None], m.flip(2), m)
+                m = shift_maps(m, gen, self.args.map_shift)
                 y = torch.where(flip, 2 - y, y)
                 loss = F.cross_entropy(model(m[:, None]), y)
             opt.zero_grad(set_to_none=True)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from models.augment import augment_images, flip_bottom
+from models.augment import augment_images, flip_bottom, shift_maps
 from models.data import Dataset, load_npz_mmap, split_seeds
 from models.errors import DatasetError
 from models.networks import MapNet, MapNetExport, PerceptionExport, PerceptionNet, build_from_config
@@ -85,6 +85,27 @@ def test_augment_flip_brightness_and_noise():
     noisy = augment_images(grey, gen)
     extreme = ((noisy[..., 0] == 0) | (noisy[..., 0] == 255)).float().mean()
     assert 0 < extreme <= 0.02
+
+
+def test_shift_maps_translates_the_whole_route_and_fills_with_zero():
+    gen = torch.Generator().manual_seed(1)
+    maps = torch.zeros(64, 9, 9, dtype=torch.uint8)
+    maps[:, 4, 4] = 1                    # one route pixel in the centre ...
+    maps[:, 4, 8] = 2                    # ... and one on the right edge
+    out = shift_maps(maps, gen, 2)
+    assert out.dtype == maps.dtype and out.shape == maps.shape
+    shifts = set()
+    for m in out:
+        (r, c), = (m == 1).nonzero().tolist()
+        dr, dc = r - 4, c - 4
+        assert abs(dr) <= 2 and abs(dc) <= 2
+        shifts.add((dr, dc))
+        # the other pixel moved by the same amount, or left the crop (no wrap-around)
+        edge = (m == 2).nonzero().tolist()
+        assert edge == ([[4 + dr, 8 + dc]] if 8 + dc <= 8 else [])
+        assert int((m > 0).sum()) == 1 + len(edge)
+    assert len(shifts) > 10                # 25 possible shifts, 64 draws
+    assert torch.equal(shift_maps(maps, gen, 0), maps)
 
 
 def test_runtime_import_does_not_import_torch():
