@@ -1,7 +1,7 @@
 """`multicam-drive train`: the three training stages of METHOD.md section 1.
 
 1. encoder + bottom-pixel head, on every camera's images (softmax CE per column);
-2. encoder frozen; steering head (MSE, center images, hflip negates the label) and
+2. encoder frozen; steering head (MSE, center images; no flip, see --flip-steering) and
    intersection head (BCE, side images plus center images of intersections as positives);
 3. MapNet on the route map (softmax CE; hflip swaps turn_left and turn_right).
 
@@ -52,6 +52,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--map-shift', type=int, default=MAP_SHIFT, metavar='PX',
                         help='stage 3: translate each route map by up to PX pixels (both '
                              f'axes; the label stays exact; default {MAP_SHIFT}, 0 = off)')
+    parser.add_argument('--flip-steering', action=argparse.BooleanOptionalAction, default=False,
+                        help='stage 2: mirror steering samples, negating the label (default '
+                             'off: METHOD.md flips bottom-pixel samples only; a mirrored road '
+                             'drives on the left, so the flip teaches "keep whichever lane you '
+                             'are in" and the net steers into the opposite lane once past the '
+                             'centre line)')
     parser.add_argument('--batch-size', type=int, default=32)
     parser.add_argument('--lr', type=float, default=1e-4)
     parser.add_argument('--seed', type=int, default=0, help='one seed makes the run repeatable')
@@ -461,7 +467,7 @@ class _Trainer:
                 ys = torch.from_numpy(split.labels['steering'][frames].astype(np.float32))
                 xi = torch.from_numpy(split.images(s['inter_frames'][ii], s['inter_cams'][ii]))
                 yi = torch.from_numpy(s['inter_labels'][ii])
-                flip = torch.rand(len(frames), generator=gen) < 0.5
+                flip = (torch.rand(len(frames), generator=gen) < 0.5) & self.args.flip_steering
                 xs = augment_images(xs, gen, flip)
                 ys = torch.where(flip, -ys, ys)
                 xi = augment_images(xi, gen, torch.zeros(len(ii), dtype=torch.bool))
