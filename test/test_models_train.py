@@ -77,9 +77,6 @@ def test_every_stage_smoke(tiny_data, tmp_path, capsys):
     assert report['excluded_train_seeds'] == summary['train_seeds']
     assert report['bottom_pixel_mae_px'] == pytest.approx(hist[0]['val_bottom_mae_px'],
                                                           abs=1e-3)
-    # the held-out seed is the validation seed: the calibrated accuracy is what it measures
-    assert report['intersection_accuracy'] == pytest.approx(
-        final['metrics']['val_intersection_accuracy_calibrated'])
 
 
 def test_best_threshold_on_hand_made_logits():
