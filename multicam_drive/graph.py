@@ -190,7 +190,10 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
         'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
         'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
         'metrics_path': str(cfg.metrics_path),
-        **wait_params(['odom'] if oracle else [f'{c}/image_raw' for c in CAMERAS])}))
+        # ... and for the recorder (episode_metrics has no other reader): a recorder that
+        # starts late on a loaded machine would otherwise miss a short episode's odometry
+        **wait_params([*(['odom'] if oracle else [f'{c}/image_raw' for c in CAMERAS]),
+                       'episode_metrics'])}))
     return _finish(specs, cfg.params_file, cfg.extra_params)
 
 

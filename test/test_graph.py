@@ -49,8 +49,9 @@ def test_oracle_graph_reads_gt_topics_and_runs_no_network():
         '/b/sim_vehicle', '--ros-args', '--params-file', '/p.yaml', '-p', 'seed:=3',
         '-p', 'scenario:=simple', '-p', 'task:=with_map', '-p', 'duration:=8.0',
         '-p', 'mode:=lockstep', '-p', 'exit_on_done:=true', '-p', 'metrics_path:=/m.jsonl',
-        # the first frame waits for the oracle graph's inputs: fusion's odom and the clock
-        '-p', 'wait_subscribers:=1', '-p', 'wait_topics:=odom,/clock']
+        # the first frame waits for the oracle graph's inputs (fusion's odom, the clock) and
+        # for the recorder (the only reader of episode_metrics)
+        '-p', 'wait_subscribers:=1', '-p', 'wait_topics:=odom,episode_metrics,/clock']
 
 
 def test_onnx_graph_runs_perception_and_route_command():
