@@ -5,8 +5,9 @@ Bags in the formats ros2 jazzy writes (mcap with metadata v9, sqlite3 with v8, f
 a ROS 1 bag is written with ``rosbags.rosbag1.Writer`` and converted. The test process
 subscribes with ``raw=True`` so received bytes are compared exactly with the bag's.
 
-Timing tolerance: with d = arrival time - (bag time offset / play rate) for each message,
-the spread max(d) - min(d) over all messages must be below TIMING_TOL_S (75 ms).
+Timing tolerance: with d = publish time (DDS source timestamp of the player's write) - (bag time
+offset / play rate) for each message, the spread max(d) - min(d) over all messages must be
+below TIMING_TOL_S (75 ms).
 """
 from __future__ import annotations
 
@@ -148,7 +149,9 @@ def _ros1_bag(root: Path) -> tuple[Path, list]:
 
 
 def _subscribe(node, topics: dict[str, str], got: list) -> None:
-    """Raw subscriptions: images best effort, others reliable; arrivals appended to got."""
+    """Raw subscriptions: images best effort, others reliable; (topic, publish time, bytes)
+    appended to got. The publish time is DDS's source timestamp (the player's write), so the
+    schedule checks measure the player, not this test's executor."""
     from geometry_msgs.msg import Twist
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import Image
@@ -159,7 +162,8 @@ def _subscribe(node, topics: dict[str, str], got: list) -> None:
                else ReliabilityPolicy.RELIABLE)
         node.create_subscription(
             classes[msgtype], name,
-            lambda data, n=name: got.append((n, time.monotonic(), data)),
+            lambda data, info, n=name: got.append(
+                (n, (info.get('source_timestamp') or time.time_ns()) * 1e-9, data)),
             QoSProfile(depth=200, reliability=rel), raw=True)
 
 
@@ -187,7 +191,7 @@ def _check_schedule(got: list, expected: list, rate: float) -> None:
 
     Across topics, messages a few ms apart may be handed to the test's callbacks in either
     order (one executor, several subscriptions), so global order is checked through timing:
-    with d = arrival - bag_offset / rate, max(d) - min(d) < TIMING_TOL_S.
+    with d = publish time - bag_offset / rate, max(d) - min(d) < TIMING_TOL_S.
     """
     for topic in {e[0] for e in expected}:
         assert [d for n, _, d in got if n == topic] == [
