@@ -291,9 +291,12 @@ def _start_pipeline(start_node, model: Path) -> list:
 
 
 def _wait_ready(node, probe: Probe, procs: list, timeout: float = 60.0) -> None:
-    """Every node up (model loaded: perception subscribes only after) and the probe matched."""
+    """Every node up (model loaded: perception subscribes only after), each one reading
+    /clock (they run on sim time: a node whose /clock reader is not there yet when the bag
+    starts answers nothing until it is), and the probe matched."""
     def ready() -> bool:
-        return (node.count_subscribers('/center/image_raw') >= 1
+        return (node.count_subscribers('/clock') >= len(procs)
+                and node.count_subscribers('/center/image_raw') >= 1
                 and node.count_subscribers('/center/bottom_pixels') >= 1
                 and node.count_subscribers('/indicators') >= 2     # controller + probe
                 and probe.matched())
