@@ -602,9 +602,9 @@ def best_threshold(logits: np.ndarray, labels: np.ndarray) -> tuple[float, float
     between sorted logits; ties go to the candidate closest to 0."""
     z = np.asarray(logits, np.float64)
     y = np.asarray(labels, bool)
-    acc0 = float(((z > 0) == y).mean()) if len(z) else 0.0
     if len(z) == 0:
-        return 0.0, acc0, acc0
+        return 0.0, 0.0, 0.0
+    correct0 = int(((z > 0) == y).sum())
     order = np.argsort(z)
     zs, ys = z[order], y[order]
     # threshold between zs[k-1] and zs[k]: predict positive for indices >= k
@@ -613,12 +613,11 @@ def best_threshold(logits: np.ndarray, labels: np.ndarray) -> tuple[float, float
     correct = pos_above + neg_below
     cand = np.concatenate([[zs[0] - 1.0], (zs[1:] + zs[:-1]) / 2, [zs[-1] + 1.0]])
     best = correct.max()
+    if correct0 >= best:
+        return 0.0, correct0 / len(z), correct0 / len(z)
     ks = np.nonzero(correct == best)[0]
-    k = ks[np.argmin(np.abs(cand[ks]))]
-    t = float(cand[k])
-    if int(((z > 0) == y).sum()) >= best:
-        t = 0.0
-    return t, acc0, float(((z > t) == y).mean())
+    t = float(cand[ks[np.argmin(np.abs(cand[ks]))]])
+    return t, correct0 / len(z), float(((z > t) == y).mean())
 
 
 def write_curves(path: Path, panels: list[tuple[str, list[dict]]]) -> None:
