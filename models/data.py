@@ -106,6 +106,9 @@ class Dataset:
             if a.shape != shape or (dtype is not None and a.dtype != dtype):
                 raise DatasetError(f'{path}: array {key!r} has shape {a.shape} dtype {a.dtype},'
                                    f' expected {shape}' + (f' {np.dtype(dtype)}' if dtype else ''))
+        if 'turn_ahead' in arrays and arrays['turn_ahead'].shape != (n,):
+            raise DatasetError(f"{path}: array 'turn_ahead' has shape "
+                               f"{arrays['turn_ahead'].shape}, expected {(n,)}")
         return Shard(path, int(entry['seed']), str(entry.get('scenario', '')), arrays)
 
     @property
@@ -141,6 +144,10 @@ class Split:
         if shards:
             self.labels = {k: np.concatenate([np.asarray(s.arrays[k]) for s in shards])
                            for k in LABEL_KEYS}
+            # optional (older data sets lack it): all 0
+            self.labels['turn_ahead'] = np.concatenate(
+                [np.asarray(s.arrays['turn_ahead'], np.uint8) if 'turn_ahead' in s.arrays
+                 else np.zeros(s.frames, np.uint8) for s in shards])
             self._shard_of = np.concatenate(
                 [np.full(s.frames, i, np.int32) for i, s in enumerate(shards)])
             self._local = np.concatenate([np.arange(s.frames, dtype=np.int64) for s in shards])

@@ -58,11 +58,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'drives on the left, so the flip teaches "keep whichever lane you '
                              'are in" and the net steers into the opposite lane once past the '
                              'centre line)')
+    parser.add_argument('--mask-turn-ahead', action=argparse.BooleanOptionalAction,
+                        default=True,
+                        help='stage 2: leave frames labelled turn_ahead (docs/DATASET.md) out '
+                             'of the steering loss (default on: the label turns for a junction '
+                             'the center image shows as a straight road or a side opening, so '
+                             'the net learned to turn into side roads it should pass)')
     parser.add_argument('--batch-size', type=int, default=32)
     parser.add_argument('--lr', type=float, default=1e-4)
     parser.add_argument('--seed', type=int, default=0, help='one seed makes the run repeatable')
     parser.add_argument('--val-fraction', type=float, default=0.2,
                         help='fraction of world seeds held out for validation')
+    parser.add_argument('--init', default=None, metavar='PERCEPTION_PT',
+                        help='start the perception net from this checkpoint (a perception.pt '
+                             'of an earlier run) instead of random weights: fine-tune stage 1 '
+                             'on new data')
     parser.add_argument('--resume', action='store_true',
                         help='continue from the stage checkpoints in --out')
     parser.add_argument('--max-steps', type=int, default=None,
@@ -191,6 +201,13 @@ class _Trainer:
                 net = PerceptionNet(self.data.width, self.data.height)
             except ValueError as exc:
                 raise DatasetError(f'{self.data.root / "meta.json"}: {exc}') from None
+            if self.args.init:
+                from models.checkpoint import load_checkpoint, load_state
+
+                load_state(net, load_checkpoint(self.args.init, 'perception')['state_dict'],
+                           self.args.init)
+                summary['init'] = str(self.args.init)
+                self._log(f'perception net initialised from {self.args.init}')
         if 1 in self.stages:
             summary['stages']['1'] = self._run_stage(1, net)
         if 2 in self.stages:
@@ -226,8 +243,10 @@ class _Trainer:
                 ckpt = load_checkpoint(path, 'perception')
                 load_state(net, ckpt['state_dict'], path)
                 return
+        if self.args.init:      # the --init checkpoint's encoder is the frozen one
+            return
         raise ModelFileError(f'{self.out / "stage1.pt"}: no such file (stage 2 trains on the '
-                             'frozen stage-1 encoder; run --stages 1 first)')
+                             'frozen stage-1 encoder; run --stages 1 first, or --init)')
 
     # ------------------------------------------------------------------ stages
     def _run_stage(self, stage: int, net) -> dict:
@@ -407,6 +426,12 @@ class _Trainer:
                     'inter_labels': inter[f_i, c_i].astype(np.float32)}
         return {'frames': frames}
 
+    def _steer_weight(self, split, frames: np.ndarray) -> np.ndarray:
+        """Per-frame weight of the steering loss: 0 for turn_ahead frames when masked."""
+        if not self.args.mask_turn_ahead:
+            return np.ones(len(frames), np.float32)
+        return (1 - split.labels['turn_ahead'][frames]).astype(np.float32)
+
     def _batch_plan(self, n: int, rng: np.random.Generator) -> list[np.ndarray]:
         b = self.args.batch_size
         perm = rng.permutation(n)
@@ -465,6 +490,7 @@ class _Trainer:
                 ii = inter_plan[k]
                 xs = torch.from_numpy(split.images(frames, np.ones(len(frames), int)))
                 ys = torch.from_numpy(split.labels['steering'][frames].astype(np.float32))
+                ws = torch.from_numpy(self._steer_weight(split, frames))
                 xi = torch.from_numpy(split.images(s['inter_frames'][ii], s['inter_cams'][ii]))
                 yi = torch.from_numpy(s['inter_labels'][ii])
                 flip = (torch.rand(len(frames), generator=gen) < 0.5) & self.args.flip_steering
@@ -474,7 +500,8 @@ class _Trainer:
                 with torch.no_grad():
                     f = net.encoder(normalize_images(torch.cat([xs, xi])))
                 ps, pi = model(f[:len(frames)], f[len(frames):])
-                loss = (F.mse_loss(torch.tanh(ps), ys)
+                sq = (torch.tanh(ps) - ys) ** 2
+                loss = ((sq * ws).sum() / ws.sum().clamp(min=1.0)
                         + F.binary_cross_entropy_with_logits(pi, yi))
             else:
                 frames = s['frames'][idx]
@@ -526,7 +553,7 @@ class _Trainer:
                 out['val_loss'] = sum(losses) / len(s['frames'])
                 out['val_bottom_mae_px'] = float(torch.cat(errs).mean())
             elif stage == 2:
-                sq, correct, total = [], 0, 0
+                sq, wts, correct, total = [], [], 0, 0
                 for i in range(0, len(split), 32):
                     f = np.arange(i, min(i + 32, len(split)))
                     imgs = np.concatenate([split.images(f, np.full(len(f), c)) for c in range(3)])
@@ -534,11 +561,16 @@ class _Trainer:
                     n = len(f)
                     sq.append((torch.tanh(st[n:2 * n]) - torch.from_numpy(
                         split.labels['steering'][f].astype(np.float32))) ** 2)
+                    wts.append(torch.from_numpy(self._steer_weight(split, f)))
                     lab = split.labels['intersection'][f][:, [0, 2]].T.reshape(-1)
                     pred = torch.cat([it[:n], it[2 * n:]]) > 0
                     correct += int((pred.numpy() == (lab > 0)).sum())
                     total += len(lab)
-                out['val_steering_rmse'] = float(torch.cat(sq).mean().sqrt())
+                sq, wts = torch.cat(sq), torch.cat(wts)
+                # the loss's frames (turn_ahead left out with --mask-turn-ahead), and all
+                out['val_steering_rmse'] = float(((sq * wts).sum() / wts.sum().clamp(min=1.0))
+                                                 .sqrt())
+                out['val_steering_rmse_all'] = float(sq.mean().sqrt())
                 out['val_intersection_accuracy'] = correct / max(total, 1)
                 out['val_loss'] = out['val_steering_rmse'] ** 2 + (1 - out[
                     'val_intersection_accuracy'])

@@ -175,3 +175,54 @@ def test_best_validation_epoch_is_handed_on(tiny_data, tmp_path, capsys):
     assert all(torch.equal(v, chosen['state_dict'][k]) for k, v in final.items())
     same_as_last = all(torch.equal(v, last['state_dict'][k]) for k, v in final.items())
     assert same_as_last == (best == 3)
+
+
+def test_turn_ahead_frames_are_left_out_of_the_steering_loss(tiny_data, tmp_path):
+    """Every frame marked turn_ahead: stage 2 gets no steering gradient, so Adam leaves the
+    steering head exactly as stage 1 left it (the intersection head still trains); with
+    --no-mask-turn-ahead the same data trains it."""
+    import shutil
+
+    data = tmp_path / 'data'
+    shutil.copytree(tiny_data, data)
+    for f in data.glob('*.npz'):
+        with np.load(f) as z:
+            arrays = {k: z[k] for k in z.files}
+        arrays['turn_ahead'] = np.ones(arrays['steering'].shape[0], np.uint8)
+        np.savez(f, **arrays)
+    runs = {}
+    for name, extra in (('masked', ()), ('unmasked', ('--no-mask-turn-ahead',))):
+        out = tmp_path / name
+        assert _train(data, out, '--stages', '1,2', '--max-steps', '2', *extra) == 0
+        s1 = torch.load(out / 'stage1.pt', weights_only=True)['state_dict']
+        s2 = torch.load(out / 'stage2.pt', weights_only=True)['state_dict']
+        runs[name] = {head: any(not torch.equal(s1[k], s2[k]) for k in s1
+                                if k.startswith(head + '.'))
+                      for head in ('steering', 'intersection')}
+    assert runs['masked'] == {'steering': False, 'intersection': True}
+    assert runs['unmasked'] == {'steering': True, 'intersection': True}
+
+
+def test_init_starts_from_an_earlier_checkpoint(tiny_data, tmp_path):
+    """--init loads every weight of an earlier perception.pt before stage 1 (lr 0: the
+    trained weights stay exactly those; only BN running statistics move), and stands in
+    for stage 1 when only stage 2 runs."""
+    first = tmp_path / 'first'
+    assert _train(tiny_data, first, '--stages', '1,2', '--max-steps', '2') == 0
+    init = torch.load(first / 'perception.pt', weights_only=True)['state_dict']
+    out = tmp_path / 'ft'
+    assert _train(tiny_data, out, '--stages', '1', '--max-steps', '1', '--lr', '0',
+                  '--init', str(first / 'perception.pt')) == 0
+    got = torch.load(out / 'stage1.pt', weights_only=True)['state_dict']
+    learned = [k for k in init if 'running_' not in k and 'num_batches' not in k]
+    assert all(torch.equal(init[k], got[k]) for k in learned)
+    fresh = tmp_path / 'fresh'
+    assert _train(tiny_data, fresh, '--stages', '1', '--max-steps', '1', '--lr', '0') == 0
+    other = torch.load(fresh / 'stage1.pt', weights_only=True)['state_dict']
+    assert not all(torch.equal(init[k], other[k]) for k in learned)
+    # stage 2 alone on the --init encoder (no stage1.pt in the new folder)
+    heads = tmp_path / 'heads'
+    assert _train(tiny_data, heads, '--stages', '2', '--max-steps', '1',
+                  '--init', str(first / 'perception.pt')) == 0
+    s2 = torch.load(heads / 'stage2.pt', weights_only=True)['state_dict']
+    assert all(torch.equal(init[k], s2[k]) for k in learned if k.startswith('encoder.'))

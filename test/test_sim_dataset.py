@@ -7,6 +7,7 @@ import os
 os.environ.setdefault('MUJOCO_GL', 'egl')
 
 import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 from multicam_drive.sim import dataset  # noqa: E402
 
@@ -37,7 +38,8 @@ def test_generate_writes_documented_format(tmp_path):
     n = 12
     expect = {'images': (np.uint8, (n, 3, 128, 160, 3)), 'bottom': (np.int16, (n, 3, 160)),
               'intersection': (np.uint8, (n, 3)), 'steering': (np.float32, (n,)),
-              'command': (np.int8, (n,)), 'route_map': (np.uint8, (n, 50, 50)),
+              'command': (np.int8, (n,)), 'turn_ahead': (np.uint8, (n,)),
+              'route_map': (np.uint8, (n, 50, 50)),
               'speed': (np.float32, (n,)), 'pose': (np.float32, (n, 3))}
     assert set(z) == set(expect)
     for k, (dt, shape) in expect.items():
@@ -46,6 +48,9 @@ def test_generate_writes_documented_format(tmp_path):
     assert set(np.unique(z['route_map'])) <= {0, 1} and z['route_map'].sum() > 0
     assert np.all(np.abs(z['steering']) <= 1.0)
     assert set(np.unique(z['command'])) <= {0, 1, 2}
+    assert set(np.unique(z['turn_ahead'])) <= {0, 1}
+    assert np.all(z['command'][z['turn_ahead'] == 1] != 1)   # only before a turn
+    assert 'lateral_offsets' not in meta
     assert set(np.unique(z['intersection'])) <= {0, 1}
     assert z['images'].std() > 10                       # real pictures, not blank buffers
     # frames are 2 steps (0.1 s) apart: the robot moves between them
@@ -61,3 +66,66 @@ def test_generate_parallel_workers(tmp_path):
     assert summary['shards'] == 2 and meta['frames'] == 8
     for s in meta['shards']:
         assert dataset.load_shard(out / s['file'])['images'].shape[0] == 4
+
+
+def test_turn_ahead_marks_the_last_metres_before_a_turn_only():
+    """turn_ahead = 1 exactly while a turning node lies at most TURN_AHEAD_M (2.5 m) ahead:
+    a subset of the turn-command frames (the command switches 6 m out), never on
+    go_forward, and it ends once the vehicle passes the node's centre."""
+    from multicam_drive.sim.env import COMMAND_DISTANCE, TURN_AHEAD_M, SimEnv
+    from multicam_drive.sim.expert import Expert
+
+    env = SimEnv(1000, 'simple', task='with_map', render=False)
+    obs, ex = env.reset(), Expert()
+    rows = []
+    while not obs.done and len(rows) < 1600:
+        rows.append((obs.turn_ahead, obs.command, obs.labels['turn_ahead']))
+        obs = env.step(*ex.act(env), 0.05)
+    env.close()
+    ta = np.array([r[0] for r in rows])
+    cmd = np.array([r[1] for r in rows])
+    assert all(r[0] == r[2] for r in rows)
+    assert ta.sum() > 0 and np.all(cmd[ta == 1] != 1)
+    turning = (cmd != 1).sum()
+    # 2.5 of the 6 m before each turn, at the same speed: well under all turn frames
+    assert 0 < ta.sum() < turning * (TURN_AHEAD_M / COMMAND_DISTANCE + 0.25)
+
+
+def test_lateral_offsets_hold_the_expert_off_the_lane_centre(tmp_path):
+    from multicam_drive.sim.expert import OffsetSchedule
+
+    sched = OffsetSchedule(np.random.default_rng(0), fraction=1.0, lo=0.6, hi=1.0, rate=0.3)
+    seq = np.array([sched(0.05) for _ in range(400)])
+    assert np.all(np.abs(np.diff(seq)) <= 0.3 * 0.05 + 1e-12)   # ramped at 0.3 m/s
+    assert seq.max() > 0.6 and seq.min() >= 0.0 and seq.max() <= 1.0
+    off = OffsetSchedule(np.random.default_rng(0), fraction=0.0)
+    assert all(off(0.05) == 0.0 for _ in range(200))
+    # the option reaches the data: recorded with it, the meta says so
+    out = tmp_path / 'ds'
+    dataset.generate(out, frames=12, seed=5, scenario='simple', workers=1, per_shard=12,
+                     every=2, width=160, height=128, randomize=False, progress=False,
+                     lateral_offsets=0.5)
+    assert json.loads((out / 'meta.json').read_text())['lateral_offsets'] == 0.5
+
+
+def test_expert_tracks_a_held_offset_left_of_its_lane():
+    import math
+
+    from multicam_drive.sim.env import SimEnv
+    from multicam_drive.sim.expert import Expert
+
+    env = SimEnv(1000, 'simple', task='no_map', render=False)
+    obs, ex = env.reset(), Expert()
+    ex.offset = 0.8
+    lat = []
+    for k in range(200):
+        obs = env.step(*ex.act(env), 0.05)
+        # settled (pure pursuit overshoots to ~1.04 m first) on a straight stretch
+        if k >= 160 and abs(float(env.route.curvature[env._prog])) < 1e-6:
+            p = env.route.pts[env._prog]
+            h = float(env.route.heading[env._prog])
+            # signed distance left of the lane centre
+            lat.append(-(env.x - p[0]) * math.sin(h) + (env.y - p[1]) * math.cos(h))
+    env.close()
+    assert len(lat) > 10
+    assert np.median(lat) == pytest.approx(0.8, abs=0.05)

@@ -35,6 +35,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--height', type=int, default=128)
     parser.add_argument('--no-randomize', action='store_true',
                         help='switch domain randomisation off')
+    parser.add_argument('--lateral-offsets', type=float, default=0.0, metavar='FRACTION',
+                        help='hold the expert 0.3 m right to 1.0 m left of its lane (across '
+                             'the centre line) for about this fraction of the time, so the '
+                             'frames show the road from off-centre poses; labels unchanged '
+                             '(default 0: off)')
     parser.add_argument('--stereo', action='store_true',
                         help='also record the forward stereo pair (the `stereo` key)')
     parser.add_argument('--json', action='store_true', help='print the summary as JSON')
@@ -62,7 +67,7 @@ def record_shard(job: dict) -> dict:
     os.environ.setdefault('MUJOCO_GL', 'egl')
     from multicam_drive.camera import CAMERA_NAMES, STEREO_NAMES
     from multicam_drive.sim.env import SimEnv
-    from multicam_drive.sim.expert import DriftInjector, Expert
+    from multicam_drive.sim.expert import DriftInjector, Expert, OffsetSchedule
 
     n = int(job['frames'])
     h, w = job['height'], job['width']
@@ -72,6 +77,7 @@ def record_shard(job: dict) -> dict:
         'intersection': np.zeros((n, 3), np.uint8),
         'steering': np.zeros(n, np.float32),
         'command': np.zeros(n, np.int8),
+        'turn_ahead': np.zeros(n, np.uint8),
         'route_map': np.zeros((n, 50, 50), np.uint8),
         'speed': np.zeros(n, np.float32),
         'pose': np.zeros((n, 3), np.float32),
@@ -84,6 +90,8 @@ def record_shard(job: dict) -> dict:
     rng = np.random.default_rng([job['seed'], 99])
     expert = Expert(v_max=float(rng.uniform(0.7, 1.0)))
     drift = DriftInjector(rng)
+    frac = float(job.get('lateral_offsets', 0.0))
+    offsets = OffsetSchedule(np.random.default_rng([job['seed'], 98]), frac) if frac > 0 else None
     obs = env.reset()
     i = 0
     step = 0
@@ -100,12 +108,15 @@ def record_shard(job: dict) -> dict:
                 arrays['intersection'][i] = obs.intersection
                 arrays['steering'][i] = obs.steering
                 arrays['command'][i] = obs.command
+                arrays['turn_ahead'][i] = obs.turn_ahead
                 arrays['route_map'][i] = obs.route_map
                 arrays['speed'][i] = obs.twist[0]
                 arrays['pose'][i] = obs.pose
                 if stereo:
                     arrays['stereo'][i] = np.stack([obs.images[c] for c in STEREO_NAMES])
                 i += 1
+            if offsets is not None:
+                expert.offset = offsets(DT)
             v, om = expert.act(env)
             v, om = drift(v, om, DT)
             step += 1
@@ -118,7 +129,7 @@ def record_shard(job: dict) -> dict:
 
 
 def write_meta(out: Path, shards: list[dict], width: int, height: int,
-               stereo: bool = False) -> dict:
+               stereo: bool = False, lateral_offsets: float = 0.0) -> dict:
     """Write ``meta.json`` (DATASET.md) for ``shards`` and return it."""
     from multicam_drive.camera import STEREO_BASELINE_M
 
@@ -128,6 +139,7 @@ def write_meta(out: Path, shards: list[dict], width: int, height: int,
             'commands': ['turn_left', 'go_forward', 'turn_right'],
             'frames': int(sum(s['frames'] for s in shards)),
             **({'stereo_baseline_m': STEREO_BASELINE_M} if stereo else {}),
+            **({'lateral_offsets': lateral_offsets} if lateral_offsets > 0 else {}),
             'shards': [{k: s[k] for k in ('file', 'seed', 'scenario', 'frames')} for s in shards]}
     (out / 'meta.json').write_text(json.dumps(meta, indent=1))
     return meta
@@ -149,14 +161,15 @@ def load_shard(path: str | Path) -> dict[str, np.ndarray]:
 
 def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per_shard: int,
              every: int, width: int, height: int, randomize: bool, progress: bool = True,
-             stereo: bool = False) -> dict:
+             stereo: bool = False, lateral_offsets: float = 0.0) -> dict:
     """Generate the data set; returns a summary with frames/s."""
     from tqdm import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
     shards = plan_shards(frames, seed, scenario, per_shard)
     jobs = [dict(s, path=str(out / s['file']), width=width, height=height, every=every,
-                 randomize=randomize, stereo=stereo) for s in shards]
+                 randomize=randomize, stereo=stereo, lateral_offsets=lateral_offsets)
+            for s in shards]
     os.environ['LP_NUM_THREADS'] = '1'
     t0 = time.perf_counter()
     results = []
@@ -175,7 +188,7 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
                 bar.update(r['frames'])
     bar.close()
     elapsed = time.perf_counter() - t0
-    write_meta(out, shards, width, height, stereo)
+    write_meta(out, shards, width, height, stereo, lateral_offsets)
     return {'out': str(out), 'frames': frames, 'shards': len(shards),
             'seconds': round(elapsed, 2), 'frames_per_s': round(frames / max(elapsed, 1e-9), 2),
             'intersection_positives': int(sum(r['intersections'] for r in results)),
@@ -187,10 +200,13 @@ def run(args: argparse.Namespace) -> int:
     if args.frames <= 0:
         print('dataset: --frames must be positive', file=sys.stderr)
         return 2
+    if not 0.0 <= args.lateral_offsets <= 1.0:
+        print('dataset: --lateral-offsets must be a fraction in [0, 1]', file=sys.stderr)
+        return 2
     summary = generate(Path(args.out), args.frames, args.seed, args.scenario,
                        max(1, args.workers), max(1, args.frames_per_shard), max(1, args.every),
                        args.width, args.height, not args.no_randomize,
-                       stereo=args.stereo)
+                       stereo=args.stereo, lateral_offsets=args.lateral_offsets)
     if args.json:
         print(json.dumps(summary))
     else:

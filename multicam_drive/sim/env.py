@@ -45,6 +45,7 @@ STEER_YAW_RATE = 1.5     # steering label = pure-pursuit yaw rate at 1 m/s / thi
 STEER_LOOKAHEAD = 1.2    # m
 LABEL_AVOID_MARGIN = 0.2  # m, the expert's clearance past static obstacles
 COMMAND_DISTANCE = 6.0   # m of route before a turn at which the command switches
+TURN_AHEAD_M = 2.5       # m before a turning node (junction box + 1.25 m): see turn_ahead_label
 FOOTPRINT_RANGE = 8.0    # m, ground footprint of a camera for intersection labels
 MAP_SIZE = 50
 MAP_SCALE = 0.4          # m per route-map pixel
@@ -76,11 +77,13 @@ class Observation:
     time: float
     done: bool
     events: list[str] = field(default_factory=list)   # interventions/collisions this step
+    turn_ahead: int = 0           # 1: the steering label already turns for a junction ahead
 
     @property
     def labels(self) -> dict:
         return {'bottom': self.bottom, 'intersection': self.intersection,
-                'steering': self.steering, 'command': self.command}
+                'steering': self.steering, 'command': self.command,
+                'turn_ahead': self.turn_ahead}
 
 
 class SimEnv:
@@ -725,7 +728,7 @@ class SimEnv:
                            steering=self.steering_label(), command=self.command_label(),
                            route_map=self.route_map(), pose=np.array([self.x, self.y, self.yaw]),
                            twist=np.array([self.v, self.omega]), time=self.t, done=self.done,
-                           events=events)
+                           events=events, turn_ahead=self.turn_ahead_label())
 
     def _render(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
         rgb, ids = self.renderer.render(self.data)
@@ -838,6 +841,26 @@ class SimEnv:
         if t <= 0 or t >= len(seq) - 1:
             return 1
         return W.turn_of(self.world, seq[t - 1], seq[t], seq[t + 1])
+
+    def turn_ahead_label(self) -> int:
+        """1 while the route turns at a node at most TURN_AHEAD_M ahead (before its centre).
+        There the steering label depends on the route, which the center image cannot show:
+        approaching or entering a junction, the view is the same whether the route turns into
+        the side road or passes it, and a vehicle rotated inside the box is mid-turn on one
+        route and drifting on another. Stage 2 leaves these frames out of the lane-keeping
+        steering loss; turns are the navigation branch's job (METHOD.md section 3). Past the
+        centre, the label (into the new road) is lane keeping again."""
+        path = self.route
+        k = self._prog
+        hi = path.index_at(float(path.s[k]) + TURN_AHEAD_M)
+        idx = np.nonzero(path.node_of[k:hi + 1] >= 0)[0]
+        if len(idx) == 0:
+            return 0
+        t = int(path.node_of[k + idx[0]])
+        seq = path.nodes
+        if t <= 0 or t >= len(seq) - 1:
+            return 0
+        return int(W.turn_of(self.world, seq[t - 1], seq[t], seq[t + 1]) != 1)
 
     def gps_pose(self) -> np.ndarray:
         """The noisy GPS position (x, y) and heading the route map is drawn around."""

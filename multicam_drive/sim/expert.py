@@ -32,6 +32,7 @@ class Expert:
         self.margin = margin
         self._route_id = None
         self._pts = None
+        self.offset = 0.0   # m, tracked left (+) / right (-) of the path (OffsetSchedule)
 
     def _path(self, env) -> np.ndarray:
         if self._route_id != id(env.route):
@@ -50,7 +51,8 @@ class Expert:
         if gap < 1.5:          # a close static obstacle ahead: track the offset path tightly
             ld = min(ld, 0.35)
         j = path.index_at(float(path.s[k]) + ld)
-        tgt = env._local(pts[j])
+        h = float(path.heading[j])
+        tgt = env._local(pts[j] + self.offset * np.array([-math.sin(h), math.cos(h)]))
         alpha = math.atan2(tgt[1], tgt[0])
         dist = max(float(np.hypot(*tgt)), 0.2)
         if abs(alpha) > math.radians(75):           # badly misaligned: turn on the spot
@@ -110,6 +112,35 @@ class Expert:
         if not math.isfinite(d_free):
             return self.v_max
         return min(self.v_max, math.sqrt(2 * 0.8 * max(d_free - W.EGO_HALF_L - 0.35, 0.0)))
+
+
+class OffsetSchedule:
+    """Data generation only: holds the expert off its path for a while, so that the recorded
+    views include the robot astride the centre line or in the other lane (whose labels, the
+    bottom pixels of the true geometry and the steering back to the lane centre, are unchanged).
+
+    Phases of 2-6 s; a phase holds an offset drawn from [lo, hi] m (positive = left, toward
+    and across the centre line) with probability ``fraction``, else 0; the offset moves toward
+    the phase's target at ``rate`` m/s. Call once per step with dt; returns the offset.
+    """
+
+    def __init__(self, rng: np.random.Generator, fraction: float = 0.5, lo: float = -0.3,
+                 hi: float = 1.0, rate: float = 0.3):
+        self.rng = rng
+        self.fraction, self.lo, self.hi, self.rate = fraction, lo, hi, rate
+        self.offset = 0.0
+        self._target = 0.0
+        self._left = 0.0
+
+    def __call__(self, dt: float) -> float:
+        self._left -= dt
+        if self._left <= 0.0:
+            self._left = float(self.rng.uniform(2.0, 6.0))
+            on = self.rng.random() < self.fraction
+            self._target = float(self.rng.uniform(self.lo, self.hi)) if on else 0.0
+        step = self.rate * dt
+        self.offset += max(-step, min(step, self._target - self.offset))
+        return self.offset
 
 
 class StraightPolicy:
