@@ -29,7 +29,7 @@ from drive_nodes.common import COMMAND_QOS, RESULT_QOS, FaultLog, declare, run_n
 from msg_bridges import BridgeError
 from msg_bridges.control import DIAG_ERROR, DIAG_OK, DIAG_WARN, diagnostics_msg, velocity_to_msg
 from msg_bridges.results import make_header, msg_to_indicators, msg_to_steering
-from multicam_drive.controller import ControllerParams, DriveSupervisor, ShaperParams
+from multicam_drive.controller import ControllerParams, DriveSupervisor, ShaperParams, hold_of
 
 
 class SupervisedDriver(Node):
@@ -132,16 +132,19 @@ class DriveController(SupervisedDriver):
                     ) -> DriveSupervisor:
         params = ControllerParams(
             sigma=declare(self, 'sigma', 0.5, 'Lc below this = obstacle avoidance', 0.0, 1.0),
-            m_eps=declare(self, 'm_eps', 0.1, 'navigation threshold on M_l/M_r', 0.0, 1.0))
+            m_eps=declare(self, 'm_eps', 0.1, 'navigation threshold on M_l/M_r', 0.0, 1.0),
+            avoid_hold=declare(self, 'avoid_hold', ControllerParams.avoid_hold,
+                               'avoid branch keeps the side fusion holds unless the other '
+                               'mean(W2) is larger by more than this', 0.0, 1.0))
         return DriveSupervisor(params, shaper, timeout, enabled)
 
     def on_indicators(self, msg: JointState) -> None:
         try:
-            stamp, ind, _ = msg_to_indicators(msg)
+            stamp, ind, dec = msg_to_indicators(msg)
         except BridgeError as exc:
             self.faults.report(exc.kind, str(exc))
             return
-        self.sup.set_indicators(ind, self.now(), stamp.ns)
+        self.sup.set_indicators(ind, self.now(), stamp.ns, hold_of(dec))
         self.stale_timer.reset()
         self.step()
 

@@ -39,7 +39,7 @@ from msg_bridges.results import (
     msg_to_intersection,
     msg_to_steering,
 )
-from multicam_drive.controller import ControllerParams, decide
+from multicam_drive.controller import ControllerParams, decide, hold_of
 from multicam_drive.fusion import SIDES, FrameMatcher, fresh
 from multicam_drive.indicators import IndicatorParams, compute_indicators
 
@@ -56,12 +56,20 @@ class IndicatorFusion(Node):
             alpha=declare(self, 'alpha', 20.0, 'sigmoid gain of the safety indicators',
                           0.1, 200.0),
             beta=declare(self, 'beta', 0.25, 'longitudinal free-space threshold', 0.0, 1.0),
-            gamma=declare(self, 'gamma', 0.15, 'lateral free-space threshold', 0.0, 1.0))
+            gamma=declare(self, 'gamma', 0.15, 'lateral free-space threshold', 0.0, 1.0),
+            center_window=declare(self, 'center_window', IndicatorParams.center_window,
+                                  'fraction of the center camera\'s columns (centred) in Wc, '
+                                  'the window Lc takes its min over (METHOD.md: 0.5)',
+                                  0.05, 1.0))
         self.cparams = ControllerParams(
             sigma=declare(self, 'sigma', 0.5, 'Lc below this = obstacle avoidance (keep equal '
                           'to drive_controller)', 0.0, 1.0),
             m_eps=declare(self, 'm_eps', 0.1, 'navigation threshold on M_l/M_r (keep equal to '
-                          'drive_controller)', 0.0, 1.0))
+                          'drive_controller)', 0.0, 1.0),
+            avoid_hold=declare(self, 'avoid_hold', ControllerParams.avoid_hold,
+                               'avoid branch keeps its side unless the other mean(W2) is larger '
+                               'by more than this (keep equal to drive_controller)', 0.0, 1.0))
+        self.decision = None   # the last published one: its avoid side holds (hold_of)
         tol = declare(self, 'stamp_tolerance', 0.05, 'max stamp difference (s) between '
                       'matched camera results', 0.0, 1.0)
         self.side_timeout = declare(self, 'side_timeout', 0.5, 'a side camera silent this long '
@@ -118,6 +126,7 @@ class IndicatorFusion(Node):
                 f'center stamps jumped back by {(self.newest_center - stamp_ns) / NS:.3f} s '
                 '(bag loop or restarted source): frame matching restarted')
             self.matcher.reset()
+            self.decision = None
             self.newest_center = stamp_ns
         self.newest_center = max(stamp_ns, self.newest_center or stamp_ns)
 
@@ -178,7 +187,8 @@ class IndicatorFusion(Node):
         speed = fresh(*self.speed, now, self.odom_timeout * NS, self.assumed_speed)
         ind = compute_indicators(frame.center, frame.left, frame.right, self.height, command,
                                  frame.p_left, frame.p_right, speed, self.iparams)
-        decision = decide(ind, frame.steering, self.cparams)
+        decision = decide(ind, frame.steering, self.cparams, hold_of(self.decision))
+        self.decision = decision
         self.pub.publish(indicators_to_msg(ind, decision, make_header(frame.stamp,
                                                                       frame.frame_id)))
         self.fused += 1

@@ -17,6 +17,8 @@ BRANCHES = ('keep', 'avoid', 'navigate')
 class ControllerParams:
     sigma: float = 0.5   # Lc below this: obstacle avoidance instead of intersection turns
     m_eps: float = 0.1   # M_i above this takes the navigation branch (METHOD.md "Why m_eps")
+    avoid_hold: float = 0.1  # avoid branch: keep the held side unless the other's mean(W2)
+    #                          is larger by more than this (0 = the paper's per-frame argmax)
 
 
 @dataclass(frozen=True)
@@ -55,10 +57,21 @@ def _pick(*margins: float, s_p: float) -> str:
     return 'left' if s_p > 0 else 'right'
 
 
-def decide(ind: Indicators, s_p: float, params: ControllerParams = ControllerParams()
-           ) -> Decision:
+def hold_of(decision: Decision | None) -> str | None:
+    """The side an avoid decision holds for the next frame's :func:`decide` (else None)."""
+    return decision.side if decision is not None and decision.branch == 'avoid' else None
+
+
+def decide(ind: Indicators, s_p: float, params: ControllerParams = ControllerParams(),
+           hold: str | None = None) -> Decision:
     """Algorithm 1: pick the branch and the steering from the indicators and the center
-    camera's predicted steering ``s_p`` (in [-1, 1], positive = left)."""
+    camera's predicted steering ``s_p`` (in [-1, 1], positive = left).
+
+    ``hold``: the side the previous frame avoided to (:func:`hold_of`). Turning toward the
+    freer side makes that side less free, so the per-frame argmax of mean(W2) flips side
+    every frame or two when the sides are close, and a robot turning on the spot in front
+    of an obstacle rocks left-right and never clears it (the simulator's "stuck"). The held
+    side is kept unless the other one is freer by more than ``params.avoid_hold``."""
     s_p = max(-1.0, min(1.0, float(s_p)))
     if ind.M_l > params.m_eps or ind.M_r > params.m_eps:
         # exact ties fall through to the next criterion, then to the network's steering,
@@ -66,6 +79,11 @@ def decide(ind: Indicators, s_p: float, params: ControllerParams = ControllerPar
         if ind.Lc < params.sigma:
             branch = 'avoid'
             side = _pick(ind.mean_W2_l - ind.mean_W2_r, ind.M_l - ind.M_r, s_p=s_p)
+            if hold in ('left', 'right') and side != hold:
+                lead = ind.mean_W2_l - ind.mean_W2_r if side == 'left' else \
+                    ind.mean_W2_r - ind.mean_W2_l
+                if lead <= params.avoid_hold:
+                    side = hold
         else:
             branch = 'navigate'
             side = _pick(ind.M_l - ind.M_r, s_p=s_p)
@@ -155,6 +173,7 @@ class DriveSupervisor:
         self.steering: float | None = None
         self._steer_by_stamp: dict[int, float] = {}
         self._ind_stamp: int | None = None
+        self._hold: str | None = None
         self._rx_ind = self._rx_steer = None
         self._last_t: float | None = None
         self.decision: Decision | None = None
@@ -162,16 +181,21 @@ class DriveSupervisor:
     def _clock(self, now: float) -> None:
         if self._last_t is not None and now < self._last_t:
             self.indicators = self.steering = None
+            self._hold = None
             self._rx_ind = self._rx_steer = None
             self._steer_by_stamp.clear()
             self._last_t = None
             self.shaper.reset()
 
-    def set_indicators(self, ind: Indicators, now: float, stamp: int | None = None) -> None:
-        """``stamp``: the source frame's; the steering of that frame is used if it came."""
+    def set_indicators(self, ind: Indicators, now: float, stamp: int | None = None,
+                       hold: str | None = None) -> None:
+        """``stamp``: the source frame's; the steering of that frame is used if it came.
+        ``hold``: the avoid side the indicators' producer chose for that frame (its published
+        decision, :func:`hold_of`), so the controller keeps the side fusion keeps."""
         self._clock(now)
         self.indicators, self._rx_ind = ind, now
         self._ind_stamp = stamp
+        self._hold = hold
 
     def set_steering(self, s: float, now: float, stamp: int | None = None) -> None:
         self._clock(now)
@@ -218,7 +242,8 @@ class DriveSupervisor:
 
     def _target(self) -> tuple[float, float]:
         """(v, w) before shaping, from the fresh inputs: Algorithm 1."""
-        self.decision = decide(self.indicators, self._frame_steering(), self.params)
+        self.decision = decide(self.indicators, self._frame_steering(), self.params,
+                               self._hold)
         p = self.shaper.params
         return target_command(self.decision, p.v_max, p.max_yaw_rate)
 

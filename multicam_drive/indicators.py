@@ -41,6 +41,7 @@ class IndicatorParams:
     beta: float = 0.25    # longitudinal free-space threshold
     gamma: float = 0.15   # lateral free-space threshold
     tie_eps: float = 1e-6  # sliding-window tie tolerance
+    center_window: float = 0.5  # Wc: this fraction of the center camera's columns, centred
 
 
 @dataclass(frozen=True)
@@ -178,7 +179,8 @@ def compute_indicators(center: np.ndarray, left: np.ndarray | None, right: np.nd
         w3_l, th_l = sliding_window(wl, k, geo.theta_side['left'], params.tie_eps)
         w3_r, th_r = sliding_window(wr, k, geo.theta_side['right'], params.tie_eps)
         g_l, g_r = global_indicators(command, p_left, p_right)
-    wc = wc_all[q:width - q]
+    c0 = int(round(width * (1.0 - params.center_window) / 2.0))
+    wc = wc_all[c0:width - c0]
     min_wc, mean_wc = float(wc.min()), float(wc.mean())
     min_w1_l, min_w1_r = float(w1_l.min()), float(w1_r.min())
     a = params.alpha

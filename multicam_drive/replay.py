@@ -76,10 +76,12 @@ def shifted(stream: dict[int, tuple[float, float]], k: int = 1) -> dict[int, tup
 
 
 def expected_command(ind: Indicators, steering: float, params: ControllerParams,
-                     shaper: ShaperParams) -> tuple[float, float]:
+                     shaper: ShaperParams, hold: str | None = None) -> tuple[float, float]:
     """Algorithm 1's command for ``ind`` and the center steering ``steering``, clipped to the
-    shaper's magnitude limits (what the controller sends when its rate limits do not bind)."""
-    v, w = target_command(decide(ind, steering, params), shaper.v_max, shaper.max_yaw_rate)
+    shaper's magnitude limits (what the controller sends when its rate limits do not bind).
+    ``hold``: the avoid side the frame's published decision holds (controller.hold_of)."""
+    v, w = target_command(decide(ind, steering, params, hold), shaper.v_max,
+                          shaper.max_yaw_rate)
     return (max(0.0, min(shaper.v_max, v)),
             max(-shaper.max_yaw_rate, min(shaper.max_yaw_rate, w)))
 
@@ -95,7 +97,8 @@ class Answer:
 
 def attribute(events: Sequence[tuple], indicators: dict[int, Indicators],
               steerings: dict[int, float], params: ControllerParams, shaper: ShaperParams,
-              tol: float, window: int = 3, frame_ns: int = 50_000_000) -> dict[int, Answer]:
+              tol: float, window: int = 3, frame_ns: int = 50_000_000,
+              holds: dict[int, str | None] | None = None) -> dict[int, Answer]:
     """Frame stamp -> the command that answered it, found by value.
 
     ``events`` in arrival order: ``('ind', stamp_ns)`` and ``('cmd', v, w)``; ``indicators``
@@ -105,8 +108,10 @@ def attribute(events: Sequence[tuple], indicators: dict[int, Indicators],
     indicators and its answer in either order, so each command is given to the nearby
     unanswered frame (up to ``window`` indicators either side, the nearest first) whose
     :func:`expected_command` with a steering frame within ``window`` frames (the frame's own
-    first) equals it within ``tol``. Commands nothing explains (start-up and watchdog zeros,
-    a rate-limited command right after one) answer no frame.
+    first) equals it within ``tol``; ``holds`` gives each frame's published avoid side
+    (controller.hold_of of the decision in its indicators message). Commands nothing
+    explains (start-up and watchdog zeros, a rate-limited command right after one) answer no
+    frame.
     """
     order: list[int] = []
     answered: dict[int, Answer] = {}
@@ -131,7 +136,8 @@ def attribute(events: Sequence[tuple], indicators: dict[int, Indicators],
             near = sorted((s for s in steer_stamps if abs(s - k) <= window * frame_ns),
                           key=lambda s: (abs(s - k), s > k))
             for s in near:
-                ev, ew = expected_command(indicators[k], steerings[s], params, shaper)
+                ev, ew = expected_command(indicators[k], steerings[s], params, shaper,
+                                          (holds or {}).get(k))
                 if abs(ev - v) <= tol and abs(ew - w) <= tol:
                     found = (k, s)
                     break

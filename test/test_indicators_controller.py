@@ -21,6 +21,7 @@ from multicam_drive.controller import (
     DriveSupervisor,
     ShaperParams,
     decide,
+    hold_of,
 )
 from multicam_drive.indicators import (
     IndicatorParams,
@@ -260,6 +261,76 @@ def test_indicator_params_change_thresholds():
     a = compute_indicators(c, rows(FREE), rows(FREE), H)
     b = compute_indicators(c, rows(FREE), rows(FREE), H, params=IndicatorParams(beta=0.4))
     assert a.Lc > 0.5 > b.Lc
+
+
+def test_center_window_spans_the_robots_path():
+    # an obstacle at row 110 (w = 17/95 = 0.17895) in center columns 20..39 only: bearings
+    # atan((79.5 - u) / 138.564) = 23.2..15.9 deg, inside the full camera (30 deg) but outside
+    # METHOD.md's middle half (columns 40..119, 16.1 deg). At the range it is seen (row 110:
+    # 0.5 / tan(12.81 + atan(46.5 / 138.564)) = 0.82 m) 16.1 deg is 0.24 m to the side, inside
+    # the 0.25 m half width of the simulated robot: the middle-half window drives into it.
+    c = rows(FREE)
+    c[20:40] = 110.0
+    method = compute_indicators(c, rows(FREE), rows(FREE), H,
+                                params=IndicatorParams(center_window=0.5))
+    assert method.min_Wc == 1.0 and method.Lc == pytest.approx(sigmoid(15.0), abs=1e-12)
+    full = compute_indicators(c, rows(FREE), rows(FREE), H,
+                              params=IndicatorParams(center_window=1.0))
+    assert full.min_Wc == pytest.approx(17 / 95)
+    assert full.Lc == pytest.approx(sigmoid(20 * (17 / 95 - 0.25)), abs=1e-12)   # 0.19447
+    assert full.mean_Wc == pytest.approx((140 + 20 * 17 / 95) / 160)
+    # 0.75: columns 20..139, which still hold the obstacle
+    assert compute_indicators(c, rows(FREE), rows(FREE), H,
+                              params=IndicatorParams(center_window=0.75)).min_Wc == \
+        pytest.approx(17 / 95)
+
+
+def _avoid_case(blocked_left_cols: int):
+    # obstacle ahead; the left camera's outer ``n`` columns blocked at the bottom row (w = 0):
+    # mean(W2_r) - mean(W2_l) = n / 240 (both sides share the center halves' sums)
+    left = rows(FREE)
+    left[:blocked_left_cols] = 127.0
+    return compute_indicators(_obstacle_ahead(), left, rows(FREE), H)
+
+
+@pytest.mark.parametrize('n, held, expected', [
+    (12, None, 'right'),      # lead 0.05: the paper's per-frame argmax
+    (12, 'left', 'left'),     # lead 0.05 <= avoid_hold 0.1: the held side stays
+    (12, 'right', 'right'),
+    (23, 'left', 'left'),     # lead 0.0958
+    (25, 'left', 'right'),    # lead 0.1042 > 0.1: the freer side wins
+])
+def test_avoid_branch_holds_its_side_within_avoid_hold(n, held, expected):
+    ind = _avoid_case(n)
+    assert ind.mean_W2_r - ind.mean_W2_l == pytest.approx(n / 240)
+    d = decide(ind, 0.0, hold=held)
+    assert d.branch == 'avoid' and d.side == expected
+    # the steering is that side's (vector sum toward theta of the chosen side)
+    assert (d.steering > 0) == (expected == 'left')
+    # avoid_hold 0 is the paper's rule whatever is held
+    assert decide(ind, 0.0, ControllerParams(avoid_hold=0.0), hold=held).side == 'right'
+
+
+def test_hold_is_ignored_outside_the_avoid_branch():
+    # clear road: keep branch, the network's side, whatever the previous frame held
+    ind, d = step(rows(FREE), rows(FREE), rows(FREE), s_p=-0.3)
+    assert decide(ind, -0.3, hold='left') == d and d.branch == 'keep' and d.side == 'right'
+    assert hold_of(d) is None
+    _, d = step(_obstacle_ahead(), rows(FREE), rows(100.0))
+    assert hold_of(d) == 'left'
+
+
+def test_supervisor_keeps_the_side_its_indicators_hold():
+    sup = DriveSupervisor(ControllerParams(), ShaperParams(max_yaw_accel=1e6), timeout=0.5,
+                          enabled=True)
+    sup.set_steering(0.0, 1.0)
+    sup.set_indicators(_avoid_case(12), 1.0, hold='left')
+    sup.command(1.0)                                    # the shaper's first step has dt 0
+    _, w, _ = sup.command(1.05)
+    assert sup.decision.side == 'left' and w > 0
+    sup.set_indicators(_avoid_case(12), 1.1)           # nothing held: the argmax (right)
+    _, w, _ = sup.command(1.15)
+    assert sup.decision.side == 'right' and w < 0
 
 
 def test_supervisor_uses_the_steering_of_the_indicators_frame():

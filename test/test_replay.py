@@ -253,14 +253,17 @@ class Probe:
     def reset(self) -> None:
         self.events: list[tuple] = []
         self.indicators: dict[int, object] = {}
+        self.holds: dict[int, str | None] = {}
         self.steering: dict[int, float] = {}
 
     def _on_ind(self, msg) -> None:
         from msg_bridges.results import msg_to_indicators
+        from multicam_drive.controller import hold_of
 
-        stamp, ind, _ = msg_to_indicators(msg)
+        stamp, ind, dec = msg_to_indicators(msg)
         self.events.append((IND, stamp.ns))
         self.indicators.setdefault(stamp.ns, ind)
+        self.holds.setdefault(stamp.ns, hold_of(dec))
 
     def _on_cmd(self, msg) -> None:
         self.events.append((CMD, msg.linear.x, msg.angular.z))
@@ -276,8 +279,8 @@ class Probe:
         return (n.count_publishers('/indicators') > 0 and n.count_publishers('/cmd_vel') > 0
                 and n.count_publishers('/center/steering') > 0)
 
-    def snapshot(self) -> tuple[list, dict, dict]:
-        return list(self.events), dict(self.indicators), dict(self.steering)
+    def snapshot(self) -> tuple[list, dict, dict, dict]:
+        return list(self.events), dict(self.indicators), dict(self.steering), dict(self.holds)
 
 
 def _start_pipeline(start_node, model: Path) -> list:
@@ -347,7 +350,7 @@ def test_replayed_bag_gives_the_live_commands(tmp_path, ros_node, start_node):
     spin_until(ros_node, lambda: False, 1.0)            # last messages into bag and probe
     assert recorder.stop(signal.SIGINT, timeout=20) == 0, recorder.output()[-3000:]
     _stop(live_nodes)
-    live_events, live_ind, live_steer = probe.snapshot()
+    live_events, live_ind, live_steer, live_holds = probe.snapshot()
 
     info = bag_info(bag)
     counts = {t.name: t.count for t in info.topics}
@@ -370,12 +373,13 @@ def test_replayed_bag_gives_the_live_commands(tmp_path, ros_node, start_node):
     assert f'played {info.message_count} messages' in player.output(), player.output()
     spin_until(ros_node, lambda: False, 1.0)
     _stop(replay_nodes)
-    replay_events, rep_ind, rep_steer = probe.snapshot()
+    replay_events, rep_ind, rep_steer, rep_holds = probe.snapshot()
 
     # ---- compare frame by frame
-    runs = {name: attribute(ev, inds, steers, CONTROLLER_PARAMS, SHAPER, TOL)
-            for name, (ev, inds, steers) in (('live', (live_events, live_ind, live_steer)),
-                                             ('replay', (replay_events, rep_ind, rep_steer)))}
+    runs = {name: attribute(ev, inds, steers, CONTROLLER_PARAMS, SHAPER, TOL, holds=holds)
+            for name, (ev, inds, steers, holds) in (
+                ('live', (live_events, live_ind, live_steer, live_holds)),
+                ('replay', (replay_events, rep_ind, rep_steer, rep_holds)))}
     live, replay = runs['live'], runs['replay']
     frames = sorted(set(live) & set(replay))
     report = {'live_indicators': len(live_ind), 'live_answers': len(live),
