@@ -199,8 +199,9 @@ def test_center_camera_stops_zero_within_half_a_second(chain):
 
 def test_center_perception_sigkill_zero_within_half_a_second(chain):
     probe, procs, logs, models = chain
-    probe.feed(0.6)
-    assert driving(probe)
+    # precondition (not the bound under test): driving again after the previous test's
+    # camera outage; on a loaded CI machine 0.6 s of frames was once not enough
+    assert feed_until_driving(probe, 15.0), procs['center'].output()[-500:]
     procs['center'].proc.send_signal(signal.SIGKILL)
     t_kill = time.monotonic()
     probe.feed(1.0)
