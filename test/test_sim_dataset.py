@@ -115,11 +115,12 @@ def test_expert_tracks_a_held_offset_left_of_its_lane():
     from multicam_drive.sim.expert import Expert
 
     env = SimEnv(1000, 'simple', task='no_map', render=False)
-    obs, ex = env.reset(), Expert()
+    env.reset()
+    ex = Expert()
     ex.offset = 0.8
     lat = []
     for k in range(200):
-        obs = env.step(*ex.act(env), 0.05)
+        env.step(*ex.act(env), 0.05)
         # settled (pure pursuit overshoots to ~1.04 m first) on a straight stretch
         if k >= 160 and abs(float(env.route.curvature[env._prog])) < 1e-6:
             p = env.route.pts[env._prog]
