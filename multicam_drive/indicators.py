@@ -41,7 +41,9 @@ class IndicatorParams:
     beta: float = 0.25    # longitudinal free-space threshold
     gamma: float = 0.15   # lateral free-space threshold
     tie_eps: float = 1e-6  # sliding-window tie tolerance
-    center_window: float = 0.5  # Wc: this fraction of the center camera's columns, centred
+    # Wc: this share of the center camera's columns, centred. METHOD.md: 0.5 (the middle
+    # half); 1.0 here: the whole camera, so Lc covers the robot's width (README, "Departures")
+    center_window: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -42,9 +42,14 @@ def rows(value: float) -> np.ndarray:
 FREE = 32.0
 
 
+# METHOD.md's worked cases are for its Wc, the middle half of the center camera; the
+# package's default is the whole camera (test_center_window_spans_the_robots_path)
+METHOD = IndicatorParams(center_window=0.5)
+
+
 def step(center, left, right, command='go_forward', p_left=0.0, p_right=0.0, speed=1.0,
-         s_p=0.0):
-    ind = compute_indicators(center, left, right, H, command, p_left, p_right, speed)
+         s_p=0.0, params=METHOD):
+    ind = compute_indicators(center, left, right, H, command, p_left, p_right, speed, params)
     return ind, decide(ind, s_p)
 
 
@@ -100,6 +105,21 @@ def test_obstacle_ahead_left_freer_turns_left():
     assert d.velocity_scale == pytest.approx(0.19447, abs=1e-4)
     assert sum(d.ratios) == pytest.approx(1.0)
     assert d.ratios[2] == 0.0 and d.ratios[0] > 0.9
+
+
+def test_obstacle_ahead_with_the_default_full_width_window():
+    # the package default Wc = all 160 center columns: min(Wc) and so Lc are unchanged,
+    # mean(Wc) = (80 * 17/95 + 80) / 160 = 0.58947 -> Mc = 0.58947 * 0.19447 = 0.11464
+    # theta_t = atan2(0.80553 sin 36.587, 0.11464 + 0.80553 cos 36.587) = 32.23 deg
+    ind, d = step(_obstacle_ahead(), rows(FREE), rows(100.0), params=IndicatorParams())
+    assert IndicatorParams().center_window == 1.0
+    assert ind.Lc == pytest.approx(0.19447, abs=1e-4)
+    assert ind.mean_Wc == pytest.approx((80 * 17 / 95 + 80) / 160, abs=1e-12)
+    assert d.branch == 'avoid' and d.side == 'left'
+    assert d.steering == pytest.approx(math.atan2(
+        0.80553 * math.sin(THETA_FRONT_L),
+        0.11464 + 0.80553 * math.cos(THETA_FRONT_L)) / (math.pi / 2), abs=1e-4)
+    assert d.steering == pytest.approx(0.3581, abs=1e-3)
 
 
 def test_obstacle_ahead_right_freer_turns_right():
