@@ -133,7 +133,7 @@ class DriveController(SupervisedDriver):
         params = ControllerParams(
             sigma=declare(self, 'sigma', 0.5, 'Lc below this = obstacle avoidance', 0.0, 1.0),
             m_eps=declare(self, 'm_eps', 0.1, 'navigation threshold on M_l/M_r', 0.0, 1.0),
-            avoid_hold=declare(self, 'avoid_hold', ControllerParams.avoid_hold,
+            avoid_hold=declare(self, 'avoid_hold', 0.1,
                                'avoid branch keeps the side fusion holds unless the other '
                                'mean(W2) is larger by more than this', 0.0, 1.0))
         return DriveSupervisor(params, shaper, timeout, enabled)

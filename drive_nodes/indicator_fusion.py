@@ -57,7 +57,7 @@ class IndicatorFusion(Node):
                           0.1, 200.0),
             beta=declare(self, 'beta', 0.25, 'longitudinal free-space threshold', 0.0, 1.0),
             gamma=declare(self, 'gamma', 0.15, 'lateral free-space threshold', 0.0, 1.0),
-            center_window=declare(self, 'center_window', IndicatorParams.center_window,
+            center_window=declare(self, 'center_window', 1.0,
                                   'fraction of the center camera\'s columns (centred) in Wc, '
                                   'the window Lc takes its min over (METHOD.md: 0.5)',
                                   0.05, 1.0))
@@ -66,7 +66,7 @@ class IndicatorFusion(Node):
                           'to drive_controller)', 0.0, 1.0),
             m_eps=declare(self, 'm_eps', 0.1, 'navigation threshold on M_l/M_r (keep equal to '
                           'drive_controller)', 0.0, 1.0),
-            avoid_hold=declare(self, 'avoid_hold', ControllerParams.avoid_hold,
+            avoid_hold=declare(self, 'avoid_hold', 0.1,
                                'avoid branch keeps its side unless the other mean(W2) is larger '
                                'by more than this (keep equal to drive_controller)', 0.0, 1.0))
         self.decision = None   # the last published one: its avoid side holds (hold_of)

@@ -394,3 +394,18 @@ def test_up_starts_the_robot_graph_and_stops_on_ctrl_c(tmp_path, onnx_models):  
     assert 'stopped.' in err
     text = (run / 'robot.ros.yaml').read_text()
     assert str(onnx_models.perception) in text and 'route_map' not in text
+
+
+def test_node_defaults_equal_the_core_defaults():
+    """The nodes declare literals (the schema is read from source); they must be the
+    dataclass defaults the core and the offline tools use."""
+    from multicam_drive.controller import ControllerParams
+    from multicam_drive.indicators import IndicatorParams
+
+    fusion = graph.node_schema('indicator_fusion')
+    ctrl = graph.node_schema('drive_controller')
+    ip, cp = IndicatorParams(), ControllerParams()
+    for name in ('alpha', 'beta', 'gamma', 'center_window'):
+        assert fusion[name].default == getattr(ip, name), name
+    for name in ('sigma', 'm_eps', 'avoid_hold'):
+        assert fusion[name].default == getattr(cp, name) == ctrl[name].default, name
