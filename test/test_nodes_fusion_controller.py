@@ -4,7 +4,9 @@ The test process publishes synthetic per-camera perception results (as perceptio
 would) and reads cmd_vel. The controller runs with very high rate limits so its output equals
 Algorithm 1's target: linear.x = Lc * v_max, angular.z = steering * max_yaw_rate, with
 v_max = 1 m/s and max_yaw_rate = 1.5 rad/s. Expected values are the hand-computed cases of
-test_indicators_controller.py.
+test_indicators_controller.py, METHOD.md's worked cases, so fusion runs with METHOD.md's Wc
+(``center_window:=0.5``; the package default, the whole camera, is covered in
+test_indicators_controller.py).
 """
 from __future__ import annotations
 
@@ -113,7 +115,7 @@ def graph(tmp_path_factory):
     logs = tmp_path_factory.mktemp('nodes')
     fusion = NodeProcess('indicator_fusion', [
         '--ros-args', '-p', 'side_timeout:=0.4', '-p', 'odom_timeout:=5.0',
-        '-p', 'assumed_speed:=1.0'], logs / 'fusion.log')
+        '-p', 'assumed_speed:=1.0', '-p', 'center_window:=0.5'], logs / 'fusion.log')
     controller = NodeProcess('drive_controller', [
         '--ros-args', '-p', 'start_enabled:=true', '-p', 'v_max:=1.0',
         '-p', f'max_yaw_rate:={YAW}', '-p', 'max_accel:=20.0', '-p', 'max_decel:=50.0',
