@@ -827,12 +827,12 @@ class SimEnv:
             self._label_route = self.route
         return self._label_pts
 
-    def command_label(self) -> int:
-        """The route's turn at its next node within COMMAND_DISTANCE (else go_forward)."""
+    def _turn_within(self, distance: float) -> int:
+        """The route's turn (COMMANDS index) at its next node at most ``distance`` m ahead
+        along the route, before that node's centre; go_forward (1) if none."""
         path = self.route
         k = self._prog
-        s_end = float(path.s[k]) + COMMAND_DISTANCE
-        hi = path.index_at(s_end)
+        hi = path.index_at(float(path.s[k]) + distance)
         idx = np.nonzero(path.node_of[k:hi + 1] >= 0)[0]
         if len(idx) == 0:
             return 1
@@ -842,6 +842,10 @@ class SimEnv:
             return 1
         return W.turn_of(self.world, seq[t - 1], seq[t], seq[t + 1])
 
+    def command_label(self) -> int:
+        """The route's turn at its next node within COMMAND_DISTANCE (else go_forward)."""
+        return self._turn_within(COMMAND_DISTANCE)
+
     def turn_ahead_label(self) -> int:
         """1 while the route turns at a node at most TURN_AHEAD_M ahead (before its centre).
         There the steering label depends on the route, which the center image cannot show:
@@ -850,17 +854,7 @@ class SimEnv:
         route and drifting on another. Stage 2 leaves these frames out of the lane-keeping
         steering loss; turns are the navigation branch's job (METHOD.md section 3). Past the
         centre, the label (into the new road) is lane keeping again."""
-        path = self.route
-        k = self._prog
-        hi = path.index_at(float(path.s[k]) + TURN_AHEAD_M)
-        idx = np.nonzero(path.node_of[k:hi + 1] >= 0)[0]
-        if len(idx) == 0:
-            return 0
-        t = int(path.node_of[k + idx[0]])
-        seq = path.nodes
-        if t <= 0 or t >= len(seq) - 1:
-            return 0
-        return int(W.turn_of(self.world, seq[t - 1], seq[t], seq[t + 1]) != 1)
+        return int(self._turn_within(TURN_AHEAD_M) != 1)
 
     def gps_pose(self) -> np.ndarray:
         """The noisy GPS position (x, y) and heading the route map is drawn around."""
