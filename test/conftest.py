@@ -19,6 +19,11 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = str(10 + os.getpid() % 90)
 os.environ.setdefault('MUJOCO_GL', 'egl')
 os.environ.setdefault('PYTHONUNBUFFERED', '1')
+# Started from a background job (`cmd &` in a script), this process inherits SIGINT ignored,
+# and so would every node it starts: Ctrl-C shutdown tests would then see nodes that never
+# stop. A handled signal is reset to the default on exec, so the children get SIGINT back.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 BIN = Path(sys.executable).parent
 
