@@ -79,11 +79,10 @@ def decide(ind: Indicators, s_p: float, params: ControllerParams = ControllerPar
         if ind.Lc < params.sigma:
             branch = 'avoid'
             side = _pick(ind.mean_W2_l - ind.mean_W2_r, ind.M_l - ind.M_r, s_p=s_p)
-            if hold in ('left', 'right') and side != hold:
-                lead = ind.mean_W2_l - ind.mean_W2_r if side == 'left' else \
-                    ind.mean_W2_r - ind.mean_W2_l
-                if lead <= params.avoid_hold:
-                    side = hold
+            # the argmax side's lead in mean(W2) over the held one
+            lead = abs(ind.mean_W2_l - ind.mean_W2_r)
+            if hold in ('left', 'right') and side != hold and lead <= params.avoid_hold:
+                side = hold
         else:
             branch = 'navigate'
             side = _pick(ind.M_l - ind.M_r, s_p=s_p)

@@ -77,7 +77,7 @@ class Observation:
     time: float
     done: bool
     events: list[str] = field(default_factory=list)   # interventions/collisions this step
-    turn_ahead: int = 0           # 1: the steering label already turns for a junction ahead
+    turn_ahead: int = 0           # 1: the route turns within TURN_AHEAD_M (turn_ahead_label)
 
     @property
     def labels(self) -> dict:
