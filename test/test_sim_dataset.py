@@ -130,3 +130,55 @@ def test_expert_tracks_a_held_offset_left_of_its_lane():
     env.close()
     assert len(lat) > 10
     assert np.median(lat) == pytest.approx(0.8, abs=0.05)
+
+
+def test_harden_world_adds_obstacles_and_road_coloured_ones_only_when_asked():
+    from multicam_drive.sim import world as W
+
+    plain = W.make_world(1000, 'simple')
+    w = W.make_world(1000, 'simple')
+    assert W.harden_world(w, np.random.default_rng(0)) is w      # no options: unchanged
+    assert [(o.x, o.y, o.rgba) for o in w.obstacles] == \
+        [(o.x, o.y, o.rgba) for o in plain.obstacles]
+    W.harden_world(w, np.random.default_rng(0), extra_obstacles=6, road_coloured=1.0)
+    n0 = len(plain.obstacles)
+    assert n0 < len(w.obstacles) <= n0 + 6
+    # the extra ones keep 3 m from every other obstacle
+    xy = np.array([(o.x, o.y) for o in w.obstacles])
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=2) + np.eye(len(xy)) * 99
+    assert d.min() >= 3.0
+    road = W.road_colour(w)
+    assert np.all(road > 0.05) and np.all(road < 0.6)     # the asphalt: a dark grey
+    for ob, orig in zip(w.obstacles, plain.obstacles + [None] * 6):
+        c = np.array(ob.rgba[:3])
+        assert np.abs(c - road).max() <= 0.2 + 1e-9, (ob.kind, c, road)
+        assert any(col == ob.rgba for *_, col in ob.parts)   # its main parts follow
+        if orig is not None:       # positions of make_world's own obstacles do not move
+            assert (ob.x, ob.y) == (orig.x, orig.y)
+    fixed = [col for ob in w.obstacles if ob.kind == 'parked_car' for *_, col in ob.parts]
+    assert (0.2, 0.25, 0.3, 1.0) in fixed                  # windows keep their colour
+    for bad in (dict(road_coloured=1.5), dict(extra_obstacles=-1)):
+        with pytest.raises(ValueError):
+            W.harden_world(W.make_world(1000, 'simple'), np.random.default_rng(0), **bad)
+
+
+def test_benchmark_worlds_are_not_changed_by_the_hardening_code():
+    """make_world must keep drawing the same worlds (the benchmark's seeds 100-109): the
+    obstacles of seed 101 simple, recorded before the static placement became a function."""
+    from multicam_drive.sim import world as W
+
+    w = W.make_world(101, 'simple')
+    assert [o.kind for o in w.obstacles] == ['cone', 'barricade', 'parked_car', 'cone', 'box',
+                                             'barricade', 'parked_car', 'box']
+    car = w.obstacles[6]
+    assert car.rgba[:3] == pytest.approx((0.40, 0.46, 0.61), abs=0.005)
+
+
+def test_dataset_road_coloured_option_reaches_the_data(tmp_path):
+    out = tmp_path / 'ds'
+    dataset.generate(out, frames=6, seed=5, scenario='simple', workers=1, per_shard=6,
+                     every=2, width=160, height=128, randomize=True, progress=False,
+                     extra_obstacles=3, road_coloured=0.5)
+    meta = json.loads((out / 'meta.json').read_text())
+    assert meta['extra_obstacles'] == 3 and meta['road_coloured'] == 0.5
+    assert dataset.load_shard(out / meta['shards'][0]['file'])['images'].shape[0] == 6

@@ -40,6 +40,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'the centre line) for about this fraction of the time, so the '
                              'frames show the road from off-centre poses; labels unchanged '
                              '(default 0: off)')
+    parser.add_argument('--extra-obstacles', type=int, default=0, metavar='N',
+                        help='add up to N static obstacles to each world, 3 m apart instead of '
+                             '5.5 m, so more frames show an obstacle close ahead (default 0)')
+    parser.add_argument('--road-coloured', type=float, default=0.0, metavar='FRACTION',
+                        help="give this fraction of the static obstacles and cars a colour "
+                             "close to the world's asphalt, so perception must find them by "
+                             'shape and shading (default 0: off; sim.world.harden_world)')
     parser.add_argument('--stereo', action='store_true',
                         help='also record the forward stereo pair (the `stereo` key)')
     parser.add_argument('--json', action='store_true', help='print the summary as JSON')
@@ -66,6 +73,7 @@ def record_shard(job: dict) -> dict:
     os.environ['LP_NUM_THREADS'] = '1'
     os.environ.setdefault('MUJOCO_GL', 'egl')
     from multicam_drive.camera import CAMERA_NAMES, STEREO_NAMES
+    from multicam_drive.sim import world as W
     from multicam_drive.sim.env import SimEnv
     from multicam_drive.sim.expert import DriftInjector, Expert, OffsetSchedule
 
@@ -85,8 +93,14 @@ def record_shard(job: dict) -> dict:
     stereo = bool(job.get('stereo', False))
     if stereo:
         arrays['stereo'] = np.zeros((n, 2, h, w, 3), np.uint8)
+    world = None
+    extra, coloured = int(job.get('extra_obstacles', 0)), float(job.get('road_coloured', 0.0))
+    if extra or coloured:
+        world = W.harden_world(W.make_world(job['seed'], job['scenario'], job['randomize']),
+                               np.random.default_rng([job['seed'], 97]), extra, coloured)
     env = SimEnv(job['seed'], job['scenario'], task='with_map', width=w, height=h,
-                 randomize=job['randomize'], perturb_start=True, episode=0, stereo=stereo)
+                 randomize=job['randomize'], perturb_start=True, episode=0, stereo=stereo,
+                 world=world)
     rng = np.random.default_rng([job['seed'], 99])
     expert = Expert(v_max=float(rng.uniform(0.7, 1.0)))
     drift = DriftInjector(rng)
@@ -129,7 +143,8 @@ def record_shard(job: dict) -> dict:
 
 
 def write_meta(out: Path, shards: list[dict], width: int, height: int,
-               stereo: bool = False, lateral_offsets: float = 0.0) -> dict:
+               stereo: bool = False, lateral_offsets: float = 0.0, extra_obstacles: int = 0,
+               road_coloured: float = 0.0) -> dict:
     """Write ``meta.json`` (DATASET.md) for ``shards`` and return it."""
     from multicam_drive.camera import STEREO_BASELINE_M
 
@@ -140,6 +155,8 @@ def write_meta(out: Path, shards: list[dict], width: int, height: int,
             'frames': int(sum(s['frames'] for s in shards)),
             **({'stereo_baseline_m': STEREO_BASELINE_M} if stereo else {}),
             **({'lateral_offsets': lateral_offsets} if lateral_offsets > 0 else {}),
+            **({'extra_obstacles': extra_obstacles} if extra_obstacles > 0 else {}),
+            **({'road_coloured': road_coloured} if road_coloured > 0 else {}),
             'shards': [{k: s[k] for k in ('file', 'seed', 'scenario', 'frames')} for s in shards]}
     (out / 'meta.json').write_text(json.dumps(meta, indent=1))
     return meta
@@ -161,14 +178,16 @@ def load_shard(path: str | Path) -> dict[str, np.ndarray]:
 
 def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per_shard: int,
              every: int, width: int, height: int, randomize: bool, progress: bool = True,
-             stereo: bool = False, lateral_offsets: float = 0.0) -> dict:
+             stereo: bool = False, lateral_offsets: float = 0.0, extra_obstacles: int = 0,
+             road_coloured: float = 0.0) -> dict:
     """Generate the data set; returns a summary with frames/s."""
     from tqdm import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
     shards = plan_shards(frames, seed, scenario, per_shard)
     jobs = [dict(s, path=str(out / s['file']), width=width, height=height, every=every,
-                 randomize=randomize, stereo=stereo, lateral_offsets=lateral_offsets)
+                 randomize=randomize, stereo=stereo, lateral_offsets=lateral_offsets,
+                 extra_obstacles=extra_obstacles, road_coloured=road_coloured)
             for s in shards]
     os.environ['LP_NUM_THREADS'] = '1'
     t0 = time.perf_counter()
@@ -188,7 +207,8 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
                 bar.update(r['frames'])
     bar.close()
     elapsed = time.perf_counter() - t0
-    write_meta(out, shards, width, height, stereo, lateral_offsets)
+    write_meta(out, shards, width, height, stereo, lateral_offsets, extra_obstacles,
+               road_coloured)
     return {'out': str(out), 'frames': frames, 'shards': len(shards),
             'seconds': round(elapsed, 2), 'frames_per_s': round(frames / max(elapsed, 1e-9), 2),
             'intersection_positives': int(sum(r['intersections'] for r in results)),
@@ -203,10 +223,17 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.lateral_offsets <= 1.0:
         print('dataset: --lateral-offsets must be a fraction in [0, 1]', file=sys.stderr)
         return 2
+    if not 0.0 <= args.road_coloured <= 1.0:
+        print('dataset: --road-coloured must be a fraction in [0, 1]', file=sys.stderr)
+        return 2
+    if args.extra_obstacles < 0:
+        print('dataset: --extra-obstacles must be >= 0', file=sys.stderr)
+        return 2
     summary = generate(Path(args.out), args.frames, args.seed, args.scenario,
                        max(1, args.workers), max(1, args.frames_per_shard), max(1, args.every),
                        args.width, args.height, not args.no_randomize,
-                       stereo=args.stereo, lateral_offsets=args.lateral_offsets)
+                       stereo=args.stereo, lateral_offsets=args.lateral_offsets,
+                       extra_obstacles=args.extra_obstacles, road_coloured=args.road_coloured)
     if args.json:
         print(json.dumps(summary))
     else:

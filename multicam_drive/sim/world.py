@@ -619,13 +619,12 @@ def _edge_frame(world: World, e: int):
     return world.nodes[a], d, r, float(np.linalg.norm(world.nodes[b] - world.nodes[a]))
 
 
-def _place_obstacles(world: World, rng: np.random.Generator, scenario: str,
-                     randomize: bool) -> None:
-    complex_ = scenario == 'complex'
-    n_static = int(rng.integers(4, 7)) if complex_ else int(rng.integers(6, 10))
+def _place_static(world: World, rng: np.random.Generator, n_static: int, complex_: bool,
+                  randomize: bool, placed: list[np.ndarray], min_gap: float = 5.5) -> None:
+    """Place static obstacles on random edges until ``world`` holds ``n_static`` of them (200
+    tries), each at least ``min_gap`` m from every point in ``placed`` (extended in place)."""
     kinds = ('barricade', 'box', 'cone', 'parked_car') if complex_ else \
         ('box', 'cone', 'barricade', 'parked_car')
-    placed: list[np.ndarray] = []
     for _ in range(200):
         if len(world.obstacles) >= n_static:
             break
@@ -645,13 +644,21 @@ def _place_obstacles(world: World, rng: np.random.Generator, scenario: str,
         else:
             lat_from_centre = LANE_W / 2
         pos = p_a + d * s + r * side * lat_from_centre
-        if any(np.linalg.norm(pos - q) < 5.5 for q in placed):
+        if any(np.linalg.norm(pos - q) < min_gap for q in placed):
             continue
         placed.append(pos)
         ob.x, ob.y = float(pos[0]), float(pos[1])
         ob.yaw = float(math.atan2(d[1], d[0]) + ob.yaw)
         ob.edge = e
         world.obstacles.append(ob)
+
+
+def _place_obstacles(world: World, rng: np.random.Generator, scenario: str,
+                     randomize: bool) -> None:
+    complex_ = scenario == 'complex'
+    n_static = int(rng.integers(4, 7)) if complex_ else int(rng.integers(6, 10))
+    placed: list[np.ndarray] = []
+    _place_static(world, rng, n_static, complex_, randomize, placed)
     if not complex_:
         return
     # pedestrians crossing roads
@@ -742,6 +749,47 @@ def obstacle_corners(ob: Obstacle) -> np.ndarray:
     loc = np.array([[hx, hy], [hx, -hy], [-hx, -hy], [-hx, hy]])
     rot = np.array([[c, -s], [s, c]])
     return loc @ rot.T + np.array([ob.x, ob.y])
+
+
+def road_colour(world: World) -> np.ndarray:
+    """The median colour of ``world``'s road surface texture, RGB in [0, 1] (3,)."""
+    return np.median(world.texture[world.road_mask], axis=0) / 255.0
+
+
+def harden_world(world: World, rng: np.random.Generator, extra_obstacles: int = 0,
+                 road_coloured: float = 0.0, min_gap: float = 3.0) -> World:
+    """Make a training world harder for perception, in place (the data generator's option; the
+    benchmark worlds are never hardened): add up to ``extra_obstacles`` static obstacles, each
+    ``min_gap`` m from the others (make_world keeps 5.5 m), then give each static obstacle and
+    moving car, with probability ``road_coloured``, a colour close to the world's asphalt
+    (``road_colour`` plus a brightness and per-channel jitter of +-0.1): obstacles that only
+    their shape and shading tell apart from the road. Parts drawn in another colour (windows,
+    barricade bars, cone stripes) keep theirs. Returns ``world``."""
+    if extra_obstacles < 0:
+        raise ValueError(f'extra_obstacles must be >= 0, got {extra_obstacles!r}')
+    if not 0.0 <= road_coloured <= 1.0:
+        raise ValueError(f'road_coloured must be in [0, 1], got {road_coloured!r}')
+    if extra_obstacles:
+        placed = [np.array([o.x, o.y]) for o in world.obstacles] + \
+            [(p.a + p.b) / 2 for p in world.pedestrians]
+        _place_static(world, rng, len(world.obstacles) + extra_obstacles,
+                      world.scenario == 'complex', True, placed, min_gap)
+    if road_coloured > 0:
+        base = road_colour(world)
+
+        def near_road():
+            c = np.clip(base + rng.uniform(-0.1, 0.1) + rng.uniform(-0.1, 0.1, 3), 0.02, 1.0)
+            return (float(c[0]), float(c[1]), float(c[2]), 1.0)
+
+        for ob in world.obstacles:
+            if rng.random() < road_coloured:
+                old, ob.rgba = ob.rgba, near_road()
+                ob.parts = [(t, size, pos, ob.rgba if col == old else col)
+                            for t, size, pos, col in ob.parts]
+        for car in world.cars:
+            if rng.random() < road_coloured:
+                car.rgba = near_road()
+    return world
 
 
 def avoidance_offsets(path: LanePath, obstacles: list[Obstacle], half_w: float,
