@@ -10,7 +10,8 @@ Publishes:
   indicators    sensor_msgs/JointState  Lc, L_l, L_r, G, M, window means, theta_l/r, the
                                         decision and its ratios (msg_bridges.results)
   /diagnostics  diagnostic_msgs/DiagnosticArray
-Parameters: image_height, alpha, beta, gamma, sigma, m_eps, stamp_tolerance, side_timeout,
+Parameters: image_height, alpha, beta, gamma, center_window, min_wc_rise, sigma, m_eps,
+  avoid_hold, stamp_tolerance, side_timeout,
   sync_wait, command_timeout, odom_timeout, assumed_speed (see --ros-args -p name:=value).
 
 A side camera silent for longer than side_timeout makes fusion fall back to the center-only
@@ -41,7 +42,7 @@ from msg_bridges.results import (
 )
 from multicam_drive.controller import ControllerParams, decide, hold_of
 from multicam_drive.fusion import SIDES, FrameMatcher, fresh
-from multicam_drive.indicators import IndicatorParams, compute_indicators
+from multicam_drive.indicators import FreeSpaceMemory, IndicatorParams, compute_indicators
 
 NS = 1_000_000_000
 STAMP_JUMP_NS = NS   # center stamps this far behind the newest one = the source restarted
@@ -60,7 +61,13 @@ class IndicatorFusion(Node):
             center_window=declare(self, 'center_window', 1.0,
                                   'fraction of the center camera\'s columns (centred) in Wc, '
                                   'the window Lc takes its min over (METHOD.md: 0.5)',
-                                  0.05, 1.0))
+                                  0.05, 1.0),
+            min_wc_rise=declare(self, 'min_wc_rise', 0.5,
+                                'the most min(Wc), the free space Lc reads, may rise per '
+                                'second of frame stamps: one frame that misses a seen '
+                                'obstacle does not lift Lc (0 = per-frame, METHOD.md)',
+                                0.0, 100.0))
+        self.memory = FreeSpaceMemory(self.iparams.min_wc_rise)
         self.cparams = ControllerParams(
             sigma=declare(self, 'sigma', 0.5, 'Lc below this = obstacle avoidance (keep equal '
                           'to drive_controller)', 0.0, 1.0),
@@ -126,6 +133,7 @@ class IndicatorFusion(Node):
                 f'center stamps jumped back by {(self.newest_center - stamp_ns) / NS:.3f} s '
                 '(bag loop or restarted source): frame matching restarted')
             self.matcher.reset()
+            self.memory.reset()
             self.decision = None
             self.newest_center = stamp_ns
         self.newest_center = max(stamp_ns, self.newest_center or stamp_ns)
@@ -185,8 +193,11 @@ class IndicatorFusion(Node):
                 self.get_logger().info('both side cameras back: full three-camera rule')
         command = fresh(*self.command, now, self.command_timeout * NS, 'go_forward')
         speed = fresh(*self.speed, now, self.odom_timeout * NS, self.assumed_speed)
+        stamp_s = frame.stamp / NS
         ind = compute_indicators(frame.center, frame.left, frame.right, self.height, command,
-                                 frame.p_left, frame.p_right, speed, self.iparams)
+                                 frame.p_left, frame.p_right, speed, self.iparams,
+                                 self.memory.cap(stamp_s))
+        self.memory.update(stamp_s, ind.min_Wc)
         decision = decide(ind, frame.steering, self.cparams, hold_of(self.decision))
         self.decision = decision
         self.pub.publish(indicators_to_msg(ind, decision, make_header(frame.stamp,

@@ -44,6 +44,41 @@ class IndicatorParams:
     # Wc: this share of the center camera's columns, centred. METHOD.md: 0.5 (the middle
     # half); 1.0 here: the whole camera, so Lc covers the robot's width (README, "Departures")
     center_window: float = 1.0
+    # the most min(Wc) may rise per second of frame stamps (FreeSpaceMemory); 0 = no limit,
+    # METHOD.md's per-frame rule. 0.5 here (README, "Departures")
+    min_wc_rise: float = 0.5
+
+
+class FreeSpaceMemory:
+    """Obstacles do not vanish in one frame: a rate limit on the rise of min(Wc), the free
+    space Lc reads, between frames. Drops pass at once (an obstacle that appears is seen at
+    once); a rise is capped at ``rate`` per second of frame stamps, so one frame in which the
+    network misses a seen obstacle cannot turn Lc from "stop" to "full speed". ``rate`` 0
+    switches it off. A gap of more than ``reset_after`` s or a stamp that goes back (a new
+    bag, a reset simulator) starts afresh. Pure state, no clock of its own."""
+
+    def __init__(self, rate: float, reset_after: float = 1.0):
+        if rate < 0:
+            raise ValueError(f'min_wc_rise must be >= 0, got {rate!r}')
+        self.rate, self.reset_after = float(rate), float(reset_after)
+        self.reset()
+
+    def reset(self) -> None:
+        self._last: tuple[float, float] | None = None   # (stamp s, min(Wc) used)
+
+    def cap(self, stamp: float) -> float | None:
+        """The largest min(Wc) the frame at ``stamp`` (s) may use; None = no cap."""
+        if self.rate <= 0 or self._last is None:
+            return None
+        t0, w0 = self._last
+        dt = stamp - t0
+        if dt < 0 or dt > self.reset_after:
+            return None
+        return w0 + self.rate * dt
+
+    def update(self, stamp: float, min_wc: float) -> None:
+        """Record the min(Wc) the frame at ``stamp`` used (Indicators.min_Wc)."""
+        self._last = (float(stamp), float(min_wc))
 
 
 @dataclass(frozen=True)
@@ -152,8 +187,10 @@ def global_indicators(command: str, p_left: float, p_right: float) -> tuple[floa
 def compute_indicators(center: np.ndarray, left: np.ndarray | None, right: np.ndarray | None,
                        height: int, command: str = 'go_forward', p_left: float = 0.0,
                        p_right: float = 0.0, speed: float = 0.0,
-                       params: IndicatorParams = IndicatorParams()) -> Indicators:
-    """All indicators of one step. ``left``/``right`` None -> the center-only rule."""
+                       params: IndicatorParams = IndicatorParams(),
+                       min_wc_cap: float | None = None) -> Indicators:
+    """All indicators of one step. ``left``/``right`` None -> the center-only rule.
+    ``min_wc_cap``: the most min(Wc) may be this frame (FreeSpaceMemory.cap); None = none."""
     center = np.asarray(center)
     width = center.shape[-1]
     geo = _CameraGeometry.get(width, height)
@@ -184,6 +221,8 @@ def compute_indicators(center: np.ndarray, left: np.ndarray | None, right: np.nd
     c0 = int(round(width * (1.0 - params.center_window) / 2.0))
     wc = wc_all[c0:width - c0]
     min_wc, mean_wc = float(wc.min()), float(wc.mean())
+    if min_wc_cap is not None:
+        min_wc = min(min_wc, float(min_wc_cap))
     min_w1_l, min_w1_r = float(w1_l.min()), float(w1_r.min())
     a = params.alpha
     lc = min(1.0, sigmoid(a * (min_wc - params.beta)))

@@ -9,7 +9,8 @@
 * a camera floods at 10x its rate -> bounded latency, flat memory, frames dropped and the
   drop count in camera_ingest's /diagnostics;
 * clock jumps (sim time reset; a bag loop restarting the stamps) -> no crash, zero commands
-  until fresh inputs, then driving again.
+  until fresh inputs, then driving again;
+* perception misses a seen obstacle for one frame -> Lc stays low (min_wc_rise), no speed-up.
 
 Perception runs the seeded random ONNX network (test/models_fixture.py); its outputs are
 arbitrary but deterministic, so "driving" is any nonzero cmd_vel and "stopped" is (0, 0).
@@ -244,7 +245,8 @@ class ResultRig:
         self.clock = node.create_publisher(Clock, '/clock', 10)
         self.sim_ns: int | None = None
 
-    def publish(self, stamp_ns: int) -> None:
+    def publish(self, stamp_ns: int, center: np.ndarray | None = None) -> None:
+        """One frame of results: free road, and ``center``'s rows on the center camera."""
         rows = np.full(W, 32.0)
         for side in ('left', 'right'):
             h = make_header(stamp_ns, f'{side}_camera')
@@ -252,10 +254,11 @@ class ResultRig:
             self.pubs[f'/{side}/intersection'].publish(intersection_to_msg(0.0, h))
         h = make_header(stamp_ns, 'center_camera')
         self.pubs['/center/steering'].publish(steering_to_msg(0.3, h))
-        self.pubs['/center/bottom_pixels'].publish(bottom_pixels_to_msg(rows, h))
+        self.pubs['/center/bottom_pixels'].publish(
+            bottom_pixels_to_msg(rows if center is None else center, h))
 
     def feed(self, seconds: float, rate: float = 20.0, stamp0: int | None = None,
-             sim: bool = False) -> None:
+             sim: bool = False, center: np.ndarray | None = None) -> None:
         """Results at ``rate``; stamps = wall clock, or a bag-like sequence from ``stamp0``,
         or (``sim``) the simulated clock, advanced and published on /clock each frame."""
         end = time.monotonic() + seconds
@@ -271,7 +274,7 @@ class ResultRig:
                 stamp = stamp0 + i * int(NS / rate)
             else:
                 stamp = self.probe.node.get_clock().now().nanoseconds
-            self.publish(stamp)
+            self.publish(stamp, center)
             i += 1
             self.probe.spin(1.0 / rate)
 
@@ -350,6 +353,41 @@ def test_controller_killed_and_restarted_comes_back_disabled(results_graph):
     assert stale and all(c == (0.0, 0.0) for c in stale), stale[:5]
     assert feed_until_full_speed(probe, rig), probe.cmds[-5:]    # fresh inputs: drives
     assert probe.cmds[-1][1] == pytest.approx(1.0, abs=1e-3)
+
+
+# ----------------------------------------------------------------- a missed obstacle
+
+@pytest.mark.parametrize('rise', [None, 0.0], ids=['default', 'per_frame'])
+def test_one_frame_that_misses_an_obstacle_does_not_drive_into_it(results_graph, rise):
+    """An obstacle across the center camera (row 110: min(Wc) = 0.17895, Lc = 0.1945), then
+    one frame in which perception misses it (a free road), then the obstacle again. With the
+    default min_wc_rise (0.5 /s) that frame may lift min(Wc) by 0.5 * its 50-100 ms only:
+    Lc stays under 0.45 and the robot does not speed up. Per frame (min_wc_rise 0, METHOD.md)
+    the same frame reads Lc = 1: the keep branch and full speed toward the obstacle."""
+    probe, rig, procs, tmp = results_graph
+    extra = [] if rise is None else ['-p', f'min_wc_rise:={rise}']
+    procs['fusion'] = NodeProcess('indicator_fusion', ['--ros-args', *IN_RG, *extra],
+                                  tmp / 'fusion.log')
+    procs['ctrl'] = NodeProcess('drive_controller', [
+        '--ros-args', *IN_RG, '-p', 'start_enabled:=true', '-p', f'timeout:={CTRL_TIMEOUT}',
+        *FAST], tmp / 'ctrl.log')
+    _wait_graph(probe, rig, procs)
+    blocked = np.full(W, 110.0)
+    rig.feed(1.0, center=blocked)
+    assert probe.indicators, procs['fusion'].output()[-500:]
+    assert probe.indicators[-1][1]['Lc'] == pytest.approx(0.19450, abs=1e-4)
+    t_miss = time.monotonic()
+    rig.publish(probe.node.get_clock().now().nanoseconds)       # the missed frame
+    probe.spin(0.05)
+    rig.feed(0.5, center=blocked)
+    lc = [d['Lc'] for t, d in probe.indicators if t > t_miss]
+    v = [v for t, v, _ in probe.cmds if t > t_miss]
+    assert lc and v
+    if rise is None:
+        assert max(lc) < 0.45 and max(v) < 0.45, (lc, v)
+    else:
+        assert max(lc) > 0.99 and max(v) > 0.9, (lc, v)
+    assert lc[-1] == pytest.approx(0.19450, abs=1e-4)
 
 
 # ----------------------------------------------------------------- clock jumps

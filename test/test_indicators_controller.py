@@ -24,6 +24,7 @@ from multicam_drive.controller import (
     hold_of,
 )
 from multicam_drive.indicators import (
+    FreeSpaceMemory,
     IndicatorParams,
     compute_indicators,
     free_space,
@@ -303,6 +304,47 @@ def test_center_window_spans_the_robots_path():
     assert compute_indicators(c, rows(FREE), rows(FREE), H,
                               params=IndicatorParams(center_window=0.75)).min_Wc == \
         pytest.approx(17 / 95)
+
+
+def test_free_space_memory_caps_the_rise_of_min_wc_not_its_drop():
+    """One frame in which the net misses a seen obstacle must not lift Lc from "stop" to
+    "full speed" (README, "Departures"). Obstacle at row 110 across the center camera:
+    min(Wc) = 17/95 = 0.17895, Lc = sigmoid(20 (0.17895 - 0.25)) = 0.19450."""
+    assert IndicatorParams().min_wc_rise == 0.5
+    mem = FreeSpaceMemory(0.5)
+    blocked = rows(FREE)
+    blocked[:] = 110.0
+    assert mem.cap(0.0) is None                        # nothing seen yet: no cap
+    seen = compute_indicators(blocked, rows(FREE), rows(FREE), H, min_wc_cap=mem.cap(0.0))
+    mem.update(0.0, seen.min_Wc)
+    assert seen.Lc == pytest.approx(0.19450, abs=1e-5)
+    # the next frame (50 ms) misses it: per frame Lc = sigmoid(15) = 1.0, capped
+    # min(Wc) = 0.17895 + 0.5 * 0.05 = 0.20395, Lc = sigmoid(-0.9211) = 0.28475
+    miss = compute_indicators(rows(FREE), rows(FREE), rows(FREE), H, min_wc_cap=mem.cap(0.05))
+    assert compute_indicators(rows(FREE), rows(FREE), rows(FREE), H).Lc > 0.999
+    assert miss.min_Wc == pytest.approx(17 / 95 + 0.025)
+    assert miss.Lc == pytest.approx(0.28475, abs=1e-5)
+    assert miss.mean_Wc == 1.0                         # only the min is held
+    mem.update(0.05, miss.min_Wc)
+    # a clear road for 0.2 s more: 0.20395 + 0.1 = 0.30395, Lc = sigmoid(1.079) = 0.74630
+    for t in (0.1, 0.15, 0.2, 0.25):
+        ind = compute_indicators(rows(FREE), rows(FREE), rows(FREE), H, min_wc_cap=mem.cap(t))
+        mem.update(t, ind.min_Wc)
+    assert ind.Lc == pytest.approx(0.74630, abs=1e-5)
+    # a drop passes at once: the obstacle back at t = 0.3 s
+    back = compute_indicators(blocked, rows(FREE), rows(FREE), H, min_wc_cap=mem.cap(0.3))
+    assert back.min_Wc == pytest.approx(17 / 95)
+    mem.update(0.3, back.min_Wc)
+    # a gap of over 1 s (a camera back after a stop) or a stamp going back starts afresh
+    assert mem.cap(1.31) is None and mem.cap(0.29) is None
+    assert mem.cap(1.3) == pytest.approx(17 / 95 + 0.5)
+    mem.reset()
+    assert mem.cap(0.35) is None
+    off = FreeSpaceMemory(0.0)                         # 0: METHOD.md's per-frame rule
+    off.update(0.0, 0.0)
+    assert off.cap(0.05) is None
+    with pytest.raises(ValueError):
+        FreeSpaceMemory(-0.1)
 
 
 def _avoid_case(blocked_left_cols: int):

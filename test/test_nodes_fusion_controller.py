@@ -5,7 +5,8 @@ would) and reads cmd_vel. The controller runs with very high rate limits so its 
 Algorithm 1's target: linear.x = Lc * v_max, angular.z = steering * max_yaw_rate, with
 v_max = 1 m/s and max_yaw_rate = 1.5 rad/s. Expected values are the hand-computed cases of
 test_indicators_controller.py, METHOD.md's worked cases, so fusion runs with METHOD.md's Wc
-(``center_window:=0.5``; the package default, the whole camera, is covered in
+(``center_window:=0.5``) and its per-frame Lc (``min_wc_rise:=0.0``); the package defaults
+(the whole camera, a rate limit on min(Wc)'s rise) are covered in
 test_indicators_controller.py).
 """
 from __future__ import annotations
@@ -115,7 +116,8 @@ def graph(tmp_path_factory):
     logs = tmp_path_factory.mktemp('nodes')
     fusion = NodeProcess('indicator_fusion', [
         '--ros-args', '-p', 'side_timeout:=0.4', '-p', 'odom_timeout:=5.0',
-        '-p', 'assumed_speed:=1.0', '-p', 'center_window:=0.5'], logs / 'fusion.log')
+        '-p', 'assumed_speed:=1.0', '-p', 'center_window:=0.5', '-p', 'min_wc_rise:=0.0'],
+        logs / 'fusion.log')
     controller = NodeProcess('drive_controller', [
         '--ros-args', '-p', 'start_enabled:=true', '-p', 'v_max:=1.0',
         '-p', f'max_yaw_rate:={YAW}', '-p', 'max_accel:=20.0', '-p', 'max_decel:=50.0',
