@@ -62,7 +62,7 @@ class IndicatorFusion(Node):
                                   'fraction of the center camera\'s columns (centred) in Wc, '
                                   'the window Lc takes its min over (METHOD.md: 0.5)',
                                   0.05, 1.0),
-            min_wc_rise=declare(self, 'min_wc_rise', 0.5,
+            min_wc_rise=declare(self, 'min_wc_rise', 1.0,
                                 'the most min(Wc), the free space Lc reads, may rise per '
                                 'second of frame stamps: one frame that misses a seen '
                                 'obstacle does not lift Lc (0 = per-frame, METHOD.md)',

@@ -45,8 +45,8 @@ class IndicatorParams:
     # half); 1.0 here: the whole camera, so Lc covers the robot's width (README, "Departures")
     center_window: float = 1.0
     # the most min(Wc) may rise per second of frame stamps (FreeSpaceMemory); 0 = no limit,
-    # METHOD.md's per-frame rule. 0.5 here (README, "Departures")
-    min_wc_rise: float = 0.5
+    # METHOD.md's per-frame rule. 1.0 here (README, "Departures")
+    min_wc_rise: float = 1.0
 
 
 class FreeSpaceMemory:

@@ -258,9 +258,10 @@ class ResultRig:
             bottom_pixels_to_msg(rows if center is None else center, h))
 
     def feed(self, seconds: float, rate: float = 20.0, stamp0: int | None = None,
-             sim: bool = False, center: np.ndarray | None = None) -> None:
+             sim: bool = False, center: np.ndarray | None = None) -> int:
         """Results at ``rate``; stamps = wall clock, or a bag-like sequence from ``stamp0``,
-        or (``sim``) the simulated clock, advanced and published on /clock each frame."""
+        or (``sim``) the simulated clock, advanced and published on /clock each frame.
+        Returns the number of frames published."""
         end = time.monotonic() + seconds
         i = 0
         while time.monotonic() < end:
@@ -277,6 +278,7 @@ class ResultRig:
             self.publish(stamp, center)
             i += 1
             self.probe.spin(1.0 / rate)
+        return i
 
 
 @pytest.fixture
@@ -360,9 +362,10 @@ def test_controller_killed_and_restarted_comes_back_disabled(results_graph):
 @pytest.mark.parametrize('rise', [None, 0.0], ids=['default', 'per_frame'])
 def test_one_frame_that_misses_an_obstacle_does_not_drive_into_it(results_graph, rise):
     """An obstacle across the center camera (row 110: min(Wc) = 0.17895, Lc = 0.1945), then
-    one frame in which perception misses it (a free road), then the obstacle again. With the
-    default min_wc_rise (0.5 /s) that frame may lift min(Wc) by 0.5 * its 50-100 ms only:
-    Lc stays under 0.45 and the robot does not speed up. Per frame (min_wc_rise 0, METHOD.md)
+    one frame in which perception misses it (a free road), then the obstacle again; stamps
+    50 ms apart (a 20 Hz camera). With the default min_wc_rise (1.0 /s) that frame may lift
+    min(Wc) by 0.05 only: 0.22895, Lc = sigmoid(20 (0.22895 - 0.25)) = 0.3963, still the
+    avoid branch, and the speed stays under 0.45 m/s. Per frame (min_wc_rise 0, METHOD.md)
     the same frame reads Lc = 1: the keep branch and full speed toward the obstacle."""
     probe, rig, procs, tmp = results_graph
     extra = [] if rise is None else ['-p', f'min_wc_rise:={rise}']
@@ -373,18 +376,21 @@ def test_one_frame_that_misses_an_obstacle_does_not_drive_into_it(results_graph,
         *FAST], tmp / 'ctrl.log')
     _wait_graph(probe, rig, procs)
     blocked = np.full(W, 110.0)
-    rig.feed(1.0, center=blocked)
+    frame = NS // 20
+    t0 = probe.node.get_clock().now().nanoseconds
+    n = rig.feed(1.0, stamp0=t0, center=blocked)
     assert probe.indicators, procs['fusion'].output()[-500:]
     assert probe.indicators[-1][1]['Lc'] == pytest.approx(0.19450, abs=1e-4)
     t_miss = time.monotonic()
-    rig.publish(probe.node.get_clock().now().nanoseconds)       # the missed frame
+    rig.publish(t0 + n * frame)                                  # the missed frame
     probe.spin(0.05)
-    rig.feed(0.5, center=blocked)
+    rig.feed(0.5, stamp0=t0 + (n + 1) * frame, center=blocked)
     lc = [d['Lc'] for t, d in probe.indicators if t > t_miss]
     v = [v for t, v, _ in probe.cmds if t > t_miss]
     assert lc and v
     if rise is None:
-        assert max(lc) < 0.45 and max(v) < 0.45, (lc, v)
+        assert max(lc) == pytest.approx(0.3963, abs=1e-3), lc
+        assert max(v) < 0.45, v
     else:
         assert max(lc) > 0.99 and max(v) > 0.9, (lc, v)
     assert lc[-1] == pytest.approx(0.19450, abs=1e-4)

@@ -310,7 +310,7 @@ def test_free_space_memory_caps_the_rise_of_min_wc_not_its_drop():
     """One frame in which the net misses a seen obstacle must not lift Lc from "stop" to
     "full speed" (README, "Departures"). Obstacle at row 110 across the center camera:
     min(Wc) = 17/95 = 0.17895, Lc = sigmoid(20 (0.17895 - 0.25)) = 0.19450."""
-    assert IndicatorParams().min_wc_rise == 0.5
+    assert IndicatorParams().min_wc_rise == 1.0     # the default; the cases below use 0.5
     mem = FreeSpaceMemory(0.5)
     blocked = rows(FREE)
     blocked[:] = 110.0
