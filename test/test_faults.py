@@ -360,21 +360,42 @@ def test_controller_killed_and_restarted_comes_back_disabled(results_graph):
 # ----------------------------------------------------------------- a missed obstacle
 
 @pytest.mark.parametrize('rise', [None, 0.0], ids=['default', 'per_frame'])
-def test_one_frame_that_misses_an_obstacle_does_not_drive_into_it(results_graph, rise):
+def test_one_frame_that_misses_an_obstacle_does_not_drive_into_it(tmp_path, rise):
     """An obstacle across the center camera (row 110: min(Wc) = 0.17895, Lc = 0.1945), then
     one frame in which perception misses it (a free road), then the obstacle again; stamps
     50 ms apart (a 20 Hz camera). With the default min_wc_rise (1.0 /s) that frame may lift
     min(Wc) by 0.05 only: 0.22895, Lc = sigmoid(20 (0.22895 - 0.25)) = 0.3963, still the
     avoid branch, and the speed stays under 0.45 m/s. Per frame (min_wc_rise 0, METHOD.md)
-    the same frame reads Lc = 1: the keep branch and full speed toward the obstacle."""
-    probe, rig, procs, tmp = results_graph
+    the same frame reads Lc = 1: the keep branch, its decision at full speed toward the
+    obstacle."""
+    import rclpy
+
+    # its own namespace per case: nothing of these graphs can reach the later tests' /rg
+    ns = f'/miss_{"default" if rise is None else "per_frame"}'
+    ctx, node = _context_node('faults_miss_probe')
+    probe = Probe(node, ns)
+    rig = ResultRig(probe, ns)
     extra = [] if rise is None else ['-p', f'min_wc_rise:={rise}']
-    procs['fusion'] = NodeProcess('indicator_fusion', ['--ros-args', *IN_RG, *extra],
-                                  tmp / 'fusion.log')
-    procs['ctrl'] = NodeProcess('drive_controller', [
-        '--ros-args', *IN_RG, '-p', 'start_enabled:=true', '-p', f'timeout:={CTRL_TIMEOUT}',
-        *FAST], tmp / 'ctrl.log')
-    _wait_graph(probe, rig, procs)
+    procs = {'fusion': NodeProcess('indicator_fusion', ['--ros-args', '-r', f'__ns:={ns}',
+                                                        *extra], tmp_path / 'fusion.log'),
+             'ctrl': NodeProcess('drive_controller', [
+                 '--ros-args', '-r', f'__ns:={ns}', '-p', 'start_enabled:=true',
+                 '-p', f'timeout:={CTRL_TIMEOUT}', *FAST], tmp_path / 'ctrl.log')}
+    try:
+        _miss_case(probe, rig, procs, ns, rise)
+    finally:
+        probe.ex.remove_node(node)
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+        for p in procs.values():
+            p.stop()
+
+
+def _miss_case(probe: Probe, rig: ResultRig, procs: dict, ns: str, rise) -> None:
+    ok = probe.until(lambda: all(p.get_subscription_count() > 0 for p in rig.pubs.values())
+                     and probe.node.count_publishers(f'{ns}/cmd_vel') > 0
+                     and probe.node.count_publishers(f'{ns}/indicators') > 0, 30.0)
+    assert ok, {n: p.output()[-400:] for n, p in procs.items()}
     blocked = np.full(W, 110.0)
     frame = NS // 20
     t0 = probe.node.get_clock().now().nanoseconds
@@ -386,13 +407,17 @@ def test_one_frame_that_misses_an_obstacle_does_not_drive_into_it(results_graph,
     probe.spin(0.05)
     rig.feed(0.5, stamp0=t0 + (n + 1) * frame, center=blocked)
     lc = [d['Lc'] for t, d in probe.indicators if t > t_miss]
+    scale = [d['velocity_scale'] for t, d in probe.indicators if t > t_miss]
     v = [v for t, v, _ in probe.cmds if t > t_miss]
     assert lc and v
     if rise is None:
         assert max(lc) == pytest.approx(0.3963, abs=1e-3), lc
-        assert max(v) < 0.45, v
+        assert max(scale) < 0.45 and max(v) < 0.45, (scale, v)
     else:
-        assert max(lc) > 0.99 and max(v) > 0.9, (lc, v)
+        # the decision asks for full speed (how much of it cmd_vel reaches in one frame
+        # depends on the controller's rate limit and tick timing)
+        assert max(lc) > 0.99 and max(scale) > 0.99, (lc, scale)
+        assert max(v) > 0.2, v
     assert lc[-1] == pytest.approx(0.19450, abs=1e-4)
 
 
