@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import signal
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -125,12 +126,21 @@ def _context_node(name: str):
     return ctx, rclpy.create_node(name, context=ctx)
 
 
+def _close(probe: Probe, ctx, procs: dict) -> None:
+    """Tear down a probe's node and context, then stop the graph's processes."""
+    import rclpy
+
+    probe.ex.remove_node(probe.node)
+    probe.node.destroy_node()
+    rclpy.shutdown(context=ctx)
+    for p in procs.values():
+        p.stop()
+
+
 @pytest.fixture(scope='module')
 def chain(onnx_models, tmp_path_factory):  # noqa: F811
     """perception x3 -> indicator_fusion -> drive_controller (enabled), camera images from
     the test."""
-    import rclpy
-
     logs = tmp_path_factory.mktemp('faults')
     procs = {c: NodeProcess('perception', ['--ros-args', '-r', f'__ns:=/{c}', '-p',
                                            f'role:={c}', '-p',
@@ -154,11 +164,7 @@ def chain(onnx_models, tmp_path_factory):  # noqa: F811
         assert probe.until(lambda: driving(probe), 10.0) or (probe.feed(2.0) and driving(probe))
         yield probe, procs, logs, onnx_models
     finally:
-        probe.ex.remove_node(node)
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
-        for p in procs.values():
-            p.stop()
+        _close(probe, ctx, procs)
 
 
 def test_side_camera_stops_center_only_rule_flagged(chain):
@@ -235,7 +241,7 @@ class ResultRig:
 
     def __init__(self, probe: Probe, ns: str):
         node = probe.node
-        self.probe = probe
+        self.probe, self.ns = probe, ns
         self.pubs = {t: node.create_publisher(Image if t.endswith('bottom_pixels') else
                                               JointState, ns + t, RESULT_QOS)
                      for t in ('/center/bottom_pixels', '/center/steering',
@@ -281,28 +287,31 @@ class ResultRig:
         return i
 
 
-@pytest.fixture
-def results_graph(tmp_path):
-    import rclpy
-
-    ctx, node = _context_node('faults_results_probe')
-    probe = Probe(node, RG)
-    rig = ResultRig(probe, RG)
+@contextmanager
+def _result_graph(name: str, ns: str):
+    """A probe node with a ResultRig on ``ns`` and a dict for the graph's processes, which
+    are stopped when the block ends."""
+    ctx, node = _context_node(name)
+    probe = Probe(node, ns)
     procs: dict[str, NodeProcess] = {}
     try:
-        yield probe, rig, procs, tmp_path
+        yield probe, ResultRig(probe, ns), procs
     finally:
-        probe.ex.remove_node(node)
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
-        for p in procs.values():
-            p.stop()
+        _close(probe, ctx, procs)
+
+
+@pytest.fixture
+def results_graph(tmp_path):
+    with _result_graph('faults_results_probe', RG) as (probe, rig, procs):
+        yield probe, rig, procs, tmp_path
 
 
 def _wait_graph(probe: Probe, rig: ResultRig, procs) -> None:
+    """Until fusion and controller on the rig's namespace are matched both ways."""
     ok = probe.until(lambda: all(p.get_subscription_count() > 0 for p in rig.pubs.values())
                      and rig.enable.get_subscription_count() > 0
-                     and probe.node.count_publishers(f'{RG}/cmd_vel') > 0, 30.0)
+                     and probe.node.count_publishers(f'{rig.ns}/cmd_vel') > 0
+                     and probe.node.count_publishers(f'{rig.ns}/indicators') > 0, 30.0)
     assert ok, {n: p.output()[-400:] for n, p in procs.items()}
 
 
@@ -368,34 +377,20 @@ def test_one_frame_that_misses_an_obstacle_does_not_drive_into_it(tmp_path, rise
     avoid branch, and the speed stays under 0.45 m/s. Per frame (min_wc_rise 0, METHOD.md)
     the same frame reads Lc = 1: the keep branch, its decision at full speed toward the
     obstacle."""
-    import rclpy
-
     # its own namespace per case: nothing of these graphs can reach the later tests' /rg
     ns = f'/miss_{"default" if rise is None else "per_frame"}'
-    ctx, node = _context_node('faults_miss_probe')
-    probe = Probe(node, ns)
-    rig = ResultRig(probe, ns)
-    extra = [] if rise is None else ['-p', f'min_wc_rise:={rise}']
-    procs = {'fusion': NodeProcess('indicator_fusion', ['--ros-args', '-r', f'__ns:={ns}',
-                                                        *extra], tmp_path / 'fusion.log'),
-             'ctrl': NodeProcess('drive_controller', [
-                 '--ros-args', '-r', f'__ns:={ns}', '-p', 'start_enabled:=true',
-                 '-p', f'timeout:={CTRL_TIMEOUT}', *FAST], tmp_path / 'ctrl.log')}
-    try:
-        _miss_case(probe, rig, procs, ns, rise)
-    finally:
-        probe.ex.remove_node(node)
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
-        for p in procs.values():
-            p.stop()
+    with _result_graph('faults_miss_probe', ns) as (probe, rig, procs):
+        extra = [] if rise is None else ['-p', f'min_wc_rise:={rise}']
+        procs['fusion'] = NodeProcess('indicator_fusion', [
+            '--ros-args', '-r', f'__ns:={ns}', *extra], tmp_path / 'fusion.log')
+        procs['ctrl'] = NodeProcess('drive_controller', [
+            '--ros-args', '-r', f'__ns:={ns}', '-p', 'start_enabled:=true',
+            '-p', f'timeout:={CTRL_TIMEOUT}', *FAST], tmp_path / 'ctrl.log')
+        _wait_graph(probe, rig, procs)
+        _miss_case(probe, rig, procs, rise)
 
 
-def _miss_case(probe: Probe, rig: ResultRig, procs: dict, ns: str, rise) -> None:
-    ok = probe.until(lambda: all(p.get_subscription_count() > 0 for p in rig.pubs.values())
-                     and probe.node.count_publishers(f'{ns}/cmd_vel') > 0
-                     and probe.node.count_publishers(f'{ns}/indicators') > 0, 30.0)
-    assert ok, {n: p.output()[-400:] for n, p in procs.items()}
+def _miss_case(probe: Probe, rig: ResultRig, procs: dict, rise) -> None:
     blocked = np.full(W, 110.0)
     frame = NS // 20
     t0 = probe.node.get_clock().now().nanoseconds
