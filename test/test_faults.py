@@ -65,11 +65,14 @@ class Probe:
         self.ex.add_node(node)
         self.cams = {c: node.create_publisher(Image, f'{ns}/{c}/image', SENSOR_QOS)
                      for c in CAMERA_NAMES}
-        self.cmds: list[tuple[float, float, float]] = []
+        # cmd_vel as (received, v, w, sent): both on time.monotonic()'s scale; ``sent`` from
+        # the DDS source timestamp. Under load a command can reach the probe long after it
+        # was sent: what a node sent after an event is judged by ``sent``, how soon the
+        # probe saw a zero by ``received``.
+        self.cmds: list[tuple[float, float, float, float]] = []
         self.indicators: list[tuple[float, dict]] = []
         self.diags: list[tuple[float, object]] = []
-        node.create_subscription(Twist, f'{ns}/cmd_vel', lambda m: self.cmds.append(
-            (time.monotonic(), m.linear.x, m.angular.z)), COMMAND_QOS)
+        node.create_subscription(Twist, f'{ns}/cmd_vel', self._on_cmd, COMMAND_QOS)
         node.create_subscription(JointState, f'{ns}/indicators', lambda m: self.indicators.append(
             (time.monotonic(), dict(zip(m.name, m.position)))), RESULT_QOS)
         node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: self.diags.extend(
@@ -77,6 +80,15 @@ class Probe:
         rng = np.random.default_rng(5)
         self.images = {c: numpy_to_image(rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
                                          'rgb8') for c in CAMERA_NAMES}
+
+    def _on_cmd(self, m: Twist, info: dict) -> None:
+        now = time.monotonic()
+        sent = now - max(0.0, (time.time_ns() - info['source_timestamp']) / NS)
+        self.cmds.append((now, m.linear.x, m.angular.z, sent))
+
+    def sent_after(self, t: float) -> list[tuple[float, float]]:
+        """(v, w) of the commands sent after ``t`` (monotonic)."""
+        return [(v, w) for _, v, w, sent in self.cmds if sent > t]
 
     def spin(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -107,14 +119,14 @@ class Probe:
         return last
 
     def first_zero_after(self, t: float) -> float | None:
-        return next((tc for tc, v, w in self.cmds if tc >= t and v == 0.0 and w == 0.0), None)
+        return next((tc for tc, v, w, _ in self.cmds if tc >= t and v == 0.0 and w == 0.0), None)
 
     def diag(self, name: str, since: float) -> list:
         return [s for t, s in self.diags if t >= since and s.name == name]
 
 
 def driving(probe: Probe) -> bool:
-    return bool(probe.cmds) and any(v != 0.0 or w != 0.0 for _, v, w in probe.cmds[-3:])
+    return bool(probe.cmds) and any(v != 0.0 or w != 0.0 for _, v, w, _ in probe.cmds[-3:])
 
 
 def _context_node(name: str):
@@ -199,7 +211,7 @@ def test_center_camera_stops_zero_within_half_a_second(chain):
     probe.feed(1.0, cams=('left', 'right'))             # the center camera has stopped
     zero = probe.first_zero_after(t_last)
     assert zero is not None and zero - t_last <= 0.5, (zero, t_last)
-    assert all(v == 0.0 and w == 0.0 for t, v, w in probe.cmds if t >= zero)
+    assert all(v == 0.0 and w == 0.0 for t, v, w, _ in probe.cmds if t >= zero)
     probe.feed(0.6)
     assert driving(probe), 'did not drive again once the center camera came back'
 
@@ -214,7 +226,7 @@ def test_center_perception_sigkill_zero_within_half_a_second(chain):
     probe.feed(1.0)
     zero = probe.first_zero_after(t_kill)
     assert zero is not None and zero - t_kill <= 0.5, (zero, t_kill)
-    assert all(v == 0.0 and w == 0.0 for t, v, w in probe.cmds if t >= zero)
+    assert all(v == 0.0 and w == 0.0 for t, v, w, _ in probe.cmds if t >= zero)
     assert procs['fusion'].alive() and procs['controller'].alive()
     # a restarted perception brings driving back
     procs['center'].stop()
@@ -306,13 +318,26 @@ def results_graph(tmp_path):
         yield probe, rig, procs, tmp_path
 
 
-def _wait_graph(probe: Probe, rig: ResultRig, procs) -> None:
-    """Until fusion and controller on the rig's namespace are matched both ways."""
+def _wait_graph(probe: Probe, rig: ResultRig, procs, clock_subs: int = 0) -> None:
+    """Until fusion and controller on the rig's namespace are matched both ways: the rig's
+    publishers have subscribers, ``clock_subs`` nodes listen to /clock, and a cmd_vel (the
+    controller's watchdog zeros) has reached the probe. A publisher counted in the graph is
+    not yet a matched subscription: under load the first commands can take a while."""
+    t0 = time.monotonic()
     ok = probe.until(lambda: all(p.get_subscription_count() > 0 for p in rig.pubs.values())
                      and rig.enable.get_subscription_count() > 0
-                     and probe.node.count_publishers(f'{rig.ns}/cmd_vel') > 0
-                     and probe.node.count_publishers(f'{rig.ns}/indicators') > 0, 30.0)
+                     and rig.clock.get_subscription_count() >= clock_subs
+                     and probe.node.count_publishers(f'{rig.ns}/indicators') > 0
+                     and any(t > t0 for t, *_ in probe.cmds), 30.0)
     assert ok, {n: p.output()[-400:] for n, p in procs.items()}
+
+
+def _state(probe: Probe, procs: dict) -> dict:
+    """What a failed assertion on the results graph should show."""
+    return {'cmds': probe.cmds[-5:], 'indicators': len(probe.indicators),
+            'last_indicators': probe.indicators[-1:],
+            'diagnostics': [(s.name, s.message) for _, s in probe.diags[-4:]],
+            **{n: p.output()[-800:] for n, p in procs.items()}}
 
 
 def feed_until_full_speed(probe, rig, timeout: float = 5.0) -> bool:
@@ -348,9 +373,9 @@ def test_controller_killed_and_restarted_comes_back_disabled(results_graph):
     rig.feed(0.3)
     t_restart = time.monotonic()
     procs['ctrl2'] = NodeProcess('drive_controller', ctrl_args, tmp / 'ctrl2.log')
-    assert probe.until(lambda: any(t > t_restart for t, *_ in probe.cmds), 30.0)
+    assert probe.until(lambda: probe.sent_after(t_restart), 30.0)
     rig.feed(1.5)                                       # fresh inputs, yet disabled
-    after = [(v, w) for t, v, w in probe.cmds if t > t_restart]
+    after = probe.sent_after(t_restart)
     assert len(after) >= 10 and all(c == (0.0, 0.0) for c in after), after[:5]
     assert "disabled until std_msgs/Bool true arrives on 'enable'" in procs['ctrl2'].output()
     states = [s.message for s in probe.diag(f'{RG}/drive_controller', t_restart)]
@@ -360,7 +385,7 @@ def test_controller_killed_and_restarted_comes_back_disabled(results_graph):
     t_enable = time.monotonic()
     rig.enable.publish(Bool(data=True))
     probe.spin(0.5)
-    stale = [(v, w) for t, v, w in probe.cmds if t > t_enable]
+    stale = probe.sent_after(t_enable)
     assert stale and all(c == (0.0, 0.0) for c in stale), stale[:5]
     assert feed_until_full_speed(probe, rig), probe.cmds[-5:]    # fresh inputs: drives
     assert probe.cmds[-1][1] == pytest.approx(1.0, abs=1e-3)
@@ -403,7 +428,7 @@ def _miss_case(probe: Probe, rig: ResultRig, procs: dict, rise) -> None:
     rig.feed(0.5, stamp0=t0 + (n + 1) * frame, center=blocked)
     lc = [d['Lc'] for t, d in probe.indicators if t > t_miss]
     scale = [d['velocity_scale'] for t, d in probe.indicators if t > t_miss]
-    v = [v for t, v, _ in probe.cmds if t > t_miss]
+    v = [v for _, v, _, sent in probe.cmds if sent > t_miss]
     assert lc and v
     if rise is None:
         assert max(lc) == pytest.approx(0.3963, abs=1e-3), lc
@@ -425,10 +450,10 @@ def test_sim_time_reset_no_crash_no_stale_driving(results_graph):
     procs['ctrl'] = NodeProcess('drive_controller', [
         '--ros-args', *sim, '-p', 'start_enabled:=true', '-p', f'timeout:={CTRL_TIMEOUT}',
         *FAST], tmp / 'ctrl.log')
-    _wait_graph(probe, rig, procs)
+    _wait_graph(probe, rig, procs, clock_subs=2)
     rig.sim_ns = 100 * NS
     rig.feed(1.0, sim=True)
-    assert driving(probe)
+    assert driving(probe), _state(probe, procs)
     # 1) sim time reset to 0 (a new episode): the old inputs are dropped, nothing drives
     #    from them; fresh frames on the new clock drive again
     rig.sim_ns = 0
@@ -436,10 +461,10 @@ def test_sim_time_reset_no_crash_no_stale_driving(results_graph):
     c = Clock()
     rig.clock.publish(c)
     probe.spin(0.3)
-    jumped = [(v, w) for t, v, w in probe.cmds if t > t_jump + 0.05]
+    jumped = probe.sent_after(t_jump + 0.05)
     assert all(cmd == (0.0, 0.0) for cmd in jumped), jumped[:5]
     rig.feed(1.0, sim=True)
-    assert driving(probe), 'no driving after the sim-time reset'
+    assert driving(probe), ('no driving after the sim-time reset', _state(probe, procs))
     for name, p in procs.items():
         assert p.alive() and 'Traceback' not in p.output(), (name, p.output()[-800:])
 
@@ -452,8 +477,6 @@ def test_bag_loop_stamps_jump_back_no_crash_drives_again(results_graph):
         '--ros-args', *IN_RG, '-p', 'start_enabled:=true', '-p', f'timeout:={CTRL_TIMEOUT}',
         *FAST], tmp / 'ctrl2.log')
     _wait_graph(probe, rig, procs)
-    t0 = time.monotonic()
-    assert probe.until(lambda: any(t > t0 for t, *_ in probe.cmds), 30.0)
     now = probe.node.get_clock().now().nanoseconds
     rig.feed(1.0, stamp0=now)
     assert driving(probe)
