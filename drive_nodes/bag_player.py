@@ -20,6 +20,7 @@ from multicam_drive.bagio import (
     iter_messages,
     open_reader,
     parse_remaps,
+    parse_subscribers,
     qostime_to_ns,
     select_topics,
     verify,
@@ -81,34 +82,41 @@ class _Stop:
 def play(bag: str, rate: float = 1.0, loop: bool = False, start_s: float = 0.0,
          remaps: Sequence[str] = (), topics: Sequence[str] | None = None,
          clock: bool = False, clock_hz: float = 40.0, wait_s: float = 5.0,
-         delay_s: float = 0.5, quiet: bool = False) -> int:
+         delay_s: float = 0.5, subscribers: Sequence[str] = (), quiet: bool = False) -> int:
     """Play ``bag``; returns the exit status. Raises :class:`BagError` before publishing.
 
-    Waits up to ``wait_s`` for a subscriber on every topic, then ``delay_s`` more (the
-    subscriber's side of discovery: a best-effort sample sent before the reader has matched
-    the writer is dropped), then publishes each message at its bag time / ``rate``.
+    Waits up to ``wait_s`` for a subscriber on every topic (``subscribers``: ``TOPIC=N``
+    entries asking for N on that published topic: one matched /clock reader says nothing of
+    the other nodes on sim time), then ``delay_s`` more (the subscriber's side of
+    discovery: a sample sent before the reader has matched the writer is lost to it), then
+    publishes each message at its bag time / ``rate``.
     """
     if not rate > 0:
         raise BagError(bag, f'--rate must be > 0, got {rate}')
     try:
         remap = parse_remaps(remaps)
+        wanted = parse_subscribers(subscribers)
     except ValueError as exc:
         raise BagError(bag, str(exc)) from None
     reader = open_reader(bag)
     try:
         selected, conns = select_topics(reader, bag, topics, remap)
         classes = {t.name: msg_class(t.type, bag) for t in selected}
+        unknown = sorted(set(wanted) - {t.out_name for t in selected}
+                         - ({'/clock'} if clock else set()))
+        if unknown:
+            raise BagError(bag, f'--subscribers names topics not played: {", ".join(unknown)}')
         total = verify(reader, bag, conns)
         start_ns = reader.start_time + int(round(start_s * 1e9)) if total else 0
         return _publish(reader, conns, selected, classes, start_ns, rate, loop, clock,
-                        clock_hz, wait_s, delay_s, quiet)
+                        clock_hz, wait_s, delay_s, wanted, quiet)
     finally:
         reader.close()
 
 
 def _publish(reader, conns, selected: list[PlayTopic], classes, start_ns: int, rate: float,
              loop: bool, clock: bool, clock_hz: float, wait_s: float, delay_s: float,
-             quiet: bool) -> int:
+             wanted: dict[str, int], quiet: bool) -> int:
     import rclpy
     from rclpy.context import Context
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -132,14 +140,22 @@ def _publish(reader, conns, selected: list[PlayTopic], classes, start_ns: int, r
         for t in selected:
             log(f'playing {t.name}' + (f' -> {t.out_name}' if t.out_name != t.name else '')
                 + f' [{t.type}] {t.count} msgs, {t.qos.reliability.name.lower()}')
-        # bounded wait for at least one subscriber on every topic
+        # bounded wait for one subscriber on every topic (or as many as --subscribers says)
+        waits = [(t.out_name, pubs[t.name]) for t in selected]
+        if clock_pub is not None:
+            waits.append(('/clock', clock_pub))
+
+        def short() -> list[str]:
+            return [f'{name} ({p.get_subscription_count()} of {wanted.get(name, 1)})'
+                    for name, p in waits if p.get_subscription_count() < wanted.get(name, 1)]
+
         deadline = time.monotonic() + wait_s
-        while (time.monotonic() < deadline and not _Stop.flag
-               and not all(p.get_subscription_count() > 0 for p in pubs.values())):
+        while time.monotonic() < deadline and not _Stop.flag and short():
             time.sleep(0.02)
-        unmatched = [n for n, p in pubs.items() if p.get_subscription_count() == 0]
+        unmatched = short()
         if unmatched:
-            log(f'no subscriber after {wait_s:g}s on: {", ".join(unmatched)}; playing anyway')
+            log(f'too few subscribers after {wait_s:g}s on: {", ".join(unmatched)}; '
+                'playing anyway')
         time.sleep(max(0.0, delay_s))
         n = 0
         t0 = time.monotonic()

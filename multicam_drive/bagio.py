@@ -291,6 +291,18 @@ def parse_remaps(remaps: Iterable[str]) -> dict[str, str]:
     return out
 
 
+def parse_subscribers(specs: Iterable[str]) -> dict[str, int]:
+    """``['/clock=3', ...]`` -> ``{'/clock': 3}`` (matched subscribers to wait for on a
+    published topic); raises ValueError naming a bad entry."""
+    out: dict[str, int] = {}
+    for spec in specs:
+        topic, sep, count = spec.rpartition('=')
+        if not sep or not topic or not count.isdigit() or int(count) < 1:
+            raise ValueError(f'bad --subscribers {spec!r}: expected TOPIC=N with N >= 1')
+        out[_abs(topic)] = int(count)
+    return out
+
+
 def _abs(name: str) -> str:
     return name if name.startswith('/') else '/' + name
 

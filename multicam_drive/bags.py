@@ -48,6 +48,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     play.add_argument('--clock-hz', type=float, default=40.0)
     play.add_argument('--wait', type=float, default=5.0, metavar='S',
                       help='wait up to S seconds for a subscriber on every topic (default 5)')
+    play.add_argument('--subscribers', nargs='+', action='extend', default=[],
+                      metavar='TOPIC=N',
+                      help='during --wait, wait for N matched subscribers on TOPIC (as '
+                           'published, after --remap) instead of one, e.g. /clock=3 for three '
+                           'nodes on sim time')
     play.add_argument('--delay', type=float, default=0.5, metavar='S',
                       help='then sleep S seconds more before the first message (default 0.5)')
     play.add_argument('--quiet', '-q', action='store_true')
@@ -84,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
             return play(args.bag, rate=args.rate, loop=args.loop, start_s=args.start,
                         remaps=args.remap, topics=args.topics, clock=args.clock,
                         clock_hz=args.clock_hz, wait_s=args.wait, delay_s=args.delay,
-                        quiet=args.quiet)
+                        subscribers=args.subscribers, quiet=args.quiet)
         if cmd == 'record':
             from drive_nodes.bag_recorder import record
 

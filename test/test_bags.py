@@ -28,6 +28,7 @@ from multicam_drive.bagio import (
     convert_ros1,
     make_qos,
     parse_remaps,
+    parse_subscribers,
     play_qos,
     record_qos,
     should_record,
@@ -215,6 +216,10 @@ def test_playback_clock_and_remaps():
     assert parse_remaps(['/a:=/b', 'c:=d']) == {'/a': '/b', '/c': '/d'}
     with pytest.raises(ValueError, match='FROM:=TO'):
         parse_remaps(['/a=/b'])
+    assert parse_subscribers(['/clock=3', 'cam/image=1']) == {'/clock': 3, '/cam/image': 1}
+    for bad in ('/clock', '/clock=0', '/clock=two', '=2', '/clock=-1'):
+        with pytest.raises(ValueError, match='TOPIC=N'):
+            parse_subscribers([bad])
 
 
 def test_qos_rules():
@@ -310,6 +315,11 @@ def test_errors_one_line_nonzero(bags, tmp_path):
         'count mismatch': (['play', str(_damage(tmp_path, mcap, 'count'))], 'truncated bag'),
         'absent topic': (['play', str(mcap), '--topics', '/bagtest/cam', '/lidar'],
                          'topic(s) not in bag: /lidar'),
+        'subscribers on a topic not played': (
+            ['play', str(mcap), '--topics', '/bagtest/cmd', '--subscribers', '/bagtest/cam=2'],
+            '--subscribers names topics not played: /bagtest/cam'),
+        'bad subscribers': (['play', str(mcap), '--subscribers', '/bagtest/cam=0'],
+                            "bad --subscribers '/bagtest/cam=0'"),
         'info truncated': (['info', str(_damage(tmp_path, sql, 'truncated'))], 'malformed'),
         'record over existing': (['record', '--out', str(mcap), '/bagtest/cmd'], 'exists already'),
         'ros1 unconverted': (['play', str(tmp_path.parent / 'nothing.bag')], 'does not exist'),
@@ -383,6 +393,21 @@ def test_play_remap_topics_clock_qos(bags, ros_node, start_node):
     assert len(clocks) >= len(expected)
     assert clocks == sorted(clocks)
     assert clocks[0] >= T0 and clocks[-1] == expected[-1][2]
+
+
+def test_play_waits_for_the_subscribers_asked_for(bags, ros_node, start_node):
+    """--subscribers /bagtest/cmd=2 with one subscriber: the player waits the whole --wait,
+    says which topic had too few, then plays everything."""
+    bag, expected = bags['mcap']
+    t0 = time.monotonic()
+    got, rc, out = _play(ros_node, start_node, bag,
+                         {'/bagtest/cam': IMAGE, '/bagtest/cmd': TWIST}, len(expected),
+                         '--wait', '3', '--delay', '0', '--subscribers', '/bagtest/cmd=2')
+    assert rc == 0, out
+    assert 'too few subscribers after 3s on: /bagtest/cmd (1 of 2); playing anyway' in out
+    assert '/bagtest/cam (' not in out, out                 # one asked for, one there
+    assert time.monotonic() - t0 >= 3.0
+    assert len(got) == len(expected), out
 
 
 def test_play_loop_and_start(bags, ros_node, start_node):

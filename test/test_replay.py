@@ -246,9 +246,10 @@ class Probe:
         self.node = node
         self.reset()
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        node.create_subscription(JointState, '/indicators', self._on_ind, qos)
-        node.create_subscription(Twist, '/cmd_vel', self._on_cmd, qos)
-        node.create_subscription(JointState, '/center/steering', self._on_steer, qos)
+        self.subs = [node.create_subscription(JointState, '/indicators', self._on_ind, qos),
+                     node.create_subscription(Twist, '/cmd_vel', self._on_cmd, qos),
+                     node.create_subscription(JointState, '/center/steering', self._on_steer,
+                                              qos)]
 
     def reset(self) -> None:
         self.events: list[tuple] = []
@@ -275,9 +276,8 @@ class Probe:
         self.steering.setdefault(stamp.ns, s)
 
     def matched(self) -> bool:
-        n = self.node
-        return (n.count_publishers('/indicators') > 0 and n.count_publishers('/cmd_vel') > 0
-                and n.count_publishers('/center/steering') > 0)
+        """Each subscription matched with a publisher (not only seen in the graph)."""
+        return all(s.get_publisher_count() > 0 for s in self.subs)
 
     def snapshot(self) -> tuple[list, dict, dict, dict]:
         return list(self.events), dict(self.indicators), dict(self.steering), dict(self.holds)
@@ -365,8 +365,12 @@ def test_replayed_bag_gives_the_live_commands(tmp_path, ros_node, start_node):
     replay_nodes = _start_pipeline(start_node, model)
     _wait_ready(ros_node, probe, replay_nodes)
     t1 = time.monotonic()
+    # every node on sim time must read the bag's /clock from its first message: a
+    # controller whose clock stands still answers zeros (stop 11's CI: the replay's first
+    # 2.45 s unanswered after one /clock reader matched)
     player = start_node('multicam-drive', 'bag', 'play', str(bag), '--rate', str(REPLAY_RATE),
-                        '--wait', '30', '--delay', '1.0')
+                        '--wait', '30', '--delay', '1.0',
+                        '--subscribers', f'/clock={len(replay_nodes)}')
     assert spin_until(ros_node, lambda: not player.alive(), 150), player.output()[-3000:]
     replay_wall = time.monotonic() - t1
     assert player.proc.returncode == 0, player.output()[-3000:]
