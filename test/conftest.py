@@ -44,6 +44,12 @@ def ros_node() -> Iterator:
         rclpy.shutdown(context=ctx)
 
 
+def matched(*subscriptions) -> bool:
+    """Every subscription is matched with a publisher: endpoint matching, which under load
+    can lag behind the graph's ``count_publishers`` by seconds."""
+    return all(s.get_publisher_count() > 0 for s in subscriptions)
+
+
 def spin_until(node, predicate: Callable[[], bool], timeout: float) -> bool:
     """Spin ``node`` until ``predicate()`` is true or ``timeout`` seconds pass."""
     import rclpy

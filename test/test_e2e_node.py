@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import NodeProcess, spin_until
+from conftest import NodeProcess, matched, spin_until
 from geometry_msgs.msg import Twist
 from sensor_msgs.msg import Image, JointState
 
@@ -53,7 +53,7 @@ class Rig:
         self.img_pub = node.create_publisher(Image, 'center/image_raw', SENSOR_PUB_QOS)
         self.cmd_pub = node.create_publisher(JointState, 'command', COMMAND_QOS)
         self.cmds: list[tuple[float, float, float]] = []
-        node.create_subscription(Twist, 'cmd_vel', lambda m: self.cmds.append(
+        self.cmd_sub = node.create_subscription(Twist, 'cmd_vel', lambda m: self.cmds.append(
             (time.monotonic(), m.linear.x, m.angular.z)), COMMAND_QOS)
         self.stamp = 1_000_000_000
 
@@ -68,7 +68,7 @@ class Rig:
 
     def wait_matched(self, proc: NodeProcess) -> None:
         assert spin_until(self.node, lambda: self.img_pub.get_subscription_count() > 0
-                          and self.node.count_publishers('cmd_vel') > 0, 30.0), proc.output()
+                          and matched(self.cmd_sub), 30.0), proc.output()
 
 
 def _start(tiny, *extra):

@@ -23,7 +23,7 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
-from conftest import NodeProcess, spin_until
+from conftest import NodeProcess, matched, spin_until
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist
 from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
@@ -72,9 +72,12 @@ class Probe:
         self.cmds: list[tuple[float, float, float, float]] = []
         self.indicators: list[tuple[float, dict]] = []
         self.diags: list[tuple[float, object]] = []
-        node.create_subscription(Twist, f'{ns}/cmd_vel', self._on_cmd, COMMAND_QOS)
-        node.create_subscription(JointState, f'{ns}/indicators', lambda m: self.indicators.append(
-            (time.monotonic(), dict(zip(m.name, m.position)))), RESULT_QOS)
+        self.subs = [
+            node.create_subscription(Twist, f'{ns}/cmd_vel', self._on_cmd, COMMAND_QOS),
+            node.create_subscription(JointState, f'{ns}/indicators',
+                                     lambda m: self.indicators.append(
+                                         (time.monotonic(), dict(zip(m.name, m.position)))),
+                                     RESULT_QOS)]
         node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: self.diags.extend(
             (time.monotonic(), s) for s in m.status), 50)
         rng = np.random.default_rng(5)
@@ -168,8 +171,7 @@ def chain(onnx_models, tmp_path_factory):  # noqa: F811
     try:
         ok = probe.until(lambda: all(p.get_subscription_count() > 0
                                      for p in probe.cams.values())
-                         and node.count_publishers('/cmd_vel') > 0
-                         and node.count_publishers('/indicators') > 0, 40.0)
+                         and matched(*probe.subs), 40.0)
         assert ok, {n: p.output()[-500:] for n, p in procs.items()}
         probe.cmds.clear()
         probe.feed(1.0)
@@ -327,7 +329,7 @@ def _wait_graph(probe: Probe, rig: ResultRig, procs, clock_subs: int = 0) -> Non
     ok = probe.until(lambda: all(p.get_subscription_count() > 0 for p in rig.pubs.values())
                      and rig.enable.get_subscription_count() > 0
                      and rig.clock.get_subscription_count() >= clock_subs
-                     and probe.node.count_publishers(f'{rig.ns}/indicators') > 0
+                     and matched(*probe.subs)
                      and any(t > t0 for t, *_ in probe.cmds), 30.0)
     assert ok, {n: p.output()[-400:] for n, p in procs.items()}
 
@@ -507,14 +509,14 @@ def test_camera_flood_bounded_latency_flat_memory_drops_reported(onnx_models, tm
     try:
         raw = node.create_publisher(Image, '/center/image_raw', SENSOR_QOS)
         lat: list[tuple[float, float]] = []
-        node.create_subscription(Image, '/center/bottom_pixels', lambda m: lat.append(
+        out = node.create_subscription(Image, '/center/bottom_pixels', lambda m: lat.append(
             (time.time(), time.time() - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9))),
             LATEST)
         diags: list = []
         node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diags.extend(
             s for s in m.status if s.name == '/center/camera_ingest'), 50)
         assert spin_until(node, lambda: raw.get_subscription_count() > 0
-                          and node.count_publishers('/center/bottom_pixels') > 0, 40.0)
+                          and matched(out), 40.0)
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
         bgr = np.random.default_rng(2).integers(0, 256, (256, 320, 3), dtype=np.uint8)

@@ -8,7 +8,7 @@ import time
 import cv2
 import numpy as np
 import pytest
-from conftest import BIN, NodeProcess, spin_until
+from conftest import BIN, NodeProcess, matched, spin_until
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -41,12 +41,13 @@ class Probe:
         self.jpeg = node.create_publisher(CompressedImage, '/jpeg/image_raw/compressed',
                                           SENSOR_QOS)
         self.got: dict[str, list[tuple[float, Image]]] = {}
+        self.subs = []
         for ns in ('raw', 'jpeg', 'folder'):
             topic = f'/{ns}/image'
             self.got[topic] = []
-            node.create_subscription(
+            self.subs.append(node.create_subscription(
                 Image, topic, lambda m, t=topic: self.got[t].append((time.time(), m)),
-                SENSOR_QOS)
+                SENSOR_QOS))
         self.diag: list[DiagnosticArray] = []
         node.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, 10)
 
@@ -100,7 +101,7 @@ def graph(folder, tmp_path_factory):
     try:
         ok = spin_until(node, lambda: probe.raw.get_subscription_count() > 0
                         and probe.jpeg.get_subscription_count() > 0
-                        and all(node.count_publishers(t) > 0 for t in probe.got), 30.0)
+                        and matched(*probe.subs), 30.0)
         assert ok, 'camera_ingest nodes did not connect'
         yield probe, procs
     finally:

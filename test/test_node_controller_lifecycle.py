@@ -6,7 +6,7 @@ import signal
 
 import numpy as np
 import pytest
-from conftest import spin_until
+from conftest import matched, spin_until
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from sensor_msgs.msg import JointState
@@ -28,14 +28,14 @@ def test_disabled_until_enable_then_zero_twist_on_shutdown(ros_node, start_node,
                       '-p', 'max_yaw_accel:=100.0')
     got: list[TwistStamped] = []
     diags: list[DiagnosticArray] = []
-    ros_node.create_subscription(TwistStamped, 'cmd_vel', got.append, COMMAND_QOS)
+    cmd_sub = ros_node.create_subscription(TwistStamped, 'cmd_vel', got.append, COMMAND_QOS)
     ros_node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
     ind_pub = ros_node.create_publisher(JointState, 'indicators', RESULT_QOS)
     steer_pub = ros_node.create_publisher(JointState, 'center/steering', RESULT_QOS)
     enable_pub = ros_node.create_publisher(Bool, 'enable', COMMAND_QOS)
     assert spin_until(ros_node, lambda: ind_pub.get_subscription_count() > 0
                       and enable_pub.get_subscription_count() > 0
-                      and ros_node.count_publishers('cmd_vel') > 0, 20.0), ctrl.output()
+                      and matched(cmd_sub), 20.0), ctrl.output()
 
     ind = compute_indicators(FREE, FREE, FREE, 128, speed=1.0)
 

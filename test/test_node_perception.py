@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import BIN, NodeProcess, spin_until
+from conftest import BIN, NodeProcess, matched, spin_until
 from diagnostic_msgs.msg import DiagnosticArray
 from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from sensor_msgs.msg import Image, JointState, LaserScan
@@ -50,6 +50,7 @@ class Probe:
                                                               SENSOR_QOS)
                      for g in GROUPS for c in CAMERA_NAMES}
         self.got: dict[str, dict[int, object]] = {}
+        self.subs: list = []
         self.diag: list[DiagnosticArray] = []
         for g in GROUPS:
             for c in CAMERA_NAMES:
@@ -63,13 +64,13 @@ class Probe:
 
     def _sub(self, topic, typ, qos):
         self.got[topic] = {}
-        self.node.create_subscription(
-            typ, topic, lambda m, t=topic: self.got[t].__setitem__(stamp_of(m), m), qos)
+        self.subs.append(self.node.create_subscription(
+            typ, topic, lambda m, t=topic: self.got[t].__setitem__(stamp_of(m), m), qos))
 
     def wait_connected(self, timeout=30.0):
         ok = spin_until(self.node, lambda: all(p.get_subscription_count() > 0
                                                for p in self.pubs.values())
-                        and all(self.node.count_publishers(t) > 0 for t in self.got), timeout)
+                        and matched(*self.subs), timeout)
         assert ok, 'perception nodes did not connect'
 
     def send(self, msgs: dict[str, Image], wanted: list[tuple[str, int]],

@@ -6,7 +6,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from conftest import BIN, NodeProcess, spin_until
+from conftest import BIN, NodeProcess, matched, spin_until
 from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from sensor_msgs.msg import Image, JointState
 
@@ -42,15 +42,13 @@ def graph(onnx_models, tmp_path_factory):  # noqa: F811
     node = rclpy.create_node('route_probe', context=ctx)
     pubs = {n: node.create_publisher(Image, f'/{n}/route_map', COMMAND_QOS) for n in procs}
     got: dict[str, dict[int, JointState]] = {n: {} for n in procs}
-    for n in procs:
-        node.create_subscription(JointState, f'/{n}/command',
-                                 lambda m, n=n: got[n].__setitem__(stamp_of(m), m),
-                                 COMMAND_QOS)
+    subs = [node.create_subscription(JointState, f'/{n}/command',
+                                     lambda m, n=n: got[n].__setitem__(stamp_of(m), m),
+                                     COMMAND_QOS) for n in procs]
     try:
         ok = spin_until(node, lambda: all(p.get_subscription_count() > 0
                                           for p in pubs.values())
-                        and all(node.count_publishers(f'/{n}/command') > 0 for n in procs),
-                        30.0)
+                        and matched(*subs), 30.0)
         assert ok, 'route_command did not connect'
         yield node, pubs, got, procs, CommandRuntime(onnx_models.mapnet)
     finally:

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import NodeProcess, spin_until
+from conftest import NodeProcess, matched, spin_until
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image, JointState
@@ -59,8 +59,9 @@ class Rig:
         self.estop_pub = node.create_publisher(Bool, 'estop', COMMAND_QOS)
         self.cmds: list[tuple[float, float, float]] = []   # (receive time, v, w)
         self.indicators: list[JointState] = []
-        node.create_subscription(Twist, 'cmd_vel', self._on_cmd, COMMAND_QOS)
-        node.create_subscription(JointState, 'indicators', self.indicators.append, RESULT_QOS)
+        self.subs = [node.create_subscription(Twist, 'cmd_vel', self._on_cmd, COMMAND_QOS),
+                     node.create_subscription(JointState, 'indicators', self.indicators.append,
+                                              RESULT_QOS)]
 
     def _on_cmd(self, msg: Twist) -> None:
         self.cmds.append((time.monotonic(), msg.linear.x, msg.angular.z))
@@ -69,8 +70,7 @@ class Rig:
         ok = spin_until(self.node, lambda: all(p.get_subscription_count() > 0 for p in
                                                [*self.pubs.values(), self.cmd_pub,
                                                 self.odom_pub, self.estop_pub])
-                        and self.node.count_publishers('cmd_vel') > 0
-                        and self.node.count_publishers('indicators') > 0, timeout)
+                        and matched(*self.subs), timeout)
         assert ok, 'fusion/controller did not connect'
 
     def publish(self, center, left=None, right=None, s_p=0.0, p_left=0.0, p_right=0.0,
