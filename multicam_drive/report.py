@@ -66,8 +66,13 @@ def latencies_ms(rec: dict) -> list[float]:
 
 
 def control_rates(rec: dict, driving_time_s: float | None) -> tuple[float | None, float | None]:
-    """(cmd_vel per wall second over the run, cmd_vel per simulated second)."""
+    """(cmd_vel per wall second, cmd_vel per simulated second) over the episode: from the
+    first indicators message on (the watchdog's zeros while the graph waits for the
+    simulator's first frame are no control steps; a slow start sent 46 of them)."""
     cmds = sorted(rec.get('cmd_vel', []))
+    first = min((v[0] for v in rec.get('indicators', {}).values()), default=None)
+    if first is not None:
+        cmds = [c for c in cmds if c[0] >= first]
     if len(cmds) < 2:
         return None, None
     span = (cmds[-1][0] - cmds[0][0]) * 1e-9

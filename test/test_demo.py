@@ -178,8 +178,9 @@ def test_latency_pairs_each_frame_with_the_command_after_its_indicators():
     a = report.answers(rec)
     assert a[50 * MS][1:3] == (0.5, pytest.approx(0.1))
     wall, sim = report.control_rates(rec, driving_time_s=0.15)
-    assert wall == pytest.approx(3 / 0.308)          # 4 commands from 900 ms to 1208 ms
-    assert sim == pytest.approx(4 / 0.15)
+    # the episode's 3 commands, 1006 ms to 1208 ms; not the watchdog zero at 900 ms
+    assert wall == pytest.approx(2 / 0.202)
+    assert sim == pytest.approx(3 / 0.15)
     rep = report.build_report({'interventions': 0, 'driving_time_s': 0.15}, rec,
                               {'perception_mode': 'oracle'}, {'sim_vehicle': 200.0})
     assert rep['latency_ms_p50'] == 7.0 and rep['latency_ms_p99'] == pytest.approx(7.98)
