@@ -521,7 +521,7 @@ def test_camera_flood_bounded_latency_flat_memory_drops_reported(onnx_models, tm
         ex.add_node(node)
         bgr = np.random.default_rng(2).integers(0, 256, (256, 320, 3), dtype=np.uint8)
         msg = numpy_to_image(bgr, 'bgr8')
-        rate = 300.0                                    # 10x a 30 Hz camera
+        rate = 1000.0                                   # 33x a 30 Hz camera
         sent = 0
         rss: dict[str, list[float]] = {'ingest': [], 'perception': []}
         t0 = time.time()
@@ -542,7 +542,7 @@ def test_camera_flood_bounded_latency_flat_memory_drops_reported(onnx_models, tm
         late = [d for t, d in lat if t - t0 > 1.0]
         assert len(late) >= 20, (sent, len(lat))
         assert float(np.median(late)) < 0.1 and float(np.percentile(late, 90)) < 0.25, late
-        assert len(lat) < 0.8 * sent                    # frames were dropped on the way
+        assert len(lat) < 0.8 * sent, (len(lat), sent)  # frames were dropped on the way
         for name, series in rss.items():                # memory flat: no queue grows
             assert max(series) - series[0] < 15.0, (name, series)
         values = {kv.key: kv.value for kv in diags[-1].values}
