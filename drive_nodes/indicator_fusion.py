@@ -5,7 +5,8 @@ Subscribes (relative names, remap freely):
   center/steering                                                 sensor_msgs/JointState
   left/intersection, right/intersection                           sensor_msgs/JointState
   command    sensor_msgs/JointState  route command (turn_left | go_forward | turn_right)
-  odom       nav_msgs/Odometry       current forward speed
+  odom       nav_msgs/Odometry       forward speed (per frame: the newest sample stamped at
+                                     or before the frame, multicam_drive.fusion.OdomHistory)
 Publishes:
   indicators    sensor_msgs/JointState  Lc, L_l, L_r, G, M, window means, theta_l/r, the
                                         decision and its ratios (msg_bridges.results)
@@ -41,7 +42,7 @@ from msg_bridges.results import (
     msg_to_steering,
 )
 from multicam_drive.controller import ControllerParams, decide, hold_of
-from multicam_drive.fusion import SIDES, FrameMatcher, fresh
+from multicam_drive.fusion import SIDES, FrameMatcher, OdomHistory, fresh
 from multicam_drive.indicators import FreeSpaceMemory, IndicatorParams, compute_indicators
 
 NS = 1_000_000_000
@@ -92,7 +93,7 @@ class IndicatorFusion(Node):
         self.matcher = FrameMatcher(int(tol * NS), int(self.side_timeout * NS), int(wait * NS))
         self.faults = FaultLog(self)
         self.command = ('go_forward', 0)
-        self.speed = (self.assumed_speed, None)
+        self.odom = OdomHistory()
         self.fused = 0
         self.center_only = False
         self.last_fused_rx: int | None = None
@@ -174,7 +175,8 @@ class IndicatorFusion(Node):
 
     def on_odom(self, msg: Odometry) -> None:
         try:
-            self.speed = (odom_to_speed(msg), self.now())
+            stamp, speed = odom_to_speed(msg)
+            self.odom.add(stamp.ns, speed, self.now())
         except BridgeError as exc:
             self.faults.report(exc.kind, str(exc))
 
@@ -192,7 +194,8 @@ class IndicatorFusion(Node):
             else:
                 self.get_logger().info('both side cameras back: full three-camera rule')
         command = fresh(*self.command, now, self.command_timeout * NS, 'go_forward')
-        speed = fresh(*self.speed, now, self.odom_timeout * NS, self.assumed_speed)
+        speed = self.odom.speed_for(frame.stamp, now, self.odom_timeout * NS,
+                                    self.assumed_speed)
         stamp_s = frame.stamp / NS
         ind = compute_indicators(frame.center, frame.left, frame.right, self.height, command,
                                  frame.p_left, frame.p_right, speed, self.iparams,

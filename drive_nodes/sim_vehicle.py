@@ -283,6 +283,11 @@ class SimVehicle(Node):
         stamp = int(round((self.t_offset + obs.time) * NS))
         if self.publish_clock:
             self.pub_clock.publish(clock_msg(stamp))
+        # odometry before the images: fusion takes the sample stamped with the frame, which
+        # is then there before perception's results, live and in a recorded bag
+        x, y, yaw = obs.pose
+        self.pub_odom.publish(odometry_msg(x, y, yaw, obs.twist[0], obs.twist[1],
+                                           make_header(stamp, 'odom')))
         for i, c in enumerate(CAMERA_NAMES):
             h = make_header(stamp, f'{c}_camera')
             self.pubs_img[c].publish(numpy_to_image(obs.images[c], 'rgb8', header=h))
@@ -299,9 +304,6 @@ class SimVehicle(Node):
         self.pub_gt_cmd.publish(command_to_msg(COMMANDS[obs.command], 1.0, hc))
         hb = make_header(stamp, 'base_link')
         self.pub_map.publish(route_map_to_msg(obs.route_map, hb))
-        x, y, yaw = obs.pose
-        self.pub_odom.publish(odometry_msg(x, y, yaw, obs.twist[0], obs.twist[1],
-                                           make_header(stamp, 'odom')))
         if self.publish_top_down:
             self.pub_top.publish(numpy_to_image(self.env.top_down(), 'rgb8', header=hb))
         self.last_pub_wall = time.monotonic()

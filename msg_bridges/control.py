@@ -16,7 +16,7 @@ from nav_msgs.msg import Odometry
 from std_msgs.msg import Header
 
 from msg_bridges.errors import BridgeError
-from msg_bridges.results import read_header
+from msg_bridges.results import Stamp, read_header
 
 DIAG_OK, DIAG_WARN, DIAG_ERROR, DIAG_STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN,
                                               DiagnosticStatus.ERROR, DiagnosticStatus.STALE)
@@ -45,11 +45,13 @@ def msg_to_velocity(msg: Twist | TwistStamped) -> tuple[float, float]:
     return v, w
 
 
-def odom_to_speed(msg: Odometry) -> float:
+def odom_to_speed(msg: Odometry) -> tuple[Stamp, float]:
+    """(the header's stamp, the forward speed ``twist.twist.linear.x``)."""
+    stamp = read_header(msg.header, 'odom.header')
     v = float(msg.twist.twist.linear.x)
     if not math.isfinite(v):
         raise BridgeError('nan', f'odom.twist.twist.linear.x must be finite, got {v!r}')
-    return v
+    return stamp, v
 
 
 def diagnostics_msg(name: str, level: int, message: str, values: dict[str, object],

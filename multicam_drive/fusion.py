@@ -55,6 +55,32 @@ def fresh(value, rx, now, timeout, default):
     return value if rx is not None and 0 <= now - rx <= timeout else default
 
 
+class OdomHistory:
+    """Recent odometry as (stamp, speed, receive time), and the speed a frame is fused with.
+
+    By stamp: the newest sample stamped at or before the frame and at most ``timeout``
+    before it, so a frame meets the same odometry live and replayed at any rate (the newest
+    arrival depends on how fast perception ran). Odometry stamped on another clock (no
+    sample within ``timeout`` of the frame's stamp): the newest arrival, if it came at most
+    ``timeout`` before ``now``. Else ``default``. One time unit for all arguments."""
+
+    def __init__(self, size: int = 64):
+        self._h: deque = deque(maxlen=size)
+
+    def add(self, stamp, speed: float, rx) -> None:
+        self._h.append((stamp, speed, rx))
+
+    def speed_for(self, stamp, now, timeout, default: float) -> float:
+        best = max((s for s in self._h if 0 <= stamp - s[0] <= timeout),
+                   key=lambda s: s[0], default=None)
+        if best is not None:
+            return best[1]
+        if not self._h:
+            return default
+        _, speed, rx = self._h[-1]
+        return fresh(speed, rx, now, timeout, default)
+
+
 def _nearest(history: deque, stamp: float) -> tuple[float, object] | None:
     if not history:
         return None

@@ -1,7 +1,7 @@
 """FrameMatcher: stamp matching, waiting, approximate matches, fallback, clock jumps."""
 import numpy as np
 
-from multicam_drive.fusion import FrameMatcher, fresh
+from multicam_drive.fusion import FrameMatcher, OdomHistory, fresh
 
 R = np.zeros(4)
 
@@ -109,3 +109,25 @@ def test_fresh_keeps_a_value_only_inside_its_timeout():
     assert fresh('turn_left', 10, 12.5, 2, 'go_forward') == 'go_forward'  # too old
     assert fresh('turn_left', 10, 9, 2, 'go_forward') == 'go_forward'     # clock went back
     assert fresh('turn_left', None, 0, 2, 'go_forward') == 'go_forward'   # never arrived
+
+
+def test_odometry_is_matched_to_the_frame_by_stamp():
+    """Stamps 100, 150, 200 (speeds 0.1, 0.2, 0.3), received at 101, 151, 201; timeout 100."""
+    h = OdomHistory()
+    assert h.speed_for(150, 150, 100, 9.0) == 9.0                # nothing yet: the default
+    for t, v in ((100, 0.1), (150, 0.2), (200, 0.3)):
+        h.add(t, v, t + 1)
+    # a frame stamped 150 fused late (now 260: the sample of 200 is the newest arrival)
+    # gets the sample of its own stamp, and one stamped 199 the sample of 150
+    assert h.speed_for(150, 260, 100, 9.0) == 0.2
+    assert h.speed_for(199, 260, 100, 9.0) == 0.2
+    assert h.speed_for(240, 260, 100, 9.0) == 0.3
+    # no sample within 100 before the frame: odometry on another clock -> the newest
+    # arrival while it is fresh (201, now 260), the default once it is not
+    assert h.speed_for(50, 260, 100, 9.0) == 0.3
+    assert h.speed_for(5000, 260, 100, 9.0) == 0.3
+    assert h.speed_for(5000, 302, 100, 9.0) == 9.0
+    # a frame far after the last sample (odometry stopped): stale -> the default
+    assert h.speed_for(400, 400, 100, 9.0) == 9.0
+    # the node clock went back (sim reset): the old samples are not fresh
+    assert h.speed_for(5000, 20, 100, 9.0) == 9.0

@@ -3,6 +3,7 @@ its command is the runtime's argmax with that probability, with the map's header
 from __future__ import annotations
 
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -75,9 +76,14 @@ def route_maps():
 
 
 def exchange(node, pub, got, msg, timeout=10.0) -> JointState:
+    """Publish ``msg`` (again every 0.5 s: a reader that matches the writer late skips what
+    was sent before, reliable or not) until its command comes."""
     stamp = stamp_of(msg)
-    pub.publish(msg)
-    assert spin_until(node, lambda: stamp in got, timeout), f'no command for {stamp}'
+    end = time.monotonic() + timeout
+    while stamp not in got and time.monotonic() < end:
+        pub.publish(msg)
+        spin_until(node, lambda: stamp in got, 0.5)
+    assert stamp in got, f'no command for {stamp}'
     return got[stamp]
 
 
