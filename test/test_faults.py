@@ -236,7 +236,12 @@ def test_center_perception_sigkill_zero_within_half_a_second(chain):
         '--ros-args', '-r', '__ns:=/center', '-p', 'role:=center', '-p',
         f'model:={models.perception}'], logs / 'perception_center_2.log')
     assert probe.until(lambda: probe.cams['center'].get_subscription_count() > 0, 30.0)
-    assert feed_until_driving(probe, 15.0), procs['center'].output()[-500:]
+    # usually 1.5-5.3 s after the kill (20 local runs); but Fast DDS's shared-memory
+    # transport can stall a writer for every reader once one reader's process was killed
+    # (eProsima/Fast-DDS#5469): 1 run in 8 had no camera frame reach any perception for
+    # 15 s, until the dead participant's lease (20 s by default) ran out. Safe meanwhile:
+    # no frames, zero velocity.
+    assert feed_until_driving(probe, 40.0), procs['center'].output()[-500:]
 
 
 def feed_until_driving(probe: Probe, timeout: float) -> bool:
