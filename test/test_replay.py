@@ -392,24 +392,31 @@ def test_replayed_bag_gives_the_live_commands(tmp_path, ros_node, start_node):
     assert len(live) >= 100, report            # nearly every one of the 120 steps answered
     assert len(frames) >= 0.9 * len(live), report
     # perception: the same frames give the same steering; fusion: the same indicators, unless
-    # it fused another odometry sample (it takes the newest, so its speed input is timing)
-    odom_differs = set()
+    # it fused another odometry sample (the one stamped with the frame had not come yet), or
+    # other side-camera results (under load a side frame can miss its center frame: after
+    # sync_wait fusion takes the nearest); the center camera's own values never differ
+    odom_differs, side_differs = set(), set()
     for k in frames:
         assert abs(live_steer[k] - rep_steer[k]) <= TOL, (k, live_steer[k], rep_steer[k])
         a, b = live_ind[k].as_dict(), rep_ind[k].as_dict()
-        if abs(a['speed'] - b['speed']) > TOL:
+        differ = {f: (a[f], b[f]) for f in a if abs(a[f] - b[f]) > TOL}
+        if 'speed' in differ:
             odom_differs.add(k)
             continue
-        assert all(abs(a[f] - b[f]) <= TOL for f in a), (
-            k, {f: (a[f], b[f]) for f in a if a[f] != b[f]})
+        assert not [f for f in differ if not f.endswith(('_l', '_r', 'center_only'))], (
+            k, differ)
+        if differ:
+            side_differs.add(k)
     report['odom_differs'] = len(odom_differs)
+    report['side_differs'] = len(side_differs)
     steering_differs = {k for k in frames if live[k].steering_stamp != replay[k].steering_stamp}
     report['steering_frame_differs'] = len(steering_differs)
     for name, run in runs.items():
         report[f'{name}_own_frame_steering'] = sum(a.steering_stamp == k
                                                    for k, a in run.items())
-    # same inputs: the same indicators (same odometry) and the same center-steering frame
-    same = [k for k in frames if k not in odom_differs | steering_differs]
+    # same inputs: the same indicators (same odometry and side results) and the same
+    # center-steering frame
+    same = [k for k in frames if k not in odom_differs | side_differs | steering_differs]
     report['same_inputs'] = len(same)
     c = compare({k: (a.v, a.w) for k, a in live.items()},
                 {k: (a.v, a.w) for k, a in replay.items()}, TOL,
