@@ -387,8 +387,11 @@ def test_controller_killed_and_restarted_comes_back_disabled(results_graph):
     assert "disabled until std_msgs/Bool true arrives on 'enable'" in procs['ctrl2'].output()
     states = [s.message for s in probe.diag(f'{RG}/drive_controller', t_restart)]
     assert states and set(states) == {'disabled'}, states
-    # enabled while the inputs are stale: still no command from old data
-    probe.spin(CTRL_TIMEOUT + 0.3)
+    # enabled while the inputs are stale: still no command from old data. Stale means
+    # nothing from fusion for longer than the timeout: a loaded fusion may still publish its
+    # backlog after the feed stopped, and what arrives counts as fresh (stop 11 CI rerun)
+    assert probe.until(lambda: probe.indicators and time.monotonic() - probe.indicators[-1][0]
+                       > CTRL_TIMEOUT + 0.3, 10.0)
     t_enable = time.monotonic()
     rig.enable.publish(Bool(data=True))
     probe.spin(0.5)
