@@ -146,8 +146,8 @@ def _publish(reader, conns, selected: list[PlayTopic], classes, start_ns: int, r
             waits.append(('/clock', clock_pub))
 
         def short() -> list[str]:
-            return [f'{name} ({p.get_subscription_count()} of {wanted.get(name, 1)})'
-                    for name, p in waits if p.get_subscription_count() < wanted.get(name, 1)]
+            have = [(name, p.get_subscription_count(), wanted.get(name, 1)) for name, p in waits]
+            return [f'{name} ({n} of {need})' for name, n, need in have if n < need]
 
         deadline = time.monotonic() + wait_s
         while time.monotonic() < deadline and not _Stop.flag and short():

@@ -50,6 +50,19 @@ def matched(*subscriptions) -> bool:
     return all(s.get_publisher_count() > 0 for s in subscriptions)
 
 
+def publish_until(node, publish: Callable[[], None], predicate: Callable[[], bool],
+                  timeout: float, period: float = 0.3) -> bool:
+    """Call ``publish()`` again every ``period`` s, spinning ``node`` in between, until
+    ``predicate()`` is true or ``timeout`` s pass (a reader that matches a writer late, or a
+    best-effort one, misses what was sent before)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        publish()
+        if spin_until(node, predicate, period):
+            return True
+    return predicate()
+
+
 def spin_until(node, predicate: Callable[[], bool], timeout: float) -> bool:
     """Spin ``node`` until ``predicate()`` is true or ``timeout`` seconds pass."""
     import rclpy

@@ -6,7 +6,7 @@
   0.5 s (controller timeout 0.35 s + one 20 Hz watchdog period);
 * the controller is SIGKILLed and restarted -> disabled until ``enable`` (the default
   start_enabled:=false), never a stale command, not even when enabled without fresh inputs;
-* a camera floods at 10x its rate -> bounded latency, flat memory, frames dropped and the
+* a camera floods at 33x its rate -> bounded latency, flat memory, frames dropped and the
   drop count in camera_ingest's /diagnostics;
 * clock jumps (sim time reset; a bag loop restarting the stamps) -> no crash, zero commands
   until fresh inputs, then driving again;

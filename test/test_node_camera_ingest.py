@@ -8,7 +8,7 @@ import time
 import cv2
 import numpy as np
 import pytest
-from conftest import BIN, NodeProcess, matched, spin_until
+from conftest import BIN, NodeProcess, matched, publish_until, spin_until
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -56,11 +56,9 @@ class Probe:
 
     def send(self, pub, msg, topic, timeout=10.0):
         stamp = stamp_of(msg)
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            pub.publish(msg)
-            if spin_until(self.node, lambda: self.by_stamp(topic, stamp) is not None, 0.3):
-                return self.by_stamp(topic, stamp)
+        if publish_until(self.node, lambda: pub.publish(msg),
+                         lambda: self.by_stamp(topic, stamp) is not None, timeout):
+            return self.by_stamp(topic, stamp)
         raise AssertionError(f'no image on {topic} for stamp {stamp}')
 
 

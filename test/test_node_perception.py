@@ -8,11 +8,10 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
-from conftest import BIN, NodeProcess, matched, spin_until
+from conftest import BIN, NodeProcess, matched, publish_until, spin_until
 from diagnostic_msgs.msg import DiagnosticArray
 from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from sensor_msgs.msg import Image, JointState, LaserScan
@@ -76,12 +75,13 @@ class Probe:
     def send(self, msgs: dict[str, Image], wanted: list[tuple[str, int]],
              timeout=15.0) -> None:
         """Publish (repeatedly: best effort) until every (topic, stamp) has arrived."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
+        def publish() -> None:
             for topic, msg in msgs.items():
                 self.pubs[topic].publish(msg)
-            if spin_until(self.node, lambda: all(s in self.got[t] for t, s in wanted), 0.3):
-                return
+
+        if publish_until(self.node, publish,
+                         lambda: all(s in self.got[t] for t, s in wanted), timeout):
+            return
         missing = [(t, s) for t, s in wanted if s not in self.got[t]]
         raise AssertionError(f'no answer on {missing}')
 

@@ -3,11 +3,10 @@ its command is the runtime's argmax with that probability, with the map's header
 from __future__ import annotations
 
 import subprocess
-import time
 
 import numpy as np
 import pytest
-from conftest import BIN, NodeProcess, matched, spin_until
+from conftest import BIN, NodeProcess, matched, publish_until, spin_until
 from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from sensor_msgs.msg import Image, JointState
 
@@ -79,11 +78,8 @@ def exchange(node, pub, got, msg, timeout=10.0) -> JointState:
     """Publish ``msg`` (again every 0.5 s: a reader that matches the writer late skips what
     was sent before, reliable or not) until its command comes."""
     stamp = stamp_of(msg)
-    end = time.monotonic() + timeout
-    while stamp not in got and time.monotonic() < end:
-        pub.publish(msg)
-        spin_until(node, lambda: stamp in got, 0.5)
-    assert stamp in got, f'no command for {stamp}'
+    assert publish_until(node, lambda: pub.publish(msg), lambda: stamp in got, timeout, 0.5), \
+        f'no command for {stamp}'
     return got[stamp]
 
 

@@ -62,7 +62,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import spin_until
+from conftest import matched, spin_until
 
 from multicam_drive.bagio import bag_info
 from multicam_drive.controller import ControllerParams, ShaperParams
@@ -276,8 +276,7 @@ class Probe:
         self.steering.setdefault(stamp.ns, s)
 
     def matched(self) -> bool:
-        """Each subscription matched with a publisher (not only seen in the graph)."""
-        return all(s.get_publisher_count() > 0 for s in self.subs)
+        return matched(*self.subs)
 
     def snapshot(self) -> tuple[list, dict, dict, dict]:
         return list(self.events), dict(self.indicators), dict(self.steering), dict(self.holds)
