@@ -6,7 +6,7 @@ Subscribes (relative names): indicators (sensor_msgs/JointState from indicator_f
   start_enabled:=true).
 Publishes: cmd_vel (geometry_msgs/Twist, or TwistStamped with stamped:=true), /diagnostics.
 Parameters: v_max, max_yaw_rate, max_accel, max_decel, max_yaw_accel, sigma, m_eps, timeout,
-  rate_hz, stamped, frame_id, start_enabled.
+  max_stamp_age, rate_hz, stamped, frame_id, start_enabled.
 
 Zero velocity whenever an input is older than ``timeout`` (node clock; sim time with
 use_sim_time; a one-shot timer re-armed by every input sends it the moment they go stale),
@@ -136,7 +136,11 @@ class DriveController(SupervisedDriver):
             avoid_hold=declare(self, 'avoid_hold', 0.1,
                                'avoid branch keeps the side fusion holds unless the other '
                                'mean(W2) is larger by more than this', 0.0, 1.0))
-        return DriveSupervisor(params, shaper, timeout, enabled)
+        max_age = declare(self, 'max_stamp_age', 0.0,
+                          'inputs whose frame stamp is older than this (s) on the node clock '
+                          '-> zero velocity, however late they arrived; 0 = off (stamps on '
+                          'another clock)', 0.0, 10.0)
+        return DriveSupervisor(params, shaper, timeout, enabled, max_age)
 
     def on_indicators(self, msg: JointState) -> None:
         try:

@@ -157,21 +157,27 @@ class DriveSupervisor:
 
     Times are seconds on the node's clock. ``command(now)`` returns ``(v, w, state)`` where
     state is one of ``'driving'``, ``'estop'``, ``'disabled'``, ``'stale'``.
+    An input is stale ``timeout`` s after it arrived; with ``max_stamp_age`` > 0 also when its
+    frame's stamp (ns, given to the setters) is more than that many seconds behind ``now``: a
+    backlog delivered late is as old as its frames, not as its arrival (0 = off, for sources
+    whose stamps are on another clock than the node's).
     A clock that runs backwards (sim reset, bag loop) drops every input (-> stale).
     """
 
     def __init__(self, params: ControllerParams = ControllerParams(),
                  shaper: ShaperParams = ShaperParams(), timeout: float = 0.5,
-                 enabled: bool = False):
+                 enabled: bool = False, max_stamp_age: float = 0.0):
         self.params = params
         self.shaper = CommandShaper(shaper)
         self.timeout = timeout
+        self.max_stamp_age = max_stamp_age
         self.enabled = enabled
         self.estopped = False
         self.indicators: Indicators | None = None
         self.steering: float | None = None
         self._steer_by_stamp: dict[int, float] = {}
         self._ind_stamp: int | None = None
+        self._steer_stamp: int | None = None
         self._hold: str | None = None
         self._rx_ind = self._rx_steer = None
         self._last_t: float | None = None
@@ -182,6 +188,7 @@ class DriveSupervisor:
             self.indicators = self.steering = None
             self._hold = None
             self._rx_ind = self._rx_steer = None
+            self._ind_stamp = self._steer_stamp = None
             self._steer_by_stamp.clear()
             self._last_t = None
             self.shaper.reset()
@@ -199,6 +206,7 @@ class DriveSupervisor:
     def set_steering(self, s: float, now: float, stamp: int | None = None) -> None:
         self._clock(now)
         self.steering, self._rx_steer = s, now
+        self._steer_stamp = stamp
         if stamp is not None:
             self._steer_by_stamp[stamp] = s
             while len(self._steer_by_stamp) > 16:
@@ -219,8 +227,12 @@ class DriveSupervisor:
             self.shaper.reset()
 
     def stale(self, now: float) -> bool:
-        return any(rx is None or not 0.0 <= now - rx <= self.timeout
-                   for rx in (self._rx_ind, self._rx_steer))
+        if any(rx is None or not 0.0 <= now - rx <= self.timeout
+               for rx in (self._rx_ind, self._rx_steer)):
+            return True
+        return self.max_stamp_age > 0.0 and any(
+            st is not None and now - st * 1e-9 > self.max_stamp_age
+            for st in (self._ind_stamp, self._steer_stamp))
 
     def command(self, now: float) -> tuple[float, float, str]:
         self._clock(now)

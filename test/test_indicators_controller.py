@@ -276,6 +276,29 @@ def test_supervisor_stale_estop_enable():
     assert sup.command(1.0) == (0.0, 0.0, 'stale')
 
 
+def test_supervisor_max_stamp_age_stops_on_a_late_backlog():
+    """A backlog that arrives now but was stamped 0.65 s ago is fresh by arrival (timeout
+    0.5) and stale by stamp with max_stamp_age 0.3; off (0) it drives, as before."""
+    ns = 1_000_000_000
+    for age_limit, want in ((0.0, 'driving'), (0.3, 'stale'), (1.0, 'driving')):
+        sup = DriveSupervisor(ControllerParams(), ShaperParams(max_accel=100.0), timeout=0.5,
+                              enabled=True, max_stamp_age=age_limit)
+        sup.set_indicators(_ind(), 20.0, stamp=int(19.35 * ns))
+        sup.set_steering(0.2, 20.0, stamp=int(19.35 * ns))
+        assert sup.command(20.0)[2] == want, age_limit
+    # fresh stamps drive; the indicators' frame ageing past the limit stops at the next tick
+    sup = DriveSupervisor(ControllerParams(), ShaperParams(max_accel=100.0), timeout=0.5,
+                          enabled=True, max_stamp_age=0.3)
+    sup.set_indicators(_ind(), 30.0, stamp=30 * ns)
+    sup.set_steering(0.2, 30.0, stamp=30 * ns)
+    assert sup.command(30.0)[2] == 'driving' and not sup.stale(30.29)
+    assert sup.stale(30.31) and sup.command(30.31) == (0.0, 0.0, 'stale')
+    # only the steering's stamp old: stale too
+    sup.set_indicators(_ind(), 31.0, stamp=31 * ns)
+    sup.set_steering(0.2, 31.0, stamp=int(30.5 * ns))
+    assert sup.command(31.0) == (0.0, 0.0, 'stale')
+
+
 def test_indicator_params_change_thresholds():
     c = rows(FREE)
     c[40:120] = 100.0  # w = 27/95 = 0.284: above beta 0.25, below beta 0.4

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from conftest import matched, spin_until
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import TwistStamped
+from geometry_msgs.msg import Twist, TwistStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
@@ -63,3 +63,35 @@ def test_disabled_until_enable_then_zero_twist_on_shutdown(ros_node, start_node,
     assert got, 'nothing received at shutdown'
     last = got[-1].twist
     assert (last.linear.x, last.angular.z) == (0.0, 0.0)
+
+
+def test_max_stamp_age_zero_for_old_frames_however_fresh_their_arrival(ros_node, start_node):
+    """Frames stamped 1 s ago, arriving now (a backlog delivered late), drive nothing with
+    max_stamp_age:=0.3; the same frames stamped now drive."""
+    ctrl = start_node('drive_controller', '--ros-args', '-p', 'start_enabled:=true',
+                      '-p', 'max_stamp_age:=0.3', '-p', 'max_accel:=20.0',
+                      '-p', 'max_yaw_accel:=100.0')
+    got: list[Twist] = []
+    cmd_sub = ros_node.create_subscription(Twist, 'cmd_vel', got.append, COMMAND_QOS)
+    ind_pub = ros_node.create_publisher(JointState, 'indicators', RESULT_QOS)
+    steer_pub = ros_node.create_publisher(JointState, 'center/steering', RESULT_QOS)
+    assert spin_until(ros_node, lambda: ind_pub.get_subscription_count() > 0
+                      and steer_pub.get_subscription_count() > 0
+                      and matched(cmd_sub), 20.0), ctrl.output()
+    ind = compute_indicators(FREE, FREE, FREE, 128, speed=1.0)
+
+    def feed(n: int, age_s: float) -> None:
+        for _ in range(n):
+            stamp = ros_node.get_clock().now().nanoseconds - int(age_s * 1e9)
+            h = make_header(stamp, 'center_camera')
+            steer_pub.publish(steering_to_msg(0.4, h))
+            ind_pub.publish(indicators_to_msg(ind, decide(ind, 0.4), h))
+            spin_until(ros_node, lambda: False, 0.05)
+
+    feed(20, 1.0)
+    assert len(got) >= 10 and all(m.linear.x == 0.0 and m.angular.z == 0.0 for m in got), \
+        [m.linear.x for m in got]
+    got.clear()
+    feed(20, 0.0)
+    assert got and got[-1].linear.x == pytest.approx(1.0, abs=1e-3), ctrl.output()
+    assert ctrl.stop(signal.SIGINT) == 0
