@@ -55,3 +55,39 @@ def shift_maps(maps: torch.Tensor, gen: torch.Generator, max_shift: int) -> torc
     c = cols.clamp(0, s - 1)[:, None, :].expand(b, s, s)
     out = maps[torch.arange(b)[:, None, None], r, c]
     return torch.where(valid, out, torch.zeros((), dtype=maps.dtype))
+
+
+def rotate_maps(maps: torch.Tensor, gen: torch.Generator, max_deg: float,
+                ego_row: float) -> torch.Tensor:
+    """Rotate each binary route map (B, S, S) by a random angle in [-max_deg, max_deg] about
+    the vehicle's pixel (column (S - 1) / 2, row ``ego_row``), bilinear then thresholded at
+    0.3 so the map stays 0 / 1; outside the source crop is 0 (no route).
+
+    The crop is heading-up around the vehicle, so a vehicle whose heading is off the road's
+    by some angle (swinging wide around an obstacle, recovering from a drift) sees the same
+    route rotated by that angle about its own pixel. The command is the route's next turn,
+    which does not depend on the heading: the label stays exact. The expert's data holds
+    the heading within a few degrees of the road's, the closed loop does not (benchmark
+    heading deviation 5-12 degrees a run).
+    """
+    if max_deg <= 0:
+        return maps
+    theta = (2 * torch.rand(maps.shape[0], generator=gen) - 1) * (max_deg * torch.pi / 180.0)
+    return rotate_maps_by(maps, theta, ego_row)
+
+
+def rotate_maps_by(maps: torch.Tensor, theta: torch.Tensor, ego_row: float) -> torch.Tensor:
+    """Route maps (B, S, S) as seen with the heading ``theta`` (B,) radians further
+    counter-clockwise (REP-103 yaw): each rotated about the vehicle's pixel, bilinear then
+    thresholded at 0.3 (0 / 1 kept), 0 outside the source crop."""
+    s = maps.shape[-1]
+    c, si = torch.cos(theta)[:, None, None], torch.sin(theta)[:, None, None]
+    rows = torch.arange(s, dtype=torch.float32)[None, :, None] - ego_row
+    cols = torch.arange(s, dtype=torch.float32)[None, None, :] - (s - 1) / 2.0
+    # output pixel -> source pixel
+    src_c = c * cols + si * rows + (s - 1) / 2.0
+    src_r = -si * cols + c * rows + ego_row
+    grid = torch.stack([src_c * (2.0 / (s - 1)) - 1.0, src_r * (2.0 / (s - 1)) - 1.0], -1)
+    out = torch.nn.functional.grid_sample(maps[:, None].float(), grid, mode='bilinear',
+                                          padding_mode='zeros', align_corners=True)[:, 0]
+    return (out > 0.3).to(maps.dtype)

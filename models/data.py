@@ -84,6 +84,9 @@ class Dataset:
             self.width = int(self.meta['width'])
             self.height = int(self.meta['height'])
             self.map_size = int(self.meta.get('route_map_size', 50))
+            # the vehicle's row in the route crop (data sets written before the key: the
+            # simulator's 35)
+            self.map_ego_row = float(self.meta.get('route_map_ego_row', 35))
             entries = list(self.meta['shards'])
         except (KeyError, TypeError, ValueError) as exc:
             raise DatasetError(f'{meta_path}: missing or bad field {exc}') from None
@@ -118,7 +121,8 @@ class Dataset:
     def subset(self, seeds) -> Split:
         """The frames of every shard whose world seed is in ``seeds``."""
         wanted = set(int(s) for s in seeds)
-        return Split([s for s in self.shards if s.seed in wanted], self.width, self.height)
+        return Split([s for s in self.shards if s.seed in wanted], self.width, self.height,
+                     self.map_ego_row)
 
 
 def split_seeds(seeds: list[int], val_fraction: float = 0.2,
@@ -137,9 +141,10 @@ def split_seeds(seeds: list[int], val_fraction: float = 0.2,
 class Split:
     """Frames of a set of shards: labels concatenated in memory, images fetched on demand."""
 
-    def __init__(self, shards: list[Shard], width: int, height: int):
+    def __init__(self, shards: list[Shard], width: int, height: int, map_ego_row: float = 35.0):
         self.shards = shards
         self.width, self.height = width, height
+        self.map_ego_row = map_ego_row
         self.seeds = sorted({s.seed for s in shards})
         if shards:
             self.labels = {k: np.concatenate([np.asarray(s.arrays[k]) for s in shards])

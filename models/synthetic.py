@@ -92,7 +92,8 @@ def make_synthetic_dataset(root: str | Path, seeds=(1, 2, 3, 4, 5), frames: int 
         entries.append({'file': name, 'seed': int(seed), 'scenario': scenario, 'frames': frames})
     meta = {'format': FORMAT, 'width': width, 'height': height,
             'cameras': ['left', 'center', 'right'], 'camera_yaws_deg': [60, 0, -60],
-            'hfov_deg': 60, 'route_map_size': size, 'commands': list(COMMANDS),
+            'hfov_deg': 60, 'route_map_size': size, 'route_map_ego_row': size // 2,
+            'commands': list(COMMANDS),
             'frames': frames * len(seeds), 'shards': entries}
     (root / 'meta.json').write_text(json.dumps(meta, indent=1))
     return root

@@ -34,6 +34,7 @@ from models.errors import DatasetError, ModelFileError
 IMAGE_BUDGET = {1: 90_000, 2: 150_000}
 DEFAULT_EPOCHS_3 = 50
 MAP_SHIFT = 3
+MAP_ROTATE_DEG = 20.0
 EPOCH_RANGE = (2, 30)
 STAGE_NAMES = {1: 'bottom_pixel', 2: 'steering_intersection', 3: 'mapnet'}
 
@@ -52,6 +53,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--map-shift', type=int, default=MAP_SHIFT, metavar='PX',
                         help='stage 3: translate each route map by up to PX pixels (both '
                              f'axes; the label stays exact; default {MAP_SHIFT}, 0 = off)')
+    parser.add_argument('--map-rotate', type=float, default=MAP_ROTATE_DEG, metavar='DEG',
+                        help='stage 3: rotate each route map by up to DEG degrees about the '
+                             'vehicle\'s pixel (a heading off the road\'s; the label stays '
+                             f'exact; default {MAP_ROTATE_DEG:g}, 0 = off)')
     parser.add_argument('--flip-steering', action=argparse.BooleanOptionalAction, default=False,
                         help='stage 2: mirror steering samples, negating the label (default '
                              'off: METHOD.md flips bottom-pixel samples only; a mirrored road '
@@ -443,7 +448,7 @@ class _Trainer:
         import torch.nn.functional as F
         from tqdm import tqdm
 
-        from models.augment import augment_images, flip_bottom, shift_maps
+        from models.augment import augment_images, flip_bottom, rotate_maps, shift_maps
         from models.networks import normalize_images
 
         seed = [self.args.seed, stage, epoch]
@@ -509,6 +514,7 @@ class _Trainer:
                 y = torch.from_numpy(split.labels['command'][frames].astype(np.int64))
                 flip = torch.rand(len(idx), generator=gen) < 0.5
                 m = torch.where(flip[:, None, None], m.flip(2), m)
+                m = rotate_maps(m, gen, self.args.map_rotate, split.map_ego_row)
                 m = shift_maps(m, gen, self.args.map_shift)
                 y = torch.where(flip, 2 - y, y)
                 loss = F.cross_entropy(model(m[:, None]), y)

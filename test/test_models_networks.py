@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from models.augment import augment_images, flip_bottom, shift_maps
+from models.augment import augment_images, flip_bottom, rotate_maps, rotate_maps_by, shift_maps
 from models.data import Dataset, load_npz_mmap, split_seeds
 from models.errors import DatasetError
 from models.networks import MapNet, MapNetExport, PerceptionExport, PerceptionNet, build_from_config
@@ -106,6 +106,43 @@ def test_shift_maps_translates_the_whole_route_and_fills_with_zero():
         assert int((m > 0).sum()) == 1 + len(edge)
     assert len(shifts) > 10                # 25 possible shifts, 64 draws
     assert torch.equal(shift_maps(maps, gen, 0), maps)
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum()) / max(float((a | b).sum()), 1.0)
+
+
+def test_rotate_maps_is_the_crop_seen_with_another_heading():
+    """A heading error of d rotates the heading-up crop by d about the vehicle's pixel: the
+    rotated map of a route equals the simulator's crop drawn with yaw + d (up to the 2 px
+    line's rasterisation), and not the crop with yaw - d."""
+    import math
+
+    from multicam_drive.sim.env import MAP_EGO_ROW, draw_route_map
+
+    t = np.linspace(-4.0, 8.0, 60)
+    r = np.linspace(0.0, 12.0, 60)
+    # straight ahead (+x) for 8 m, then a right turn (-y)
+    pts = np.concatenate([np.stack([t, np.zeros_like(t)], 1),
+                          np.stack([np.full_like(r, 8.0), -r], 1)])
+    base = draw_route_map(pts, (0.0, 0.0, 0.0))
+    assert base[MAP_EGO_ROW, 24] or base[MAP_EGO_ROW, 25]      # the route under the vehicle
+    maps = torch.from_numpy(np.stack([base] * 4))
+    degs = [10.0, -10.0, 20.0, -20.0]
+    out = rotate_maps_by(maps, torch.tensor([math.radians(d) for d in degs]), MAP_EGO_ROW).numpy()
+    assert out.dtype == np.uint8 and set(np.unique(out)) <= {0, 1}
+    for d, got in zip(degs, out):
+        same = _iou(got, draw_route_map(pts, (0.0, 0.0, math.radians(d))))
+        other = _iou(got, draw_route_map(pts, (0.0, 0.0, math.radians(-d))))
+        assert same > 0.7 and other < 0.35, (d, same, other)
+    # no rotation: the map itself; rotate_maps draws angles within the bound
+    assert np.array_equal(rotate_maps_by(maps[:1], torch.zeros(1), MAP_EGO_ROW)[0].numpy(), base)
+    gen = torch.Generator().manual_seed(0)
+    assert rotate_maps(maps, gen, 0.0, MAP_EGO_ROW) is maps
+    rnd = rotate_maps(torch.from_numpy(np.stack([base] * 32)), gen, 20.0, MAP_EGO_ROW).numpy()
+    best = [max(_iou(m, draw_route_map(pts, (0.0, 0.0, math.radians(a))))
+                for a in range(-20, 21, 2)) for m in rnd]
+    assert min(best) > 0.6 and len({m.tobytes() for m in rnd}) > 10
 
 
 def test_runtime_import_does_not_import_torch():

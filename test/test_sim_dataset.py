@@ -31,6 +31,7 @@ def test_generate_writes_documented_format(tmp_path):
     assert meta['width'] == 160 and meta['height'] == 128 and meta['frames'] == 24
     assert meta['cameras'] == ['left', 'center', 'right']
     assert meta['camera_yaws_deg'] == [60, 0, -60] and meta['route_map_size'] == 50
+    assert meta['route_map_ego_row'] == 35
     assert meta['commands'] == ['turn_left', 'go_forward', 'turn_right']
     assert [(s['seed'], s['scenario'], s['frames']) for s in meta['shards']] == \
         [(5, 'simple', 12), (6, 'complex', 12)]

@@ -147,10 +147,12 @@ def write_meta(out: Path, shards: list[dict], width: int, height: int,
                road_coloured: float = 0.0) -> dict:
     """Write ``meta.json`` (DATASET.md) for ``shards`` and return it."""
     from multicam_drive.camera import STEREO_BASELINE_M
+    from multicam_drive.sim.env import MAP_EGO_ROW, MAP_SIZE
 
     meta = {'format': FORMAT, 'width': width, 'height': height,
             'cameras': ['left', 'center', 'right'], 'camera_yaws_deg': [60, 0, -60],
-            'hfov_deg': 60, 'route_map_size': 50, 'stereo': bool(stereo),
+            'hfov_deg': 60, 'route_map_size': MAP_SIZE, 'route_map_ego_row': MAP_EGO_ROW,
+            'stereo': bool(stereo),
             'commands': ['turn_left', 'go_forward', 'turn_right'],
             'frames': int(sum(s['frames'] for s in shards)),
             **({'stereo_baseline_m': STEREO_BASELINE_M} if stereo else {}),

@@ -86,6 +86,23 @@ class Observation:
                 'turn_ahead': self.turn_ahead}
 
 
+def draw_route_map(pts: np.ndarray, pose) -> np.ndarray:
+    """(MAP_SIZE, MAP_SIZE) uint8 heading-up binary crop of the route points ``pts`` (N, 2)
+    around ``pose`` (x, y, yaw): the vehicle at column (MAP_SIZE - 1) / 2, row MAP_EGO_ROW,
+    its heading up, MAP_SCALE m per pixel, the route a 2 px line."""
+    gx, gy, gyaw = (float(v) for v in pose)
+    c, s = math.cos(gyaw), math.sin(gyaw)
+    d = np.asarray(pts, dtype=np.float64) - np.array([gx, gy])
+    fx = d[:, 0] * c + d[:, 1] * s
+    fy = -d[:, 0] * s + d[:, 1] * c
+    col = (MAP_SIZE - 1) / 2.0 - fy / MAP_SCALE
+    row = MAP_EGO_ROW - fx / MAP_SCALE
+    img = np.zeros((MAP_SIZE, MAP_SIZE), np.uint8)
+    poly = np.round(np.stack([col, row], 1) * 16).astype(np.int32)
+    cv2.polylines(img, [poly], False, 1, 2, cv2.LINE_8, shift=4)
+    return img
+
+
 class SimEnv:
     """A drivable world from ``seed`` with a three-camera differential-drive robot.
 
@@ -862,22 +879,11 @@ class SimEnv:
 
     def route_map(self) -> np.ndarray:
         """(50, 50) uint8 heading-up binary crop of the route ahead around the GPS position."""
-        gx, gy, gyaw = self.gps_pose()
         path = self.route
         k = self._prog
         lo = path.index_at(float(path.s[k]) - 4.0)
         hi = path.index_at(float(path.s[k]) + 25.0)
-        pts = path.pts[lo:hi + 1:4]
-        c, s = math.cos(gyaw), math.sin(gyaw)
-        d = pts - np.array([gx, gy])
-        fx = d[:, 0] * c + d[:, 1] * s
-        fy = -d[:, 0] * s + d[:, 1] * c
-        col = (MAP_SIZE - 1) / 2.0 - fy / MAP_SCALE
-        row = MAP_EGO_ROW - fx / MAP_SCALE
-        img = np.zeros((MAP_SIZE, MAP_SIZE), np.uint8)
-        poly = np.round(np.stack([col, row], 1) * 16).astype(np.int32)
-        cv2.polylines(img, [poly], False, 1, 2, cv2.LINE_8, shift=4)
-        return img
+        return draw_route_map(path.pts[lo:hi + 1:4], self.gps_pose())
 
     # ------------------------------------------------------------------ extras
     def camera_info(self, name: str) -> dict:
