@@ -2,7 +2,8 @@
 
 Accuracy figures come from the shipped ONNX files through ``models.runtime`` (what the nodes
 run): steering RMSE (center camera), intersection accuracy and F1 (side cameras, p > 0.5),
-route-command accuracy and confusion matrix (MapNet), bottom-pixel MAE in pixels (all
+route-command accuracy and confusion matrix (MapNet; also with every route map rotated as a
+heading off the road's by +-``--heading-offsets`` degrees sees it), bottom-pixel MAE in pixels (all
 cameras, all columns). Speed: frames per second of one camera (batch 1) and of a triple
 (batch 3) for torch eager and for ONNX Runtime, with the same thread count.
 
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -53,6 +55,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--batch', type=int, default=32, help='frames per inference batch')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     parser.add_argument('--json', action='store_true', help='print the report as JSON')
+    parser.add_argument('--heading-offsets', default='10,20', metavar='DEG,...',
+                        help='also score MapNet on the route maps as seen with the heading '
+                             'off the road by +-each angle (models.augment.rotate_maps_by; '
+                             'the closed loop swings 5-12 deg a run); empty = off')
     parser.add_argument('--policy', default=None,
                         choices=('pilotnet', 'dronet', 'mve2e', 'dave', 'five_action'),
                         help='evaluate an end-to-end baseline policy instead')
@@ -225,6 +231,8 @@ def evaluate(args: argparse.Namespace) -> dict:
     true_cmd = lab['command'].astype(np.int64)
     confusion = np.zeros((3, 3), np.int64)
     np.add.at(confusion, (true_cmd, pred_cmd), 1)
+    rotated = heading_offset_accuracy(cmd, lab['route_map'], true_cmd, split.map_ego_row,
+                                      _offsets(args.heading_offsets))
 
     fps = _measure_fps(args, perc, threads)
     report = {
@@ -235,6 +243,7 @@ def evaluate(args: argparse.Namespace) -> dict:
         'intersection_recall': inter['recall'],
         'intersection_positives': inter['positives'],
         'command_accuracy': float((pred_cmd == true_cmd).mean()),
+        'command_accuracy_heading_offset': rotated,
         'command_confusion': {'labels': list(COMMANDS), 'rows_true_cols_pred':
                               confusion.tolist()},
         'bottom_pixel_mae_px': float(bottom_err.mean()),
@@ -246,6 +255,35 @@ def evaluate(args: argparse.Namespace) -> dict:
         'weights': str(weights), 'threads': threads,
     }
     return report
+
+
+def _offsets(text: str | None) -> list[float]:
+    try:
+        return [float(x) for x in (text or '').split(',') if x.strip()]
+    except ValueError:
+        raise DatasetError(f'--heading-offsets {text!r}: expected a comma list of '
+                           'degrees') from None
+
+
+def heading_offset_accuracy(cmd, maps: np.ndarray, true_cmd: np.ndarray, ego_row: float,
+                            offsets_deg: list[float]) -> dict[str, float]:
+    """MapNet's command accuracy on ``maps`` rotated about the vehicle's pixel by +-each
+    offset (the crops a vehicle that far off the road's heading sees; labels unchanged):
+    ``{'+10': acc, '-10': acc, ...}``."""
+    if not offsets_deg:
+        return {}
+    import torch
+
+    from models.augment import rotate_maps_by
+
+    out = {}
+    m = torch.from_numpy(np.ascontiguousarray(maps))
+    for d in offsets_deg:
+        for sign in (1.0, -1.0):
+            theta = torch.full((len(m),), math.radians(sign * d))
+            probs = cmd.infer(rotate_maps_by(m, theta, ego_row).numpy())
+            out[f'{sign * d:+g}'] = float((probs.argmax(1) == true_cmd).mean())
+    return out
 
 
 def _measure_fps(args, perc, threads: int) -> dict:
@@ -290,6 +328,9 @@ def _print_table(r: dict) -> None:
     print(f'  command accuracy        {100 * r["command_accuracy"]:.2f} %   (paper 94.74 %)')
     print(f'  confusion (rows true, cols pred {list(COMMANDS)}): '
           f'{r["command_confusion"]["rows_true_cols_pred"]}')
+    if r.get('command_accuracy_heading_offset'):
+        print('  command accuracy, heading off the road by: ' + ', '.join(
+            f'{k} deg {100 * v:.2f} %' for k, v in r['command_accuracy_heading_offset'].items()))
     print(f'  bottom-pixel MAE        {r["bottom_pixel_mae_px"]:.2f} px   (paper 2.88 px)')
     print(f'  FPS one camera          torch {r["fps_torch"]:.1f}   ONNX Runtime '
           f'{r["fps_onnxruntime"]:.1f}   (x{r["ort_speedup"]:.2f})')

@@ -166,6 +166,8 @@ def test_evaluate_offline_report(exported, data160, capsys):
     assert 0 <= report['intersection_accuracy'] <= 1 and 0 <= report['command_accuracy'] <= 1
     assert 0 <= report['bottom_pixel_mae_px'] <= 127 and 0 <= report['steering_rmse'] <= 2
     assert sum(map(sum, report['command_confusion']['rows_true_cols_pred'])) == 3
+    rot = report['command_accuracy_heading_offset']
+    assert set(rot) == {'+10', '-10', '+20', '-20'} and all(0 <= v <= 1 for v in rot.values())
     assert all(math.isfinite(report[k]) and report[k] > 0 for k in ('fps_torch',
                                                                      'fps_onnxruntime'))
     # the reported MAE is the runtime's own error on those frames
@@ -183,3 +185,29 @@ def test_evaluate_offline_refuses_trained_seeds(exported, tmp_path, capsys):
                    '--json'])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and 'was used in training' in err[0]
+
+
+class _MeanColumnCommand:
+    """A stand-in MapNet: turn_left / go_forward / turn_right by the mean column of the route
+    pixels ahead of the vehicle (rows above 35): < 22, 22-27, > 27."""
+
+    def infer(self, maps: np.ndarray) -> np.ndarray:
+        out = np.zeros((len(maps), 3), np.float32)
+        for i, m in enumerate(maps):
+            c = np.nonzero(m[:35])[1].mean()
+            out[i, 0 if c < 22 else 2 if c > 27 else 1] = 1.0
+        return out
+
+
+def test_heading_offset_accuracy_rotates_about_the_vehicle():
+    """A straight route ahead (label go_forward) stays ahead at 5 deg off; at 20 deg its far
+    end swings 12 px sideways, so the stand-in reads a turn on both signs."""
+    from models.evaluate_offline import heading_offset_accuracy
+
+    maps = np.zeros((4, 50, 50), np.uint8)
+    maps[:, 0:50, 24:26] = 1
+    acc = heading_offset_accuracy(_MeanColumnCommand(), maps, np.ones(4, np.int64), 35.0,
+                                  [5.0, 20.0])
+    assert acc == {'+5': 1.0, '-5': 1.0, '+20': 0.0, '-20': 0.0}
+    assert heading_offset_accuracy(_MeanColumnCommand(), maps, np.ones(4, np.int64), 35.0,
+                                   []) == {}
