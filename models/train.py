@@ -629,9 +629,12 @@ class _Trainer:
                         **(self.calibration if stage == 2 else {})}})
 
     def _write_curves(self) -> None:
+        # a panel for each stage this run trains or has history of (not empty ones)
+        shown = [st for st in (1, 2, 3)
+                 if st in self.stages or any(h['stage'] == st for h in self.history)]
         write_curves(self.out / 'curves.png',
                      [(f'stage {stage}: {STAGE_NAMES[stage]}',
-                       [h for h in self.history if h['stage'] == stage]) for stage in (1, 2, 3)])
+                       [h for h in self.history if h['stage'] == stage]) for stage in shown])
 
 
 def best_threshold(logits: np.ndarray, labels: np.ndarray) -> tuple[float, float, float]:
