@@ -21,6 +21,29 @@ pytestmark = pytest.mark.timeout(120)
 FREE = np.full(160, 32.0)
 
 
+class _Feed:
+    """Publishers of the controller's two inputs; ``feed(n, age_s)`` sends n frames of free
+    road with steering 0.4 at 20 Hz, stamped ``age_s`` before now."""
+
+    def __init__(self, ros_node):
+        self.node = ros_node
+        self.ind_pub = ros_node.create_publisher(JointState, 'indicators', RESULT_QOS)
+        self.steer_pub = ros_node.create_publisher(JointState, 'center/steering', RESULT_QOS)
+        self.ind = compute_indicators(FREE, FREE, FREE, 128, speed=1.0)
+
+    def matched(self) -> bool:
+        return self.ind_pub.get_subscription_count() > 0 and \
+            self.steer_pub.get_subscription_count() > 0
+
+    def __call__(self, n: int, age_s: float = 0.0) -> None:
+        for _ in range(n):
+            stamp = self.node.get_clock().now().nanoseconds - int(age_s * 1e9)
+            h = make_header(stamp, 'center_camera')
+            self.steer_pub.publish(steering_to_msg(0.4, h))
+            self.ind_pub.publish(indicators_to_msg(self.ind, decide(self.ind, 0.4), h))
+            spin_until(self.node, lambda: False, 0.05)
+
+
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_disabled_until_enable_then_zero_twist_on_shutdown(ros_node, start_node, sig):
     ctrl = start_node('drive_controller', '--ros-args', '-p', 'stamped:=true',
@@ -30,21 +53,11 @@ def test_disabled_until_enable_then_zero_twist_on_shutdown(ros_node, start_node,
     diags: list[DiagnosticArray] = []
     cmd_sub = ros_node.create_subscription(TwistStamped, 'cmd_vel', got.append, COMMAND_QOS)
     ros_node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
-    ind_pub = ros_node.create_publisher(JointState, 'indicators', RESULT_QOS)
-    steer_pub = ros_node.create_publisher(JointState, 'center/steering', RESULT_QOS)
+    feed = _Feed(ros_node)
     enable_pub = ros_node.create_publisher(Bool, 'enable', COMMAND_QOS)
-    assert spin_until(ros_node, lambda: ind_pub.get_subscription_count() > 0
+    assert spin_until(ros_node, lambda: feed.matched()
                       and enable_pub.get_subscription_count() > 0
                       and matched(cmd_sub), 20.0), ctrl.output()
-
-    ind = compute_indicators(FREE, FREE, FREE, 128, speed=1.0)
-
-    def feed(n: int) -> None:
-        for _ in range(n):
-            h = make_header(ros_node.get_clock().now().nanoseconds, 'center_camera')
-            steer_pub.publish(steering_to_msg(0.4, h))
-            ind_pub.publish(indicators_to_msg(ind, decide(ind, 0.4), h))
-            spin_until(ros_node, lambda: False, 0.05)
 
     feed(10)
     assert got and all(m.twist.linear.x == 0.0 for m in got), 'drove while disabled'
@@ -73,21 +86,9 @@ def test_max_stamp_age_zero_for_old_frames_however_fresh_their_arrival(ros_node,
                       '-p', 'max_yaw_accel:=100.0')
     got: list[Twist] = []
     cmd_sub = ros_node.create_subscription(Twist, 'cmd_vel', got.append, COMMAND_QOS)
-    ind_pub = ros_node.create_publisher(JointState, 'indicators', RESULT_QOS)
-    steer_pub = ros_node.create_publisher(JointState, 'center/steering', RESULT_QOS)
-    assert spin_until(ros_node, lambda: ind_pub.get_subscription_count() > 0
-                      and steer_pub.get_subscription_count() > 0
-                      and matched(cmd_sub), 20.0), ctrl.output()
-    ind = compute_indicators(FREE, FREE, FREE, 128, speed=1.0)
-
-    def feed(n: int, age_s: float) -> None:
-        for _ in range(n):
-            stamp = ros_node.get_clock().now().nanoseconds - int(age_s * 1e9)
-            h = make_header(stamp, 'center_camera')
-            steer_pub.publish(steering_to_msg(0.4, h))
-            ind_pub.publish(indicators_to_msg(ind, decide(ind, 0.4), h))
-            spin_until(ros_node, lambda: False, 0.05)
-
+    feed = _Feed(ros_node)
+    assert spin_until(ros_node, lambda: feed.matched() and matched(cmd_sub), 20.0), \
+        ctrl.output()
     feed(20, 1.0)
     assert len(got) >= 10 and all(m.linear.x == 0.0 and m.angular.z == 0.0 for m in got), \
         [m.linear.x for m in got]
