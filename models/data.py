@@ -141,7 +141,7 @@ def split_seeds(seeds: list[int], val_fraction: float = 0.2,
 class Split:
     """Frames of a set of shards: labels concatenated in memory, images fetched on demand."""
 
-    def __init__(self, shards: list[Shard], width: int, height: int, map_ego_row: float = 35.0):
+    def __init__(self, shards: list[Shard], width: int, height: int, map_ego_row: float):
         self.shards = shards
         self.width, self.height = width, height
         self.map_ego_row = map_ego_row
