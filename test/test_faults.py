@@ -506,23 +506,25 @@ def test_bag_loop_stamps_jump_back_no_crash_drives_again(results_graph):
 def test_camera_flood_bounded_latency_flat_memory_drops_reported(onnx_models, tmp_path):  # noqa: F811
     import rclpy
 
-    ingest = NodeProcess('camera_ingest', ['--ros-args', '-r', '__ns:=/center'],
+    # its own namespace: the module's `chain` (perception x3, fusion, controller) is still up
+    # and on /center it ran inference on every flooded frame too (CI: 5 outputs in 4 s)
+    ingest = NodeProcess('camera_ingest', ['--ros-args', '-r', '__ns:=/flood'],
                          tmp_path / 'ingest.log')
-    perc = NodeProcess('perception', ['--ros-args', '-r', '__ns:=/center', '-p',
+    perc = NodeProcess('perception', ['--ros-args', '-r', '__ns:=/flood', '-p',
                                       'role:=center', '-p',
                                       f'model:={onnx_models.perception}'],
                        tmp_path / 'perception.log')
     ctx, node = _context_node('flood_probe')
     ex = None
     try:
-        raw = node.create_publisher(Image, '/center/image_raw', SENSOR_QOS)
+        raw = node.create_publisher(Image, '/flood/image_raw', SENSOR_QOS)
         lat: list[tuple[float, float]] = []
-        out = node.create_subscription(Image, '/center/bottom_pixels', lambda m: lat.append(
+        out = node.create_subscription(Image, '/flood/bottom_pixels', lambda m: lat.append(
             (time.time(), time.time() - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9))),
             LATEST)
         diags: list = []
         node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diags.extend(
-            s for s in m.status if s.name == '/center/camera_ingest'), 50)
+            s for s in m.status if s.name == '/flood/camera_ingest'), 50)
         assert spin_until(node, lambda: raw.get_subscription_count() > 0
                           and matched(out), 40.0)
         ex = SingleThreadedExecutor(context=ctx)
