@@ -78,16 +78,22 @@ class Probe:
                                      lambda m: self.indicators.append(
                                          (time.monotonic(), dict(zip(m.name, m.position)))),
                                      RESULT_QOS)]
-        node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: self.diags.extend(
-            (time.monotonic(), s) for s in m.status), 50)
+        node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
         rng = np.random.default_rng(5)
         self.images = {c: numpy_to_image(rng.integers(0, 256, (H, W, 3), dtype=np.uint8),
                                          'rgb8') for c in CAMERA_NAMES}
 
+    @staticmethod
+    def _sent(info: dict) -> float:
+        """When the message was sent, on this process's monotonic clock (DDS source time)."""
+        return time.monotonic() - max(0.0, (time.time_ns() - info['source_timestamp']) / NS)
+
     def _on_cmd(self, m: Twist, info: dict) -> None:
-        now = time.monotonic()
-        sent = now - max(0.0, (time.time_ns() - info['source_timestamp']) / NS)
-        self.cmds.append((now, m.linear.x, m.angular.z, sent))
+        self.cmds.append((time.monotonic(), m.linear.x, m.angular.z, self._sent(info)))
+
+    def _on_diag(self, m: DiagnosticArray, info: dict) -> None:
+        sent = self._sent(info)
+        self.diags.extend((sent, s) for s in m.status)
 
     def sent_after(self, t: float) -> list[tuple[float, float]]:
         """(v, w) of the commands sent after ``t`` (monotonic)."""
@@ -125,6 +131,7 @@ class Probe:
         return next((tc for tc, v, w, _ in self.cmds if tc >= t and v == 0.0 and w == 0.0), None)
 
     def diag(self, name: str, since: float) -> list:
+        """The statuses of ``name`` sent after ``since`` (monotonic)."""
         return [s for t, s in self.diags if t >= since and s.name == name]
 
 
@@ -385,8 +392,10 @@ def test_controller_killed_and_restarted_comes_back_disabled(results_graph):
     after = probe.sent_after(t_restart)
     assert len(after) >= 10 and all(c == (0.0, 0.0) for c in after), after[:5]
     assert "disabled until std_msgs/Bool true arrives on 'enable'" in procs['ctrl2'].output()
+    # the restarted node's /diagnostics writer (1 Hz) may be matched later than its cmd_vel
+    assert probe.until(lambda: probe.diag(f'{RG}/drive_controller', t_restart), 10.0)
     states = [s.message for s in probe.diag(f'{RG}/drive_controller', t_restart)]
-    assert states and set(states) == {'disabled'}, states
+    assert set(states) == {'disabled'}, states
     # enabled while the inputs are stale: still no command from old data. Stale means
     # nothing from fusion for longer than the timeout: a loaded fusion may still publish its
     # backlog after the feed stopped, and what arrives counts as fresh (stop 11 CI rerun)
