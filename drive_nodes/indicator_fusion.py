@@ -11,9 +11,9 @@ Publishes:
   indicators    sensor_msgs/JointState  Lc, L_l, L_r, G, M, window means, theta_l/r, the
                                         decision and its ratios (msg_bridges.results)
   /diagnostics  diagnostic_msgs/DiagnosticArray
-Parameters: image_height, alpha, beta, gamma, center_window, min_wc_rise, sigma, m_eps,
-  avoid_hold, stamp_tolerance, side_timeout,
-  sync_wait, command_timeout, odom_timeout, assumed_speed (see --ros-args -p name:=value).
+Parameters: image_height, alpha, beta, gamma, center_window, min_wc_rise, min_wc_window,
+  sigma, m_eps, avoid_hold, stamp_tolerance, side_timeout, sync_wait, command_timeout,
+  odom_timeout, assumed_speed (see --ros-args -p name:=value).
 
 A side camera silent for longer than side_timeout makes fusion fall back to the center-only
 rule (logged once, ``center_only`` = 1 in the indicators, WARN in /diagnostics). Without
@@ -67,8 +67,13 @@ class IndicatorFusion(Node):
                                 'the most min(Wc), the free space Lc reads, may rise per '
                                 'second of frame stamps: one frame that misses a seen '
                                 'obstacle does not lift Lc (0 = per-frame, METHOD.md)',
-                                0.0, 100.0))
-        self.memory = FreeSpaceMemory(self.iparams.min_wc_rise)
+                                0.0, 100.0),
+            min_wc_window=declare(self, 'min_wc_window', 3,
+                                  'frames (odd) whose median min(Wc) the rise cap starts '
+                                  'from: a drop in one frame of three is not held (1 = the '
+                                  'last frame)', 1, 15, step=2))
+        self.memory = FreeSpaceMemory(self.iparams.min_wc_rise,
+                                      window=self.iparams.min_wc_window)
         self.cparams = ControllerParams(
             sigma=declare(self, 'sigma', 0.5, 'Lc below this = obstacle avoidance (keep equal '
                           'to drive_controller)', 0.0, 1.0),

@@ -47,38 +47,52 @@ class IndicatorParams:
     # the most min(Wc) may rise per second of frame stamps (FreeSpaceMemory); 0 = no limit,
     # METHOD.md's per-frame rule. 1.0 here (README, "Departures")
     min_wc_rise: float = 1.0
+    # the rise cap starts from the median of this many frames' min(Wc) (FreeSpaceMemory):
+    # a drop seen in one frame of three is not held. 1 = from the last frame
+    min_wc_window: int = 3
 
 
 class FreeSpaceMemory:
     """Obstacles do not vanish in one frame: a rate limit on the rise of min(Wc), the free
     space Lc reads, between frames. Drops pass at once (an obstacle that appears is seen at
-    once); a rise is capped at ``rate`` per second of frame stamps, so one frame in which the
-    network misses a seen obstacle cannot turn Lc from "stop" to "full speed". ``rate`` 0
-    switches it off. A gap of more than ``reset_after`` s or a stamp that goes back (a new
-    bag, a reset simulator) starts afresh. Pure state, no clock of its own."""
+    once); a rise is capped at ``rate`` per second of frame stamps above the median of the
+    last ``window`` frames' min(Wc), so one frame in which the network misses a seen obstacle
+    cannot turn Lc from "stop" to "full speed", and a drop held in fewer than half of those
+    frames (a one-frame false obstacle: a column or two of the net at the bottom row) is not
+    held either. ``window`` 1: the cap starts from the last frame (every drop is held).
+    ``rate`` 0 switches it off. A gap of more than ``reset_after`` s or a stamp that goes
+    back (a new bag, a reset simulator) starts afresh. Pure state, no clock of its own."""
 
-    def __init__(self, rate: float, reset_after: float = 1.0):
+    def __init__(self, rate: float, reset_after: float = 1.0, window: int = 3):
         if rate < 0:
             raise ValueError(f'min_wc_rise must be >= 0, got {rate!r}')
-        self.rate, self.reset_after = float(rate), float(reset_after)
+        if window < 1 or window % 2 == 0:
+            raise ValueError(f'min_wc_window must be odd and >= 1, got {window!r}')
+        self.rate, self.reset_after, self.window = float(rate), float(reset_after), int(window)
         self.reset()
 
     def reset(self) -> None:
-        self._last: tuple[float, float] | None = None   # (stamp s, min(Wc) used)
+        self._last: list[tuple[float, float]] = []   # (stamp s, min(Wc) used), oldest first
 
     def cap(self, stamp: float) -> float | None:
         """The largest min(Wc) the frame at ``stamp`` (s) may use; None = no cap."""
-        if self.rate <= 0 or self._last is None:
+        if self.rate <= 0 or not self._last:
             return None
-        t0, w0 = self._last
-        dt = stamp - t0
+        dt = stamp - self._last[-1][0]
         if dt < 0 or dt > self.reset_after:
             return None
-        return w0 + self.rate * dt
+        # the median (fewer frames than the window, at a start: the upper one, so a drop in
+        # one frame of two is not held yet), rising at ``rate`` from the newest frame at or
+        # below it: a steady rise or a held value still gains ``rate`` per second
+        base = sorted(w for _, w in self._last)[len(self._last) // 2]
+        t0 = max(t for t, w in self._last if w <= base)
+        return base + self.rate * (stamp - t0)
 
     def update(self, stamp: float, min_wc: float) -> None:
         """Record the min(Wc) the frame at ``stamp`` used (Indicators.min_Wc)."""
-        self._last = (float(stamp), float(min_wc))
+        if self._last and not 0.0 <= stamp - self._last[-1][0] <= self.reset_after:
+            self._last = []
+        self._last = [*self._last, (float(stamp), float(min_wc))][-self.window:]
 
 
 @dataclass(frozen=True)

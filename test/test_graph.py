@@ -405,7 +405,7 @@ def test_node_defaults_equal_the_core_defaults():
     fusion = graph.node_schema('indicator_fusion')
     ctrl = graph.node_schema('drive_controller')
     ip, cp = IndicatorParams(), ControllerParams()
-    for name in ('alpha', 'beta', 'gamma', 'center_window', 'min_wc_rise'):
+    for name in ('alpha', 'beta', 'gamma', 'center_window', 'min_wc_rise', 'min_wc_window'):
         assert fusion[name].default == getattr(ip, name), name
     for name in ('sigma', 'm_eps', 'avoid_hold'):
         assert fusion[name].default == getattr(cp, name) == ctrl[name].default, name

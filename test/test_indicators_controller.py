@@ -354,20 +354,50 @@ def test_free_space_memory_caps_the_rise_of_min_wc_not_its_drop():
         ind = compute_indicators(rows(FREE), rows(FREE), rows(FREE), H, min_wc_cap=mem.cap(t))
         mem.update(t, ind.min_Wc)
     assert ind.Lc == pytest.approx(0.74630, abs=1e-5)
-    # a drop passes at once: the obstacle back at t = 0.3 s
-    back = compute_indicators(blocked, rows(FREE), rows(FREE), H, min_wc_cap=mem.cap(0.3))
-    assert back.min_Wc == pytest.approx(17 / 95)
-    mem.update(0.3, back.min_Wc)
+    # a drop passes at once: the obstacle back at t = 0.3 s and 0.35 s
+    for t in (0.3, 0.35):
+        back = compute_indicators(blocked, rows(FREE), rows(FREE), H, min_wc_cap=mem.cap(t))
+        assert back.min_Wc == pytest.approx(17 / 95)
+        mem.update(t, back.min_Wc)
+    # seen in two of the last three frames: held, the rise from the newer of the two
+    assert mem.cap(0.4) == pytest.approx(17 / 95 + 0.025)
     # a gap of over 1 s (a camera back after a stop) or a stamp going back starts afresh
-    assert mem.cap(1.31) is None and mem.cap(0.29) is None
-    assert mem.cap(1.3) == pytest.approx(17 / 95 + 0.5)
+    assert mem.cap(1.36) is None and mem.cap(0.34) is None
+    assert mem.cap(1.35) == pytest.approx(17 / 95 + 0.5)
     mem.reset()
-    assert mem.cap(0.35) is None
+    assert mem.cap(0.4) is None
+    with pytest.raises(ValueError):
+        FreeSpaceMemory(0.5, window=2)
     off = FreeSpaceMemory(0.0)                         # 0: METHOD.md's per-frame rule
     off.update(0.0, 0.0)
     assert off.cap(0.05) is None
     with pytest.raises(ValueError):
         FreeSpaceMemory(-0.1)
+
+
+def test_free_space_memory_does_not_hold_a_one_frame_false_obstacle():
+    """A column or two of the net at the bottom row for one frame (the closed loop of seed 108
+    With Map complex: rows 127 where the labels say 74-86) drops min(Wc) to 0 for that frame
+    only: the median of the last three frames is the free road, so the next frame is not
+    capped. Seen in two frames in a row it is held (window 1: held after one)."""
+    free = compute_indicators(rows(FREE), rows(FREE), rows(FREE), H)
+    spike = rows(FREE)
+    spike[109] = 127.0                                 # one column at the bottom row
+    one = compute_indicators(spike, rows(FREE), rows(FREE), H)
+    assert one.min_Wc == 0.0 and one.Lc < 0.01        # that frame itself: avoid, slow
+    for window, drops, want in ((3, 1, 1.0), (3, 2, 0.025), (1, 1, 0.025), (5, 2, 1.0),
+                                (5, 3, 0.025)):
+        mem = FreeSpaceMemory(0.5, window=window)
+        t = 0.0
+        for _ in range(5):                             # a free road
+            mem.update(t, free.min_Wc)
+            t += 0.05
+        for _ in range(drops):                         # the spike, ``drops`` frames in a row
+            mem.update(t, compute_indicators(spike, rows(FREE), rows(FREE), H,
+                                             min_wc_cap=mem.cap(t)).min_Wc)
+            t += 0.05
+        nxt = compute_indicators(rows(FREE), rows(FREE), rows(FREE), H, min_wc_cap=mem.cap(t))
+        assert nxt.min_Wc == pytest.approx(want), (window, drops)
 
 
 def _avoid_case(blocked_left_cols: int):
