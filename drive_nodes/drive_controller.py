@@ -54,7 +54,11 @@ class SupervisedDriver(Node):
         self.stamped = declare(self, 'stamped', False, 'publish TwistStamped instead of Twist')
         self.frame_id = declare(self, 'frame_id', 'base_link', 'frame_id of TwistStamped')
         enabled = declare(self, 'start_enabled', False, 'drive without waiting for enable')
-        self.sup = supervisor_factory(shaper, timeout, enabled)
+        max_age = declare(self, 'max_stamp_age', 0.0,
+                          'inputs whose frame stamp is older than this (s) on the node clock '
+                          '-> zero velocity, however late they arrived; 0 = off (stamps on '
+                          'another clock)', 0.0, 10.0)
+        self.sup = supervisor_factory(shaper, timeout, enabled, max_age)
         self.faults = FaultLog(self)
         self.state = 'starting'
         self.sent = 0
@@ -128,18 +132,14 @@ class DriveController(SupervisedDriver):
         self.create_subscription(JointState, 'indicators', self.on_indicators, RESULT_QOS)
         self.create_subscription(JointState, 'center/steering', self.on_steering, RESULT_QOS)
 
-    def _supervisor(self, shaper: ShaperParams, timeout: float, enabled: bool
-                    ) -> DriveSupervisor:
+    def _supervisor(self, shaper: ShaperParams, timeout: float, enabled: bool,
+                    max_age: float) -> DriveSupervisor:
         params = ControllerParams(
             sigma=declare(self, 'sigma', 0.5, 'Lc below this = obstacle avoidance', 0.0, 1.0),
             m_eps=declare(self, 'm_eps', 0.1, 'navigation threshold on M_l/M_r', 0.0, 1.0),
             avoid_hold=declare(self, 'avoid_hold', 0.1,
                                'avoid branch keeps the side fusion holds unless the other '
                                'mean(W2) is larger by more than this', 0.0, 1.0))
-        max_age = declare(self, 'max_stamp_age', 0.0,
-                          'inputs whose frame stamp is older than this (s) on the node clock '
-                          '-> zero velocity, however late they arrived; 0 = off (stamps on '
-                          'another clock)', 0.0, 10.0)
         return DriveSupervisor(params, shaper, timeout, enabled, max_age)
 
     def on_indicators(self, msg: JointState) -> None:

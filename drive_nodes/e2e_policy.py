@@ -11,8 +11,8 @@ Subscribes (relative names; which cameras depends on the policy):
 Publishes: cmd_vel (geometry_msgs/Twist, or TwistStamped with stamped:=true), /diagnostics.
 Parameters: policy (pilotnet | dronet | mve2e | dave | five_action), model (default
   models/weights/e2e_<policy>.onnx), threads, stamp_tolerance, command_timeout, and the
-  controller's v_max, max_yaw_rate, max_accel, max_decel, max_yaw_accel, timeout, rate_hz,
-  stamped, frame_id, start_enabled.
+  controller's v_max, max_yaw_rate, max_accel, max_decel, max_yaw_accel, timeout,
+  max_stamp_age, rate_hz, stamped, frame_id, start_enabled.
 
 One cmd_vel per input frame (set): multicam_drive.e2e.preprocess -> models.runtime
 PolicyRuntime -> the branch of the route command -> the policy's law (multicam_drive.e2e
@@ -147,7 +147,7 @@ class E2EPolicy(SupervisedDriver):
             self.faults.report('model', str(exc))
             self.reject()
             return
-        self.sup.set_target(v, w, self.now())
+        self.sup.set_target(v, w, self.now(), stamp)
         self.stale_timer.reset()
         self.step()
 

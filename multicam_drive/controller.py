@@ -262,17 +262,20 @@ class DriveSupervisor:
 class TargetSupervisor(DriveSupervisor):
     """The same safety (stale -> zero, e-stop wins, enable gating, clock jumps, limits) for a
     policy that yields (v, w) itself (the end-to-end baselines): ``set_target`` is its one
-    input and goes stale ``timeout`` after it arrived."""
+    input and goes stale ``timeout`` after it arrived, or (``max_stamp_age`` > 0) once its
+    frame's stamp is older than that."""
 
     def __init__(self, shaper: ShaperParams = ShaperParams(), timeout: float = 0.5,
-                 enabled: bool = False):
-        super().__init__(ControllerParams(), shaper, timeout, enabled)
+                 enabled: bool = False, max_stamp_age: float = 0.0):
+        super().__init__(ControllerParams(), shaper, timeout, enabled, max_stamp_age)
         self.target = (0.0, 0.0)
 
-    def set_target(self, v: float, w: float, now: float) -> None:
+    def set_target(self, v: float, w: float, now: float, stamp: int | None = None) -> None:
+        """``stamp``: the camera frame's (ns), for ``max_stamp_age``."""
         self._clock(now)
         self.target = (float(v), float(w))
         self._rx_ind = self._rx_steer = now
+        self._ind_stamp = self._steer_stamp = stamp
 
     def _target(self) -> tuple[float, float]:
         return self.target

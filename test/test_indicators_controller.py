@@ -20,6 +20,7 @@ from multicam_drive.controller import (
     ControllerParams,
     DriveSupervisor,
     ShaperParams,
+    TargetSupervisor,
     decide,
     hold_of,
 )
@@ -297,6 +298,30 @@ def test_supervisor_max_stamp_age_stops_on_a_late_backlog():
     sup.set_indicators(_ind(), 31.0, stamp=31 * ns)
     sup.set_steering(0.2, 31.0, stamp=int(30.5 * ns))
     assert sup.command(31.0) == (0.0, 0.0, 'stale')
+
+
+def test_target_supervisor_same_safety_for_the_e2e_policies():
+    """e2e_policy's (v, w) under the controller's safety: disabled and e-stop give zero, a
+    target older than ``timeout`` by arrival or (max_stamp_age 0.3) by its frame stamp gives
+    zero, a fresh one is driven through the output limits (accel 1 m/s^2: 0.05 m/s in 50 ms)."""
+    ns = 1_000_000_000
+    sup = TargetSupervisor(ShaperParams(), timeout=0.5, enabled=False, max_stamp_age=0.3)
+    sup.set_target(0.8, 0.4, 10.0, stamp=10 * ns)
+    assert sup.command(10.0) == (0.0, 0.0, 'disabled')
+    sup.set_enabled(True)
+    sup.command(10.0)
+    sup.set_target(0.8, 0.4, 10.05, stamp=int(10.05 * ns))
+    v, w, state = sup.command(10.05)
+    assert state == 'driving' and v == pytest.approx(0.05) and w == pytest.approx(0.3)
+    sup.set_estop(True)
+    assert sup.command(10.1) == (0.0, 0.0, 'estop')
+    sup.set_estop(False)
+    assert sup.command(10.56) == (0.0, 0.0, 'stale')          # nothing new for 0.51 s
+    sup.set_target(0.8, 0.4, 11.0, stamp=int(10.6 * ns))      # a late frame: 0.4 s old
+    assert sup.command(11.0) == (0.0, 0.0, 'stale')
+    off = TargetSupervisor(ShaperParams(), timeout=0.5, enabled=True)   # 0: stamps ignored
+    off.set_target(0.8, 0.4, 11.0, stamp=int(10.6 * ns))
+    assert off.command(11.0)[2] == 'driving'
 
 
 def test_indicator_params_change_thresholds():
