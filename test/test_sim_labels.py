@@ -61,6 +61,46 @@ def test_bottom_pixel_of_box_ahead_matches_pinhole(box_env, distance):
     assert obs.bottom[1, 0] != obs.bottom[1, 80] or distance > 4
 
 
+def _barricade(x, y, yaw, length=0.9, h=0.7):
+    """Two bars on two legs at its ends, as world.py builds one: ground shows under the bars."""
+    red, leg = (0.85, 0.1, 0.1, 1.0), (0.5, 0.5, 0.5, 1.0)
+    parts = [('box', (length / 2, 0.06, 0.08), (0, 0, h - 0.08), red),
+             ('box', (length / 2, 0.06, 0.06), (0, 0, h - 0.3), red),
+             ('box', (0.05, 0.08, (h - 0.1) / 2), (length / 2 - 0.05, 0, (h - 0.1) / 2), leg),
+             ('box', (0.05, 0.08, (h - 0.1) / 2), (-length / 2 + 0.05, 0, (h - 0.1) / 2), leg)]
+    return W.Obstacle('barricade', x, y, yaw, (length / 2, 0.08), h, red, parts=parts)
+
+
+@pytest.mark.parametrize('distance', [1.2, 2.0])
+def test_ground_under_a_barricade_is_not_free(distance):
+    """Between its legs the camera sees road under a barricade's bars (benchmark seed 101 No
+    Map simple drove into one: its labels, and so the net, read free space there). The label
+    is the footprint's near edge, like a box's near face; seen by segmentation alone it lies
+    farther up."""
+    world = W.make_world(4, 'simple', randomize=False)
+    a, b = _long_edge(world)
+    d = world.direction(a, b)
+    r = np.array([d[1], -d[0]])
+    length = float(np.linalg.norm(world.nodes[b] - world.nodes[a]))
+    yaw = math.atan2(d[1], d[0])
+    centre = world.nodes[a] + d * (length / 2 + 2.5) + r * W.LANE_W / 2
+    world.obstacles = [_barricade(centre[0], centre[1], yaw + math.pi / 2)]  # across the lane
+    world.pedestrians, world.cars = [], []
+    env = SimEnv(4, 'simple', task='with_map', randomize=False, world=world)
+    try:
+        pose = centre - d * (0.08 + distance)
+        obs = env.set_pose(pose[0], pose[1], yaw)
+        expected = env.cams['center'].row_of_ground_distance(distance)
+        cols = np.arange(72, 88)                # between the legs
+        rows = obs.bottom[1, cols].astype(float)
+        assert np.all(np.abs(rows - expected) <= 1.0), (rows, expected)
+        env.footprints = lambda wx, wy, reach=15.0: np.zeros(np.shape(wx), bool)
+        seg_only = env.set_pose(pose[0], pose[1], yaw).bottom[1, cols].astype(float)
+        assert np.all(seg_only < expected - 3), (seg_only, expected)
+    finally:
+        env.close()
+
+
 def test_free_lane_reaches_far(box_env):
     env, centre, d, yaw = box_env
     # facing away from the box down the lane: no obstacle near, rows well above the bottom

@@ -770,19 +770,44 @@ class SimEnv:
         return images, seg
 
     def bottom_labels(self, seg: np.ndarray) -> np.ndarray:
-        """Exact bottom pixels (3, W) from segmentation classes (3, H, W) and the road mask."""
+        """Exact bottom pixels (3, W) from segmentation classes (3, H, W), the road mask and
+        the obstacles' footprints: ground seen under an obstacle (a barricade's bars on two
+        legs, a car's body) is not traversable, though it is ground in the image."""
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         g = self._ground_pts
         wx = self.x + g[..., 0] * c - g[..., 1] * s
         wy = self.y + g[..., 0] * s + g[..., 1] * c
         road = self.world.on_road(np.stack([wx, wy], axis=-1))
-        trav = road & (seg[:, self._r0:, :] == C_GROUND)
+        trav = road & (seg[:, self._r0:, :] == C_GROUND) & ~self.footprints(wx, wy)
         rev = trav[:, ::-1, :]                       # index 0 = bottom row
         first_bad = np.argmax(~rev, axis=1)
         all_ok = rev.all(axis=1)
         rows = (self.height - 1 - first_bad).astype(np.int16)
         rows[all_ok] = self.height // 4
         return np.clip(rows, self.height // 4, self.height - 1).astype(np.int16)
+
+    def footprints(self, wx: np.ndarray, wy: np.ndarray, reach: float = 15.0) -> np.ndarray:
+        """Boolean, same shape as ``wx``: is each world point (wx, wy) inside the footprint of
+        an obstacle within ``reach`` m (static obstacles and cars: their rotated rectangles;
+        pedestrians, walking or standing: their discs)."""
+        out = np.zeros(np.shape(wx), dtype=bool)
+        ego = np.array([self.x, self.y])
+        obs = self.world.obstacles
+        rects = [(ob.x, ob.y, ob.yaw, ob.half) for ob in obs if ob.kind != 'pedestrian']
+        discs = [((ob.x, ob.y), ob.half[0]) for ob in obs if ob.kind == 'pedestrian']
+        discs += [(q, p.radius) for q, p in zip(self._ped_xy, self.world.pedestrians)]
+        rects += [(*self._car_xy[i], self._car_yaw[i], c.half)
+                  for i, c in enumerate(self.world.cars)]
+        for x0, y0, yaw, (hx, hy) in rects:
+            if math.hypot(x0 - ego[0], y0 - ego[1]) > reach + math.hypot(hx, hy):
+                continue
+            c, s = math.cos(yaw), math.sin(yaw)
+            dx, dy = wx - x0, wy - y0
+            out |= (np.abs(dx * c + dy * s) <= hx) & (np.abs(-dx * s + dy * c) <= hy)
+        for (qx, qy), rad in discs:
+            if math.hypot(qx - ego[0], qy - ego[1]) <= reach + rad:
+                out |= (wx - qx) ** 2 + (wy - qy) ** 2 <= rad ** 2
+        return out
 
     def _local(self, p: np.ndarray) -> np.ndarray:
         c, s = math.cos(self.yaw), math.sin(self.yaw)
