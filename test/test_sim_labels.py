@@ -30,17 +30,24 @@ def _box(x, y, yaw, half=(0.15, 0.35), h=0.6):
                       parts=[('box', (half[0], half[1], h / 2), (0, 0, h / 2), col)])
 
 
-@pytest.fixture(scope='module')
-def box_env():
+def _lane_world(obstacle):
+    """World 4 with only ``obstacle(x, y, lane_yaw)`` on its longest edge, in the right lane
+    2.5 m past the middle: (world, obstacle centre, lane direction, lane yaw)."""
     world = W.make_world(4, 'simple', randomize=False)
     a, b = _long_edge(world)
     d = world.direction(a, b)
     r = np.array([d[1], -d[0]])
     length = float(np.linalg.norm(world.nodes[b] - world.nodes[a]))
     yaw = math.atan2(d[1], d[0])
-    box_centre = world.nodes[a] + d * (length / 2 + 2.5) + r * W.LANE_W / 2
-    world.obstacles = [_box(box_centre[0], box_centre[1], yaw)]
+    centre = world.nodes[a] + d * (length / 2 + 2.5) + r * W.LANE_W / 2
+    world.obstacles = [obstacle(centre[0], centre[1], yaw)]
     world.pedestrians, world.cars = [], []
+    return world, centre, d, yaw
+
+
+@pytest.fixture(scope='module')
+def box_env():
+    world, box_centre, d, yaw = _lane_world(_box)
     env = SimEnv(4, 'simple', task='with_map', randomize=False, world=world)
     yield env, box_centre, d, yaw
     env.close()
@@ -77,15 +84,8 @@ def test_ground_under_a_barricade_is_not_free(distance):
     Map simple drove into one: its labels, and so the net, read free space there). The label
     is the footprint's near edge, like a box's near face; seen by segmentation alone it lies
     farther up."""
-    world = W.make_world(4, 'simple', randomize=False)
-    a, b = _long_edge(world)
-    d = world.direction(a, b)
-    r = np.array([d[1], -d[0]])
-    length = float(np.linalg.norm(world.nodes[b] - world.nodes[a]))
-    yaw = math.atan2(d[1], d[0])
-    centre = world.nodes[a] + d * (length / 2 + 2.5) + r * W.LANE_W / 2
-    world.obstacles = [_barricade(centre[0], centre[1], yaw + math.pi / 2)]  # across the lane
-    world.pedestrians, world.cars = [], []
+    world, centre, d, yaw = _lane_world(
+        lambda x, y, lane_yaw: _barricade(x, y, lane_yaw + math.pi / 2))   # across the lane
     env = SimEnv(4, 'simple', task='with_map', randomize=False, world=world)
     try:
         pose = centre - d * (0.08 + distance)
