@@ -5,8 +5,9 @@ For every policy x task x scenario, ``--runs`` episodes on worlds ``--seed-base 
 lock-stepped simulator + the policy's nodes as separate processes over DDS, on its own
 ROS_DOMAIN_ID (``--workers`` episodes at a time). Each episode's metrics come from
 sim_vehicle's ``metrics_path``, its trajectory from ``trajectory_path``. A failed episode
-(a node died, no metrics, past its wall-time limit) is retried once, then reported in
-``failed`` (never silently dropped). ``--avoidance`` adds the avoidance-rate test (task
+(a node died, no metrics, past its wall-time limit, or a graph that fell behind the
+lock-stepped simulator) is retried once, then reported in ``failed`` (never silently
+dropped). ``--avoidance`` adds the avoidance-rate test (task
 avoid: ``--avoid-runs`` per obstacle kind, distances spread over 1-2 m).
 
 Writes OUT/report.json, OUT/report.md, OUT/bars.png, OUT/trajectories/*.png
@@ -117,6 +118,23 @@ class EpisodeError(RuntimeError):
 
 # set on Ctrl-C: every running episode stops its graph, no queued one starts
 STOPPING = threading.Event()
+# lock-step falls behind on a loaded machine: a frame slower than sim_vehicle's
+# lockstep_timeout steps the world with a zero command, the driver's inputs age past its
+# timeout in sim time, and from then on its watchdog zeros step the world while perception
+# lags (an episode that overlapped another graph on 2 cores: 1354 stale transitions, 29.9 m
+# in 120 s). A sound episode has one, when the simulator stops at its end.
+MAX_STALE = 3
+STALE_LINE = 'stopping: stale'
+
+
+def stale_transitions(logs: Path) -> int:
+    """How often the episode's driver (drive_controller or e2e_policy) went stale."""
+    n = 0
+    for name in ('drive_controller', 'e2e_policy'):
+        path = logs / f'{name}.log'
+        if path.is_file():
+            n += path.read_text(errors='replace').count(STALE_LINE)
+    return n
 
 
 def plan(policies, tasks, scenarios, runs: int, seed_base: int) -> list[Episode]:
@@ -203,6 +221,9 @@ def run_episode(cfg: graph.EvalConfig, work: Path, domain_id: int, timeout_s: fl
         if (work / 'metrics.jsonl').is_file() else []
     if not lines:
         raise EpisodeError('sim_vehicle wrote no episode metrics')
+    if (stale := stale_transitions(work / 'logs')) > MAX_STALE:
+        raise EpisodeError(f'the graph fell behind the lock-stepped simulator: its driver went '
+                           f'stale {stale} times (is another job sharing the cores?)')
     m = json.loads(lines[-1])
     m['wall_time_s'] = round(wall, 2)
     m['trajectory'] = str(work / 'trajectory.json') \

@@ -188,6 +188,8 @@ def test_tiny_run_through_the_real_graph(tmp_path, monkeypatch, tiny_pilotnet): 
         assert 0.0 < c['mean']['route_completion'] < 0.5
         assert c['std']['driving_length_m'] == 0.0
         assert 0 < run['wall_time_s'] < 60
+        assert evaluate.stale_transitions(out / 'episodes' / f'{policy}_with_map_simple_00' /
+                                          'logs') <= evaluate.MAX_STALE
     fusion_log = (out / 'episodes' / 'sv_with_map_simple_00' / 'logs' /
                   'indicator_fusion.log').read_text()
     assert 'center-only rule' in fusion_log
@@ -210,6 +212,24 @@ def test_tiny_run_through_the_real_graph(tmp_path, monkeypatch, tiny_pilotnet): 
     again = json.loads((out / 'report.json').read_text())
     assert again['results']['ours'] == rep['results']['ours']
     assert json.loads(stale.read_text())['seed'] == 3            # rerun on its own world
+
+
+def test_stale_transitions_flag_a_graph_that_fell_behind(tmp_path):
+    """The driver logs 'stopping: stale' on each transition (SupervisedDriver.step); a sound
+    lock-stepped episode has one, at its end. Counted over drive_controller and e2e_policy."""
+    from drive_nodes import drive_controller
+
+    assert "f'stopping: {state}'" in open(drive_controller.__file__).read()
+    logs = tmp_path / 'logs'
+    logs.mkdir()
+    assert evaluate.stale_transitions(logs) == 0
+    line = '[WARN] [1.0] [drive_controller]: stopping: stale\n'
+    (logs / 'drive_controller.log').write_text('[INFO] [0.5] [drive_controller]: enabled\n'
+                                               + line)
+    assert evaluate.stale_transitions(logs) == 1 <= evaluate.MAX_STALE
+    (logs / 'e2e_policy.log').write_text(line.replace('drive_controller', 'e2e_policy') * 3)
+    (logs / 'sim_vehicle.log').write_text(line * 9)           # not a driver: not counted
+    assert evaluate.stale_transitions(logs) == 4 > evaluate.MAX_STALE
 
 
 def test_failed_episode_is_retried_then_reported(tmp_path, monkeypatch):
