@@ -68,10 +68,10 @@ class IndicatorFusion(Node):
                                 'second of frame stamps: one frame that misses a seen '
                                 'obstacle does not lift Lc (0 = per-frame, METHOD.md)',
                                 0.0, 100.0),
-            min_wc_window=declare(self, 'min_wc_window', 3,
+            min_wc_window=declare(self, 'min_wc_window', 1,
                                   'frames (odd) whose median min(Wc) the rise cap starts '
-                                  'from: a drop in one frame of three is not held (1 = the '
-                                  'last frame)', 1, 15, step=2))
+                                  'from (1 = the last frame; 3: a drop in one frame of three '
+                                  'is not held)', 1, 15, step=2))
         self.memory = FreeSpaceMemory(self.iparams.min_wc_rise,
                                       window=self.iparams.min_wc_window)
         self.cparams = ControllerParams(

@@ -47,9 +47,10 @@ class IndicatorParams:
     # the most min(Wc) may rise per second of frame stamps (FreeSpaceMemory); 0 = no limit,
     # METHOD.md's per-frame rule. 1.0 here (README, "Departures")
     min_wc_rise: float = 1.0
-    # the rise cap starts from the median of this many frames' min(Wc) (FreeSpaceMemory):
-    # a drop seen in one frame of three is not held. 1 = from the last frame
-    min_wc_window: int = 3
+    # the rise cap starts from the median of this many frames' min(Wc) (FreeSpaceMemory);
+    # 1 = from the last frame. 3 (a drop in one frame of three not held) was measured and not
+    # better (README, "Departures")
+    min_wc_window: int = 1
 
 
 class FreeSpaceMemory:
@@ -63,7 +64,7 @@ class FreeSpaceMemory:
     ``rate`` 0 switches it off. A gap of more than ``reset_after`` s or a stamp that goes
     back (a new bag, a reset simulator) starts afresh. Pure state, no clock of its own."""
 
-    def __init__(self, rate: float, reset_after: float = 1.0, window: int = 3):
+    def __init__(self, rate: float, reset_after: float = 1.0, window: int = 1):
         if rate < 0:
             raise ValueError(f'min_wc_rise must be >= 0, got {rate!r}')
         if window < 1 or window % 2 == 0:

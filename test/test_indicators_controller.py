@@ -359,7 +359,8 @@ def test_free_space_memory_caps_the_rise_of_min_wc_not_its_drop():
     "full speed" (README, "Departures"). Obstacle at row 110 across the center camera:
     min(Wc) = 17/95 = 0.17895, Lc = sigmoid(20 (0.17895 - 0.25)) = 0.19450."""
     assert IndicatorParams().min_wc_rise == 1.0     # the default; the cases below use 0.5
-    mem = FreeSpaceMemory(0.5)
+    assert IndicatorParams().min_wc_window == 1     # the default; the cases below use 3
+    mem = FreeSpaceMemory(0.5, window=3)
     blocked = rows(FREE)
     blocked[:] = 110.0
     assert mem.cap(0.0) is None                        # nothing seen yet: no cap
@@ -400,11 +401,12 @@ def test_free_space_memory_caps_the_rise_of_min_wc_not_its_drop():
         FreeSpaceMemory(-0.1)
 
 
-def test_free_space_memory_does_not_hold_a_one_frame_false_obstacle():
+def test_free_space_memory_window_3_does_not_hold_a_one_frame_false_obstacle():
     """A column or two of the net at the bottom row for one frame (the closed loop of seed 108
     With Map complex: rows 127 where the labels say 74-86) drops min(Wc) to 0 for that frame
-    only: the median of the last three frames is the free road, so the next frame is not
-    capped. Seen in two frames in a row it is held (window 1: held after one)."""
+    only. With min_wc_window 3 the median of the last three frames is the free road, so the
+    next frame is not capped; seen in two frames in a row it is held. Window 1 (the default)
+    holds it after one."""
     free = compute_indicators(rows(FREE), rows(FREE), rows(FREE), H)
     spike = rows(FREE)
     spike[109] = 127.0                                 # one column at the bottom row
