@@ -27,8 +27,14 @@ def test_oracle_closed_loop_keeps_lane(tmp_path):
                                             '-p', 'start_enabled:=true',
                                             '-r', 'center/steering:=center/gt/steering'],
                        tmp_path / 'controller.log')
+    # held until fusion and the controller are matched, as the demo and evaluate graphs start
+    # (graph.wait_params): on a loaded CI machine late discovery otherwise cost the loop its
+    # first metres (14.48 m in one run against 15.8-16.1 here)
+    wait = ','.join([*(f'{c}/gt/bottom_pixels' for c in ('left', 'center', 'right')),
+                     'center/gt/steering', '/clock'])
     sim = NodeProcess('sim_vehicle', ['--ros-args', '-p', 'scenario:=simple', '-p', 'seed:=0',
-                                      '-p', 'duration:=20.0',
+                                      '-p', 'duration:=20.0', '-p', 'wait_subscribers:=1',
+                                      '-p', f'wait_topics:={wait}',
                                       '-p', f'metrics_path:={metrics}'], tmp_path / 'sim.log')
     try:
         sim.proc.wait(180)
