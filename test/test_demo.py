@@ -95,7 +95,10 @@ def test_onnx_demo_runs_the_networks_over_dds(tmp_path, onnx_models):  # noqa: F
     out = tmp_path / 'onnx'
     r = run_demo(out, '--perception', 'onnx', '--perception-model', str(onnx_models.perception),
                  '--mapnet-model', str(onnx_models.mapnet), '--scenario', 'simple',
-                 '--duration', '4', '--no-video', '--json')
+                 '--duration', '4', '--no-video', '--json',
+                 # every step answered even when a cold machine's first inferences take
+                 # over 0.5 s (one CI run: 16.25 commands per simulated second)
+                 '--param', 'sim_vehicle.lockstep_timeout=3.0')
     assert r.returncode == 0, r.stderr[-3000:]
     rep = json.loads(r.stdout)
     assert rep['perception_mode'] == 'onnx'
