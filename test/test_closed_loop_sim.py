@@ -9,6 +9,8 @@ import json
 import pytest
 from conftest import NodeProcess
 
+from multicam_drive import graph
+
 pytestmark = [pytest.mark.timeout(240), pytest.mark.slow]
 
 GT = ['-r', 'center/bottom_pixels:=center/gt/bottom_pixels',
@@ -30,11 +32,11 @@ def test_oracle_closed_loop_keeps_lane(tmp_path):
     # held until fusion and the controller are matched, as the demo and evaluate graphs start
     # (graph.wait_params): on a loaded CI machine late discovery otherwise cost the loop its
     # first metres (14.48 m in one run against 15.8-16.1 here)
-    wait = ','.join([*(f'{c}/gt/bottom_pixels' for c in ('left', 'center', 'right')),
-                     'center/gt/steering', '/clock'])
+    wait = graph.wait_params([*(f'{c}/gt/bottom_pixels' for c in ('left', 'center', 'right')),
+                              'center/gt/steering'])
     sim = NodeProcess('sim_vehicle', ['--ros-args', '-p', 'scenario:=simple', '-p', 'seed:=0',
-                                      '-p', 'duration:=20.0', '-p', 'wait_subscribers:=1',
-                                      '-p', f'wait_topics:={wait}',
+                                      '-p', 'duration:=20.0',
+                                      *(a for k, v in wait.items() for a in ('-p', f'{k}:={v}')),
                                       '-p', f'metrics_path:={metrics}'], tmp_path / 'sim.log')
     try:
         sim.proc.wait(180)

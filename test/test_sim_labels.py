@@ -68,24 +68,17 @@ def test_bottom_pixel_of_box_ahead_matches_pinhole(box_env, distance):
     assert obs.bottom[1, 0] != obs.bottom[1, 80] or distance > 4
 
 
-def _barricade(x, y, yaw, length=0.9, h=0.7):
-    """Two bars on two legs at its ends, as world.py builds one: ground shows under the bars."""
-    red, leg = (0.85, 0.1, 0.1, 1.0), (0.5, 0.5, 0.5, 1.0)
-    parts = [('box', (length / 2, 0.06, 0.08), (0, 0, h - 0.08), red),
-             ('box', (length / 2, 0.06, 0.06), (0, 0, h - 0.3), red),
-             ('box', (0.05, 0.08, (h - 0.1) / 2), (length / 2 - 0.05, 0, (h - 0.1) / 2), leg),
-             ('box', (0.05, 0.08, (h - 0.1) / 2), (-length / 2 + 0.05, 0, (h - 0.1) / 2), leg)]
-    return W.Obstacle('barricade', x, y, yaw, (length / 2, 0.08), h, red, parts=parts)
-
-
 @pytest.mark.parametrize('distance', [1.2, 2.0])
 def test_ground_under_a_barricade_is_not_free(distance):
-    """Between its legs the camera sees road under a barricade's bars (benchmark seed 101 No
-    Map simple drove into one: its labels, and so the net, read free space there). The label
-    is the footprint's near edge, like a box's near face; seen by segmentation alone it lies
-    farther up."""
-    world, centre, d, yaw = _lane_world(
-        lambda x, y, lane_yaw: _barricade(x, y, lane_yaw + math.pi / 2))   # across the lane
+    """Between its legs the camera sees road under a barricade's bars (world.make_obstacle's
+    barricade: two bars on two legs). The label is the footprint's near edge, like a box's
+    near face; seen by segmentation alone it lies farther up, where the bars' lower edge is."""
+    def across(x, y, lane_yaw):
+        ob = W.make_obstacle(np.random.default_rng(0), 'barricade', False, randomize=False)
+        ob.x, ob.y, ob.yaw = x, y, lane_yaw + math.pi / 2        # across the lane
+        return ob
+
+    world, centre, d, yaw = _lane_world(across)
     env = SimEnv(4, 'simple', task='with_map', randomize=False, world=world)
     try:
         pose = centre - d * (0.08 + distance)
