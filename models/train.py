@@ -32,6 +32,7 @@ from models.errors import DatasetError, ModelFileError
 # encoder (steering + intersection batches). Sized for the 60-minute target on 2 CPU cores
 # (stage 1 ~50 img/s, stage 2 ~200 img/s, measured); stage 3 (MapNet) is cheap.
 IMAGE_BUDGET = {1: 90_000, 2: 150_000}
+ONNX_CALIBRATION_IMAGES = 256   # --init *.onnx: images that rebuild the BatchNorms
 DEFAULT_EPOCHS_3 = 50
 MAP_SHIFT = 3
 MAP_ROTATE_DEG = 20.0
@@ -74,10 +75,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--seed', type=int, default=0, help='one seed makes the run repeatable')
     parser.add_argument('--val-fraction', type=float, default=0.2,
                         help='fraction of world seeds held out for validation')
-    parser.add_argument('--init', default=None, metavar='PERCEPTION_PT',
+    parser.add_argument('--init', default=None, metavar='PERCEPTION_PT_OR_ONNX',
                         help='start the perception net from this checkpoint (a perception.pt '
-                             'of an earlier run) instead of random weights: fine-tune stage 1 '
-                             'on new data')
+                             'of an earlier run, or a perception.onnx such as the shipped '
+                             'models/weights/perception.onnx) instead of random weights: '
+                             'fine-tune stage 1 on new data')
     parser.add_argument('--resume', action='store_true',
                         help='continue from the stage checkpoints in --out')
     parser.add_argument('--max-steps', type=int, default=None,
@@ -207,12 +209,7 @@ class _Trainer:
             except ValueError as exc:
                 raise DatasetError(f'{self.data.root / "meta.json"}: {exc}') from None
             if self.args.init:
-                from models.checkpoint import load_checkpoint, load_state
-
-                load_state(net, load_checkpoint(self.args.init, 'perception')['state_dict'],
-                           self.args.init)
-                summary['init'] = str(self.args.init)
-                self._log(f'perception net initialised from {self.args.init}')
+                summary['init'] = self._init_perception(net)
         if 1 in self.stages:
             summary['stages']['1'] = self._run_stage(1, net)
         if 2 in self.stages:
@@ -235,6 +232,32 @@ class _Trainer:
             dist.barrier()
             dist.destroy_process_group()
         return 0
+
+    def _init_perception(self, net) -> dict | str:
+        """Load ``--init`` into ``net``: a perception.pt, or a perception.onnx (the shipped
+        weights; models.onnx_import rebuilds its folded BatchNorms from training images)."""
+        from models.checkpoint import load_checkpoint, load_state
+
+        path = Path(self.args.init)
+        if path.suffix != '.onnx':
+            load_state(net, load_checkpoint(path, 'perception')['state_dict'], path)
+            self._log(f'perception net initialised from {path}')
+            return str(path)
+        from models.onnx_import import perception_from_onnx
+
+        rng = np.random.default_rng(self.args.seed)
+        n = min(ONNX_CALIBRATION_IMAGES, len(self.train_split))
+        frames = np.sort(rng.choice(len(self.train_split), n, replace=False))
+        images = self.train_split.images(frames, rng.integers(0, 3, n))
+        rebuilt, report = perception_from_onnx(path, images)
+        if report['config'] != net.config():
+            raise ModelFileError(f'{path}: holds {report["config"]}, the data set needs '
+                                 f'{net.config()}')
+        load_state(net, rebuilt.state_dict(), path)
+        self._log(f'perception net initialised from {path} (BatchNorm rebuilt on {n} training '
+                  f'images; max |torch - onnx| {report["max_abs_diff"]:.1e}, bottom rows equal '
+                  f'{report["bottom_rows_equal"]:.4f})')
+        return {'path': str(path), **report}
 
     def _load_prerequisite(self, net) -> None:
         from models.checkpoint import load_checkpoint, load_state

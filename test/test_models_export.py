@@ -211,3 +211,34 @@ def test_heading_offset_accuracy_rotates_about_the_vehicle():
     assert acc == {'+5': 1.0, '-5': 1.0, '+20': 0.0, '-20': 0.0}
     assert heading_offset_accuracy(_MeanColumnCommand(), maps, np.ones(4, np.int64), 35.0,
                                    []) == {}
+
+
+def test_onnx_import_rebuilds_a_trainable_network(exported, data160):
+    """--init perception.onnx: the folded encoder BatchNorms are rebuilt from a calibration
+    batch, so the rebuilt net computes what the ONNX file computes in eval mode, and in
+    train mode on that batch (batch statistics = the rebuilt running statistics)."""
+    from models.onnx_import import perception_from_onnx
+
+    ck, onnx_dir = exported
+    split = Dataset(data160).subset([1, 2, 3])
+    n = len(split)
+    images = split.images(np.arange(n), np.arange(n) % 3)
+    net, report = perception_from_onnx(onnx_dir / 'perception.onnx', images)
+    assert report['config'] == {'arch': 'PerceptionNet', 'width': 160, 'height': 128}
+    assert report['calibration_images'] == n
+    assert report['max_abs_diff'] < 1e-4 and report['bottom_rows_equal'] == 1.0
+    orig = _torch_perception(ck).net
+    state, ref = net.state_dict(), orig.state_dict()
+    heads = [k for k in ref if not k.startswith('encoder.')]
+    assert all(torch.equal(state[k], ref[k]) for k in heads)
+    x = torch.from_numpy(images)
+    from models.networks import normalize_images
+
+    with torch.no_grad():
+        want = orig.encoder(normalize_images(x))
+        got_eval = net.eval().encoder(normalize_images(x))
+        got_train = net.train().encoder(normalize_images(x))
+    np.testing.assert_allclose(got_eval.numpy(), want.numpy(), atol=1e-4, rtol=0)
+    np.testing.assert_allclose(got_train.numpy(), want.numpy(), atol=1e-3, rtol=0)
+    with pytest.raises(ModelFileError, match="kind 'mapnet', expected 'perception'"):
+        perception_from_onnx(onnx_dir / 'mapnet.onnx', images)

@@ -226,3 +226,26 @@ def test_init_starts_from_an_earlier_checkpoint(tiny_data, tmp_path):
                   '--init', str(first / 'perception.pt')) == 0
     s2 = torch.load(heads / 'stage2.pt', weights_only=True)['state_dict']
     assert all(torch.equal(init[k], s2[k]) for k in learned if k.startswith('encoder.'))
+
+
+def test_init_from_an_exported_onnx(tiny_data, tmp_path, capsys):
+    """--init perception.onnx fine-tunes exported (shipped) weights: the heads start as the
+    exported ones (lr 0), the summary reports the rebuilt net against ONNX Runtime."""
+    first = tmp_path / 'first'
+    assert _train(tiny_data, first, '--stages', '1,2', '--max-steps', '2') == 0
+    assert cli.main(['export', '--checkpoints', str(first), '--out', str(tmp_path / 'onnx'),
+                     '--only', 'perception']) == 0
+    init = torch.load(first / 'perception.pt', weights_only=True)['state_dict']
+    out = tmp_path / 'ft'
+    capsys.readouterr()
+    assert _train(tiny_data, out, '--stages', '1', '--max-steps', '1', '--lr', '0', '--json',
+                  '--init', str(tmp_path / 'onnx' / 'perception.onnx')) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary['init']['max_abs_diff'] < 1e-4
+    assert summary['init']['bottom_rows_equal'] == 1.0
+    got = torch.load(out / 'stage1.pt', weights_only=True)['state_dict']
+    heads = [k for k in init if k.startswith(('bottom.', 'steering.', 'intersection.'))]
+    assert heads and all(torch.equal(init[k], got[k]) for k in heads)
+    rc = _train(tiny_data, tmp_path / 'bad', '--stages', '1', '--max-steps', '1',
+                '--init', str(tmp_path / 'missing.onnx'))
+    assert rc != 0 and 'missing.onnx: no such file' in capsys.readouterr().err
