@@ -12,7 +12,9 @@ avoid: ``--avoid-runs`` per obstacle kind, distances spread over 1-2 m).
 
 Writes OUT/report.json, OUT/report.md, OUT/bars.png, OUT/trajectories/*.png
 (multicam_drive.benchmark_report) and OUT/episodes/<id>/ (metrics, trajectory, node logs);
-``--report-only OUT`` rebuilds the report from OUT/report.json.
+``--report-only OUT`` rebuilds the report from OUT/report.json. ``--reuse REPORT`` takes
+every planned episode that an earlier report.json holds (same policy, world, task) from it,
+except the ``--rerun`` policies: rerun one policy, keep the committed baselines.
 """
 from __future__ import annotations
 
@@ -89,6 +91,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='reuse every episode of OUT that already finished with the same '
                         'policy, world seed, scenario and task (an interrupted or extended run '
                         'goes on where it stopped)')
+    parser.add_argument('--reuse', metavar='REPORT', default=None,
+                        help="take each episode that has no result in OUT from this earlier "
+                        "report.json where it holds the same policy, world seed, scenario and "
+                        "task (e.g. docs/benchmark/report.json: rerun only your policy "
+                        "against the committed baselines)")
+    parser.add_argument('--rerun', default='', metavar='LIST',
+                        help='policies --reuse never takes from REPORT: they run')
     parser.add_argument('--json', action='store_true', help='print report.json to stdout')
 
 
@@ -245,6 +254,40 @@ def finished_result(ep: Episode, work: Path) -> dict | None:
     return m if same else None
 
 
+def reuse_results(report: dict, episodes: list[Episode], out: Path,
+                  rerun: set[str] = frozenset()) -> int:
+    """Write ``out/episodes/<id>/result.json`` for every episode of ``episodes`` (policy
+    not in ``rerun``) that has no result there yet and whose run ``report`` (an earlier
+    report.json) holds; ``finished_result`` then takes them as done. The trajectory is kept
+    only where its file still exists. Returns how many were written."""
+    runs: dict[tuple, dict] = {}
+    for policy, tasks in (report.get('results') or {}).items():
+        for task, cells in tasks.items():
+            for scenario, cell in cells.items():
+                for r in cell.get('runs', []):
+                    runs[(policy, task, scenario, r.get('seed'), '', 0.0)] = r
+    for policy, kinds in (report.get('avoidance') or {}).items():
+        for kind, cell in kinds.items():
+            for r in cell.get('runs', []):
+                key = (policy, 'avoid', r.get('scenario', 'simple'), r.get('seed'), kind,
+                       round(float(r.get('obstacle_distance_m') or 0.0), 3))
+                runs[key] = r
+    n = 0
+    for ep in episodes:
+        work = out / 'episodes' / ep.id
+        key = (ep.policy, ep.task, ep.scenario, ep.seed, ep.obstacle_kind,
+               round(ep.obstacle_distance, 3))
+        if ep.policy in rerun or key not in runs or finished_result(ep, work) is not None:
+            continue
+        m = dict(runs[key])
+        if m.get('trajectory') and not Path(m['trajectory']).is_file():
+            m['trajectory'] = None
+        work.mkdir(parents=True, exist_ok=True)
+        (work / 'result.json').write_text(json.dumps(m) + '\n')
+        n += 1
+    return n
+
+
 # ------------------------------------------------------------------- aggregation
 
 def mean_std(values) -> tuple[float | None, float | None]:
@@ -341,6 +384,7 @@ def run(args: argparse.Namespace) -> int:
         avoid_policies = policies if args.avoid_policies is None else \
             _split(args.avoid_policies, graph.EVAL_POLICIES, 'avoid-policies')
         models = _models(args.model)
+        rerun = set(_split(args.rerun, graph.EVAL_POLICIES, 'rerun')) if args.rerun else set()
         extra = parse_params(args.param)
         if args.runs < 1 or args.workers < 1 or args.duration <= 0:
             raise ValueError('--runs, --workers and --duration must be positive')
@@ -359,6 +403,14 @@ def run(args: argparse.Namespace) -> int:
     if args.avoidance:
         episodes += plan_avoidance(avoid_policies, args.avoid_runs, args.seed_base)
     timeout_s = args.episode_timeout or 60.0 + 20.0 * args.duration
+    if args.reuse:
+        try:
+            earlier = json.loads(Path(args.reuse).read_text())
+        except (OSError, ValueError) as exc:
+            print(f'error: --reuse {args.reuse}: {exc}', file=sys.stderr)
+            return 2
+        n = reuse_results(earlier, episodes, out, rerun)
+        print(f'evaluate: {n} episodes taken from {args.reuse}', file=sys.stderr)
 
     def config(ep: Episode) -> graph.EvalConfig:
         work = out / 'episodes' / ep.id
@@ -392,7 +444,8 @@ def run(args: argparse.Namespace) -> int:
 
     def attempt(ep: Episode) -> tuple[Episode, dict | None, list[str]]:
         errors = []
-        if args.resume and (m := finished_result(ep, out / 'episodes' / ep.id)) is not None:
+        if (args.resume or args.reuse) and \
+                (m := finished_result(ep, out / 'episodes' / ep.id)) is not None:
             return ep, m, errors
         for _ in range(2):                      # one retry
             if STOPPING.is_set():
@@ -448,6 +501,7 @@ def run(args: argparse.Namespace) -> int:
                    'workers': args.workers, 'perception': args.perception,
                    'avoidance': bool(args.avoidance), 'avoid_runs': args.avoid_runs,
                    'avoid_policies': avoid_policies if args.avoidance else [],
+                   'reused_from': args.reuse, 'rerun': sorted(rerun),
                    'mode': 'lockstep', 'models': models,
                    'command_line': shlex.join(sys.argv)},
         **build_results(done, episodes),

@@ -281,3 +281,45 @@ def test_sigterm_stops_every_graph_and_resume_goes_on(tmp_path, monkeypatch):
     left = subprocess.run(['pgrep', '-f', str(out)], capture_output=True, text=True).stdout
     assert left.strip() == '', left                  # every node of both graphs stopped
     assert not list(out.glob('episodes/*/result.json'))
+
+
+def test_reuse_takes_earlier_runs_except_the_rerun_policies(tmp_path, monkeypatch):
+    """--reuse REPORT: the baselines' episodes come from an earlier report.json and are not
+    run (pilotnet's model file is missing, so running it would fail the episode)."""
+    from multicam_drive.evaluate import plan, plan_avoidance, reuse_results
+
+    run = {'seed': 100, 'scenario': 'simple', 'task': 'no_map', 'driving_length_m': 12.5,
+           'driving_time_s': 20.0, 'interventions': 1, 'wall_time_s': 3.0,
+           'trajectory': str(tmp_path / 'gone.json')}
+    avoid = {'seed': 100, 'scenario': 'simple', 'task': 'avoid', 'avoided': True,
+             'obstacle_kind': 'cone', 'obstacle_distance_m': 1.0, 'trajectory': None}
+    earlier = {'results': {'pilotnet': {'no_map': {'simple': {'runs': [dict(run, run=0)]}}},
+                           'ours': {'no_map': {'simple': {'runs': [dict(run, run=0)]}}}},
+               'avoidance': {'dronet': {'cone': {'runs': [dict(avoid, run=0)]}}}}
+    eps = plan(['pilotnet', 'ours'], ['no_map'], ['simple'], 1, 100) + \
+        plan_avoidance(['dronet'], 1, 100, kinds=['cone'], distances=(1.0, 1.0))
+    out = tmp_path / 'o'
+    assert reuse_results(earlier, eps, out, rerun={'ours'}) == 2
+    got = json.loads((out / 'episodes' / 'pilotnet_no_map_simple_00' / 'result.json').read_text())
+    assert got['driving_length_m'] == 12.5 and got['trajectory'] is None   # its file is gone
+    assert (out / 'episodes' / 'dronet_avoid_simple_cone_00' / 'result.json').is_file()
+    assert not (out / 'episodes' / 'ours_no_map_simple_00').exists()
+    assert reuse_results(earlier, eps, out) == 1        # ours now; the others are there
+    other_world = plan(['pilotnet'], ['no_map'], ['simple'], 1, 200)
+    assert reuse_results(earlier, other_world, out) == 0
+
+    (tmp_path / 'earlier.json').write_text(json.dumps(earlier))
+    monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
+    out2 = tmp_path / 'o2'
+    rc = main(['evaluate', '--policies', 'pilotnet', '--tasks', 'no_map', '--scenarios',
+               'simple', '--runs', '1', '--model', f'pilotnet={tmp_path / "missing.onnx"}',
+               '--reuse', str(tmp_path / 'earlier.json'), '--out', str(out2)])
+    assert rc == 0
+    rep = json.loads((out2 / 'report.json').read_text())
+    cell = rep['results']['pilotnet']['no_map']['simple']
+    assert cell['mean']['driving_length_m'] == 12.5 and rep['failed'] == []
+    assert rep['config']['reused_from'] == str(tmp_path / 'earlier.json')
+    rc = main(['evaluate', '--policies', 'pilotnet', '--tasks', 'no_map', '--runs', '1',
+               '--reuse', str(tmp_path / 'earlier.json'), '--rerun', 'bogus', '--out',
+               str(out2)])
+    assert rc == 2
