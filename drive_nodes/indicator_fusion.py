@@ -12,6 +12,7 @@ Publishes:
                                         decision and its ratios (msg_bridges.results)
   /diagnostics  diagnostic_msgs/DiagnosticArray
 Parameters: image_height, alpha, beta, gamma, center_window, min_wc_rise, min_wc_window,
+column_spike,
   sigma, m_eps, avoid_hold, stamp_tolerance, side_timeout, sync_wait, command_timeout,
   odom_timeout, assumed_speed (see --ros-args -p name:=value).
 
@@ -71,7 +72,12 @@ class IndicatorFusion(Node):
             min_wc_window=declare(self, 'min_wc_window', 1,
                                   'frames (odd) whose median min(Wc) the rise cap starts '
                                   'from (1 = the last frame; 3: a drop in one frame of three '
-                                  'is not held)', 1, 15, step=2))
+                                  'is not held)', 1, 15, step=2),
+            column_spike=declare(self, 'column_spike', 20,
+                                 'a bottom-quarter row in one column more than this many rows '
+                                 'below both neighbours is read as its nearer neighbour (no '
+                                 'obstacle is one column wide at the bumper; 0 = off, '
+                                 'METHOD.md)', 0, 4096))
         self.memory = FreeSpaceMemory(self.iparams.min_wc_rise,
                                       window=self.iparams.min_wc_window)
         self.cparams = ControllerParams(

@@ -51,6 +51,26 @@ class IndicatorParams:
     # 1 = from the last frame. 3 (a drop in one frame of three not held) was measured and not
     # better (README, "Departures")
     min_wc_window: int = 1
+    # a row in the bottom quarter of the image, in one column, more than this many rows
+    # below both neighbours' is read as its higher neighbour's (drop_column_spikes); 0 =
+    # off, METHOD.md. 20 here (README, "Departures")
+    column_spike: int = 20
+
+
+def drop_column_spikes(rows: np.ndarray, height: int, rise: float) -> np.ndarray:
+    """Bottom-pixel rows with one-column spikes near the bumper removed: a row at or below
+    3H/4 that lies more than ``rise`` rows below BOTH neighbours' is replaced by the larger
+    (nearer) of the two. No obstacle is one column wide there (a column is 0.375 deg, a few
+    millimetres at the bumper), the exact labels of the held-out frames never are, and the
+    network's are a false obstacle that stops the robot (README, "Departures"). Edge columns
+    compare with their one neighbour. ``rise`` <= 0 returns the rows unchanged."""
+    r = np.asarray(rows, dtype=np.float32)
+    if rise <= 0 or r.shape[-1] < 2:
+        return r
+    left = np.concatenate([r[..., 1:2], r[..., :-1]], axis=-1)
+    right = np.concatenate([r[..., 1:], r[..., -2:-1]], axis=-1)
+    spike = (r >= 0.75 * height) & (left < r - rise) & (right < r - rise)
+    return np.where(spike, np.maximum(left, right), r)
 
 
 class FreeSpaceMemory:
@@ -206,7 +226,7 @@ def compute_indicators(center: np.ndarray, left: np.ndarray | None, right: np.nd
                        min_wc_cap: float | None = None) -> Indicators:
     """All indicators of one step. ``left``/``right`` None -> the center-only rule.
     ``min_wc_cap``: the most min(Wc) may be this frame (FreeSpaceMemory.cap); None = none."""
-    center = np.asarray(center)
+    center = drop_column_spikes(center, height, params.column_spike)
     width = center.shape[-1]
     geo = _CameraGeometry.get(width, height)
     k, half, q = geo.k, width // 2, width // 4
@@ -223,7 +243,8 @@ def compute_indicators(center: np.ndarray, left: np.ndarray | None, right: np.nd
         if command not in COMMANDS:
             global_indicators(command, 0.0, 0.0)  # raises the same error
     else:
-        wl, wr = free_space(left, height), free_space(right, height)
+        wl = free_space(drop_column_spikes(left, height, params.column_spike), height)
+        wr = free_space(drop_column_spikes(right, height, params.column_spike), height)
         if wl.shape != wc_all.shape or wr.shape != wc_all.shape:
             raise ValueError(f'camera widths differ: left {wl.shape}, center {wc_all.shape}, '
                              f'right {wr.shape}')

@@ -406,10 +406,10 @@ def test_free_space_memory_window_3_does_not_hold_a_one_frame_false_obstacle():
     With Map complex: rows 127 where the labels say 74-86) drops min(Wc) to 0 for that frame
     only. With min_wc_window 3 the median of the last three frames is the free road, so the
     next frame is not capped; seen in two frames in a row it is held. Window 1 (the default)
-    holds it after one."""
+    holds it after one. Two columns: one alone is dropped before (drop_column_spikes)."""
     free = compute_indicators(rows(FREE), rows(FREE), rows(FREE), H)
     spike = rows(FREE)
-    spike[109] = 127.0                                 # one column at the bottom row
+    spike[109:111] = 127.0                             # two columns at the bottom row
     one = compute_indicators(spike, rows(FREE), rows(FREE), H)
     assert one.min_Wc == 0.0 and one.Lc < 0.01        # that frame itself: avoid, slow
     for window, drops, want in ((3, 1, 1.0), (3, 2, 0.025), (1, 1, 0.025), (5, 2, 1.0),
@@ -488,3 +488,38 @@ def test_supervisor_uses_the_steering_of_the_indicators_frame():
     sup.set_indicators(_ind(), 1.1, stamp=300)  # its steering never came: the newest
     _, w, _ = sup.command(1.15)
     assert w == pytest.approx(-0.4 * 1.5)
+
+
+def test_one_column_spike_at_the_bumper_is_dropped_two_columns_are_kept():
+    """drop_column_spikes on hand-made rows (H 128: the bottom quarter starts at row 96)."""
+    from multicam_drive.indicators import drop_column_spikes
+
+    rows = np.full(160, 48.0, dtype=np.float32)
+    one = rows.copy()
+    one[30] = 127.0                                   # seed 108's false obstacle
+    assert drop_column_spikes(one, 128, 20)[30] == 48.0
+    edge = rows.copy()
+    edge[0] = 127.0                                   # an edge column: its one neighbour
+    assert drop_column_spikes(edge, 128, 20)[0] == 48.0
+    two = rows.copy()
+    two[30:32] = 127.0                                # two columns: an obstacle, kept
+    np.testing.assert_array_equal(drop_column_spikes(two, 128, 20), two)
+    far = rows.copy()
+    far[30] = 90.0                                    # above 3H/4: a thin far post, kept
+    np.testing.assert_array_equal(drop_column_spikes(far, 128, 20), far)
+    small = rows.copy()
+    small[30] = 100.0
+    small[29] = small[31] = 85.0                      # 15 rows below: not a spike at 20
+    np.testing.assert_array_equal(drop_column_spikes(small, 128, 20), small)
+    step = rows.copy()
+    step[30] = 127.0
+    step[31] = 100.0                                  # 27 below the right one, 79 the left
+    assert drop_column_spikes(step, 128, 20)[30] == 100.0   # the nearer neighbour's
+    np.testing.assert_array_equal(drop_column_spikes(one, 128, 0), one)   # 0 = off
+    # through the indicators: the spike no longer makes min(Wc) 0 and Lc "blocked"
+    free = free_space(rows, 128).min()
+    on = compute_indicators(one, rows, rows, 128)
+    off = compute_indicators(one, rows, rows, 128, params=IndicatorParams(column_spike=0))
+    assert on.min_Wc == pytest.approx(free) and off.min_Wc == 0.0
+    side = compute_indicators(rows, one, rows, 128)   # a side camera's spike as well
+    assert side.min_W1_l == pytest.approx(compute_indicators(rows, rows, rows, 128).min_W1_l)
