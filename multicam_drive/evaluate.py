@@ -241,45 +241,49 @@ def run_episode(cfg: graph.EvalConfig, work: Path, domain_id: int, timeout_s: fl
     return m
 
 
+def same_world(ep: Episode, m: dict) -> bool:
+    """Do the metrics ``m`` come from ``ep``'s world (seed, scenario, task; avoid: obstacle
+    kind and distance)?"""
+    same = (m.get('seed'), m.get('scenario'), m.get('task')) == (ep.seed, ep.scenario, ep.task)
+    if ep.task == 'avoid':
+        same = same and m.get('obstacle_kind') == ep.obstacle_kind and \
+            abs(float(m.get('obstacle_distance_m') or 0.0) - ep.obstacle_distance) < 1e-6
+    return same
+
+
 def finished_result(ep: Episode, work: Path) -> dict | None:
     """The saved result of an episode that already ran with ``ep``'s world, or None."""
     try:
         m = json.loads((work / 'result.json').read_text())
     except (OSError, ValueError):
         return None
-    same = (m.get('seed'), m.get('scenario'), m.get('task')) == (ep.seed, ep.scenario, ep.task)
-    if ep.task == 'avoid':
-        same = same and m.get('obstacle_kind') == ep.obstacle_kind and \
-            abs(float(m.get('obstacle_distance_m') or 0.0) - ep.obstacle_distance) < 1e-6
-    return m if same else None
+    return m if same_world(ep, m) else None
 
 
 def reuse_results(report: dict, episodes: list[Episode], out: Path,
                   rerun: set[str] = frozenset()) -> int:
     """Write ``out/episodes/<id>/result.json`` for every episode of ``episodes`` (policy
     not in ``rerun``) that has no result there yet and whose run ``report`` (an earlier
-    report.json) holds; ``finished_result`` then takes them as done. The trajectory is kept
-    only where its file still exists. Returns how many were written."""
-    runs: dict[tuple, dict] = {}
+    report.json) holds for the same world; ``finished_result`` then takes them as done. The
+    trajectory is kept only where its file still exists. Returns how many were written."""
+    by_id: dict[str, dict] = {}
     for policy, tasks in (report.get('results') or {}).items():
         for task, cells in tasks.items():
             for scenario, cell in cells.items():
                 for r in cell.get('runs', []):
-                    runs[(policy, task, scenario, r.get('seed'), '', 0.0)] = r
+                    by_id[Episode(policy, task, scenario, r['run'], r['seed']).id] = r
     for policy, kinds in (report.get('avoidance') or {}).items():
         for kind, cell in kinds.items():
             for r in cell.get('runs', []):
-                key = (policy, 'avoid', r.get('scenario', 'simple'), r.get('seed'), kind,
-                       round(float(r.get('obstacle_distance_m') or 0.0), 3))
-                runs[key] = r
+                by_id[Episode(policy, 'avoid', r['scenario'], r['run'], r['seed'], kind).id] = r
     n = 0
     for ep in episodes:
         work = out / 'episodes' / ep.id
-        key = (ep.policy, ep.task, ep.scenario, ep.seed, ep.obstacle_kind,
-               round(ep.obstacle_distance, 3))
-        if ep.policy in rerun or key not in runs or finished_result(ep, work) is not None:
+        m = by_id.get(ep.id)
+        if ep.policy in rerun or m is None or not same_world(ep, m) or \
+                finished_result(ep, work) is not None:
             continue
-        m = dict(runs[key])
+        m = dict(m)
         if m.get('trajectory') and not Path(m['trajectory']).is_file():
             m['trajectory'] = None
         work.mkdir(parents=True, exist_ok=True)
