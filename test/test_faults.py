@@ -74,9 +74,7 @@ class Probe:
         self.diags: list[tuple[float, object]] = []
         self.subs = [
             node.create_subscription(Twist, f'{ns}/cmd_vel', self._on_cmd, COMMAND_QOS),
-            node.create_subscription(JointState, f'{ns}/indicators',
-                                     lambda m: self.indicators.append(
-                                         (time.monotonic(), dict(zip(m.name, m.position)))),
+            node.create_subscription(JointState, f'{ns}/indicators', self._on_indicators,
                                      RESULT_QOS)]
         node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
         rng = np.random.default_rng(5)
@@ -90,6 +88,12 @@ class Probe:
 
     def _on_cmd(self, m: Twist, info: dict) -> None:
         self.cmds.append((time.monotonic(), m.linear.x, m.angular.z, self._sent(info)))
+
+    def _on_indicators(self, m: JointState) -> None:
+        """(received, {name: value, ..., 'stamp_ns': the fused frame's stamp})."""
+        d = dict(zip(m.name, m.position))
+        d['stamp_ns'] = m.header.stamp.sec * NS + m.header.stamp.nanosec
+        self.indicators.append((time.monotonic(), d))
 
     def _on_diag(self, m: DiagnosticArray, info: dict) -> None:
         sent = self._sent(info)
@@ -442,7 +446,13 @@ def _miss_case(probe: Probe, rig: ResultRig, procs: dict, rise) -> None:
     assert probe.indicators, procs['fusion'].output()[-500:]
     assert probe.indicators[-1][1]['Lc'] == pytest.approx(0.19450, abs=1e-4)
     t_miss = time.monotonic()
-    rig.publish(t0 + n * frame)                                  # the missed frame
+    missed = t0 + n * frame
+    rig.publish(missed)                                          # the missed frame
+    # the next frame only once fusion has fused this one: fusion takes the newest complete
+    # frame, so on a loaded machine a frame still queued when the next arrives is skipped
+    # (right for a robot, but then this case would test nothing; CI stop 13 saw that)
+    assert probe.until(lambda: any(d['stamp_ns'] == missed for _, d in probe.indicators),
+                       5.0), _state(probe, procs)
     probe.spin(0.05)
     rig.feed(0.5, stamp0=t0 + (n + 1) * frame, center=blocked)
     lc = [d['Lc'] for t, d in probe.indicators if t > t_miss]
