@@ -12,6 +12,7 @@ sim_vehicle:
     gps_noise_m: 1.0       # noise of the GPS behind the route map
     lockstep_timeout: 0.5  # wall s without cmd_vel before a zero-command step
     wait_subscribers: 0    # hold the first frame until this many matched subscribers
+                           # (the demo sets it, and wait_topics with per-topic counts)
     rate_hz: 20.0          # realtime mode step rate
     stereo: false          # also publish the forward stereo pair (stereo/left|right/...)
 

@@ -33,7 +33,9 @@ wait_subscribers:=N holds the first observation (and every step) until each came
 subscriptions at the DDS level, so a lock-stepped run that is recorded or measured loses no
 frame to late discovery. wait_topics (comma-separated, e.g. 'center/image_raw,/clock')
 narrows the watch to the topics a graph actually reads (a center-camera policy never
-subscribes to the side cameras).
+subscribes to the side cameras); an entry topic:N waits for N subscriptions on that topic
+(a topic with two readers, one of them a recorder that started first, needs N = 2:
+multicam_drive.graph.wait_params writes these counts for the demo and benchmark graphs).
 
 lockstep: one simulation step of dt per cmd_vel received (or, if none arrives within
 lockstep_timeout wall seconds, one step with a zero command), so a run is deterministic and
@@ -80,6 +82,7 @@ from msg_bridges.state import (
     route_map_to_msg,
 )
 from multicam_drive.camera import CAMERA_NAMES, STEREO_NAMES
+from multicam_drive.graph import parse_wait_topics
 from multicam_drive.sim import COMMANDS, SimEnv
 from multicam_drive.sim.env import TASKS
 from multicam_drive.sim.world import AVOID_DISTANCE_RANGE, AVOID_KINDS
@@ -115,9 +118,10 @@ class SimVehicle(Node):
                                         'observation until every camera, odom and clock '
                                         'publisher has this many matched subscriptions',
                                         0, 100)
-        self.wait_topics = [t.strip() for t in declare(
-            self, 'wait_topics', '', 'comma-separated topics wait_subscribers watches (empty: '
-            'every camera image, odom and clock)').split(',') if t.strip()]
+        self.wait_topics = parse_wait_topics(declare(
+            self, 'wait_topics', '', 'comma-separated topics wait_subscribers watches, each '
+            'optionally topic:N for its own count (empty: every camera image, odom and '
+            'clock)'), self.wait_subscribers)
         self.publish_clock = declare(self, 'publish_clock', True, 'publish /clock')
         self.publish_top_down = declare(self, 'publish_top_down', False, 'publish top_down')
         self.trajectory_path = declare(self, 'trajectory_path', '', "append each episode's "
@@ -183,30 +187,31 @@ class SimVehicle(Node):
         self.get_logger().info(f'seed {seed} {scenario}/{task}, {self.mode}, dt {self.dt} s')
 
     # -------------------------------------------------------------- stepping
-    def watched_publishers(self) -> list:
-        """The publishers ``wait_subscribers`` watches (``wait_topics``, else the defaults)."""
+    def watched_publishers(self) -> list[tuple]:
+        """(publisher, subscribers it waits for): ``wait_topics``, else the defaults with
+        ``wait_subscribers``."""
         default = [*self.pubs_img.values(), self.pub_odom]
         if self.publish_clock:
             default.append(self.pub_clock)
         if not self.wait_topics:
-            return default
+            return [(p, self.wait_subscribers) for p in default]
         ns = self.get_namespace().rstrip('/')
-        full = {t if t.startswith('/') else f'{ns}/{t}' for t in self.wait_topics}
-        watched = {p.topic_name: p for p in self.publishers if p.topic_name in full}
-        unknown = full - set(watched)
+        want = {t if t.startswith('/') else f'{ns}/{t}': n for t, n in self.wait_topics}
+        watched = [(p, want[p.topic_name]) for p in self.publishers if p.topic_name in want]
+        unknown = set(want) - {p.topic_name for p, _ in watched}
         if unknown:
             raise ValueError(f'wait_topics: this simulator publishes no {sorted(unknown)}')
-        return list(watched.values())
+        return watched
 
     def release_when_matched(self) -> None:
         """Publish the held first observation once every watched publisher is matched."""
         if self.held is None:
             return
         watched = self.watched
-        if min(p.get_subscription_count() for p in watched) < self.wait_subscribers:
+        if any(p.get_subscription_count() < n for p, n in watched):
             self.get_logger().info(
-                f'waiting for {self.wait_subscribers} subscribers on '
-                + ', '.join(f'{p.topic_name}={p.get_subscription_count()}' for p in watched),
+                'waiting for subscribers (have/want) on ' + ', '.join(
+                    f'{p.topic_name}={p.get_subscription_count()}/{n}' for p, n in watched),
                 throttle_duration_sec=5.0)
             return
         obs, self.held = self.held, None

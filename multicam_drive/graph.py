@@ -148,10 +148,34 @@ class DemoConfig:
     extra_params: dict[str, dict] = field(default_factory=dict)   # process -> {param: v}
 
 
-def wait_params(topics: list[str]) -> dict:
-    """sim_vehicle holds its first frame until ``topics`` and /clock have a matched
-    subscriber: the graph is connected before the first step, so no frame is lost."""
-    return {'wait_subscribers': 1, 'wait_topics': ','.join([*topics, '/clock'])}
+def wait_params(topics: dict[str, int], specs: list[NodeSpec] | int) -> dict:
+    """sim_vehicle holds its first frame until each of ``topics`` has as many matched
+    subscribers as its count (the nodes of the graph that read it, a recorder included) and
+    /clock one per sim-time node of ``specs`` (or ``specs`` of them, a number): every reader
+    is connected before the first
+    step, so no frame is lost and no watchdog zero steps the world while a node is still
+    starting. (A count of 1 is not enough where the recorder also reads a topic: a recorder
+    that starts first released the demo 1.35 s before fusion subscribed, stop 13.)"""
+    clock = specs if isinstance(specs, int) else \
+        sum(bool(s.params.get('use_sim_time')) for s in specs)
+    counts = {**topics, '/clock': clock}
+    return {'wait_subscribers': 1, 'wait_topics': ','.join(
+        t if n == 1 else f'{t}:{n}' for t, n in counts.items())}
+
+
+def parse_wait_topics(text: str, default: int) -> list[tuple[str, int]]:
+    """``'a,b:2'`` (:func:`wait_params`' ``wait_topics``) -> ``[('a', default), ('b', 2)]``.
+    ROS topic names never hold ``:``; raises ValueError on a count that is not an integer
+    >= 0."""
+    out = []
+    for item in (t.strip() for t in text.split(',')):
+        if not item:
+            continue
+        topic, sep, n = item.partition(':')
+        if sep and not (n.isdigit() and topic):
+            raise ValueError(f'wait_topics: {item!r} is not topic or topic:count')
+        out.append((topic, int(n) if sep else default))
+    return out
 
 
 def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
@@ -190,11 +214,40 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
         'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
         'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
         'metrics_path': str(cfg.metrics_path),
-        # ... and for the recorder (episode_metrics has no other reader): a recorder that
-        # starts late on a loaded machine would otherwise miss a short episode's odometry
-        **wait_params([*(['odom'] if oracle else [f'{c}/image_raw' for c in CAMERAS]),
-                       'episode_metrics'])}))
+        **wait_params(sim_watch('ours', oracle, cfg.task, recorder=True), specs)}))
     return _finish(specs, cfg.params_file, cfg.extra_params)
+
+
+def sim_watch(policy: str, oracle: bool, task: str, recorder: bool) -> dict[str, int]:
+    """The simulator topics a graph reads, each with how many of its nodes read it (for
+    :func:`wait_params`). ``ours`` / ``sv``: perception reads the cameras (oracle: fusion
+    reads the labels, the controller the steering label too), fusion odom; an e2e policy
+    reads its cameras (and, oracle with a map, the command label); ``route_command`` (ours
+    and sv with the networks, an e2e policy with the networks and a map) the route map; the
+    demo's recorder the cameras (oracle: the row labels), the command label,
+    odom and episode_metrics."""
+    cams = POLICY_CAMERAS[policy]
+    e2e_policy = policy in E2E_POLICIES
+    if e2e_policy or not oracle:
+        w = {f'stereo/{c.removeprefix("stereo_")}/image_raw' if c.startswith('stereo_')
+             else f'{c}/image_raw': 1 for c in cams}
+        if e2e_policy and oracle and task == 'with_map':
+            w['gt/command'] = 1
+    else:
+        w = {**{f'{c}/gt/bottom_pixels': 1 for c in cams}, 'center/gt/steering': 2,
+             **{f'{c}/gt/intersection': 1 for c in cams if c != 'center'}, 'gt/command': 1}
+    if not e2e_policy:
+        w['odom'] = 1
+    if not oracle and (task == 'with_map' or not e2e_policy):
+        w['route_map'] = 1
+    if recorder:
+        for t in ([f'{c}/gt/bottom_pixels' for c in cams] + ['gt/command'] if oracle
+                  else [f'{c}/image_raw' for c in cams]) + ['odom']:
+            w[t] = w.get(t, 0) + 1
+        # episode_metrics has no other reader: a recorder that starts late on a loaded
+        # machine would otherwise miss a short episode's metrics
+        w['episode_metrics'] = 1
+    return w
 
 
 def _finish(specs: list[NodeSpec], params_file: str, extra_params: dict[str, dict]
@@ -246,19 +299,15 @@ class EvalConfig:
     extra_params: dict[str, dict] = field(default_factory=dict)
 
 
-def _sim_params(cfg: EvalConfig) -> dict:
-    """The simulator's benchmark parameters. ``wait_subscribers`` 1 with ``wait_topics`` =
-    the cameras the policy reads (odom for the oracle, which reads no image) and /clock holds
-    the first frame until the graph is matched, so no episode loses its first frame."""
+def _sim_params(cfg: EvalConfig, specs: list[NodeSpec]) -> dict:
+    """The simulator's benchmark parameters: the first frame is held until every node of
+    ``specs`` that reads a simulator topic is matched (:func:`sim_watch`, :func:`wait_params`),
+    so no episode loses its first frames."""
     stereo = cfg.policy == 'dave'
-    if cfg.perception == 'onnx' or cfg.policy in E2E_POLICIES:
-        wait = [f'stereo/{c.removeprefix("stereo_")}/image_raw' if c.startswith('stereo_')
-                else f'{c}/image_raw' for c in POLICY_CAMERAS[cfg.policy]]
-    else:
-        wait = ['odom']
+    watch = sim_watch(cfg.policy, cfg.perception == 'oracle', cfg.task, recorder=False)
     p = {'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
          'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
-         'metrics_path': str(cfg.metrics_path), **wait_params(wait)}
+         'metrics_path': str(cfg.metrics_path), **wait_params(watch, specs)}
     if cfg.trajectory_path:
         p['trajectory_path'] = str(cfg.trajectory_path)
     if stereo:
@@ -309,7 +358,7 @@ def eval_graph(cfg: EvalConfig) -> list[NodeSpec]:
                     rparams['model'] = str(cfg.mapnet_model)
                 specs.append(NodeSpec('route_command', 'route_command', '', rparams))
         specs.append(NodeSpec('e2e_policy', 'e2e_policy', '', eparams, remaps))
-    specs.append(NodeSpec('sim_vehicle', 'sim_vehicle', '', _sim_params(cfg)))
+    specs.append(NodeSpec('sim_vehicle', 'sim_vehicle', '', _sim_params(cfg, specs)))
     return _finish(specs, cfg.params_file, cfg.extra_params)
 
 

@@ -32,8 +32,7 @@ def test_oracle_closed_loop_keeps_lane(tmp_path):
     # held until fusion and the controller are matched, as the demo and evaluate graphs start
     # (graph.wait_params): on a loaded CI machine late discovery otherwise cost the loop its
     # first metres (14.48 m in one run against 15.8-16.1 here)
-    wait = graph.wait_params([*(f'{c}/gt/bottom_pixels' for c in ('left', 'center', 'right')),
-                              'center/gt/steering'])
+    wait = graph.wait_params(graph.sim_watch('ours', True, 'with_map', recorder=False), 2)
     sim = NodeProcess('sim_vehicle', ['--ros-args', '-p', 'scenario:=simple', '-p', 'seed:=0',
                                       '-p', 'duration:=20.0',
                                       *(a for k, v in wait.items() for a in ('-p', f'{k}:={v}')),
@@ -69,7 +68,8 @@ def test_sim_holds_its_first_frame_until_subscribers_match(ros_node, start_node)
     assert spin_until(ros_node, lambda: ros_node.count_publishers('/center/image_raw') > 0,
                       60), sim.output()
     spin_until(ros_node, lambda: False, 1.0)   # 20 watchdog periods: a free sim would step
-    assert sim.alive() and 'waiting for 1 subscribers' in sim.output(), sim.output()
+    assert sim.alive() and 'waiting for subscribers (have/want)' in sim.output(), sim.output()
+    assert '/center/image_raw=0/1' in sim.output(), sim.output()
     subs = [ros_node.create_subscription(Image, f'/{c}/image_raw', lambda m: None, SENSOR_QOS)
             for c in ('left', 'right')]
     subs += [ros_node.create_subscription(Odometry, '/odom', lambda m: None, 10),
@@ -111,3 +111,41 @@ def test_wait_topics_narrows_the_hold_to_the_topics_a_graph_reads(ros_node, star
                                                          + m.header.stamp.nanosec), SENSOR_QOS)
     assert spin_until(ros_node, lambda: len(stamps) >= 2, 60), sim.output()
     assert stamps[:2] == [0, 50_000_000], stamps
+
+
+def test_wait_topics_counts_hold_until_each_topic_has_its_readers(ros_node, start_node):
+    """wait_topics center/image_raw:2,/clock: one reader of the center camera (a recorder
+    that started first) does not release the first frame; the second does, and it is the
+    frame at t = 0. A count that is not a number is one error line, exit 2."""
+    from conftest import spin_until
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Image
+
+    from drive_nodes.common import SENSOR_QOS
+
+    bad = start_node('sim_vehicle', '--ros-args', '-p', 'wait_subscribers:=1',
+                     '-p', 'wait_topics:=center/image_raw:two')
+    assert bad.proc.wait(60) == 2, bad.output()
+    assert "'center/image_raw:two' is not topic or topic:count" in bad.output(), bad.output()
+    assert 'Traceback' not in bad.output(), bad.output()
+
+    sim = start_node('sim_vehicle', '--ros-args', '-p', 'scenario:=simple', '-p', 'seed:=0',
+                     '-p', 'lockstep_timeout:=0.05', '-p', 'wait_subscribers:=1',
+                     '-p', 'wait_topics:=center/image_raw:2,/clock')
+    first, second = [], []
+
+    def stamp(m):
+        return m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+
+    ros_node.create_subscription(Clock, '/clock', lambda m: None, 10)
+    ros_node.create_subscription(Image, '/center/image_raw',
+                                 lambda m: first.append(stamp(m)), SENSOR_QOS)
+    assert spin_until(ros_node, lambda: '/center/image_raw=1/2' in sim.output(), 60), \
+        sim.output()
+    spin_until(ros_node, lambda: False, 1.0)    # 20 watchdog periods: a free sim would step
+    assert first == [], first
+    ros_node.create_subscription(Image, '/center/image_raw',
+                                 lambda m: second.append(stamp(m)), SENSOR_QOS)
+    assert spin_until(ros_node, lambda: len(first) >= 2 and len(second) >= 2, 60), \
+        sim.output()
+    assert first[:2] == [0, 50_000_000] and second[:2] == [0, 50_000_000], (first, second)
