@@ -77,8 +77,7 @@ def test_sim_holds_its_first_frame_until_subscribers_match(ros_node, start_node)
     spin_until(ros_node, lambda: False, 1.0)   # the center camera is still unmatched
     stamps = []
     ros_node.create_subscription(Image, '/center/image_raw',
-                                 lambda m: stamps.append(m.header.stamp.sec * 10**9
-                                                         + m.header.stamp.nanosec), SENSOR_QOS)
+                                 lambda m: stamps.append(_stamp(m)), SENSOR_QOS)
     assert spin_until(ros_node, lambda: len(stamps) >= 3, 60), sim.output()
     t0 = time.monotonic()
     assert stamps[0] == 0, stamps                  # the held frame, not the 20th step
@@ -95,20 +94,12 @@ def test_wait_topics_narrows_the_hold_to_the_topics_a_graph_reads(ros_node, star
 
     from drive_nodes.common import SENSOR_QOS
 
-    bad = start_node('sim_vehicle', '--ros-args', '-p', 'wait_subscribers:=1',
-                     '-p', 'wait_topics:=center/image_raw,no/such/topic')
-    assert bad.proc.wait(60) == 2, bad.output()
-    assert "publishes no ['/no/such/topic']" in bad.output(), bad.output()
-    assert 'Traceback' not in bad.output(), bad.output()
-
-    sim = start_node('sim_vehicle', '--ros-args', '-p', 'scenario:=simple', '-p', 'seed:=0',
-                     '-p', 'lockstep_timeout:=0.05', '-p', 'wait_subscribers:=1',
-                     '-p', 'wait_topics:=center/image_raw,/clock')
+    _refused(start_node, 'center/image_raw,no/such/topic', "publishes no ['/no/such/topic']")
+    sim = _held_sim(start_node, 'center/image_raw,/clock')
     stamps = []
     ros_node.create_subscription(Clock, '/clock', lambda m: None, 10)
     ros_node.create_subscription(Image, '/center/image_raw',
-                                 lambda m: stamps.append(m.header.stamp.sec * 10**9
-                                                         + m.header.stamp.nanosec), SENSOR_QOS)
+                                 lambda m: stamps.append(_stamp(m)), SENSOR_QOS)
     assert spin_until(ros_node, lambda: len(stamps) >= 2, 60), sim.output()
     assert stamps[:2] == [0, 50_000_000], stamps
 
@@ -123,29 +114,39 @@ def test_wait_topics_counts_hold_until_each_topic_has_its_readers(ros_node, star
 
     from drive_nodes.common import SENSOR_QOS
 
-    bad = start_node('sim_vehicle', '--ros-args', '-p', 'wait_subscribers:=1',
-                     '-p', 'wait_topics:=center/image_raw:two')
-    assert bad.proc.wait(60) == 2, bad.output()
-    assert "'center/image_raw:two' is not topic or topic:count" in bad.output(), bad.output()
-    assert 'Traceback' not in bad.output(), bad.output()
-
-    sim = start_node('sim_vehicle', '--ros-args', '-p', 'scenario:=simple', '-p', 'seed:=0',
-                     '-p', 'lockstep_timeout:=0.05', '-p', 'wait_subscribers:=1',
-                     '-p', 'wait_topics:=center/image_raw:2,/clock')
+    _refused(start_node, 'center/image_raw:two',
+             "'center/image_raw:two' is not topic or topic:count")
+    sim = _held_sim(start_node, 'center/image_raw:2,/clock')
     first, second = [], []
-
-    def stamp(m):
-        return m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
-
     ros_node.create_subscription(Clock, '/clock', lambda m: None, 10)
     ros_node.create_subscription(Image, '/center/image_raw',
-                                 lambda m: first.append(stamp(m)), SENSOR_QOS)
+                                 lambda m: first.append(_stamp(m)), SENSOR_QOS)
     assert spin_until(ros_node, lambda: '/center/image_raw=1/2' in sim.output(), 60), \
         sim.output()
     spin_until(ros_node, lambda: False, 1.0)    # 20 watchdog periods: a free sim would step
     assert first == [], first
     ros_node.create_subscription(Image, '/center/image_raw',
-                                 lambda m: second.append(stamp(m)), SENSOR_QOS)
+                                 lambda m: second.append(_stamp(m)), SENSOR_QOS)
     assert spin_until(ros_node, lambda: len(first) >= 2 and len(second) >= 2, 60), \
         sim.output()
     assert first[:2] == [0, 50_000_000] and second[:2] == [0, 50_000_000], (first, second)
+
+
+def _stamp(m) -> int:
+    return m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+
+
+def _refused(start_node, wait_topics: str, message: str) -> None:
+    """sim_vehicle with this wait_topics exits 2 with ``message`` and no traceback."""
+    bad = start_node('sim_vehicle', '--ros-args', '-p', 'wait_subscribers:=1',
+                     '-p', f'wait_topics:={wait_topics}')
+    assert bad.proc.wait(60) == 2, bad.output()
+    assert message in bad.output(), bad.output()
+    assert 'Traceback' not in bad.output(), bad.output()
+
+
+def _held_sim(start_node, wait_topics: str):
+    """A fast lock-stepped sim_vehicle (20 watchdog steps a second) held on wait_topics."""
+    return start_node('sim_vehicle', '--ros-args', '-p', 'scenario:=simple', '-p', 'seed:=0',
+                      '-p', 'lockstep_timeout:=0.05', '-p', 'wait_subscribers:=1',
+                      '-p', f'wait_topics:={wait_topics}')
