@@ -33,7 +33,7 @@ wait_subscribers:=N holds the first observation (and every step) until each came
 subscriptions at the DDS level, so a lock-stepped run that is recorded or measured loses no
 frame to late discovery. wait_topics (comma-separated, e.g. 'center/image_raw,/clock')
 narrows the watch to the topics a graph actually reads (a center-camera policy never
-subscribes to the side cameras); an entry topic:N waits for N subscriptions on that topic
+subscribes to the side cameras); an entry TOPIC=N waits for N subscriptions on that topic
 (a topic with two readers, one of them a recorder that started first, needs N = 2:
 multicam_drive.graph.wait_params writes these counts for the demo and benchmark graphs).
 
@@ -120,7 +120,7 @@ class SimVehicle(Node):
                                         0, 100)
         self.wait_topics = parse_wait_topics(declare(
             self, 'wait_topics', '', 'comma-separated topics wait_subscribers watches, each '
-            'optionally topic:N for its own count (empty: every camera image, odom and '
+            'optionally TOPIC=N for its own count (empty: every camera image, odom and '
             'clock)'), self.wait_subscribers)
         self.publish_clock = declare(self, 'publish_clock', True, 'publish /clock')
         self.publish_top_down = declare(self, 'publish_top_down', False, 'publish top_down')

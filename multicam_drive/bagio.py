@@ -28,6 +28,8 @@ from rosbags.interfaces import (
 )
 from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, Writer, WriterError
 
+from multicam_drive.graph import parse_topic_count
+
 # Types played (and recorded) with sensor-data QoS: best effort, volatile, keep last.
 SENSOR_TYPES = frozenset({
     'sensor_msgs/msg/Image', 'sensor_msgs/msg/CompressedImage',
@@ -296,10 +298,11 @@ def parse_subscribers(specs: Iterable[str]) -> dict[str, int]:
     published topic); raises ValueError naming a bad entry."""
     out: dict[str, int] = {}
     for spec in specs:
-        topic, sep, count = spec.rpartition('=')
-        if not sep or not topic or not count.isdigit() or int(count) < 1:
-            raise ValueError(f'bad --subscribers {spec!r}: expected TOPIC=N with N >= 1')
-        out[_abs(topic)] = int(count)
+        try:
+            topic, count = parse_topic_count(spec, minimum=1)
+        except ValueError as exc:
+            raise ValueError(f'bad --subscribers {exc}') from None
+        out[_abs(topic)] = count
     return out
 
 

@@ -152,30 +152,37 @@ def wait_params(topics: dict[str, int], specs: list[NodeSpec] | int) -> dict:
     """sim_vehicle holds its first frame until each of ``topics`` has as many matched
     subscribers as its count (the nodes of the graph that read it, a recorder included) and
     /clock one per sim-time node of ``specs`` (or ``specs`` of them, a number): every reader
-    is connected before the first
-    step, so no frame is lost and no watchdog zero steps the world while a node is still
-    starting. (A count of 1 is not enough where the recorder also reads a topic: a recorder
-    that starts first released the demo 1.35 s before fusion subscribed, stop 13.)"""
+    is connected before the first step, so no frame is lost and no watchdog zero steps the
+    world while a node is still starting. (A count of 1 is not enough where the recorder
+    also reads a topic: a recorder that started first released the demo 1.35 s before
+    fusion subscribed, stop 13.) Entries are ``TOPIC=N`` as in ``bag play --subscribers``."""
     clock = specs if isinstance(specs, int) else \
         sum(bool(s.params.get('use_sim_time')) for s in specs)
     counts = {**topics, '/clock': clock}
     return {'wait_subscribers': 1, 'wait_topics': ','.join(
-        t if n == 1 else f'{t}:{n}' for t, n in counts.items())}
+        t if n == 1 else f'{t}={n}' for t, n in counts.items())}
+
+
+def parse_topic_count(spec: str, default: int | None = None, minimum: int = 0
+                      ) -> tuple[str, int]:
+    """``'TOPIC=N'`` -> ``(TOPIC, N)``; a bare ``'TOPIC'`` -> ``(TOPIC, default)`` where a
+    default is given. The one reader of this form (``bag play --subscribers``,
+    sim_vehicle's ``wait_topics``); raises ValueError naming the bad entry."""
+    topic, sep, n = spec.strip().rpartition('=') if '=' in spec else (spec.strip(), '', '')
+    if not topic or (sep and not (n.isdigit() and int(n) >= minimum)) \
+            or (not sep and default is None):
+        form = 'TOPIC=N' if default is None else 'TOPIC or TOPIC=N'
+        raise ValueError(f'{spec!r} is not {form} with N >= {minimum}')
+    return topic, int(n) if sep else default
 
 
 def parse_wait_topics(text: str, default: int) -> list[tuple[str, int]]:
-    """``'a,b:2'`` (:func:`wait_params`' ``wait_topics``) -> ``[('a', default), ('b', 2)]``.
-    ROS topic names never hold ``:``; raises ValueError on a count that is not an integer
-    >= 0."""
-    out = []
-    for item in (t.strip() for t in text.split(',')):
-        if not item:
-            continue
-        topic, sep, n = item.partition(':')
-        if sep and not (n.isdigit() and topic):
-            raise ValueError(f'wait_topics: {item!r} is not topic or topic:count')
-        out.append((topic, int(n) if sep else default))
-    return out
+    """sim_vehicle's ``wait_topics`` (:func:`wait_params`): ``'a,b=2'`` ->
+    ``[('a', default), ('b', 2)]``; raises ValueError on a bad entry."""
+    try:
+        return [parse_topic_count(t, default) for t in text.split(',') if t.strip()]
+    except ValueError as exc:
+        raise ValueError(f'wait_topics: {exc}') from None
 
 
 def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:

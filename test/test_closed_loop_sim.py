@@ -105,7 +105,7 @@ def test_wait_topics_narrows_the_hold_to_the_topics_a_graph_reads(ros_node, star
 
 
 def test_wait_topics_counts_hold_until_each_topic_has_its_readers(ros_node, start_node):
-    """wait_topics center/image_raw:2,/clock: one reader of the center camera (a recorder
+    """wait_topics center/image_raw=2,/clock: one reader of the center camera (a recorder
     that started first) does not release the first frame; the second does, and it is the
     frame at t = 0. A count that is not a number is one error line, exit 2."""
     from conftest import spin_until
@@ -114,9 +114,9 @@ def test_wait_topics_counts_hold_until_each_topic_has_its_readers(ros_node, star
 
     from drive_nodes.common import SENSOR_QOS
 
-    _refused(start_node, 'center/image_raw:two',
-             "'center/image_raw:two' is not topic or topic:count")
-    sim = _held_sim(start_node, 'center/image_raw:2,/clock')
+    _refused(start_node, 'center/image_raw=two',
+             "'center/image_raw=two' is not TOPIC or TOPIC=N")
+    sim = _held_sim(start_node, 'center/image_raw=2,/clock')
     first, second = [], []
     ros_node.create_subscription(Clock, '/clock', lambda m: None, 10)
     ros_node.create_subscription(Image, '/center/image_raw',

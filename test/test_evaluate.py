@@ -34,7 +34,7 @@ def test_ours_graph_is_the_demo_graph_without_the_recorder():
     # nodes (perception, route_command, fusion, controller) read /clock
     assert sim['wait_subscribers'] == 1
     assert sim['wait_topics'] == ('left/image_raw,center/image_raw,right/image_raw,odom,'
-                                  'route_map,/clock:4')
+                                  'route_map,/clock=4')
     assert 'stereo' not in sim
 
 
@@ -44,10 +44,10 @@ def test_sv_graph_runs_center_perception_only_and_no_side_inputs():
     assert specs['center/perception'].params['role'] == 'center'
     sim = specs['sim_vehicle'].params                   # the side cameras are never read
     assert (sim['wait_subscribers'], sim['wait_topics']) == \
-        (1, 'center/image_raw,odom,route_map,/clock:4')
+        (1, 'center/image_raw,odom,route_map,/clock=4')
     dave = _by_name(graph.eval_graph(graph.EvalConfig(policy='dave')))['sim_vehicle'].params
     assert dave['stereo'] and dave['wait_topics'] == \
-        'stereo/left/image_raw,stereo/right/image_raw,route_map,/clock:2'
+        'stereo/left/image_raw,stereo/right/image_raw,route_map,/clock=2'
     nomap = graph.eval_graph(graph.EvalConfig(policy='dave', task='no_map'))[-1].params
     assert nomap['wait_topics'] == 'stereo/left/image_raw,stereo/right/image_raw,/clock'
     oracle = _by_name(graph.eval_graph(graph.EvalConfig(policy='sv', perception='oracle')))

@@ -54,9 +54,9 @@ def test_oracle_graph_reads_gt_topics_and_runs_no_network():
         # intersections), the recorder alone (episode_metrics), the three sim-time nodes
         # (/clock): a count of 1 was met by the recorder alone (stop 13's CI)
         '-p', 'wait_subscribers:=1', '-p',
-        'wait_topics:=left/gt/bottom_pixels:2,center/gt/bottom_pixels:2,'
-        'right/gt/bottom_pixels:2,center/gt/steering:2,left/gt/intersection,'
-        'right/gt/intersection,gt/command:2,odom:2,episode_metrics,/clock:3']
+        'wait_topics:=left/gt/bottom_pixels=2,center/gt/bottom_pixels=2,'
+        'right/gt/bottom_pixels=2,center/gt/steering=2,left/gt/intersection,'
+        'right/gt/intersection,gt/command=2,odom=2,episode_metrics,/clock=3']
 
 
 def test_onnx_graph_runs_perception_and_route_command():
@@ -73,18 +73,18 @@ def test_onnx_graph_runs_perception_and_route_command():
     assert n['demo_recorder'].remaps == []
     # perception and the recorder read the cameras; route_command the map; five sim-time nodes
     assert n['sim_vehicle'].params['wait_topics'] == (
-        'left/image_raw:2,center/image_raw:2,right/image_raw:2,odom:2,route_map,'
-        'episode_metrics,/clock:5')
+        'left/image_raw=2,center/image_raw=2,right/image_raw=2,odom=2,route_map,'
+        'episode_metrics,/clock=5')
 
 
 def test_wait_topics_round_trip_and_bad_counts():
     text = graph.wait_params({'a/b': 1, 'c': 3}, 2)['wait_topics']
-    assert text == 'a/b,c:3,/clock:2'
+    assert text == 'a/b,c=3,/clock=2'
     assert graph.parse_wait_topics(text, 1) == [('a/b', 1), ('c', 3), ('/clock', 2)]
-    assert graph.parse_wait_topics(' a , ,b:0', 4) == [('a', 4), ('b', 0)]
+    assert graph.parse_wait_topics(' a , ,b=0', 4) == [('a', 4), ('b', 0)]
     assert graph.parse_wait_topics('', 1) == []
-    for bad in ('a:', 'a:-1', 'a:x', ':2', 'a:1.5'):
-        with pytest.raises(ValueError, match='is not topic or topic:count'):
+    for bad in ('a=', 'a=-1', 'a=x', '=2', 'a=1.5'):
+        with pytest.raises(ValueError, match=r"wait_topics: .* is not TOPIC or TOPIC=N"):
             graph.parse_wait_topics(bad, 1)
 
 
