@@ -78,14 +78,20 @@ class DemoRecorder(Node):
         self.faults: dict[str, int] = {}
         self.sim_time = 0.0
         self.last_progress = 0.0
+        # the graph's outputs this recorder reads: progress.json reports how many writers each
+        # is matched with (DDS endpoint matching, which can lag the graph's discovery)
+        self.watched: dict[str, object] = {}
         for c in CAMERA_NAMES:
             self.create_subscription(Image, f'{c}/image_raw', partial(self.on_image, c),
                                      SENSOR_QOS)
-            self.create_subscription(Image, f'{c}/bottom_pixels', partial(self.on_rows, c),
-                                     RESULT_QOS)
-        self.create_subscription(JointState, 'indicators', self.on_indicators, RESULT_QOS)
-        self.create_subscription(JointState, 'command', self.on_command, COMMAND_QOS)
-        self.create_subscription(Twist, 'cmd_vel', self.on_cmd, COMMAND_QOS)
+            self.watched[f'{c}/bottom_pixels'] = self.create_subscription(
+                Image, f'{c}/bottom_pixels', partial(self.on_rows, c), RESULT_QOS)
+        self.watched['indicators'] = self.create_subscription(
+            JointState, 'indicators', self.on_indicators, RESULT_QOS)
+        self.watched['command'] = self.create_subscription(
+            JointState, 'command', self.on_command, COMMAND_QOS)
+        self.watched['cmd_vel'] = self.create_subscription(Twist, 'cmd_vel', self.on_cmd,
+                                                           COMMAND_QOS)
         self.create_subscription(Odometry, 'odom', self.on_odom, 10)
         self.create_subscription(String, 'episode_metrics', self.on_metrics, LATCHED_QOS)
         self.create_subscription(DiagnosticArray, '/diagnostics', self.on_diag, 10)
@@ -192,8 +198,7 @@ class DemoRecorder(Node):
         if force or now - self.last_progress > 0.3:
             self.last_progress = now
             tmp = self.out / 'progress.json.tmp'
-            pubs = {t: self.count_publishers(self.resolve_topic_name(t))
-                    for t in ('indicators', 'cmd_vel', 'center/bottom_pixels', 'command')}
+            pubs = {t: sub.get_publisher_count() for t, sub in self.watched.items()}
             tmp.write_text(json.dumps({'sim_time': self.sim_time, 'publishers': pubs,
                                        'done': self.metrics is not None}))
             os.replace(tmp, self.out / 'progress.json')

@@ -124,8 +124,11 @@ def _fail(group: graph.ProcessGroup, name: str, message: str) -> int:
 
 
 def _required_publishers(perception: str) -> tuple[str, ...]:
-    return ('indicators', 'cmd_vel') + (('center/bottom_pixels', 'command')
-                                         if perception == 'onnx' else ())
+    """The recorder's inputs that must be matched with a writer before the simulator
+    starts: fusion's and the controller's outputs, and with the networks perception's (each
+    camera) and route_command's."""
+    return ('indicators', 'cmd_vel') + ((*(f'{c}/bottom_pixels' for c in graph.CAMERAS),
+                                         'command') if perception == 'onnx' else ())
 
 
 def run(args: argparse.Namespace) -> int:
@@ -171,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         for s in specs[:-1]:
             group.start(s)
-        # wait until the recorder sees fusion + controller (+ perception) on the graph
+        # wait until the recorder is matched with fusion + controller (+ perception)
         need = _required_publishers(perception)
         deadline = time.monotonic() + START_TIMEOUT_S
         while True:

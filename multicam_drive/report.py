@@ -65,10 +65,18 @@ def latencies_ms(rec: dict) -> list[float]:
     return [a[0] for a in answers(rec).values() if math.isfinite(a[0])]
 
 
+def first_fused_s(rec: dict) -> float | None:
+    """Sim time (s) of the first frame fusion fused, as its indicators' stamp: the steps
+    before it ran on the watchdog's zeros while the graph's first frame went through."""
+    stamps = [int(k) for k in rec.get('indicators', {})]
+    return min(stamps) * 1e-9 if stamps else None
+
+
 def control_rates(rec: dict, driving_time_s: float | None) -> tuple[float | None, float | None]:
-    """(cmd_vel per wall second, cmd_vel per simulated second) over the episode: from the
-    first indicators message on (the watchdog's zeros while the graph waits for the
-    simulator's first frame are no control steps; a slow start sent 46 of them)."""
+    """(cmd_vel per wall second, cmd_vel per simulated second) over the episode from the
+    first indicators message on, both: the watchdog's zeros before it (a slow start sent 46
+    of them) are no control steps, and the simulated seconds before the first fused frame
+    (:func:`first_fused_s`, reported apart) had no frame to answer."""
     cmds = sorted(rec.get('cmd_vel', []))
     first = min((v[0] for v in rec.get('indicators', {}).values()), default=None)
     if first is not None:
@@ -77,7 +85,8 @@ def control_rates(rec: dict, driving_time_s: float | None) -> tuple[float | None
         return None, None
     span = (cmds[-1][0] - cmds[0][0]) * 1e-9
     wall = (len(cmds) - 1) / span if span > 0 else None
-    sim = len(cmds) / driving_time_s if driving_time_s else None
+    sim_span = (driving_time_s or 0.0) - (first_fused_s(rec) or 0.0)
+    sim = len(cmds) / sim_span if sim_span > 0 else None
     return wall, sim
 
 
@@ -97,6 +106,7 @@ def build_report(metrics: dict, rec: dict, meta: dict, rss_mb: dict) -> dict:
     r.update({
         'control_rate_hz': _round(wall_hz, 2),
         'control_rate_sim_hz': _round(sim_hz, 2),
+        'first_fused_s': _round(first_fused_s(rec), 3),
         'perception_latency_ms': _round(percentile(infer, 50), 2)
         if meta.get('perception_mode') == 'onnx' else None,
         'latency_ms_p50': _round(percentile(lat, 50), 2),

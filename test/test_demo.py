@@ -59,6 +59,7 @@ def test_short_oracle_demo_writes_a_sane_report(tmp_path):
     assert 5.0 < rep['driving_length_m'] < 12.0          # v_max 1 m/s for 8 s
     assert rep['control_rate_hz'] > 5
     assert rep['control_rate_sim_hz'] == pytest.approx(20.0, rel=0.1)   # one per 0.05 s step
+    assert rep['first_fused_s'] == 0.0      # the held first frame reaches fusion (wait_topics)
     assert rep['perception_mode'] == 'oracle' and rep['perception_latency_ms'] is None
     assert 0 < rep['latency_ms_p50'] <= rep['latency_ms_p99'] < 1000
     assert rep['latency_samples'] > 100
@@ -109,6 +110,9 @@ def test_onnx_demo_runs_the_networks_over_dds(tmp_path, onnx_models):  # noqa: F
     assert rep['latency_ms_p50'] > rep['perception_latency_ms'] * 0.5
     assert rep['latency_samples'] > 50                  # 80 steps, each answered
     assert rep['control_rate_sim_hz'] == pytest.approx(20.0, rel=0.1)
+    # steps before the first fused frame ran on the watchdog's zeros: at most 8 of the 80
+    # (the bound the rate assertion held before it counted from that frame on)
+    assert rep['first_fused_s'] <= 0.4, rep['first_fused_s']
     assert rep['driving_time_s'] == pytest.approx(4.0, abs=0.06)
     assert processes_mentioning(str(out)) == []
 
@@ -184,6 +188,14 @@ def test_latency_pairs_each_frame_with_the_command_after_its_indicators():
     # the episode's 3 commands, 1006 ms to 1208 ms; not the watchdog zero at 900 ms
     assert wall == pytest.approx(2 / 0.202)
     assert sim == pytest.approx(3 / 0.15)
+    assert report.first_fused_s(rec) == 0.0
+    # a slow start: the first two frames (0, 50 ms) stepped on watchdog zeros and were never
+    # fused; the rate counts the simulated seconds from the first fused frame (100 ms) on
+    late = synthetic_recording()
+    late['indicators'] = {str(int(k) + 100 * MS): v for k, v in late['indicators'].items()}
+    assert report.first_fused_s(late) == pytest.approx(0.1)
+    assert report.control_rates(late, driving_time_s=0.25)[1] == pytest.approx(3 / 0.15)
+    assert report.first_fused_s({'indicators': {}}) is None
     rep = report.build_report({'interventions': 0, 'driving_time_s': 0.15}, rec,
                               {'perception_mode': 'oracle'}, {'sim_vehicle': 200.0})
     assert rep['latency_ms_p50'] == 7.0 and rep['latency_ms_p99'] == pytest.approx(7.98)
