@@ -24,9 +24,13 @@ PIPELINE_KEYS = ('control_rate_hz', 'perception_latency_ms', 'latency_ms_p50',
 
 
 def run_demo(out: Path, *args: str, timeout: float = 200) -> subprocess.CompletedProcess:
+    """The demo CLI on a ROS domain of its own (never this test process's): a node another
+    test left behind, or its endpoints that discovery still holds, cannot reach the demo's
+    root-namespace topics (/cmd_vel steps the lock-stepped world)."""
+    env = os.environ.copy()
+    env['ROS_DOMAIN_ID'] = str(1 + (int(env['ROS_DOMAIN_ID']) + 50) % 100)
     return subprocess.run([str(BIN / 'multicam-drive'), 'demo', '--out', str(out), *args],
-                          capture_output=True, text=True, timeout=timeout,
-                          env=os.environ.copy())
+                          capture_output=True, text=True, timeout=timeout, env=env)
 
 
 def processes_mentioning(text: str) -> list[int]:
@@ -67,6 +71,7 @@ def test_short_oracle_demo_writes_a_sane_report(tmp_path):
                                   'sim_vehicle'}
     assert all(20 < mb < 2000 for mb in rep['rss_mb'].values()), rep['rss_mb']
     assert rep['seed'] == 0 and rep['scenario'] == 'simple' and rep['task'] == 'with_map'
+    assert rep['ros_domain_id'] != int(os.environ['ROS_DOMAIN_ID'])     # its own domain
     assert '--duration 8' in rep['command_line']
     md = (out / 'report.md').read_text()
     assert '| interventions | 0 |' in md and '| rss_mb sim_vehicle |' in md
