@@ -45,10 +45,6 @@ from multicam_drive.fusion import fresh
 from multicam_drive.sources import TripleMatcher
 
 NS = 1_000_000_000
-# camera name in multicam_drive.e2e.SPECS -> input topic
-CAMERA_TOPICS = {'left': 'left/image_raw', 'center': 'center/image_raw',
-                 'right': 'right/image_raw', 'stereo_left': 'stereo/left/image_raw',
-                 'stereo_right': 'stereo/right/image_raw'}
 COMMANDS, GO_FORWARD = e2e.COMMANDS, e2e.GO_FORWARD
 
 
@@ -83,10 +79,10 @@ class E2EPolicy(SupervisedDriver):
         cams = self.spec.cameras
         self.matcher = TripleMatcher(cams, int(round(tol * NS))) if len(cams) > 1 else None
         for cam in cams:
-            self.create_subscription(Image, CAMERA_TOPICS[cam], partial(self.on_image, cam),
+            self.create_subscription(Image, e2e.CAMERA_TOPICS[cam], partial(self.on_image, cam),
                                      IMAGE_QOS)
         self.create_subscription(JointState, 'command', self.on_command, COMMAND_QOS)
-        self.get_logger().info(f'{self.policy} on {", ".join(CAMERA_TOPICS[c] for c in cams)}'
+        self.get_logger().info(f'{self.policy} on {", ".join(e2e.CAMERA_TOPICS[c] for c in cams)}'
                                f': {self.runtime.path}')
 
     # -------------------------------------------------------------- inputs

@@ -72,6 +72,11 @@ SPECS: dict[str, PolicySpec] = {
     'five_action': PolicySpec('five_action', ('center',), 5, (3, 128, 160)),
 }
 
+# camera name in ``SPECS`` -> the simulator's (and e2e_policy's input) image topic
+CAMERA_TOPICS = {'left': 'left/image_raw', 'center': 'center/image_raw',
+                 'right': 'right/image_raw', 'stereo_left': 'stereo/left/image_raw',
+                 'stereo_right': 'stereo/right/image_raw'}
+
 
 def spec(name: str) -> PolicySpec:
     """The ``PolicySpec`` of ``name``; ValueError naming the known policies otherwise."""

@@ -236,8 +236,7 @@ def sim_watch(policy: str, oracle: bool, task: str, recorder: bool) -> dict[str,
     cams = POLICY_CAMERAS[policy]
     e2e_policy = policy in E2E_POLICIES
     if e2e_policy or not oracle:
-        w = {f'stereo/{c.removeprefix("stereo_")}/image_raw' if c.startswith('stereo_')
-             else f'{c}/image_raw': 1 for c in cams}
+        w = {e2e.CAMERA_TOPICS[c]: 1 for c in cams}
         if e2e_policy and oracle and task == 'with_map':
             w['gt/command'] = 1
     else:
