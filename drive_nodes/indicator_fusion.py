@@ -12,9 +12,8 @@ Publishes:
                                         decision and its ratios (msg_bridges.results)
   /diagnostics  diagnostic_msgs/DiagnosticArray
 Parameters: image_height, alpha, beta, gamma, center_window, min_wc_rise, min_wc_window,
-column_spike,
-  sigma, m_eps, avoid_hold, stamp_tolerance, side_timeout, sync_wait, command_timeout,
-  odom_timeout, assumed_speed (see --ros-args -p name:=value).
+  column_spike, sigma, m_eps, avoid_hold, stamp_tolerance, side_timeout, sync_wait,
+  command_timeout, odom_timeout, assumed_speed (see --ros-args -p name:=value).
 
 A side camera silent for longer than side_timeout makes fusion fall back to the center-only
 rule (logged once, ``center_only`` = 1 in the indicators, WARN in /diagnostics). Without

@@ -148,19 +148,22 @@ class DemoConfig:
     extra_params: dict[str, dict] = field(default_factory=dict)   # process -> {param: v}
 
 
-def wait_params(topics: dict[str, int], specs: list[NodeSpec] | int) -> dict:
+def wait_params(topics: dict[str, int], clock_readers: int) -> dict:
     """sim_vehicle holds its first frame until each of ``topics`` has as many matched
     subscribers as its count (the nodes of the graph that read it, a recorder included) and
-    /clock one per sim-time node of ``specs`` (or ``specs`` of them, a number): every reader
+    /clock ``clock_readers`` (one per sim-time node, :func:`sim_time_nodes`): every reader
     is connected before the first step, so no frame is lost and no watchdog zero steps the
     world while a node is still starting. (A count of 1 is not enough where the recorder
     also reads a topic: a recorder that started first released the demo 1.35 s before
     fusion subscribed, stop 13.) Entries are ``TOPIC=N`` as in ``bag play --subscribers``."""
-    clock = specs if isinstance(specs, int) else \
-        sum(bool(s.params.get('use_sim_time')) for s in specs)
-    counts = {**topics, '/clock': clock}
+    counts = {**topics, '/clock': clock_readers}
     return {'wait_subscribers': 1, 'wait_topics': ','.join(
         t if n == 1 else f'{t}={n}' for t, n in counts.items())}
+
+
+def sim_time_nodes(specs: list[NodeSpec]) -> int:
+    """How many of ``specs`` run on sim time, i.e. read /clock."""
+    return sum(bool(s.params.get('use_sim_time')) for s in specs)
 
 
 def parse_topic_count(spec: str, default: int | None = None, minimum: int = 0
@@ -168,7 +171,10 @@ def parse_topic_count(spec: str, default: int | None = None, minimum: int = 0
     """``'TOPIC=N'`` -> ``(TOPIC, N)``; a bare ``'TOPIC'`` -> ``(TOPIC, default)`` where a
     default is given. The one reader of this form (``bag play --subscribers``,
     sim_vehicle's ``wait_topics``); raises ValueError naming the bad entry."""
-    topic, sep, n = spec.strip().rpartition('=') if '=' in spec else (spec.strip(), '', '')
+    text = spec.strip()
+    topic, sep, n = text.rpartition('=')
+    if not sep:
+        topic = text
     if not topic or (sep and not (n.isdigit() and int(n) >= minimum)) \
             or (not sep and default is None):
         form = 'TOPIC=N' if default is None else 'TOPIC or TOPIC=N'
@@ -221,7 +227,8 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
         'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
         'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
         'metrics_path': str(cfg.metrics_path),
-        **wait_params(sim_watch('ours', oracle, cfg.task, recorder=True), specs)}))
+        **wait_params(sim_watch('ours', oracle, cfg.task, recorder=True),
+                      sim_time_nodes(specs))}))
     return _finish(specs, cfg.params_file, cfg.extra_params)
 
 
@@ -247,8 +254,9 @@ def sim_watch(policy: str, oracle: bool, task: str, recorder: bool) -> dict[str,
     if not oracle and (task == 'with_map' or not e2e_policy):
         w['route_map'] = 1
     if recorder:
-        for t in ([f'{c}/gt/bottom_pixels' for c in cams] + ['gt/command'] if oracle
-                  else [f'{c}/image_raw' for c in cams]) + ['odom']:
+        read = [f'{c}/gt/bottom_pixels' for c in cams] + ['gt/command'] if oracle \
+            else [f'{c}/image_raw' for c in cams]
+        for t in [*read, 'odom']:
             w[t] = w.get(t, 0) + 1
         # episode_metrics has no other reader: a recorder that starts late on a loaded
         # machine would otherwise miss a short episode's metrics
@@ -313,7 +321,7 @@ def _sim_params(cfg: EvalConfig, specs: list[NodeSpec]) -> dict:
     watch = sim_watch(cfg.policy, cfg.perception == 'oracle', cfg.task, recorder=False)
     p = {'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
          'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
-         'metrics_path': str(cfg.metrics_path), **wait_params(watch, specs)}
+         'metrics_path': str(cfg.metrics_path), **wait_params(watch, sim_time_nodes(specs))}
     if cfg.trajectory_path:
         p['trajectory_path'] = str(cfg.trajectory_path)
     if stereo:
