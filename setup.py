@@ -7,22 +7,30 @@ PACKAGE = 'multicam_drive'
 
 # One console script per node (ros2 run multicam_drive <name>) plus the CLI.
 NODES = {
-    'indicator_fusion': 'drive_nodes.indicator_fusion:main',
-    'drive_controller': 'drive_nodes.drive_controller:main',
-    'camera_ingest': 'drive_nodes.camera_ingest:main',
-    'perception': 'drive_nodes.perception:main',
-    'route_command': 'drive_nodes.route_command:main',
-    'sim_vehicle': 'drive_nodes.sim_vehicle:main',
-    'demo_recorder': 'drive_nodes.demo_recorder:main',
-    'e2e_policy': 'drive_nodes.e2e_policy:main',
+    'indicator_fusion': 'multicam_drive.drive_nodes.indicator_fusion:main',
+    'drive_controller': 'multicam_drive.drive_nodes.drive_controller:main',
+    'camera_ingest': 'multicam_drive.drive_nodes.camera_ingest:main',
+    'perception': 'multicam_drive.drive_nodes.perception:main',
+    'route_command': 'multicam_drive.drive_nodes.route_command:main',
+    'sim_vehicle': 'multicam_drive.drive_nodes.sim.sim_vehicle:main',
+    'demo_recorder': 'multicam_drive.drive_nodes.sim.demo_recorder:main',
+    'e2e_policy': 'multicam_drive.drive_nodes.e2e_policy:main',
 }
+
+# drive_nodes/, msg_bridges/ and models/ keep their place at the top of the repository (the
+# ament_python layout the package was designed with) but install under the one import root
+# ``multicam_drive``: a user's site-packages never gets a package called ``models``.
+TOP_LEVEL_FOLDERS = ('drive_nodes', 'msg_bridges', 'models')
+PACKAGES = find_packages(include=[PACKAGE, PACKAGE + '.*']) + [
+    f'{PACKAGE}.{pkg}' for d in TOP_LEVEL_FOLDERS
+    for pkg in [d] + [f'{d}.{sub}' for sub in find_packages(where=d)]]
 
 setup(
     name=PACKAGE,
     version='0.1.0',
-    packages=find_packages(include=[PACKAGE, PACKAGE + '.*', 'drive_nodes', 'drive_nodes.*',
-                                    'msg_bridges', 'msg_bridges.*', 'models', 'models.*']),
-    package_data={'models': ['weights/*.onnx', 'weights/*.json', 'weights/*.md']},
+    packages=PACKAGES,
+    package_dir={'': '.', **{f'{PACKAGE}.{d}': d for d in TOP_LEVEL_FOLDERS}},
+    package_data={PACKAGE + '.models': ['weights/*.onnx', 'weights/*.json', 'weights/*.md']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
@@ -38,6 +46,6 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [f'{name} = {target}' for name, target in NODES.items()]
-        + ['multicam-drive = multicam_drive.cli:main'],
+        + ['multicam-drive = multicam_drive.tools.cli:main'],
     },
 )

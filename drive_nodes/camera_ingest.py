@@ -35,18 +35,18 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image
 
-from drive_nodes.common import SENSOR_QOS, FaultLog, declare, run_node
-from msg_bridges import BridgeError
-from msg_bridges.control import DIAG_ERROR, DIAG_OK, DIAG_WARN, diagnostics_msg
-from msg_bridges.image import compressed_to_rgb8, image_to_rgb8, numpy_to_image
-from msg_bridges.results import make_header, read_header
-from multicam_drive.sources import (
+from multicam_drive.core.sources import (
     CaptureThread,
     LatestSlot,
     SourceError,
     open_source,
     prepare_frame,
 )
+from multicam_drive.drive_nodes.common import SENSOR_QOS, FaultLog, declare, run_node
+from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.msg_bridges.control import DIAG_ERROR, DIAG_OK, DIAG_WARN, diagnostics_msg
+from multicam_drive.msg_bridges.image import compressed_to_rgb8, image_to_rgb8, numpy_to_image
+from multicam_drive.msg_bridges.results import make_header, read_header
 
 NS = 1_000_000_000
 # newest frame only (a driver flooding us never builds a queue in the reader)

@@ -25,11 +25,17 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from drive_nodes.common import COMMAND_QOS, RESULT_QOS, FaultLog, declare, run_node
-from msg_bridges import BridgeError
-from msg_bridges.control import DIAG_ERROR, DIAG_OK, DIAG_WARN, diagnostics_msg, velocity_to_msg
-from msg_bridges.results import make_header, msg_to_indicators, msg_to_steering
-from multicam_drive.controller import ControllerParams, DriveSupervisor, ShaperParams, hold_of
+from multicam_drive.core.controller import ControllerParams, DriveSupervisor, ShaperParams, hold_of
+from multicam_drive.drive_nodes.common import COMMAND_QOS, RESULT_QOS, FaultLog, declare, run_node
+from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.msg_bridges.control import (
+    DIAG_ERROR,
+    DIAG_OK,
+    DIAG_WARN,
+    diagnostics_msg,
+    velocity_to_msg,
+)
+from multicam_drive.msg_bridges.results import make_header, msg_to_indicators, msg_to_steering
 
 
 class SupervisedDriver(Node):

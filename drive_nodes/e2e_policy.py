@@ -14,9 +14,10 @@ Parameters: policy (pilotnet | dronet | mve2e | dave | five_action), model (defa
   controller's v_max, max_yaw_rate, max_accel, max_decel, max_yaw_accel, timeout,
   max_stamp_age, rate_hz, stamped, frame_id, start_enabled.
 
-One cmd_vel per input frame (set): multicam_drive.e2e.preprocess -> models.runtime
-PolicyRuntime -> the branch of the route command -> the policy's law (multicam_drive.e2e
-make_law) -> output limits -> multicam_drive.controller.TargetSupervisor (stale -> zero,
+One cmd_vel per input frame (set): multicam_drive.core.e2e.preprocess ->
+multicam_drive.models.runtime
+PolicyRuntime -> the branch of the route command -> the policy's law (multicam_drive.core.e2e
+make_law) -> output limits -> multicam_drive.core.controller.TargetSupervisor (stale -> zero,
 e-stop wins, disabled until enable unless start_enabled). A bad image is rejected with one
 throttled log line and answered with a zero command; the last command on shutdown is zero.
 A missing or wrong model file: one error line naming it, exit status 2.
@@ -31,18 +32,18 @@ import numpy as np
 from rclpy.exceptions import InvalidParameterValueException
 from sensor_msgs.msg import Image, JointState
 
-from drive_nodes.common import COMMAND_QOS, declare, run_node
-from drive_nodes.drive_controller import SupervisedDriver, _final_zero
-from drive_nodes.perception import IMAGE_QOS
-from models.errors import ModelFileError
-from models.runtime import PolicyRuntime, default_policy_path
-from msg_bridges import BridgeError
-from msg_bridges.image import image_to_rgb8
-from msg_bridges.results import msg_to_command, read_header
-from multicam_drive import e2e
-from multicam_drive.controller import TargetSupervisor
-from multicam_drive.fusion import fresh
-from multicam_drive.sources import TripleMatcher
+from multicam_drive.core import e2e
+from multicam_drive.core.controller import TargetSupervisor
+from multicam_drive.core.fusion import fresh
+from multicam_drive.core.sources import TripleMatcher
+from multicam_drive.drive_nodes.common import COMMAND_QOS, declare, run_node
+from multicam_drive.drive_nodes.drive_controller import SupervisedDriver, _final_zero
+from multicam_drive.drive_nodes.perception import IMAGE_QOS
+from multicam_drive.models.errors import ModelFileError
+from multicam_drive.models.runtime import PolicyRuntime, default_policy_path
+from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.msg_bridges.image import image_to_rgb8
+from multicam_drive.msg_bridges.results import msg_to_command, read_header
 
 NS = 1_000_000_000
 COMMANDS, GO_FORWARD = e2e.COMMANDS, e2e.GO_FORWARD

@@ -6,10 +6,10 @@ Subscribes (relative names, remap freely):
   left/intersection, right/intersection                           sensor_msgs/JointState
   command    sensor_msgs/JointState  route command (turn_left | go_forward | turn_right)
   odom       nav_msgs/Odometry       forward speed (per frame: the newest sample stamped at
-                                     or before the frame, multicam_drive.fusion.OdomHistory)
+                                     or before the frame, multicam_drive.core.fusion.OdomHistory)
 Publishes:
   indicators    sensor_msgs/JointState  Lc, L_l, L_r, G, M, window means, theta_l/r, the
-                                        decision and its ratios (msg_bridges.results)
+                                        decision and its ratios (multicam_drive.msg_bridges.results)
   /diagnostics  diagnostic_msgs/DiagnosticArray
 Parameters: image_height, alpha, beta, gamma, center_window, min_wc_rise, min_wc_window,
   column_spike, sigma, m_eps, avoid_hold, stamp_tolerance, side_timeout, sync_wait,
@@ -30,10 +30,19 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import Image, JointState
 
-from drive_nodes.common import COMMAND_QOS, RESULT_QOS, FaultLog, declare, run_node
-from msg_bridges import BridgeError
-from msg_bridges.control import DIAG_ERROR, DIAG_OK, DIAG_WARN, diagnostics_msg, odom_to_speed
-from msg_bridges.results import (
+from multicam_drive.core.controller import ControllerParams, decide, hold_of
+from multicam_drive.core.fusion import SIDES, FrameMatcher, OdomHistory, fresh
+from multicam_drive.core.indicators import FreeSpaceMemory, IndicatorParams, compute_indicators
+from multicam_drive.drive_nodes.common import COMMAND_QOS, RESULT_QOS, FaultLog, declare, run_node
+from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.msg_bridges.control import (
+    DIAG_ERROR,
+    DIAG_OK,
+    DIAG_WARN,
+    diagnostics_msg,
+    odom_to_speed,
+)
+from multicam_drive.msg_bridges.results import (
     indicators_to_msg,
     make_header,
     msg_to_bottom_pixels,
@@ -41,9 +50,6 @@ from msg_bridges.results import (
     msg_to_intersection,
     msg_to_steering,
 )
-from multicam_drive.controller import ControllerParams, decide, hold_of
-from multicam_drive.fusion import SIDES, FrameMatcher, OdomHistory, fresh
-from multicam_drive.indicators import FreeSpaceMemory, IndicatorParams, compute_indicators
 
 NS = 1_000_000_000
 STAMP_JUMP_NS = NS   # center stamps this far behind the newest one = the source restarted

@@ -35,24 +35,24 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState, LaserScan
 
-from drive_nodes.common import RESULT_QOS, SENSOR_QOS, FaultLog, declare, run_node
-from models.errors import ModelFileError
-from models.runtime import PerceptionRuntime
-from msg_bridges import BridgeError
-from msg_bridges.control import DIAG_ERROR, DIAG_OK, diagnostics_msg
-from msg_bridges.image import image_to_rgb8, numpy_to_image
-from msg_bridges.results import (
+from multicam_drive.core.camera import CAMERA_NAMES, CAMERA_YAWS_DEG, PinholeCamera
+from multicam_drive.core.overlay import draw_overlay
+from multicam_drive.core.scan import DEFAULT_RANGE_MAX_M, ScanGeometry
+from multicam_drive.core.sources import TripleMatcher
+from multicam_drive.drive_nodes.common import RESULT_QOS, SENSOR_QOS, FaultLog, declare, run_node
+from multicam_drive.models.errors import ModelFileError
+from multicam_drive.models.runtime import PerceptionRuntime
+from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.msg_bridges.control import DIAG_ERROR, DIAG_OK, diagnostics_msg
+from multicam_drive.msg_bridges.image import image_to_rgb8, numpy_to_image
+from multicam_drive.msg_bridges.results import (
     bottom_pixels_to_msg,
     intersection_to_msg,
     make_header,
     read_header,
     steering_to_msg,
 )
-from msg_bridges.scan import scan_to_msg
-from multicam_drive.camera import CAMERA_NAMES, CAMERA_YAWS_DEG, PinholeCamera
-from multicam_drive.overlay import draw_overlay
-from multicam_drive.scan import DEFAULT_RANGE_MAX_M, ScanGeometry
-from multicam_drive.sources import TripleMatcher
+from multicam_drive.msg_bridges.scan import scan_to_msg
 
 ROLES = (*CAMERA_NAMES, 'all')
 NS = 1_000_000_000

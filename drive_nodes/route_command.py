@@ -22,13 +22,13 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from sensor_msgs.msg import Image, JointState
 
-from drive_nodes.common import COMMAND_QOS, FaultLog, declare, run_node
-from models.errors import ModelFileError
-from models.runtime import COMMANDS, CommandRuntime
-from msg_bridges import BridgeError
-from msg_bridges.control import DIAG_ERROR, DIAG_OK, diagnostics_msg
-from msg_bridges.image import image_to_numpy
-from msg_bridges.results import command_to_msg, make_header, read_header
+from multicam_drive.drive_nodes.common import COMMAND_QOS, FaultLog, declare, run_node
+from multicam_drive.models.errors import ModelFileError
+from multicam_drive.models.runtime import COMMANDS, CommandRuntime
+from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.msg_bridges.control import DIAG_ERROR, DIAG_OK, diagnostics_msg
+from multicam_drive.msg_bridges.image import image_to_numpy
+from multicam_drive.msg_bridges.results import command_to_msg, make_header, read_header
 
 NS = 1_000_000_000
 

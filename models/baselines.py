@@ -1,11 +1,11 @@
 """The end-to-end baseline networks (plain torch), command-conditioned like CIL.
 
-Each takes the preprocessed ``image`` tensor of ``multicam_drive.e2e.SPECS[name].input_shape``
-(batch first; ``multicam_drive.e2e.preprocess_batch`` makes it) and returns raw outputs
+Each takes the preprocessed ``image`` tensor of ``multicam_drive.core.e2e.SPECS[name].input_shape``
+(batch first; ``multicam_drive.core.e2e.preprocess_batch`` makes it) and returns raw outputs
 (N, 3, K): one branch of K values per route command (turn_left, go_forward, turn_right). The
 branches share the trunk and differ in the last layer (a linear layer to 3 * K outputs, i.e.
 three independent output heads). No activation is applied to the outputs: the laws in
-``multicam_drive.e2e`` clip steering, take the sigmoid of DroNet's collision logit and the
+``multicam_drive.core.e2e`` clip steering, take the sigmoid of DroNet's collision logit and the
 argmax of the five-action logits.
 
 - ``PilotNet`` (Bojarski et al. 2016): fixed input normalisation, 5 conv (24, 36, 48 5x5
@@ -20,7 +20,8 @@ argmax of the five-action logits.
   subsampling, a full 9x4 conv to 100 units, the output layer; tanh as the sigmoid. Deviation:
   the paper's sparse connection tables (layer 1: one map per eye and 4 binocular maps; layer 3:
   96 kernels) are simplified to full connections (so ~90 k parameters instead of ~72 k).
-- ``FiveAction``: ``models.networks.MobileNetV2Encoder`` + ``PooledHead`` -> 3 x 5 logits;
+- ``FiveAction``: ``multicam_drive.models.networks.MobileNetV2Encoder`` + ``PooledHead`` -> 3 x 5
+logits;
   ``freeze`` 'none' | 'some' (stem and the 16/24/32-channel stages fixed) | 'most' (the whole
   encoder fixed); frozen layers keep their BatchNorm statistics (eval mode).
   ``init_encoder_from(path)`` copies the encoder of a perception checkpoint (``multicam-drive
@@ -31,7 +32,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from multicam_drive.e2e import SPECS, spec
+from multicam_drive.core.e2e import SPECS, spec
 
 N_BRANCHES = 3
 FREEZE = ('none', 'some', 'most')
@@ -163,7 +164,7 @@ class FiveAction(_Policy):
     policy = 'five_action'
 
     def __init__(self, freeze: str = 'none'):
-        from models.networks import OUTPUT_STRIDE, MobileNetV2Encoder, PooledHead
+        from multicam_drive.models.networks import OUTPUT_STRIDE, MobileNetV2Encoder, PooledHead
 
         super().__init__()
         if freeze not in FREEZE:
@@ -194,7 +195,7 @@ class FiveAction(_Policy):
 
     def init_encoder_from(self, path) -> dict:
         """Load the encoder weights of a perception checkpoint; returns the checkpoint."""
-        from models.checkpoint import load_checkpoint, load_state
+        from multicam_drive.models.checkpoint import load_checkpoint, load_state
 
         ckpt = load_checkpoint(path, 'perception')
         enc = {k[len('encoder.'):]: v for k, v in ckpt['state_dict'].items()

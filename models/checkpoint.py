@@ -13,8 +13,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from models.errors import ModelFileError
-from models.networks import build_from_config
+from multicam_drive.models.errors import ModelFileError
+from multicam_drive.models.networks import build_from_config
 
 CHECKPOINT_FORMAT = 'multicam_drive.checkpoint/1'
 KIND_ARCH = {'perception': 'PerceptionNet', 'mapnet': 'MapNet', 'e2e': 'E2E'}

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from models.errors import DatasetError
+from multicam_drive.models.errors import DatasetError
 
 FORMAT = 'multicam_drive.dataset/1'
 CAMERAS = ('left', 'center', 'right')

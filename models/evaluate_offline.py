@@ -1,6 +1,7 @@
 """`multicam-drive evaluate-offline`: the paper's Table I on held-out world seeds.
 
-Accuracy figures come from the shipped ONNX files through ``models.runtime`` (what the nodes
+Accuracy figures come from the shipped ONNX files through ``multicam_drive.models.runtime`` (what
+the nodes
 run): steering RMSE (center camera), intersection accuracy and F1 (side cameras, p > 0.5),
 route-command accuracy and confusion matrix (MapNet; also with every route map rotated as a
 heading off the road's by +-``--heading-offsets`` degrees sees it), bottom-pixel MAE in pixels (all
@@ -11,9 +12,9 @@ Shards whose world seed is in the ONNX metadata's ``train_seeds`` are skipped (t
 saw the rest) unless ``--all-seeds``.
 
 ``--policy NAME [--model e2e_NAME.onnx]`` evaluates an end-to-end baseline instead (through
-``models.runtime.PolicyRuntime``), on the output branch of each frame's route command
+``multicam_drive.models.runtime.PolicyRuntime``), on the output branch of each frame's route command
 (``policy_metrics``): steering RMSE (clipped to [-1, 1]; DAVE: left - right) and three-bin
-agreement (``multicam_drive.e2e.three_bin``) for the steering policies, DroNet collision
+agreement (``multicam_drive.core.e2e.three_bin``) for the steering policies, DroNet collision
 accuracy / precision / recall / F1 (logit > 0), MVE2E speed RMSE, five-action accuracy,
 confusion matrix and per-class precision / recall / F1; plus ONNX Runtime FPS (batch 1).
 """
@@ -29,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from models import COMMANDS
-from models.errors import DatasetError, ModelFileError
+from multicam_drive.models import COMMANDS
+from multicam_drive.models.errors import DatasetError, ModelFileError
 
 REQUIRED_KEYS = ('steering_rmse', 'intersection_accuracy', 'command_accuracy',
                  'bottom_pixel_mae_px', 'fps_torch', 'fps_onnxruntime')
@@ -112,8 +113,8 @@ def binary_metrics(pred: np.ndarray, label: np.ndarray) -> dict:
 def policy_metrics(name: str, outputs: np.ndarray, target: np.ndarray,
                    command: np.ndarray) -> dict:
     """Offline metrics of an e2e policy: raw ``outputs`` (N, 3, K), ``target`` and ``command``
-    as ``multicam_drive.e2e.labels`` gives them; only the command's branch is scored."""
-    from multicam_drive.e2e import ACTIONS, three_bin
+    as ``multicam_drive.core.e2e.labels`` gives them; only the command's branch is scored."""
+    from multicam_drive.core.e2e import ACTIONS, three_bin
 
     o = np.asarray(outputs, dtype=np.float64)[np.arange(len(command)), command]
     t = np.asarray(target)
@@ -149,11 +150,11 @@ def evaluate_policy(args: argparse.Namespace) -> dict:
     """The e2e report (``--policy``): ``policy_metrics`` on the held-out frames + FPS."""
     from tqdm import tqdm
 
-    from models import default_weights_dir
-    from models.data import Dataset
-    from models.runtime import PolicyRuntime
-    from models.train_e2e import load_frames, split_targets
-    from multicam_drive.e2e import preprocess_batch
+    from multicam_drive.core.e2e import preprocess_batch
+    from multicam_drive.models import default_weights_dir
+    from multicam_drive.models.data import Dataset
+    from multicam_drive.models.runtime import PolicyRuntime
+    from multicam_drive.models.train_e2e import load_frames, split_targets
 
     name = args.policy
     weights = Path(args.weights) if args.weights else default_weights_dir()
@@ -187,9 +188,9 @@ def evaluate(args: argparse.Namespace) -> dict:
     """Compute the report dict (see the module docstring)."""
     from tqdm import tqdm
 
-    from models import default_weights_dir
-    from models.data import CENTER, LEFT, RIGHT, Dataset
-    from models.runtime import CommandRuntime, PerceptionRuntime
+    from multicam_drive.models import default_weights_dir
+    from multicam_drive.models.data import CENTER, LEFT, RIGHT, Dataset
+    from multicam_drive.models.runtime import CommandRuntime, PerceptionRuntime
 
     weights = Path(args.weights) if args.weights else default_weights_dir()
     threads = max(1, args.threads)
@@ -274,7 +275,7 @@ def heading_offset_accuracy(cmd, maps: np.ndarray, true_cmd: np.ndarray, ego_row
         return {}
     import torch
 
-    from models.augment import rotate_maps_by
+    from multicam_drive.models.augment import rotate_maps_by
 
     out = {}
     m = torch.from_numpy(np.ascontiguousarray(maps))
@@ -289,11 +290,11 @@ def heading_offset_accuracy(cmd, maps: np.ndarray, true_cmd: np.ndarray, ego_row
 def _measure_fps(args, perc, threads: int) -> dict:
     import torch
 
-    from models.networks import PerceptionExport, PerceptionNet
+    from multicam_drive.models.networks import PerceptionExport, PerceptionNet
 
     torch.set_num_threads(threads)
     if args.checkpoints:
-        from models.checkpoint import load_model
+        from multicam_drive.models.checkpoint import load_model
 
         net, _ = load_model(Path(args.checkpoints) / 'perception.pt', 'perception')
         torch_weights = str(Path(args.checkpoints) / 'perception.pt')

@@ -8,8 +8,8 @@ Both have a dynamic batch axis and carry the training config and seeds as metada
 export is checked against torch on random input (max abs difference printed).
 
 End-to-end policies (``export_e2e``, called by ``multicam-drive train-e2e``): ``e2e_<name>.onnx``
-with input ``image`` float32 (N, *multicam_drive.e2e.SPECS[name].input_shape), already
-preprocessed by ``multicam_drive.e2e.preprocess``, output ``outputs`` float32 (N, 3, K) (raw:
+with input ``image`` float32 (N, *multicam_drive.core.e2e.SPECS[name].input_shape), already
+preprocessed by ``multicam_drive.core.e2e.preprocess``, output ``outputs`` float32 (N, 3, K) (raw:
 one branch per route command), metadata ``policy``, ``k``, ``input_shape``, ``cameras``,
 ``config``, ``train_seeds``, ``val_seeds``, ``metrics``.
 """
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from models.errors import ModelFileError
+from multicam_drive.models.errors import ModelFileError
 
 OPSET = 17
 
@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point; a bad checkpoint gives one error line and exit status 2."""
-    from models import default_weights_dir
+    from multicam_drive.models import default_weights_dir
 
     out = Path(args.out) if args.out else default_weights_dir()
     ck = Path(args.checkpoints)
@@ -92,9 +92,9 @@ def export_checkpoint(ckpt_path: str | Path, onnx_path: str | Path, kind: str) -
     """Export one checkpoint; returns {'onnx', 'max_abs_diff', 'config'}."""
     import torch
 
-    from models.checkpoint import load_model
-    from models.networks import MapNetExport, PerceptionExport
-    from models.runtime import CommandRuntime, PerceptionRuntime
+    from multicam_drive.models.checkpoint import load_model
+    from multicam_drive.models.networks import MapNetExport, PerceptionExport
+    from multicam_drive.models.runtime import CommandRuntime, PerceptionRuntime
 
     net, ckpt = load_model(ckpt_path, kind)
     meta = {'format': 'multicam_drive.onnx/1', 'kind': kind, 'config': ckpt['config'],
@@ -128,7 +128,7 @@ E2E_FORMAT = 'multicam_drive.onnx/1'
 def e2e_metadata(net, extra: dict | None = None) -> dict:
     """The e2e ONNX contract's metadata: ``policy``, ``k``, ``input_shape``, ``cameras``,
     ``config`` (+ ``extra``)."""
-    from multicam_drive.e2e import spec
+    from multicam_drive.core.e2e import spec
 
     sp = spec(net.policy)
     return {'format': E2E_FORMAT, 'kind': 'e2e', 'policy': sp.name, 'k': str(sp.k),
@@ -138,12 +138,12 @@ def e2e_metadata(net, extra: dict | None = None) -> dict:
 
 def export_policy(net, path: str | Path, extra_metadata: dict | None = None,
                   seed: int = 0) -> float:
-    """Export an e2e network (``models.baselines``) to ONNX: input ``image`` float32
+    """Export an e2e network (``multicam_drive.models.baselines``) to ONNX: input ``image`` float32
     (batch, *input_shape), output ``outputs`` float32 (batch, 3, K), ``e2e_metadata``.
     Returns max |onnx - torch| on a seeded random batch of 2."""
     import torch
 
-    from models.runtime import PolicyRuntime
+    from multicam_drive.models.runtime import PolicyRuntime
 
     net = net.eval()
     gen = torch.Generator().manual_seed(seed)
@@ -158,7 +158,7 @@ def export_policy(net, path: str | Path, extra_metadata: dict | None = None,
 def export_e2e(ckpt_path: str | Path, onnx_path: str | Path) -> dict:
     """Export an e2e checkpoint (``multicam-drive train-e2e``); returns
     {'onnx', 'policy', 'max_abs_diff', 'config'}."""
-    from models.checkpoint import load_model
+    from multicam_drive.models.checkpoint import load_model
 
     net, ckpt = load_model(ckpt_path, 'e2e')
     extra = {'train_seeds': ckpt.get('train_seeds', []), 'val_seeds': ckpt.get('val_seeds', []),
@@ -172,7 +172,7 @@ def export_random_policy(name: str, path: str | Path, seed: int = 0) -> Path:
     """A seeded, randomly initialised policy network exported to ``path`` (test fixtures)."""
     import torch
 
-    from models.baselines import build_policy
+    from multicam_drive.models.baselines import build_policy
 
     torch.manual_seed(seed)
     export_policy(build_policy(name), path, {'random_init_seed': str(seed)})

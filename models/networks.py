@@ -23,7 +23,7 @@ import math
 import torch
 from torch import nn
 
-from models import COMMANDS, ROUTE_MAP_SIZE
+from multicam_drive.models import COMMANDS, ROUTE_MAP_SIZE
 
 OUTPUT_STRIDE = 16
 ENCODER_CHANNELS = 96
@@ -217,7 +217,7 @@ def build_from_config(config: dict) -> nn.Module:
     if arch == 'MapNet':
         return MapNet(int(config['size']))
     if arch == 'E2E':
-        from models.baselines import build_from_config as build_e2e
+        from multicam_drive.models.baselines import build_from_config as build_e2e
 
         return build_e2e(config)
     raise ValueError(f'unknown arch {arch!r} (expected PerceptionNet, MapNet or E2E)')

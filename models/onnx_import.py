@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from models.errors import ModelFileError
+from multicam_drive.models.errors import ModelFileError
 
 
 def perception_from_onnx(path: str | Path, calibration: np.ndarray):
@@ -36,8 +36,8 @@ def perception_from_onnx(path: str | Path, calibration: np.ndarray):
     from onnx import numpy_helper
     from torch import nn
 
-    from models.networks import build_from_config, normalize_images
-    from models.runtime import PerceptionRuntime
+    from multicam_drive.models.networks import build_from_config, normalize_images
+    from multicam_drive.models.runtime import PerceptionRuntime
 
     path = Path(path)
     if not path.is_file():

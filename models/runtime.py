@@ -2,7 +2,8 @@
 
 ``PerceptionRuntime`` runs the exported perception network (one model serves all three
 cameras; a triple is one batch of 3), ``CommandRuntime`` runs MapNet, ``PolicyRuntime`` an
-end-to-end baseline policy (``models.export.export_e2e``). Each checks the file's inputs and
+end-to-end baseline policy (``multicam_drive.models.export.export_e2e``). Each checks the file's
+inputs and
 outputs against the contract when it opens it and raises ``ModelFileError`` naming the file
 and what was expected.
 """
@@ -14,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from models import COMMANDS, ROUTE_MAP_SIZE, default_weights_dir
-from models.errors import ModelFileError
+from multicam_drive.models import COMMANDS, ROUTE_MAP_SIZE, default_weights_dir
+from multicam_drive.models.errors import ModelFileError
 
 __all__ = ['COMMANDS', 'CommandRuntime', 'ModelFileError', 'PerceptionOutput',
            'PerceptionRuntime', 'PolicyRuntime', 'default_weights_dir',
@@ -160,14 +161,14 @@ class PolicyRuntime:
     """An end-to-end policy ONNX model (``e2e_<policy>.onnx``) on ONNX Runtime (CPU).
 
     ``policy`` and ``k`` come from the file's metadata and must match
-    ``multicam_drive.e2e.SPECS`` (input ``image`` float32 (batch, *input_shape), output
+    ``multicam_drive.core.e2e.SPECS`` (input ``image`` float32 (batch, *input_shape), output
     ``outputs`` (batch, 3, K)); ``expected_policy`` makes a file of another policy an error.
-    ``run(x)`` takes one preprocessed frame (``multicam_drive.e2e.preprocess``, with or without
+    ``run(x)`` takes one preprocessed frame (``multicam_drive.core.e2e.preprocess``, with or without
     the batch axis of 1) and returns float32 (3, K); ``run_batch(x)`` (N, 3, K).
     """
 
     def __init__(self, path: str | Path, threads: int = 1, expected_policy: str | None = None):
-        from multicam_drive.e2e import SPECS
+        from multicam_drive.core.e2e import SPECS
 
         self.path = Path(path)
         what = f'e2e {expected_policy}' if expected_policy else 'e2e policy'

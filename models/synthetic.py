@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from models import COMMANDS, ROUTE_MAP_SIZE
-from models.data import FORMAT
+from multicam_drive.models import COMMANDS, ROUTE_MAP_SIZE
+from multicam_drive.models.data import FORMAT
 
 
 def _route_map(command: int, size: int, rng: np.random.Generator) -> np.ndarray:

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from models.errors import DatasetError, ModelFileError
+from multicam_drive.models.errors import DatasetError, ModelFileError
 
 # Without --epochs*, each stage runs as many epochs as fit its image budget (at least 2, at
 # most 30): stage 1 counts trained images (all cameras), stage 2 images through the frozen
@@ -140,7 +140,7 @@ class _Trainer:
     def _setup(self) -> None:
         import torch
 
-        from models.data import Dataset, split_seeds
+        from multicam_drive.models.data import Dataset, split_seeds
 
         self.world = int(os.environ.get('WORLD_SIZE', '1'))
         self.rank = int(os.environ.get('RANK', '0'))
@@ -193,7 +193,7 @@ class _Trainer:
     def train(self) -> int:
         import torch
 
-        from models.networks import MapNet, PerceptionNet
+        from multicam_drive.models.networks import MapNet, PerceptionNet
 
         self._setup()
         summary: dict = {'out': str(self.out), 'world_size': self.world,
@@ -235,15 +235,16 @@ class _Trainer:
 
     def _init_perception(self, net) -> dict | str:
         """Load ``--init`` into ``net``: a perception.pt, or a perception.onnx (the shipped
-        weights; models.onnx_import rebuilds its folded BatchNorms from training images)."""
-        from models.checkpoint import load_checkpoint, load_state
+        weights; multicam_drive.models.onnx_import rebuilds its folded BatchNorms from training
+        images)."""
+        from multicam_drive.models.checkpoint import load_checkpoint, load_state
 
         path = Path(self.args.init)
         if path.suffix != '.onnx':
             load_state(net, load_checkpoint(path, 'perception')['state_dict'], path)
             self._log(f'perception net initialised from {path}')
             return str(path)
-        from models.onnx_import import perception_from_onnx
+        from multicam_drive.models.onnx_import import perception_from_onnx
 
         rng = np.random.default_rng(self.args.seed)
         n = min(ONNX_CALIBRATION_IMAGES, len(self.train_split))
@@ -260,7 +261,7 @@ class _Trainer:
         return {'path': str(path), **report}
 
     def _load_prerequisite(self, net) -> None:
-        from models.checkpoint import load_checkpoint, load_state
+        from multicam_drive.models.checkpoint import load_checkpoint, load_state
 
         names = ('stage1.pt', 'perception.pt')
         if self.args.select == 'best':
@@ -280,7 +281,7 @@ class _Trainer:
     def _run_stage(self, stage: int, net) -> dict:
         import torch
 
-        from models.checkpoint import load_checkpoint, load_state
+        from multicam_drive.models.checkpoint import load_checkpoint, load_state
 
         params = self._trainable(stage, net)
         opt = torch.optim.Adam(params, lr=self.args.lr)
@@ -367,7 +368,7 @@ class _Trainer:
         """
         import torch
 
-        from models.networks import normalize_images
+        from multicam_drive.models.networks import normalize_images
 
         split = self.val_split
         if len(split) == 0:
@@ -471,8 +472,13 @@ class _Trainer:
         import torch.nn.functional as F
         from tqdm import tqdm
 
-        from models.augment import augment_images, flip_bottom, rotate_maps, shift_maps
-        from models.networks import normalize_images
+        from multicam_drive.models.augment import (
+            augment_images,
+            flip_bottom,
+            rotate_maps,
+            shift_maps,
+        )
+        from multicam_drive.models.networks import normalize_images
 
         seed = [self.args.seed, stage, epoch]
         rng = np.random.default_rng(seed)
@@ -561,7 +567,7 @@ class _Trainer:
         import torch
         import torch.nn.functional as F
 
-        from models.networks import normalize_images
+        from multicam_drive.models.networks import normalize_images
 
         split = self.val_split
         if len(split) == 0:
@@ -613,7 +619,7 @@ class _Trainer:
 
     # ------------------------------------------------------------------ files
     def _save_stage(self, path, stage, net, opt, epoch, step, done, ips) -> None:
-        from models.checkpoint import save_checkpoint
+        from multicam_drive.models.checkpoint import save_checkpoint
 
         save_checkpoint(path, {
             'kind': 'mapnet' if stage == 3 else 'perception', 'config': net.config(),
@@ -629,14 +635,14 @@ class _Trainer:
         return min(hs, key=lambda h: (h['val_loss'], h['epoch']))['epoch'] if hs else None
 
     def _save_best(self, stage, net, epoch) -> None:
-        from models.checkpoint import save_checkpoint
+        from multicam_drive.models.checkpoint import save_checkpoint
 
         save_checkpoint(self.out / f'best_stage{stage}.pt', {
             'kind': 'mapnet' if stage == 3 else 'perception', 'config': net.config(),
             'state_dict': net.state_dict(), 'epoch': epoch})
 
     def _save_final(self, stage, net) -> None:
-        from models.checkpoint import save_checkpoint
+        from multicam_drive.models.checkpoint import save_checkpoint
 
         name = 'mapnet.pt' if stage == 3 else 'perception.pt'
         last = next((h for h in reversed(self.history) if h['stage'] == stage), {})

@@ -1,21 +1,23 @@
-"""`multicam-drive train-e2e`: train one end-to-end baseline policy (models.baselines).
+"""`multicam-drive train-e2e`: train one end-to-end baseline policy
+(multicam_drive.models.baselines).
 
 ``--policy`` pilotnet | dronet | mve2e | dave | five_action, on a data set folder
 (docs/DATASET.md; dave needs the optional ``stereo`` pair, ``multicam-drive dataset --stereo``).
-Targets come from ``multicam_drive.e2e.labels``; only the output branch of the frame's route
+Targets come from ``multicam_drive.core.e2e.labels``; only the output branch of the frame's route
 command gets the loss (CIL): MSE for steering, speed and DAVE's two outputs, BCE for DroNet's
 collision logit (positives weighted by negatives / positives of the training labels, at most
 20: ~2 % of the frames are positives), cross-entropy for the five actions. Adam, batch 32,
 lr 1e-4. The camera images get random brightness + salt-and-pepper noise
-(``models.augment``) and, for half of the samples, the policy's mirror
-(``multicam_drive.e2e.mirror``: images flipped, outer cameras swapped, steering negated,
+(``multicam_drive.models.augment``) and, for half of the samples, the policy's mirror
+(``multicam_drive.core.e2e.mirror``: images flipped, outer cameras swapped, steering negated,
 turn_left <-> turn_right, ...), then ``preprocess_batch``, the same preprocessing the runtime
-uses. 20 % of the world seeds are held out for validation (``models.data.split_seeds``);
+uses. 20 % of the world seeds are held out for validation
+(``multicam_drive.models.data.split_seeds``);
 validation runs after every epoch and at the end, and the weights of the lowest validation
 loss are kept.
 
 Writes ``OUT/<policy>.pt`` (checkpoint kind ``e2e``), ``history.json``, ``curves.png``,
-``summary.json`` and ``OUT/e2e_<policy>.onnx`` (``models.export.export_e2e``).
+``summary.json`` and ``OUT/e2e_<policy>.onnx`` (``multicam_drive.models.export.export_e2e``).
 
 Budget: ``--images N`` training samples (frames; one sample is all the policy's cameras) unless
 ``--epochs`` is given. The default, ``DEFAULT_IMAGES`` = 6400 samples (200 steps of 32; 2/3 of
@@ -49,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-from models.errors import DatasetError, ModelFileError
+from multicam_drive.models.errors import DatasetError, ModelFileError
 
 DEFAULT_IMAGES = 6400
 DEFAULT_VAL_FRAMES = 1200
@@ -63,8 +65,8 @@ class UsageError(ValueError):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `multicam-drive train-e2e`."""
-    from models.baselines import FREEZE
-    from multicam_drive.e2e import POLICIES
+    from multicam_drive.core.e2e import POLICIES
+    from multicam_drive.models.baselines import FREEZE
 
     parser.add_argument('--policy', required=True, choices=POLICIES)
     parser.add_argument('--data', required=True, help='data set folder (docs/DATASET.md)')
@@ -115,8 +117,8 @@ def run(args: argparse.Namespace) -> int:
 
 def load_frames(split, name: str, frames: np.ndarray) -> np.ndarray:
     """uint8 (B, ncam, H, W, 3) images of ``frames`` in the policy's camera order."""
-    from models.data import CAMERAS
-    from multicam_drive.e2e import spec
+    from multicam_drive.core.e2e import spec
+    from multicam_drive.models.data import CAMERAS
 
     frames = np.asarray(frames, dtype=np.int64)
     cams = spec(name).cameras
@@ -131,8 +133,8 @@ def load_frames(split, name: str, frames: np.ndarray) -> np.ndarray:
 
 
 def split_targets(split, name: str) -> dict[str, np.ndarray]:
-    """``multicam_drive.e2e.labels`` of every frame of ``split``."""
-    from multicam_drive.e2e import labels
+    """``multicam_drive.core.e2e.labels`` of every frame of ``split``."""
+    from multicam_drive.core.e2e import labels
 
     arrays = {k: split.labels[k] for k in ('steering', 'command', 'bottom')}
     arrays['height'] = split.height
@@ -178,7 +180,7 @@ def collision_pos_weight(target: np.ndarray) -> float | None:
 # ---------------------------------------------------------------- training
 
 def _build(args):
-    from models.baselines import build_policy
+    from multicam_drive.models.baselines import build_policy
 
     if args.policy != 'five_action' and (args.init or args.freeze):
         raise UsageError('--init and --freeze apply to --policy five_action only')
@@ -194,7 +196,7 @@ def _predict(net, split, name: str, frames: np.ndarray) -> np.ndarray:
     """Raw outputs (N, 3, K) of ``net`` on ``frames`` of ``split``."""
     import torch
 
-    from multicam_drive.e2e import preprocess_batch
+    from multicam_drive.core.e2e import preprocess_batch
 
     net.eval()
     outs = []
@@ -210,7 +212,7 @@ def _validate(net, split, name: str, targets: dict, max_frames: int | None,
               pos_weight: float | None) -> dict:
     import torch
 
-    from models.evaluate_offline import policy_metrics
+    from multicam_drive.models.evaluate_offline import policy_metrics
 
     if len(split) == 0:
         return {}
@@ -231,11 +233,11 @@ def train_e2e(args: argparse.Namespace) -> dict:
     import torch
     from tqdm import tqdm
 
-    from models.augment import augment_images
-    from models.checkpoint import save_checkpoint
-    from models.data import Dataset, split_seeds
-    from models.train import write_curves
-    from multicam_drive.e2e import mirror, preprocess_batch
+    from multicam_drive.core.e2e import mirror, preprocess_batch
+    from multicam_drive.models.augment import augment_images
+    from multicam_drive.models.checkpoint import save_checkpoint
+    from multicam_drive.models.data import Dataset, split_seeds
+    from multicam_drive.models.train import write_curves
 
     if args.batch < 1:
         raise UsageError(f'--batch {args.batch}: must be >= 1')
@@ -336,7 +338,7 @@ def train_e2e(args: argparse.Namespace) -> dict:
                'train_frames': len(train), 'val_frames': len(val), 'train_seeds': train_seeds,
                'val_seeds': val_seeds, 'metrics': metrics}
     if not args.no_export:
-        from models.export import export_e2e
+        from multicam_drive.models.export import export_e2e
 
         res = export_e2e(ckpt_path, out_dir / f'e2e_{name}.onnx')
         summary['onnx'] = res['onnx']

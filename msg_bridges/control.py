@@ -15,8 +15,8 @@ from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from std_msgs.msg import Header
 
-from msg_bridges.errors import BridgeError
-from msg_bridges.results import Stamp, read_header
+from multicam_drive.msg_bridges.errors import BridgeError
+from multicam_drive.msg_bridges.results import Stamp, read_header
 
 DIAG_OK, DIAG_WARN, DIAG_ERROR, DIAG_STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN,
                                               DiagnosticStatus.ERROR, DiagnosticStatus.STALE)

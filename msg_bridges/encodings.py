@@ -6,7 +6,8 @@ cv_bridge's ``getCvType`` (here :func:`cv_type`: numpy dtype + channel count).
 
 Generic OpenCV-style encodings are parsed as cv_bridge does: ``'8UC3'`` -> uint8, 3 channels;
 ``'8UC'`` and ``'8U'`` -> 1 channel; any channel count 1..512 (``CV_CN_MAX``) is accepted.
-Unknown encodings raise :class:`msg_bridges.errors.BridgeError` with kind ``'encoding'``.
+Unknown encodings raise :class:`multicam_drive.msg_bridges.errors.BridgeError` with kind
+``'encoding'``.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from msg_bridges.errors import BridgeError
+from multicam_drive.msg_bridges.errors import BridgeError
 
 RGB8 = 'rgb8'
 RGBA8 = 'rgba8'

@@ -14,7 +14,8 @@ the same channel count (plain ``convertTo``, no scaling except 8<->16 bit); ever
 :class:`BridgeError` kind ``'conversion'``. 8->16 bit scales by 65535/255, 16->8 by 255/65535
 (rounded, saturated), as cv_bridge does.
 
-Every bad input raises :class:`msg_bridges.errors.BridgeError` (kinds ``'encoding'``, ``'size'``,
+Every bad input raises :class:`multicam_drive.msg_bridges.errors.BridgeError` (kinds
+``'encoding'``, ``'size'``,
 ``'step'``, ``'shape'``, ``'dtype'``, ``'type'``, ``'format'``, ``'decode'``, ``'encode'``,
 ``'conversion'``); no ``IndexError`` / ``cv2.error`` leaks out.
 """
@@ -28,8 +29,8 @@ import numpy as np
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Header
 
-from msg_bridges import encodings as enc
-from msg_bridges.errors import BridgeError
+from multicam_drive.msg_bridges import encodings as enc
+from multicam_drive.msg_bridges.errors import BridgeError
 
 __all__ = ['BridgeTypeError', 'image_to_numpy', 'numpy_to_image', 'image_to_rgb8',
            'compressed_to_numpy', 'compressed_to_rgb8', 'numpy_to_compressed', 'convert_encoding',

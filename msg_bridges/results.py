@@ -27,7 +27,8 @@ The bottom-pixel row is relative to an image of height H that the message does n
 consumers take H as a parameter (``image_height``, the model input height) and every row
 must lie in [0, H-1].
 
-Every decoder raises :class:`~msg_bridges.errors.BridgeError` with a message naming the field
+Every decoder raises :class:`~multicam_drive.msg_bridges.errors.BridgeError` with a message naming
+the field
 and the offending value; nothing else escapes.
 """
 from __future__ import annotations
@@ -39,9 +40,9 @@ import numpy as np
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Header
 
-from msg_bridges.errors import BridgeError
-from multicam_drive.controller import BRANCHES, Decision
-from multicam_drive.indicators import COMMANDS, Indicators
+from multicam_drive.core.controller import BRANCHES, Decision
+from multicam_drive.core.indicators import COMMANDS, Indicators
+from multicam_drive.msg_bridges.errors import BridgeError
 
 _IND_KEYS = tuple(Indicators.__dataclass_fields__)
 DECISION_FIELDS = ('branch', 'side', 'steering', 'velocity_scale',

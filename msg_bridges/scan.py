@@ -1,4 +1,4 @@
-"""``multicam_drive.scan.Scan`` <-> ``sensor_msgs/LaserScan``.
+"""``multicam_drive.core.scan.Scan`` <-> ``sensor_msgs/LaserScan``.
 
 Layout: angles in the header's frame (``scan_frame``, the vehicle frame), counter-clockwise
 from ``angle_min`` in steps of ``angle_increment``; ``ranges`` in metres with +inf = no
@@ -14,9 +14,9 @@ import numpy as np
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Header
 
-from msg_bridges.errors import BridgeError
-from msg_bridges.results import Stamp, read_header
-from multicam_drive.scan import Scan
+from multicam_drive.core.scan import Scan
+from multicam_drive.msg_bridges.errors import BridgeError
+from multicam_drive.msg_bridges.results import Stamp, read_header
 
 MAX_RAYS = 65536
 

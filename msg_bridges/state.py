@@ -20,8 +20,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header, String
 
-from msg_bridges.errors import BridgeError
-from msg_bridges.image import image_to_numpy, numpy_to_image
+from multicam_drive.msg_bridges.errors import BridgeError
+from multicam_drive.msg_bridges.image import image_to_numpy, numpy_to_image
 
 
 def camera_info_msg(info: dict, header: Header) -> CameraInfo:

@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import BIN
-from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
+
+from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -33,9 +34,9 @@ def make_bag(path: Path, topics=('/left/image_raw', '/center/image_raw', '/right
              triples: int = 40) -> Path:
     from rclpy.serialization import serialize_message
 
-    from msg_bridges.image import numpy_to_image
-    from msg_bridges.results import make_header
-    from multicam_drive.bagio import write_bag
+    from multicam_drive.bags.rosbag2 import write_bag
+    from multicam_drive.msg_bridges.image import numpy_to_image
+    from multicam_drive.msg_bridges.results import make_header
 
     rng = np.random.default_rng(0)
     img = rng.integers(0, 256, (128, 160, 3), dtype=np.uint8)
@@ -66,7 +67,7 @@ def _copy(bag: Path, dst: Path) -> Path:
 
 
 def test_good_bag_reads(good_bag):
-    from multicam_drive.bench import read_triples
+    from multicam_drive.tools.bench_graph import read_triples
 
     triples = read_triples(good_bag)
     assert len(triples) == 40 and all(len(t) == 3 for t in triples)

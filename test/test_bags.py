@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 from conftest import spin_until
 
-from multicam_drive.bagio import (
+from multicam_drive.bags.rosbag2 import (
     BagError,
     PlaybackClock,
     bag_info,

@@ -1,9 +1,10 @@
-"""msg_bridges.encodings: sensor_msgs image_encodings helpers and cv_bridge getCvType parsing."""
+"""multicam_drive.msg_bridges.encodings: sensor_msgs image_encodings helpers and cv_bridge
+getCvType parsing."""
 import numpy as np
 import pytest
 
-from msg_bridges import BridgeError
-from msg_bridges import encodings as enc
+from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.msg_bridges import encodings as enc
 
 # (encoding, dtype, channels, bit_depth, color, mono, bayer, alpha)
 NAMED = [

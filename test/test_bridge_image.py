@@ -1,4 +1,5 @@
-"""msg_bridges.image: cv_bridge's own test cases ported case for case, plus own edge cases.
+"""multicam_drive.msg_bridges.image: cv_bridge's own test cases ported case for case, plus own edge
+cases.
 
 Every test names its origin in its docstring: ``Port of <file> <test>`` (ros-perception/
 vision_opencv cv_bridge/test/...) or ``Own``. Where cv_bridge raises CvBridgeError /
@@ -13,9 +14,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sensor_msgs.msg import CompressedImage, Image
 
-from msg_bridges import BridgeError
-from msg_bridges import encodings as enc
-from msg_bridges.image import (
+from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.msg_bridges import encodings as enc
+from multicam_drive.msg_bridges.image import (
     BridgeTypeError,
     compressed_dims,
     compressed_to_numpy,

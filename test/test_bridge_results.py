@@ -6,9 +6,11 @@ import pytest
 from geometry_msgs.msg import Twist, TwistStamped
 from sensor_msgs.msg import JointState
 
-from msg_bridges import BridgeError
-from msg_bridges.control import msg_to_velocity, velocity_to_msg
-from msg_bridges.results import (
+from multicam_drive.core.controller import decide
+from multicam_drive.core.indicators import compute_indicators
+from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.msg_bridges.control import msg_to_velocity, velocity_to_msg
+from multicam_drive.msg_bridges.results import (
     INDICATOR_FIELDS,
     bottom_pixels_to_msg,
     command_to_msg,
@@ -22,8 +24,6 @@ from msg_bridges.results import (
     read_header,
     steering_to_msg,
 )
-from multicam_drive.controller import decide
-from multicam_drive.indicators import compute_indicators
 
 H = 128
 

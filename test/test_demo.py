@@ -10,9 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 
-from multicam_drive import demo, report
+from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
+from multicam_drive.tools import demo
+from multicam_drive.tools import demo_report as report
 
 BIN = Path(sys.executable).parent
 METRIC_KEYS = ('interventions', 'missed_intersections', 'driving_length_m', 'driving_time_s',

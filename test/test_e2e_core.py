@@ -1,14 +1,14 @@
-"""The e2e policies' pure core (multicam_drive.e2e): hand-computed numbers."""
+"""The e2e policies' pure core (multicam_drive.core.e2e): hand-computed numbers."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from multicam_drive import e2e
+from multicam_drive.core import e2e
 
 
 def test_specs_match_the_table_and_sim_commands():
-    from multicam_drive.indicators import COMMANDS
+    from multicam_drive.core.indicators import COMMANDS
     assert e2e.COMMANDS == COMMANDS
     assert tuple(e2e.SPECS) == e2e.POLICIES
     assert [e2e.SPECS[n].k for n in e2e.POLICIES] == [1, 2, 2, 2, 5]

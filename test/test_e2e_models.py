@@ -10,15 +10,15 @@ import pytest
 import torch
 from test_models_export import _perturb_bn
 
-from models.baselines import FREEZE_LAYERS, build_policy
-from models.checkpoint import load_model, save_checkpoint
-from models.export import export_policy
-from models.networks import PerceptionNet
-from models.runtime import ModelFileError, PolicyRuntime
-from models.synthetic import make_synthetic_dataset
-from models.train_e2e import collision_pos_weight, e2e_loss
-from multicam_drive import cli
-from multicam_drive.e2e import POLICIES, SPECS, preprocess
+from multicam_drive.core.e2e import POLICIES, SPECS, preprocess
+from multicam_drive.models.baselines import FREEZE_LAYERS, build_policy
+from multicam_drive.models.checkpoint import load_model, save_checkpoint
+from multicam_drive.models.export import export_policy
+from multicam_drive.models.networks import PerceptionNet
+from multicam_drive.models.runtime import ModelFileError, PolicyRuntime
+from multicam_drive.models.synthetic import make_synthetic_dataset
+from multicam_drive.models.train_e2e import collision_pos_weight, e2e_loss
+from multicam_drive.tools import cli
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -95,7 +95,7 @@ def test_runtime_rejects_bad_files(tmp_path):
 
 
 def test_runtime_rejects_perception_model(tmp_path):
-    from models_fixture import export_random_models
+    from helpers.models_fixture import export_random_models
 
     models = export_random_models(tmp_path)
     with pytest.raises(ModelFileError, match='metadata policy'):

@@ -15,9 +15,9 @@ from conftest import NodeProcess, matched, spin_until
 from geometry_msgs.msg import Twist
 from sensor_msgs.msg import Image, JointState
 
-from drive_nodes.common import COMMAND_QOS, SENSOR_PUB_QOS
-from msg_bridges.image import numpy_to_image
-from msg_bridges.results import command_to_msg, make_header
+from multicam_drive.drive_nodes.common import COMMAND_QOS, SENSOR_PUB_QOS
+from multicam_drive.msg_bridges.image import numpy_to_image
+from multicam_drive.msg_bridges.results import command_to_msg, make_header
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -29,7 +29,7 @@ TIMEOUT = 0.4
 def tiny_pilotnet(tmp_path_factory):
     import torch
 
-    from models.export import export_module
+    from multicam_drive.models.export import export_module
 
     class Tiny(torch.nn.Module):
         def forward(self, image):

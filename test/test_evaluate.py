@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from test_e2e_node import tiny_pilotnet  # noqa: F401  (pytest fixture)
 
-from multicam_drive import benchmark_report, evaluate, graph
-from multicam_drive.cli import main
+from multicam_drive import graph
+from multicam_drive.tools import benchmark_report, evaluate
+from multicam_drive.tools.cli import main
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -223,7 +224,7 @@ def test_tiny_run_through_the_real_graph(tmp_path, monkeypatch, tiny_pilotnet): 
 def test_stale_transitions_flag_a_graph_that_fell_behind(tmp_path):
     """The driver logs 'stopping: stale' on each transition (SupervisedDriver.step); a sound
     lock-stepped episode has one, at its end. Counted over drive_controller and e2e_policy."""
-    from drive_nodes import drive_controller
+    from multicam_drive.drive_nodes import drive_controller
 
     assert "f'stopping: {state}'" in open(drive_controller.__file__).read()
     logs = tmp_path / 'logs'
@@ -266,7 +267,7 @@ def test_sigterm_stops_every_graph_and_resume_goes_on(tmp_path, monkeypatch):
     monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
     out = tmp_path / 'eval'
     proc = subprocess.Popen(
-        [sys.executable, '-m', 'multicam_drive.cli', 'evaluate', '--policies', 'ours',
+        [sys.executable, '-m', 'multicam_drive.tools.cli', 'evaluate', '--policies', 'ours',
          '--tasks', 'no_map', '--scenarios', 'simple', '--runs', '2', '--duration', '120',
          '--perception', 'oracle', '--out', str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -292,7 +293,7 @@ def test_sigterm_stops_every_graph_and_resume_goes_on(tmp_path, monkeypatch):
 def test_reuse_takes_earlier_runs_except_the_rerun_policies(tmp_path, monkeypatch):
     """--reuse REPORT: the baselines' episodes come from an earlier report.json and are not
     run (pilotnet's model file is missing, so running it would fail the episode)."""
-    from multicam_drive.evaluate import plan, plan_avoidance, reuse_results
+    from multicam_drive.tools.evaluate import plan, plan_avoidance, reuse_results
 
     run = {'seed': 100, 'scenario': 'simple', 'task': 'no_map', 'driving_length_m': 12.5,
            'driving_time_s': 20.0, 'interventions': 1, 'wall_time_s': 3.0,

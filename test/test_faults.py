@@ -26,23 +26,23 @@ import pytest
 from conftest import NodeProcess, matched, spin_until
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist
-from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Bool
 
-from drive_nodes.common import COMMAND_QOS, RESULT_QOS, SENSOR_QOS
-from msg_bridges.image import numpy_to_image
-from msg_bridges.results import (
+from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
+from multicam_drive.core.camera import CAMERA_NAMES
+from multicam_drive.drive_nodes.common import COMMAND_QOS, RESULT_QOS, SENSOR_QOS
+from multicam_drive.graph import rss_mb
+from multicam_drive.msg_bridges.image import numpy_to_image
+from multicam_drive.msg_bridges.results import (
     bottom_pixels_to_msg,
     intersection_to_msg,
     make_header,
     steering_to_msg,
 )
-from multicam_drive.camera import CAMERA_NAMES
-from multicam_drive.graph import rss_mb
 
 pytestmark = pytest.mark.timeout(240)
 NS = 1_000_000_000

@@ -1,7 +1,7 @@
 """FrameMatcher: stamp matching, waiting, approximate matches, fallback, clock jumps."""
 import numpy as np
 
-from multicam_drive.fusion import FrameMatcher, OdomHistory, fresh
+from multicam_drive.core.fusion import FrameMatcher, OdomHistory, fresh
 
 R = np.zeros(4)
 

@@ -12,11 +12,15 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 
-from msg_bridges import BridgeError
-from msg_bridges.results import bottom_pixels_to_msg, make_header, msg_to_bottom_pixels
-from multicam_drive.fuzz import (
+from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
+from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.msg_bridges.results import (
+    bottom_pixels_to_msg,
+    make_header,
+    msg_to_bottom_pixels,
+)
+from multicam_drive.tools.fuzz import (
     TOPICS,
     check_one,
     count_log_lines,

@@ -10,10 +10,10 @@ import types
 from pathlib import Path
 
 import pytest
-from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 
+from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from multicam_drive import graph
-from multicam_drive.cli import main
+from multicam_drive.tools.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 ROBOT_YAML = ROOT / 'config' / 'robot.yaml'
@@ -218,10 +218,10 @@ def test_schema_matches_the_running_nodes_declarations():
     """The ranges read from the source are the ones the nodes really declare."""
     import rclpy
 
-    from drive_nodes.demo_recorder import DemoRecorder
-    from drive_nodes.drive_controller import DriveController
-    from drive_nodes.e2e_policy import E2EPolicy
-    from drive_nodes.indicator_fusion import IndicatorFusion
+    from multicam_drive.drive_nodes.drive_controller import DriveController
+    from multicam_drive.drive_nodes.e2e_policy import E2EPolicy
+    from multicam_drive.drive_nodes.indicator_fusion import IndicatorFusion
+    from multicam_drive.drive_nodes.sim.demo_recorder import DemoRecorder
 
     rclpy.init(args=['--ros-args', '-p', 'out_dir:=/tmp'])
     try:
@@ -419,8 +419,8 @@ def test_up_starts_the_robot_graph_and_stops_on_ctrl_c(tmp_path, onnx_models):  
 def test_node_defaults_equal_the_core_defaults():
     """The nodes declare literals (the schema is read from source); they must be the
     dataclass defaults the core and the offline tools use."""
-    from multicam_drive.controller import ControllerParams
-    from multicam_drive.indicators import IndicatorParams
+    from multicam_drive.core.controller import ControllerParams
+    from multicam_drive.core.indicators import IndicatorParams
 
     fusion = graph.node_schema('indicator_fusion')
     ctrl = graph.node_schema('drive_controller')

@@ -15,7 +15,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from multicam_drive.controller import (
+from multicam_drive.core.controller import (
     CommandShaper,
     ControllerParams,
     DriveSupervisor,
@@ -24,7 +24,7 @@ from multicam_drive.controller import (
     decide,
     hold_of,
 )
-from multicam_drive.indicators import (
+from multicam_drive.core.indicators import (
     FreeSpaceMemory,
     IndicatorParams,
     compute_indicators,
@@ -492,7 +492,7 @@ def test_supervisor_uses_the_steering_of_the_indicators_frame():
 
 def test_one_column_spike_at_the_bumper_is_dropped_two_columns_are_kept():
     """drop_column_spikes on hand-made rows (H 128: the bottom quarter starts at row 96)."""
-    from multicam_drive.indicators import drop_column_spikes
+    from multicam_drive.core.indicators import drop_column_spikes
 
     rows = np.full(160, 48.0, dtype=np.float32)
     one = rows.copy()

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from models.checkpoint import save_checkpoint
-from models.data import Dataset
-from models.networks import MapNet, MapNetExport, PerceptionExport, PerceptionNet
-from models.runtime import CommandRuntime, ModelFileError, PerceptionRuntime
-from models.synthetic import make_synthetic_dataset
-from multicam_drive import cli
+from multicam_drive.models.checkpoint import save_checkpoint
+from multicam_drive.models.data import Dataset
+from multicam_drive.models.networks import MapNet, MapNetExport, PerceptionExport, PerceptionNet
+from multicam_drive.models.runtime import CommandRuntime, ModelFileError, PerceptionRuntime
+from multicam_drive.models.synthetic import make_synthetic_dataset
+from multicam_drive.tools import cli
 
 
 def _perturb_bn(net: torch.nn.Module, gen: torch.Generator) -> None:
@@ -202,7 +202,7 @@ class _MeanColumnCommand:
 def test_heading_offset_accuracy_rotates_about_the_vehicle():
     """A straight route ahead (label go_forward) stays ahead at 5 deg off; at 20 deg its far
     end swings 12 px sideways, so the stand-in reads a turn on both signs."""
-    from models.evaluate_offline import heading_offset_accuracy
+    from multicam_drive.models.evaluate_offline import heading_offset_accuracy
 
     maps = np.zeros((4, 50, 50), np.uint8)
     maps[:, 0:50, 24:26] = 1
@@ -217,7 +217,7 @@ def test_onnx_import_rebuilds_a_trainable_network(exported, data160):
     """--init perception.onnx: the folded encoder BatchNorms are rebuilt from a calibration
     batch, so the rebuilt net computes what the ONNX file computes in eval mode, and in
     train mode on that batch (batch statistics = the rebuilt running statistics)."""
-    from models.onnx_import import perception_from_onnx
+    from multicam_drive.models.onnx_import import perception_from_onnx
 
     ck, onnx_dir = exported
     split = Dataset(data160).subset([1, 2, 3])
@@ -232,7 +232,7 @@ def test_onnx_import_rebuilds_a_trainable_network(exported, data160):
     heads = [k for k in ref if not k.startswith('encoder.')]
     assert all(torch.equal(state[k], ref[k]) for k in heads)
     x = torch.from_numpy(images)
-    from models.networks import normalize_images
+    from multicam_drive.models.networks import normalize_images
 
     with torch.no_grad():
         want = orig.encoder(normalize_images(x))

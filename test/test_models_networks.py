@@ -9,11 +9,23 @@ import numpy as np
 import pytest
 import torch
 
-from models.augment import augment_images, flip_bottom, rotate_maps, rotate_maps_by, shift_maps
-from models.data import Dataset, load_npz_mmap, split_seeds
-from models.errors import DatasetError
-from models.networks import MapNet, MapNetExport, PerceptionExport, PerceptionNet, build_from_config
-from models.synthetic import make_synthetic_dataset
+from multicam_drive.models.augment import (
+    augment_images,
+    flip_bottom,
+    rotate_maps,
+    rotate_maps_by,
+    shift_maps,
+)
+from multicam_drive.models.data import Dataset, load_npz_mmap, split_seeds
+from multicam_drive.models.errors import DatasetError
+from multicam_drive.models.networks import (
+    MapNet,
+    MapNetExport,
+    PerceptionExport,
+    PerceptionNet,
+    build_from_config,
+)
+from multicam_drive.models.synthetic import make_synthetic_dataset
 
 
 @pytest.mark.parametrize('width,height', [(160, 128), (224, 192)])
@@ -146,8 +158,8 @@ def test_rotate_maps_is_the_crop_seen_with_another_heading():
 
 
 def test_runtime_import_does_not_import_torch():
-    code = ('import sys, models, models.runtime; '
-            'print("torch" in sys.modules, models.runtime.default_perception_path().name)')
+    code = ('import sys, multicam_drive.models, multicam_drive.models.runtime as rt; '
+            'print("torch" in sys.modules, rt.default_perception_path().name)')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          check=True).stdout.split()
     assert out == ['False', 'perception.onnx']

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import torch
 
-from models.synthetic import make_synthetic_dataset
-from models.train import best_threshold
-from multicam_drive import cli
+from multicam_drive.models.synthetic import make_synthetic_dataset
+from multicam_drive.models.train import best_threshold
+from multicam_drive.tools import cli
 
 BIN = Path(sys.executable).parent
 TINY = ['--batch-size', '8', '--no-progress', '--threads', '1']
@@ -144,7 +144,7 @@ def test_torchrun_two_ranks(tiny_data, tmp_path):
     env = {**os.environ, 'OMP_NUM_THREADS': '1'}
     proc = subprocess.run(
         [str(BIN / 'torchrun'), '--standalone', '--nproc_per_node', '2', '-m',
-         'multicam_drive.cli', 'train', '--data', str(tiny_data), '--out', str(out),
+         'multicam_drive.tools.cli', 'train', '--data', str(tiny_data), '--out', str(out),
          '--max-steps', '2', *TINY], capture_output=True, text=True, timeout=240, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     for rank in (0, 1):

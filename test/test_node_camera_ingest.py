@@ -14,14 +14,14 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image
 
-from drive_nodes.common import SENSOR_QOS
-from msg_bridges.image import (
+from multicam_drive.drive_nodes.common import SENSOR_QOS
+from multicam_drive.msg_bridges.image import (
     compressed_to_rgb8,
     image_to_numpy,
     numpy_to_compressed,
     numpy_to_image,
 )
-from msg_bridges.results import make_header
+from multicam_drive.msg_bridges.results import make_header
 
 pytestmark = pytest.mark.timeout(240)
 NS = 1_000_000_000

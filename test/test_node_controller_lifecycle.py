@@ -12,10 +12,10 @@ from geometry_msgs.msg import Twist, TwistStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from drive_nodes.common import COMMAND_QOS, RESULT_QOS
-from msg_bridges.results import indicators_to_msg, make_header, steering_to_msg
-from multicam_drive.controller import decide
-from multicam_drive.indicators import compute_indicators
+from multicam_drive.core.controller import decide
+from multicam_drive.core.indicators import compute_indicators
+from multicam_drive.drive_nodes.common import COMMAND_QOS, RESULT_QOS
+from multicam_drive.msg_bridges.results import indicators_to_msg, make_header, steering_to_msg
 
 pytestmark = pytest.mark.timeout(120)
 FREE = np.full(160, 32.0)

@@ -13,22 +13,22 @@ import numpy as np
 import pytest
 from conftest import BIN, NodeProcess, matched, publish_until, spin_until
 from diagnostic_msgs.msg import DiagnosticArray
-from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from sensor_msgs.msg import Image, JointState, LaserScan
 
-from drive_nodes.common import RESULT_QOS, SENSOR_QOS
-from models.runtime import PerceptionRuntime
-from msg_bridges.image import image_to_numpy, image_to_rgb8, numpy_to_image
-from msg_bridges.results import (
+from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
+from multicam_drive.core.camera import CAMERA_NAMES, CAMERA_YAWS_DEG, PinholeCamera
+from multicam_drive.core.overlay import draw_overlay
+from multicam_drive.core.scan import ScanGeometry
+from multicam_drive.drive_nodes.common import RESULT_QOS, SENSOR_QOS
+from multicam_drive.models.runtime import PerceptionRuntime
+from multicam_drive.msg_bridges.image import image_to_numpy, image_to_rgb8, numpy_to_image
+from multicam_drive.msg_bridges.results import (
     make_header,
     msg_to_bottom_pixels,
     msg_to_intersection,
     msg_to_steering,
 )
-from msg_bridges.scan import msg_to_scan
-from multicam_drive.camera import CAMERA_NAMES, CAMERA_YAWS_DEG, PinholeCamera
-from multicam_drive.overlay import draw_overlay
-from multicam_drive.scan import ScanGeometry
+from multicam_drive.msg_bridges.scan import msg_to_scan
 
 pytestmark = pytest.mark.timeout(240)
 NS = 1_000_000_000
@@ -301,9 +301,10 @@ def test_help_lists_topics_and_parameters():
 
 def test_nodes_never_import_torch(onnx_models):  # noqa: F811
     code = ('import sys, numpy as np\n'
-            'import drive_nodes.perception, drive_nodes.camera_ingest, '
-            'drive_nodes.route_command\n'
-            'from models.runtime import PerceptionRuntime, CommandRuntime\n'
+            'import multicam_drive.drive_nodes.perception\n'
+            'import multicam_drive.drive_nodes.camera_ingest\n'
+            'import multicam_drive.drive_nodes.route_command\n'
+            'from multicam_drive.models.runtime import PerceptionRuntime, CommandRuntime\n'
             f'PerceptionRuntime({str(onnx_models.perception)!r}).infer('
             'np.zeros((128, 160, 3), np.uint8))\n'
             f'CommandRuntime({str(onnx_models.mapnet)!r}).infer(np.zeros((50, 50), np.uint8))\n'

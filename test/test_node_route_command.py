@@ -7,13 +7,13 @@ import subprocess
 import numpy as np
 import pytest
 from conftest import BIN, NodeProcess, matched, publish_until, spin_until
-from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from sensor_msgs.msg import Image, JointState
 
-from drive_nodes.common import COMMAND_QOS
-from models.runtime import COMMANDS, CommandRuntime
-from msg_bridges.image import numpy_to_image
-from msg_bridges.results import make_header, msg_to_command
+from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
+from multicam_drive.drive_nodes.common import COMMAND_QOS
+from multicam_drive.models.runtime import COMMANDS, CommandRuntime
+from multicam_drive.msg_bridges.image import numpy_to_image
+from multicam_drive.msg_bridges.results import make_header, msg_to_command
 
 pytestmark = pytest.mark.timeout(180)
 NS = 1_000_000_000

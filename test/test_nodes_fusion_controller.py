@@ -21,8 +21,8 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Bool
 
-from drive_nodes.common import COMMAND_QOS, RESULT_QOS
-from msg_bridges.results import (
+from multicam_drive.drive_nodes.common import COMMAND_QOS, RESULT_QOS
+from multicam_drive.msg_bridges.results import (
     INDICATOR_FIELDS,
     bottom_pixels_to_msg,
     command_to_msg,

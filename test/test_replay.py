@@ -11,7 +11,7 @@ period, so a center frame can be fused with the previous side frame while the si
 frame is still in flight).
 
 The perception model is a small hand-built ONNX graph (:func:`build_free_space_model`), not
-the seeded random network of ``models_fixture`` (whose outputs are the same for every sim
+the seeded random network of ``helpers.models_fixture`` (whose outputs are the same for every sim
 image, so every command would be the same) and not trained weights (the test must not
 depend on them): per column, the bottom pixel is the top of the unbroken run of grey
 (low-saturation, i.e. ground) pixels above the image's bottom edge; steering is
@@ -22,7 +22,7 @@ Matching: a probe logs ``indicators`` (header stamp = the source frame's stamp) 
 ``cmd_vel`` in arrival order, and keeps each frame's indicators and center steering by stamp.
 The controller answers each indicators message at once with Algorithm 1 on it and the newest
 center steering it has; arrival order across topics is not reliable (the probe may see an
-answer before its indicators), so :func:`multicam_drive.replay.attribute` gives each command
+answer before its indicators), so :func:`helpers.replay.attribute` gives each command
 to the nearby frame whose Algorithm 1 command (with a steering frame within 3 frames, the
 frame's own first) it equals. Start-up and watchdog zeros, and a rate-limited command right
 after one, explain no frame and answer none.
@@ -64,10 +64,7 @@ import numpy as np
 import pytest
 from conftest import matched, spin_until
 
-from multicam_drive.bagio import bag_info
-from multicam_drive.controller import ControllerParams, ShaperParams
-from multicam_drive.indicators import Indicators
-from multicam_drive.replay import (
+from helpers.replay import (
     CMD,
     IND,
     Answer,
@@ -76,6 +73,9 @@ from multicam_drive.replay import (
     expected_command,
     shifted,
 )
+from multicam_drive.bags.rosbag2 import bag_info
+from multicam_drive.core.controller import ControllerParams, ShaperParams
+from multicam_drive.core.indicators import Indicators
 
 TOL = 1e-9
 SIM_DURATION_S = 6.0            # 120 lockstep steps of 0.05 s
@@ -212,7 +212,7 @@ def test_compare_matches_by_stamp_and_applies_the_tolerance():
 
 
 def test_free_space_model_follows_the_image(tmp_path):
-    from models.runtime import PerceptionRuntime
+    from multicam_drive.models.runtime import PerceptionRuntime
 
     rt = PerceptionRuntime(build_free_space_model(tmp_path / 'fs.onnx'))
     img = np.zeros((2, 128, 160, 3), np.uint8)
@@ -258,8 +258,8 @@ class Probe:
         self.steering: dict[int, float] = {}
 
     def _on_ind(self, msg) -> None:
-        from msg_bridges.results import msg_to_indicators
-        from multicam_drive.controller import hold_of
+        from multicam_drive.core.controller import hold_of
+        from multicam_drive.msg_bridges.results import msg_to_indicators
 
         stamp, ind, dec = msg_to_indicators(msg)
         self.events.append((IND, stamp.ns))
@@ -270,7 +270,7 @@ class Probe:
         self.events.append((CMD, msg.linear.x, msg.angular.z))
 
     def _on_steer(self, msg) -> None:
-        from msg_bridges.results import msg_to_steering
+        from multicam_drive.msg_bridges.results import msg_to_steering
 
         stamp, s = msg_to_steering(msg)
         self.steering.setdefault(stamp.ns, s)

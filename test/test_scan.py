@@ -1,4 +1,5 @@
-"""multicam_drive.scan (bottom pixels -> ranges) and msg_bridges.scan (LaserScan layout)."""
+"""multicam_drive.core.scan (bottom pixels -> ranges) and multicam_drive.msg_bridges.scan
+(LaserScan layout)."""
 from __future__ import annotations
 
 import math
@@ -7,11 +8,11 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import LaserScan
 
-from msg_bridges import BridgeError
-from msg_bridges.results import make_header
-from msg_bridges.scan import msg_to_scan, scan_to_msg
-from multicam_drive.camera import MOUNT_HEIGHT_M, PinholeCamera, rig
-from multicam_drive.scan import ScanGeometry, column_ranges
+from multicam_drive.core.camera import MOUNT_HEIGHT_M, PinholeCamera, rig
+from multicam_drive.core.scan import ScanGeometry, column_ranges
+from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.msg_bridges.results import make_header
+from multicam_drive.msg_bridges.scan import msg_to_scan, scan_to_msg
 
 W, H = 160, 128
 FX = (W / 2) / math.tan(math.radians(30.0))          # 138.564 px

@@ -8,7 +8,7 @@ os.environ.setdefault('MUJOCO_GL', 'egl')
 
 import cv2  # noqa: E402
 
-from multicam_drive.cli import main  # noqa: E402
+from multicam_drive.tools.cli import main  # noqa: E402
 
 
 def test_sim_bench_json(capsys):

@@ -11,7 +11,7 @@ os.environ.setdefault('MUJOCO_GL', 'egl')
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from multicam_drive.camera import STEREO_BASELINE_M, STEREO_NAMES, stereo_pair  # noqa: E402
+from multicam_drive.core.camera import STEREO_BASELINE_M, STEREO_NAMES, stereo_pair  # noqa: E402
 from multicam_drive.sim import SimEnv  # noqa: E402
 from multicam_drive.sim import world as W  # noqa: E402
 from multicam_drive.sim.expert import Expert, StraightPolicy  # noqa: E402
@@ -72,8 +72,8 @@ def test_stereo_off_renders_three_cameras_and_on_changes_none_of_them():
 
 
 def test_dataset_stereo_writes_the_stereo_key(tmp_path, capsys):
-    from multicam_drive.cli import main
     from multicam_drive.sim.dataset import load_shard, read_meta
+    from multicam_drive.tools.cli import main
 
     out = tmp_path / 'd'
     assert main(['dataset', '--out', str(out), '--frames', '3', '--seed', '2', '--scenario',
@@ -185,7 +185,7 @@ def test_sim_vehicle_stereo_avoid_and_trajectory_over_dds(ros_node_62, start_nod
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import CameraInfo, Image
 
-    from drive_nodes.common import COMMAND_QOS, SENSOR_QOS
+    from multicam_drive.drive_nodes.common import COMMAND_QOS, SENSOR_QOS
 
     node = ros_node_62
     traj, metrics = tmp_path / 'traj.jsonl', tmp_path / 'metrics.jsonl'
@@ -246,7 +246,7 @@ def test_sim_vehicle_stereo_avoid_and_trajectory_over_dds(ros_node_62, start_nod
 
 
 def test_expert_check_cli_runs_the_avoid_task(capsys):
-    from multicam_drive.cli import main
+    from multicam_drive.tools.cli import main
 
     for policy, avoided in (('expert', 2), ('straight', 0)):
         assert main(['sim', 'expert-check', '--seeds', '2', '--seed0', '5', '--task', 'avoid',

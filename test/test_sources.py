@@ -1,5 +1,5 @@
-"""multicam_drive.sources (frame preparation, latest-only slot, local sources, triple
-matching) and multicam_drive.overlay, ROS-free."""
+"""multicam_drive.core.sources (frame preparation, latest-only slot, local sources, triple
+matching) and multicam_drive.core.overlay, ROS-free."""
 from __future__ import annotations
 
 import time
@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from multicam_drive.overlay import GREEN, RED, draw_overlay
-from multicam_drive.sources import (
+from multicam_drive.core.overlay import GREEN, RED, draw_overlay
+from multicam_drive.core.sources import (
     CaptureThread,
     FolderSource,
     LatestSlot,

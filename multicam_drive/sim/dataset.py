@@ -72,7 +72,7 @@ def record_shard(job: dict) -> dict:
     """Drive one world and record ``job['frames']`` frames into ``job['path']``."""
     os.environ['LP_NUM_THREADS'] = '1'
     os.environ.setdefault('MUJOCO_GL', 'egl')
-    from multicam_drive.camera import CAMERA_NAMES, STEREO_NAMES
+    from multicam_drive.core.camera import CAMERA_NAMES, STEREO_NAMES
     from multicam_drive.sim import world as W
     from multicam_drive.sim.env import SimEnv
     from multicam_drive.sim.expert import DriftInjector, Expert, OffsetSchedule
@@ -146,7 +146,7 @@ def write_meta(out: Path, shards: list[dict], width: int, height: int,
                stereo: bool = False, lateral_offsets: float = 0.0, extra_obstacles: int = 0,
                road_coloured: float = 0.0) -> dict:
     """Write ``meta.json`` (DATASET.md) for ``shards`` and return it."""
-    from multicam_drive.camera import STEREO_BASELINE_M
+    from multicam_drive.core.camera import STEREO_BASELINE_M
     from multicam_drive.sim.env import MAP_EGO_ROW, MAP_SIZE
 
     meta = {'format': FORMAT, 'width': width, 'height': height,

@@ -16,7 +16,7 @@ import cv2  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
-from multicam_drive.camera import (  # noqa: E402
+from multicam_drive.core.camera import (  # noqa: E402
     CAMERA_NAMES,
     MOUNT_HEIGHT_M,
     STEREO_BASELINE_M,

@@ -111,9 +111,9 @@ def generate_bag(path: Path, frames: int, seed: int = 0, width: int = 160,
     from rclpy.serialization import serialize_message
     from tqdm import tqdm
 
-    from msg_bridges.image import numpy_to_image
-    from msg_bridges.results import make_header
-    from multicam_drive.bagio import write_bag
+    from multicam_drive.bags.rosbag2 import write_bag
+    from multicam_drive.msg_bridges.image import numpy_to_image
+    from multicam_drive.msg_bridges.results import make_header
     from multicam_drive.sim import SimEnv
     from multicam_drive.sim.expert import Expert
 
@@ -141,13 +141,13 @@ def generate_bag(path: Path, frames: int, seed: int = 0, width: int = 160,
 def read_triples(path: str | Path) -> list[tuple]:
     """The bag's (left, center, right) Image messages, matched by header stamp.
 
-    Raises :class:`multicam_drive.bagio.BagError` (file + problem) for a missing, corrupt or
+    Raises :class:`multicam_drive.bags.rosbag2.BagError` (file + problem) for a missing, corrupt or
     truncated bag, camera topics that are absent or of the wrong type, or no complete triple.
     """
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import Image
 
-    from multicam_drive.bagio import BagError, open_reader, select_topics, verify
+    from multicam_drive.bags.rosbag2 import BagError, open_reader, select_topics, verify
 
     reader = open_reader(path)
     try:
@@ -179,15 +179,15 @@ def resolve_models(model: str | None, checkpoint: str | None, work: Path) -> dic
     """ONNX path + the torch module with the same weights (or a random one, flagged)."""
     import torch
 
-    from models.networks import PerceptionExport, PerceptionNet
-    from models.runtime import PerceptionRuntime, default_perception_path
+    from multicam_drive.models.networks import PerceptionExport, PerceptionNet
+    from multicam_drive.models.runtime import PerceptionRuntime, default_perception_path
 
     if model is None and default_perception_path().is_file():
         model = str(default_perception_path())
         pt = default_perception_path().with_suffix('.pt')
         checkpoint = checkpoint or (str(pt) if pt.is_file() else None)
     if model is None:
-        from models.export import export_module
+        from multicam_drive.models.export import export_module
 
         torch.manual_seed(SEED)
         net = PerceptionNet(160, 128).eval()
@@ -203,7 +203,7 @@ def resolve_models(model: str | None, checkpoint: str | None, work: Path) -> dic
                                  'trained weights shipped)'}
     runtime = PerceptionRuntime(model)   # ModelFileError names the file
     if checkpoint:
-        from models.checkpoint import load_model
+        from multicam_drive.models.checkpoint import load_model
 
         net, _ = load_model(checkpoint, 'perception')
         return {'onnx': Path(model), 'torch': PerceptionExport(net).eval(),
@@ -219,7 +219,7 @@ def time_perception(onnx_path: Path, torch_module, frames: np.ndarray, repeats: 
     """ms per frame (batch 1, 1 thread) of ONNX Runtime and torch eager on ``frames``."""
     import torch
 
-    from models.runtime import PerceptionRuntime
+    from multicam_drive.models.runtime import PerceptionRuntime
 
     torch.set_num_threads(1)
     n = max(1, repeats)
@@ -276,7 +276,7 @@ class _Probe:
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import Image, JointState
 
-        from drive_nodes.common import COMMAND_QOS, RESULT_QOS, SENSOR_PUB_QOS
+        from multicam_drive.drive_nodes.common import COMMAND_QOS, RESULT_QOS, SENSOR_PUB_QOS
 
         self.ctx = Context()
         rclpy.init(args=[], context=self.ctx)
@@ -430,15 +430,15 @@ def run_graph(args, triples: list, onnx_path: Path, work: Path) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     """Run the bench; print the figures (JSON with ``--json``). 1 on a bad input / node."""
-    from models.errors import ModelFileError
-    from multicam_drive.bagio import BagError
+    from multicam_drive.bags.rosbag2 import BagError
+    from multicam_drive.models.errors import ModelFileError
 
     os.environ.setdefault('OMP_NUM_THREADS', '1')
     try:
         # inputs are checked before anything is written (a bad bag or model leaves no folder)
         triples = read_triples(args.bag) if args.bag else None
         if args.model:
-            from models.runtime import PerceptionRuntime
+            from multicam_drive.models.runtime import PerceptionRuntime
 
             PerceptionRuntime(args.model)
         work = Path(args.work_dir) if args.work_dir else Path(tempfile.mkdtemp(
@@ -455,7 +455,7 @@ def run(args: argparse.Namespace) -> int:
         del models['torch']
         sim = {}
         if args.sim_steps > 0:
-            from multicam_drive.sim.cli import bench as sim_bench
+            from multicam_drive.tools.sim_tools import bench as sim_bench
 
             s = sim_bench(args.sim_steps, 0, 'complex')
             sim = {'sim_steps_per_s': s['sim_steps_per_s'], 'sim_scenario': s['scenario']}
@@ -487,7 +487,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _rgb(msg) -> np.ndarray:
-    from msg_bridges.image import image_to_rgb8
+    from multicam_drive.msg_bridges.image import image_to_rgb8
 
     return np.ascontiguousarray(image_to_rgb8(msg, 160, 128))
 

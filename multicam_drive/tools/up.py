@@ -52,7 +52,7 @@ def _param(cfg: graph.RobotConfig, node: str, name: str, default):
 
 def _missing_model(cfg: graph.RobotConfig) -> str | None:
     """'<key>: <file> does not exist' for the first missing ONNX file, else None."""
-    from models.runtime import default_mapnet_path, default_perception_path
+    from multicam_drive.models.runtime import default_mapnet_path, default_perception_path
 
     wanted = [('perception', default_perception_path())]
     if cfg.route_map_source:

@@ -1,7 +1,8 @@
 """The demo's outputs from a recording (ROS-free): report.json, report.md, trajectory.png,
 run.mp4.
 
-A recording is what ``drive_nodes.demo_recorder`` writes: ``recording.json`` (per-stamp
+A recording is what ``multicam_drive.drive_nodes.sim.demo_recorder`` writes: ``recording.json``
+(per-stamp
 indicators with their publish times, camera receive times, every cmd_vel with its publish and
 receive times, odometry, route commands, perception inference times, the episode metrics)
 and ``frames.npz`` (every n-th camera triple as JPEG with its bottom-pixel rows).
@@ -20,7 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from multicam_drive.camera import CAMERA_NAMES
+from multicam_drive.core.camera import CAMERA_NAMES
 
 BRANCH_NAMES = ('keep', 'avoid', 'navigate')
 PX_PER_M = 12.0

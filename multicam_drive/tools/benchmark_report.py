@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from multicam_drive import report
+from multicam_drive.tools import demo_report as report
 
 # Table II: (task, metric, header)
 TABLE2_COLUMNS = (('no_map', 'driving_length_m', 'No Map: length (m)'),
@@ -214,7 +214,7 @@ def trajectory_plots(rep: dict, out_dir: str | Path, read_trajectory) -> list[Pa
 
 def write_all(rep: dict, out_dir: str | Path) -> None:
     """report.md, bars.png (when there are Table II results) and the trajectory plots."""
-    from multicam_drive.evaluate import read_trajectory
+    from multicam_drive.tools.evaluate import read_trajectory
 
     out_dir = Path(out_dir)
     (out_dir / 'report.md').write_text(markdown(rep))

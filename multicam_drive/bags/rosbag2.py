@@ -4,8 +4,8 @@ Built on the ``rosbags`` library. Bags are written the way ``ros2 bag record`` o
 writes them: a directory with ``metadata.yaml`` (version 9 by default, 8 on request) and one
 storage file (``.mcap`` with ``ros2msg`` message definitions and type hashes, or ``.db3``),
 with each topic's offered QoS profiles. Everything here raises :class:`BagError` with the
-file and the problem in one line; the rclpy plumbing lives in ``drive_nodes.bag_player`` and
-``drive_nodes.bag_recorder``.
+file and the problem in one line; the rclpy plumbing lives in ``multicam_drive.bags.player`` and
+``multicam_drive.bags.recorder``.
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Bottom pixels -> a planar range scan with the flat-ground geometry of ``camera.py``.
 
-ROS-free: the perception node hands the result to ``msg_bridges.scan`` to build a
+ROS-free: the perception node hands the result to ``multicam_drive.msg_bridges.scan`` to build a
 ``sensor_msgs/LaserScan``.
 
 Each column's bottom pixel (the lowest non-traversable pixel) is the foot of the nearest
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from multicam_drive.camera import PinholeCamera
+from multicam_drive.core.camera import PinholeCamera
 
 DEFAULT_RANGE_MAX_M = 30.0
 DEFAULT_FREE_MARGIN_PX = 0.5

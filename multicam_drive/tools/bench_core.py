@@ -8,8 +8,8 @@ import time
 
 import numpy as np
 
-from multicam_drive.controller import CommandShaper, decide, target_command
-from multicam_drive.indicators import compute_indicators
+from multicam_drive.core.controller import CommandShaper, decide, target_command
+from multicam_drive.core.indicators import compute_indicators
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,7 +1,7 @@
 """rclpy side of ``multicam-drive bag play``: publish a rosbag2's messages on their schedule.
 
 Everything about the bag (opening, checking, selecting topics, QoS choice, the schedule)
-is in :mod:`multicam_drive.bagio`; this module creates the publishers and publishes the
+is in :mod:`multicam_drive.bags.rosbag2`; this module creates the publishers and publishes the
 already-serialized CDR bytes (``Publisher.publish(bytes)`` -> ``publish_raw``), so nothing
 is deserialised on play. The whole bag is read once before anything is published, so a
 truncated or corrupted bag fails with one line and publishes nothing.
@@ -13,7 +13,7 @@ import signal
 import time
 from collections.abc import Sequence
 
-from multicam_drive.bagio import (
+from multicam_drive.bags.rosbag2 import (
     BagError,
     PlaybackClock,
     PlayTopic,

@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from multicam_drive.indicators import Indicators
+from multicam_drive.core.indicators import Indicators
 
 BRANCHES = ('keep', 'avoid', 'navigate')
 

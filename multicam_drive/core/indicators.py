@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from multicam_drive.camera import CAMERA_YAWS_DEG, PinholeCamera
+from multicam_drive.core.camera import CAMERA_YAWS_DEG, PinholeCamera
 
 COMMANDS = ('turn_left', 'go_forward', 'turn_right')
 

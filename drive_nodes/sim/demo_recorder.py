@@ -13,7 +13,7 @@ Subscribes (relative names; remap like indicator_fusion, e.g. to the simulator's
 Writes into out_dir: ``recording.json`` (the numbers) and ``frames.npz`` (kept frames) when
 the episode's metrics arrive and again on shutdown; ``progress.json`` (sim time, publisher
 counts of the inputs, done) every 0.3 wall seconds. Latencies and rates are computed from
-these by multicam_drive.report.
+these by multicam_drive.tools.demo_report.
 Parameters: out_dir, frame_stride, keep_images, image_height, jpeg_quality.
 """
 from __future__ import annotations
@@ -34,18 +34,25 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import String
 
-from drive_nodes.common import COMMAND_QOS, LATCHED_QOS, RESULT_QOS, SENSOR_QOS, declare, run_node
-from msg_bridges import BridgeError
-from msg_bridges.control import msg_to_velocity
-from msg_bridges.image import image_to_rgb8
-from msg_bridges.results import (
+from multicam_drive.core.camera import CAMERA_NAMES
+from multicam_drive.drive_nodes.common import (
+    COMMAND_QOS,
+    LATCHED_QOS,
+    RESULT_QOS,
+    SENSOR_QOS,
+    declare,
+    run_node,
+)
+from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.msg_bridges.control import msg_to_velocity
+from multicam_drive.msg_bridges.image import image_to_rgb8
+from multicam_drive.msg_bridges.results import (
     INDICATOR_FIELDS,
     msg_to_bottom_pixels,
     msg_to_command,
     read_header,
 )
-from msg_bridges.state import msg_to_json, odometry_to_pose
-from multicam_drive.camera import CAMERA_NAMES
+from multicam_drive.msg_bridges.state import msg_to_json, odometry_to_pose
 
 
 def _times(info) -> tuple[int, int]:

@@ -1,13 +1,14 @@
 """Randomly initialised (seeded) perception and MapNet ONNX files for the node tests.
 
 Trained weights are not shipped with the tests, so the node tests export fresh networks with
-the models package's own export code (``models.export.export_module`` and the ``*Export``
+the models package's own export code (``multicam_drive.models.export.export_module`` and the
+``*Export``
 wrappers) once per test session into a temporary folder. Tests may import torch; the nodes
 under test never do.
 
 Use in a test module::
 
-    from models_fixture import onnx_models  # noqa: F401  (pytest fixture)
+    from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 
     def test_x(onnx_models):
         onnx_models.perception, onnx_models.mapnet   # paths
@@ -35,8 +36,8 @@ def export_random_models(folder: Path, seed: int = SEED) -> Models:
     """Export a seeded random PerceptionNet (160x128) and MapNet to ``folder``."""
     import torch
 
-    from models.export import export_module
-    from models.networks import MapNet, MapNetExport, PerceptionExport, PerceptionNet
+    from multicam_drive.models.export import export_module
+    from multicam_drive.models.networks import MapNet, MapNetExport, PerceptionExport, PerceptionNet
 
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)

@@ -2,7 +2,7 @@
 
 Topic types and the publishers' offered QoS come from the ROS graph (polled, so topics that
 appear later are picked up too); messages arrive as serialized bytes (``raw=True``) and go
-straight into :class:`multicam_drive.bagio.BagWriter` with their receive time. SIGINT,
+straight into :class:`multicam_drive.bags.rosbag2.BagWriter` with their receive time. SIGINT,
 SIGTERM or ``--duration`` end the recording with a finished bag (metadata.yaml written); an
 error while recording removes the partial bag.
 """
@@ -12,7 +12,8 @@ import signal
 import time
 from collections.abc import Sequence
 
-from multicam_drive.bagio import (
+from multicam_drive.bags.player import msg_class, to_rclpy_qos
+from multicam_drive.bags.rosbag2 import (
     BagError,
     BagWriter,
     Qos,
@@ -24,8 +25,6 @@ from multicam_drive.bagio import (
     record_qos,
     should_record,
 )
-
-from .bag_player import msg_class, to_rclpy_qos
 
 DISCOVERY_PERIOD_S = 0.1
 

@@ -70,7 +70,7 @@ def snapshot_image(seed: int, scenario: str, steps: int = 60, width: int = 160,
     """The snapshot picture (RGB uint8) of ``seed``'s world after ``steps`` expert steps."""
     import cv2
 
-    from multicam_drive.camera import CAMERA_NAMES
+    from multicam_drive.core.camera import CAMERA_NAMES
     from multicam_drive.sim.env import COMMANDS, SimEnv
     from multicam_drive.sim.expert import Expert
 

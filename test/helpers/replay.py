@@ -13,8 +13,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
-from multicam_drive.controller import ControllerParams, ShaperParams, decide, target_command
-from multicam_drive.indicators import Indicators
+from multicam_drive.core.controller import ControllerParams, ShaperParams, decide, target_command
+from multicam_drive.core.indicators import Indicators
 
 IND = 'ind'
 CMD = 'cmd'

@@ -11,7 +11,7 @@ dropped). ``--avoidance`` adds the avoidance-rate test (task
 avoid: ``--avoid-runs`` per obstacle kind, distances spread over 1-2 m).
 
 Writes OUT/report.json, OUT/report.md, OUT/bars.png, OUT/trajectories/*.png
-(multicam_drive.benchmark_report) and OUT/episodes/<id>/ (metrics, trajectory, node logs);
+(multicam_drive.tools.benchmark_report) and OUT/episodes/<id>/ (metrics, trajectory, node logs);
 ``--report-only OUT`` rebuilds the report from OUT/report.json. ``--reuse REPORT`` takes
 every planned episode that an earlier report.json holds (same policy, world, task) from it,
 except the ``--rerun`` policies: rerun one policy, keep the committed baselines.
@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from multicam_drive import graph
-from multicam_drive.demo import STOP_TIMEOUT_S, parse_params, ros_params_file
+from multicam_drive.tools.demo import STOP_TIMEOUT_S, parse_params, ros_params_file
 
 TASKS = ('no_map', 'with_map')
 SCENARIOS = ('simple', 'complex')
@@ -369,7 +369,7 @@ def _models(items: list[str]) -> dict[str, str]:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from multicam_drive import benchmark_report
+    from multicam_drive.tools import benchmark_report
 
     if args.report_only:
         out = Path(args.report_only)

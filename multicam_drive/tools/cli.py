@@ -12,24 +12,24 @@ import sys
 
 from multicam_drive import __version__
 
-# name -> (module, one-line help). Order is the order shown in --help.
+# name -> (module under multicam_drive, one-line help). Order is the order shown in --help.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    'demo': ('multicam_drive.demo', 'simulator + every node as separate processes over DDS; '
+    'demo': ('tools.demo', 'simulator + every node as separate processes over DDS; '
              'writes a video and a report'),
-    'up': ('multicam_drive.up', 'start the node graph for a real robot from a params file'),
-    'dataset': ('multicam_drive.sim.dataset', 'generate labelled frames in the simulator'),
-    'sim': ('multicam_drive.sim.cli', 'simulator tools: snapshot | bench | expert-check'),
+    'up': ('tools.up', 'start the node graph for a real robot from a params file'),
+    'dataset': ('sim.dataset', 'generate labelled frames in the simulator'),
+    'sim': ('tools.sim_tools', 'simulator tools: snapshot | bench | expert-check'),
     'train': ('models.train', 'train the perception networks and MapNet (three stages)'),
     'train-e2e': ('models.train_e2e', 'train an end-to-end baseline policy (pilotnet, dronet, '
                   'mve2e, dave, five_action)'),
     'export': ('models.export', 'export trained checkpoints to ONNX'),
     'evaluate-offline': ('models.evaluate_offline', 'Table I metrics on held-out data'),
-    'evaluate': ('multicam_drive.evaluate', 'closed-loop benchmark: Table II, avoidance rate'),
-    'bag': ('multicam_drive.bags', 'rosbag2 tools without a ROS install: record | play | info'),
-    'bench': ('multicam_drive.bench', 'pipeline throughput and latency over DDS'),
-    'bench-core': ('multicam_drive.bench_core', 'time one fusion + controller core step'),
-    'fuzz': ('multicam_drive.fuzz', 'malformed messages through msg_bridges and running nodes'),
-    'version': ('multicam_drive.cli', 'print the package version'),
+    'evaluate': ('tools.evaluate', 'closed-loop benchmark: Table II, avoidance rate'),
+    'bag': ('tools.bag', 'rosbag2 tools without a ROS install: record | play | info'),
+    'bench': ('tools.bench_graph', 'pipeline throughput and latency over DDS'),
+    'bench-core': ('tools.bench_core', 'time one fusion + controller core step'),
+    'fuzz': ('tools.fuzz', 'malformed messages through msg_bridges and running nodes'),
+    'version': ('tools.cli', 'print the package version'),
 }
 
 
@@ -61,7 +61,7 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
 
 def _load(module_name: str, name: str):
     try:
-        return importlib.import_module(module_name)
+        return importlib.import_module(f'multicam_drive.{module_name}')
     except ModuleNotFoundError as exc:
         if exc.name and module_name.startswith(exc.name):
             raise SystemExit(f'multicam-drive {name}: not available in this version '

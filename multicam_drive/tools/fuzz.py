@@ -47,9 +47,9 @@ TOPICS = ('camera', 'compressed', 'bottom_pixels', 'steering', 'intersection', '
 
 def decoders() -> dict[str, Callable]:
     """Topic kind -> ``decode(msg)`` exactly as the consuming node decodes it."""
-    from msg_bridges.control import odom_to_speed
-    from msg_bridges.image import compressed_to_rgb8, image_to_rgb8
-    from msg_bridges.results import (
+    from multicam_drive.msg_bridges.control import odom_to_speed
+    from multicam_drive.msg_bridges.image import compressed_to_rgb8, image_to_rgb8
+    from multicam_drive.msg_bridges.results import (
         msg_to_bottom_pixels,
         msg_to_command,
         msg_to_indicators,
@@ -76,7 +76,7 @@ def decoders() -> dict[str, Callable]:
 # ------------------------------------------------------------------ valid messages
 
 def _header(r: random.Random, frame_id: str = 'camera'):
-    from msg_bridges.results import make_header
+    from multicam_drive.msg_bridges.results import make_header
 
     return make_header(r.randrange(1, 2_000_000_000) * NS + r.randrange(NS), frame_id)
 
@@ -85,8 +85,8 @@ def valid_message(topic: str, r: random.Random):
     """A valid message of ``topic`` (random content)."""
     from nav_msgs.msg import Odometry
 
-    from msg_bridges.image import numpy_to_compressed, numpy_to_image
-    from msg_bridges.results import (
+    from multicam_drive.msg_bridges.image import numpy_to_compressed, numpy_to_image
+    from multicam_drive.msg_bridges.results import (
         bottom_pixels_to_msg,
         command_to_msg,
         indicators_to_msg,
@@ -115,8 +115,8 @@ def valid_message(topic: str, r: random.Random):
         return command_to_msg(r.choice(['turn_left', 'go_forward', 'turn_right']),
                               r.uniform(0, 1), h)
     if topic == 'indicators':
-        from multicam_drive.controller import decide
-        from multicam_drive.indicators import compute_indicators
+        from multicam_drive.core.controller import decide
+        from multicam_drive.core.indicators import compute_indicators
 
         c, lft, rgt = (rng.uniform(H / 4, H - 1, W) for _ in range(3))
         ind = compute_indicators(c, lft, rgt, H, 'go_forward', speed=1.0)
@@ -161,7 +161,7 @@ def _corrupt_payload(data: bytes, r: random.Random, codec: str) -> bytes:
 def make_fault(topic: str, r: random.Random):
     """``(message, kind)``: a ``topic`` message with one defect the bridge must reject;
     ``kind`` is the family (the node's log tag may be more specific, e.g. 'range')."""
-    from msg_bridges.image import compressed_to_numpy
+    from multicam_drive.msg_bridges.image import compressed_to_numpy
 
     msg = valid_message(topic, r)
     if topic in ('camera', 'bottom_pixels'):
@@ -262,7 +262,7 @@ def make_noise(topic: str, r: random.Random):
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import CompressedImage, Image, JointState
 
-    from msg_bridges import encodings as enc
+    from multicam_drive.msg_bridges import encodings as enc
 
     known = list(enc.NAMED_ENCODINGS + enc.GENERIC_ENCODINGS)
     h = _header(r, r.choice(['', 'camera', 'x' * 200]))
@@ -320,7 +320,7 @@ def make_noise(topic: str, r: random.Random):
 
 def check_one(decode: Callable, msg, must_reject: bool) -> str:
     """``'rejected:<kind>'``, ``'accepted'`` or ``'crash:<Exception>: ...'``."""
-    from msg_bridges import BridgeError
+    from multicam_drive.msg_bridges import BridgeError
 
     try:
         decode(msg)
@@ -420,8 +420,13 @@ def fuzz_nodes(count: int, model: Path, work: Path, seed: int = 0, rate_hz: floa
     from sensor_msgs.msg import CompressedImage, Image, JointState
     from tqdm import tqdm
 
-    from drive_nodes.common import COMMAND_QOS, RESULT_QOS, SENSOR_PUB_QOS, SENSOR_QOS
     from multicam_drive import graph
+    from multicam_drive.drive_nodes.common import (
+        COMMAND_QOS,
+        RESULT_QOS,
+        SENSOR_PUB_QOS,
+        SENSOR_QOS,
+    )
 
     env = graph.ros_env()
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
@@ -538,7 +543,7 @@ def run(args: argparse.Namespace) -> int:
               'rejected_kinds': dict(sorted(b['kinds'].items()))}
     ok = not b['crashes'] and not b['accepted_faults']
     if args.node_count > 0:
-        from multicam_drive.bench import resolve_models
+        from multicam_drive.tools.bench_graph import resolve_models
 
         model = resolve_models(args.model, None, work)['onnx']
         n = fuzz_nodes(args.node_count, model, work, args.seed)

@@ -15,7 +15,7 @@ import argparse
 import json
 import sys
 
-from multicam_drive.bagio import STORAGES, BagError, bag_info, convert_ros1, format_info
+from multicam_drive.bags.rosbag2 import STORAGES, BagError, bag_info, convert_ros1, format_info
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -84,14 +84,14 @@ def run(args: argparse.Namespace) -> int:
             print(f'converted {args.src} -> {args.dst} ({args.storage})')
             return 0
         if cmd == 'play':
-            from drive_nodes.bag_player import play
+            from multicam_drive.bags.player import play
 
             return play(args.bag, rate=args.rate, loop=args.loop, start_s=args.start,
                         remaps=args.remap, topics=args.topics, clock=args.clock,
                         clock_hz=args.clock_hz, wait_s=args.wait, delay_s=args.delay,
                         subscribers=args.subscribers, quiet=args.quiet)
         if cmd == 'record':
-            from drive_nodes.bag_recorder import record
+            from multicam_drive.bags.recorder import record
 
             return record(args.out, args.topics, args.all_topics, args.storage,
                           args.duration, args.discovery_timeout, args.metadata_version)

@@ -20,12 +20,14 @@ from pathlib import Path
 
 import yaml
 
-from multicam_drive import graph, report
+from multicam_drive import graph
+from multicam_drive.tools import demo_report as report
 
 START_TIMEOUT_S = 90.0      # nodes up and discovered (2 shared cores, rclpy + onnxruntime)
 FINISH_TIMEOUT_S = 20.0     # recorder has written the episode after the simulator exits
 # After the episode the simulator (the /clock source) is gone; nodes on sim time whose only
-# timers are sim-time timers then never wake up to see SIGINT (drive_nodes.common.run_node
+# timers are sim-time timers then never wake up to see SIGINT
+# (multicam_drive.drive_nodes.common.run_node
 # spins without a wall-clock wakeup), so they are SIGKILLed after this grace period.
 STOP_TIMEOUT_S = 3.0
 
@@ -76,7 +78,7 @@ def parse_params(items: list[str]) -> dict[str, dict]:
 def resolve_perception(mode: str, perception_model: str, mapnet_model: str) -> str:
     """auto -> onnx when both model files exist, else oracle (with a printed notice);
     onnx with a missing file -> ValueError naming it."""
-    from models.runtime import default_mapnet_path, default_perception_path
+    from multicam_drive.models.runtime import default_mapnet_path, default_perception_path
 
     files = [Path(perception_model) if perception_model else default_perception_path(),
              Path(mapnet_model) if mapnet_model else default_mapnet_path()]

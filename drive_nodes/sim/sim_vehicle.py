@@ -55,7 +55,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import String
 
-from drive_nodes.common import (
+from multicam_drive.core.camera import CAMERA_NAMES, STEREO_NAMES
+from multicam_drive.drive_nodes.common import (
     COMMAND_QOS,
     LATCHED_QOS,
     RESULT_QOS,
@@ -64,25 +65,24 @@ from drive_nodes.common import (
     declare,
     run_node,
 )
-from msg_bridges import BridgeError
-from msg_bridges.control import msg_to_velocity
-from msg_bridges.image import numpy_to_image
-from msg_bridges.results import (
+from multicam_drive.graph import parse_wait_topics
+from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.msg_bridges.control import msg_to_velocity
+from multicam_drive.msg_bridges.image import numpy_to_image
+from multicam_drive.msg_bridges.results import (
     bottom_pixels_to_msg,
     command_to_msg,
     intersection_to_msg,
     make_header,
     steering_to_msg,
 )
-from msg_bridges.state import (
+from multicam_drive.msg_bridges.state import (
     camera_info_msg,
     clock_msg,
     json_msg,
     odometry_msg,
     route_map_to_msg,
 )
-from multicam_drive.camera import CAMERA_NAMES, STEREO_NAMES
-from multicam_drive.graph import parse_wait_topics
 from multicam_drive.sim import COMMANDS, SimEnv
 from multicam_drive.sim.env import TASKS
 from multicam_drive.sim.world import AVOID_DISTANCE_RANGE, AVOID_KINDS

@@ -3,7 +3,8 @@ labels, mirror augmentation and the output -> (v, w) laws.
 
 Every e2e network is command-conditioned (CIL style): it returns (3, K) per frame, one branch
 per route command (``COMMANDS`` order turn_left, go_forward, turn_right); ``branch`` picks the
-current command's row (go_forward when no command is known). Training (``models.train_e2e``),
+current command's row (go_forward when no command is known). Training
+(``multicam_drive.models.train_e2e``),
 ONNX export and the runtime node all preprocess with ``preprocess`` / ``preprocess_batch``, so
 the ONNX input ``image`` is exactly their output.
 
@@ -31,8 +32,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from multicam_drive.camera import PinholeCamera
-from multicam_drive.indicators import COMMANDS
+from multicam_drive.core.camera import PinholeCamera
+from multicam_drive.core.indicators import COMMANDS
 
 POLICIES = ('pilotnet', 'dronet', 'mve2e', 'dave', 'five_action')
 TURN_LEFT, GO_FORWARD, TURN_RIGHT = 0, 1, 2

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import yaml
 
-from multicam_drive import e2e
+from multicam_drive.core import e2e
 
 CAMERAS = ('left', 'center', 'right')
 
@@ -281,7 +281,7 @@ def _finish(specs: list[NodeSpec], params_file: str, extra_params: dict[str, dic
 # ------------------------------------------------------------------- the benchmark graphs
 
 # ``multicam-drive evaluate``: ours (three cameras), sv (our pipeline on the center camera
-# alone: fusion's center-only rule) and the end-to-end baselines (multicam_drive.e2e).
+# alone: fusion's center-only rule) and the end-to-end baselines (multicam_drive.core.e2e).
 E2E_POLICIES = e2e.POLICIES
 EVAL_POLICIES = ('ours', 'sv', *E2E_POLICIES)
 # the simulator cameras each graph reads (for wait_subscribers)
@@ -542,7 +542,7 @@ def _module_constants(tree: ast.Module) -> dict[str, object]:
 
 def schema_from_source(source: str, cls: str | None = None) -> dict[str, ParamSpec]:
     """Parameters declared in a node's source by ``declare(self, name, default, desc,
-    lo, hi)`` (drive_nodes.common.declare); only inside class ``cls`` when given."""
+    lo, hi)`` (multicam_drive.drive_nodes.common.declare); only inside class ``cls`` when given."""
     tree = ast.parse(source)
     consts = _module_constants(tree)
     if cls is not None:
@@ -582,7 +582,7 @@ def schema_from_source(source: str, cls: str | None = None) -> dict[str, ParamSp
 
 _SCHEMAS: dict[str, dict[str, ParamSpec] | None] = {}
 # Nodes whose class inherits declared parameters: script -> (module, base class).
-BASE_PARAMS = {'e2e_policy': ('drive_nodes.drive_controller', 'SupervisedDriver')}
+BASE_PARAMS = {'e2e_policy': ('multicam_drive.drive_nodes.drive_controller', 'SupervisedDriver')}
 
 
 def node_module(script: str) -> str | None:

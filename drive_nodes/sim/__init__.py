@@ -1,0 +1,1 @@
+"""Nodes that exist only for the simulator: the simulated vehicle and the demo recorder."""

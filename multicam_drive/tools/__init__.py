@@ -1,0 +1,1 @@
+"""The `multicam-drive` command line: one module per subcommand (cli.py dispatches)."""

@@ -1,0 +1,1 @@
+"""Test-only code shared by several test modules."""
