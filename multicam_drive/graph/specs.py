@@ -1,0 +1,365 @@
+"""The node graph as data: which processes (console script + ``--ros-args``) a configuration
+starts. Used by ``multicam-drive demo`` (:func:`sim_graph`), ``multicam-drive evaluate``
+(:func:`eval_graph`), ``multicam-drive up`` and ``launch/drive.launch.py`` (both
+:func:`robot_graph` on a params file), so they always start the same graph."""
+from __future__ import annotations
+
+import shlex
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from multicam_drive.core import e2e
+from multicam_drive.graph.wait import wait_params
+
+CAMERAS = ('left', 'center', 'right')
+
+# Oracle mode: fusion (and the recorder) read the simulator's exact labels instead of the
+# networks' outputs (as in test/test_closed_loop_sim.py).
+GT_REMAPS: list[tuple[str, str]] = [
+    *[(f'{c}/bottom_pixels', f'{c}/gt/bottom_pixels') for c in ('center', 'left', 'right')],
+    ('center/steering', 'center/gt/steering'),
+    ('left/intersection', 'left/gt/intersection'),
+    ('right/intersection', 'right/gt/intersection'),
+    ('command', 'gt/command'),
+]
+CONTROLLER_GT_REMAPS: list[tuple[str, str]] = [('center/steering', 'center/gt/steering')]
+
+# The real-robot graph (``up`` and the launch file): process label -> (script, namespace).
+ROBOT_PROCESSES: dict[str, tuple[str, str]] = {
+    'left/camera_ingest': ('camera_ingest', 'left'),
+    'center/camera_ingest': ('camera_ingest', 'center'),
+    'right/camera_ingest': ('camera_ingest', 'right'),
+    'perception': ('perception', ''),
+    'route_command': ('route_command', ''),
+    'indicator_fusion': ('indicator_fusion', ''),
+    'drive_controller': ('drive_controller', ''),
+}
+# perception role all reads <cam>/image, which camera_ingest publishes as /<cam>/image.
+OPTIONAL_PROCESSES = ('route_command',)
+# Nodes a params file may configure (node names; a namespace prefix selects instances).
+PARAM_NODES = ('camera_ingest', 'perception', 'route_command', 'indicator_fusion',
+               'drive_controller', 'e2e_policy', 'sim_vehicle', 'demo_recorder')
+ROBOT_NODES = tuple(dict.fromkeys(script for script, _ in ROBOT_PROCESSES.values()))
+NAMESPACES = ('', *CAMERAS)
+# String parameters with a fixed set of values (the nodes check them at start-up too).
+ENUMS: dict[tuple[str, str], tuple[str, ...]] = {
+    ('perception', 'role'): ('left', 'center', 'right', 'all'),
+    ('camera_ingest', 'transport'): ('raw', 'compressed'),
+    ('sim_vehicle', 'scenario'): ('simple', 'complex'),
+    ('sim_vehicle', 'task'): ('no_map', 'with_map', 'avoid'),
+    ('sim_vehicle', 'mode'): ('lockstep', 'realtime'),
+    ('e2e_policy', 'policy'): e2e.POLICIES,
+}
+COMMON_PARAMS = ('use_sim_time', 'start_type_description_service')  # every rclpy node
+
+
+class ConfigError(ValueError):
+    """A bad params file: names the file and the key."""
+
+    def __init__(self, path: str | Path, key: str, message: str):
+        super().__init__(f'{path}: {key}: {message}')
+        self.path, self.key = str(path), key
+
+
+@dataclass
+class NodeSpec:
+    """One node process: console script, namespace, parameters, remaps, params files."""
+
+    name: str                       # unique process label, e.g. 'left/camera_ingest'
+    script: str                     # console script (setup.py NODES)
+    namespace: str = ''
+    params: dict = field(default_factory=dict)
+    remaps: list[tuple[str, str]] = field(default_factory=list)
+    params_files: list[str] = field(default_factory=list)
+
+    def ros_args(self) -> list[str]:
+        """The ``--ros-args`` part of the command line."""
+        out = ['--ros-args']
+        if self.namespace:
+            out += ['-r', f'__ns:=/{self.namespace}']
+        for f in self.params_files:
+            out += ['--params-file', str(f)]
+        for k, v in self.params.items():
+            out += ['-p', f'{k}:={_param_text(v)}']
+        for a, b in self.remaps:
+            out += ['-r', f'{a}:={b}']
+        return out
+
+    def argv(self, bin_dir: str | Path | None = None) -> list[str]:
+        """Full command line; ``bin_dir`` defaults to this interpreter's scripts folder."""
+        bin_dir = Path(sys.executable).parent if bin_dir is None else Path(bin_dir)
+        return [str(bin_dir / self.script), *self.ros_args()]
+
+    def shell(self, bin_dir: str | Path | None = None) -> str:
+        return shlex.join(self.argv(bin_dir))
+
+
+def _param_text(v) -> str:
+    if isinstance(v, bool):
+        return 'true' if v else 'false'
+    return str(v)
+
+
+# ------------------------------------------------------------------- the simulator graph
+
+@dataclass
+class DemoConfig:
+    """What ``multicam-drive demo`` runs."""
+
+    seed: int = 0
+    scenario: str = 'complex'
+    task: str = 'with_map'
+    duration: float = 120.0
+    mode: str = 'lockstep'
+    perception: str = 'oracle'          # 'onnx' | 'oracle' (auto is resolved by the caller)
+    per_camera: bool = False
+    perception_model: str = ''
+    mapnet_model: str = ''
+    threads: int = 1
+    out_dir: str = '.'
+    metrics_path: str = ''
+    frame_stride: int = 2               # the recorder keeps every n-th camera triple
+    video: bool = True
+    params_file: str = ''               # ROS params file for every process (config/sim.yaml)
+    extra_params: dict[str, dict] = field(default_factory=dict)   # process -> {param: v}
+
+def sim_time_nodes(specs: list[NodeSpec]) -> int:
+    """How many of ``specs`` run on sim time, i.e. read /clock."""
+    return sum(bool(s.params.get('use_sim_time')) for s in specs)
+
+
+def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
+    """Processes of the demo, in start order (the simulator last)."""
+    if cfg.perception not in ('onnx', 'oracle'):
+        raise ValueError(f'perception must be onnx or oracle, got {cfg.perception!r}')
+    sim_time = {'use_sim_time': True}
+    oracle = cfg.perception == 'oracle'
+    specs = [NodeSpec('demo_recorder', 'demo_recorder',
+                      params={**sim_time, 'out_dir': str(cfg.out_dir),
+                              'frame_stride': int(cfg.frame_stride),
+                              'keep_images': bool(cfg.video)},
+                      remaps=list(GT_REMAPS) if oracle else [])]
+    if not oracle:
+        pparams = {**sim_time, 'threads': int(cfg.threads)}
+        if cfg.perception_model:
+            pparams['model'] = str(cfg.perception_model)
+        if cfg.per_camera:
+            specs += [NodeSpec(f'{c}/perception', 'perception', c,
+                               {**pparams, 'role': c}, [('image', 'image_raw')])
+                      for c in CAMERAS]
+        else:
+            specs.append(NodeSpec('perception', 'perception', '', {**pparams, 'role': 'all'},
+                                  [(f'{c}/image', f'{c}/image_raw') for c in CAMERAS]))
+        rparams = {**sim_time, 'threads': 1}
+        if cfg.mapnet_model:
+            rparams['model'] = str(cfg.mapnet_model)
+        specs.append(NodeSpec('route_command', 'route_command', '', rparams))
+    specs.append(NodeSpec('indicator_fusion', 'indicator_fusion', '', dict(sim_time),
+                          list(GT_REMAPS) if oracle else []))
+    specs.append(NodeSpec('drive_controller', 'drive_controller', '',
+                          {**sim_time, 'start_enabled': True},
+                          list(CONTROLLER_GT_REMAPS) if oracle else []))
+    # the simulator is the clock source: its own timers run on wall time
+    specs.append(NodeSpec('sim_vehicle', 'sim_vehicle', '', {
+        'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
+        'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
+        'metrics_path': str(cfg.metrics_path),
+        **wait_params(sim_watch('ours', oracle, cfg.task, recorder=True),
+                      sim_time_nodes(specs))}))
+    return _finish(specs, cfg.params_file, cfg.extra_params)
+
+
+def sim_watch(policy: str, oracle: bool, task: str, recorder: bool) -> dict[str, int]:
+    """The simulator topics a graph reads, each with how many of its nodes read it (for
+    :func:`wait_params`). ``ours`` / ``sv``: perception reads the cameras (oracle: fusion
+    reads the labels, the controller the steering label too), fusion odom; an e2e policy
+    reads its cameras (and, oracle with a map, the command label); ``route_command`` (ours
+    and sv with the networks, an e2e policy with the networks and a map) the route map; the
+    demo's recorder the cameras (oracle: the row labels), the command label,
+    odom and episode_metrics."""
+    cams = POLICY_CAMERAS[policy]
+    e2e_policy = policy in E2E_POLICIES
+    if e2e_policy or not oracle:
+        w = {e2e.CAMERA_TOPICS[c]: 1 for c in cams}
+        if e2e_policy and oracle and task == 'with_map':
+            w['gt/command'] = 1
+    else:
+        w = {**{f'{c}/gt/bottom_pixels': 1 for c in cams}, 'center/gt/steering': 2,
+             **{f'{c}/gt/intersection': 1 for c in cams if c != 'center'}, 'gt/command': 1}
+    if not e2e_policy:
+        w['odom'] = 1
+    if not oracle and (task == 'with_map' or not e2e_policy):
+        w['route_map'] = 1
+    if recorder:
+        read = [f'{c}/gt/bottom_pixels' for c in cams] + ['gt/command'] if oracle \
+            else [f'{c}/image_raw' for c in cams]
+        for t in [*read, 'odom']:
+            w[t] = w.get(t, 0) + 1
+        # episode_metrics has no other reader: a recorder that starts late on a loaded
+        # machine would otherwise miss a short episode's metrics
+        w['episode_metrics'] = 1
+    return w
+
+
+def _finish(specs: list[NodeSpec], params_file: str, extra_params: dict[str, dict]
+            ) -> list[NodeSpec]:
+    """Give every process the params file and apply ``--param PROC.NAME=VALUE`` extras."""
+    for s in specs:
+        s.params_files = [str(params_file)] if params_file else []
+    by_name = {s.name: s for s in specs}
+    for proc, extra in extra_params.items():
+        if proc not in by_name:
+            raise ValueError(f'--param: no process {proc!r} in this graph '
+                             f'(have: {", ".join(by_name)})')
+        by_name[proc].params.update(extra)
+    return specs
+
+
+# ------------------------------------------------------------------- the benchmark graphs
+
+# ``multicam-drive evaluate``: ours (three cameras), sv (our pipeline on the center camera
+# alone: fusion's center-only rule) and the end-to-end baselines (multicam_drive.core.e2e).
+E2E_POLICIES = e2e.POLICIES
+EVAL_POLICIES = ('ours', 'sv', *E2E_POLICIES)
+# the simulator cameras each graph reads (for wait_subscribers)
+POLICY_CAMERAS: dict[str, tuple[str, ...]] = {
+    'ours': CAMERAS, 'sv': ('center',), **{p: e2e.SPECS[p].cameras for p in E2E_POLICIES}}
+
+
+@dataclass
+class EvalConfig:
+    """One benchmark episode: a policy on one world."""
+
+    policy: str = 'ours'
+    seed: int = 0
+    scenario: str = 'complex'
+    task: str = 'with_map'              # no_map | with_map | avoid
+    duration: float = 120.0
+    mode: str = 'lockstep'
+    perception: str = 'onnx'            # onnx | oracle (ours/sv: exact labels; e2e: the
+    #                                     simulator's route command instead of MapNet)
+    model: str = ''                     # e2e policy ONNX (default e2e_<policy>.onnx)
+    perception_model: str = ''
+    mapnet_model: str = ''
+    threads: int = 1
+    metrics_path: str = ''
+    trajectory_path: str = ''
+    params_file: str = ''
+    obstacle_kind: str = ''             # task avoid
+    obstacle_distance: float = 0.0
+    extra_params: dict[str, dict] = field(default_factory=dict)
+
+
+def _sim_params(cfg: EvalConfig, specs: list[NodeSpec]) -> dict:
+    """The simulator's benchmark parameters: the first frame is held until every node of
+    ``specs`` that reads a simulator topic is matched (:func:`sim_watch`, :func:`wait_params`),
+    so no episode loses its first frames."""
+    stereo = cfg.policy == 'dave'
+    watch = sim_watch(cfg.policy, cfg.perception == 'oracle', cfg.task, recorder=False)
+    p = {'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
+         'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
+         'metrics_path': str(cfg.metrics_path), **wait_params(watch, sim_time_nodes(specs))}
+    if cfg.trajectory_path:
+        p['trajectory_path'] = str(cfg.trajectory_path)
+    if stereo:
+        p['stereo'] = True
+    if cfg.task == 'avoid':
+        p['obstacle_kind'] = cfg.obstacle_kind
+        p['obstacle_distance'] = float(cfg.obstacle_distance)
+    return p
+
+
+def eval_graph(cfg: EvalConfig) -> list[NodeSpec]:
+    """Processes of one benchmark episode, in start order (the simulator last).
+
+    ``ours``: the demo's graph (:func:`sim_graph`, three-camera perception) without the
+    recorder; ``sv``: the same with one perception process, role center (no side results, so
+    fusion uses its center-only rule from the first frame); an e2e policy: ``e2e_policy``
+    (+ ``route_command`` with the map) and the simulator (``stereo:=true`` for dave)."""
+    if cfg.policy not in EVAL_POLICIES:
+        raise ValueError(f'unknown policy {cfg.policy!r}; one of {", ".join(EVAL_POLICIES)}')
+    sim_time = {'use_sim_time': True}
+    oracle = cfg.perception == 'oracle'
+    if cfg.policy in ('ours', 'sv'):
+        demo = DemoConfig(seed=cfg.seed, scenario=cfg.scenario, task=cfg.task,
+                          duration=cfg.duration, mode=cfg.mode, perception=cfg.perception,
+                          per_camera=cfg.policy == 'sv',
+                          perception_model=cfg.perception_model, mapnet_model=cfg.mapnet_model,
+                          threads=cfg.threads, metrics_path=cfg.metrics_path)
+        specs = [s for s in sim_graph(demo)[:-1] if s.script != 'demo_recorder']
+        if cfg.policy == 'sv':
+            specs = [s for s in specs if s.name not in ('left/perception', 'right/perception')]
+            side = {f'{c}/{t}' for c in ('left', 'right') for t in ('bottom_pixels',
+                                                                    'intersection')}
+            for s in specs:
+                s.remaps = [(a, b) for a, b in s.remaps if a not in side]
+    else:
+        specs = []
+        eparams = {**sim_time, 'policy': cfg.policy, 'threads': int(cfg.threads),
+                   'start_enabled': True}
+        if cfg.model:
+            eparams['model'] = str(cfg.model)
+        remaps = []
+        if cfg.task == 'with_map':
+            if oracle:
+                remaps = [('command', 'gt/command')]
+            else:
+                rparams = {**sim_time, 'threads': 1}
+                if cfg.mapnet_model:
+                    rparams['model'] = str(cfg.mapnet_model)
+                specs.append(NodeSpec('route_command', 'route_command', '', rparams))
+        specs.append(NodeSpec('e2e_policy', 'e2e_policy', '', eparams, remaps))
+    specs.append(NodeSpec('sim_vehicle', 'sim_vehicle', '', _sim_params(cfg, specs)))
+    return _finish(specs, cfg.params_file, cfg.extra_params)
+
+
+# ------------------------------------------------------------------- the robot graph
+
+@dataclass
+class RobotConfig:
+    """A validated params file: its ROS parameters and its ``remap:`` section."""
+
+    path: str
+    ros_params: dict                       # the file without ``remap:``
+    remaps: dict[str, dict[str, str]]      # process -> {from: to}
+
+    @property
+    def route_map_source(self) -> str | None:
+        return self.remaps.get('route_command', {}).get('route_map')
+
+
+def ros_params_yaml(cfg: RobotConfig) -> str:
+    """The params file as rcl reads it: the ROS parameters only."""
+    return yaml.safe_dump(cfg.ros_params, sort_keys=False, default_flow_style=False)
+
+
+def write_ros_params(cfg: RobotConfig, directory: str | Path) -> Path:
+    """Write :func:`ros_params_yaml` as ``directory/<name>.ros.yaml``; return its path."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    out = directory / (Path(cfg.path).stem + '.ros.yaml')
+    out.write_text(f'# generated from {cfg.path} (minus its remap section, which rcl refuses)\n'
+                   + ros_params_yaml(cfg))
+    return out
+
+
+def robot_graph(cfg: RobotConfig, ros_params_file: str | Path) -> list[NodeSpec]:
+    """The real-robot processes of ``ROBOT_PROCESSES`` with the file's remaps; route_command
+    only when the file names a route_map source."""
+    specs = []
+    for proc, (script, ns) in ROBOT_PROCESSES.items():
+        if proc in OPTIONAL_PROCESSES and not cfg.route_map_source:
+            continue
+        params = {'role': 'all'} if script == 'perception' else {}
+        remaps = list(cfg.remaps.get(proc, {}).items())
+        if script == 'perception':
+            # role all subscribes <cam>/image; camera_ingest publishes /<cam>/image
+            remaps = [(f'{c}/image', f'/{c}/image') for c in CAMERAS] + remaps
+        specs.append(NodeSpec(proc, script, ns, params, remaps, [str(ros_params_file)]))
+    return specs
+
+
+# ------------------------------------------------------------------- the supervisor
