@@ -33,6 +33,8 @@ import torch
 from torch import nn
 
 from multicam_drive.core.e2e import SPECS, spec
+from multicam_drive.models.checkpoint import load_checkpoint, load_state
+from multicam_drive.models.networks import OUTPUT_STRIDE, MobileNetV2Encoder, PooledHead
 
 N_BRANCHES = 3
 FREEZE = ('none', 'some', 'most')
@@ -164,8 +166,6 @@ class FiveAction(_Policy):
     policy = 'five_action'
 
     def __init__(self, freeze: str = 'none'):
-        from multicam_drive.models.networks import OUTPUT_STRIDE, MobileNetV2Encoder, PooledHead
-
         super().__init__()
         if freeze not in FREEZE:
             raise ValueError(f'freeze {freeze!r}: expected one of {", ".join(FREEZE)}')
@@ -195,8 +195,6 @@ class FiveAction(_Policy):
 
     def init_encoder_from(self, path) -> dict:
         """Load the encoder weights of a perception checkpoint; returns the checkpoint."""
-        from multicam_drive.models.checkpoint import load_checkpoint, load_state
-
         ckpt = load_checkpoint(path, 'perception')
         enc = {k[len('encoder.'):]: v for k, v in ckpt['state_dict'].items()
                if k.startswith('encoder.')}

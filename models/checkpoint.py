@@ -1,6 +1,7 @@
 """Checkpoint files: plain dicts of tensors and JSON-able values, so that
 ``torch.load(path, weights_only=True)`` reads them. Every failure to read one, or a state
-dict that does not fit the network, becomes a one-line ``ModelFileError``.
+dict that does not fit the network, becomes a one-line ``ModelFileError``. A leaf module:
+it knows no network class (``registry`` rebuilds networks from their config).
 
 Layout: ``{'format': CHECKPOINT_FORMAT, 'kind': 'perception' | 'mapnet' | 'e2e', 'config': {...},
 'state_dict': {...}, ...}``; training-stage files add ``optimizer``, ``epoch``, ``history``.
@@ -14,10 +15,8 @@ import torch
 from torch import nn
 
 from multicam_drive.models.errors import ModelFileError
-from multicam_drive.models.networks import build_from_config
 
 CHECKPOINT_FORMAT = 'multicam_drive.checkpoint/1'
-KIND_ARCH = {'perception': 'PerceptionNet', 'mapnet': 'MapNet', 'e2e': 'E2E'}
 
 
 def save_checkpoint(path: str | Path, payload: dict) -> None:
@@ -66,16 +65,3 @@ def _describe(net: nn.Module) -> str:
     cfg = net.config() if hasattr(net, 'config') else {}
     return ', '.join(f'{k}={v}' for k, v in cfg.items() if k != 'arch')
 
-
-def load_model(path: str | Path, kind: str) -> tuple[nn.Module, dict]:
-    """Rebuild and load the network stored in a checkpoint; returns (net in eval mode, ckpt)."""
-    ckpt = load_checkpoint(path, kind)
-    config = ckpt['config']
-    if not isinstance(config, dict) or config.get('arch') != KIND_ARCH[kind]:
-        raise ModelFileError(f'{path}: config {config!r}, expected arch {KIND_ARCH[kind]!r}')
-    try:
-        net = build_from_config(config)
-    except (ValueError, KeyError, TypeError) as exc:
-        raise ModelFileError(f'{path}: bad config {config!r}: {exc}') from None
-    load_state(net, ckpt['state_dict'], path)
-    return net.eval(), ckpt

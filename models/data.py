@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from multicam_drive.core.e2e import labels, spec
 from multicam_drive.models.errors import DatasetError
 
 FORMAT = 'multicam_drive.dataset/1'
@@ -189,3 +190,28 @@ class Split:
         for j, (f, c) in enumerate(zip(frames, cams)):
             out[j] = self.shards[self._shard_of[f]].arrays['images'][self._local[f], c]
         return out
+
+
+# ------------------------------------------- what an end-to-end policy reads
+
+def load_frames(split, name: str, frames: np.ndarray) -> np.ndarray:
+    """uint8 (B, ncam, H, W, 3) images of ``frames`` in the policy's camera order."""
+    frames = np.asarray(frames, dtype=np.int64)
+    cams = spec(name).cameras
+    if cams == ('stereo_left', 'stereo_right'):
+        try:
+            return split.frame_arrays('stereo', frames)
+        except DatasetError as exc:
+            raise DatasetError(f'{exc} ({name} needs the forward stereo pair: make the data set '
+                               'with multicam-drive dataset --stereo)') from None
+    return np.stack([split.images(frames, np.full(len(frames), CAMERAS.index(c)))
+                     for c in cams], axis=1)
+
+
+def split_targets(split, name: str) -> dict[str, np.ndarray]:
+    """``multicam_drive.core.e2e.labels`` of every frame of ``split``."""
+    arrays = {k: split.labels[k] for k in ('steering', 'command', 'bottom')}
+    arrays['height'] = split.height
+    if name in ('mve2e', 'five_action'):
+        arrays['speed'] = split.concat('speed')
+    return labels(name, arrays)

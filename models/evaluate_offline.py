@@ -152,9 +152,8 @@ def evaluate_policy(args: argparse.Namespace) -> dict:
 
     from multicam_drive.core.e2e import preprocess_batch
     from multicam_drive.models import default_weights_dir
-    from multicam_drive.models.data import Dataset
+    from multicam_drive.models.data import Dataset, load_frames, split_targets
     from multicam_drive.models.runtime import PolicyRuntime
-    from multicam_drive.models.train_e2e import load_frames, split_targets
 
     name = args.policy
     weights = Path(args.weights) if args.weights else default_weights_dir()
@@ -294,7 +293,7 @@ def _measure_fps(args, perc, threads: int) -> dict:
 
     torch.set_num_threads(threads)
     if args.checkpoints:
-        from multicam_drive.models.checkpoint import load_model
+        from multicam_drive.models.registry import load_model
 
         net, _ = load_model(Path(args.checkpoints) / 'perception.pt', 'perception')
         torch_weights = str(Path(args.checkpoints) / 'perception.pt')

@@ -92,8 +92,8 @@ def export_checkpoint(ckpt_path: str | Path, onnx_path: str | Path, kind: str) -
     """Export one checkpoint; returns {'onnx', 'max_abs_diff', 'config'}."""
     import torch
 
-    from multicam_drive.models.checkpoint import load_model
     from multicam_drive.models.networks import MapNetExport, PerceptionExport
+    from multicam_drive.models.registry import load_model
     from multicam_drive.models.runtime import CommandRuntime, PerceptionRuntime
 
     net, ckpt = load_model(ckpt_path, kind)
@@ -158,7 +158,7 @@ def export_policy(net, path: str | Path, extra_metadata: dict | None = None,
 def export_e2e(ckpt_path: str | Path, onnx_path: str | Path) -> dict:
     """Export an e2e checkpoint (``multicam-drive train-e2e``); returns
     {'onnx', 'policy', 'max_abs_diff', 'config'}."""
-    from multicam_drive.models.checkpoint import load_model
+    from multicam_drive.models.registry import load_model
 
     net, ckpt = load_model(ckpt_path, 'e2e')
     extra = {'train_seeds': ckpt.get('train_seeds', []), 'val_seeds': ckpt.get('val_seeds', []),

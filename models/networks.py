@@ -207,17 +207,3 @@ class MapNetExport(nn.Module):
 
     def forward(self, route_map: torch.Tensor) -> torch.Tensor:
         return torch.softmax(self.net(route_map.unsqueeze(1).float()), dim=1)
-
-
-def build_from_config(config: dict) -> nn.Module:
-    """Rebuild a network from its ``config()`` dict (as stored in a checkpoint)."""
-    arch = config.get('arch')
-    if arch == 'PerceptionNet':
-        return PerceptionNet(int(config['width']), int(config['height']))
-    if arch == 'MapNet':
-        return MapNet(int(config['size']))
-    if arch == 'E2E':
-        from multicam_drive.models.baselines import build_from_config as build_e2e
-
-        return build_e2e(config)
-    raise ValueError(f'unknown arch {arch!r} (expected PerceptionNet, MapNet or E2E)')

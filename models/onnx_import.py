@@ -36,7 +36,8 @@ def perception_from_onnx(path: str | Path, calibration: np.ndarray):
     from onnx import numpy_helper
     from torch import nn
 
-    from multicam_drive.models.networks import build_from_config, normalize_images
+    from multicam_drive.models.networks import normalize_images
+    from multicam_drive.models.registry import build_from_config
     from multicam_drive.models.runtime import PerceptionRuntime
 
     path = Path(path)

@@ -51,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
+from multicam_drive.models.data import load_frames, split_targets
 from multicam_drive.models.errors import DatasetError, ModelFileError
 
 DEFAULT_IMAGES = 6400
@@ -111,36 +112,6 @@ def run(args: argparse.Namespace) -> int:
               f'{summary["images_per_s"]:.1f} samples/s; {val}; {summary["checkpoint"]}'
               + (f', {summary["onnx"]}' if summary.get('onnx') else ''))
     return 0
-
-
-# ---------------------------------------------------------------- data
-
-def load_frames(split, name: str, frames: np.ndarray) -> np.ndarray:
-    """uint8 (B, ncam, H, W, 3) images of ``frames`` in the policy's camera order."""
-    from multicam_drive.core.e2e import spec
-    from multicam_drive.models.data import CAMERAS
-
-    frames = np.asarray(frames, dtype=np.int64)
-    cams = spec(name).cameras
-    if cams == ('stereo_left', 'stereo_right'):
-        try:
-            return split.frame_arrays('stereo', frames)
-        except DatasetError as exc:
-            raise DatasetError(f'{exc} ({name} needs the forward stereo pair: make the data set '
-                               'with multicam-drive dataset --stereo)') from None
-    return np.stack([split.images(frames, np.full(len(frames), CAMERAS.index(c)))
-                     for c in cams], axis=1)
-
-
-def split_targets(split, name: str) -> dict[str, np.ndarray]:
-    """``multicam_drive.core.e2e.labels`` of every frame of ``split``."""
-    from multicam_drive.core.e2e import labels
-
-    arrays = {k: split.labels[k] for k in ('steering', 'command', 'bottom')}
-    arrays['height'] = split.height
-    if name in ('mve2e', 'five_action'):
-        arrays['speed'] = split.concat('speed')
-    return labels(name, arrays)
 
 
 # ---------------------------------------------------------------- loss

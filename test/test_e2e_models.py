@@ -12,9 +12,10 @@ from test_models_export import _perturb_bn
 
 from multicam_drive.core.e2e import POLICIES, SPECS, preprocess
 from multicam_drive.models.baselines import FREEZE_LAYERS, build_policy
-from multicam_drive.models.checkpoint import load_model, save_checkpoint
+from multicam_drive.models.checkpoint import save_checkpoint
 from multicam_drive.models.export import export_policy
 from multicam_drive.models.networks import PerceptionNet
+from multicam_drive.models.registry import load_model
 from multicam_drive.models.runtime import ModelFileError, PolicyRuntime
 from multicam_drive.models.synthetic import make_synthetic_dataset
 from multicam_drive.models.train_e2e import collision_pos_weight, e2e_loss

@@ -23,8 +23,8 @@ from multicam_drive.models.networks import (
     MapNetExport,
     PerceptionExport,
     PerceptionNet,
-    build_from_config,
 )
+from multicam_drive.models.registry import build_from_config
 from multicam_drive.models.synthetic import make_synthetic_dataset
 
 

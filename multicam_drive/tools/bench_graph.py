@@ -203,7 +203,7 @@ def resolve_models(model: str | None, checkpoint: str | None, work: Path) -> dic
                                  'trained weights shipped)'}
     runtime = PerceptionRuntime(model)   # ModelFileError names the file
     if checkpoint:
-        from multicam_drive.models.checkpoint import load_model
+        from multicam_drive.models.registry import load_model
 
         net, _ = load_model(checkpoint, 'perception')
         return {'onnx': Path(model), 'torch': PerceptionExport(net).eval(),

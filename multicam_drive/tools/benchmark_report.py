@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 
 from multicam_drive.tools import demo_report as report
+from multicam_drive.tools.trajectory import read_trajectory
 
 # Table II: (task, metric, header)
 TABLE2_COLUMNS = (('no_map', 'driving_length_m', 'No Map: length (m)'),
@@ -171,7 +172,7 @@ def _runs_of(rep: dict, policy: str, task: str, scenario: str) -> list[dict]:
     return c['runs'] if c else []
 
 
-def trajectory_plots(rep: dict, out_dir: str | Path, read_trajectory) -> list[Path]:
+def trajectory_plots(rep: dict, out_dir: str | Path) -> list[Path]:
     """OUT/trajectories/<scenario>_<task>.png: one seed of each cell, every policy's path
     (that seed) over its world map, with a legend. The seed is the one with the most readable
     trajectories (ties: the lowest run index), so a report merged from several calls whose
@@ -214,10 +215,8 @@ def trajectory_plots(rep: dict, out_dir: str | Path, read_trajectory) -> list[Pa
 
 def write_all(rep: dict, out_dir: str | Path) -> None:
     """report.md, bars.png (when there are Table II results) and the trajectory plots."""
-    from multicam_drive.tools.evaluate import read_trajectory
-
     out_dir = Path(out_dir)
     (out_dir / 'report.md').write_text(markdown(rep))
     if rep.get('results'):
         bars_png(rep, out_dir / 'bars.png')
-        trajectory_plots(rep, out_dir, read_trajectory)
+        trajectory_plots(rep, out_dir)

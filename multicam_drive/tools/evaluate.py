@@ -165,33 +165,6 @@ def plan_avoidance(policies, runs: int, seed_base: int, kinds=None, distances=No
             for p in policies for k in kinds for i in range(runs)]
 
 
-def read_trajectory(path: Path) -> np.ndarray | None:
-    """(N, 4) t, x, y, yaw from sim_vehicle's trajectory file (JSON lines ``{"episode", "t",
-    "x", "y", "yaw"}``, JSON or NPZ), else None."""
-    try:
-        if path.suffix == '.npz':
-            with np.load(path) as z:
-                d = {k: z[k] for k in z.files}
-        else:       # JSON, or JSON lines (one per episode): the last episode's
-            lines = path.read_text().strip().splitlines()
-            d = json.loads(lines[-1]) if len(lines) > 1 else json.loads(lines[0])
-    except (OSError, ValueError, IndexError):
-        return None
-    if isinstance(d, dict) and 'samples' in d:
-        d = d['samples']
-    if isinstance(d, dict):
-        if all(k in d for k in ('x', 'y')):
-            n = len(d['x'])
-            cols = [d.get('t', np.arange(n)), d['x'], d['y'], d.get('yaw', np.zeros(n))]
-            return np.asarray(np.stack([np.asarray(c, np.float64) for c in cols], 1))
-        for key in ('trajectory', 'txyy', 'pose'):
-            if key in d:
-                d = d[key]
-                break
-    a = np.asarray(d, dtype=np.float64)
-    return a if a.ndim == 2 and a.shape[1] >= 3 else None
-
-
 def run_episode(cfg: graph.EvalConfig, work: Path, domain_id: int, timeout_s: float) -> dict:
     """Run one episode; its metrics dict (+ ``trajectory`` path, ``wall_time_s``).
     Raises EpisodeError naming what failed (the group is always stopped)."""
