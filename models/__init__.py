@@ -1,4 +1,4 @@
-"""Networks, training, ONNX export and the inference runtime (METHOD.md section 1).
+"""Networks, training, ONNX export and the inference runtime (docs/method.md).
 
 Kept import-light on purpose: importing ``models`` or ``multicam_drive.models.runtime`` never
 imports torch,

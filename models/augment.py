@@ -1,5 +1,5 @@
 """Vectorised training augmentations (torch): random brightness, salt-and-pepper noise and
-horizontal flips (METHOD.md section 1)."""
+horizontal flips (docs/method.md, "Training")."""
 from __future__ import annotations
 
 import torch

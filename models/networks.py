@@ -1,4 +1,4 @@
-"""The perception network and MapNet in plain torch (METHOD.md section 1; no torchvision).
+"""The perception network and MapNet in plain torch (docs/method.md; no torchvision).
 
 ``PerceptionNet``: a MobileNetV2 encoder (width 1.0) cut after the 96-channel bottleneck stage
 (output stride 16), with three heads on its feature map:

@@ -1,4 +1,4 @@
-"""`multicam-drive train`: the three training stages of METHOD.md section 1.
+"""`multicam-drive train`: the three training stages (docs/method.md, "Training").
 
 1. encoder + bottom-pixel head, on every camera's images (softmax CE per column);
 2. encoder frozen; steering head (MSE, center images; no flip, see --flip-steering) and
@@ -60,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f'exact; default {MAP_ROTATE_DEG:g}, 0 = off)')
     parser.add_argument('--flip-steering', action=argparse.BooleanOptionalAction, default=False,
                         help='stage 2: mirror steering samples, negating the label (default '
-                             'off: METHOD.md flips bottom-pixel samples only; a mirrored road '
+                             'off: only bottom-pixel samples are flipped; a mirrored road '
                              'drives on the left, so the flip teaches "keep whichever lane you '
                              'are in" and the net steers into the opposite lane once past the '
                              'centre line)')
@@ -360,11 +360,11 @@ class _Trainer:
         """Shift the intersection head's output bias so that the decision threshold p = 0.5
         maximises the side-camera accuracy on the validation seeds.
 
-        Stage 2 adds the center camera's intersection frames as extra positives (METHOD.md),
-        so the training prior of "intersection" is higher than a side camera's: the raw head
-        over-calls intersections. The shift is one scalar folded into ``fc.bias`` (the
-        exported graph is unchanged); every rank computes the same value from the same
-        validation frames. Returns False (nothing changed) without validation frames.
+        Stage 2 adds the center camera's intersection frames as extra positives (side-camera
+        positives are scarce), so the training prior of "intersection" is higher than a side
+        camera's: the raw head over-calls intersections. The shift is one scalar folded into
+        ``fc.bias`` (the exported graph is unchanged); every rank computes the same value from
+        the same validation frames. Returns False (nothing changed) without validation frames.
         """
         import torch
 

@@ -104,7 +104,8 @@ def test_onnx_demo_runs_the_networks_over_dds(tmp_path, onnx_models):  # noqa: F
                  '--mapnet-model', str(onnx_models.mapnet), '--scenario', 'simple',
                  '--duration', '4', '--no-video', '--json',
                  # every step answered even when a cold machine's first inferences take
-                 # over 0.5 s (one CI run: 16.25 commands per simulated second)
+                 # over 0.5 s (at 0.5 s a loaded machine answered 16.25 commands per
+                 # simulated second of the 20)
                  '--param', 'sim_vehicle.lockstep_timeout=3.0')
     assert r.returncode == 0, r.stderr[-3000:]
     rep = json.loads(r.stdout)

@@ -894,7 +894,7 @@ class SimEnv:
         approaching or entering a junction, the view is the same whether the route turns into
         the side road or passes it, and a vehicle rotated inside the box is mid-turn on one
         route and drifting on another. Stage 2 leaves these frames out of the lane-keeping
-        steering loss; turns are the navigation branch's job (METHOD.md section 3). Past the
+        steering loss; turns are the navigation branch's job (docs/method.md). Past the
         centre, the label (into the new road) is lane keeping again."""
         return int(self._turn_within(TURN_AHEAD_M) != 1)
 
