@@ -1,5 +1,20 @@
-"""Plumbing shared by every node: parameter declaration with descriptors and ranges, QoS
-profiles, throttled per-fault logging, and the standard ``main()``."""
+"""Plumbing shared by every node: parameters from the node's table, the reject guard
+(throttled per-fault logging) and the standard ``main()``. QoS profiles are in
+:mod:`multicam_drive.drive_nodes.qos`, /diagnostics in
+:mod:`multicam_drive.drive_nodes.diagnostics`, the tables in
+:mod:`multicam_drive.drive_nodes.params`.
+
+A node::
+
+    from multicam_drive.drive_nodes.params import ROUTE_COMMAND
+    self.p = declare_params(self, ROUTE_COMMAND, on_change=self.on_params)
+    self.p.threshold                      # the value now (updated on every accepted change)
+    self.faults = FaultLog(self)
+    value = self.faults.guard(bridge, msg)   # None when rejected (one throttled line)
+    ...
+    def main(args=None):
+        run_node(RouteCommand, args, help_text=__doc__)
+"""
 from __future__ import annotations
 
 import os
@@ -10,60 +25,127 @@ from collections.abc import Callable
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
 from rclpy.exceptions import InvalidParameterValueException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import (
-    DurabilityPolicy,
-    HistoryPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-    qos_profile_sensor_data,
-)
+from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-# Cameras: the sensor-data profile (best effort, shallow: a slow consumer never builds a
-# queue). Per-frame results and indicators: small messages, reliable (compatible with any
-# subscriber, nothing lost in lock-step runs), shallow. Commands: reliable, depth 1.
-SENSOR_QOS = qos_profile_sensor_data
-# Camera publishers: reliable is compatible with sensor-data (best effort) and reliable
-# subscribers alike; a depth of 5 lets a slow reliable reader (a bag recorder on a loaded
-# machine) get a lost fragment resent before the sample is overwritten. Depth-1 readers
-# still see only the newest frame, so this adds no latency.
-SENSOR_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
-                            reliability=ReliabilityPolicy.RELIABLE,
-                            durability=DurabilityPolicy.VOLATILE)
-RESULT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
-LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+from multicam_drive.drive_nodes.params import Param, Table, by_name
+from multicam_drive.msg_bridges import BridgeError
 
 
-def declare(node: Node, name: str, default: Any, description: str,
-            lo: float | None = None, hi: float | None = None, step: float = 0.0,
-            read_only: bool = False) -> Any:
-    """Declare a parameter with a descriptor (and a range for numbers); return its value."""
-    desc = ParameterDescriptor(description=description, read_only=read_only)
-    if lo is not None and hi is not None:
-        if isinstance(default, bool):
-            pass
-        elif isinstance(default, int):
-            desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi),
-                                               step=int(step))]
-        elif isinstance(default, float):
-            desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
-                                                            to_value=float(hi), step=step)]
-    return node.declare_parameter(name, default, desc).value
+def descriptor(p: Param) -> ParameterDescriptor:
+    """The ROS descriptor of a table entry: description, read_only unless dynamic, the
+    range of a number (the choices of a string go into the description)."""
+    text = p.description
+    if p.choices and not all(c in text for c in p.choices):
+        text += f' ({" | ".join(p.choices)})'
+    desc = ParameterDescriptor(description=text, read_only=p.read_only)
+    if p.lo is not None and p.hi is not None and not isinstance(p.default, bool):
+        if isinstance(p.default, int):
+            desc.integer_range = [IntegerRange(from_value=int(p.lo), to_value=int(p.hi),
+                                               step=int(p.step))]
+        elif isinstance(p.default, float):
+            desc.floating_point_range = [FloatingPointRange(
+                from_value=float(p.lo), to_value=float(p.hi), step=float(p.step))]
+    return desc
+
+
+class ParameterError(ValueError):
+    """A start-up parameter value the node's table refuses: ``run_node`` prints it as one
+    line (the parameter, what is allowed) and exits 2."""
+
+
+class Params:
+    """A node's parameter values by attribute (``p.v_max``); kept current by
+    :func:`declare_params` on every accepted change."""
+
+    def __init__(self, values: dict[str, Any]):
+        self.__dict__['_values'] = values
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return self._values[name]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def __setattr__(self, name, value):
+        raise AttributeError('parameters change through the parameter service only')
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self._values)
+
+
+def check_parameters(table: dict[str, Param], params: list[Parameter],
+                     declared: bool) -> SetParametersResult:
+    """The set-parameters check: every value against its table entry (type, range, step,
+    choices); after start-up (``declared``) a read-only one is refused too. Names outside
+    the table (use_sim_time, ...) are left to rclpy."""
+    for prm in params:
+        spec = table.get(prm.name)
+        if spec is None or prm.type_ == Parameter.Type.NOT_SET:
+            continue
+        if declared and spec.read_only:
+            return SetParametersResult(
+                successful=False, reason=f'{prm.name} is read-only: set it at start-up '
+                '(--ros-args -p or a params file)')
+        err = spec.check(prm.value)
+        if err:
+            return SetParametersResult(successful=False, reason=f'{prm.name}: {err}')
+    return SetParametersResult(successful=True)
+
+
+def declare_params(node: Node, table: Table,
+                   on_change: Callable[[dict[str, Any]], None] | None = None) -> Params:
+    """Declare every entry of ``table`` on ``node`` and return the values.
+
+    The node's set-parameters callback checks each new value against the table (so a bad
+    start-up value fails ``declare`` with the table's reason, and a bad run-time one is
+    refused with it); after a change is accepted the values are updated and ``on_change``
+    gets ``{name: new value}`` of the entries that changed, to apply them to the core."""
+    spec = by_name(table)
+    values: dict[str, Any] = {}
+    state = {'declared': False, 'refused': ''}
+
+    def validate(params: list[Parameter]) -> SetParametersResult:
+        result = check_parameters(spec, params, state['declared'])
+        state['refused'] = result.reason
+        return result
+
+    node.add_on_set_parameters_callback(validate)
+    for p in table:
+        try:
+            values[p.name] = node.declare_parameter(p.name, p.default, descriptor(p)).value
+        except InvalidParameterValueException:
+            # rclpy's message wraps the reason in its own text; give the table's one alone
+            raise ParameterError(state['refused']) from None
+    state['declared'] = True
+
+    def applied(params: list[Parameter]) -> None:
+        changed = {prm.name: prm.value for prm in params
+                   if prm.name in spec and values.get(prm.name) != prm.value}
+        values.update(changed)
+        if changed and on_change is not None:
+            on_change(changed)
+
+    node.add_post_set_parameters_callback(applied)
+    return Params(values)
 
 
 class FaultLog:
-    """One throttled log line per kind of fault, with a count of how many were dropped."""
+    """Rejected inputs: one throttled log line per kind of fault (with a count of how many
+    so far), and the counts (``counts``, in /diagnostics as ``rejected_<kind>``).
+
+    ``guard(fn, *args)`` is the one way a node converts input: ``fn(*args)``, or None after
+    a :class:`BridgeError` (or one of ``also``, each with a ``kind``) was reported;
+    ``on_reject`` (e.g. send a zero command) runs after the report."""
 
     def __init__(self, node: Node, period_s: float = 5.0):
         self._node = node
@@ -78,6 +160,16 @@ class FaultLog:
             self._last[kind] = now
             self._node.get_logger().warning(
                 f'rejected input [{kind}] (x{self.counts[kind]} so far): {message}')
+
+    def guard(self, fn: Callable[..., Any], *args: Any, also: tuple[type[Exception], ...] = (),
+              on_reject: Callable[[], None] | None = None) -> Any:
+        try:
+            return fn(*args)
+        except (BridgeError, *also) as exc:
+            self.report(getattr(exc, 'kind', type(exc).__name__), str(exc))
+            if on_reject is not None:
+                on_reject()
+            return None
 
 
 def _raise_interrupt(signum, frame):  # SIGTERM -> the same clean path as Ctrl-C
@@ -145,7 +237,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
         _spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (ParameterException, InvalidParameterValueException, *fatal) as exc:
+    except (ParameterException, InvalidParameterValueException, ParameterError,
+            *fatal) as exc:
         # one clear line (which parameter or file, what is allowed), no traceback, exit 2;
         # ``fatal`` names the node's own start-up errors (e.g. a bad model file)
         prog = os.path.basename(sys.argv[0]) if args is None else 'node'
@@ -161,3 +254,21 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
                     pass
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+# Transitional: nodes not yet moved to declare_params / drive_nodes.qos.
+from multicam_drive.drive_nodes.qos import CAMERA_PUB_QOS as SENSOR_PUB_QOS  # noqa: E402, F401
+from multicam_drive.drive_nodes.qos import (  # noqa: E402, F401
+    COMMAND_QOS,
+    LATCHED_QOS,
+    RESULT_QOS,
+    SENSOR_QOS,
+)
+
+
+def declare(node: Node, name: str, default: Any, description: str,
+            lo: float | None = None, hi: float | None = None, step: float = 0.0,
+            read_only: bool = False) -> Any:
+    """Declare one parameter outside a table (transitional)."""
+    p = Param(name, default, description, lo, hi, step, dynamic=not read_only)
+    return node.declare_parameter(name, default, descriptor(p)).value

@@ -54,8 +54,12 @@ def odom_to_speed(msg: Odometry) -> tuple[Stamp, float]:
     return stamp, v
 
 
-def diagnostics_msg(name: str, level: int, message: str, values: dict[str, object],
+def diagnostics_msg(name: str, level: int | bytes, message: str, values: dict[str, object],
                     header: Header, hardware_id: str = 'multicam_drive') -> DiagnosticArray:
+    """A one-status DiagnosticArray; ``level`` is a DIAG_* byte or the same number as an int
+    (multicam_drive.core.diagnostics.OK ... STALE)."""
+    if isinstance(level, int):
+        level = bytes([level])
     status = DiagnosticStatus(level=level, name=name, message=message,
                               hardware_id=hardware_id,
                               values=[KeyValue(key=str(k), value=str(v))

@@ -181,7 +181,7 @@ def test_demo_params_file_may_configure_the_simulator(tmp_path):
 
 def test_params_file_may_configure_the_e2e_policy_with_its_inherited_parameters(tmp_path):
     f = tmp_path / 'e.yaml'
-    # v_max is declared by the SupervisedDriver base (drive_controller.py), policy by e2e_policy
+    # v_max is a SupervisedDriver parameter (shared with drive_controller), policy e2e_policy's
     f.write_text('e2e_policy:\n  ros__parameters:\n    v_max: 0.8\n    policy: dronet\n')
     assert graph.load_params_file(f).ros_params['e2e_policy']['ros__parameters'] == \
         {'v_max': 0.8, 'policy': 'dronet'}
@@ -196,28 +196,33 @@ def test_params_file_may_configure_the_e2e_policy_with_its_inherited_parameters(
 
 # ------------------------------------------------------------------- schemas
 
-def test_schema_parser_reads_declare_calls():
-    src = ("LIMIT = 2**31 - 1\nRANGE = 7.5\n"
-           "def f(self):\n"
-           "    declare(self, 'seed', 0, 'd', 0, LIMIT)\n"
-           "    declare(self, 'gain', 1.0, 'd', 0.1, 200.0, read_only=True)\n"
-           "    declare(self, 'far', RANGE, 'd', 0.1, 1000.0)\n"
-           "    declare(self, 'name', 'x', 'd')\n"
-           "    declare(self, 'imported', OTHER, 'd', 1, 9)\n")
-    s = graph.schema_from_source(src)
-    assert s['seed'] == graph.ParamSpec(0, 0.0, 2147483647.0)
-    assert s['gain'] == graph.ParamSpec(1.0, 0.1, 200.0)
-    assert s['far'] == graph.ParamSpec(7.5, 0.1, 1000.0)
-    assert s['name'] == graph.ParamSpec('x')
-    assert s['imported'].check(10) and not s['imported'].check(5)
-    assert s['gain'].check(0.05) and not s['gain'].check(3)
-    assert s['seed'].check(True) and s['seed'].check(1.5) and not s['seed'].check(7)
+def test_param_check_reads_type_range_step_and_choices():
+    from multicam_drive.drive_nodes.params import Param
+
+    seed = Param('seed', 0, 'd', 0, 2**31 - 1)
+    gain = Param('gain', 1.0, 'd', 0.1, 200.0)
+    odd = Param('odd', 1, 'd', 1, 15, step=2)
+    kind = Param('kind', 'a', 'd', choices=('a', 'b'))
+    flag = Param('flag', False, 'd')
+    assert seed.check(7) is None and gain.check(3) is None and gain.check(3.5) is None
+    assert seed.check(True) == 'must be an integer, got True'
+    assert seed.check(1.5) == 'must be an integer, got 1.5'
+    assert seed.check(-1) == '-1 is outside the allowed range [0, 2.14748e+09]'
+    assert gain.check(0.05) == '0.05 is outside the allowed range [0.1, 200]'
+    assert gain.check('x') == "must be a number, got 'x'"
+    assert odd.check(3) is None and odd.check(15) is None
+    assert odd.check(4) == '4 is not lo + a multiple of 2 (lo = 1)'
+    assert kind.check('b') is None and kind.check('c') == "must be one of a, b, got 'c'"
+    assert flag.check(1) == 'must be true or false, got 1'
+    with pytest.raises(ValueError, match='default'):
+        Param('bad', 5.0, 'd', 0.0, 1.0)
 
 
-def test_schema_matches_the_running_nodes_declarations():
-    """The ranges read from the source are the ones the nodes really declare."""
+def test_tables_match_the_running_nodes_declarations():
+    """What the nodes declare (names, types, ranges, read_only) is their table."""
     import rclpy
 
+    from multicam_drive.drive_nodes.camera_ingest import CameraIngest
     from multicam_drive.drive_nodes.drive_controller import DriveController
     from multicam_drive.drive_nodes.e2e_policy import E2EPolicy
     from multicam_drive.drive_nodes.indicator_fusion import IndicatorFusion
@@ -227,7 +232,8 @@ def test_schema_matches_the_running_nodes_declarations():
     try:
         for cls, script in ((DriveController, 'drive_controller'),
                             (IndicatorFusion, 'indicator_fusion'),
-                            (DemoRecorder, 'demo_recorder'), (E2EPolicy, 'e2e_policy')):
+                            (DemoRecorder, 'demo_recorder'), (E2EPolicy, 'e2e_policy'),
+                            (CameraIngest, 'camera_ingest')):
             node = cls()
             try:
                 schema = graph.node_schema(script)
@@ -240,7 +246,8 @@ def test_schema_matches_the_running_nodes_declarations():
                     if r:
                         assert (spec.lo, spec.hi) == (r[0].from_value, r[0].to_value), name
                     else:
-                        assert spec.lo is None, name
+                        assert spec.lo is None or isinstance(spec.default, bool), name
+                    assert d.read_only == spec.read_only, name
                     assert type(node.get_parameter(name).value) is type(spec.default), name
             finally:
                 node.destroy_node()
@@ -417,15 +424,64 @@ def test_up_starts_the_robot_graph_and_stops_on_ctrl_c(tmp_path, onnx_models):  
 
 
 def test_node_defaults_equal_the_core_defaults():
-    """The nodes declare literals (the schema is read from source); they must be the
-    dataclass defaults the core and the offline tools use."""
-    from multicam_drive.core.controller import ControllerParams
+    """Every parameter that is a core constant has the core dataclass's default, and every
+    field of those dataclasses is a parameter of the nodes that use it."""
+    from dataclasses import fields
+
+    from multicam_drive.core.controller import ControllerParams, ShaperParams
     from multicam_drive.core.indicators import IndicatorParams
 
     fusion = graph.node_schema('indicator_fusion')
     ctrl = graph.node_schema('drive_controller')
-    ip, cp = IndicatorParams(), ControllerParams()
-    for name in ('alpha', 'beta', 'gamma', 'center_window', 'min_wc_rise', 'min_wc_window'):
-        assert fusion[name].default == getattr(ip, name), name
-    for name in ('sigma', 'm_eps', 'avoid_hold'):
-        assert fusion[name].default == getattr(cp, name) == ctrl[name].default, name
+    e2e = graph.node_schema('e2e_policy')
+    internal = {'tie_eps'}        # a numerical tolerance, not a tuning constant
+    # Algorithm 1 runs in fusion only: its thresholds are fusion's parameters alone
+    assert not set(f.name for f in fields(ControllerParams)) & set(ctrl)
+    for cls, schemas in ((IndicatorParams, (fusion,)), (ControllerParams, (fusion,)),
+                         (ShaperParams, (ctrl, e2e))):
+        for f in fields(cls):
+            if f.name in internal:
+                continue
+            for schema in schemas:
+                assert schema[f.name].default == getattr(cls(), f.name), f.name
+                assert type(schema[f.name].default) is type(getattr(cls(), f.name)), f.name
+
+
+def test_shipped_sim_params_file_states_the_defaults():
+    """config/sim.yaml documents the demo graph's values: each key equals its node's table
+    default, so the file and the tables cannot drift apart."""
+    import yaml
+
+    data = yaml.safe_load((ROOT / 'config' / 'sim.yaml').read_text())
+    checked = 0
+    for key, body in data.items():
+        node = key.strip('/').split('/')[-1]
+        schema = graph.node_schema(node)
+        for name, value in body['ros__parameters'].items():
+            assert value == schema[name].default, f'{key}.{name}'
+            checked += 1
+    assert checked >= 10
+
+
+def test_sim_choices_in_the_table_are_the_simulators():
+    from multicam_drive.drive_nodes import params
+    from multicam_drive.sim.env import TASKS
+    from multicam_drive.sim.world import AVOID_DISTANCE_RANGE, AVOID_KINDS
+
+    sim = graph.node_schema('sim_vehicle')
+    assert params.SIM_TASKS == TASKS == sim['task'].choices
+    assert params.SIM_OBSTACLE_KINDS == AVOID_KINDS == sim['obstacle_kind'].choices
+    assert params.SIM_OBSTACLE_DISTANCE == AVOID_DISTANCE_RANGE
+    assert (sim['obstacle_distance'].lo, sim['obstacle_distance'].hi) == AVOID_DISTANCE_RANGE
+
+
+def test_every_node_has_a_table_and_the_validator_imports_no_rclpy():
+    import subprocess
+
+    assert set(graph.PARAM_NODES) == set(__import__(
+        'multicam_drive.drive_nodes.params', fromlist=['TABLES']).TABLES)
+    code = ('import sys; from multicam_drive import graph; '
+            "graph.load_robot_config(sys.argv[1]); print('rclpy' in sys.modules)")
+    r = subprocess.run([sys.executable, '-c', code, str(ROBOT_YAML)], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == 'False', r.stderr

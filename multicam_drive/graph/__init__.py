@@ -4,21 +4,17 @@
   and a robot start (``sim_graph``, ``eval_graph``, ``robot_graph``), so ``demo``,
   ``evaluate``, ``up`` and ``launch/drive.launch.py`` always start the same graph;
 - :mod:`.wait`: the simulator's start hold (which topics, how many readers);
-- :mod:`.params`: params files, validated against the nodes' own parameter declarations;
+- :mod:`.params`: params files, validated against the nodes' own parameter tables;
 - :mod:`.supervisor`: starting, watching and stopping the node processes.
 
 Every public name is re-exported here (``from multicam_drive import graph``; ``graph.X``).
 """
 from multicam_drive.graph.params import (  # noqa: F401
-    BASE_PARAMS,
-    ParamSpec,
     check_param,
     config_path,
     load_params_file,
     load_robot_config,
-    node_module,
     node_schema,
-    schema_from_source,
 )
 from multicam_drive.graph.specs import (  # noqa: F401
     CAMERAS,
