@@ -24,6 +24,7 @@ G_l = G_r = 0 (no side intersection detector); mirrored on the right.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -160,15 +161,24 @@ def free_space(rows: np.ndarray, height: int) -> np.ndarray:
 
 
 class _CameraGeometry:
-    """Cached per-size geometry: column bearings and sliding-window centre bearings."""
+    """Cached per-size (and per-rig) geometry: column bearings and sliding-window centre
+    bearings. ``cameras`` None: the simulated rig."""
 
-    _cache: dict[tuple[int, int], _CameraGeometry] = {}
+    _cache: dict[tuple, _CameraGeometry] = {}
 
-    def __init__(self, width: int, height: int):
+    def __init__(self, width: int, height: int,
+                 cameras: tuple[PinholeCamera, PinholeCamera, PinholeCamera] | None = None):
         self.width, self.height = width, height
         self.k = width // 4
-        cams = {n: PinholeCamera(width=width, height=height, yaw_deg=y)
-                for n, y in CAMERA_YAWS_DEG.items()}
+        if cameras is None:
+            cams = {n: PinholeCamera(width=width, height=height, yaw_deg=y)
+                    for n, y in CAMERA_YAWS_DEG.items()}
+        else:
+            cams = dict(zip(('left', 'center', 'right'), cameras))
+            for n, c in cams.items():
+                if (c.width, c.height) != (width, height):
+                    raise ValueError(f'{n} camera is {c.width} x {c.height}, the bottom '
+                                     f'pixels are {width} x {height}')
         half = width // 2
         k = self.k
         # window centres (u of the centre column) for start positions s: s + (k - 1) / 2
@@ -185,10 +195,12 @@ class _CameraGeometry:
         }
 
     @classmethod
-    def get(cls, width: int, height: int) -> _CameraGeometry:
-        key = (width, height)
+    def get(cls, width: int, height: int,
+            cameras: tuple[PinholeCamera, PinholeCamera, PinholeCamera] | None = None
+            ) -> _CameraGeometry:
+        key = (width, height, cameras)
         if key not in cls._cache:
-            cls._cache[key] = cls(width, height)
+            cls._cache[key] = cls(width, height, cameras)
         return cls._cache[key]
 
 
@@ -223,12 +235,16 @@ def compute_indicators(center: np.ndarray, left: np.ndarray | None, right: np.nd
                        height: int, command: str = 'go_forward', p_left: float = 0.0,
                        p_right: float = 0.0, speed: float = 0.0,
                        params: IndicatorParams = IndicatorParams(),
-                       min_wc_cap: float | None = None) -> Indicators:
+                       min_wc_cap: float | None = None,
+                       cameras: Mapping[str, PinholeCamera] | None = None) -> Indicators:
     """All indicators of one step. ``left``/``right`` None -> the center-only rule.
-    ``min_wc_cap``: the most min(Wc) may be this frame (FreeSpaceMemory.cap); None = none."""
+    ``min_wc_cap``: the most min(Wc) may be this frame (FreeSpaceMemory.cap); None = none.
+    ``cameras``: the rig at the rows' size (``rig.Rig.models``), whose yaws and intrinsics
+    give theta_l / theta_r; None = the simulated rig."""
     center = drop_column_spikes(center, height, params.column_spike)
     width = center.shape[-1]
-    geo = _CameraGeometry.get(width, height)
+    geo = _CameraGeometry.get(width, height, None if cameras is None else tuple(
+        cameras[n] for n in ('left', 'center', 'right')))
     k, half, q = geo.k, width // 2, width // 4
     wc_all = free_space(center, height)
     center_only = left is None or right is None

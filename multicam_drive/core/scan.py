@@ -11,7 +11,10 @@ scan origin (base_link, the vehicle-frame origin) and its angle is the point's R
 so it is computed per point, not taken from the nominal column bearing.
 
 LaserScan needs uniformly spaced angles, so the columns are resampled onto a grid of
-``samples`` angles spanning the camera's nominal bearings (``yaw +- atan(cx / fx)``). The
+``samples`` angles spanning the camera's nominal bearings, from ``yaw - atan((W - 1 - cx) / fx)``
+(the last column) to ``yaw + atan(cx / fx)`` (column 0). The camera (FOV, principal point,
+yaw, pitch, mount height) is whatever ``rig.py`` resolved: camera_info, a rig file, tf or the
+simulated rig's defaults. The
 ground points of neighbouring columns that both have a return are joined by straight segments
 (the obstacle outline on the ground); each grid ray takes the nearest intersection with that
 outline (exact ray-segment intersection, so a straight wall gives exact ranges). Because the
@@ -22,8 +25,8 @@ take that column's range.
 
 A column free to the horizon (row within ``free_margin`` of the top-quarter line, or above
 it) has no return: +inf (REP 117). Ranges beyond ``range_max`` are +inf too (no return within
-the sensor's range). ``range_min`` is the nearest visible ground (the bottom image row on the
-optical axis), floored to the centimetre.
+the sensor's range). ``range_min`` is the nearest visible ground (the bottom image row
+at the principal point's column), floored to the centimetre.
 """
 from __future__ import annotations
 
@@ -72,9 +75,10 @@ class ScanGeometry:
         if self.samples < 2:
             raise ValueError(f'samples must be >= 2, got {self.samples}')
         yaw = math.radians(camera.yaw_deg)
-        half = math.atan(camera.cx / camera.fx)          # bearing of column 0 minus yaw
-        self.angle_min = yaw - half
-        self.angle_max = yaw + half
+        # the nominal bearings of the outermost columns: column 0 (left) is the largest angle;
+        # a calibrated principal point off centre makes the two sides differ
+        self.angle_min = yaw - math.atan((camera.width - 1 - camera.cx) / camera.fx)
+        self.angle_max = yaw + math.atan(camera.cx / camera.fx)
         self.angle_increment = (self.angle_max - self.angle_min) / (self.samples - 1)
         self.angles = self.angle_min + self.angle_increment * np.arange(self.samples)
         near = column_points(camera, np.array([camera.height - 1.0]),
