@@ -9,9 +9,9 @@ def wait_params(topics: dict[str, int], clock_readers: int) -> dict:
     subscribers as its count (the nodes of the graph that read it, a recorder included) and
     /clock ``clock_readers`` (one per sim-time node, :func:`sim_time_nodes`): every reader
     is connected before the first step, so no frame is lost and no watchdog zero steps the
-    world while a node is still starting. (A count of 1 is not enough where the recorder
-    also reads a topic: a recorder that started first released the demo 1.35 s before
-    fusion subscribed, stop 13.) Entries are ``TOPIC=N`` as in ``bag play --subscribers``."""
+    world while a node is still starting. A count of 1 is not enough where the recorder also
+    reads a topic: a recorder that started first would release the world while fusion is
+    still subscribing. Entries are ``TOPIC=N`` as in ``bag play --subscribers``."""
     counts = {**topics, '/clock': clock_readers}
     return {'wait_subscribers': 1, 'wait_topics': ','.join(
         t if n == 1 else f'{t}={n}' for t, n in counts.items())}
