@@ -30,20 +30,24 @@ setup(
     version='0.1.0',
     packages=PACKAGES,
     package_dir={'': '.', **{f'{PACKAGE}.{d}': d for d in TOP_LEVEL_FOLDERS}},
-    package_data={PACKAGE + '.models': ['weights/*.onnx', 'weights/*.json', 'weights/*.md']},
+    # Shipped files go to share/multicam_drive (found through the ament index by
+    # multicam_drive.share), never into site-packages; a source checkout reads them in place.
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
-        ('share/' + PACKAGE + '/config', glob('config/*.yaml') + glob('config/*.xml')),
-        ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
-    ],
+        ('share/' + PACKAGE + '/weights', sorted(
+            glob('models/weights/*.onnx') + glob('models/weights/*.json')
+            + glob('models/weights/*.md'))),
+        ('share/' + PACKAGE + '/config', sorted(glob('config/*.yaml') + glob('config/*.xml'))),
+        ('share/' + PACKAGE + '/launch', sorted(glob('launch/*.launch.py'))),
+    ] + ([('share/' + PACKAGE + '/rviz', sorted(glob('rviz/*.rviz')))] if glob('rviz/*.rviz')
+         else []),
     install_requires=['setuptools'],
     zip_safe=True,
     maintainer='multicam_drive maintainers',
     maintainer_email='maintainers@multicam-drive.invalid',
     description='Multi-camera perception navigation for ROS 2 Jazzy',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [f'{name} = {target}' for name, target in NODES.items()]
         + ['multicam-drive = multicam_drive.tools.cli:main'],

@@ -1,13 +1,16 @@
-# multicam_drive on a real robot: `multicam-drive up --params config/robot.yaml` or
-# `ros2 launch multicam_drive drive.launch.py params_file:=<this file>`.
-#
-# A normal ROS 2 params file (node: ros__parameters: {...}) plus a `remap:` section that
-# `up` and the launch file read (rcl itself refuses unknown sections, so the nodes get a copy
-# without it). Keys: `node` (root namespace), `/ns/node`, `/**/node` (any namespace), `/**`.
+# multicam_drive on a real robot: a plain ROS 2 params file (node: ros__parameters: {...}),
+# read by every node itself (`--ros-args --params-file <this file>`). Start the whole graph with
+#   multicam-drive up --params config/robot.yaml --remaps config/robot_remaps.yaml
+#   ros2 launch multicam_drive drive.launch.py params_file:=<this file> remaps_file:=<remaps>
+# Topic remaps (which driver topic each camera reads, where cmd_vel goes, the route_map
+# source that switches route_command on) live in robot_remaps.yaml: rcl aborts a node on any
+# top-level section of a params file that is not a node's parameters.
+# Keys: `node` (root namespace), `/ns/node`, `/**/node` (any namespace), `/**`.
 # The graph: camera_ingest x3 (namespaces left, center, right) -> perception (role all)
-# -> indicator_fusion -> drive_controller -> cmd_vel; route_command only when `remap:` names
-# its route_map source (without one, fusion's route command defaults to go_forward).
-# Values are checked against the nodes' own declared ranges before anything starts.
+# -> indicator_fusion -> drive_controller -> cmd_vel; route_command only when the remaps file
+# names its route_map source (without one, fusion's route command defaults to go_forward).
+# `up` and the launch file check every value against the nodes' own declared ranges before
+# anything starts.
 
 # --- cameras: one camera_ingest per camera, resizing to the model input ----------------
 /**/camera_ingest:
@@ -21,18 +24,18 @@
 # --- perception: one process, one batched inference per stamp-matched triple ----------
 perception:
   ros__parameters:
-    model: ''              # '' = the shipped models/weights/perception.onnx
+    model: ''              # '' = the shipped weights/perception.onnx
     threads: 2             # ONNX Runtime intra-op threads
     stamp_tolerance: 0.02  # s: the three drivers' stamps of one triple may differ this much
     debug: false           # true: publish <cam>/debug_image overlays (costs CPU)
 
-# --- route command (MapNet): runs only with a route_map source in remap: below ---------
+# --- route command (MapNet): runs only with a route_map source in robot_remaps.yaml -----
 route_command:
   ros__parameters:
-    model: ''              # '' = the shipped models/weights/mapnet.onnx
+    model: ''              # '' = the shipped weights/mapnet.onnx
     threads: 1
 
-# --- fusion (METHOD.md section 2) --------------------------------------------------------
+# --- fusion: the navigation indicators ---------------------------------------------------
 indicator_fusion:
   ros__parameters:
     image_height: 128      # must equal camera_ingest height (the model input height)
@@ -52,22 +55,3 @@ drive_controller:
     timeout: 0.5           # s, stale inputs -> zero velocity
     stamped: false         # true: geometry_msgs/TwistStamped (e.g. ros2_control diff drive)
     start_enabled: false   # drive only after `std_msgs/Bool true` on /enable
-
-# --- remaps: process -> {topic in the node: topic on the robot} --------------------------
-remap:
-  # usb_cam (one node per camera, namespaced):   /left_camera/image_raw
-  # v4l2_camera:                                   /left/image_raw (then no remap needed)
-  left/camera_ingest:
-    image_raw: /left_camera/image_raw
-  center/camera_ingest:
-    image_raw: /center_camera/image_raw
-  right/camera_ingest:
-    image_raw: /right_camera/image_raw
-  indicator_fusion:
-    odom: /odom            # the base's odometry (speed for the safety indicators)
-  drive_controller:
-    cmd_vel: /cmd_vel      # the base's velocity input (e.g. /diff_drive_controller/cmd_vel)
-    enable: /enable
-    estop: /estop
-  # route_command:
-  #   route_map: /route_map  # a 50x50 mono8 route crop from your navigation stack

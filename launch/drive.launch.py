@@ -1,15 +1,22 @@
 """multicam_drive on a real robot (ROS 2 install): the same graph as `multicam-drive up`.
 
-    ros2 launch multicam_drive drive.launch.py params_file:=/path/to/robot.yaml
+    ros2 launch multicam_drive drive.launch.py params_file:=/path/to/robot.yaml \
+        remaps_file:=/path/to/robot_remaps.yaml namespace:=robot1 use_sim_time:=false
+
+Arguments (defaults: the installed config/robot.yaml and config/robot_remaps.yaml, no
+namespace, wall time):
+- ``params_file``: a plain ROS 2 params file, given to every node as it is validated;
+- ``remaps_file``: ``{process: {from: to}}`` topic remaps; route_command starts only when it
+  names its route_map source;
+- ``namespace``: pushed in front of every node's namespace (``/robot1/center/camera_ingest``);
+  relative topics follow it, absolute ones in the remaps file stay where they are;
+- ``use_sim_time``: true for a bag played with ``--clock`` or a simulator.
 
 The processes come from multicam_drive.graph.robot_graph (the one table `up` uses too):
-camera_ingest x3 in namespaces left / center / right, perception (role all),
-route_command (only when the file's remap: section names a route_map source),
-indicator_fusion, drive_controller. The params file is validated first (unknown nodes or
-out-of-range values stop the launch with one error naming the file and key); the nodes get
-a copy without the remap: section, which rcl would refuse.
+camera_ingest x3 in namespaces left / center / right, perception (role all), route_command,
+indicator_fusion, drive_controller. Both files are validated first (unknown nodes, processes
+or out-of-range values stop the launch with one error naming the file and key).
 """
-import os
 import tempfile
 
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
@@ -19,33 +26,48 @@ from launch_ros.actions import Node
 from launch import LaunchDescription
 from multicam_drive import graph
 
+BOOLS = {'true': True, 'false': False}
 
-def _default_params() -> str:
-    try:
-        from ament_index_python.packages import get_package_share_directory
 
-        return os.path.join(get_package_share_directory('multicam_drive'), 'config',
-                            'robot.yaml')
-    except Exception:  # noqa: BLE001 - not an ament install: the source tree's copy
-        return str(graph.config_path('robot.yaml'))
+def _namespace(push: str, own: str) -> str:
+    """``/push/own`` (either may be empty)."""
+    parts = [p.strip('/') for p in (push, own) if p.strip('/')]
+    return '/' + '/'.join(parts) if parts else ''
 
 
 def _nodes(context, *args, **kwargs):
     path = LaunchConfiguration('params_file').perform(context)
+    remaps = LaunchConfiguration('remaps_file').perform(context)
+    push = LaunchConfiguration('namespace').perform(context)
+    sim_time = LaunchConfiguration('use_sim_time').perform(context).strip().lower()
+    if sim_time not in BOOLS:
+        raise RuntimeError(f'multicam_drive: use_sim_time:={sim_time!r}: must be true or false')
     try:
-        cfg = graph.load_robot_config(path)
+        cfg = graph.load_robot_config(path, remaps)
     except graph.ConfigError as exc:
         raise RuntimeError(f'multicam_drive: {exc}') from None
+    # the nodes read the validated copy: a node respawned later gets the values that were
+    # checked, even if the file was edited since
     ros_file = str(graph.write_ros_params(cfg, tempfile.mkdtemp(prefix='multicam_drive_')))
     return [Node(package='multicam_drive', executable=s.script, name=s.script,
-                 namespace=s.namespace or '', parameters=[*s.params_files, s.params],
+                 namespace=_namespace(push, s.namespace or ''),
+                 parameters=[*s.params_files, s.params,
+                             {'use_sim_time': BOOLS[sim_time]}],
                  remappings=s.remaps, output='screen', emulate_tty=True)
             for s in graph.robot_graph(cfg, ros_file)]
 
 
 def generate_launch_description():
     return LaunchDescription([
-        DeclareLaunchArgument('params_file', default_value=_default_params(),
-                              description='robot params file (config/robot.yaml format)'),
+        DeclareLaunchArgument('params_file', default_value=str(graph.config_path('robot.yaml')),
+                              description='ROS params file (config/robot.yaml format)'),
+        DeclareLaunchArgument('remaps_file',
+                              default_value=str(graph.config_path('robot_remaps.yaml')),
+                              description='topic remaps, {process: {from: to}} '
+                              '(config/robot_remaps.yaml format)'),
+        DeclareLaunchArgument('namespace', default_value='',
+                              description='namespace pushed in front of every node'),
+        DeclareLaunchArgument('use_sim_time', default_value='false',
+                              description='true: run on /clock (bag --clock, simulator)'),
         OpaqueFunction(function=_nodes),
     ])

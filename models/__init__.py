@@ -16,5 +16,8 @@ ROUTE_MAP_SIZE = 50
 
 
 def default_weights_dir() -> Path:
-    """The folder that holds the shipped ONNX files (``models/weights``)."""
-    return Path(__file__).resolve().parent / 'weights'
+    """The folder that holds the shipped ONNX files: ``share/multicam_drive/weights`` of an
+    install, ``models/weights`` of a source checkout (:func:`multicam_drive.share.share_dir`)."""
+    from multicam_drive.share import share_dir
+
+    return share_dir('weights')

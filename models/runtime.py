@@ -28,17 +28,17 @@ POLICY_OUTPUTS = ('outputs',)
 
 
 def default_perception_path() -> Path:
-    """``models/weights/perception.onnx``."""
+    """``perception.onnx`` in :func:`default_weights_dir`."""
     return default_weights_dir() / 'perception.onnx'
 
 
 def default_mapnet_path() -> Path:
-    """``models/weights/mapnet.onnx``."""
+    """``mapnet.onnx`` in :func:`default_weights_dir`."""
     return default_weights_dir() / 'mapnet.onnx'
 
 
 def default_policy_path(policy: str) -> Path:
-    """``models/weights/e2e_<policy>.onnx``."""
+    """``e2e_<policy>.onnx`` in :func:`default_weights_dir`."""
     return default_weights_dir() / f'e2e_{policy}.onnx'
 
 

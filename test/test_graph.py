@@ -118,17 +118,35 @@ def test_robot_graph_from_the_shipped_params_file(tmp_path):
         s = n[f'{c}/camera_ingest']
         assert s.namespace == c and s.remaps == [('image_raw', f'/{c}_camera/image_raw')]
     assert n['perception'].params == {'role': 'all'}
-    assert ('center/image', '/center/image') in n['perception'].remaps
+    assert n['perception'].remaps == []     # <cam>/image, relative: camera_ingest's topics
     assert ('cmd_vel', '/cmd_vel') in n['drive_controller'].remaps
     assert all(s.params_files == [str(tmp_path / 'r.yaml')] for s in specs)
 
 
 def test_route_command_runs_only_with_a_route_map_source(tmp_path):
-    f = tmp_path / 'r.yaml'
-    f.write_text('remap:\n  route_command: {route_map: /nav/route_map}\n')
-    specs = graph.robot_graph(graph.load_robot_config(f), 'x.yaml')
+    f = tmp_path / 'remaps.yaml'
+    f.write_text('route_command: {route_map: /nav/route_map}\n')
+    specs = graph.robot_graph(graph.load_robot_config(ROBOT_YAML, f), 'x.yaml')
     rc = by_name(specs)['route_command']
     assert rc.remaps == [('route_map', '/nav/route_map')]
+    f.write_text('')            # an empty remaps file: no remaps, no route_command
+    specs = by_name(graph.robot_graph(graph.load_robot_config(ROBOT_YAML, f), 'x.yaml'))
+    assert 'route_command' not in specs and specs['drive_controller'].remaps == []
+
+
+@pytest.mark.parametrize('body, key, what', [
+    ('camera: {image_raw: /x}\n', 'camera', 'unknown process; one of left/camera_ingest'),
+    ('drive_controller: {cmd_vel: 3}\n', 'drive_controller', 'topic names to topic names'),
+    ('drive_controller: [cmd_vel]\n', 'drive_controller', 'topic names to topic names'),
+    ('- a\n', '-', 'the top level must be a mapping'),
+])
+def test_bad_remaps_file_names_file_and_key(tmp_path, body, key, what):
+    f = tmp_path / 'remaps.yaml'
+    f.write_text(body)
+    with pytest.raises(graph.ConfigError) as err:
+        graph.load_robot_config(ROBOT_YAML, f)
+    assert err.value.key == key and str(err.value).startswith(f'{f}: {key}: ')
+    assert what in str(err.value)
 
 
 def test_ros_copy_of_params_file_drops_remap_section(tmp_path):
@@ -155,7 +173,8 @@ def test_ros_copy_of_params_file_drops_remap_section(tmp_path):
     ('/up/camera_ingest:\n  ros__parameters:\n    width: 160\n', '/up/camera_ingest',
      "unknown namespace 'up'"),
     ('perception:\n  threads: 2\n', 'perception', 'ros__parameters'),
-    ('remap:\n  camera: {image_raw: /x}\n', 'remap.camera', 'unknown process'),
+    ('remap:\n  drive_controller: {cmd_vel: /x}\n', 'remap',
+     'move the section (without its remap: line) to a remaps file'),
     ('sim_vehicle:\n  ros__parameters:\n    seed: 1\n', 'sim_vehicle', 'unknown node'),
     ('drive_controller: [1, 2\n', '-', 'not valid YAML'),
 ])
@@ -319,20 +338,39 @@ def _stub_launch(monkeypatch):
 def test_launch_file_starts_the_same_graph_as_up(monkeypatch, tmp_path):
     _stub_launch(monkeypatch)
     ns = runpy.run_path(str(ROOT / 'launch' / 'drive.launch.py'))
-    declare, opaque = ns['generate_launch_description']()
-    assert declare.args[0] == 'params_file'
-    assert Path(declare.kwargs['default_value']).name == 'robot.yaml'
-    nodes = opaque.kwargs['function']({'params_file': str(ROBOT_YAML)})
+    *declares, opaque = ns['generate_launch_description']()
+    defaults = {d.args[0]: d.kwargs['default_value'] for d in declares}
+    assert defaults == {'params_file': str(ROBOT_YAML),
+                        'remaps_file': str(ROOT / 'config' / 'robot_remaps.yaml'),
+                        'namespace': '', 'use_sim_time': 'false'}
+    nodes = opaque.kwargs['function'](defaults)
     expected = graph.robot_graph(graph.load_robot_config(ROBOT_YAML), 'x')
     assert [(n.kwargs['executable'], n.kwargs['namespace'], n.kwargs['remappings'])
-            for n in nodes] == [(s.script, s.namespace, s.remaps) for s in expected]
-    assert nodes[3].kwargs['parameters'][-1] == {'role': 'all'}
+            for n in nodes] == [(s.script, '/' + s.namespace if s.namespace else '', s.remaps)
+                                for s in expected]
+    assert nodes[3].kwargs['parameters'][1:] == [{'role': 'all'}, {'use_sim_time': False}]
     ros_file = Path(nodes[0].kwargs['parameters'][0])
-    assert 'remap:' not in ros_file.read_text() and 'v_max: 0.5' in ros_file.read_text()
+    assert 'v_max: 0.5' in ros_file.read_text()
+    # namespace:= goes in front of each node's own; use_sim_time:= reaches every node
+    remaps = tmp_path / 'remaps.yaml'
+    remaps.write_text('route_command: {route_map: /nav/route_map}\n')
+    pushed = opaque.kwargs['function']({**defaults, 'namespace': 'robot1',
+                                        'use_sim_time': 'True', 'remaps_file': str(remaps)})
+    assert [n.kwargs['namespace'] for n in pushed] == [
+        '/robot1/left', '/robot1/center', '/robot1/right', '/robot1', '/robot1', '/robot1',
+        '/robot1']
+    assert [n.kwargs['executable'] for n in pushed][3:] == [
+        'perception', 'route_command', 'indicator_fusion', 'drive_controller']
+    assert all(n.kwargs['parameters'][-1] == {'use_sim_time': True} for n in pushed)
+    with pytest.raises(RuntimeError, match="use_sim_time:='yes please': must be true or false"):
+        opaque.kwargs['function']({**defaults, 'use_sim_time': 'yes please'})
     bad = tmp_path / 'bad.yaml'
     bad.write_text('drive_controller:\n  ros__parameters:\n    v_max: 99.0\n')
     with pytest.raises(RuntimeError, match='v_max: 99.0 is outside'):
-        opaque.kwargs['function']({'params_file': str(bad)})
+        opaque.kwargs['function']({**defaults, 'params_file': str(bad)})
+    with pytest.raises(RuntimeError, match=f'{bad}: camera: unknown process'):
+        bad.write_text('camera: {image_raw: /x}\n')
+        opaque.kwargs['function']({**defaults, 'remaps_file': str(bad)})
 
 
 # ------------------------------------------------------------------- supervisor
@@ -371,11 +409,13 @@ def _robot_yaml_with_models(tmp_path, perception, mapnet=None) -> Path:
     text = ROBOT_YAML.read_text().replace(
         "perception:\n  ros__parameters:\n    model: ''", f"perception:\n  ros__parameters:\n"
         f"    model: '{perception}'")
+    remaps = (ROOT / 'config' / 'robot_remaps.yaml').read_text()
     if mapnet is not None:
         text = text.replace("route_command:\n  ros__parameters:\n    model: ''",
                             f"route_command:\n  ros__parameters:\n    model: '{mapnet}'")
-        text = text.replace('  # route_command:\n  #   route_map: /route_map',
-                            '  route_command:\n    route_map: /route_map')
+        remaps = remaps.replace('# route_command:\n#   route_map: /route_map',
+                                'route_command:\n  route_map: /route_map')
+    (tmp_path / 'robot_remaps.yaml').write_text(remaps)
     f = tmp_path / 'robot.yaml'
     f.write_text(text)
     return f
@@ -397,7 +437,8 @@ def test_up_starts_the_robot_graph_and_stops_on_ctrl_c(tmp_path, onnx_models):  
     f = _robot_yaml_with_models(tmp_path, onnx_models.perception, onnx_models.mapnet)
     run = tmp_path / 'run'
     p = subprocess.Popen([str(Path(sys.executable).parent / 'multicam-drive'), 'up',
-                          '--params', str(f), '--run-dir', str(run)],
+                          '--params', str(f), '--remaps', str(tmp_path / 'robot_remaps.yaml'),
+                          '--run-dir', str(run)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         logs = ['left_camera_ingest', 'center_camera_ingest', 'right_camera_ingest',

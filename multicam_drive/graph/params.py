@@ -1,12 +1,13 @@
 """Params files: reading and validating them.
 
-Params file (``config/robot.yaml``): a normal ROS 2 params YAML (``node: ros__parameters:``;
-keys ``name``, ``/name``, ``/ns/name``, ``/**/name`` or ``/**``) plus a ``remap:`` section,
-``{process: {from: to}}`` with process one of :data:`ROBOT_PROCESSES` (``left/camera_ingest``,
-..., ``drive_controller``). rcl refuses unknown top-level sections, so the nodes get
-:func:`ros_params_yaml` (the file without ``remap:``) as their ``--params-file``.
-``route_command`` runs only when ``remap:`` names its ``route_map`` source; without one,
-fusion's command defaults to go_forward.
+Params file (``config/robot.yaml``): a plain ROS 2 params YAML (``node: ros__parameters:``;
+keys ``name``, ``/name``, ``/ns/name``, ``/**/name`` or ``/**``), the file every node reads
+with ``--ros-args --params-file``; so it holds parameters only (rcl aborts a node on any other
+top-level section).
+Remaps file (``config/robot_remaps.yaml``): ``{process: {from: to}}`` with process one of
+:data:`ROBOT_PROCESSES` (``left/camera_ingest``, ..., ``drive_controller``), read by ``up``
+and the launch file. ``route_command`` runs only when it names route_command's ``route_map``
+source; without one, fusion's command defaults to go_forward.
 
 Validation reads each node's parameter table (:mod:`multicam_drive.drive_nodes.params`,
 ROS-free), the one the node declares from and checks run-time changes against, so the
@@ -14,7 +15,6 @@ allowed names, types, ranges and choices are the nodes' own, never a copy.
 """
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import yaml
@@ -29,40 +29,63 @@ from multicam_drive.graph.specs import (
     ConfigError,
     RobotConfig,
 )
+from multicam_drive.share import share_dir
+
+# the shipped remaps file, used when a robot start names none
+REMAPS_FILE = 'robot_remaps.yaml'
 
 
-def load_robot_config(path: str | Path) -> RobotConfig:
-    """Read and validate a params file; raises :class:`ConfigError` naming file and key."""
-    return load_params_file(path, ROBOT_NODES, tuple(ROBOT_PROCESSES))
+def load_robot_config(path: str | Path, remaps: str | Path | None = None) -> RobotConfig:
+    """Read and validate a robot's params file and its remaps file (None: the shipped
+    ``config/robot_remaps.yaml``); raises :class:`ConfigError` naming file and key."""
+    cfg = load_params_file(path, ROBOT_NODES)
+    return RobotConfig(cfg.path, cfg.ros_params,
+                       load_remaps(config_path(REMAPS_FILE) if remaps is None else remaps))
 
 
-def load_params_file(path: str | Path, nodes: tuple[str, ...] = PARAM_NODES,
-                     remap_processes: tuple[str, ...] = ()) -> RobotConfig:
-    """Read and validate a params file (node names among ``nodes``, parameter names, types,
-    ranges, and a ``remap:`` section for ``remap_processes``); raises :class:`ConfigError`."""
+def load_remaps(path: str | Path) -> dict[str, dict[str, str]]:
+    """Read and validate a remaps file, ``{process: {from: to}}`` with the processes of
+    :data:`ROBOT_PROCESSES`; raises :class:`ConfigError` naming file and key."""
     path = Path(path)
+    data = _read_mapping(path)
+    for proc, table in data.items():
+        if proc not in ROBOT_PROCESSES:
+            raise ConfigError(path, str(proc), 'unknown process; one of '
+                              f'{", ".join(ROBOT_PROCESSES)}')
+        if not isinstance(table, dict) or not all(
+                isinstance(a, str) and isinstance(b, str) and a and b
+                for a, b in table.items()):
+            raise ConfigError(path, str(proc), 'must map topic names to topic names')
+    return {p: dict(t) for p, t in data.items()}
+
+
+def _read_mapping(path: Path) -> dict:
+    """The YAML mapping in ``path`` ({} for an empty file); ConfigError otherwise."""
     try:
         data = yaml.safe_load(path.read_text())
     except FileNotFoundError:
         raise ConfigError(path, '-', 'no such file') from None
+    except OSError as exc:
+        raise ConfigError(path, '-', f'cannot read it: {exc.strerror}') from None
     except yaml.YAMLError as exc:
         raise ConfigError(path, '-', f'not valid YAML: {exc}') from None
     if data is None:
-        data = {}
+        return {}
     if not isinstance(data, dict):
-        raise ConfigError(path, '-', 'the top level must be a mapping of node names')
-    remap = data.get('remap') or {}
-    ros = {k: v for k, v in data.items() if k != 'remap'}
-    if not isinstance(remap, dict):
-        raise ConfigError(path, 'remap', 'must map a process to {from: to}')
-    for proc, table in remap.items():
-        if proc not in remap_processes:
-            raise ConfigError(path, f'remap.{proc}', 'unknown process; one of '
-                              f'{", ".join(remap_processes) or "(none in this graph)"}')
-        if not isinstance(table, dict) or not all(
-                isinstance(a, str) and isinstance(b, str) and a and b
-                for a, b in table.items()):
-            raise ConfigError(path, f'remap.{proc}', 'must map topic names to topic names')
+        raise ConfigError(path, '-', 'the top level must be a mapping')
+    return data
+
+
+def load_params_file(path: str | Path, nodes: tuple[str, ...] = PARAM_NODES) -> RobotConfig:
+    """Read and validate a params file (node names among ``nodes``, parameter names, types,
+    ranges); raises :class:`ConfigError`."""
+    path = Path(path)
+    ros = _read_mapping(path)
+    if 'remap' in ros:
+        raise ConfigError(path, 'remap', 'remaps are not parameters, and rcl aborts every node '
+                          'given this file with --params-file: move the section (without its '
+                          f'remap: line) to a remaps file like config/{REMAPS_FILE} and pass '
+                          'that with `up --remaps FILE` or `remaps_file:=FILE`')
     for key, body in ros.items():
         node = _node_of_key(path, str(key), nodes)
         if not isinstance(body, dict) or set(body) != {'ros__parameters'} \
@@ -72,16 +95,13 @@ def load_params_file(path: str | Path, nodes: tuple[str, ...] = PARAM_NODES,
         for pname, value in body['ros__parameters'].items():
             check_param(path, f'{key}.ros__parameters.{pname}', node, str(pname), value,
                         nodes)
-    return RobotConfig(str(path), ros, {p: dict(t) for p, t in remap.items()})
+    return RobotConfig(str(path), ros, {})
 
 
 def config_path(name: str) -> Path:
-    """A shipped config file: the source tree's ``config/`` (editable install) or the
-    installed ``share/multicam_drive/config/``."""
-    here = Path(__file__).resolve().parents[1] / 'config' / name
-    if here.is_file():
-        return here
-    return Path(sys.prefix) / 'share' / 'multicam_drive' / 'config' / name
+    """A shipped config file: ``share/multicam_drive/config/`` of an install, ``config/`` of a
+    source checkout (:func:`multicam_drive.share.share_dir`)."""
+    return share_dir('config') / name
 
 
 def _node_of_key(path: Path, key: str, nodes: tuple[str, ...]) -> str | None:

@@ -347,17 +347,17 @@ def write_ros_params(cfg: RobotConfig, directory: str | Path) -> Path:
 
 
 def robot_graph(cfg: RobotConfig, ros_params_file: str | Path) -> list[NodeSpec]:
-    """The real-robot processes of ``ROBOT_PROCESSES`` with the file's remaps; route_command
-    only when the file names a route_map source."""
+    """The real-robot processes of ``ROBOT_PROCESSES`` with the remaps file's remaps;
+    route_command only when that file names a route_map source."""
     specs = []
     for proc, (script, ns) in ROBOT_PROCESSES.items():
         if proc in OPTIONAL_PROCESSES and not cfg.route_map_source:
             continue
+        # perception (role all) subscribes <cam>/image relative to its namespace, where
+        # camera_ingest in namespace <cam> publishes image: no remap, so a namespace pushed in
+        # front of the whole graph (the launch file's namespace:=) keeps them connected
         params = {'role': 'all'} if script == 'perception' else {}
         remaps = list(cfg.remaps.get(proc, {}).items())
-        if script == 'perception':
-            # role all subscribes <cam>/image; camera_ingest publishes /<cam>/image
-            remaps = [(f'{c}/image', f'/{c}/image') for c in CAMERAS] + remaps
         specs.append(NodeSpec(proc, script, ns, params, remaps, [str(ros_params_file)]))
     return specs
 

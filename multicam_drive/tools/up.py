@@ -3,8 +3,10 @@
 camera_ingest x3 (namespaces left / center / right, remapped to the robot's driver topics),
 perception (role all), route_command (only with a route_map source), indicator_fusion,
 drive_controller: :func:`multicam_drive.graph.robot_graph`, the same graph the launch file
-starts. The params file is validated (node names, parameter names, types and ranges) before
-anything starts; ``--dry-run`` prints the exact commands instead of running them.
+starts. The params file (``--params``, ROS parameters only) and the remaps file
+(``--remaps``, ``{process: {from: to}}``) are validated (node and process names, parameter
+names, types and ranges) before anything starts; ``--dry-run`` prints the exact commands
+instead of running them.
 
 Environment: the caller's ROS_DOMAIN_ID is kept (unset = ROS's default 0, the drivers'
 domain); ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST (drivers on this computer).
@@ -20,12 +22,17 @@ import time
 from pathlib import Path
 
 from multicam_drive import graph
+from multicam_drive.graph.params import REMAPS_FILE
+from multicam_drive.share import node_scripts_dir
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``multicam-drive up``."""
     parser.add_argument('--params', default=None, metavar='FILE',
-                        help='params file (default: the shipped config/robot.yaml)')
+                        help='ROS params file (default: the shipped config/robot.yaml)')
+    parser.add_argument('--remaps', default=None, metavar='FILE',
+                        help='topic remaps file, {process: {from: to}} (default: the shipped '
+                        'config/robot_remaps.yaml)')
     parser.add_argument('--dry-run', action='store_true',
                         help='print the processes it would start, start nothing')
     parser.add_argument('--run-dir', default=None, help='where the nodes\' params file copy '
@@ -69,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     """Validate, then start (or print) the graph; 0 on Ctrl-C, 1 if a node dies."""
     path = Path(args.params) if args.params else graph.config_path('robot.yaml')
     try:
-        cfg = graph.load_robot_config(path)
+        cfg = graph.load_robot_config(path, args.remaps)
     except graph.ConfigError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
@@ -82,12 +89,13 @@ def run(args: argparse.Namespace) -> int:
     ros_file = graph.write_ros_params(cfg, run_dir)
     specs = graph.robot_graph(cfg, ros_file)
     env = up_env()
-    bin_dir = Path(sys.executable).parent
+    bin_dir = node_scripts_dir()
     missing = [s for s in specs if not (bin_dir / s.script).exists()]
     if args.dry_run:
         print(f'# params {path} -> {ros_file}')
+        print(f'# remaps {args.remaps or graph.config_path(REMAPS_FILE)}')
         route = (f'on, route_map from {cfg.route_map_source}' if cfg.route_map_source
-                 else 'off (no route_map source in remap:; command = go_forward)')
+                 else 'off (no route_map source in the remaps file; command = go_forward)')
         print(f'# route_command: {route}')
         print('# env ROS_AUTOMATIC_DISCOVERY_RANGE='
               f'{env["ROS_AUTOMATIC_DISCOVERY_RANGE"]} ROS_DOMAIN_ID='

@@ -1,0 +1,23 @@
+# Topic remaps of the robot graph (`multicam-drive up --remaps FILE`, or the launch file's
+# remaps_file:=FILE): process -> {topic in the node: topic on the robot}. Processes:
+# left/camera_ingest, center/camera_ingest, right/camera_ingest, perception, route_command,
+# indicator_fusion, drive_controller. Not a ROS params file (rcl would refuse it); the
+# parameters live in robot.yaml. An empty file means no remaps.
+# route_command starts only when this file names its route_map source.
+
+# usb_cam (one node per camera, namespaced):   /left_camera/image_raw
+# v4l2_camera:                                   /left/image_raw (then no remap needed)
+left/camera_ingest:
+  image_raw: /left_camera/image_raw
+center/camera_ingest:
+  image_raw: /center_camera/image_raw
+right/camera_ingest:
+  image_raw: /right_camera/image_raw
+indicator_fusion:
+  odom: /odom            # the base's odometry (speed for the safety indicators)
+drive_controller:
+  cmd_vel: /cmd_vel      # the base's velocity input (e.g. /diff_drive_controller/cmd_vel)
+  enable: /enable
+  estop: /estop
+# route_command:
+#   route_map: /route_map  # a 50x50 mono8 route crop from your navigation stack
