@@ -16,8 +16,10 @@ Publishes (with the image's header; role all: prefixed left/ center/ right/):
   debug_image    sensor_msgs/Image rgb8        with debug:=true: the frame with the
                                                bottom-pixel line and the head outputs
   /diagnostics   diagnostic_msgs/DiagnosticArray  per-frame inference time, counts
-Parameters: role (center), model (default models/weights/perception.onnx), threads (1),
-  stamp_tolerance (s, role all), scan_frame (base_link), range_max (m), debug (false).
+Parameters (multicam_drive.drive_nodes.params.PERCEPTION): role (center), model (default
+  models/weights/perception.onnx), threads (1), stamp_tolerance (s, role all), scan_frame
+  (base_link), range_max (m), debug (false); scan_frame and range_max may change while
+  running.
 
 A missing or unloadable model file: one error line naming the file, exit status 2. Bad images
 are skipped with one throttled log line per kind of fault.
@@ -29,21 +31,21 @@ from collections import deque
 from functools import partial
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image, JointState, LaserScan
 
 from multicam_drive.core.camera import CAMERA_NAMES, CAMERA_YAWS_DEG, PinholeCamera
+from multicam_drive.core.diagnostics import Status, age_text, freshness, timing_values
 from multicam_drive.core.overlay import draw_overlay
-from multicam_drive.core.scan import DEFAULT_RANGE_MAX_M, ScanGeometry
+from multicam_drive.core.scan import ScanGeometry
 from multicam_drive.core.sources import TripleMatcher
-from multicam_drive.drive_nodes.common import RESULT_QOS, SENSOR_QOS, FaultLog, declare, run_node
+from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
+from multicam_drive.drive_nodes.diagnostics import Updater
+from multicam_drive.drive_nodes.params import PERCEPTION
+from multicam_drive.drive_nodes.qos import RESULT_QOS, SENSOR_QOS
+from multicam_drive.drive_nodes.transport import CameraSubscription
 from multicam_drive.models.errors import ModelFileError
 from multicam_drive.models.runtime import PerceptionRuntime
-from multicam_drive.msg_bridges import BridgeError
-from multicam_drive.msg_bridges.control import DIAG_ERROR, DIAG_OK, diagnostics_msg
 from multicam_drive.msg_bridges.image import image_to_rgb8, numpy_to_image
 from multicam_drive.msg_bridges.results import (
     bottom_pixels_to_msg,
@@ -54,12 +56,7 @@ from multicam_drive.msg_bridges.results import (
 )
 from multicam_drive.msg_bridges.scan import scan_to_msg
 
-ROLES = (*CAMERA_NAMES, 'all')
 NS = 1_000_000_000
-# newest frame only: a slow inference never builds a queue
-IMAGE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                       reliability=ReliabilityPolicy.BEST_EFFORT,
-                       durability=DurabilityPolicy.VOLATILE)
 
 
 class Camera:
@@ -80,22 +77,9 @@ class Camera:
 class Perception(Node):
     def __init__(self):
         super().__init__('perception')
-        self.role = declare(self, 'role', 'center', 'left | center | right | all (one '
-                            'process, batched inference of the three cameras)', read_only=True)
-        if self.role not in ROLES:
-            raise InvalidParameterValueException('role', self.role, f'must be one of {ROLES}')
-        model = declare(self, 'model', '', 'perception ONNX file (empty = the shipped '
-                        'models/weights/perception.onnx)', read_only=True)
-        threads = declare(self, 'threads', 1, 'ONNX Runtime intra-op threads', 1, 64,
-                          read_only=True)
-        tol = declare(self, 'stamp_tolerance', 0.0, 'role all: max stamp difference (s) of '
-                      'a matched triple (0 = exact)', 0.0, 1.0)
-        self.scan_frame = declare(self, 'scan_frame', 'base_link', 'frame_id of the scans '
-                                  '(the vehicle frame the angles refer to)')
-        range_max = declare(self, 'range_max', DEFAULT_RANGE_MAX_M, 'scan range_max (m); '
-                            'farther ground points = no return', 0.1, 1000.0)
-        debug = declare(self, 'debug', False, 'publish debug_image overlays')
-        self.runtime = PerceptionRuntime(model or None, threads)
+        self.p = p = declare_params(self, PERCEPTION, on_change=self.on_params)
+        self.role = p.role
+        self.runtime = PerceptionRuntime(p.model or None, p.threads)
         self.width, self.height = self.runtime.width, self.runtime.height
         self.faults = FaultLog(self)
         self.frames = 0
@@ -107,26 +91,31 @@ class Perception(Node):
             cam = PinholeCamera(width=self.width, height=self.height,
                                 yaw_deg=CAMERA_YAWS_DEG[name])
             prefix = f'{name}/' if self.role == 'all' else ''
-            self.cams[name] = Camera(self, name, prefix, ScanGeometry(cam, range_max), debug)
+            self.cams[name] = Camera(self, name, prefix, ScanGeometry(cam, p.range_max),
+                                     p.debug)
         if self.role == 'all':
-            self.matcher = TripleMatcher(CAMERA_NAMES, int(round(tol * NS)))
-            for name in names:
-                self.create_subscription(Image, f'{name}/image', partial(self.on_triple_part,
-                                                                         name), IMAGE_QOS)
+            self.matcher = TripleMatcher(CAMERA_NAMES, int(round(p.stamp_tolerance * NS)))
+            # qos.CAMERA_SUB_QOS: newest frame only, whole (drive_nodes.transport)
+            self.camera_subs = [CameraSubscription(self, Image, f'{name}/image',
+                                                   partial(self.on_triple_part, name))
+                                for name in names]
         else:
-            self.create_subscription(Image, 'image', self.on_image, IMAGE_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_timer(1.0, self.publish_diagnostics)
+            self.camera_subs = [CameraSubscription(self, Image, 'image', self.on_image)]
+        self.diagnostics = Updater(self, self.health, faults=self.faults)
         self.get_logger().info(f'role {self.role}: {self.runtime.path} '
                                f'({self.width}x{self.height})')
 
+    def on_params(self, changed: dict) -> None:
+        if 'range_max' in changed:
+            for cam in self.cams.values():
+                cam.geometry = ScanGeometry(cam.geometry.camera, changed['range_max'])
+
+    def _rgb(self, msg: Image) -> np.ndarray:
+        read_header(msg.header, 'image.header')
+        return image_to_rgb8(msg, self.width, self.height)
+
     def _decode(self, msg: Image) -> np.ndarray | None:
-        try:
-            read_header(msg.header, 'image.header')
-            return image_to_rgb8(msg, self.width, self.height)
-        except BridgeError as exc:
-            self.faults.report(exc.kind, str(exc))
-            return None
+        return self.faults.guard(self._rgb, msg)
 
     def on_image(self, msg: Image) -> None:
         rgb = self._decode(msg)
@@ -164,7 +153,7 @@ class Perception(Node):
             if cam.scan_pub.get_subscription_count() > 0:
                 scan = cam.geometry.scan(rows, out.bottom_confidence[i])
                 scan_header = make_header(header.stamp.sec * NS + header.stamp.nanosec,
-                                          self.scan_frame)
+                                          self.p.scan_frame)
                 cam.scan_pub.publish(scan_to_msg(scan, scan_header))
             if cam.debug_pub is not None and cam.debug_pub.get_subscription_count() > 0:
                 img = draw_overlay(rgbs[i], rows,
@@ -172,24 +161,16 @@ class Perception(Node):
                                    p_intersection=None if name == 'center' else head)
                 cam.debug_pub.publish(numpy_to_image(img, 'rgb8', header))
 
-    def publish_diagnostics(self) -> None:
+    def health(self) -> Status:
         now = self.get_clock().now().nanoseconds
-        ms = np.asarray(self.infer_ms, dtype=np.float64)
         age = None if self.last_rx is None else (now - self.last_rx) / NS
-        if age is None or age > 2.0:
-            level, text = DIAG_ERROR, 'no images: nothing inferred'
-        else:
-            level, text = DIAG_OK, f'inferring ({self.role})'
+        st = freshness(age, 2.0, f'inferring ({self.role})', 'no images: nothing inferred')
         values = {'role': self.role, 'model': str(self.runtime.path), 'frames': self.frames,
-                  'infer_ms_mean': f'{ms.mean():.3f}' if ms.size else 'n/a',
-                  'infer_ms_max': f'{ms.max():.3f}' if ms.size else 'n/a',
-                  'infer_ms_last': f'{ms[-1]:.3f}' if ms.size else 'n/a',
-                  'last_frame_age_s': 'never' if age is None else f'{age:.3f}',
-                  **{f'rejected_{k}': n for k, n in self.faults.counts.items()}}
+                  **timing_values(self.infer_ms), 'last_frame_age_s': age_text(age),
+                  'lost_in_transport': sum(c.lost for c in self.camera_subs)}
         if self.role == 'all':
             values['approximate_matches'] = self.matcher.approximate
-        self.diag_pub.publish(diagnostics_msg(self.get_fully_qualified_name(), level, text,
-                                              values, make_header(now)))
+        return Status(st.level, st.message, values)
 
 
 def main(args=None):
