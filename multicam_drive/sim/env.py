@@ -25,6 +25,14 @@ from multicam_drive.core.camera import (  # noqa: E402
     rig,
     stereo_pair,
 )
+from multicam_drive.core.route_map import (  # noqa: E402, F401 - the sim's route map API
+    AHEAD_M,
+    BEHIND_M,
+    MAP_EGO_ROW,
+    MAP_SCALE,
+    MAP_SIZE,
+    draw_route_map,
+)
 from multicam_drive.sim import world as W  # noqa: E402
 
 COMMANDS = ('turn_left', 'go_forward', 'turn_right')
@@ -47,9 +55,6 @@ LABEL_AVOID_MARGIN = 0.2  # m, the expert's clearance past static obstacles
 COMMAND_DISTANCE = 6.0   # m of route before a turn at which the command switches
 TURN_AHEAD_M = 2.5       # m before a turning node (junction box + 1.25 m): see turn_ahead_label
 FOOTPRINT_RANGE = 8.0    # m, ground footprint of a camera for intersection labels
-MAP_SIZE = 50
-MAP_SCALE = 0.4          # m per route-map pixel
-MAP_EGO_ROW = 35         # the vehicle's row in the heading-up crop
 # interventions
 OFFROAD_S = 1.0
 STUCK_S = 5.0
@@ -84,23 +89,6 @@ class Observation:
         return {'bottom': self.bottom, 'intersection': self.intersection,
                 'steering': self.steering, 'command': self.command,
                 'turn_ahead': self.turn_ahead}
-
-
-def draw_route_map(pts: np.ndarray, pose) -> np.ndarray:
-    """(MAP_SIZE, MAP_SIZE) uint8 heading-up binary crop of the route points ``pts`` (N, 2)
-    around ``pose`` (x, y, yaw): the vehicle at column (MAP_SIZE - 1) / 2, row MAP_EGO_ROW,
-    its heading up, MAP_SCALE m per pixel, the route a 2 px line."""
-    gx, gy, gyaw = (float(v) for v in pose)
-    c, s = math.cos(gyaw), math.sin(gyaw)
-    d = np.asarray(pts, dtype=np.float64) - np.array([gx, gy])
-    fx = d[:, 0] * c + d[:, 1] * s
-    fy = -d[:, 0] * s + d[:, 1] * c
-    col = (MAP_SIZE - 1) / 2.0 - fy / MAP_SCALE
-    row = MAP_EGO_ROW - fx / MAP_SCALE
-    img = np.zeros((MAP_SIZE, MAP_SIZE), np.uint8)
-    poly = np.round(np.stack([col, row], 1) * 16).astype(np.int32)
-    cv2.polylines(img, [poly], False, 1, 2, cv2.LINE_8, shift=4)
-    return img
 
 
 class SimEnv:
@@ -906,8 +894,8 @@ class SimEnv:
         """(50, 50) uint8 heading-up binary crop of the route ahead around the GPS position."""
         path = self.route
         k = self._prog
-        lo = path.index_at(float(path.s[k]) - 4.0)
-        hi = path.index_at(float(path.s[k]) + 25.0)
+        lo = path.index_at(float(path.s[k]) - BEHIND_M)
+        hi = path.index_at(float(path.s[k]) + AHEAD_M)
         return draw_route_map(path.pts[lo:hi + 1:4], self.gps_pose())
 
     # ------------------------------------------------------------------ extras

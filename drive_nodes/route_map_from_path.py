@@ -1,0 +1,98 @@
+"""route_map_from_path: a global plan (nav_msgs/Path, e.g. nav2's) and odometry -> the
+heading-up route map route_command (MapNet) reads, drawn as the simulator draws its own
+(multicam_drive.core.route_map).
+
+Subscribes (relative names):
+  plan        nav_msgs/Path       the route, positions in its header.frame_id (reliable,
+                                  volatile: matches nav2's planner and a latched publisher)
+  odom        nav_msgs/Odometry   the robot's pose, in its header.frame_id
+Publishes:
+  route_map   sensor_msgs/Image mono8 50x50, 0/255, heading up, one per odom sample at up
+              to rate_hz, stamped with the odom sample, frame its child_frame_id
+Parameters: rate_hz (20, the simulator's), odom_timeout (0.5 s, by the odom stamp against
+  this node's clock), plan_timeout (0 = a plan holds until the next; > 0: a plan received
+  longer ago is stale), transform_from / transform_to / transform_x, _y, _yaw (the pose of
+  frame transform_from in transform_to, for a plan in another frame than odom, e.g. a fixed
+  map -> odom; there is no tf listener).
+
+Nothing is published without a plan, with a stale plan or odom, or with a plan whose frame
+differs from odom's and no transform is known: route_command then sends no command, and
+indicator_fusion drives on go_forward once its command_timeout has passed. Bad messages
+(empty plan, non-finite positions, a pose in another frame, no frame) are rejected with one
+throttled line per kind of fault (plan.<kind>, odom.<kind>, or why there is no map: no_plan,
+stale_plan, stale_odom, frame); the last good plan stays in use.
+"""
+from __future__ import annotations
+
+from nav_msgs.msg import Odometry, Path
+from rclpy.node import Node
+from sensor_msgs.msg import Image
+
+from multicam_drive.core.route_map import PathRouteMap, Skip
+from multicam_drive.drive_nodes.common import COMMAND_QOS, FaultLog, declare, run_node
+from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.msg_bridges.path import msg_to_odom_pose, msg_to_path
+from multicam_drive.msg_bridges.results import make_header
+from multicam_drive.msg_bridges.state import route_map_to_msg
+
+
+class RouteMapFromPath(Node):
+    def __init__(self):
+        super().__init__('route_map_from_path')
+        rate = declare(self, 'rate_hz', 20.0, 'most route maps a second (by odom stamps)',
+                       0.1, 1000.0)
+        odom_timeout = declare(self, 'odom_timeout', 0.5, 'odom older than this (s) gives no '
+                               'route map', 0.01, 60.0)
+        plan_timeout = declare(self, 'plan_timeout', 0.0, 'a plan received longer ago than '
+                               'this (s) is stale (0: it holds until the next)', 0.0, 3600.0)
+        src = declare(self, 'transform_from', '', 'frame of a plan not in the odom frame')
+        dst = declare(self, 'transform_to', '', 'the odom frame it is moved into')
+        tf = tuple(declare(self, f'transform_{k}', 0.0, f'{k} of the pose of transform_from '
+                           f'in transform_to ({u})', -1e7, 1e7)
+                   for k, u in (('x', 'm'), ('y', 'm'), ('yaw', 'rad')))
+        if bool(src) != bool(dst):
+            raise ValueError('transform_from and transform_to are set together (got '
+                             f'{src!r}, {dst!r})')
+        self.core = PathRouteMap(rate, odom_timeout, plan_timeout,
+                                 {(src, dst): tf} if src else {})
+        self.faults = FaultLog(self)
+        self.pub = self.create_publisher(Image, 'route_map', COMMAND_QOS)
+        self.create_subscription(Path, 'plan', self.on_plan, COMMAND_QOS)
+        self.create_subscription(Odometry, 'odom', self.on_odom, 10)
+
+    def now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def on_plan(self, msg: Path) -> None:
+        try:
+            stamp, pts = msg_to_path(msg)
+        except BridgeError as exc:
+            self.faults.report(f'plan.{exc.kind}', str(exc))
+            return
+        self.core.set_plan(stamp.frame_id, pts, self.now_ns())
+        self.get_logger().info(f'plan: {len(pts)} poses in {stamp.frame_id!r}',
+                               throttle_duration_sec=10.0)
+
+    def on_odom(self, msg: Odometry) -> None:
+        try:
+            odom = msg_to_odom_pose(msg)
+        except BridgeError as exc:
+            self.faults.report(f'odom.{exc.kind}', str(exc))
+            return
+        try:
+            crop = self.core.update(odom.stamp.frame_id, odom.stamp.ns,
+                                    (odom.x, odom.y, odom.yaw), self.now_ns())
+        except Skip as exc:
+            self.faults.report(exc.kind, str(exc))
+            return
+        if crop is not None:
+            header = make_header(odom.stamp.ns, odom.child_frame_id or 'base_link')
+            self.pub.publish(route_map_to_msg(crop, header))
+
+
+def main(args=None):
+    run_node(RouteMapFromPath, args, help_text=__doc__, fatal=(ValueError,))
+
+
+if __name__ == '__main__':
+    main()
