@@ -7,7 +7,8 @@ Publishes:
   command       sensor_msgs/JointState  argmax of MapNet (turn_left | go_forward | turn_right)
                 with its probability as the confidence, with the map's header
   /diagnostics  diagnostic_msgs/DiagnosticArray
-Parameters: model (default models/weights/mapnet.onnx), threads (1), threshold (0).
+Parameters (multicam_drive.drive_nodes.params.ROUTE_COMMAND): model (default
+  models/weights/mapnet.onnx), threads (1), threshold (0; may change while running).
 
 A missing or unloadable model file: one error line naming the file, exit status 2. Bad maps
 are skipped with one throttled log line per kind of fault.
@@ -18,17 +19,19 @@ import time
 from collections import deque
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from sensor_msgs.msg import Image, JointState
 
-from multicam_drive.drive_nodes.common import COMMAND_QOS, FaultLog, declare, run_node
+from multicam_drive.core.diagnostics import ERROR, OK, Status, age_text, timing_values
+from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
+from multicam_drive.drive_nodes.diagnostics import Updater
+from multicam_drive.drive_nodes.params import ROUTE_COMMAND
+from multicam_drive.drive_nodes.qos import COMMAND_QOS
 from multicam_drive.models.errors import ModelFileError
 from multicam_drive.models.runtime import COMMANDS, CommandRuntime
 from multicam_drive.msg_bridges import BridgeError
-from multicam_drive.msg_bridges.control import DIAG_ERROR, DIAG_OK, diagnostics_msg
 from multicam_drive.msg_bridges.image import image_to_numpy
-from multicam_drive.msg_bridges.results import command_to_msg, make_header, read_header
+from multicam_drive.msg_bridges.results import command_to_msg, read_header
 
 NS = 1_000_000_000
 
@@ -36,21 +39,15 @@ NS = 1_000_000_000
 class RouteCommand(Node):
     def __init__(self):
         super().__init__('route_command')
-        model = declare(self, 'model', '', 'MapNet ONNX file (empty = the shipped '
-                        'models/weights/mapnet.onnx)', read_only=True)
-        threads = declare(self, 'threads', 1, 'ONNX Runtime intra-op threads', 1, 64,
-                          read_only=True)
-        self.threshold = declare(self, 'threshold', 0.0, 'route pixels are > threshold',
-                                 0.0, 65535.0)
-        self.runtime = CommandRuntime(model or None, threads)
+        self.p = declare_params(self, ROUTE_COMMAND)
+        self.runtime = CommandRuntime(self.p.model or None, self.p.threads)
         self.faults = FaultLog(self)
         self.sent = 0
         self.last_rx: int | None = None
         self.infer_ms: deque[float] = deque(maxlen=200)
         self.pub = self.create_publisher(JointState, 'command', COMMAND_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(Image, 'route_map', self.on_map, COMMAND_QOS)
-        self.create_timer(1.0, self.publish_diagnostics)
+        self.diagnostics = Updater(self, self.health, faults=self.faults)
 
     def decode(self, msg: Image) -> np.ndarray:
         """The binarised (S, S) uint8 route map of a message (BridgeError if malformed)."""
@@ -63,13 +60,11 @@ class RouteCommand(Node):
         if arr.shape != (size, size):
             raise BridgeError('size', f'route_map is {arr.shape[1]}x{arr.shape[0]}, expected '
                                       f'{size}x{size}')
-        return (arr > self.threshold).astype(np.uint8)
+        return (arr > self.p.threshold).astype(np.uint8)
 
     def on_map(self, msg: Image) -> None:
-        try:
-            route = self.decode(msg)
-        except BridgeError as exc:
-            self.faults.report(exc.kind, str(exc))
+        route = self.faults.guard(self.decode, msg)
+        if route is None:
             return
         t0 = time.perf_counter()
         probs = self.runtime.infer(route)[0]
@@ -79,18 +74,14 @@ class RouteCommand(Node):
         self.sent += 1
         self.last_rx = self.get_clock().now().nanoseconds
 
-    def publish_diagnostics(self) -> None:
+    def health(self) -> Status:
         now = self.get_clock().now().nanoseconds
         age = None if self.last_rx is None else (now - self.last_rx) / NS
-        level, text = ((DIAG_ERROR, 'no route maps') if age is None
-                       else (DIAG_OK, 'publishing route commands'))
-        ms = np.asarray(self.infer_ms, dtype=np.float64)
-        values = {'model': str(self.runtime.path), 'commands_sent': self.sent,
-                  'infer_ms_mean': f'{ms.mean():.3f}' if ms.size else 'n/a',
-                  'last_map_age_s': 'never' if age is None else f'{age:.3f}',
-                  **{f'rejected_{k}': n for k, n in self.faults.counts.items()}}
-        self.diag_pub.publish(diagnostics_msg(self.get_fully_qualified_name(), level, text,
-                                              values, make_header(now)))
+        level, text = ((ERROR, 'no route maps') if age is None
+                       else (OK, 'publishing route commands'))
+        return Status(level, text, {
+            'model': str(self.runtime.path), 'commands_sent': self.sent,
+            **timing_values(self.infer_ms, stats=('mean',)), 'last_map_age_s': age_text(age)})
 
 
 def main(args=None):
