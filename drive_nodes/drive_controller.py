@@ -1,19 +1,24 @@
-"""drive_controller: Algorithm 1 (the rule-based controller) -> cmd_vel, with safety.
+"""drive_controller: the decision of Algorithm 1 -> cmd_vel, with output limits and safety.
 
-Subscribes (relative names): indicators (sensor_msgs/JointState from indicator_fusion),
-  center/steering (sensor_msgs/JointState), estop (std_msgs/Bool: true stops at once and
-  holds until false), enable (std_msgs/Bool: gates driving; the node starts disabled unless
-  start_enabled:=true).
+Subscribes (relative names): indicators (sensor_msgs/JointState from indicator_fusion: the
+  indicators and the decision Algorithm 1 made on them, which this node acts on; its
+  thresholds sigma, m_eps, avoid_hold are indicator_fusion's parameters), estop
+  (std_msgs/Bool: true stops at once and holds until false), enable (std_msgs/Bool: gates
+  driving; the node starts disabled unless start_enabled:=true).
 Publishes: cmd_vel (geometry_msgs/Twist, or TwistStamped with stamped:=true), /diagnostics.
-Parameters: v_max, max_yaw_rate, max_accel, max_decel, max_yaw_accel, sigma, m_eps, timeout,
-  max_stamp_age, rate_hz, stamped, frame_id, start_enabled.
+Parameters: v_max, max_yaw_rate, max_accel, max_decel, max_yaw_accel, timeout,
+  max_stamp_age, rate_hz, stamped, frame_id, start_enabled, zero_while_disabled.
 
-Zero velocity whenever an input is older than ``timeout`` (node clock; sim time with
-use_sim_time; a one-shot timer re-armed by every input sends it the moment they go stale),
-when disabled or e-stopped; the last command on shutdown is a zero twist.
+Fusion decides and this node only shapes and supervises, so Algorithm 1 runs once a frame,
+on the frame's own center steering, with one set of thresholds and one held avoid side.
+
+Zero velocity whenever the input is older than ``timeout`` (node clock; sim time with
+use_sim_time; a one-shot timer re-armed by every input sends it the moment it goes stale;
+then a watchdog at rate_hz keeps sending zeros while enabled); the last command on shutdown
+is a zero twist. Disabled or e-stopped, one zero twist goes out and then nothing, so teleop
+or nav2 can share cmd_vel (zero_while_disabled:=true: zeros at rate_hz there too).
 A fresh indicators message produces one command at once (event-driven, so lock-stepped
-simulation advances one step per frame); a watchdog at rate_hz keeps sending zeros while the
-robot must not move.
+simulation advances one step per frame).
 """
 from __future__ import annotations
 
@@ -25,7 +30,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from multicam_drive.core.controller import ControllerParams, DriveSupervisor, ShaperParams, hold_of
+from multicam_drive.core.controller import DriveSupervisor, ShaperParams
 from multicam_drive.drive_nodes.common import COMMAND_QOS, RESULT_QOS, FaultLog, declare, run_node
 from multicam_drive.msg_bridges import BridgeError
 from multicam_drive.msg_bridges.control import (
@@ -35,7 +40,7 @@ from multicam_drive.msg_bridges.control import (
     diagnostics_msg,
     velocity_to_msg,
 )
-from multicam_drive.msg_bridges.results import make_header, msg_to_indicators, msg_to_steering
+from multicam_drive.msg_bridges.results import make_header, msg_to_indicators
 
 
 class SupervisedDriver(Node):
@@ -64,7 +69,10 @@ class SupervisedDriver(Node):
                           'inputs whose frame stamp is older than this (s) on the node clock '
                           '-> zero velocity, however late they arrived; 0 = off (stamps on '
                           'another clock)', 0.0, 10.0)
-        self.sup = supervisor_factory(shaper, timeout, enabled, max_age)
+        zeros = declare(self, 'zero_while_disabled', False,
+                        'keep sending zero twists at rate_hz while disabled or e-stopped '
+                        '(false: one zero, then cmd_vel is left to other drivers)')
+        self.sup = supervisor_factory(shaper, timeout, enabled, max_age, zeros)
         self.faults = FaultLog(self)
         self.state = 'starting'
         self.sent = 0
@@ -93,12 +101,14 @@ class SupervisedDriver(Node):
         self.pub.publish(velocity_to_msg(v, w, header))
         self.sent += 1
 
-    def step(self) -> None:
-        v, w, state = self.sup.command(self.now())
-        if state != self.state and state != 'driving':
-            self.get_logger().warning(f'stopping: {state}')
-        self.state = state
-        self.send(v, w)
+    def step(self, fresh_input: bool = True) -> None:
+        """Send what the supervisor says (:meth:`DriveSupervisor.tick`), if anything."""
+        out = self.sup.tick(self.now(), fresh_input)
+        if self.sup.state != self.state and self.sup.state != 'driving':
+            self.get_logger().warning(f'stopping: {self.sup.state}')
+        self.state = self.sup.state
+        if out is not None:
+            self.send(out[0], out[1])
 
     def on_estop(self, msg: Bool) -> None:
         self.sup.set_estop(msg.data)
@@ -112,9 +122,7 @@ class SupervisedDriver(Node):
             self.step()
 
     def watchdog(self) -> None:
-        now = self.now()
-        if self.sup.estopped or not self.sup.enabled or self.sup.stale(now):
-            self.step()
+        self.step(fresh_input=False)
 
     def diagnostic_values(self) -> dict:
         return {}
@@ -133,43 +141,22 @@ class SupervisedDriver(Node):
 
 class DriveController(SupervisedDriver):
     def __init__(self):
-        # sigma / m_eps are declared after the shared parameters (order kept for --help)
-        super().__init__('drive_controller', self._supervisor)
+        super().__init__('drive_controller', DriveSupervisor)
         self.create_subscription(JointState, 'indicators', self.on_indicators, RESULT_QOS)
-        self.create_subscription(JointState, 'center/steering', self.on_steering, RESULT_QOS)
-
-    def _supervisor(self, shaper: ShaperParams, timeout: float, enabled: bool,
-                    max_age: float) -> DriveSupervisor:
-        params = ControllerParams(
-            sigma=declare(self, 'sigma', 0.5, 'Lc below this = obstacle avoidance', 0.0, 1.0),
-            m_eps=declare(self, 'm_eps', 0.1, 'navigation threshold on M_l/M_r', 0.0, 1.0),
-            avoid_hold=declare(self, 'avoid_hold', 0.1,
-                               'avoid branch keeps the side fusion holds unless the other '
-                               'mean(W2) is larger by more than this', 0.0, 1.0))
-        return DriveSupervisor(params, shaper, timeout, enabled, max_age)
 
     def on_indicators(self, msg: JointState) -> None:
         try:
-            stamp, ind, dec = msg_to_indicators(msg)
+            stamp, _, decision = msg_to_indicators(msg)
         except BridgeError as exc:
             self.faults.report(exc.kind, str(exc))
             return
-        self.sup.set_indicators(ind, self.now(), stamp.ns, hold_of(dec))
+        self.sup.set_decision(decision, self.now(), stamp.ns)
         self.stale_timer.reset()
         self.step()
 
-    def on_steering(self, msg: JointState) -> None:
-        try:
-            stamp, s = msg_to_steering(msg)
-        except BridgeError as exc:
-            self.faults.report(exc.kind, str(exc))
-            return
-        self.sup.set_steering(s, self.now(), stamp.ns)
-        self.stale_timer.reset()
-
     def diagnostic_values(self) -> dict:
         d = self.sup.decision
-        return {'branch': d.branch if d else '-'}
+        return {'branch': d.branch if d and self.sup.state == 'driving' else '-'}
 
 
 def _final_zero(node: SupervisedDriver) -> None:

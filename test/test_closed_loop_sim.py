@@ -26,8 +26,7 @@ def test_oracle_closed_loop_keeps_lane(tmp_path):
     fusion = NodeProcess('indicator_fusion', ['--ros-args', '-p', 'use_sim_time:=true', *GT],
                          tmp_path / 'fusion.log')
     ctrl = NodeProcess('drive_controller', ['--ros-args', '-p', 'use_sim_time:=true',
-                                            '-p', 'start_enabled:=true',
-                                            '-r', 'center/steering:=center/gt/steering'],
+                                            '-p', 'start_enabled:=true'],
                        tmp_path / 'controller.log')
     # held until fusion and the controller are matched, as the demo and evaluate graphs start
     # (graph.wait_params): on a loaded CI machine late discovery otherwise cost the loop its

@@ -39,7 +39,7 @@ def test_oracle_graph_reads_gt_topics_and_runs_no_network():
         'center/steering': 'center/gt/steering', 'left/intersection': 'left/gt/intersection',
         'right/intersection': 'right/gt/intersection', 'command': 'gt/command'}
     assert n['demo_recorder'].remaps == n['indicator_fusion'].remaps
-    assert n['drive_controller'].remaps == [('center/steering', 'center/gt/steering')]
+    assert n['drive_controller'].remaps == []       # it reads fusion's indicators only
     assert n['drive_controller'].params['start_enabled'] is True
     for s in specs[:-1]:
         assert s.params['use_sim_time'] is True, s.name
@@ -50,12 +50,12 @@ def test_oracle_graph_reads_gt_topics_and_runs_no_network():
         '-p', 'scenario:=simple', '-p', 'task:=with_map', '-p', 'duration:=8.0',
         '-p', 'mode:=lockstep', '-p', 'exit_on_done:=true', '-p', 'metrics_path:=/m.jsonl',
         # the first frame waits for every reader of each label: the recorder and fusion
-        # (rows, command, odom), fusion and the controller (steering), fusion alone (the
-        # intersections), the recorder alone (episode_metrics), the three sim-time nodes
-        # (/clock): a count of 1 was met by the recorder alone (stop 13's CI)
+        # (rows, command, odom), fusion alone (steering, the intersections), the recorder
+        # alone (episode_metrics), the three sim-time nodes (/clock): a count of 1 for the
+        # rows would be met by the recorder alone
         '-p', 'wait_subscribers:=1', '-p',
         'wait_topics:=left/gt/bottom_pixels=2,center/gt/bottom_pixels=2,'
-        'right/gt/bottom_pixels=2,center/gt/steering=2,left/gt/intersection,'
+        'right/gt/bottom_pixels=2,center/gt/steering,left/gt/intersection,'
         'right/gt/intersection,gt/command=2,odom=2,episode_metrics,/clock=3']
 
 
@@ -156,7 +156,7 @@ def test_ros_copy_of_params_file_drops_remap_section(tmp_path):
 
     data = yaml.safe_load(out.read_text())
     assert 'remap' not in data
-    assert data['drive_controller']['ros__parameters']['v_max'] == 0.5
+    assert data['/**/drive_controller']['ros__parameters']['v_max'] == 0.5
     assert data['/**/camera_ingest']['ros__parameters']['width'] == 160
 
 
@@ -286,9 +286,7 @@ def test_up_dry_run_prints_the_exact_processes(tmp_path, capsys):
     assert f.is_file()
     assert cmds[0] == (f'left/camera_ingest: {b}/camera_ingest --ros-args -r __ns:=/left '
                        f'--params-file {f} -r image_raw:=/left_camera/image_raw')
-    assert cmds[3] == (f'perception: {b}/perception --ros-args --params-file {f} '
-                       '-p role:=all -r left/image:=/left/image -r center/image:=/center/image '
-                       '-r right/image:=/right/image')
+    assert cmds[3] == f'perception: {b}/perception --ros-args --params-file {f} -p role:=all'
     assert [c.split(':')[0] for c in cmds] == ['left/camera_ingest', 'center/camera_ingest',
                                                'right/camera_ingest', 'perception',
                                                'indicator_fusion', 'drive_controller']
@@ -300,7 +298,7 @@ def test_up_bad_params_file_exits_non_zero_naming_the_key(tmp_path, capsys):
     f.write_text(ROBOT_YAML.read_text().replace('v_max: 0.5', 'v_max: -1.0'))
     assert main(['up', '--params', str(f), '--run-dir', str(tmp_path / 'run')]) == 2
     err = capsys.readouterr().err
-    assert f'{f}: drive_controller.ros__parameters.v_max: -1.0 is outside' in err
+    assert f'{f}: /**/drive_controller.ros__parameters.v_max: -1.0 is outside' in err
     assert not (tmp_path / 'run').exists()          # nothing was started or written
 
 

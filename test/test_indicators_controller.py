@@ -255,20 +255,24 @@ def _ind(**kw):
     return ind
 
 
+def _free(s_p: float = 0.2):
+    """Algorithm 1's decision on a free road with the network steering ``s_p``: keep,
+    steering s_p (L_l = 1), velocity scale Lc = 1."""
+    return decide(_ind(), s_p)
+
+
 def test_supervisor_stale_estop_enable():
-    sup = DriveSupervisor(ControllerParams(), ShaperParams(max_accel=100.0), timeout=0.5,
-                          enabled=False)
-    sup.set_indicators(_ind(), 10.0)
-    sup.set_steering(0.2, 10.0)
+    sup = DriveSupervisor(ShaperParams(max_accel=100.0), timeout=0.5, enabled=False)
+    sup.set_decision(_free(), 10.0)
     assert sup.command(10.0)[2] == 'disabled'
     sup.set_enabled(True)
     sup.command(10.05)
     v, w, state = sup.command(10.1)
-    assert state == 'driving' and v == pytest.approx(1.0, abs=1e-3) and w > 0
-    v, w, state = sup.command(10.61)            # inputs 0.61 s old > timeout 0.5
+    # v = Lc * v_max = 1, w = 0.2 * max_yaw_rate 1.5 = 0.3 (6 rad/s^2 * 0.05 s allows 0.3)
+    assert state == 'driving' and v == pytest.approx(1.0) and w == pytest.approx(0.3)
+    v, w, state = sup.command(10.61)            # input 0.61 s old > timeout 0.5
     assert (v, w, state) == (0.0, 0.0, 'stale')
-    sup.set_indicators(_ind(), 10.7)
-    sup.set_steering(0.2, 10.7)
+    sup.set_decision(_free(), 10.7)
     sup.set_estop(True)
     assert sup.command(10.7) == (0.0, 0.0, 'estop')
     sup.set_estop(False)
@@ -282,22 +286,65 @@ def test_supervisor_max_stamp_age_stops_on_a_late_backlog():
     0.5) and stale by stamp with max_stamp_age 0.3; off (0) it drives, as before."""
     ns = 1_000_000_000
     for age_limit, want in ((0.0, 'driving'), (0.3, 'stale'), (1.0, 'driving')):
-        sup = DriveSupervisor(ControllerParams(), ShaperParams(max_accel=100.0), timeout=0.5,
-                              enabled=True, max_stamp_age=age_limit)
-        sup.set_indicators(_ind(), 20.0, stamp=int(19.35 * ns))
-        sup.set_steering(0.2, 20.0, stamp=int(19.35 * ns))
+        sup = DriveSupervisor(ShaperParams(max_accel=100.0), timeout=0.5, enabled=True,
+                              max_stamp_age=age_limit)
+        sup.set_decision(_free(), 20.0, stamp=int(19.35 * ns))
         assert sup.command(20.0)[2] == want, age_limit
-    # fresh stamps drive; the indicators' frame ageing past the limit stops at the next tick
-    sup = DriveSupervisor(ControllerParams(), ShaperParams(max_accel=100.0), timeout=0.5,
-                          enabled=True, max_stamp_age=0.3)
-    sup.set_indicators(_ind(), 30.0, stamp=30 * ns)
-    sup.set_steering(0.2, 30.0, stamp=30 * ns)
+    # fresh stamps drive; the frame ageing past the limit stops at the next tick
+    sup = DriveSupervisor(ShaperParams(max_accel=100.0), timeout=0.5, enabled=True,
+                          max_stamp_age=0.3)
+    sup.set_decision(_free(), 30.0, stamp=30 * ns)
     assert sup.command(30.0)[2] == 'driving' and not sup.stale(30.29)
     assert sup.stale(30.31) and sup.command(30.31) == (0.0, 0.0, 'stale')
-    # only the steering's stamp old: stale too
-    sup.set_indicators(_ind(), 31.0, stamp=31 * ns)
-    sup.set_steering(0.2, 31.0, stamp=int(30.5 * ns))
-    assert sup.command(31.0) == (0.0, 0.0, 'stale')
+
+
+def _ticks(sup, t0: float, n: int, fresh: bool = False, period: float = 0.05) -> list:
+    return [sup.tick(t0 + i * period, fresh) for i in range(n)]
+
+
+def test_tick_disabled_sends_one_zero_then_leaves_cmd_vel_alone():
+    """Disabled (from the start, or after driving) and e-stopped: one zero on entering the
+    state, then None on every watchdog tick and every fresh input, so teleop or nav2 can
+    drive the same cmd_vel. Enabled with a fresh input: the shaped command, limited from
+    rest over one tick (max_accel 1 m/s^2 * 0.05 s), not over the silent 2 s."""
+    sup = DriveSupervisor(ShaperParams(), timeout=0.5, enabled=False)
+    assert sup.tick(0.0) == (0.0, 0.0, 'disabled')       # entering 'disabled' at start
+    assert _ticks(sup, 0.05, 40) == [None] * 40          # 2 s of watchdog: silent
+    sup.set_decision(_free(), 2.05)
+    assert sup.tick(2.05, fresh_input=True) is None      # inputs too, while disabled
+    sup.set_enabled(True)
+    sup.set_decision(_free(), 2.1)
+    assert sup.tick(2.1, fresh_input=True) == pytest.approx((0.05, 0.3, 'driving'))
+    sup.set_decision(_free(), 2.15)
+    assert sup.tick(2.15, fresh_input=True) == pytest.approx((0.1, 0.3, 'driving'))
+    assert sup.tick(2.2) is None                         # the watchdog never drives
+    sup.set_enabled(False)
+    assert sup.tick(2.2) == (0.0, 0.0, 'disabled')
+    assert _ticks(sup, 2.25, 20) == [None] * 20
+    # e-stop while disabled is a new state: one zero, then silence, until released
+    sup.set_estop(True)
+    assert sup.tick(3.3) == (0.0, 0.0, 'estop')
+    sup.set_decision(_free(), 3.35)
+    assert _ticks(sup, 3.35, 20, fresh=True) == [None] * 20
+    sup.set_estop(False)
+    sup.set_enabled(True)
+    sup.set_decision(_free(), 4.4)
+    assert sup.tick(4.4, fresh_input=True)[2] == 'driving'
+
+
+def test_tick_stale_while_enabled_sends_zeros_on_every_tick():
+    """Stale input while enabled: a zero on every tick (the robot must stop and stay
+    stopped), and with zero_while_disabled disabled / e-stopped do the same."""
+    sup = DriveSupervisor(timeout=0.5, enabled=True)
+    assert _ticks(sup, 0.0, 5) == [(0.0, 0.0, 'stale')] * 5       # no input yet
+    sup.set_decision(_free(), 1.0)
+    assert sup.tick(1.0, fresh_input=True)[2] == 'driving'
+    assert sup.tick(1.5) is None                                    # 0.5 s: still fresh
+    assert _ticks(sup, 1.51, 3) == [(0.0, 0.0, 'stale')] * 3
+    loud = DriveSupervisor(timeout=0.5, enabled=False, zero_while_disabled=True)
+    assert _ticks(loud, 0.0, 4) == [(0.0, 0.0, 'disabled')] * 4
+    loud.set_estop(True)
+    assert _ticks(loud, 1.0, 3, fresh=True) == [(0.0, 0.0, 'estop')] * 3
 
 
 def test_target_supervisor_same_safety_for_the_e2e_policies():
@@ -308,6 +355,7 @@ def test_target_supervisor_same_safety_for_the_e2e_policies():
     sup = TargetSupervisor(ShaperParams(), timeout=0.5, enabled=False, max_stamp_age=0.3)
     sup.set_target(0.8, 0.4, 10.0, stamp=10 * ns)
     assert sup.command(10.0) == (0.0, 0.0, 'disabled')
+    assert sup.tick(10.0) == (0.0, 0.0, 'disabled') and sup.tick(10.05) is None
     sup.set_enabled(True)
     sup.command(10.0)
     sup.set_target(0.8, 0.4, 10.05, stamp=int(10.05 * ns))
@@ -462,32 +510,21 @@ def test_hold_is_ignored_outside_the_avoid_branch():
     assert hold_of(d) == 'left'
 
 
-def test_supervisor_keeps_the_side_its_indicators_hold():
-    sup = DriveSupervisor(ControllerParams(), ShaperParams(max_yaw_accel=1e6), timeout=0.5,
+def test_supervisor_drives_the_decision_it_is_given():
+    """The controller acts on fusion's decision and never decides again: the held avoid side
+    (left, within avoid_hold) is driven although the argmax of the same indicators is right.
+    w = steering * max_yaw_rate; v = Lc * v_max (the rate limits do not bind here)."""
+    ind = _avoid_case(12)
+    held, argmax = decide(ind, 0.0, hold='left'), decide(ind, 0.0)
+    assert (held.side, argmax.side) == ('left', 'right')
+    sup = DriveSupervisor(ShaperParams(max_accel=1e6, max_yaw_accel=1e6), timeout=0.5,
                           enabled=True)
-    sup.set_steering(0.0, 1.0)
-    sup.set_indicators(_avoid_case(12), 1.0, hold='left')
-    sup.command(1.0)                                    # the shaper's first step has dt 0
-    _, w, _ = sup.command(1.05)
-    assert sup.decision.side == 'left' and w > 0
-    sup.set_indicators(_avoid_case(12), 1.1)           # nothing held: the argmax (right)
-    _, w, _ = sup.command(1.15)
-    assert sup.decision.side == 'right' and w < 0
-
-
-def test_supervisor_uses_the_steering_of_the_indicators_frame():
-    sup = DriveSupervisor(ControllerParams(), ShaperParams(max_accel=100.0,
-                                                           max_yaw_accel=1000.0),
-                          timeout=0.5, enabled=True)
-    sup.set_steering(0.2, 1.0, stamp=100)
-    sup.set_steering(-0.4, 1.0, stamp=200)   # a newer frame's steering arrived first
-    sup.set_indicators(_ind(), 1.0, stamp=100)
-    sup.command(1.0)
-    _, w, _ = sup.command(1.05)
-    assert w == pytest.approx(0.2 * 1.5)     # frame 100's steering, not the newest
-    sup.set_indicators(_ind(), 1.1, stamp=300)  # its steering never came: the newest
-    _, w, _ = sup.command(1.15)
-    assert w == pytest.approx(-0.4 * 1.5)
+    for t, d in ((1.0, held), (1.05, held), (1.1, argmax)):
+        sup.set_decision(d, t)
+        v, w, _ = sup.tick(t, fresh_input=True)
+        if t > 1.0:                                     # the first step has dt 0
+            assert (v, w) == pytest.approx((ind.Lc, d.steering * 1.5))
+    assert held.steering > 0 > argmax.steering
 
 
 def test_one_column_spike_at_the_bumper_is_dropped_two_columns_are_kept():

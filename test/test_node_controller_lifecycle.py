@@ -15,31 +15,29 @@ from std_msgs.msg import Bool
 from multicam_drive.core.controller import decide
 from multicam_drive.core.indicators import compute_indicators
 from multicam_drive.drive_nodes.common import COMMAND_QOS, RESULT_QOS
-from multicam_drive.msg_bridges.results import indicators_to_msg, make_header, steering_to_msg
+from multicam_drive.msg_bridges.results import indicators_to_msg, make_header
 
 pytestmark = pytest.mark.timeout(120)
 FREE = np.full(160, 32.0)
 
 
 class _Feed:
-    """Publishers of the controller's two inputs; ``feed(n, age_s)`` sends n frames of free
-    road with steering 0.4 at 20 Hz, stamped ``age_s`` before now."""
+    """The controller's one input, fusion's indicators with their decision; ``feed(n,
+    age_s)`` sends n frames of free road decided with steering 0.4 at 20 Hz, stamped
+    ``age_s`` before now."""
 
     def __init__(self, ros_node):
         self.node = ros_node
         self.ind_pub = ros_node.create_publisher(JointState, 'indicators', RESULT_QOS)
-        self.steer_pub = ros_node.create_publisher(JointState, 'center/steering', RESULT_QOS)
         self.ind = compute_indicators(FREE, FREE, FREE, 128, speed=1.0)
 
     def matched(self) -> bool:
-        return self.ind_pub.get_subscription_count() > 0 and \
-            self.steer_pub.get_subscription_count() > 0
+        return self.ind_pub.get_subscription_count() > 0
 
     def __call__(self, n: int, age_s: float = 0.0) -> None:
         for _ in range(n):
             stamp = self.node.get_clock().now().nanoseconds - int(age_s * 1e9)
             h = make_header(stamp, 'center_camera')
-            self.steer_pub.publish(steering_to_msg(0.4, h))
             self.ind_pub.publish(indicators_to_msg(self.ind, decide(self.ind, 0.4), h))
             spin_until(self.node, lambda: False, 0.05)
 
@@ -60,14 +58,15 @@ def test_disabled_until_enable_then_zero_twist_on_shutdown(ros_node, start_node,
                       and matched(cmd_sub), 20.0), ctrl.output()
 
     feed(10)
-    assert got and all(m.twist.linear.x == 0.0 for m in got), 'drove while disabled'
-    assert got[-1].header.frame_id == 'base_footprint'
+    # disabled: at most the one zero it sent on starting (cmd_vel is left to other drivers)
+    assert len(got) <= 1 and all(m.twist.linear.x == 0.0 for m in got), 'drove while disabled'
     enable_pub.publish(Bool(data=True))
     spin_until(ros_node, lambda: False, 0.2)
     got.clear()
     feed(25)  # 1.25 s: at least one 1 Hz diagnostics message while driving
     assert got[-1].twist.linear.x == pytest.approx(1.0, abs=1e-3)
     assert got[-1].twist.angular.z == pytest.approx(0.4 * 1.5, abs=1e-3)
+    assert got[-1].header.frame_id == 'base_footprint'
     states = [s.message for d in diags for s in d.status if s.name == '/drive_controller']
     assert 'driving' in states, states
     got.clear()

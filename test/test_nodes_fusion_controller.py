@@ -212,8 +212,15 @@ def test_estop_stops_at_once_and_holds(graph):
     spin_until(rig.node, lambda: bool(rig.cmds) and rig.cmds[-1][1] == 0.0, 2.0)
     assert rig.cmds and rig.cmds[-1][1] == 0.0
     assert rig.cmds[-1][0] - t0 < 0.2
-    v, w = rig.drive(0.4, center=rows(FREE), speed=1.0)  # fresh inputs: still stopped
-    assert (v, w) == (0.0, 0.0)
+    spin_until(rig.node, lambda: False, 0.2)
+    rig.cmds.clear()
+    # fresh inputs: still stopped, and silent (the one zero said it; cmd_vel is free for
+    # another driver)
+    end = time.monotonic() + 0.6
+    while time.monotonic() < end:
+        rig.publish(center=rows(FREE), speed=1.0)
+        spin_until(rig.node, lambda: False, 0.05)
+    assert rig.cmds == [] and rig.indicators, rig.cmds[:5]
     rig.estop_pub.publish(Bool(data=False))
     assert rig.drive(0.4, center=rows(FREE), speed=1.0)[0] > 0.9
 

@@ -153,68 +153,55 @@ class CommandShaper:
 
 
 class DriveSupervisor:
-    """Safety around Algorithm 1: stale inputs -> zero, e-stop wins, enable gating, limits.
+    """Safety around the decision fusion made: stale input -> zero, e-stop wins, enable
+    gating, output limits, and when a twist goes out at all.
 
-    Times are seconds on the node's clock. ``command(now)`` returns ``(v, w, state)`` where
-    state is one of ``'driving'``, ``'estop'``, ``'disabled'``, ``'stale'``.
-    An input is stale ``timeout`` s after it arrived; with ``max_stamp_age`` > 0 also when its
-    frame's stamp (ns, given to the setters) is more than that many seconds behind ``now``: a
-    backlog delivered late is as old as its frames, not as its arrival (0 = off, for sources
-    whose stamps are on another clock than the node's).
-    A clock that runs backwards (sim reset, bag loop) drops every input (-> stale).
+    The one input is Algorithm 1's :class:`Decision` for a frame (indicator_fusion decides,
+    once a frame, and publishes it with the indicators); ``target_command`` turns it into
+    (v, w) and the shaper limits it. Times are seconds on the node's clock. An input is
+    stale ``timeout`` s after it arrived; with ``max_stamp_age`` > 0 also when its frame's
+    stamp (ns, given to the setter) is more than that many seconds behind ``now``: a backlog
+    delivered late is as old as its frames, not as its arrival (0 = off, for sources whose
+    stamps are on another clock than the node's). A clock that runs backwards (sim reset,
+    bag loop) drops the input (-> stale).
+
+    :meth:`tick` says what to send, so cmd_vel can be shared with teleop or nav2: a fresh
+    input while driving sends its command; stale while enabled sends zeros on every tick
+    (the robot must stop and keep stopped); entering ``'disabled'`` or ``'estop'`` sends one
+    zero, then nothing (another driver may own cmd_vel), unless ``zero_while_disabled``
+    asks for zeros on every tick there too.
     """
 
-    def __init__(self, params: ControllerParams = ControllerParams(),
-                 shaper: ShaperParams = ShaperParams(), timeout: float = 0.5,
-                 enabled: bool = False, max_stamp_age: float = 0.0):
-        self.params = params
+    def __init__(self, shaper: ShaperParams = ShaperParams(), timeout: float = 0.5,
+                 enabled: bool = False, max_stamp_age: float = 0.0,
+                 zero_while_disabled: bool = False):
         self.shaper = CommandShaper(shaper)
         self.timeout = timeout
         self.max_stamp_age = max_stamp_age
         self.enabled = enabled
+        self.zero_while_disabled = zero_while_disabled
         self.estopped = False
-        self.indicators: Indicators | None = None
-        self.steering: float | None = None
-        self._steer_by_stamp: dict[int, float] = {}
-        self._ind_stamp: int | None = None
-        self._steer_stamp: int | None = None
-        self._hold: str | None = None
-        self._rx_ind = self._rx_steer = None
-        self._last_t: float | None = None
         self.decision: Decision | None = None
+        self.state = 'starting'    # of the last tick: 'driving', 'estop', 'disabled', 'stale'
+        self._stamp: int | None = None
+        self._rx: float | None = None
+        self._last_t: float | None = None
 
     def _clock(self, now: float) -> None:
         if self._last_t is not None and now < self._last_t:
-            self.indicators = self.steering = None
-            self._hold = None
-            self._rx_ind = self._rx_steer = None
-            self._ind_stamp = self._steer_stamp = None
-            self._steer_by_stamp.clear()
+            self.decision = None
+            self._rx = self._stamp = None
             self._last_t = None
             self.shaper.reset()
 
-    def set_indicators(self, ind: Indicators, now: float, stamp: int | None = None,
-                       hold: str | None = None) -> None:
-        """``stamp``: the source frame's; the steering of that frame is used if it came.
-        ``hold``: the avoid side the indicators' producer chose for that frame (its published
-        decision, :func:`hold_of`), so the controller keeps the side fusion keeps."""
+    def _take(self, now: float, stamp: int | None) -> None:
         self._clock(now)
-        self.indicators, self._rx_ind = ind, now
-        self._ind_stamp = stamp
-        self._hold = hold
+        self._rx, self._stamp = now, stamp
 
-    def set_steering(self, s: float, now: float, stamp: int | None = None) -> None:
-        self._clock(now)
-        self.steering, self._rx_steer = s, now
-        self._steer_stamp = stamp
-        if stamp is not None:
-            self._steer_by_stamp[stamp] = s
-            while len(self._steer_by_stamp) > 16:
-                del self._steer_by_stamp[min(self._steer_by_stamp)]
-
-    def _frame_steering(self) -> float:
-        """The center steering of the indicators' own frame, else the newest one."""
-        return self._steer_by_stamp.get(self._ind_stamp, self.steering)
+    def set_decision(self, decision: Decision, now: float, stamp: int | None = None) -> None:
+        """``stamp``: the decided frame's (ns), for ``max_stamp_age``."""
+        self._take(now, stamp)
+        self.decision = decision
 
     def set_estop(self, active: bool) -> None:
         self.estopped = bool(active)
@@ -227,55 +214,65 @@ class DriveSupervisor:
             self.shaper.reset()
 
     def stale(self, now: float) -> bool:
-        if any(rx is None or not 0.0 <= now - rx <= self.timeout
-               for rx in (self._rx_ind, self._rx_steer)):
+        if self._rx is None or not 0.0 <= now - self._rx <= self.timeout:
             return True
-        return self.max_stamp_age > 0.0 and any(
-            st is not None and now - st * 1e-9 > self.max_stamp_age
-            for st in (self._ind_stamp, self._steer_stamp))
+        return self.max_stamp_age > 0.0 and self._stamp is not None and \
+            now - self._stamp * 1e-9 > self.max_stamp_age
+
+    def state_at(self, now: float) -> str:
+        """The state at ``now``; e-stop wins over disabled, disabled over stale."""
+        self._clock(now)
+        if self.estopped:
+            return 'estop'
+        if not self.enabled:
+            return 'disabled'
+        return 'stale' if self.stale(now) else 'driving'
 
     def command(self, now: float) -> tuple[float, float, str]:
-        self._clock(now)
+        """(v, w, state) at ``now``: the shaped command while driving, else zero."""
+        state = self.state_at(now)
         dt = 0.0 if self._last_t is None else now - self._last_t
         self._last_t = now
-        if self.estopped:
-            state = 'estop'
-        elif not self.enabled:
-            state = 'disabled'
-        elif self.stale(now):
-            state = 'stale'
-        else:
+        if state == 'driving':
             v, w = self.shaper.shape(*self._target(), dt)
-            return v, w, 'driving'
+            return v, w, state
         self.shaper.reset()
-        self.decision = None
         return 0.0, 0.0, state
 
+    def tick(self, now: float, fresh_input: bool = False) -> tuple[float, float, str] | None:
+        """What to send at ``now``: (v, w, state), or None to stay silent. ``fresh_input``:
+        called for a new input (else a timer or an e-stop / enable message)."""
+        state = self.state_at(now)
+        entered, self.state = state != self.state, state
+        if state == 'driving':
+            return self.command(now) if fresh_input else None
+        # a silent tick still counts as a zero step: the first command after it is limited
+        # from rest over one tick, not over the whole silence
+        out = self.command(now)
+        return out if state == 'stale' or entered or self.zero_while_disabled else None
+
     def _target(self) -> tuple[float, float]:
-        """(v, w) before shaping, from the fresh inputs: Algorithm 1."""
-        self.decision = decide(self.indicators, self._frame_steering(), self.params,
-                               self._hold)
+        """(v, w) before shaping: the decision's."""
         p = self.shaper.params
         return target_command(self.decision, p.v_max, p.max_yaw_rate)
 
 
 class TargetSupervisor(DriveSupervisor):
-    """The same safety (stale -> zero, e-stop wins, enable gating, clock jumps, limits) for a
-    policy that yields (v, w) itself (the end-to-end baselines): ``set_target`` is its one
-    input and goes stale ``timeout`` after it arrived, or (``max_stamp_age`` > 0) once its
-    frame's stamp is older than that."""
+    """The same safety (stale -> zero, e-stop wins, enable gating, clock jumps, limits, when
+    to send) for a policy that yields (v, w) itself (the end-to-end baselines):
+    ``set_target`` is its one input and goes stale ``timeout`` after it arrived, or
+    (``max_stamp_age`` > 0) once its frame's stamp is older than that."""
 
     def __init__(self, shaper: ShaperParams = ShaperParams(), timeout: float = 0.5,
-                 enabled: bool = False, max_stamp_age: float = 0.0):
-        super().__init__(ControllerParams(), shaper, timeout, enabled, max_stamp_age)
+                 enabled: bool = False, max_stamp_age: float = 0.0,
+                 zero_while_disabled: bool = False):
+        super().__init__(shaper, timeout, enabled, max_stamp_age, zero_while_disabled)
         self.target = (0.0, 0.0)
 
     def set_target(self, v: float, w: float, now: float, stamp: int | None = None) -> None:
         """``stamp``: the camera frame's (ns), for ``max_stamp_age``."""
-        self._clock(now)
+        self._take(now, stamp)
         self.target = (float(v), float(w))
-        self._rx_ind = self._rx_steer = now
-        self._ind_stamp = self._steer_stamp = stamp
 
     def _target(self) -> tuple[float, float]:
         return self.target

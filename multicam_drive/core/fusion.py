@@ -19,6 +19,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from multicam_drive.core.controller import ControllerParams, Decision, decide, hold_of
+from multicam_drive.core.indicators import (
+    FreeSpaceMemory,
+    IndicatorParams,
+    Indicators,
+    compute_indicators,
+)
+
 SIDES = ('left', 'right')
 
 
@@ -199,3 +207,176 @@ class FrameMatcher:
             return FusedFrame(stamp, frame_id, rows, steer, None, None, 0.0, 0.0, approximate)
         (lr, pl), (rr, pr) = matched['left'], matched['right']
         return FusedFrame(stamp, frame_id, rows, steer, lr, rr, pl, pr, approximate)
+
+
+NS = 1_000_000_000
+STAMP_JUMP_NS = NS   # center stamps this far behind the newest one: the source restarted
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """indicator_fusion's parameters (times in seconds, as declared on the node)."""
+
+    image_height: int = 128
+    indicators: IndicatorParams = IndicatorParams()
+    controller: ControllerParams = ControllerParams()
+    stamp_tolerance: float = 0.05
+    side_timeout: float = 0.5
+    sync_wait: float = 0.1
+    command_timeout: float = 2.0
+    odom_timeout: float = 0.5
+    assumed_speed: float = 1.0
+
+
+class FrameRejected(ValueError):
+    """A matched frame the indicators cannot be computed from (e.g. camera widths differ).
+    ``kind`` names the fault for the node's throttled log, as BridgeError's does."""
+
+    def __init__(self, kind: str, message: str):
+        super().__init__(message)
+        self.kind = kind
+
+
+@dataclass(frozen=True)
+class FusionStep:
+    """One fused frame: its inputs, the command and speed it was fused with, the indicators
+    and Algorithm 1's decision on them. ``center_only_changed``: this frame entered or left
+    the center-only rule; ``missing``: the side cameras missing at this step."""
+
+    frame: FusedFrame
+    command: str
+    speed: float
+    indicators: Indicators
+    decision: Decision
+    center_only_changed: bool
+    missing: tuple[str, ...]
+
+    @property
+    def center_only(self) -> bool:
+        return self.frame.center_only
+
+
+class FusionPipeline:
+    """The whole per-frame fusion step, ROS-free: frame matching, route command, odometry,
+    free-space memory, indicators and Algorithm 1, which runs here once a frame. Its decision
+    travels with the indicators, and drive_controller acts on it, so the thresholds (sigma,
+    m_eps, avoid_hold) and the held avoid side exist in one process only, next to the
+    frame's own center steering (matched by stamp here) and the memory that is reset with
+    them.
+
+    Stamps and ``now`` (the node's clock) are integer nanoseconds. Feed the ``add_*`` /
+    ``set_command`` inputs as they arrive and call :meth:`step` after each (and on a timer:
+    a frame waiting for its side cameras completes by time alone); it returns a
+    :class:`FusionStep` per matched center frame.
+
+    Restarts (frame matching, free-space memory and the held avoid side cleared): center
+    stamps more than 1 s behind the newest one (a bag loop, a restarted driver; else every
+    later frame would count as older than the last fused one until the stamps caught up),
+    and a node clock that runs backwards (a reset simulator)."""
+
+    def __init__(self, config: FusionConfig = FusionConfig()):
+        self.matcher = FrameMatcher()
+        self.odom = OdomHistory()
+        self.config: FusionConfig | None = None
+        self.configure(config)
+        self._command: tuple[str, int | None] = ('go_forward', None)
+        self.decision: Decision | None = None   # the last frame's: its avoid side holds
+        self.fused = 0
+        self.stamp_jumps = 0
+        self.center_only = False
+        self.last_fused_rx: int | None = None
+        self.newest_center: int | None = None
+        self._last_now: int | None = None
+
+    def configure(self, config: FusionConfig) -> None:
+        """Apply new parameters; the free-space memory starts afresh if its own changed."""
+        old, self.config = self.config, config
+        m = self.matcher
+        m.tolerance = int(round(config.stamp_tolerance * NS))
+        m.side_timeout = int(round(config.side_timeout * NS))
+        m.sync_wait = int(round(config.sync_wait * NS))
+        ip = config.indicators
+        if old is None or (old.indicators.min_wc_rise, old.indicators.min_wc_window) != \
+                (ip.min_wc_rise, ip.min_wc_window):
+            self.memory = FreeSpaceMemory(ip.min_wc_rise, window=ip.min_wc_window)
+
+    def reset(self) -> None:
+        self.matcher.reset()
+        self.memory.reset()
+        self.decision = None
+        self.newest_center = None
+
+    def _clock(self, now: int) -> None:
+        if self._last_now is not None and now < self._last_now:
+            self.reset()
+        self._last_now = now
+
+    def _center_stamp(self, stamp: int) -> int | None:
+        """How far (ns) ``stamp`` jumped back behind the newest center stamp, if that
+        restarted the pipeline; else None."""
+        jump = None
+        if self.newest_center is not None and stamp < self.newest_center - STAMP_JUMP_NS:
+            jump = self.newest_center - stamp
+            self.stamp_jumps += 1
+            self.reset()
+        self.newest_center = stamp if self.newest_center is None \
+            else max(stamp, self.newest_center)
+        return jump
+
+    def add_center_rows(self, stamp: int, frame_id: str, rows: np.ndarray, now: int
+                        ) -> int | None:
+        """Returns the backward stamp jump (ns) that restarted the pipeline, else None."""
+        self._clock(now)
+        jump = self._center_stamp(stamp)
+        self.matcher.add_center_rows(stamp, frame_id, rows, now)
+        return jump
+
+    def add_center_steering(self, stamp: int, steering: float, now: int) -> int | None:
+        """Returns the backward stamp jump (ns) that restarted the pipeline, else None."""
+        self._clock(now)
+        jump = self._center_stamp(stamp)
+        self.matcher.add_center_steering(stamp, steering, now)
+        return jump
+
+    def add_side_rows(self, side: str, stamp: int, rows: np.ndarray, now: int) -> None:
+        self._clock(now)
+        self.matcher.add_side_rows(side, stamp, rows, now)
+
+    def add_side_probability(self, side: str, stamp: int, p: float, now: int) -> None:
+        self._clock(now)
+        self.matcher.add_side_probability(side, stamp, p, now)
+
+    def set_command(self, command: str, now: int) -> None:
+        """The route command; older than ``command_timeout`` it reverts to go_forward."""
+        self._command = (command, now)
+
+    def add_odom(self, stamp: int, speed: float, now: int) -> None:
+        self.odom.add(stamp, speed, now)
+
+    def step(self, now: int) -> FusionStep | None:
+        """The next fused frame, if one is ready at ``now``. Raises :class:`FrameRejected`
+        for a matched frame that cannot be fused (the frame is dropped, nothing else)."""
+        self._clock(now)
+        frame = self.matcher.poll(now)
+        if frame is None:
+            return None
+        cfg = self.config
+        command = fresh(*self._command, now, cfg.command_timeout * NS, 'go_forward')
+        speed = self.odom.speed_for(frame.stamp, now, cfg.odom_timeout * NS,
+                                    cfg.assumed_speed)
+        stamp_s = frame.stamp / NS
+        try:
+            ind = compute_indicators(frame.center, frame.left, frame.right, cfg.image_height,
+                                     command, frame.p_left, frame.p_right, speed,
+                                     cfg.indicators, self.memory.cap(stamp_s))
+        except ValueError as exc:
+            raise FrameRejected('width', str(exc)) from None
+        self.memory.update(stamp_s, ind.min_Wc)
+        decision = decide(ind, frame.steering, cfg.controller, hold_of(self.decision))
+        self.decision = decision
+        changed = frame.center_only != self.center_only
+        self.center_only = frame.center_only
+        self.fused += 1
+        self.last_fused_rx = now
+        return FusionStep(frame, command, speed, ind, decision, changed,
+                          tuple(s for s in SIDES if self.matcher.side_missing(s, now)))

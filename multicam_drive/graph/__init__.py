@@ -19,7 +19,6 @@ from multicam_drive.graph.params import (  # noqa: F401
 from multicam_drive.graph.specs import (  # noqa: F401
     CAMERAS,
     COMMON_PARAMS,
-    CONTROLLER_GT_REMAPS,
     E2E_POLICIES,
     ENUMS,
     EVAL_POLICIES,

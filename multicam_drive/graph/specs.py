@@ -25,7 +25,6 @@ GT_REMAPS: list[tuple[str, str]] = [
     ('right/intersection', 'right/gt/intersection'),
     ('command', 'gt/command'),
 ]
-CONTROLLER_GT_REMAPS: list[tuple[str, str]] = [('center/steering', 'center/gt/steering')]
 
 # The real-robot graph (``up`` and the launch file): process label -> (script, namespace).
 ROBOT_PROCESSES: dict[str, tuple[str, str]] = {
@@ -160,8 +159,7 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
     specs.append(NodeSpec('indicator_fusion', 'indicator_fusion', '', dict(sim_time),
                           list(GT_REMAPS) if oracle else []))
     specs.append(NodeSpec('drive_controller', 'drive_controller', '',
-                          {**sim_time, 'start_enabled': True},
-                          list(CONTROLLER_GT_REMAPS) if oracle else []))
+                          {**sim_time, 'start_enabled': True}))
     # the simulator is the clock source: its own timers run on wall time
     specs.append(NodeSpec('sim_vehicle', 'sim_vehicle', '', {
         'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
@@ -175,7 +173,7 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
 def sim_watch(policy: str, oracle: bool, task: str, recorder: bool) -> dict[str, int]:
     """The simulator topics a graph reads, each with how many of its nodes read it (for
     :func:`wait_params`). ``ours`` / ``sv``: perception reads the cameras (oracle: fusion
-    reads the labels, the controller the steering label too), fusion odom; an e2e policy
+    reads the labels), fusion odom; an e2e policy
     reads its cameras (and, oracle with a map, the command label); ``route_command`` (ours
     and sv with the networks, an e2e policy with the networks and a map) the route map; the
     demo's recorder the cameras (oracle: the row labels), the command label,
@@ -187,7 +185,7 @@ def sim_watch(policy: str, oracle: bool, task: str, recorder: bool) -> dict[str,
         if e2e_policy and oracle and task == 'with_map':
             w['gt/command'] = 1
     else:
-        w = {**{f'{c}/gt/bottom_pixels': 1 for c in cams}, 'center/gt/steering': 2,
+        w = {**{f'{c}/gt/bottom_pixels': 1 for c in cams}, 'center/gt/steering': 1,
              **{f'{c}/gt/intersection': 1 for c in cams if c != 'center'}, 'gt/command': 1}
     if not e2e_policy:
         w['odom'] = 1
