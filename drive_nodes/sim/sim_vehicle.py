@@ -15,10 +15,12 @@ Publishes (relative names):
   top_down                       sensor_msgs/Image rgb8 map view (publish_top_down:=true)
   episode_metrics                std_msgs/String JSON (latched) when an episode ends
   events                         std_msgs/String JSON (interventions, collisions)
-Parameters: seed, scenario (simple|complex), task (no_map|with_map|avoid), width, height,
-  randomize, gps_noise_m, dt, mode (lockstep|realtime), rate_hz, lockstep_timeout,
-  cmd_timeout, duration, episodes, exit_on_done, metrics_path, trajectory_path, stamped,
-  wait_subscribers, stereo, obstacle_kind, obstacle_distance.
+Parameters (multicam_drive.drive_nodes.params.SIM_VEHICLE): seed, scenario
+  (simple|complex), task (no_map|with_map|avoid), width, height, randomize, gps_noise_m, dt,
+  mode (lockstep|realtime), rate_hz, lockstep_timeout, cmd_timeout (these two may change
+  while running), duration, episodes, exit_on_done, metrics_path, trajectory_path, stamped,
+  wait_subscribers, wait_topics, publish_clock, publish_top_down, stereo, obstacle_kind,
+  obstacle_distance.
 
 task:=avoid: one obstacle (obstacle_kind: box, cone, barricade, parked_car or pedestrian, a
 person standing still) on the lane centre of a straight stretch, obstacle_distance (1-2 m) ahead
@@ -56,17 +58,16 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import String
 
 from multicam_drive.core.camera import CAMERA_NAMES, STEREO_NAMES
-from multicam_drive.drive_nodes.common import (
+from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
+from multicam_drive.drive_nodes.params import SIM_VEHICLE
+from multicam_drive.drive_nodes.qos import (
+    CAMERA_PUB_QOS,
     COMMAND_QOS,
     LATCHED_QOS,
+    QUEUED_QOS,
     RESULT_QOS,
-    SENSOR_PUB_QOS,
-    FaultLog,
-    declare,
-    run_node,
 )
 from multicam_drive.graph import parse_wait_topics
-from multicam_drive.msg_bridges import BridgeError
 from multicam_drive.msg_bridges.control import msg_to_velocity
 from multicam_drive.msg_bridges.image import numpy_to_image
 from multicam_drive.msg_bridges.results import (
@@ -84,8 +85,6 @@ from multicam_drive.msg_bridges.state import (
     route_map_to_msg,
 )
 from multicam_drive.sim import COMMANDS, SimEnv
-from multicam_drive.sim.env import TASKS
-from multicam_drive.sim.world import AVOID_DISTANCE_RANGE, AVOID_KINDS
 
 NS = 1_000_000_000
 
@@ -93,53 +92,18 @@ NS = 1_000_000_000
 class SimVehicle(Node):
     def __init__(self):
         super().__init__('sim_vehicle')
-        seed = declare(self, 'seed', 0, 'world seed', 0, 2**31 - 1)
-        scenario = declare(self, 'scenario', 'complex', 'simple | complex')
-        task = declare(self, 'task', 'with_map', ' | '.join(TASKS))
-        width = declare(self, 'width', 160, 'camera width (px)', 16, 1920)
-        height = declare(self, 'height', 128, 'camera height (px)', 16, 1080)
-        randomize = declare(self, 'randomize', True, 'domain randomisation')
-        gps = declare(self, 'gps_noise_m', 1.0, 'route-map GPS noise (m)', 0.0, 20.0)
-        self.dt = declare(self, 'dt', 0.05, 'simulation step (s)', 0.005, 0.5)
-        self.mode = declare(self, 'mode', 'lockstep', 'lockstep | realtime')
-        rate = declare(self, 'rate_hz', 20.0, 'realtime step rate (Hz)', 1.0, 200.0)
-        self.lockstep_timeout = declare(self, 'lockstep_timeout', 0.5, 'wall seconds without '
-                                        'cmd_vel before a zero-command step', 0.01, 10.0)
-        self.cmd_timeout = declare(self, 'cmd_timeout', 0.5, 'realtime: commands older than '
-                                   'this (s) count as zero', 0.01, 10.0)
-        self.duration = declare(self, 'duration', 0.0, 'episode limit in sim seconds (0 = the '
-                                "task's own)", 0.0, 3600.0)
-        self.episodes = declare(self, 'episodes', 1, 'episodes to run', 1, 10000)
-        self.exit_on_done = declare(self, 'exit_on_done', True, 'exit after the last episode')
-        self.metrics_path = declare(self, 'metrics_path', '', 'write each episode\'s metrics '
-                                    'JSON here (appended, one line each)')
-        stamped = declare(self, 'stamped', False, 'cmd_vel is TwistStamped')
-        self.wait_subscribers = declare(self, 'wait_subscribers', 0, 'hold the first '
-                                        'observation until every camera, odom and clock '
-                                        'publisher has this many matched subscriptions',
-                                        0, 100)
-        self.wait_topics = parse_wait_topics(declare(
-            self, 'wait_topics', '', 'comma-separated topics wait_subscribers watches, each '
-            'optionally TOPIC=N for its own count (empty: every camera image, odom and '
-            'clock)'), self.wait_subscribers)
-        self.publish_clock = declare(self, 'publish_clock', True, 'publish /clock')
-        self.publish_top_down = declare(self, 'publish_top_down', False, 'publish top_down')
-        self.trajectory_path = declare(self, 'trajectory_path', '', "append each episode's "
-                                       'trajectory (t, x, y, yaw) here, one JSON line each')
-        self.stereo = declare(self, 'stereo', False, 'render and publish the forward stereo '
-                              'pair (stereo/left|right/image_raw)')
-        kind = declare(self, 'obstacle_kind', 'box', 'task avoid: ' + ' | '.join(AVOID_KINDS))
-        distance = declare(self, 'obstacle_distance', 1.5, 'task avoid: free gap from the '
-                           "robot's front to the obstacle (m)", *AVOID_DISTANCE_RANGE)
-        if scenario not in ('simple', 'complex') or task not in TASKS \
-                or self.mode not in ('lockstep', 'realtime') or kind not in AVOID_KINDS:
-            raise ValueError(f'scenario/task/mode/obstacle_kind must be simple|complex, '
-                             f'{"|".join(TASKS)}, lockstep|realtime, {"|".join(AVOID_KINDS)}; '
-                             f'got {scenario!r}, {task!r}, {self.mode!r}, {kind!r}')
+        self.p = p = declare_params(self, SIM_VEHICLE)
+        self.dt, self.mode, self.duration, self.episodes = p.dt, p.mode, p.duration, p.episodes
+        self.exit_on_done, self.metrics_path = p.exit_on_done, p.metrics_path
+        self.wait_subscribers = p.wait_subscribers
+        self.wait_topics = parse_wait_topics(p.wait_topics, p.wait_subscribers)
+        self.publish_clock, self.publish_top_down = p.publish_clock, p.publish_top_down
+        self.trajectory_path, self.stereo = p.trajectory_path, p.stereo
 
         # MuJoCo's EGL context belongs to this (the spinning) thread: step only from callbacks
-        self.env = SimEnv(seed, scenario, task, width, height, randomize, gps_noise_m=gps,
-                          stereo=self.stereo, obstacle_kind=kind, obstacle_distance=distance)
+        self.env = SimEnv(p.seed, p.scenario, p.task, p.width, p.height, p.randomize,
+                          gps_noise_m=p.gps_noise_m, stereo=p.stereo,
+                          obstacle_kind=p.obstacle_kind, obstacle_distance=p.obstacle_distance)
         self.faults = FaultLog(self)
         self.episode = 0
         self.t_offset = 0.0       # sim time of earlier episodes: stamps stay monotonic
@@ -149,30 +113,30 @@ class SimVehicle(Node):
         self.waiting = False
         self.steps = 0
         self.finished = False
-        self.pubs_img = {c: self.create_publisher(Image, f'{c}/image_raw', SENSOR_PUB_QOS)
+        self.pubs_img = {c: self.create_publisher(Image, f'{c}/image_raw', CAMERA_PUB_QOS)
                          for c in CAMERA_NAMES}
         self.pubs_info = {c: self.create_publisher(CameraInfo, f'{c}/camera_info',
-                                                   SENSOR_PUB_QOS) for c in CAMERA_NAMES}
+                                                   CAMERA_PUB_QOS) for c in CAMERA_NAMES}
         self.stereo_topics = {n: n.replace('_', '/') for n in STEREO_NAMES} if self.stereo \
             else {}          # stereo_left -> stereo/left
         for n, topic in self.stereo_topics.items():
-            self.pubs_img[n] = self.create_publisher(Image, f'{topic}/image_raw', SENSOR_PUB_QOS)
+            self.pubs_img[n] = self.create_publisher(Image, f'{topic}/image_raw', CAMERA_PUB_QOS)
             self.pubs_info[n] = self.create_publisher(CameraInfo, f'{topic}/camera_info',
-                                                      SENSOR_PUB_QOS)
+                                                      CAMERA_PUB_QOS)
         self.infos = {c: self.env.camera_info(c) for c in self.pubs_img}
-        self.pub_odom = self.create_publisher(Odometry, 'odom', 10)
-        self.pub_map = self.create_publisher(Image, 'route_map', SENSOR_PUB_QOS)
-        self.pub_clock = self.create_publisher(Clock, '/clock', 10)
+        self.pub_odom = self.create_publisher(Odometry, 'odom', QUEUED_QOS)
+        self.pub_map = self.create_publisher(Image, 'route_map', CAMERA_PUB_QOS)
+        self.pub_clock = self.create_publisher(Clock, '/clock', QUEUED_QOS)
         self.pub_gt_rows = {c: self.create_publisher(Image, f'{c}/gt/bottom_pixels', RESULT_QOS)
                             for c in CAMERA_NAMES}
         self.pub_gt_steer = self.create_publisher(JointState, 'center/gt/steering', RESULT_QOS)
         self.pub_gt_int = {c: self.create_publisher(JointState, f'{c}/gt/intersection',
                                                     RESULT_QOS) for c in ('left', 'right')}
         self.pub_gt_cmd = self.create_publisher(JointState, 'gt/command', COMMAND_QOS)
-        self.pub_top = self.create_publisher(Image, 'top_down', SENSOR_PUB_QOS)
+        self.pub_top = self.create_publisher(Image, 'top_down', CAMERA_PUB_QOS)
         self.pub_metrics = self.create_publisher(String, 'episode_metrics', LATCHED_QOS)
-        self.pub_events = self.create_publisher(String, 'events', 10)
-        self.create_subscription(TwistStamped if stamped else Twist, 'cmd_vel', self.on_cmd,
+        self.pub_events = self.create_publisher(String, 'events', QUEUED_QOS)
+        self.create_subscription(TwistStamped if p.stamped else Twist, 'cmd_vel', self.on_cmd,
                                  COMMAND_QOS)
         self.held = self.env.reset(0)     # the first observation, until subscribers match
         self.trajectory = {k: [] for k in ('t', 'x', 'y', 'yaw')}
@@ -183,8 +147,9 @@ class SimVehicle(Node):
         if self.mode == 'lockstep':
             self.create_timer(0.01, self.lockstep_watchdog)
         else:
-            self.create_timer(1.0 / rate, self.realtime_step)
-        self.get_logger().info(f'seed {seed} {scenario}/{task}, {self.mode}, dt {self.dt} s')
+            self.create_timer(1.0 / p.rate_hz, self.realtime_step)
+        self.get_logger().info(f'seed {p.seed} {p.scenario}/{p.task}, {self.mode}, '
+                               f'dt {self.dt} s')
 
     # -------------------------------------------------------------- stepping
     def watched_publishers(self) -> list[tuple]:
@@ -219,21 +184,18 @@ class SimVehicle(Node):
         self.publish_observation(obs)
 
     def on_cmd(self, msg) -> None:
-        try:
-            self.cmd = msg_to_velocity(msg)
-        except BridgeError as exc:
-            self.faults.report(exc.kind, str(exc))
-            self.cmd = (0.0, 0.0)   # never drive on a bad message
+        # never drive on a bad message: a rejected one counts as a zero command
+        self.cmd = self.faults.guard(msg_to_velocity, msg) or (0.0, 0.0)
         self.cmd_rx = time.monotonic()
         if self.mode == 'lockstep' and self.held is None:
             self.advance(*self.cmd)
 
     def lockstep_watchdog(self) -> None:
-        if self.held is None and time.monotonic() - self.last_pub_wall > self.lockstep_timeout:
+        if self.held is None and time.monotonic() - self.last_pub_wall > self.p.lockstep_timeout:
             self.advance(0.0, 0.0)
 
     def realtime_step(self) -> None:
-        fresh = self.cmd_rx is not None and time.monotonic() - self.cmd_rx <= self.cmd_timeout
+        fresh = self.cmd_rx is not None and time.monotonic() - self.cmd_rx <= self.p.cmd_timeout
         self.advance(*(self.cmd if fresh else (0.0, 0.0)))
 
     def advance(self, v: float, w: float) -> None:
