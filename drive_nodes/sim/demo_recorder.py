@@ -14,7 +14,10 @@ Writes into out_dir: ``recording.json`` (the numbers) and ``frames.npz`` (kept f
 the episode's metrics arrive and again on shutdown; ``progress.json`` (sim time, publisher
 counts of the inputs, done) every 0.3 wall seconds. Latencies and rates are computed from
 these by multicam_drive.tools.demo_report.
-Parameters: out_dir, frame_stride, keep_images, image_height, jpeg_quality.
+Parameters (multicam_drive.drive_nodes.params.DEMO_RECORDER): out_dir, frame_stride,
+  keep_images, image_height, jpeg_quality.
+Rejected messages are counted per kind of fault (``rejected`` in recording.json), with one
+throttled log line per kind.
 """
 from __future__ import annotations
 
@@ -35,15 +38,16 @@ from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import String
 
 from multicam_drive.core.camera import CAMERA_NAMES
-from multicam_drive.drive_nodes.common import (
+from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
+from multicam_drive.drive_nodes.params import DEMO_RECORDER
+from multicam_drive.drive_nodes.qos import (
     COMMAND_QOS,
+    DIAGNOSTICS_QOS,
     LATCHED_QOS,
+    QUEUED_QOS,
     RESULT_QOS,
     SENSOR_QOS,
-    declare,
-    run_node,
 )
-from multicam_drive.msg_bridges import BridgeError
 from multicam_drive.msg_bridges.control import msg_to_velocity
 from multicam_drive.msg_bridges.image import image_to_rgb8
 from multicam_drive.msg_bridges.results import (
@@ -67,11 +71,10 @@ def _times(info) -> tuple[int, int]:
 class DemoRecorder(Node):
     def __init__(self):
         super().__init__('demo_recorder')
-        self.out = Path(declare(self, 'out_dir', '.', 'where recording.json / frames.npz go'))
-        self.stride = declare(self, 'frame_stride', 2, 'keep every n-th camera triple', 1, 1000)
-        self.keep_images = declare(self, 'keep_images', True, 'keep JPEG frames for the video')
-        self.height = declare(self, 'image_height', 128, 'bottom-pixel image height', 8, 4096)
-        self.quality = declare(self, 'jpeg_quality', 85, 'JPEG quality of kept frames', 10, 100)
+        p = declare_params(self, DEMO_RECORDER)
+        self.out = Path(p.out_dir)
+        self.stride, self.keep_images = p.frame_stride, p.keep_images
+        self.height, self.quality = p.image_height, p.jpeg_quality
         self.out.mkdir(parents=True, exist_ok=True)
         self.image_rx: dict[int, int] = {}        # center stamp -> receive wall ns
         self.seen: dict[int, int] = {}            # stamp -> index among distinct stamps
@@ -82,7 +85,7 @@ class DemoRecorder(Node):
         self.command: dict[int, str] = {}
         self.infer_ms: list[float] = []
         self.metrics: dict | None = None
-        self.faults: dict[str, int] = {}
+        self.faults = FaultLog(self)
         self.sim_time = 0.0
         self.last_progress = 0.0
         # the graph's outputs this recorder reads: progress.json reports how many writers each
@@ -99,16 +102,13 @@ class DemoRecorder(Node):
             JointState, 'command', self.on_command, COMMAND_QOS)
         self.watched['cmd_vel'] = self.create_subscription(Twist, 'cmd_vel', self.on_cmd,
                                                            COMMAND_QOS)
-        self.create_subscription(Odometry, 'odom', self.on_odom, 10)
+        self.create_subscription(Odometry, 'odom', self.on_odom, QUEUED_QOS)
         self.create_subscription(String, 'episode_metrics', self.on_metrics, LATCHED_QOS)
-        self.create_subscription(DiagnosticArray, '/diagnostics', self.on_diag, 10)
+        self.create_subscription(DiagnosticArray, '/diagnostics', self.on_diag, DIAGNOSTICS_QOS)
         # wall-clock timer: progress and graph matching are reported before sim time starts
         self.create_timer(0.3, lambda: self.write_progress(force=True),
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.write_progress(force=True)
-
-    def _fault(self, kind: str) -> None:
-        self.faults[kind] = self.faults.get(kind, 0) + 1
 
     def _index(self, stamp: int) -> int:
         if stamp not in self.seen:
@@ -117,65 +117,57 @@ class DemoRecorder(Node):
 
     def on_image(self, cam: str, msg: Image, info=None) -> None:
         _, rx = _times(info)
-        try:
-            stamp = read_header(msg.header).ns
-            if cam == 'center':
-                self.image_rx[stamp] = rx
-            if self.keep_images and self._index(stamp) % self.stride == 0:
-                rgb = image_to_rgb8(msg)
-                ok, buf = cv2.imencode('.jpg', cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
-                                       [cv2.IMWRITE_JPEG_QUALITY, int(self.quality)])
-                if ok:
-                    self.kept.setdefault(stamp, {'jpeg': {}, 'rows': {}})['jpeg'][cam] = \
-                        buf.tobytes()
-        except BridgeError as exc:
-            self._fault(exc.kind)
+        stamp = self.faults.guard(lambda: read_header(msg.header).ns)
+        if stamp is None:
+            return
+        if cam == 'center':
+            self.image_rx[stamp] = rx
+        if not (self.keep_images and self._index(stamp) % self.stride == 0):
+            return
+        rgb = self.faults.guard(image_to_rgb8, msg)
+        if rgb is None:
+            return
+        ok, buf = cv2.imencode('.jpg', cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                               [cv2.IMWRITE_JPEG_QUALITY, int(self.quality)])
+        if ok:
+            self.kept.setdefault(stamp, {'jpeg': {}, 'rows': {}})['jpeg'][cam] = buf.tobytes()
 
     def on_rows(self, cam: str, msg: Image) -> None:
-        try:
-            stamp, rows = msg_to_bottom_pixels(msg, self.height)
-        except BridgeError as exc:
-            self._fault(exc.kind)
+        got = self.faults.guard(msg_to_bottom_pixels, msg, self.height)
+        if got is None:
             return
+        stamp, rows = got
         if self._index(stamp.ns) % self.stride == 0:
             self.kept.setdefault(stamp.ns, {'jpeg': {}, 'rows': {}})['rows'][cam] = \
                 [round(float(r), 2) for r in rows]
 
     def on_indicators(self, msg: JointState, info=None) -> None:
         src, _ = _times(info)
-        try:
-            stamp = read_header(msg.header).ns
-        except BridgeError as exc:
-            self._fault(exc.kind)
+        stamp = self.faults.guard(lambda: read_header(msg.header).ns)
+        if stamp is None:
             return
         if tuple(msg.name) == INDICATOR_FIELDS:
             self.ind[stamp] = (src, [float(v) for v in msg.position])
 
     def on_command(self, msg: JointState) -> None:
-        try:
-            stamp, cmd, _ = msg_to_command(msg)
-        except BridgeError as exc:
-            self._fault(exc.kind)
-            return
-        self.command[stamp.ns] = cmd
+        got = self.faults.guard(msg_to_command, msg)
+        if got is not None:
+            self.command[got[0].ns] = got[1]
 
     def on_cmd(self, msg: Twist, info=None) -> None:
         src, rx = _times(info)
-        try:
-            v, w = msg_to_velocity(msg)
-        except BridgeError as exc:
-            self._fault(exc.kind)
+        got = self.faults.guard(msg_to_velocity, msg)
+        if got is None:
             return
+        v, w = got
         if self.odom:   # the episode has begun: the controller's zeros while the simulator
             self.cmds.append((src, rx, v, w))   # builds its world are not control
 
     def on_odom(self, msg: Odometry) -> None:
-        try:
-            stamp = read_header(msg.header).ns
-            x, y, yaw = odometry_to_pose(msg)
-        except BridgeError as exc:
-            self._fault(exc.kind)
+        got = self.faults.guard(lambda: (read_header(msg.header).ns, *odometry_to_pose(msg)))
+        if got is None:
             return
+        stamp, x, y, yaw = got
         self.odom[stamp] = [x, y, yaw, float(msg.twist.twist.linear.x),
                             float(msg.twist.twist.angular.z)]
         self.sim_time = stamp * 1e-9
@@ -193,12 +185,10 @@ class DemoRecorder(Node):
                         pass
 
     def on_metrics(self, msg: String) -> None:
-        try:
-            self.metrics = msg_to_json(msg)
-        except BridgeError as exc:
-            self._fault(exc.kind)
-            return
-        self.dump()
+        metrics = self.faults.guard(msg_to_json, msg)
+        if metrics is not None:
+            self.metrics = metrics
+            self.dump()
 
     def write_progress(self, force: bool = False) -> None:
         now = time.monotonic()
@@ -221,7 +211,7 @@ class DemoRecorder(Node):
             'command': {str(k): v for k, v in sorted(self.command.items())},
             'perception_infer_ms': self.infer_ms,
             'metrics': self.metrics,
-            'rejected': self.faults,
+            'rejected': dict(self.faults.counts),
         }
         tmp = self.out / 'recording.json.tmp'
         tmp.write_text(json.dumps(rec))
