@@ -213,6 +213,12 @@ def msg_to_indicators(msg: JointState) -> tuple[Stamp, Indicators, Decision]:
     branch = int(round(d['branch']))
     if branch not in range(len(BRANCHES)):
         raise BridgeError('range', f'indicators.branch = {d["branch"]:g} is not 0, 1 or 2')
+    # the controller drives these two as they are: out of range is a bad message, not a
+    # command to clip
+    for key, lo, hi in (('steering', -1.0, 1.0), ('velocity_scale', 0.0, 1.0)):
+        if not lo - 1e-6 <= d[key] <= hi + 1e-6:
+            raise BridgeError('range', f'indicators.{key} = {d[key]:g} is outside '
+                                       f'[{lo:g}, {hi:g}]')
     dec = Decision(branch=BRANCHES[branch], side='left' if d['side'] > 0 else 'right',
                    steering=d['steering'], velocity_scale=d['velocity_scale'],
                    ratios=(d['ratio_left'], d['ratio_center'], d['ratio_right']))

@@ -102,6 +102,21 @@ def test_indicators_round_trip():
         msg_to_indicators(msg)
 
 
+@pytest.mark.parametrize('key, value', [('steering', 1.5), ('steering', -1.01),
+                                        ('velocity_scale', 1.2), ('velocity_scale', -0.1)])
+def test_indicators_decision_out_of_range_is_rejected(key, value):
+    """The controller drives the decision's steering and velocity scale: a value outside
+    [-1, 1] / [0, 1] is a bad message (kind 'range'), not a command to clip."""
+    ind = compute_indicators(np.full(160, 32.0), np.full(160, 32.0), np.full(160, 32.0), H)
+    msg = indicators_to_msg(ind, decide(ind, 0.1), make_header(9, 'center'))
+    pos = list(msg.position)
+    pos[INDICATOR_FIELDS.index(key)] = value
+    msg.position = pos
+    with pytest.raises(BridgeError, match=f'indicators.{key} = ') as exc:
+        msg_to_indicators(msg)
+    assert exc.value.kind == 'range'
+
+
 def test_velocity_bridge():
     assert msg_to_velocity(velocity_to_msg(0.5, -0.2)) == (0.5, -0.2)
     ts = velocity_to_msg(0.3, 0.1, make_header(3, 'base_link'))
