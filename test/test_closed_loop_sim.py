@@ -60,7 +60,7 @@ def test_sim_holds_its_first_frame_until_subscribers_match(ros_node, start_node)
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Image
 
-    from multicam_drive.drive_nodes.common import SENSOR_QOS
+    from multicam_drive.drive_nodes.qos import SENSOR_QOS
 
     sim = start_node('sim_vehicle', '--ros-args', '-p', 'scenario:=simple', '-p', 'seed:=0',
                      '-p', 'lockstep_timeout:=0.05', '-p', 'wait_subscribers:=1')
@@ -91,7 +91,7 @@ def test_wait_topics_narrows_the_hold_to_the_topics_a_graph_reads(ros_node, star
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Image
 
-    from multicam_drive.drive_nodes.common import SENSOR_QOS
+    from multicam_drive.drive_nodes.qos import SENSOR_QOS
 
     _refused(start_node, 'center/image_raw,no/such/topic', "publishes no ['/no/such/topic']")
     sim = _held_sim(start_node, 'center/image_raw,/clock')
@@ -111,7 +111,7 @@ def test_wait_topics_counts_hold_until_each_topic_has_its_readers(ros_node, star
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Image
 
-    from multicam_drive.drive_nodes.common import SENSOR_QOS
+    from multicam_drive.drive_nodes.qos import SENSOR_QOS
 
     _refused(start_node, 'center/image_raw=two',
              "'center/image_raw=two' is not TOPIC or TOPIC=N")

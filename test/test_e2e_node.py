@@ -15,7 +15,7 @@ from conftest import NodeProcess, matched, spin_until
 from geometry_msgs.msg import Twist
 from sensor_msgs.msg import Image, JointState
 
-from multicam_drive.drive_nodes.common import COMMAND_QOS, SENSOR_PUB_QOS
+from multicam_drive.drive_nodes.qos import CAMERA_PUB_QOS, COMMAND_QOS
 from multicam_drive.msg_bridges.image import numpy_to_image
 from multicam_drive.msg_bridges.results import command_to_msg, make_header
 
@@ -50,7 +50,7 @@ def _gray(value: int, stamp_ns: int) -> Image:
 class Rig:
     def __init__(self, node):
         self.node = node
-        self.img_pub = node.create_publisher(Image, 'center/image_raw', SENSOR_PUB_QOS)
+        self.img_pub = node.create_publisher(Image, 'center/image_raw', CAMERA_PUB_QOS)
         self.cmd_pub = node.create_publisher(JointState, 'command', COMMAND_QOS)
         self.cmds: list[tuple[float, float, float]] = []
         self.cmd_sub = node.create_subscription(Twist, 'cmd_vel', lambda m: self.cmds.append(

@@ -10,7 +10,7 @@ from conftest import BIN, NodeProcess, matched, publish_until, spin_until
 from sensor_msgs.msg import Image, JointState
 
 from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
-from multicam_drive.drive_nodes.common import COMMAND_QOS
+from multicam_drive.drive_nodes.qos import COMMAND_QOS
 from multicam_drive.models.runtime import COMMANDS, CommandRuntime
 from multicam_drive.msg_bridges.image import numpy_to_image
 from multicam_drive.msg_bridges.results import make_header, msg_to_command

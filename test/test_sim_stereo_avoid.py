@@ -185,7 +185,7 @@ def test_sim_vehicle_stereo_avoid_and_trajectory_over_dds(ros_node_62, start_nod
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import CameraInfo, Image
 
-    from multicam_drive.drive_nodes.common import COMMAND_QOS, SENSOR_QOS
+    from multicam_drive.drive_nodes.qos import COMMAND_QOS, SENSOR_QOS
 
     node = ros_node_62
     traj, metrics = tmp_path / 'traj.jsonl', tmp_path / 'metrics.jsonl'

@@ -119,8 +119,9 @@ def _publish(reader, conns, selected: list[PlayTopic], classes, start_ns: int, r
              wanted: dict[str, int], quiet: bool) -> int:
     import rclpy
     from rclpy.context import Context
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
+
+    from multicam_drive.drive_nodes.qos import CLOCK_QOS
 
     _Stop.flag = False
     old = {s: signal.signal(s, _Stop.set) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -135,8 +136,7 @@ def _publish(reader, conns, selected: list[PlayTopic], classes, start_ns: int, r
         if clock:
             from rosgraph_msgs.msg import Clock
 
-            clock_pub = node.create_publisher(
-                Clock, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+            clock_pub = node.create_publisher(Clock, '/clock', CLOCK_QOS)
         for t in selected:
             log(f'playing {t.name}' + (f' -> {t.out_name}' if t.out_name != t.name else '')
                 + f' [{t.type}] {t.count} msgs, {t.qos.reliability.name.lower()}')

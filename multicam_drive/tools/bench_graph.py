@@ -276,12 +276,12 @@ class _Probe:
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import Image, JointState
 
-        from multicam_drive.drive_nodes.common import COMMAND_QOS, RESULT_QOS, SENSOR_PUB_QOS
+        from multicam_drive.drive_nodes.qos import CAMERA_PUB_QOS, COMMAND_QOS, RESULT_QOS
 
         self.ctx = Context()
         rclpy.init(args=[], context=self.ctx)
         self.node = rclpy.create_node('bench_probe', context=self.ctx)
-        self.pubs = [self.node.create_publisher(Image, t, SENSOR_PUB_QOS) for t in TOPICS]
+        self.pubs = [self.node.create_publisher(Image, t, CAMERA_PUB_QOS) for t in TOPICS]
         self.ind_stamps: list[int] = []
         self.cmd_times: list[float] = []
         self.node.create_subscription(JointState, '/indicators', self._on_ind, RESULT_QOS)

@@ -421,12 +421,7 @@ def fuzz_nodes(count: int, model: Path, work: Path, seed: int = 0, rate_hz: floa
     from tqdm import tqdm
 
     from multicam_drive import graph
-    from multicam_drive.drive_nodes.common import (
-        COMMAND_QOS,
-        RESULT_QOS,
-        SENSOR_PUB_QOS,
-        SENSOR_QOS,
-    )
+    from multicam_drive.drive_nodes.qos import CAMERA_PUB_QOS, COMMAND_QOS, RESULT_QOS, SENSOR_QOS
 
     env = graph.ros_env()
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')})
@@ -447,7 +442,7 @@ def fuzz_nodes(count: int, model: Path, work: Path, seed: int = 0, rate_hz: floa
         ex.add_node(node)
         pubs = {}
         for kind, (topic, _) in NODE_TOPICS.items():
-            qos = SENSOR_PUB_QOS if kind in ('camera', 'compressed', 'perception') else (
+            qos = CAMERA_PUB_QOS if kind in ('camera', 'compressed', 'perception') else (
                 COMMAND_QOS if kind == 'command' else RESULT_QOS)
             pubs[kind] = node.create_publisher(types[kind], topic, qos)
         cmds: list[tuple[float, float]] = []
