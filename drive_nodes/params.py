@@ -115,6 +115,14 @@ CAMERA_INGEST = table(
           dynamic=True),
 )
 
+# the rig (multicam_drive.core.rig via drive_nodes.rig_source): perception's scans follow it
+RIG = (
+    Param('rig_file', '', "rig YAML (docs/rig.md): the cameras' frames, extrinsics and "
+          'intrinsics; empty = tf (when tf2_ros is importable) or the simulated rig'),
+    Param('use_tf', True, "read each camera's extrinsics from tf (base frame -> optical "
+          'frame) when tf2_ros is importable'),
+)
+
 PERCEPTION = table(
     Param('role', 'center', 'left | center | right | all (one process, batched inference '
           'of the three cameras)', choices=('left', 'center', 'right', 'all')),
@@ -128,6 +136,7 @@ PERCEPTION = table(
     Param('range_max', DEFAULT_RANGE_MAX_M, 'scan range_max (m); farther ground points = '
           'no return', 0.1, 1000.0, dynamic=True),
     Param('debug', False, 'publish debug_image overlays'),
+    *RIG,
 )
 
 ROUTE_COMMAND = table(

@@ -6,7 +6,10 @@ one process with one batched inference per stamp-matched triple (role all).
 Subscribes (relative names):
   image                                    sensor_msgs/Image, any encoding msg_bridges
                                            converts, any size (resized to the model size)
-  role all: left/image, center/image, right/image
+  camera_info                              sensor_msgs/CameraInfo of the images: their
+                                           intrinsics (scaled to the model size) for the
+                                           scan (docs/rig.md); without one, the rig's
+  role all: left/image, center/image, right/image and left/camera_info, ...
 Publishes (with the image's header; role all: prefixed left/ center/ right/):
   bottom_pixels  sensor_msgs/Image 32FC1 1xW   bottom-pixel row per column (all roles)
   steering       sensor_msgs/JointState        center camera
@@ -18,8 +21,9 @@ Publishes (with the image's header; role all: prefixed left/ center/ right/):
   /diagnostics   diagnostic_msgs/DiagnosticArray  per-frame inference time, counts
 Parameters (multicam_drive.drive_nodes.params.PERCEPTION): role (center), model (default
   models/weights/perception.onnx), threads (1), stamp_tolerance (s, role all), scan_frame
-  (base_link), range_max (m), debug (false); scan_frame and range_max may change while
-  running.
+  (base_link), range_max (m), debug (false), rig_file ('' = none) and use_tf (true: tf
+  when tf2_ros is importable) for the cameras' extrinsics (drive_nodes.rig_source);
+  scan_frame and range_max may change while running.
 
 A missing or unloadable model file: one error line naming the file, exit status 2. Bad images
 are skipped with one throttled log line per kind of fault.
@@ -32,9 +36,9 @@ from functools import partial
 
 import numpy as np
 from rclpy.node import Node
-from sensor_msgs.msg import Image, JointState, LaserScan
+from sensor_msgs.msg import CameraInfo, Image, JointState, LaserScan
 
-from multicam_drive.core.camera import CAMERA_NAMES, CAMERA_YAWS_DEG, PinholeCamera
+from multicam_drive.core.camera import CAMERA_NAMES, PinholeCamera
 from multicam_drive.core.diagnostics import Status, age_text, freshness, timing_values
 from multicam_drive.core.overlay import draw_overlay
 from multicam_drive.core.scan import ScanGeometry
@@ -43,6 +47,7 @@ from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
 from multicam_drive.drive_nodes.diagnostics import Updater
 from multicam_drive.drive_nodes.params import PERCEPTION
 from multicam_drive.drive_nodes.qos import RESULT_QOS, SENSOR_QOS
+from multicam_drive.drive_nodes.rig_source import RigSource
 from multicam_drive.drive_nodes.transport import CameraSubscription
 from multicam_drive.models.errors import ModelFileError
 from multicam_drive.models.runtime import PerceptionRuntime
@@ -73,6 +78,12 @@ class Camera:
         self.debug_pub = (node.create_publisher(Image, prefix + 'debug_image', SENSOR_QOS)
                           if debug else None)
 
+    def geometry_for(self, camera: PinholeCamera) -> ScanGeometry:
+        """The scan geometry of ``camera`` (rebuilt only when the rig or camera_info moved it)."""
+        if camera != self.geometry.camera:
+            self.geometry = ScanGeometry(camera, self.geometry.range_max)
+        return self.geometry
+
 
 class Perception(Node):
     def __init__(self):
@@ -86,13 +97,15 @@ class Perception(Node):
         self.infer_ms: deque[float] = deque(maxlen=200)
         self.last_rx: int | None = None
         names = CAMERA_NAMES if self.role == 'all' else (self.role,)
+        self.rig = RigSource(self, names, self.width, self.height, self.faults, p.rig_file,
+                             p.use_tf, p.scan_frame)
         self.cams: dict[str, Camera] = {}
         for name in names:
-            cam = PinholeCamera(width=self.width, height=self.height,
-                                yaw_deg=CAMERA_YAWS_DEG[name])
             prefix = f'{name}/' if self.role == 'all' else ''
-            self.cams[name] = Camera(self, name, prefix, ScanGeometry(cam, p.range_max),
-                                     p.debug)
+            self.cams[name] = Camera(self, name, prefix,
+                                     ScanGeometry(self.rig.camera(name), p.range_max), p.debug)
+            self.create_subscription(CameraInfo, prefix + 'camera_info',
+                                     partial(self.rig.on_camera_info, name), SENSOR_QOS)
         if self.role == 'all':
             self.matcher = TripleMatcher(CAMERA_NAMES, int(round(p.stamp_tolerance * NS)))
             # qos.CAMERA_SUB_QOS: newest frame only, whole (drive_nodes.transport)
@@ -151,7 +164,8 @@ class Perception(Node):
                 cam.head_pub.publish(intersection_to_msg(head, header))
             # the scan costs about half an inference: only build it for a listener
             if cam.scan_pub.get_subscription_count() > 0:
-                scan = cam.geometry.scan(rows, out.bottom_confidence[i])
+                geometry = cam.geometry_for(self.rig.camera(name, (msg.width, msg.height)))
+                scan = geometry.scan(rows, out.bottom_confidence[i])
                 scan_header = make_header(header.stamp.sec * NS + header.stamp.nanosec,
                                           self.p.scan_frame)
                 cam.scan_pub.publish(scan_to_msg(scan, scan_header))

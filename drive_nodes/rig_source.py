@@ -1,0 +1,141 @@
+"""Node plumbing for the rig (multicam_drive.core.rig): the ``rig_file`` and ``use_tf``
+parameters (drive_nodes.params.RIG), each camera's camera_info, and extrinsics from tf when
+tf2_ros is importable.
+
+tf2_ros (and tf2_msgs) ship with a ROS install, not as PyPI wheels: without them the
+extrinsics come from the rig file, and without a rig file from the simulated rig. With them
+(and ``use_tf``), each camera's transform base_frame -> its optical frame (the frame_id of
+its camera_info, else the rig's) is looked up every second until found, then kept (a rig
+is static). Intrinsics: the newest valid camera_info of each camera, used only for images of
+the size it describes. Where each value comes from is decided in ``rig.CameraSpec.camera``.
+"""
+from __future__ import annotations
+
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo
+
+from multicam_drive.core.camera import Intrinsics, PinholeCamera
+from multicam_drive.core.rig import Rig, RigError, load_rig
+from multicam_drive.drive_nodes.common import FaultLog
+from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.msg_bridges.camera_info import (
+    camera_info_to_intrinsics,
+    has_distortion,
+    transform_to_extrinsics,
+)
+
+try:   # a ROS install; there is no PyPI wheel of tf2_ros
+    import tf2_ros
+except ImportError:   # pragma: no cover - depends on the install
+    tf2_ros = None
+
+
+class RigSource:
+    """The current camera models of one node at the model input size ``width`` x ``height``."""
+
+    def __init__(self, node: Node, names: tuple[str, ...], width: int, height: int,
+                 faults: FaultLog, path: str = '', use_tf: bool = True,
+                 base_frame: str | None = None):
+        """``path`` and ``use_tf``: the node's ``rig_file`` and ``use_tf`` parameters
+        (drive_nodes.params.RIG); ``base_frame``: the frame the node's outputs refer to
+        (perception's scan_frame), which a rig file must use too."""
+        self.node, self.names, self.width, self.height = node, names, width, height
+        self.faults = faults
+        try:
+            self.rig = load_rig(path) if path else Rig.default()
+        except RigError as exc:
+            raise InvalidParameterValueException('rig_file', path, str(exc)) from None
+        if base_frame is not None and path and self.rig.base_frame != base_frame:
+            raise InvalidParameterValueException(
+                'rig_file', path, f'its base_frame {self.rig.base_frame!r} differs from '
+                f'scan_frame {base_frame!r}: the scans\' angles must refer to the rig\'s frame')
+        self.base_frame = base_frame or self.rig.base_frame
+        self.info: dict[str, Intrinsics] = {}
+        self.frame_ids = {n: self.rig.spec(n).frame_id for n in names}
+        self._distorted: set[str] = set()
+        self._models: dict[tuple, PinholeCamera] = {}
+        self._tf_pending = set(names) if use_tf and tf2_ros is not None else set()
+        if self._tf_pending:
+            self._buffer = tf2_ros.Buffer()
+            self._listener = tf2_ros.TransformListener(self._buffer, node)
+            node.create_timer(1.0, self._poll_tf)
+        if self._tf_pending:
+            note = 'extrinsics from tf once published; until then '
+        elif path:
+            note = ''
+        else:
+            why = 'use_tf false' if not use_tf else 'tf2_ros not importable'
+            note = f'no rig_file and no tf ({why}): '
+        node.get_logger().info(f'rig: {note}{self.rig.describe()}; intrinsics from '
+                               f'camera_info once it arrives')
+
+    def on_camera_info(self, name: str, msg: CameraInfo) -> None:
+        """A camera's camera_info: validated, kept (a bad one is logged and ignored)."""
+        try:
+            k = camera_info_to_intrinsics(msg)
+        except BridgeError as exc:
+            self.faults.report(exc.kind, f'{name} {exc}')
+            return
+        if msg.header.frame_id:
+            self.frame_ids[name] = msg.header.frame_id
+        if has_distortion(msg) and name not in self._distorted:
+            self._distorted.add(name)
+            self.node.get_logger().warning(
+                f'{name} camera_info has distortion {list(msg.d)}: the flat-ground model is '
+                'a pinhole, so ranges away from the image centre are off; rectify upstream '
+                '(image_proc) for exact ranges')
+        if self.info.get(name) != k:
+            self.info[name] = k
+            cam = self.camera(name)
+            self.node.get_logger().info(
+                f'{name} intrinsics from camera_info ({k.width}x{k.height}, fx {k.fx:g}): '
+                f'{cam.width}x{cam.height} model input, hfov {cam.hfov_deg:.3f} deg')
+
+    def camera(self, name: str, image_size: tuple[int, int] | None = None) -> PinholeCamera:
+        """The model-size camera for an image of ``image_size`` (None = any): a camera_info
+        for another size is not used for it (logged)."""
+        info = self.info.get(name)
+        if info is not None and image_size is not None \
+                and (info.width, info.height) != tuple(image_size):
+            self.faults.report('camera_info', f'{name} camera_info is for {info.width}x'
+                               f'{info.height} images, the image is {image_size[0]}x'
+                               f'{image_size[1]}: using the rig\'s intrinsics for it')
+            info = None
+        key = (name, info, self.rig)
+        if key not in self._models:
+            if len(self._models) > 32:
+                self._models.clear()
+            self._models[key] = self.rig.camera(name, self.width, self.height, info)
+        return self._models[key]
+
+    def models(self, width: int | None = None) -> dict[str, PinholeCamera] | None:
+        """All cameras (for the indicators); None while they are the simulated rig's."""
+        if self.rig.is_default and not self.info:
+            return None
+        if width is not None and width != self.width:
+            self.width = width
+            self._models.clear()
+        return {n: self.camera(n) for n in self.names}
+
+    def _poll_tf(self) -> None:   # pragma: no cover - needs tf2_ros (a ROS install)
+        from rclpy.time import Time
+
+        for name in sorted(self._tf_pending):
+            frame = self.frame_ids[name]
+            try:
+                t = self._buffer.lookup_transform(self.base_frame, frame, Time())
+            except (tf2_ros.LookupException, tf2_ros.ConnectivityException,
+                    tf2_ros.ExtrapolationException):
+                continue
+            try:
+                ext = transform_to_extrinsics(t)
+            except BridgeError as exc:
+                self.faults.report(exc.kind, str(exc))
+                continue
+            self.rig = self.rig.with_extrinsics(name, ext, 'tf')
+            self._tf_pending.discard(name)
+            self.node.get_logger().info(
+                f'{name} extrinsics from tf {self.base_frame} -> {frame}: yaw '
+                f'{ext.yaw_deg:.2f} deg, pitch {ext.pitch_deg:.2f} deg, height '
+                f'{ext.height_m:.3f} m')

@@ -1,0 +1,196 @@
+"""The rig over DDS: perception's scans follow a camera_info of another FOV (and a rig file),
+and refuse a bad camera_info or rig file by name; real processes, seeded random networks."""
+from __future__ import annotations
+
+import math
+import subprocess
+
+import numpy as np
+import pytest
+from conftest import BIN, NodeProcess, matched, publish_until, spin_until
+from sensor_msgs.msg import CameraInfo, Image, LaserScan
+
+from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
+from multicam_drive.core.camera import CAMERA_NAMES, Intrinsics, PinholeCamera
+from multicam_drive.core.rig import load_rig
+from multicam_drive.core.scan import ScanGeometry
+from multicam_drive.drive_nodes.qos import RESULT_QOS, SENSOR_QOS
+from multicam_drive.msg_bridges.camera_info import intrinsics_to_camera_info
+from multicam_drive.msg_bridges.image import numpy_to_image
+from multicam_drive.msg_bridges.results import make_header, msg_to_bottom_pixels
+from multicam_drive.msg_bridges.scan import msg_to_scan
+
+pytestmark = pytest.mark.timeout(240)
+NS = 1_000_000_000
+W, H = 160, 128
+IW, IH = 640, 512                                     # the driver's images
+HALF60 = math.atan(79.5 / (80.0 / math.tan(math.radians(30.0))))    # 27.35 deg
+HALF70 = math.atan(79.5 / (80.0 / math.tan(math.radians(35.0))))    # 34.83 deg
+FX70_640 = 320.0 / math.tan(math.radians(35.0))                      # 457.0 px at 640
+RIG_70 = """\
+base_frame: base_link
+cameras:
+  left:   {frame_id: l, position_m: [0.0, 0.0, 0.30], yaw_deg: 55.0, hfov_deg: 70.0}
+  center: {frame_id: c, position_m: [0.0, 0.0, 0.30], yaw_deg: 0.0, hfov_deg: 70.0}
+  right:  {frame_id: r, position_m: [0.0, 0.0, 0.30], yaw_deg: -55.0, hfov_deg: 70.0}
+"""
+
+
+def stamp_of(msg) -> int:
+    return msg.header.stamp.sec * NS + msg.header.stamp.nanosec
+
+
+class Probe:
+    def __init__(self, node, cams: dict[str, str]):
+        """``cams``: camera name -> its topic namespace."""
+        self.node = node
+        self.images = {c: node.create_publisher(Image, f'{ns}/image', SENSOR_QOS)
+                       for c, ns in cams.items()}
+        self.infos = {c: node.create_publisher(CameraInfo, f'{ns}/camera_info', RESULT_QOS)
+                      for c, ns in cams.items()}
+        self.scans: dict[str, dict[int, LaserScan]] = {c: {} for c in cams}
+        self.rows: dict[str, dict[int, Image]] = {c: {} for c in cams}
+        self.subs = []
+        for c, ns in cams.items():
+            self.subs.append(node.create_subscription(
+                LaserScan, f'{ns}/scan', lambda m, c=c: self.scans[c].__setitem__(
+                    stamp_of(m), m), SENSOR_QOS))
+            self.subs.append(node.create_subscription(
+                Image, f'{ns}/bottom_pixels', lambda m, c=c: self.rows[c].__setitem__(
+                    stamp_of(m), m), RESULT_QOS))
+
+    def connect(self, timeout=30.0):
+        pubs = [*self.images.values(), *self.infos.values()]
+        assert spin_until(self.node, lambda: all(p.get_subscription_count() > 0 for p in pubs)
+                          and matched(*self.subs), timeout), 'perception did not connect'
+
+    def frame(self, cams, stamp: int, info: CameraInfo | None = None, timeout=15.0):
+        """Publish each camera's image (and ``info`` before it) until its scan and bottom
+        pixels of ``stamp`` arrive; returns {cam: (Scan, rows)}."""
+        rgb = np.random.default_rng(stamp % 1000).integers(0, 256, (IH, IW, 3), np.uint8)
+
+        def publish():
+            for c in cams:
+                if info is not None:
+                    info.header = make_header(stamp, 'cam')
+                    self.infos[c].publish(info)
+                self.images[c].publish(numpy_to_image(rgb, 'rgb8', make_header(stamp, 'cam')))
+
+        def done():
+            return all(stamp in self.scans[c] and stamp in self.rows[c] for c in cams)
+
+        assert publish_until(self.node, publish, done, timeout), f'no scan for {stamp}'
+        return {c: (msg_to_scan(self.scans[c][stamp])[1],
+                    msg_to_bottom_pixels(self.rows[c][stamp], H)[1]) for c in cams}
+
+
+@pytest.fixture
+def probe_node():
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node('rig_probe', context=ctx)
+    try:
+        yield node
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
+def test_scan_angles_follow_camera_info(onnx_models, probe_node, tmp_path):  # noqa: F811
+    proc = NodeProcess('perception', ['--ros-args', '-r', '__ns:=/ci/center', '-p',
+                                      'role:=center', '-p', f'model:={onnx_models.perception}'],
+                       tmp_path / 'perception.log')
+    try:
+        probe = Probe(probe_node, {'center': '/ci/center'})
+        probe.connect()
+        # no camera_info yet: the simulated rig's 60 deg
+        scan, _ = probe.frame(['center'], 10 * NS)['center']
+        assert scan.angle_max == pytest.approx(HALF60, abs=1e-6)
+        # a 70 deg camera at 640 x 512: every later scan spans +-34.83 deg
+        k70 = Intrinsics(IW, IH, FX70_640, FX70_640, 319.5, 255.5)
+        info = intrinsics_to_camera_info(k70, make_header(0, 'cam'))
+        for n in range(20):
+            scan, rows = probe.frame(['center'], (20 + n) * NS, info)['center']
+            if scan.angle_max != pytest.approx(HALF60, abs=1e-6):
+                break
+        assert math.degrees(HALF70) == pytest.approx(34.8314, abs=1e-4)
+        assert scan.angle_max == pytest.approx(HALF70, abs=1e-6)
+        assert scan.angle_min == pytest.approx(-HALF70, abs=1e-6)
+        assert scan.angle_increment == pytest.approx(2 * HALF70 / (W - 1), abs=1e-7)
+        want = ScanGeometry(PinholeCamera(W, H, intrinsics=k70.scaled(W, H))).scan(rows)
+        np.testing.assert_allclose(scan.ranges, want.ranges, rtol=1e-6)
+        # an uncalibrated camera's zeros are refused by name; the 70 deg intrinsics stay
+        scan, _ = probe.frame(['center'], 60 * NS, CameraInfo())['center']
+        assert scan.angle_max == pytest.approx(HALF70, abs=1e-6)
+        # a camera_info for another image size is not used for these images
+        small = intrinsics_to_camera_info(Intrinsics(320, 256, 100.0, 100.0, 159.5, 127.5),
+                                          make_header(0, 'cam'))
+        for n in range(20):
+            scan, _ = probe.frame(['center'], (70 + n) * NS, small)['center']
+            if 'is for 320x256 images' in proc.output():
+                break
+        scan, _ = probe.frame(['center'], 95 * NS)['center']
+        assert scan.angle_max == pytest.approx(HALF60, abs=1e-6)
+        assert proc.alive()
+        log = proc.output()
+        assert 'built-in simulated rig' in log, log
+        assert log.count('rejected input [size]') == 1 and 'uncalibrated camera' in log, log
+        assert 'center intrinsics from camera_info (640x512' in log, log
+    finally:
+        proc.stop()
+
+
+def test_role_all_scans_follow_a_rig_file(onnx_models, probe_node, tmp_path):  # noqa: F811
+    path = tmp_path / 'rig70.yaml'
+    path.write_text(RIG_70)
+    rig = load_rig(path)
+    proc = NodeProcess('perception', ['--ros-args', '-r', '__ns:=/rf', '-p', 'role:=all',
+                                      '-p', f'model:={onnx_models.perception}',
+                                      '-p', f'rig_file:={path}'], tmp_path / 'all.log')
+    try:
+        probe = Probe(probe_node, {c: f'/rf/{c}' for c in CAMERA_NAMES})
+        probe.connect()
+        got = probe.frame(CAMERA_NAMES, 30 * NS)
+        for cam, yaw in (('left', 55.0), ('center', 0.0), ('right', -55.0)):
+            scan, rows = got[cam]
+            assert scan.angle_min == pytest.approx(math.radians(yaw) - HALF70, abs=1e-6)
+            assert scan.angle_max == pytest.approx(math.radians(yaw) + HALF70, abs=1e-6)
+            want = ScanGeometry(rig.camera(cam, W, H)).scan(rows)
+            np.testing.assert_allclose(scan.ranges, want.ranges, rtol=1e-6)
+            assert scan.range_min == pytest.approx(0.30)     # 0.3055 m floored
+        assert f'rig file {path}' in proc.output()
+    finally:
+        proc.stop()
+
+
+def test_bad_rig_file_stops_the_node_with_one_line(onnx_models, tmp_path):  # noqa: F811
+    path = tmp_path / 'bad.yaml'
+    path.write_text(RIG_70.replace('position_m: [0.0, 0.0, 0.30], yaw_deg: 0.0',
+                                   'position_m: [0.0, 0.0, 0.0], yaw_deg: 0.0'))
+    run = subprocess.run([str(BIN / 'perception'), '--ros-args', '-p', 'role:=center',
+                          '-p', f'model:={onnx_models.perception}', '-p',
+                          f'rig_file:={path}'], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2, run.stderr
+    assert 'cameras.center.position_m[2] (mount height) must be > 0 m' in run.stderr
+    assert 'Traceback' not in run.stderr
+    missing = subprocess.run([str(BIN / 'perception'), '--ros-args', '-p', 'role:=center',
+                              '-p', f'model:={onnx_models.perception}', '-p',
+                              f'rig_file:={tmp_path / "none.yaml"}'],
+                             capture_output=True, text=True, timeout=60)
+    assert missing.returncode == 2 and 'cannot read it' in missing.stderr
+
+
+def test_rig_tf_refuses_cleanly_without_tf2():
+    pytest.importorskip('rclpy')
+    try:
+        import tf2_ros  # noqa: F401
+        pytest.skip('tf2_ros is importable here: rig_tf publishes instead of refusing')
+    except ImportError:
+        pass
+    import sys
+    run = subprocess.run([sys.executable, '-m', 'multicam_drive.drive_nodes.rig_tf'],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2 and 'tf2_ros is not importable' in run.stderr
