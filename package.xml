@@ -14,7 +14,8 @@
 
   <!-- Every import of the installed package, as rosdep keys (rosdistro rosdep/python.yaml;
        the -pip keys install from PyPI). The nodes: rclpy, the message packages, numpy, OpenCV,
-       ONNX Runtime; graph / up / launch: PyYAML, ament_index_python, launch, launch_ros;
+       ONNX Runtime, tf2_ros (the rig's static transforms, where a ROS install has it);
+       graph / up / launch: PyYAML, ament_index_python, launch, launch_ros;
        bags: rosbags (+ ruamel.yaml, read directly); simulator: MuJoCo; the CLI's progress,
        plots and video: tqdm, matplotlib, imageio. torch and onnx (training, export) are
        needed by the tests only: no runtime node imports them (onnx has no rosdep key:
@@ -30,6 +31,7 @@
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <exec_depend>tf2_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

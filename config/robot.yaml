@@ -5,7 +5,9 @@
 # Topic remaps (which driver topic each camera reads, where cmd_vel goes, the route_map
 # source that switches route_command on) live in robot_remaps.yaml: rcl aborts a node on any
 # top-level section of a params file that is not a node's parameters.
-# Keys: `node` (root namespace), `/ns/node`, `/**/node` (any namespace), `/**`.
+# Keys: `node` (root namespace), `/ns/node`, `/**/node` (any namespace), `/**`. This file
+# uses `/**/node` throughout, so its values reach the nodes under any namespace (the
+# launch file's namespace:=, `-r __ns:=`).
 # The graph: camera_ingest x3 (namespaces left, center, right) -> perception (role all)
 # -> indicator_fusion -> drive_controller -> cmd_vel; route_command only when the remaps file
 # names its route_map source (without one, fusion's route command defaults to go_forward).
@@ -22,7 +24,7 @@
     crop: false            # centre-crop to 160:128 before resizing (wide-angle drivers)
 
 # --- perception: one process, one batched inference per stamp-matched triple ----------
-perception:
+/**/perception:
   ros__parameters:
     model: ''              # '' = the shipped weights/perception.onnx
     threads: 2             # ONNX Runtime intra-op threads
@@ -30,13 +32,13 @@ perception:
     debug: false           # true: publish <cam>/debug_image overlays (costs CPU)
 
 # --- route command (MapNet): runs only with a route_map source in robot_remaps.yaml -----
-route_command:
+/**/route_command:
   ros__parameters:
     model: ''              # '' = the shipped weights/mapnet.onnx
     threads: 1
 
 # --- fusion: the navigation indicators ---------------------------------------------------
-indicator_fusion:
+/**/indicator_fusion:
   ros__parameters:
     image_height: 128      # must equal camera_ingest height (the model input height)
     stamp_tolerance: 0.05  # s, max stamp difference of matched camera results
@@ -46,7 +48,7 @@ indicator_fusion:
     assumed_speed: 0.5     # m/s used without odometry (high = cautious)
 
 # --- controller (Algorithm 1) + safety ----------------------------------------------------
-drive_controller:
+/**/drive_controller:
   ros__parameters:
     v_max: 0.5             # m/s at Lc = 1: start slow on a real robot
     max_yaw_rate: 1.0      # rad/s at steering 1
