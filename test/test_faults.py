@@ -12,8 +12,13 @@
   until fresh inputs, then driving again;
 * perception misses a seen obstacle for one frame -> Lc stays low (min_wc_rise), no speed-up.
 
-Perception runs the seeded random ONNX network (test/models_fixture.py); its outputs are
-arbitrary but deterministic, so "driving" is any nonzero cmd_vel and "stopped" is (0, 0).
+Perception runs the seeded random ONNX network (test/helpers/models_fixture.py); its outputs
+are arbitrary but deterministic, so "driving" is any nonzero cmd_vel and "stopped" is (0, 0).
+
+Every test starts from a known state, whatever ran before it: the camera-chain tests share
+one module graph that :meth:`Chain.reset` restores and checks (every process up, a probe no
+SIGKILL has touched, driving on three cameras); the other tests start processes of their own
+in namespaces of their own.
 """
 from __future__ import annotations
 
@@ -72,6 +77,7 @@ class Probe:
         self.cmds: list[tuple[float, float, float, float]] = []
         self.indicators: list[tuple[float, dict]] = []
         self.diags: list[tuple[float, object]] = []
+        self.last_stamp: int | None = None     # of the newest frame :meth:`feed` published
         self.subs = [
             node.create_subscription(Twist, f'{ns}/cmd_vel', self._on_cmd, COMMAND_QOS),
             node.create_subscription(JointState, f'{ns}/indicators', self._on_indicators,
@@ -127,10 +133,10 @@ class Probe:
         end = time.monotonic() + seconds
         last = time.monotonic()
         while time.monotonic() < end:
-            h = make_header(self.node.get_clock().now().nanoseconds)
+            self.last_stamp = self.node.get_clock().now().nanoseconds
             for c in cams:
                 msg = self.images[c]
-                msg.header = make_header(h.stamp.sec * NS + h.stamp.nanosec, f'{c}_camera')
+                msg.header = make_header(self.last_stamp, f'{c}_camera')
                 self.cams[c].publish(msg)
             last = time.monotonic()
             self.spin(1.0 / rate)
@@ -168,45 +174,123 @@ def _close(probe: Probe, ctx, procs: dict) -> None:
         p.stop()
 
 
-@pytest.fixture(scope='module')
-def chain(onnx_models, tmp_path_factory):  # noqa: F811
+class Chain:
     """perception x3 -> indicator_fusion -> drive_controller (enabled), camera images from
-    the test."""
-    logs = tmp_path_factory.mktemp('faults')
-    procs = {c: NodeProcess('perception', ['--ros-args', '-r', f'__ns:=/{c}', '-p',
-                                           f'role:={c}', '-p',
-                                           f'model:={onnx_models.perception}'],
-                            logs / f'perception_{c}.log') for c in CAMERA_NAMES}
-    procs['fusion'] = NodeProcess('indicator_fusion', ['--ros-args', '-p', 'side_timeout:=0.5'],
-                                  logs / 'fusion.log')
-    procs['controller'] = NodeProcess('drive_controller', [
-        '--ros-args', '-p', 'start_enabled:=true', '-p', f'timeout:={CTRL_TIMEOUT}', *FAST],
-        logs / 'controller.log')
-    ctx, node = _context_node('faults_probe')
-    probe = Probe(node)
-    try:
-        assert probe.until(probe.connected, 40.0), {n: p.output()[-500:]
-                                                    for n, p in procs.items()}
+    the test's probe: started once for the module, brought to one known state before each
+    test by :meth:`reset`."""
+
+    def __init__(self, models, logs):
+        self.logs = logs
+        self.args = {c: ('perception', ['--ros-args', '-r', f'__ns:=/{c}', '-p', f'role:={c}',
+                                        '-p', f'model:={models.perception}'])
+                     for c in CAMERA_NAMES}
+        self.args['fusion'] = ('indicator_fusion', ['--ros-args', '-p', 'side_timeout:=0.5'])
+        self.args['controller'] = ('drive_controller', [
+            '--ros-args', '-p', 'start_enabled:=true', '-p', f'timeout:={CTRL_TIMEOUT}',
+            *FAST])
+        self.procs: dict[str, NodeProcess] = {}
+        self.starts = 0
+        self.ctx = self.probe = None
+        # a process was SIGKILLed while the probe talked to it: Fast DDS's shared-memory
+        # transport can stall such a participant for good (eProsima/Fast-DDS#5469), so the
+        # next test gets a fresh probe
+        self.killed = False
+        for name in self.args:
+            self.start(name)
+
+    def start(self, name: str) -> None:
+        """(Re)start one process of the chain."""
+        if name in self.procs:
+            self.procs[name].stop()
+        script, args = self.args[name]
+        self.starts += 1
+        self.procs[name] = NodeProcess(script, args, self.logs / f'{name}_{self.starts}.log')
+
+    def kill(self, name: str) -> float:
+        """SIGKILL one process; returns when (monotonic)."""
+        self.procs[name].proc.send_signal(signal.SIGKILL)
+        self.killed = True
+        return time.monotonic()
+
+    def new_probe(self) -> Probe:
+        """A probe on a new DDS participant, connected to every camera reader and to cmd_vel
+        and indicators."""
+        if self.probe is not None:
+            _close(self.probe, self.ctx, {})
+        self.ctx, node = _context_node(f'faults_probe_{self.starts}')
+        self.probe = Probe(node)
+        self.killed = False
+        assert self.probe.until(self.probe.connected, 40.0), self.outputs()
+        return self.probe
+
+    def outputs(self) -> dict:
+        return {n: p.output()[-500:] for n, p in self.procs.items()}
+
+    def reset(self) -> Probe:
+        """Every process running, a probe no SIGKILL has touched, the chain driving on all
+        three cameras (the newest indicators fused without the center-only rule), and the
+        probe's logs emptied: the state each chain test starts from, whatever ran before."""
+        dead = [n for n, p in self.procs.items() if not p.alive()]
+        for name in dead:
+            self.start(name)
+        if dead or self.killed:
+            self.new_probe()
+        probe = self.probe
         probe.cmds.clear()
-        probe.feed(1.0)
-        assert probe.until(lambda: driving(probe), 10.0) or (probe.feed(2.0) and driving(probe))
-        yield probe, procs, logs, onnx_models
+        probe.indicators.clear()
+        probe.diags.clear()
+        end = time.monotonic() + 30.0
+        while time.monotonic() < end and not three_camera_driving(probe):
+            probe.feed(0.5)
+        assert three_camera_driving(probe), ('chain not driving on three cameras', dead,
+                                             probe.cmds[-3:], probe.indicators[-1:],
+                                             self.outputs())
+        probe.cmds.clear()
+        probe.indicators.clear()
+        probe.diags.clear()
+        return probe
+
+    def close(self) -> None:
+        if self.probe is not None:
+            _close(self.probe, self.ctx, {})
+        for p in self.procs.values():
+            p.stop()
+
+
+def three_camera_driving(probe: Probe) -> bool:
+    """Driving, and the indicators of the newest frame fed were fused from all three
+    cameras (not the center-only rule)."""
+    return driving(probe) and any(d['stamp_ns'] == probe.last_stamp
+                                  and d['center_only'] == 0.0 for _, d in probe.indicators)
+
+
+@pytest.fixture(scope='module')
+def chain_graph(onnx_models, tmp_path_factory):  # noqa: F811
+    graph = Chain(onnx_models, tmp_path_factory.mktemp('faults'))
+    try:
+        graph.new_probe()
+        yield graph
     finally:
-        _close(probe, ctx, procs)
+        graph.close()
+
+
+@pytest.fixture
+def chain(chain_graph) -> Chain:
+    """The module's chain, reset to its known state (asserted) for this test."""
+    chain_graph.reset()
+    return chain_graph
 
 
 def test_side_camera_stops_center_only_rule_flagged(chain):
-    probe, procs, *_ = chain
-    probe.feed(0.5)
-    assert probe.indicators and probe.indicators[-1][1]['center_only'] == 0.0
-    assert driving(probe)
+    probe, procs = chain.probe, chain.procs
     t_stop = time.monotonic()
-    probe.indicators.clear()
     probe.feed(2.2, cams=('center', 'right'))          # the left camera has stopped
     first = next((t for t, d in probe.indicators if d['center_only'] == 1.0), None)
     assert first is not None, 'fusion never fell back to the center-only rule'
     assert first - t_stop <= 0.5 + 0.2                  # side_timeout + a frame or two
-    assert all(d['center_only'] == 1.0 for t, d in probe.indicators if t > first + 0.1)
+    later = [d['center_only'] for t, d in probe.indicators if t > first + 0.1]
+    # 2.2 s of 20 Hz frames, the fallback within 0.7 s: some 30 frames after it
+    assert len(later) >= 10 and set(later) == {1.0}, later
     assert driving(probe)                               # the center-only rule still drives
     warn = probe.diag('/indicator_fusion', t_stop + 0.6)
     assert warn, 'no fusion diagnostics'
@@ -214,55 +298,44 @@ def test_side_camera_stops_center_only_rule_flagged(chain):
     assert warn[-1].message == 'side camera missing: center-only rule'
     assert {kv.key: kv.value for kv in warn[-1].values}['center_only'] == '1'
     assert "side camera(s) ['left'] silent" in procs['fusion'].output()
-    probe.indicators.clear()
     probe.feed(0.6)                                     # back: the three-camera rule
-    assert probe.indicators[-1][1]['center_only'] == 0.0
+    assert probe.until(lambda: three_camera_driving(probe), 5.0), probe.indicators[-3:]
 
 
 def test_center_camera_stops_zero_within_half_a_second(chain):
-    probe, *_ = chain
-    probe.feed(0.6)
-    assert driving(probe)
+    probe = chain.probe
     t_last = probe.feed(0.05, cams=('center', 'left', 'right'))
     probe.feed(1.0, cams=('left', 'right'))             # the center camera has stopped
     zero = probe.first_zero_after(t_last)
     assert zero is not None and zero - t_last <= 0.5, (zero, t_last)
-    assert all(v == 0.0 and w == 0.0 for t, v, w, _ in probe.cmds if t >= zero)
+    after = [(v, w) for t, v, w, _ in probe.cmds if t >= zero]
+    # stale while enabled: the watchdog's zeros at 20 Hz for the rest of the second
+    assert len(after) >= 5 and set(after) == {(0.0, 0.0)}, after
     probe.feed(0.6)
-    assert driving(probe), 'did not drive again once the center camera came back'
+    assert probe.until(lambda: driving(probe), 5.0), \
+        'did not drive again once the center camera came back'
 
 
 def test_center_perception_sigkill_zero_within_half_a_second(chain):
-    probe, procs, logs, models = chain
-    # precondition (not the bound under test): driving again after the previous test's
-    # camera outage; on a loaded CI machine 0.6 s of frames was once not enough
-    assert feed_until_driving(probe, 15.0), procs['center'].output()[-500:]
-    procs['center'].proc.send_signal(signal.SIGKILL)
-    t_kill = time.monotonic()
+    probe, procs = chain.probe, chain.procs
+    t_kill = chain.kill('center')
     probe.feed(1.0)
     zero = probe.first_zero_after(t_kill)
     assert zero is not None and zero - t_kill <= 0.5, (zero, t_kill)
-    assert all(v == 0.0 and w == 0.0 for t, v, w, _ in probe.cmds if t >= zero)
+    after = [(v, w) for t, v, w, _ in probe.cmds if t >= zero]
+    assert len(after) >= 5 and set(after) == {(0.0, 0.0)}, after
     assert procs['fusion'].alive() and procs['controller'].alive()
-    # a restarted perception brings driving back. Seen from a fresh participant (camera
+    # a restarted perception brings driving back, seen from a fresh participant (camera
     # driver + observer): Fast DDS's shared-memory transport can stall a participant that
-    # was talking to a SIGKILLed process for good (eProsima/Fast-DDS#5469). In 3 of 12 runs
-    # here the old probe delivered nothing to any perception, left included, and received
-    # nothing for 25 s, through a second restart too, while a new participant in the same
-    # process got 55-60 of 60 frames through the restarted perception. What is under test is
-    # the graph (fusion, controller, a new perception), not that DDS bug; zero velocity
+    # was talking to a SIGKILLed process for good (eProsima/Fast-DDS#5469): the old probe
+    # then delivers nothing to any perception, left included, and receives nothing for 25 s
+    # and more, through a second restart too, while a new participant in the same process
+    # gets 55-60 of 60 frames through the restarted perception. What is under test is the
+    # graph (fusion, controller, a new perception), not that DDS bug; zero velocity
     # meanwhile is what the part above checks.
-    procs['center'].stop()
-    procs['center'] = NodeProcess('perception', [
-        '--ros-args', '-r', '__ns:=/center', '-p', 'role:=center', '-p',
-        f'model:={models.perception}'], logs / 'perception_center_2.log')
-    ctx, node = _context_node('faults_probe_after_kill')
-    fresh = Probe(node)
-    try:
-        assert fresh.until(fresh.connected, 40.0), procs['center'].output()[-500:]
-        assert feed_until_driving(fresh, 30.0), procs['center'].output()[-500:]
-    finally:
-        _close(fresh, ctx, {})
+    chain.start('center')
+    fresh = chain.new_probe()
+    assert feed_until_driving(fresh, 30.0), procs['center'].output()[-500:]
 
 
 def feed_until_driving(probe: Probe, timeout: float) -> bool:
@@ -291,7 +364,8 @@ class ResultRig:
         self.clock = node.create_publisher(Clock, '/clock', 10)
         self.sim_ns: int | None = None
 
-    def publish(self, stamp_ns: int, center: np.ndarray | None = None) -> None:
+    def publish(self, stamp_ns: int, center: np.ndarray | None = None,
+                steering: float = 0.3) -> None:
         """One frame of results: free road, and ``center``'s rows on the center camera."""
         rows = np.full(W, 32.0)
         for side in ('left', 'right'):
@@ -299,7 +373,7 @@ class ResultRig:
             self.pubs[f'/{side}/bottom_pixels'].publish(bottom_pixels_to_msg(rows, h))
             self.pubs[f'/{side}/intersection'].publish(intersection_to_msg(0.0, h))
         h = make_header(stamp_ns, 'center_camera')
-        self.pubs['/center/steering'].publish(steering_to_msg(0.3, h))
+        self.pubs['/center/steering'].publish(steering_to_msg(steering, h))
         self.pubs['/center/bottom_pixels'].publish(
             bottom_pixels_to_msg(rows if center is None else center, h))
 
@@ -312,11 +386,7 @@ class ResultRig:
         i = 0
         while time.monotonic() < end:
             if sim:
-                self.sim_ns += int(NS / rate)
-                c = Clock()
-                c.clock.sec, c.clock.nanosec = divmod(self.sim_ns, NS)
-                self.clock.publish(c)
-                stamp = self.sim_ns
+                stamp = self.tick(int(NS / rate))
             elif stamp0 is not None:
                 stamp = stamp0 + i * int(NS / rate)
             else:
@@ -325,6 +395,17 @@ class ResultRig:
             i += 1
             self.probe.spin(1.0 / rate)
         return i
+
+    def tick(self, dt_ns: int) -> int:
+        """Advance the simulated clock by ``dt_ns`` and publish it on /clock; its new time."""
+        self.sim_ns += dt_ns
+        self.publish_clock(self.sim_ns)
+        return self.sim_ns
+
+    def publish_clock(self, t_ns: int) -> None:
+        c = Clock()
+        c.clock.sec, c.clock.nanosec = divmod(t_ns, NS)
+        self.clock.publish(c)
 
 
 @contextmanager
@@ -382,13 +463,18 @@ def feed_until_full_speed(probe, rig, timeout: float = 5.0) -> bool:
 
 def test_controller_killed_and_restarted_comes_back_disabled(results_graph):
     probe, rig, procs, tmp = results_graph
-    ctrl_args = ['--ros-args', *IN_RG, '-p', f'timeout:={CTRL_TIMEOUT}', *FAST]  # disabled
+    # disabled at start (the default); zeros at 20 Hz while disabled, so that what the
+    # controller sends while disabled reaches the probe and is checked: by default a
+    # disabled controller sends one zero and then leaves cmd_vel to other drivers
+    ctrl_args = ['--ros-args', *IN_RG, '-p', f'timeout:={CTRL_TIMEOUT}',
+                 '-p', 'zero_while_disabled:=true', *FAST]
     procs['fusion'] = NodeProcess('indicator_fusion', ['--ros-args', *IN_RG],
                                   tmp / 'fusion.log')
     procs['ctrl'] = NodeProcess('drive_controller', ctrl_args, tmp / 'ctrl.log')
     _wait_graph(probe, rig, procs)
     rig.feed(0.5)
-    assert probe.cmds and not driving(probe)            # disabled at start
+    before = [(v, w) for _, v, w, _ in probe.cmds]
+    assert len(before) >= 5 and set(before) == {(0.0, 0.0)}, before[-5:]  # disabled at start
     rig.enable.publish(Bool(data=True))
     # enabled with fresh inputs: full speed (a loaded machine may stall the feed for longer
     # than the 0.35 s timeout, which zeroes and re-ramps: feed until it settles, 5 s at most)
@@ -404,7 +490,7 @@ def test_controller_killed_and_restarted_comes_back_disabled(results_graph):
     assert probe.until(lambda: probe.sent_after(t_restart), 30.0)
     rig.feed(1.5)                                       # fresh inputs, yet disabled
     after = probe.sent_after(t_restart)
-    assert len(after) >= 10 and all(c == (0.0, 0.0) for c in after), after[:5]
+    assert len(after) >= 10 and set(after) == {(0.0, 0.0)}, after[:5]
     assert "disabled until std_msgs/Bool true arrives on 'enable'" in procs['ctrl2'].output()
     # the restarted node's /diagnostics writer (1 Hz) may be matched later than its cmd_vel
     assert probe.until(lambda: probe.diag(f'{RG}/drive_controller', t_restart), 10.0)
@@ -412,14 +498,15 @@ def test_controller_killed_and_restarted_comes_back_disabled(results_graph):
     assert set(states) == {'disabled'}, states
     # enabled while the inputs are stale: still no command from old data. Stale means
     # nothing from fusion for longer than the timeout: a loaded fusion may still publish its
-    # backlog after the feed stopped, and what arrives counts as fresh (stop 11 CI rerun)
+    # backlog after the feed stopped, and what arrives counts as fresh
     assert probe.until(lambda: probe.indicators and time.monotonic() - probe.indicators[-1][0]
                        > CTRL_TIMEOUT + 0.3, 10.0)
     t_enable = time.monotonic()
     rig.enable.publish(Bool(data=True))
     probe.spin(0.5)
     stale = probe.sent_after(t_enable)
-    assert stale and all(c == (0.0, 0.0) for c in stale), stale[:5]
+    # stale while enabled: the watchdog's zeros, 20 Hz for 0.5 s
+    assert len(stale) >= 3 and set(stale) == {(0.0, 0.0)}, stale[:5]
     assert feed_until_full_speed(probe, rig), probe.cmds[-5:]    # fresh inputs: drives
     assert probe.cmds[-1][1] == pytest.approx(1.0, abs=1e-3)
 
@@ -432,9 +519,9 @@ def test_one_frame_that_misses_an_obstacle_does_not_drive_into_it(tmp_path, rise
     one frame in which perception misses it (a free road), then the obstacle again; stamps
     50 ms apart (a 20 Hz camera). With the default min_wc_rise (1.0 /s) that frame may lift
     min(Wc) by 0.05 only: 0.22895, Lc = sigmoid(20 (0.22895 - 0.25)) = 0.3963, still the
-    avoid branch, and the speed stays under 0.45 m/s. Per frame (min_wc_rise 0, METHOD.md)
-    the same frame reads Lc = 1: the keep branch, its decision at full speed toward the
-    obstacle."""
+    avoid branch, and the speed stays under 0.45 m/s. Per frame (min_wc_rise 0, the
+    method's own rule) the same frame reads Lc = 1: the keep branch, its decision at full
+    speed toward the obstacle."""
     # its own namespace per case: nothing of these graphs can reach the later tests' /rg
     ns = f'/miss_{"default" if rise is None else "per_frame"}'
     with _result_graph('faults_miss_probe', ns) as (probe, rig, procs):
@@ -453,16 +540,24 @@ def _miss_case(probe: Probe, rig: ResultRig, procs: dict, rise) -> None:
     frame = NS // 20
     t0 = probe.node.get_clock().now().nanoseconds
     n = rig.feed(1.0, stamp0=t0, center=blocked)
-    assert probe.indicators, procs['fusion'].output()[-500:]
+
+    def fused(stamp: int) -> bool:
+        return any(d['stamp_ns'] == stamp for _, d in probe.indicators)
+
+    # each frame only once fusion has fused the one before: fusion takes the newest complete
+    # frame, so on a loaded machine a frame still queued when the next arrives is skipped
+    # (right for a robot, but then this case would test nothing). The pause before the
+    # missed frame keeps its command at least a frame period after the previous one at the
+    # controller, as a 20 Hz camera does, though the controller may see the previous frame
+    # later than the probe: the speed-up limit (20 m/s^2) lets a command rise by 1 m/s in
+    # 50 ms but by 5 mm/s only when two frames reach the controller 0.25 ms apart
+    assert probe.until(lambda: fused(t0 + (n - 1) * frame), 5.0), _state(probe, procs)
     assert probe.indicators[-1][1]['Lc'] == pytest.approx(0.19450, abs=1e-4)
+    probe.spin(0.1)
     t_miss = time.monotonic()
     missed = t0 + n * frame
     rig.publish(missed)                                          # the missed frame
-    # the next frame only once fusion has fused this one: fusion takes the newest complete
-    # frame, so on a loaded machine a frame still queued when the next arrives is skipped
-    # (right for a robot, but then this case would test nothing; CI stop 13 saw that)
-    assert probe.until(lambda: any(d['stamp_ns'] == missed for _, d in probe.indicators),
-                       5.0), _state(probe, procs)
+    assert probe.until(lambda: fused(missed), 5.0), _state(probe, procs)
     probe.spin(0.05)
     rig.feed(0.5, stamp0=t0 + (n + 1) * frame, center=blocked)
     lc = [d['Lc'] for t, d in probe.indicators if t > t_miss]
@@ -482,6 +577,11 @@ def _miss_case(probe: Probe, rig: ResultRig, procs: dict, rise) -> None:
 
 # ----------------------------------------------------------------- clock jumps
 
+def driving_since(probe: Probe, t: float) -> bool:
+    """A nonzero command among the last three sent after ``t`` (monotonic)."""
+    return any(c != (0.0, 0.0) for c in probe.sent_after(t)[-3:])
+
+
 def test_sim_time_reset_no_crash_no_stale_driving(results_graph):
     probe, rig, procs, tmp = results_graph
     sim = [*IN_RG, '-p', 'use_sim_time:=true']
@@ -492,42 +592,62 @@ def test_sim_time_reset_no_crash_no_stale_driving(results_graph):
     _wait_graph(probe, rig, procs, clock_subs=2)
     rig.sim_ns = 100 * NS
     rig.feed(1.0, sim=True)
+    # the episode's last frame steers the other way, so its command is known when it comes
+    # (w below the 0.45 rad/s of steering 0.3): then fusion and the controller have nothing
+    # of the old episode left to send (on a clock that stands still an enabled controller
+    # with fresh input sends nothing more), and what is sent after the reset answers the
+    # reset alone
+    probe.spin(0.1)
+    t_last = time.monotonic()
+    last = rig.tick(NS // 20)
+    rig.publish(last, steering=-0.3)
+    assert probe.until(lambda: any(d['stamp_ns'] == last for _, d in probe.indicators)
+                       and any(w < 0.44 for _, w in probe.sent_after(t_last)), 10.0), \
+        _state(probe, procs)
     assert driving(probe), _state(probe, procs)
-    # 1) sim time reset to 0 (a new episode): the old inputs are dropped, nothing drives
-    #    from them; fresh frames on the new clock drive again
+    # 1) sim time reset to 0 (a new episode, its simulator paused at the start): the old
+    #    input is dropped, nothing drives from it: the stale controller's watchdog zeros.
+    #    /clock is best effort: it is sent again until the controller answers, as a paused
+    #    simulator keeps publishing its clock
     rig.sim_ns = 0
     t_jump = time.monotonic()
-    c = Clock()
-    rig.clock.publish(c)
+    end = t_jump + 5.0
+    while time.monotonic() < end and not probe.sent_after(t_jump):
+        rig.publish_clock(0)
+        probe.spin(0.05)
     probe.spin(0.3)
-    jumped = probe.sent_after(t_jump + 0.05)
-    assert all(cmd == (0.0, 0.0) for cmd in jumped), jumped[:5]
+    jumped = probe.sent_after(t_jump)
+    assert len(jumped) >= 3 and set(jumped) == {(0.0, 0.0)}, (jumped[:5], _state(probe, procs))
+    # 2) fresh frames on the new clock drive again
+    t_fresh = time.monotonic()
     rig.feed(1.0, sim=True)
-    assert driving(probe), ('no driving after the sim-time reset', _state(probe, procs))
+    assert probe.until(lambda: driving_since(probe, t_fresh), 5.0), (
+        'no driving after the sim-time reset', _state(probe, procs))
     for name, p in procs.items():
         assert p.alive() and 'Traceback' not in p.output(), (name, p.output()[-800:])
 
 
 def test_bag_loop_stamps_jump_back_no_crash_drives_again(results_graph):
     probe, rig, procs, tmp = results_graph
-    procs['fusion2'] = NodeProcess('indicator_fusion', ['--ros-args', *IN_RG],
-                                   tmp / 'fusion2.log')
-    procs['ctrl2'] = NodeProcess('drive_controller', [
+    procs['fusion'] = NodeProcess('indicator_fusion', ['--ros-args', *IN_RG],
+                                  tmp / 'fusion.log')
+    procs['ctrl'] = NodeProcess('drive_controller', [
         '--ros-args', *IN_RG, '-p', 'start_enabled:=true', '-p', f'timeout:={CTRL_TIMEOUT}',
-        *FAST], tmp / 'ctrl2.log')
+        *FAST], tmp / 'ctrl.log')
     _wait_graph(probe, rig, procs)
     now = probe.node.get_clock().now().nanoseconds
+    t_feed = time.monotonic()
     rig.feed(1.0, stamp0=now)
-    assert driving(probe)
-    probe.cmds.clear()
-    probe.indicators.clear()
-    rig.feed(1.5, stamp0=now - 30 * NS)                 # the loop: stamps jump back
-    assert driving(probe), ('fusion ignored the looped bag for good', len(probe.indicators))
-    assert 'center stamps jumped back by 30.' in procs['fusion2'].output()
+    assert probe.until(lambda: driving_since(probe, t_feed), 5.0), _state(probe, procs)
+    t_loop = time.monotonic()
+    looped = now - 30 * NS
+    rig.feed(1.5, stamp0=looped)                        # the loop: stamps jump back
+    assert probe.until(lambda: driving_since(probe, t_loop) and any(
+        looped <= d['stamp_ns'] < now for _, d in probe.indicators), 5.0), (
+        'fusion ignored the looped bag for good', _state(probe, procs))
+    assert 'center stamps jumped back by 30.' in procs['fusion'].output()
     for name, p in procs.items():
-        if name in ('fusion2', 'ctrl2'):
-            assert p.alive(), (name, p.output()[-500:])
-        assert 'Traceback' not in p.output(), (name, p.output()[-800:])
+        assert p.alive() and 'Traceback' not in p.output(), (name, p.output()[-800:])
 
 
 # ----------------------------------------------------------------- camera flood
