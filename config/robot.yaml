@@ -46,8 +46,12 @@
     command_timeout: 2.0   # s, route command older than this -> go_forward
     odom_timeout: 0.5      # s, odometry older than this -> assumed_speed
     assumed_speed: 0.5     # m/s used without odometry (high = cautious)
+    # Algorithm 1 runs here, once a frame; drive_controller acts on the published decision
+    sigma: 0.5             # Lc below this -> obstacle avoidance
+    m_eps: 0.1             # M_l or M_r above this -> the navigation branch
+    avoid_hold: 0.1        # avoid keeps its side unless the other's mean(W2) leads by more
 
-# --- controller (Algorithm 1) + safety ----------------------------------------------------
+# --- controller: output limits + safety on fusion's decision ------------------------------
 /**/drive_controller:
   ros__parameters:
     v_max: 0.5             # m/s at Lc = 1: start slow on a real robot
@@ -57,3 +61,5 @@
     timeout: 0.5           # s, stale inputs -> zero velocity
     stamped: false         # true: geometry_msgs/TwistStamped (e.g. ros2_control diff drive)
     start_enabled: false   # drive only after `std_msgs/Bool true` on /enable
+    zero_while_disabled: false  # false: disabled / e-stopped -> one zero twist, then cmd_vel
+                                # is left to teleop or nav2; true: zeros at rate_hz
