@@ -1,7 +1,11 @@
-"""Frame matching for indicator fusion: which results of the three cameras belong to one step.
+"""Indicator fusion without ROS: which results of the three cameras belong to one step
+(:class:`FrameMatcher`), the speed a frame is fused with (:class:`OdomHistory`), and the
+whole per-frame step (:class:`FusionPipeline`: matching, route command, odometry, free-space
+memory, indicators and Algorithm 1).
 
-Pure Python (no ROS). Times are seconds on one clock: message stamps for matching, the
-receiving node's clock (``now``) for staleness. The center camera drives the pipeline: a
+Pure Python and numpy. FrameMatcher and OdomHistory take one time unit for everything:
+message stamps for matching, the receiving node's clock (``now``) for staleness;
+FusionPipeline takes integer nanoseconds. The center camera drives the pipeline: a
 step is produced for each center frame (bottom pixels and steering with one stamp). Each side
 camera's bottom pixels and P(intersection) are matched to it by stamp within ``tolerance``
 (an inexact match waits up to ``sync_wait`` when that side's next frame, judged by its frame
