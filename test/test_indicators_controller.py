@@ -1,4 +1,4 @@
-"""The indicator and controller core against hand-computed cases (METHOD.md sections 2-3).
+"""The indicator and controller core against hand-computed cases (docs/method.md sections 4-5).
 
 Geometry used by the hand computations (W = 160, H = 128): fx = 80 / tan 30 deg = 138.564,
 cx = 79.5; free-space w = (127 - r) / 95; the top-quarter line is row 32 (w = 1). A fully free
@@ -44,7 +44,7 @@ def rows(value: float) -> np.ndarray:
 FREE = 32.0
 
 
-# METHOD.md's worked cases are for its Wc, the middle half of the center camera; the
+# docs/method.md's worked cases are for the paper's Wc, the middle half of the center camera; the
 # package's default is the whole camera (test_center_window_spans_the_robots_path)
 METHOD = IndicatorParams(center_window=0.5)
 
@@ -383,7 +383,7 @@ def test_indicator_params_change_thresholds():
 def test_center_window_spans_the_robots_path():
     # an obstacle at row 110 (w = 17/95 = 0.17895) in center columns 20..39 only: bearings
     # atan((79.5 - u) / 138.564) = 23.2..15.9 deg, inside the full camera (30 deg) but outside
-    # METHOD.md's middle half (columns 40..119, 16.1 deg). At the range it is seen (row 110:
+    # the paper's middle half (columns 40..119, 16.1 deg). At the range it is seen (row 110:
     # 0.5 / tan(12.81 + atan(46.5 / 138.564)) = 0.82 m) 16.1 deg is 0.24 m to the side, inside
     # the 0.25 m half width of the simulated robot: the middle-half window drives into it.
     c = rows(FREE)
@@ -404,7 +404,7 @@ def test_center_window_spans_the_robots_path():
 
 def test_free_space_memory_caps_the_rise_of_min_wc_not_its_drop():
     """One frame in which the net misses a seen obstacle must not lift Lc from "stop" to
-    "full speed" (README, "Departures"). Obstacle at row 110 across the center camera:
+    "full speed" (docs/method.md, Departures). Obstacle at row 110 across the center camera:
     min(Wc) = 17/95 = 0.17895, Lc = sigmoid(20 (0.17895 - 0.25)) = 0.19450."""
     assert IndicatorParams().min_wc_rise == 1.0     # the default; the cases below use 0.5
     assert IndicatorParams().min_wc_window == 1     # the default; the cases below use 3
@@ -442,7 +442,7 @@ def test_free_space_memory_caps_the_rise_of_min_wc_not_its_drop():
     assert mem.cap(0.4) is None
     with pytest.raises(ValueError):
         FreeSpaceMemory(0.5, window=2)
-    off = FreeSpaceMemory(0.0)                         # 0: METHOD.md's per-frame rule
+    off = FreeSpaceMemory(0.0)                         # 0: the paper's per-frame rule
     off.update(0.0, 0.0)
     assert off.cap(0.05) is None
     with pytest.raises(ValueError):

@@ -4,7 +4,7 @@ The test process publishes synthetic per-camera perception results (as perceptio
 would) and reads cmd_vel. The controller runs with very high rate limits so its output equals
 Algorithm 1's target: linear.x = Lc * v_max, angular.z = steering * max_yaw_rate, with
 v_max = 1 m/s and max_yaw_rate = 1.5 rad/s. Expected values are the hand-computed cases of
-test_indicators_controller.py, METHOD.md's worked cases, so fusion runs with METHOD.md's Wc
+test_indicators_controller.py, docs/method.md's worked cases, so fusion runs with the paper's Wc
 (``center_window:=0.5``) and its per-frame Lc (``min_wc_rise:=0.0``); the package defaults
 (the whole camera, a rate limit on min(Wc)'s rise) are covered in
 test_indicators_controller.py).

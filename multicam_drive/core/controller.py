@@ -1,4 +1,4 @@
-"""The rule-based controller (METHOD.md section 3, the paper's Algorithm 1) and the output
+"""The rule-based controller (docs/method.md section 5, the paper's Algorithm 1) and the output
 shaping the paper leaves open (limits on speed, yaw rate and their rates of change). No ROS.
 
 REP-103 throughout: positive steering / ``angular.z`` turns LEFT.
@@ -16,7 +16,7 @@ BRANCHES = ('keep', 'avoid', 'navigate')
 @dataclass(frozen=True)
 class ControllerParams:
     sigma: float = 0.5   # Lc below this: obstacle avoidance instead of intersection turns
-    m_eps: float = 0.1   # M_i above this takes the navigation branch (METHOD.md "Why m_eps")
+    m_eps: float = 0.1   # M_i above this takes the navigation branch (docs/method.md, "Why m_eps")
     avoid_hold: float = 0.1  # avoid branch: keep the held side unless the other's mean(W2)
     #                          is larger by more than this (0 = the paper's per-frame argmax)
 

@@ -1,4 +1,4 @@
-"""Navigation indicators (METHOD.md section 2) as pure numpy functions. No ROS.
+"""Navigation indicators (docs/method.md section 4) as pure numpy functions. No ROS.
 
 Inputs are the per-column bottom-pixel rows of one frame of each camera (``left``,
 ``center``, ``right``; arrays of length W holding a row in [0, H-1]), the route command,
@@ -36,25 +36,25 @@ COMMANDS = ('turn_left', 'go_forward', 'turn_right')
 
 @dataclass(frozen=True)
 class IndicatorParams:
-    """The constants of METHOD.md; every one is a ROS parameter with this default."""
+    """The constants of docs/method.md section 4; every one is a ROS parameter with this default."""
 
     alpha: float = 20.0   # sigmoid gain
     beta: float = 0.25    # longitudinal free-space threshold
     gamma: float = 0.15   # lateral free-space threshold
     tie_eps: float = 1e-6  # sliding-window tie tolerance
-    # Wc: this share of the center camera's columns, centred. METHOD.md: 0.5 (the middle
-    # half); 1.0 here: the whole camera, so Lc covers the robot's width (README, "Departures")
+    # Wc: this share of the center camera's columns, centred. the paper: 0.5 (the middle
+    # half); 1.0 here: the whole camera, so Lc covers the robot's width (docs/method.md, Departures)
     center_window: float = 1.0
     # the most min(Wc) may rise per second of frame stamps (FreeSpaceMemory); 0 = no limit,
-    # METHOD.md's per-frame rule. 1.0 here (README, "Departures")
+    # the paper's per-frame rule. 1.0 here (docs/method.md, Departures)
     min_wc_rise: float = 1.0
     # the rise cap starts from the median of this many frames' min(Wc) (FreeSpaceMemory);
     # 1 = from the last frame. 3 (a drop in one frame of three not held) was measured and not
-    # better (README, "Departures")
+    # better (docs/method.md, Departures)
     min_wc_window: int = 1
     # a row in the bottom quarter of the image, in one column, more than this many rows
     # below both neighbours' is read as its higher neighbour's (drop_column_spikes); 0 =
-    # off, METHOD.md. 20 here (README, "Departures")
+    # off, the paper. 20 here (docs/method.md, Departures)
     column_spike: int = 20
 
 
@@ -63,7 +63,7 @@ def drop_column_spikes(rows: np.ndarray, height: int, rise: float) -> np.ndarray
     3H/4 that lies more than ``rise`` rows below BOTH neighbours' is replaced by the larger
     (nearer) of the two. No obstacle is one column wide there (a column is 0.375 deg, a few
     millimetres at the bumper), the exact labels of the held-out frames never are, and the
-    network's are a false obstacle that stops the robot (README, "Departures"). Edge columns
+    network's are a false obstacle that stops the robot (docs/method.md, Departures). Edge columns
     compare with their one neighbour. ``rise`` <= 0 returns the rows unchanged."""
     r = np.asarray(rows, dtype=np.float32)
     if rise <= 0 or r.shape[-1] < 2:
