@@ -367,3 +367,68 @@ def test_draw_route_map_is_the_simulators():
 
     assert env.draw_route_map is draw_route_map
     assert (env.MAP_SIZE, env.MAP_SCALE, env.MAP_EGO_ROW) == (50, 0.4, 35)
+
+
+# ------------------------------------------------------------------ the graph and an episode
+
+def test_path_route_source_graph():
+    """route_source='path': route_map_from_path and route_command start, the simulator's
+    crop is moved off route_map (nothing reads it), fusion takes MapNet's command instead
+    of the label even with oracle perception, and the simulator waits for the plan and
+    odom readers."""
+    from multicam_drive import graph
+
+    specs = {s.name: s for s in graph.sim_graph(graph.DemoConfig(perception='oracle',
+                                                                  route_source='path'))}
+    assert {'route_map_from_path', 'route_command'} <= set(specs)
+    sim = specs['sim_vehicle']
+    assert ('route_map', 'sim/route_map') in sim.remaps
+    assert all(a != 'command' for a, _ in specs['indicator_fusion'].remaps)
+    assert all(a != 'command' for a, _ in specs['demo_recorder'].remaps)
+    watch = dict(t.partition('=')[::2] for t in sim.params['wait_topics'].split(','))
+    assert watch['plan'] == '' and watch['odom'] == '3'        # fusion, recorder, ours
+    assert 'route_map' not in watch and 'gt/command' not in watch
+    assert watch['/clock'] == str(len(specs) - 1)
+    plain = {s.name: s for s in graph.sim_graph(graph.DemoConfig(perception='oracle'))}
+    assert 'route_map_from_path' not in plain and not plain['sim_vehicle'].remaps
+    assert ('command', 'gt/command') in plain['indicator_fusion'].remaps
+    onnx = {s.name: s for s in graph.sim_graph(graph.DemoConfig(perception='onnx',
+                                                                 route_source='path'))}
+    assert [s for s in onnx if s == 'route_command'] == ['route_command']
+    for policy in ('ours', 'pilotnet'):
+        ev = {s.name: s for s in graph.eval_graph(graph.EvalConfig(policy=policy,
+                                                                    route_source='path'))}
+        assert 'route_map_from_path' in ev and 'route_command' in ev
+        assert ('route_map', 'sim/route_map') in ev['sim_vehicle'].remaps
+    with pytest.raises(ValueError, match='route_source'):
+        graph.sim_graph(graph.DemoConfig(route_source='gps'))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_with_map_episode_driven_from_the_plan(tmp_path):
+    """Seed 1 simple With Map (a 54 m route through three junctions) on the demo graph with
+    oracle perception and the route map drawn from the simulator's nav_msgs/Path by
+    route_map_from_path: MapNet's commands take every junction as planned and the robot
+    reaches the goal without an intervention."""
+    import json
+
+    from test_demo import run_demo
+
+    out = tmp_path / 'run'
+    r = run_demo(out, '--perception', 'oracle', '--seed', '1', '--scenario', 'simple',
+                 '--task', 'with_map', '--route-source', 'path', '--duration', '120',
+                 '--no-video', '--json', timeout=280)
+    assert r.returncode == 0, r.stderr[-3000:]
+    rep = json.loads(r.stdout)
+    print({k: rep[k] for k in ('goal_reached', 'missed_intersections', 'interventions',
+                               'driving_time_s', 'driving_length_m', 'wall_time_s')})
+    assert 'route_map_from_path' in rep['processes'] and 'route_command' in rep['processes']
+    assert rep['goal_reached'] is True and rep['route_completion'] == 1.0
+    assert rep['missed_intersections'] == 0 and rep['interventions'] == 0
+    assert rep['driving_time_s'] < 90.0
+    rec = json.loads((out / 'recording.json').read_text())
+    commands = set(rec['command'].values())
+    assert {'turn_left', 'turn_right'} <= commands       # MapNet's, from the drawn maps
+    log = (out / 'logs' / 'route_map_from_path.log').read_text()
+    assert 'rejected input' not in log and "poses in 'odom'" in log

@@ -8,6 +8,10 @@ Publishes (relative names):
   stereo/left|right/camera_info  (the right one's P has Tx = -fx * 0.11 m, ROS stereo style)
   odom                           nav_msgs/Odometry (ground-truth pose and twist)
   route_map                      sensor_msgs/Image mono8 50x50, 0/255, around the noisy GPS
+  plan                           nav_msgs/Path, the route (lane centre, 5 cm apart) in the
+                                 odom frame, latched, sent again whenever the route changes
+                                 (a missed junction's re-plan, a new episode): what
+                                 route_map_from_path draws route_map from instead
   /clock                         rosgraph_msgs/Clock (publish_clock:=true)
   <cam>/gt/bottom_pixels, center/gt/steering, left|right/gt/intersection, gt/command
                                  exact labels, in the perception topics' layouts (an oracle
@@ -52,6 +56,7 @@ from pathlib import Path
 
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
+from nav_msgs.msg import Path as PathMsg
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
@@ -70,6 +75,7 @@ from multicam_drive.drive_nodes.qos import (
 from multicam_drive.graph import parse_wait_topics
 from multicam_drive.msg_bridges.control import msg_to_velocity
 from multicam_drive.msg_bridges.image import numpy_to_image
+from multicam_drive.msg_bridges.path import path_to_msg
 from multicam_drive.msg_bridges.results import (
     bottom_pixels_to_msg,
     command_to_msg,
@@ -126,6 +132,8 @@ class SimVehicle(Node):
         self.infos = {c: self.env.camera_info(c) for c in self.pubs_img}
         self.pub_odom = self.create_publisher(Odometry, 'odom', QUEUED_QOS)
         self.pub_map = self.create_publisher(Image, 'route_map', CAMERA_PUB_QOS)
+        self.pub_plan = self.create_publisher(PathMsg, 'plan', LATCHED_QOS)
+        self.plan_route = None     # the route last sent on plan
         self.pub_clock = self.create_publisher(Clock, '/clock', QUEUED_QOS)
         self.pub_gt_rows = {c: self.create_publisher(Image, f'{c}/gt/bottom_pixels', RESULT_QOS)
                             for c in CAMERA_NAMES}
@@ -250,6 +258,10 @@ class SimVehicle(Node):
         stamp = int(round((self.t_offset + obs.time) * NS))
         if self.publish_clock:
             self.pub_clock.publish(clock_msg(stamp))
+        if self.env.route is not self.plan_route:    # before odom: its crop needs this route
+            self.plan_route = self.env.route
+            self.pub_plan.publish(path_to_msg(self.plan_route.pts, make_header(stamp, 'odom'),
+                                              self.plan_route.heading))
         # odometry before the images: fusion takes the sample stamped with the frame, which
         # is then there before perception's results, live and in a recorded bag
         x, y, yaw = obs.pose

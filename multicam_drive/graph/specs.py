@@ -26,6 +26,12 @@ GT_REMAPS: list[tuple[str, str]] = [
     ('command', 'gt/command'),
 ]
 
+# Where route_command's route map comes from: the simulator's own crop ('sim') or
+# route_map_from_path drawing it from the simulator's plan ('path'), the simulator's crop
+# then moved off route_map so that it cannot reach route_command.
+ROUTE_SOURCES = ('sim', 'path')
+SIM_PATH_REMAPS: list[tuple[str, str]] = [('route_map', 'sim/route_map')]
+
 # The real-robot graph (``up`` and the launch file): process label -> (script, namespace).
 ROBOT_PROCESSES: dict[str, tuple[str, str]] = {
     'left/camera_ingest': ('camera_ingest', 'left'),
@@ -122,6 +128,8 @@ class DemoConfig:
     metrics_path: str = ''
     frame_stride: int = 2               # the recorder keeps every n-th camera triple
     video: bool = True
+    route_source: str = 'sim'           # route_map: the simulator's crop, or 'path': drawn
+    #                                     by route_map_from_path from its plan and odom
     params_file: str = ''               # ROS params file for every process (config/sim.yaml)
     extra_params: dict[str, dict] = field(default_factory=dict)   # process -> {param: v}
 
@@ -134,13 +142,20 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
     """Processes of the demo, in start order (the simulator last)."""
     if cfg.perception not in ('onnx', 'oracle'):
         raise ValueError(f'perception must be onnx or oracle, got {cfg.perception!r}')
+    if cfg.route_source not in ROUTE_SOURCES:
+        raise ValueError(f'route_source must be one of {", ".join(ROUTE_SOURCES)}, got '
+                         f'{cfg.route_source!r}')
     sim_time = {'use_sim_time': True}
     oracle = cfg.perception == 'oracle'
+    path = cfg.route_source == 'path'
+    # from a path MapNet gives the command even with oracle perception: the command label
+    # would bypass the route map under test
+    gt_remaps = [r for r in GT_REMAPS if not (path and r[0] == 'command')]
     specs = [NodeSpec('demo_recorder', 'demo_recorder',
                       params={**sim_time, 'out_dir': str(cfg.out_dir),
                               'frame_stride': int(cfg.frame_stride),
                               'keep_images': bool(cfg.video)},
-                      remaps=list(GT_REMAPS) if oracle else [])]
+                      remaps=gt_remaps if oracle else [])]
     if not oracle:
         pparams = {**sim_time, 'threads': int(cfg.threads)}
         if cfg.perception_model:
@@ -155,9 +170,12 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
         rparams = {**sim_time, 'threads': 1}
         if cfg.mapnet_model:
             rparams['model'] = str(cfg.mapnet_model)
-        specs.append(NodeSpec('route_command', 'route_command', '', rparams))
+        if not path:
+            specs.append(NodeSpec('route_command', 'route_command', '', rparams))
+    if path:
+        specs += path_route_specs(cfg.mapnet_model)
     specs.append(NodeSpec('indicator_fusion', 'indicator_fusion', '', dict(sim_time),
-                          list(GT_REMAPS) if oracle else []))
+                          list(gt_remaps) if oracle else []))
     specs.append(NodeSpec('drive_controller', 'drive_controller', '',
                           {**sim_time, 'start_enabled': True}))
     # the simulator is the clock source: its own timers run on wall time
@@ -165,19 +183,33 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
         'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
         'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
         'metrics_path': str(cfg.metrics_path),
-        **wait_params(sim_watch('ours', oracle, cfg.task, recorder=True),
-                      sim_time_nodes(specs))}))
+        **wait_params(sim_watch('ours', oracle, cfg.task, recorder=True,
+                                route_source=cfg.route_source), sim_time_nodes(specs))},
+        list(SIM_PATH_REMAPS) if path else []))
     return _finish(specs, cfg.params_file, cfg.extra_params)
 
 
-def sim_watch(policy: str, oracle: bool, task: str, recorder: bool) -> dict[str, int]:
+def path_route_specs(mapnet_model: str = '') -> list[NodeSpec]:
+    """route_map_from_path (the simulator's plan + odom -> route_map) and route_command
+    reading it: the robot's way to MapNet's command from a global plan."""
+    rparams = {'use_sim_time': True, 'threads': 1}
+    if mapnet_model:
+        rparams['model'] = str(mapnet_model)
+    return [NodeSpec('route_command', 'route_command', '', rparams),
+            NodeSpec('route_map_from_path', 'route_map_from_path', '', {'use_sim_time': True})]
+
+
+def sim_watch(policy: str, oracle: bool, task: str, recorder: bool,
+              route_source: str = 'sim') -> dict[str, int]:
     """The simulator topics a graph reads, each with how many of its nodes read it (for
     :func:`wait_params`). ``ours`` / ``sv``: perception reads the cameras (oracle: fusion
     reads the labels), fusion odom; an e2e policy
     reads its cameras (and, oracle with a map, the command label); ``route_command`` (ours
     and sv with the networks, an e2e policy with the networks and a map) the route map; the
     demo's recorder the cameras (oracle: the row labels), the command label,
-    odom and episode_metrics."""
+    odom and episode_metrics. ``route_source='path'``: route_map_from_path reads plan and
+    odom instead of route_command the simulator's route map (and MapNet's command replaces
+    the command label)."""
     cams = POLICY_CAMERAS[policy]
     e2e_policy = policy in E2E_POLICIES
     if e2e_policy or not oracle:
@@ -189,11 +221,16 @@ def sim_watch(policy: str, oracle: bool, task: str, recorder: bool) -> dict[str,
              **{f'{c}/gt/intersection': 1 for c in cams if c != 'center'}, 'gt/command': 1}
     if not e2e_policy:
         w['odom'] = 1
-    if not oracle and (task == 'with_map' or not e2e_policy):
+    path = route_source == 'path' and (task == 'with_map' or not e2e_policy)
+    if path:
+        w.pop('gt/command', None)
+        w['plan'] = 1
+        w['odom'] = w.get('odom', 0) + 1
+    elif not oracle and (task == 'with_map' or not e2e_policy):
         w['route_map'] = 1
     if recorder:
-        read = [f'{c}/gt/bottom_pixels' for c in cams] + ['gt/command'] if oracle \
-            else [f'{c}/image_raw' for c in cams]
+        read = [f'{c}/gt/bottom_pixels' for c in cams] + ([] if path else ['gt/command']) \
+            if oracle else [f'{c}/image_raw' for c in cams]
         for t in [*read, 'odom']:
             w[t] = w.get(t, 0) + 1
         # episode_metrics has no other reader: a recorder that starts late on a loaded
@@ -248,6 +285,7 @@ class EvalConfig:
     params_file: str = ''
     obstacle_kind: str = ''             # task avoid
     obstacle_distance: float = 0.0
+    route_source: str = 'sim'           # sim | path (DemoConfig.route_source)
     extra_params: dict[str, dict] = field(default_factory=dict)
 
 
@@ -256,7 +294,8 @@ def _sim_params(cfg: EvalConfig, specs: list[NodeSpec]) -> dict:
     ``specs`` that reads a simulator topic is matched (:func:`sim_watch`, :func:`wait_params`),
     so no episode loses its first frames."""
     stereo = cfg.policy == 'dave'
-    watch = sim_watch(cfg.policy, cfg.perception == 'oracle', cfg.task, recorder=False)
+    watch = sim_watch(cfg.policy, cfg.perception == 'oracle', cfg.task, recorder=False,
+                      route_source=cfg.route_source)
     p = {'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
          'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
          'metrics_path': str(cfg.metrics_path), **wait_params(watch, sim_time_nodes(specs))}
@@ -279,6 +318,9 @@ def eval_graph(cfg: EvalConfig) -> list[NodeSpec]:
     (+ ``route_command`` with the map) and the simulator (``stereo:=true`` for dave)."""
     if cfg.policy not in EVAL_POLICIES:
         raise ValueError(f'unknown policy {cfg.policy!r}; one of {", ".join(EVAL_POLICIES)}')
+    if cfg.route_source not in ROUTE_SOURCES:
+        raise ValueError(f'route_source must be one of {", ".join(ROUTE_SOURCES)}, got '
+                         f'{cfg.route_source!r}')
     sim_time = {'use_sim_time': True}
     oracle = cfg.perception == 'oracle'
     if cfg.policy in ('ours', 'sv'):
@@ -286,7 +328,8 @@ def eval_graph(cfg: EvalConfig) -> list[NodeSpec]:
                           duration=cfg.duration, mode=cfg.mode, perception=cfg.perception,
                           per_camera=cfg.policy == 'sv',
                           perception_model=cfg.perception_model, mapnet_model=cfg.mapnet_model,
-                          threads=cfg.threads, metrics_path=cfg.metrics_path)
+                          threads=cfg.threads, metrics_path=cfg.metrics_path,
+                          route_source=cfg.route_source)
         specs = [s for s in sim_graph(demo)[:-1] if s.script != 'demo_recorder']
         if cfg.policy == 'sv':
             specs = [s for s in specs if s.name not in ('left/perception', 'right/perception')]
@@ -302,7 +345,9 @@ def eval_graph(cfg: EvalConfig) -> list[NodeSpec]:
             eparams['model'] = str(cfg.model)
         remaps = []
         if cfg.task == 'with_map':
-            if oracle:
+            if cfg.route_source == 'path':
+                specs += path_route_specs(cfg.mapnet_model)
+            elif oracle:
                 remaps = [('command', 'gt/command')]
             else:
                 rparams = {**sim_time, 'threads': 1}
@@ -310,7 +355,9 @@ def eval_graph(cfg: EvalConfig) -> list[NodeSpec]:
                     rparams['model'] = str(cfg.mapnet_model)
                 specs.append(NodeSpec('route_command', 'route_command', '', rparams))
         specs.append(NodeSpec('e2e_policy', 'e2e_policy', '', eparams, remaps))
-    specs.append(NodeSpec('sim_vehicle', 'sim_vehicle', '', _sim_params(cfg, specs)))
+    path = cfg.route_source == 'path' and any(s.script == 'route_map_from_path' for s in specs)
+    specs.append(NodeSpec('sim_vehicle', 'sim_vehicle', '', _sim_params(cfg, specs),
+                          list(SIM_PATH_REMAPS) if path else []))
     return _finish(specs, cfg.params_file, cfg.extra_params)
 
 

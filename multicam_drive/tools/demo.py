@@ -21,6 +21,7 @@ from pathlib import Path
 import yaml
 
 from multicam_drive import graph
+from multicam_drive.graph.specs import ROUTE_SOURCES
 from multicam_drive.tools import demo_report as report
 
 START_TIMEOUT_S = 90.0      # nodes up and discovered (2 shared cores, rclpy + onnxruntime)
@@ -56,6 +57,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--param', action='append', default=[], metavar='PROC.NAME=VALUE',
                         help='extra node parameter, e.g. drive_controller.v_max=0.8 '
                         '(repeatable)')
+    parser.add_argument('--route-source', choices=ROUTE_SOURCES, default='sim',
+                        help="route_command's route map: the simulator's crop (sim), or path: "
+                        'route_map_from_path draws it from the simulator\'s plan '
+                        '(nav_msgs/Path) and odom, as on a robot with a global planner; '
+                        'MapNet then gives the command with oracle perception too')
     parser.add_argument('--no-video', action='store_true', help='skip run.mp4')
     parser.add_argument('--fps', type=float, default=10.0, help='video frame rate')
     parser.add_argument('--frame-stride', type=int, default=2,
@@ -125,12 +131,15 @@ def _fail(group: graph.ProcessGroup, name: str, message: str) -> int:
     return 1
 
 
-def _required_publishers(perception: str) -> tuple[str, ...]:
+def _required_publishers(perception: str, route_source: str = 'sim') -> tuple[str, ...]:
     """The recorder's inputs that must be matched with a writer before the simulator
     starts: fusion's and the controller's outputs, and with the networks perception's (each
-    camera) and route_command's."""
-    return ('indicators', 'cmd_vel') + ((*(f'{c}/bottom_pixels' for c in graph.CAMERAS),
-                                         'command') if perception == 'onnx' else ())
+    camera) and route_command's (with a path route source route_command's too: no
+    simulator topic shows it is up)."""
+    nets = (*(f'{c}/bottom_pixels' for c in graph.CAMERAS), 'command') \
+        if perception == 'onnx' else ()
+    route = ('command',) if route_source == 'path' and not nets else ()
+    return ('indicators', 'cmd_vel') + nets + route
 
 
 def run(args: argparse.Namespace) -> int:
@@ -161,7 +170,8 @@ def run(args: argparse.Namespace) -> int:
                            mapnet_model=args.mapnet_model, threads=args.threads,
                            out_dir=str(out), metrics_path=str(out / 'metrics.jsonl'),
                            frame_stride=args.frame_stride, video=not args.no_video,
-                           params_file=params_file, extra_params=extra)
+                           params_file=params_file, extra_params=extra,
+                           route_source=args.route_source)
     try:
         specs = graph.sim_graph(cfg)
     except ValueError as exc:
@@ -177,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
         for s in specs[:-1]:
             group.start(s)
         # wait until the recorder is matched with fusion + controller (+ perception)
-        need = _required_publishers(perception)
+        need = _required_publishers(perception, args.route_source)
         deadline = time.monotonic() + START_TIMEOUT_S
         while True:
             if (dead := group.unexpected_exit()) is not None:
