@@ -37,9 +37,10 @@ ROSDEP_KEYS = {
 ROS_PACKAGES = {'rclpy', 'rcl_interfaces', 'std_msgs', 'sensor_msgs', 'geometry_msgs',
                 'nav_msgs', 'diagnostic_msgs', 'rosgraph_msgs', 'ament_index_python',
                 'launch', 'launch_ros', 'tf2_ros'}
-# imported by training / export / benchmarks only, which the tests run: test_depend (onnx has
-# no rosdep key: requirements.txt installs it)
-TEST_ONLY = {'torch': 'python3-torch', 'onnx': None}
+# imported by training / export / benchmarks only, which the tests run: test_depend
+TEST_ONLY = {'torch': 'python3-torch'}
+# imported, but rosdep has no key for them: pip packages, pinned in requirements.txt
+PIP_ONLY = {'onnx': 'onnx', 'foxglove': 'foxglove-sdk'}
 # imported inside a try with a fallback (bags/player.py: rosidl_runtime_py where ROS has it)
 OPTIONAL = {'rosidl_runtime_py'}
 
@@ -65,27 +66,34 @@ def _third_party_imports() -> dict[str, set[str]]:
     return out
 
 
+def _canonical(name: str) -> str:
+    return name.strip().lower().replace('_', '-').replace('.', '-')
+
+
 def test_package_xml_declares_a_rosdep_key_for_every_import():
     root = ET.parse(ROOT / 'package.xml').getroot()
     exec_deps = {e.text for e in root.iter('exec_depend')}
     test_deps = {e.text for e in root.iter('test_depend')}
     imports = _third_party_imports()
+    pinned = {_canonical(line.split('==')[0]) for line in
+              (ROOT / 'requirements.txt').read_text().splitlines() if '==' in line}
     assert {'numpy', 'cv2', 'rclpy', 'onnxruntime', 'mujoco'} <= set(imports)   # the scan works
     missing = []
     for mod, where in sorted(imports.items()):
         if mod in OPTIONAL:
             continue
-        if mod in TEST_ONLY:
+        if mod in PIP_ONLY:
+            key = f'{PIP_ONLY[mod]} in requirements.txt'
+            ok = _canonical(PIP_ONLY[mod]) in pinned
+        elif mod in TEST_ONLY:
             key = TEST_ONLY[mod]
-            ok = key in test_deps if key else \
-                any(line.split('==')[0] == mod for line in
-                    (ROOT / 'requirements.txt').read_text().splitlines())
+            ok = key in test_deps
         else:
             key = mod if mod in ROS_PACKAGES else ROSDEP_KEYS.get(mod)
             ok = key in exec_deps
         if not ok:
             missing.append(f'{mod} (key {key}; imported by {", ".join(sorted(where))})')
-    assert not missing, 'package.xml lacks: ' + '; '.join(missing)
+    assert not missing, 'undeclared imports: ' + '; '.join(missing)
     # no Python key declared that nothing imports (it would install a package for no one)
     used = {ROSDEP_KEYS[mod] for mod in imports if mod in ROSDEP_KEYS}
     assert {k for k in exec_deps if k.startswith('python3-')} - used == set()
@@ -184,6 +192,7 @@ def test_installed_perception_loads_share_weights_and_the_params_file(workspace,
     share = pkg / 'share' / 'multicam_drive'
     ns = f'/install_{os.getpid()}'
     log = tmp_path / 'perception.log'
+    executor = SingleThreadedExecutor(context=ros_node.context)
     with open(log, 'w') as out:
         p = subprocess.Popen([str(pkg / 'lib' / 'multicam_drive' / 'perception'), '--ros-args',
                               '--params-file', str(share / 'config' / 'robot.yaml'),
@@ -191,7 +200,6 @@ def test_installed_perception_loads_share_weights_and_the_params_file(workspace,
                              env=env, stdout=out, stderr=subprocess.STDOUT)
     try:
         client = ros_node.create_client(GetParameters, f'{ns}/perception/get_parameters')
-        executor = SingleThreadedExecutor(context=ros_node.context)
         executor.add_node(ros_node)
         deadline = time.monotonic() + 60
         while not client.wait_for_service(timeout_sec=0.5):
@@ -206,6 +214,7 @@ def test_installed_perception_loads_share_weights_and_the_params_file(workspace,
     finally:
         p.terminate()
         p.wait(timeout=20)
+        executor.shutdown()
     # values from the installed robot.yaml (the node's own defaults are 1 and 0.0)
     assert (threads.integer_value, tolerance.double_value, model.string_value) == (2, 0.02, '')
     text = log.read_text()
