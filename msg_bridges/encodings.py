@@ -8,6 +8,13 @@ Generic OpenCV-style encodings are parsed as cv_bridge does: ``'8UC3'`` -> uint8
 ``'8UC'`` and ``'8U'`` -> 1 channel; any channel count 1..512 (``CV_CN_MAX``) is accepted.
 Unknown encodings raise :class:`multicam_drive.msg_bridges.errors.BridgeError` with kind
 ``'encoding'``.
+
+YUV encodings of Jazzy's sensor_msgs: ``uyvy`` (= ``yuv422``) and ``yuyv`` (= ``yuv422_yuy2``),
+packed 4:2:2, 2 channels; the semi-planar ``nv21`` (4:2:0: a luma plane of ``height`` rows,
+then ``height / 2`` rows of interleaved V,U; 1 channel, ``step`` >= width, even sides) and
+``nv24`` (4:4:4: a luma plane of ``height`` rows of ``step`` bytes, then ``height`` rows of
+``2 * step`` bytes of interleaved U,V, the V4L2 layout; :func:`num_channels` says 2 as
+sensor_msgs does, :func:`layout` gives the real row and byte counts).
 """
 from __future__ import annotations
 
@@ -48,12 +55,17 @@ BAYER_GRBG16 = 'bayer_grbg16'
 
 YUV422 = 'yuv422'            # UYVY
 YUV422_YUY2 = 'yuv422_yuy2'  # YUYV
+UYVY = 'uyvy'                # Jazzy's name for yuv422
+YUYV = 'yuyv'                # Jazzy's name for yuv422_yuy2
+NV21 = 'nv21'                # 4:2:0 semi-planar, V before U
+NV24 = 'nv24'                # 4:4:4 semi-planar, U before V
 
 COLOR_ENCODINGS = (RGB8, BGR8, RGBA8, BGRA8, RGB16, BGR16, RGBA16, BGRA16)
 MONO_ENCODINGS = (MONO8, MONO16)
 BAYER_ENCODINGS = (BAYER_RGGB8, BAYER_BGGR8, BAYER_GBRG8, BAYER_GRBG8,
                    BAYER_RGGB16, BAYER_BGGR16, BAYER_GBRG16, BAYER_GRBG16)
-YUV_ENCODINGS = (YUV422, YUV422_YUY2)
+PLANAR_ENCODINGS = (NV21, NV24)
+YUV_ENCODINGS = (YUV422, YUV422_YUY2, UYVY, YUYV, *PLANAR_ENCODINGS)
 GENERIC_DEPTHS = ('8U', '8S', '16U', '16S', '32S', '32F', '64F')
 GENERIC_ENCODINGS = tuple(f'{d}C{c}' for d in GENERIC_DEPTHS for c in (1, 2, 3, 4))
 #: every named (non-generic) encoding
@@ -69,7 +81,8 @@ _NAMED: dict[str, tuple[type, int]] = {
     RGB8: (np.uint8, 3), BGR8: (np.uint8, 3), RGBA8: (np.uint8, 4), BGRA8: (np.uint8, 4),
     RGB16: (np.uint16, 3), BGR16: (np.uint16, 3), RGBA16: (np.uint16, 4), BGRA16: (np.uint16, 4),
     MONO8: (np.uint8, 1), MONO16: (np.uint16, 1),
-    YUV422: (np.uint8, 2), YUV422_YUY2: (np.uint8, 2),
+    YUV422: (np.uint8, 2), YUV422_YUY2: (np.uint8, 2), UYVY: (np.uint8, 2),
+    YUYV: (np.uint8, 2), NV21: (np.uint8, 1), NV24: (np.uint8, 2),
 }
 for _b in BAYER_ENCODINGS:
     _NAMED[_b] = (np.uint16 if _b.endswith('16') else np.uint8, 1)
@@ -148,8 +161,31 @@ def is_bayer(encoding: str) -> bool:
 
 
 def is_yuv(encoding: str) -> bool:
-    """yuv422 (UYVY) or yuv422_yuy2 (YUYV)."""
+    """yuv422 / uyvy, yuv422_yuy2 / yuyv, nv21 or nv24."""
     return encoding in YUV_ENCODINGS
+
+
+def is_planar(encoding: str) -> bool:
+    """nv21 / nv24: a luma plane followed by a chroma plane (``isPlanar``)."""
+    return encoding in PLANAR_ENCODINGS
+
+
+def layout(encoding: str, width: int, height: int, step: int | None = None
+           ) -> tuple[int, int, int]:
+    """``(rows, min_step, nbytes)`` of a ``width`` x ``height`` image: the number of
+    ``step``-byte rows in ``data``, the smallest valid ``step`` and ``rows * step`` (``step``
+    defaults to the smallest). Planar encodings hold more rows than pixels: nv21 1.5 x
+    height (its chroma plane is half as tall), nv24 3 x height (its chroma rows are twice as
+    long as a luma row, counted as two)."""
+    dt, n = _parse(encoding)
+    if encoding == NV21:
+        rows, min_step = height + height // 2, width
+    elif encoding == NV24:
+        rows, min_step = 3 * height, width
+    else:
+        rows, min_step = height, width * n * dt.itemsize
+    step = min_step if step is None else step
+    return rows, min_step, rows * step
 
 
 def has_alpha(encoding: str) -> bool:

@@ -8,10 +8,13 @@
 * :func:`image_to_rgb8` = the model input (HxWx3 uint8 RGB, optional INTER_AREA resize).
 
 Conversions follow cv_bridge's ``getConversionCode`` / ``cvtColor2`` table exactly: colour
-(rgb/bgr/rgba/bgra, 8/16 bit), mono, bayer (source only) and yuv422/yuv422_yuy2 (source only)
-convert among each other; generic ``NNXCk`` types only convert to generic/colour-less types with
-the same channel count (plain ``convertTo``, no scaling except 8<->16 bit); everything else raises
-:class:`BridgeError` kind ``'conversion'``. 8->16 bit scales by 65535/255, 16->8 by 255/65535
+(rgb/bgr/rgba/bgra, 8/16 bit), mono, bayer (source only) and the YUV encodings (source only:
+yuv422 = uyvy, yuv422_yuy2 = yuyv, nv21 through OpenCV's own codes; nv24, which cv_bridge and
+OpenCV have no code for, through OpenCV's NV12 conversion of the same samples, so all YUV
+encodings share OpenCV's BT.601 video-range arithmetic) convert among each other; generic
+``NNXCk`` types only convert to generic/colour-less types with the same channel count (plain
+``convertTo``, no scaling except 8<->16 bit); everything else raises :class:`BridgeError` kind
+``'conversion'``. 8->16 bit scales by 65535/255, 16->8 by 255/65535
 (rounded, saturated), as cv_bridge does.
 
 Every bad input raises :class:`multicam_drive.msg_bridges.errors.BridgeError` (kinds
@@ -52,14 +55,19 @@ class BridgeTypeError(BridgeError, TypeError):
 _GRAY, _RGB, _BGR, _RGBA, _BGRA = 'GRAY', 'RGB', 'BGR', 'RGBA', 'BGRA'
 _FAMILY = {enc.MONO8: _GRAY, enc.MONO16: _GRAY, enc.RGB8: _RGB, enc.RGB16: _RGB,
            enc.BGR8: _BGR, enc.BGR16: _BGR, enc.RGBA8: _RGBA, enc.RGBA16: _RGBA,
-           enc.BGRA8: _BGRA, enc.BGRA16: _BGRA, enc.YUV422: 'UYVY', enc.YUV422_YUY2: 'YUY2'}
+           enc.BGRA8: _BGRA, enc.BGRA16: _BGRA, enc.YUV422: 'UYVY', enc.YUV422_YUY2: 'YUY2',
+           enc.UYVY: 'UYVY', enc.YUYV: 'YUY2', enc.NV21: 'NV21', enc.NV24: 'NV24'}
 for _b in enc.BAYER_ENCODINGS:
     _FAMILY[_b] = _b[:-2] if _b.endswith('16') else _b[:-1]   # 'bayer_rggb'
 
 _DEPTH = 'depth'   # cv_bridge's SAME_FORMAT: convertTo to the destination depth
 _C = cv2
+# nv24 -> X: OpenCV's NV12 -> X code on a copy whose luma is doubled in both directions
+# (see _nv24_via_nv12)
+_NV24 = 'nv24'
 _CODES: dict[tuple[str, str], tuple] = {(f, f): (_DEPTH,) for f in
-                                        (_GRAY, _RGB, _BGR, _RGBA, _BGRA, 'UYVY', 'YUY2')}
+                                        (_GRAY, _RGB, _BGR, _RGBA, _BGRA, 'UYVY', 'YUY2',
+                                         'NV21', 'NV24')}
 _CODES.update({
     (_GRAY, _RGB): (_C.COLOR_GRAY2RGB,), (_GRAY, _BGR): (_C.COLOR_GRAY2BGR,),
     (_GRAY, _RGBA): (_C.COLOR_GRAY2RGBA,), (_GRAY, _BGRA): (_C.COLOR_GRAY2BGRA,),
@@ -77,6 +85,14 @@ _CODES.update({
     ('YUY2', _GRAY): (_C.COLOR_YUV2GRAY_YUY2,), ('YUY2', _RGB): (_C.COLOR_YUV2RGB_YUY2,),
     ('YUY2', _BGR): (_C.COLOR_YUV2BGR_YUY2,), ('YUY2', _RGBA): (_C.COLOR_YUV2RGBA_YUY2,),
     ('YUY2', _BGRA): (_C.COLOR_YUV2BGRA_YUY2,),
+    ('NV21', _GRAY): (_C.COLOR_YUV2GRAY_NV21,), ('NV21', _RGB): (_C.COLOR_YUV2RGB_NV21,),
+    ('NV21', _BGR): (_C.COLOR_YUV2BGR_NV21,), ('NV21', _RGBA): (_C.COLOR_YUV2RGBA_NV21,),
+    ('NV21', _BGRA): (_C.COLOR_YUV2BGRA_NV21,),
+    ('NV24', _GRAY): ((_NV24, _C.COLOR_YUV2GRAY_NV12),),
+    ('NV24', _RGB): ((_NV24, _C.COLOR_YUV2RGB_NV12),),
+    ('NV24', _BGR): ((_NV24, _C.COLOR_YUV2BGR_NV12),),
+    ('NV24', _RGBA): ((_NV24, _C.COLOR_YUV2RGBA_NV12),),
+    ('NV24', _BGRA): ((_NV24, _C.COLOR_YUV2BGRA_NV12),),
     # cv_bridge's bayer table (OpenCV's BayerXY names are offset by one pixel from ROS's)
     ('bayer_rggb', _GRAY): (_C.COLOR_BayerBG2GRAY,), ('bayer_rggb', _RGB): (_C.COLOR_BayerBG2RGB,),
     ('bayer_rggb', _BGR): (_C.COLOR_BayerBG2BGR,),
@@ -177,10 +193,27 @@ def convert_encoding(arr: np.ndarray, src_encoding: str, dst_encoding: str) -> n
     for step in steps:
         if step == _DEPTH:
             out = _convert_depth(out, src_bits, dst_dtype, dst_bits)
+        elif isinstance(step, tuple):
+            out = _nv24_via_nv12(out, step[1], what=f'encoding {src_encoding} -> '
+                                 f'{dst_encoding} (shape {arr.shape})')
         else:
             out = _cv2(cv2.cvtColor, out, step,
                        what=f'encoding {src_encoding} -> {dst_encoding} (shape {arr.shape})')
     return out
+
+
+def _nv24_via_nv12(arr: np.ndarray, code: int, what: str) -> np.ndarray:
+    """nv24 (a 3H x W array: H luma rows, then the H x 2W interleaved U,V plane) -> ``code``'s
+    output. An NV12 image of 2H x 2W whose every 2x2 luma block repeats one nv24 luma sample
+    has exactly nv24's chroma plane as its own (one U,V pair per 2x2 block), so OpenCV's NV12
+    conversion of it, read at every second row and column, is OpenCV's arithmetic applied to
+    each nv24 pixel."""
+    if arr.ndim != 2 or arr.shape[0] % 3:
+        raise BridgeError('shape', f'{what}: nv24 data must be a 2-D array of 3 * height rows')
+    h = arr.shape[0] // 3
+    luma = np.repeat(np.repeat(arr[:h], 2, axis=0), 2, axis=1)
+    nv12 = np.concatenate([luma, arr[h:].reshape(h, -1)], axis=0)
+    return np.ascontiguousarray(_cv2(cv2.cvtColor, nv12, code, what=what)[::2, ::2])
 
 
 # --------------------------------------------------------------------------- Image
@@ -221,6 +254,9 @@ def image_to_numpy(msg: Image, desired_encoding: str = 'passthrough') -> np.ndar
     h, w, step = _int_field(msg, 'height'), _int_field(msg, 'width'), _int_field(msg, 'step')
     if not (0 < h <= MAX_DIM and 0 < w <= MAX_DIM):
         raise BridgeError('size', f'width x height: {w} x {h} is not in 1..{MAX_DIM}')
+    if enc.is_planar(encoding):
+        return convert_encoding(_planar_to_numpy(msg, encoding, w, h, step), encoding,
+                                desired_encoding)
     row = w * n * dtype.itemsize
     if step < row:
         raise BridgeError('step', f'step: {step} < width * byte_depth * num_channels = '
@@ -244,6 +280,31 @@ def image_to_numpy(msg: Image, desired_encoding: str = 'passthrough') -> np.ndar
     if n > 1:
         arr = arr.reshape(h, w, n)
     return convert_encoding(arr, encoding, desired_encoding)
+
+
+def _planar_to_numpy(msg: Image, encoding: str, w: int, h: int, step: int) -> np.ndarray:
+    """nv21 / nv24 data as OpenCV holds them: one 2-D uint8 array, the luma rows then the
+    chroma plane (nv21: 1.5 H x W; nv24: 3 H x W, each 2W-byte chroma row as two rows)."""
+    rows, min_step, nbytes = enc.layout(encoding, w, h, step)
+    if encoding == enc.NV21 and (w % 2 or h % 2):
+        raise BridgeError('size', f'width x height: {w} x {h}: {encoding} needs an even width '
+                                  'and height (one chroma pair per 2x2 block)')
+    if step < min_step:
+        raise BridgeError('step', f'step: {step} < width = {w} ({encoding}: step is the '
+                                  'length of one luma row in bytes)')
+    if nbytes > MAX_BYTES:
+        raise BridgeError('size', f'data: {nbytes} bytes exceeds {MAX_BYTES}')
+    buf = _as_bytes(msg.data)
+    if buf.size != nbytes:
+        what = 'truncated' if buf.size < nbytes else 'oversized'
+        shape = '1.5 * height' if encoding == enc.NV21 else '3 * height'
+        raise BridgeError('size', f'data: len {buf.size} != {shape} * step = {rows} * {step} '
+                                  f'= {nbytes} ({encoding}, {what})')
+    if encoding == enc.NV21:
+        return buf.reshape(rows, step)[:, :w]
+    luma = buf[:h * step].reshape(h, step)[:, :w]
+    chroma = buf[h * step:].reshape(h, 2 * step)[:, :2 * w].reshape(2 * h, w)
+    return np.concatenate([luma, chroma], axis=0)
 
 
 def _check_array(arr, encoding: str, func: str) -> tuple[np.ndarray, str]:
@@ -286,6 +347,8 @@ def numpy_to_image(arr: np.ndarray, encoding: str = 'passthrough',
     the array's dtype and channel count, else BridgeError ('dtype' / 'shape'). A big-endian
     array keeps its bytes and sets ``is_bigendian``. ``step`` = width * pixel size.
     """
+    if isinstance(encoding, str) and enc.is_planar(encoding):
+        return _planar_to_image(arr, encoding, header)
     arr, encoding = _check_array(arr, encoding, 'numpy_to_image')
     msg = Image()
     if header is not None:
@@ -296,6 +359,27 @@ def numpy_to_image(arr: np.ndarray, encoding: str = 'passthrough',
     bo = arr.dtype.byteorder
     msg.is_bigendian = bool(bo == '>' or (bo == '=' and _HOST_BIG))
     msg.step = int(w * arr.dtype.itemsize * (arr.shape[2] if arr.ndim == 3 else 1))
+    msg.data = _to_byte_array(arr)
+    return msg
+
+
+def _planar_to_image(arr, encoding: str, header: Header | None) -> Image:
+    """nv21 / nv24 in the 2-D form :func:`image_to_numpy` returns -> Image (height = rows /
+    1.5 or / 3, step = width), as cv_bridge's ``toImageMsg`` does for nv21."""
+    if not isinstance(arr, np.ndarray):
+        raise BridgeTypeError('type', f'numpy_to_image: image must be a numpy array, got '
+                                      f'{type(arr).__name__}')
+    div = 3 if encoding == enc.NV24 else 1.5
+    if arr.ndim != 2 or arr.dtype != np.uint8 or arr.shape[0] % 3 or not 0 < arr.size \
+            or (encoding == enc.NV21 and arr.shape[1] % 2):
+        raise BridgeError('shape', f'{encoding}: expected a 2-D uint8 array of {div:g} * height '
+                                   f'rows{" and an even width" if div == 1.5 else ""}, got '
+                                   f'shape {arr.shape} dtype {arr.dtype}')
+    msg = Image()
+    if header is not None:
+        msg.header = header
+    msg.height, msg.width = int(arr.shape[0] // div), int(arr.shape[1])
+    msg.encoding, msg.is_bigendian, msg.step = encoding, False, int(arr.shape[1])
     msg.data = _to_byte_array(arr)
     return msg
 

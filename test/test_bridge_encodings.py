@@ -28,7 +28,13 @@ NAMED = [
     ('bayer_grbg16', np.uint16, 1, 16, False, False, True, False),
     ('yuv422', np.uint8, 2, 8, False, False, False, False),
     ('yuv422_yuy2', np.uint8, 2, 8, False, False, False, False),
+    # Jazzy's names and semi-planar encodings (sensor_msgs image_encodings.hpp numChannels)
+    ('uyvy', np.uint8, 2, 8, False, False, False, False),
+    ('yuyv', np.uint8, 2, 8, False, False, False, False),
+    ('nv21', np.uint8, 1, 8, False, False, False, False),
+    ('nv24', np.uint8, 2, 8, False, False, False, False),
 ]
+YUV = ('yuv422', 'yuv422_yuy2', 'uyvy', 'yuyv', 'nv21', 'nv24')
 
 
 @pytest.mark.parametrize('row', NAMED, ids=[r[0] for r in NAMED])
@@ -42,7 +48,9 @@ def test_named_encoding_properties(row):
     assert enc.pixel_size(name) == n * bits // 8
     assert (enc.is_color(name), enc.is_mono(name), enc.is_bayer(name),
             enc.has_alpha(name)) == (color, mono, bayer, alpha)
-    assert enc.is_color_format(name) == (color or mono or bayer or name.startswith('yuv'))
+    assert enc.is_color_format(name) == (color or mono or bayer or name in YUV)
+    assert enc.is_yuv(name) == (name in YUV)
+    assert enc.is_planar(name) == (name in ('nv21', 'nv24'))
     assert not enc.is_generic(name)
 
 
@@ -99,3 +107,18 @@ def test_generic_encoding_rejects_unsupported_dtype():
             enc.generic_encoding(dt, 1)
         assert ei.value.kind == 'dtype'
         assert np.dtype(dt).name in str(ei.value)
+
+
+@pytest.mark.parametrize('name,w,h,rows,min_step', [
+    ('rgb8', 640, 480, 480, 1920), ('yuyv', 640, 480, 480, 1280), ('uyvy', 6, 2, 2, 12),
+    ('mono16', 5, 3, 3, 10),
+    ('nv21', 640, 480, 720, 640),      # luma 480 rows + chroma 240 rows of 640 bytes
+    ('nv24', 640, 480, 1440, 640),     # luma 480 rows + chroma 480 rows of 1280 bytes
+])
+def test_layout(name, w, h, rows, min_step):
+    """Own: rows of ``step`` bytes and the smallest step per encoding; nbytes = rows * step
+    (nv21 is 1.5 bytes a pixel, nv24 3, yuyv 2)."""
+    assert enc.layout(name, w, h) == (rows, min_step, rows * min_step)
+    assert enc.layout(name, w, h, min_step + 7) == (rows, min_step, rows * (min_step + 7))
+    if name in ('nv21', 'nv24', 'yuyv'):
+        assert enc.layout(name, w, h)[2] == {'nv21': 1.5, 'nv24': 3, 'yuyv': 2}[name] * w * h

@@ -724,3 +724,135 @@ def test_property_round_trip_padded(case):
     assert out.tobytes() == arr.astype(arr.dtype.newbyteorder('=')).tobytes()
     again = numpy_to_image(out, e)
     assert image_to_numpy(again).tobytes() == out.tobytes()
+
+
+# ============================================================== Jazzy's YUV encodings
+def _bt601_rgb(y, u, v):
+    """BT.601 video range with the coefficients of OpenCV's YUV -> RGB codes, in floating
+    point (OpenCV computes them in 20-bit fixed point)."""
+    c = np.maximum(y.astype(np.float64) - 16.0, 0.0)
+    d, e = u.astype(np.float64) - 128.0, v.astype(np.float64) - 128.0
+    rgb = np.stack([1.164 * c + 1.596 * e, 1.164 * c - 0.391 * d - 0.813 * e,
+                    1.164 * c + 2.018 * d], axis=-1)
+    return np.clip(np.rint(rgb), 0, 255)
+
+
+@pytest.mark.parametrize('pad', [0, 5])
+def test_jazzy_packed_yuv_names(pad):
+    """Own: uyvy and yuyv (Jazzy's names) convert exactly as yuv422 / yuv422_yuy2 and as
+    OpenCV's UYVY / YUY2 codes, to rgb8, bgr8 and mono8, with and without row padding."""
+    rng = np.random.default_rng(7)
+    h, w = 6, 8
+    rows = rng.integers(0, 256, (h, 2 * w), dtype=np.uint8)
+    padded = np.concatenate([rows, np.full((h, pad), 0xA5, np.uint8)], axis=1)
+    for name, alias, code in (('uyvy', 'yuv422', cv2.COLOR_YUV2RGB_UYVY),
+                              ('yuyv', 'yuv422_yuy2', cv2.COLOR_YUV2RGB_YUY2)):
+        ref = cv2.cvtColor(rows.reshape(h, w, 2), code)
+        msg = _msg(name, h, w, 2 * w + pad, padded.tobytes())
+        assert np.array_equal(image_to_rgb8(msg), ref)
+        assert np.array_equal(image_to_numpy(msg, 'bgr8'), ref[..., ::-1])
+        assert np.array_equal(image_to_rgb8(msg),
+                              image_to_rgb8(_msg(alias, h, w, 2 * w + pad, padded.tobytes())))
+        gray = {'uyvy': cv2.COLOR_YUV2GRAY_UYVY, 'yuyv': cv2.COLOR_YUV2GRAY_YUY2}[name]
+        assert np.array_equal(image_to_numpy(msg, 'mono8'),
+                              cv2.cvtColor(rows.reshape(h, w, 2), gray))
+        with pytest.raises(BridgeError) as ei:            # one byte short of a row
+            image_to_rgb8(_msg(name, h, w, 2 * w - 1, bytes(h * (2 * w - 1))))
+        assert ei.value.kind == 'step'
+        with pytest.raises(BridgeError) as ei:
+            image_to_numpy(_msg('rgb8', h, w, 3 * w, ref.tobytes()), name)
+        assert ei.value.kind == 'conversion'             # to yuv: source only, as cv_bridge
+
+
+@pytest.mark.parametrize('pad', [0, 3])
+def test_nv21_against_opencv(pad):
+    """Own: nv21 (luma rows, then half-height interleaved V,U rows of the same step) ->
+    rgb8 / bgr8 / mono8 equal OpenCV's NV21 codes on the same bytes; row padding skipped."""
+    rng = np.random.default_rng(11)
+    h, w = 8, 10
+    planes = rng.integers(0, 256, (h * 3 // 2, w), dtype=np.uint8)
+    padded = np.concatenate([planes, np.full((h * 3 // 2, pad), 7, np.uint8)], axis=1)
+    msg = _msg('nv21', h, w, w + pad, padded.tobytes())
+    assert np.array_equal(image_to_rgb8(msg), cv2.cvtColor(planes, cv2.COLOR_YUV2RGB_NV21))
+    assert np.array_equal(image_to_numpy(msg, 'bgr8'),
+                          cv2.cvtColor(planes, cv2.COLOR_YUV2BGR_NV21))
+    assert np.array_equal(image_to_numpy(msg, 'mono8'), planes[:h])
+    assert np.array_equal(image_to_numpy(msg), planes)           # passthrough: both planes
+    small = image_to_rgb8(msg, 5, 4)
+    assert small.shape == (4, 5, 3)
+    # V before U: swapping the chroma bytes of every pair is nv12, OpenCV's other code
+    nv12 = planes.copy()
+    nv12[h:] = planes[h:].reshape(h // 2, w // 2, 2)[..., ::-1].reshape(h // 2, w)
+    assert np.array_equal(image_to_rgb8(msg), cv2.cvtColor(nv12, cv2.COLOR_YUV2RGB_NV12))
+    back = numpy_to_image(planes, 'nv21')
+    assert (back.height, back.width, back.step) == (h, w, w)
+    assert np.array_equal(image_to_numpy(back), planes)
+
+
+def test_nv24_against_opencv():
+    """Own: nv24 (H luma rows of step bytes, then H rows of 2*step bytes of interleaved U,V)
+    -> rgb8: equal to OpenCV's NV12 conversion wherever the two formats hold the same image
+    (chroma constant over 2x2 blocks), and within 1 of BT.601 for full-resolution chroma
+    (each pixel uses its own U,V, not a neighbour's); padding skipped in both planes."""
+    rng = np.random.default_rng(5)
+    h, w, pad = 6, 8, 4
+    y = rng.integers(0, 256, (h, w), dtype=np.uint8)
+    u4 = rng.integers(0, 256, (h // 2, w // 2), dtype=np.uint8)
+    v4 = rng.integers(0, 256, (h // 2, w // 2), dtype=np.uint8)
+    nv12 = np.concatenate([y, np.stack([u4, v4], -1).reshape(h // 2, w)])
+
+    def nv24(u, v, step):
+        luma = np.full((h, step), 0xEE, np.uint8)
+        luma[:, :w] = y
+        chroma = np.full((h, 2 * step), 0xEE, np.uint8)
+        chroma[:, :2 * w] = np.stack([u, v], -1).reshape(h, 2 * w)
+        return _msg('nv24', h, w, step, luma.tobytes() + chroma.tobytes())
+
+    def up(a):
+        return np.repeat(np.repeat(a, 2, 0), 2, 1)
+
+    for step in (w, w + pad):
+        msg = nv24(up(u4), up(v4), step)
+        assert np.array_equal(image_to_rgb8(msg), cv2.cvtColor(nv12, cv2.COLOR_YUV2RGB_NV12))
+        assert np.array_equal(image_to_numpy(msg, 'bgr8'),
+                              cv2.cvtColor(nv12, cv2.COLOR_YUV2BGR_NV12))
+        assert np.array_equal(image_to_numpy(msg, 'mono8'), y)
+    u = rng.integers(16, 240, (h, w), dtype=np.uint8)
+    v = rng.integers(16, 240, (h, w), dtype=np.uint8)
+    out = image_to_rgb8(nv24(u, v, w + pad)).astype(np.int64)
+    assert np.abs(out - _bt601_rgb(y, u, v)).max() <= 1
+    planes = image_to_numpy(nv24(u, v, w))
+    assert planes.shape == (3 * h, w)
+    back = numpy_to_image(planes, 'nv24')
+    assert (back.height, back.width, back.step) == (h, w, w)
+    assert np.array_equal(image_to_rgb8(back), out.astype(np.uint8))
+
+
+@pytest.mark.parametrize('encoding,h,w,step,size,kind,needle', [
+    ('nv21', 4, 5, 5, 30, 'size', 'even width'),
+    ('nv21', 3, 4, 4, 18, 'size', 'even width'),
+    ('nv21', 4, 4, 3, 18, 'step', 'step: 3 < width = 4'),
+    ('nv21', 4, 4, 4, 16, 'size', 'truncated'),               # the chroma plane is missing
+    ('nv21', 4, 4, 4, 25, 'size', 'oversized'),
+    ('nv24', 4, 4, 4, 32, 'size', '3 * height * step'),        # 2 bytes a pixel: no
+    ('nv24', 4, 4, 3, 36, 'step', 'luma row'),
+    ('nv24', 2, 2, 2, 13, 'size', 'oversized'),
+    ('yuyv', 2, 4, 8, 15, 'size', 'truncated'),
+    ('uyvy', 2, 4, 6, 12, 'step', 'step: 6 <'),
+])
+def test_yuv_validation(encoding, h, w, step, size, kind, needle):
+    """Own: wrong sizes and steps of the YUV encodings are BridgeErrors naming the rule."""
+    with pytest.raises(BridgeError) as ei:
+        image_to_rgb8(_msg(encoding, h, w, step, bytes(size)))
+    assert ei.value.kind == kind and needle in str(ei.value)
+
+
+@pytest.mark.parametrize('arr,encoding', [
+    (np.zeros((7, 4), np.uint8), 'nv21'), (np.zeros((6, 5), np.uint8), 'nv21'),
+    (np.zeros((6, 4, 2), np.uint8), 'nv24'), (np.zeros((6, 4), np.uint16), 'nv24'),
+    (np.zeros((0, 4), np.uint8), 'nv21')])
+def test_numpy_to_image_planar_checks(arr, encoding):
+    """Own: numpy_to_image refuses arrays that cannot hold nv21 / nv24 planes."""
+    with pytest.raises(BridgeError) as ei:
+        numpy_to_image(arr, encoding)
+    assert ei.value.kind == 'shape'
