@@ -8,6 +8,8 @@ Subscribes (relative names, remap freely):
   command    sensor_msgs/JointState  route command (turn_left | go_forward | turn_right)
   odom       nav_msgs/Odometry       forward speed (per frame: the newest sample stamped at
                                      or before the frame, multicam_drive.core.fusion.OdomHistory)
+  center/camera_info, left/camera_info, right/camera_info   sensor_msgs/CameraInfo: the
+                                     intrinsics theta_l / theta_r take (docs/rig.md)
 Publishes:
   indicators    sensor_msgs/JointState  Lc, L_l, L_r, G, M, window means, theta_l/r, the
                                         decision (branch, side, steering, velocity scale)
@@ -15,7 +17,8 @@ Publishes:
   /diagnostics  diagnostic_msgs/DiagnosticArray
 Parameters: image_height, alpha, beta, gamma, center_window, min_wc_rise, min_wc_window,
   column_spike, sigma, m_eps, avoid_hold, stamp_tolerance, side_timeout, sync_wait,
-  command_timeout, odom_timeout, assumed_speed (see --ros-args -p name:=value).
+  command_timeout, odom_timeout, assumed_speed, rig_file and use_tf (the rig, as for
+  perception: drive_nodes.rig_source) (see --ros-args -p name:=value).
 
 The per-frame logic is multicam_drive.core.fusion.FusionPipeline; this node feeds it and
 publishes its steps. A side camera silent for longer than side_timeout makes fusion fall
@@ -32,12 +35,15 @@ from functools import partial
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from sensor_msgs.msg import Image, JointState
+from sensor_msgs.msg import CameraInfo, Image, JointState
 
+from multicam_drive.core.camera import CAMERA_NAMES
 from multicam_drive.core.controller import ControllerParams
 from multicam_drive.core.fusion import NS, SIDES, FrameRejected, FusionConfig, FusionPipeline
 from multicam_drive.core.indicators import IndicatorParams
 from multicam_drive.drive_nodes.common import COMMAND_QOS, RESULT_QOS, FaultLog, declare, run_node
+from multicam_drive.drive_nodes.qos import SENSOR_QOS
+from multicam_drive.drive_nodes.rig_source import RigSource
 from multicam_drive.msg_bridges import BridgeError
 from multicam_drive.msg_bridges.control import (
     DIAG_ERROR,
@@ -104,14 +110,24 @@ class IndicatorFusion(Node):
                                '-> assumed_speed', 0.05, 10.0)
         assumed_speed = declare(self, 'assumed_speed', 1.0, 'forward speed (m/s) used '
                                 'without fresh odometry (high = cautious)', 0.0, 10.0)
+        rig_file = declare(self, 'rig_file', '', "rig YAML (docs/rig.md): the cameras' "
+                           'frames, extrinsics and intrinsics; empty = tf (when tf2_ros is '
+                           'importable) or the simulated rig', read_only=True)
+        use_tf = declare(self, 'use_tf', True, "read each camera's extrinsics from tf (base "
+                         'frame -> optical frame) when tf2_ros is importable', read_only=True)
         self.pipeline = FusionPipeline(FusionConfig(
             image_height=self.height, indicators=iparams, controller=cparams,
             stamp_tolerance=tol, side_timeout=side_timeout, sync_wait=wait,
             command_timeout=command_timeout, odom_timeout=odom_timeout,
             assumed_speed=assumed_speed))
         self.faults = FaultLog(self)
+        self.rig = RigSource(self, CAMERA_NAMES, 160, self.height, self.faults, rig_file,
+                             use_tf)
 
         self.pub = self.create_publisher(JointState, 'indicators', RESULT_QOS)
+        for cam in CAMERA_NAMES:
+            self.create_subscription(CameraInfo, f'{cam}/camera_info',
+                                     partial(self.rig.on_camera_info, cam), SENSOR_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(Image, 'center/bottom_pixels', self.on_center_rows, RESULT_QOS)
         self.create_subscription(JointState, 'center/steering', self.on_steering, RESULT_QOS)
@@ -145,6 +161,7 @@ class IndicatorFusion(Node):
     def on_center_rows(self, msg: Image) -> None:
         def take(m):
             stamp, rows = msg_to_bottom_pixels(m, self.height)
+            self.pipeline.cameras = self.rig.models(rows.shape[-1])
             self._jumped(self.pipeline.add_center_rows(stamp.ns, stamp.frame_id, rows,
                                                        self.now()))
         self._guard(take, msg)

@@ -115,7 +115,8 @@ CAMERA_INGEST = table(
           dynamic=True),
 )
 
-# the rig (multicam_drive.core.rig via drive_nodes.rig_source): perception's scans follow it
+# the rig (multicam_drive.core.rig via drive_nodes.rig_source): perception's scans and
+# fusion's bearings follow it
 RIG = (
     Param('rig_file', '', "rig YAML (docs/rig.md): the cameras' frames, extrinsics and "
           'intrinsics; empty = tf (when tf2_ros is importable) or the simulated rig'),
@@ -186,6 +187,7 @@ INDICATOR_FUSION = table(
           dynamic=True),
     Param('assumed_speed', 1.0, 'forward speed (m/s) used without fresh odometry (high = '
           'cautious)', 0.0, 10.0, dynamic=True),
+    *RIG,
 )
 
 # cmd_vel under a supervisor (drive_controller and e2e_policy): output limits and safety.

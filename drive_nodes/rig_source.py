@@ -54,7 +54,8 @@ class RigSource:
         self.info: dict[str, Intrinsics] = {}
         self.frame_ids = {n: self.rig.spec(n).frame_id for n in names}
         self._distorted: set[str] = set()
-        self._models: dict[tuple, PinholeCamera] = {}
+        self._models: dict[tuple, object] = {}
+        self._default = self.rig.is_default
         self._tf_pending = set(names) if use_tf and tf2_ros is not None else set()
         if self._tf_pending:
             self._buffer = tf2_ros.Buffer()
@@ -109,14 +110,18 @@ class RigSource:
             self._models[key] = self.rig.camera(name, self.width, self.height, info)
         return self._models[key]
 
-    def models(self, width: int | None = None) -> dict[str, PinholeCamera] | None:
-        """All cameras (for the indicators); None while they are the simulated rig's."""
-        if self.rig.is_default and not self.info:
+    def models(self, width: int) -> dict[str, PinholeCamera] | None:
+        """Every camera at ``width`` x ``height`` (for the indicators of rows ``width``
+        wide); None while they are the simulated rig's, so the default path is unchanged."""
+        if self._default and not self.info:
             return None
-        if width is not None and width != self.width:
-            self.width = width
-            self._models.clear()
-        return {n: self.camera(n) for n in self.names}
+        key = (width, tuple(sorted(self.info.items())), self.rig)
+        if key not in self._models:
+            if len(self._models) > 32:
+                self._models.clear()
+            self._models[key] = {n: self.rig.camera(n, width, self.height, self.info.get(n))
+                                 for n in self.names}
+        return self._models[key]
 
     def _poll_tf(self) -> None:   # pragma: no cover - needs tf2_ros (a ROS install)
         from rclpy.time import Time
@@ -134,6 +139,7 @@ class RigSource:
                 self.faults.report(exc.kind, str(exc))
                 continue
             self.rig = self.rig.with_extrinsics(name, ext, 'tf')
+            self._default = False
             self._tf_pending.discard(name)
             self.node.get_logger().info(
                 f'{name} extrinsics from tf {self.base_frame} -> {frame}: yaw '

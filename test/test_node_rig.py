@@ -8,7 +8,7 @@ import subprocess
 import numpy as np
 import pytest
 from conftest import BIN, NodeProcess, matched, publish_until, spin_until
-from sensor_msgs.msg import CameraInfo, Image, LaserScan
+from sensor_msgs.msg import CameraInfo, Image, JointState, LaserScan
 
 from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from multicam_drive.core.camera import CAMERA_NAMES, Intrinsics, PinholeCamera
@@ -194,3 +194,75 @@ def test_rig_tf_refuses_cleanly_without_tf2():
     run = subprocess.run([sys.executable, '-m', 'multicam_drive.drive_nodes.rig_tf'],
                          capture_output=True, text=True, timeout=60)
     assert run.returncode == 2 and 'tf2_ros is not importable' in run.stderr
+
+
+def window_rows(start: int) -> np.ndarray:
+    """Blocked at the bumper except 40 columns free to the horizon from ``start``."""
+    rows = np.full(W, H - 1.0, np.float32)
+    rows[start:start + W // 4] = H / 4
+    return rows
+
+
+def test_fusion_bearings_follow_the_rig_file_and_camera_info(probe_node, tmp_path):
+    from multicam_drive.msg_bridges.results import (
+        bottom_pixels_to_msg,
+        intersection_to_msg,
+        msg_to_indicators,
+        steering_to_msg,
+    )
+
+    path = tmp_path / 'rig70.yaml'
+    path.write_text(RIG_70)
+    proc = NodeProcess('indicator_fusion', ['--ros-args', '-r', '__ns:=/fu', '-p',
+                                            f'rig_file:={path}'], tmp_path / 'fusion.log')
+    node = probe_node
+    try:
+        rows = {'center': np.full(W, H / 4, np.float32), 'left': window_rows(0),
+                'right': window_rows(W - W // 4)}
+        pubs = {c: node.create_publisher(Image, f'/fu/{c}/bottom_pixels', RESULT_QOS)
+                for c in CAMERA_NAMES}
+        heads = {'center': node.create_publisher(JointState, '/fu/center/steering', RESULT_QOS),
+                 'left': node.create_publisher(JointState, '/fu/left/intersection', RESULT_QOS),
+                 'right': node.create_publisher(JointState, '/fu/right/intersection',
+                                                RESULT_QOS)}
+        info_pub = node.create_publisher(CameraInfo, '/fu/left/camera_info', RESULT_QOS)
+        got: dict[int, object] = {}
+        sub = node.create_subscription(JointState, '/fu/indicators', lambda m: got.__setitem__(
+            stamp_of(m), msg_to_indicators(m)[1]), RESULT_QOS)
+        assert spin_until(node, lambda: matched(sub) and all(
+            p.get_subscription_count() > 0 for p in [*pubs.values(), *heads.values(),
+                                                     info_pub]), 30.0)
+
+        def fuse(stamp: int, info: CameraInfo | None = None):
+            def publish():
+                h = make_header(stamp, 'base_link')
+                if info is not None:
+                    info_pub.publish(info)
+                for c in CAMERA_NAMES:
+                    pubs[c].publish(bottom_pixels_to_msg(rows[c], h))
+                heads['center'].publish(steering_to_msg(0.0, h))
+                heads['left'].publish(intersection_to_msg(0.0, h))
+                heads['right'].publish(intersection_to_msg(0.0, h))
+            assert publish_until(node, publish, lambda: stamp in got, 15.0), stamp
+            return got[stamp]
+
+        # the first frames may fuse before a side camera's first result: center-only
+        ind = next(i for i in (fuse((1 + n) * NS) for n in range(8)) if not i.center_only)
+        fx70 = 80.0 / math.tan(math.radians(35.0))
+        assert math.degrees(ind.theta_l) == pytest.approx(
+            55.0 + math.degrees(math.atan(60.0 / fx70)), abs=1e-4)       # 82.7065 deg
+        assert math.degrees(ind.theta_r) == pytest.approx(-82.7065, abs=1e-4)
+        # the left camera's camera_info (model size, fx 100): 55 + atan(60 / 100) = 85.96 deg
+        k = intrinsics_to_camera_info(Intrinsics(W, H, 100.0, 100.0, 79.5, 63.5),
+                                      make_header(0, 'l'))
+        for n in range(20):
+            ind = fuse((10 + n) * NS, k)
+            if abs(math.degrees(ind.theta_l) - 82.7065) > 1e-3:
+                break
+        assert not ind.center_only
+        assert math.degrees(ind.theta_l) == pytest.approx(
+            55.0 + math.degrees(math.atan(0.6)), abs=1e-4)
+        assert math.degrees(ind.theta_r) == pytest.approx(-82.7065, abs=1e-4)
+        assert proc.alive()
+    finally:
+        proc.stop()

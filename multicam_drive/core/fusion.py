@@ -19,10 +19,12 @@ within tolerance after ``sync_wait``, the nearest results are used and the step 
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from multicam_drive.core.camera import PinholeCamera
 from multicam_drive.core.controller import ControllerParams, Decision, decide, hold_of
 from multicam_drive.core.indicators import (
     FreeSpaceMemory,
@@ -291,6 +293,9 @@ class FusionPipeline:
         self.last_fused_rx: int | None = None
         self.newest_center: int | None = None
         self._last_now: int | None = None
+        # the rig at the rows' size (rig.Rig.models), whose bearings theta_l / theta_r take;
+        # None = the simulated rig
+        self.cameras: Mapping[str, PinholeCamera] | None = None
 
     def configure(self, config: FusionConfig) -> None:
         """Apply new parameters; the free-space memory starts afresh if its own changed."""
@@ -372,7 +377,8 @@ class FusionPipeline:
         try:
             ind = compute_indicators(frame.center, frame.left, frame.right, cfg.image_height,
                                      command, frame.p_left, frame.p_right, speed,
-                                     cfg.indicators, self.memory.cap(stamp_s))
+                                     cfg.indicators, self.memory.cap(stamp_s),
+                                     cameras=self.cameras)
         except ValueError as exc:
             raise FrameRejected('width', str(exc)) from None
         self.memory.update(stamp_s, ind.min_Wc)
