@@ -21,6 +21,7 @@ from multicam_drive.core.rig import (
     load_rig,
 )
 from multicam_drive.core.scan import ScanGeometry
+from multicam_drive.core.sources import crop_box
 from multicam_drive.msg_bridges import BridgeError
 from multicam_drive.msg_bridges.camera_info import (
     camera_info_to_intrinsics,
@@ -293,7 +294,10 @@ def test_scale_camera_info_matches_the_resized_image():
                                        250.5 * 128 / 480 - 0.5, 0, 0, 0, 1, 0])
     assert list(out.d) == [0.1, 0.0, 0.0, 0.0, 0.0]
     # a centre crop 640x480 -> 600x480 (aspect 1.25) first: cx 330 -> 310
-    crop = scale_camera_info(info_msg(), W, H, crop=(20, 0, 600, 480))
+    assert crop_box(640, 480, W, H) == (20, 0, 600, 480)
+    assert crop_box(640, 640, W, H) == (0, 64, 640, 512)
+    assert crop_box(640, 512, W, H) == (0, 0, 640, 512)
+    crop = scale_camera_info(info_msg(), W, H, crop=crop_box(640, 480, W, H))
     k = camera_info_to_intrinsics(crop)
     assert k.fx == pytest.approx(400.0 * W / 600) and k.cx == pytest.approx(310.5 * W / 600
                                                                                - 0.5)

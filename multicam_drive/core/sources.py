@@ -36,23 +36,31 @@ class SourceError(ValueError):
         self.kind = kind
 
 
+def crop_box(w: int, h: int, width: int, height: int) -> tuple[int, int, int, int]:
+    """(x0, y0, cw, ch): the centred window of a ``w`` x ``h`` frame with the aspect of
+    ``width`` x ``height`` (the whole frame when it has it already). camera_ingest moves the
+    camera_info's principal point by the same window."""
+    want = width / height
+    if w / h > want:              # too wide: cut the sides
+        cw = max(1, int(round(h * want)))
+        return (w - cw) // 2, 0, cw, h
+    if w / h < want:              # too tall: cut top and bottom
+        ch = max(1, int(round(w / want)))
+        return 0, (h - ch) // 2, w, ch
+    return 0, 0, w, h
+
+
 def prepare_frame(rgb: np.ndarray, width: int, height: int, crop: bool = False) -> np.ndarray:
-    """Model input from an HxWx3 frame: centre crop to ``width/height`` aspect (if ``crop``),
-    then INTER_AREA resize to ``width`` x ``height``. Returns a C-contiguous uint8 array."""
+    """Model input from an HxWx3 frame: centre crop to ``width/height`` aspect (if ``crop``,
+    :func:`crop_box`), then INTER_AREA resize to ``width`` x ``height``. Returns a
+    C-contiguous uint8 array."""
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise SourceError('shape', f'frame: expected uint8 (H, W, 3), got {rgb.dtype} '
                                    f'{rgb.shape}')
     h, w = rgb.shape[:2]
     if crop:
-        want = width / height
-        if w / h > want:              # too wide: cut the sides
-            cw = max(1, int(round(h * want)))
-            x0 = (w - cw) // 2
-            rgb = rgb[:, x0:x0 + cw]
-        elif w / h < want:            # too tall: cut top and bottom
-            ch = max(1, int(round(w / want)))
-            y0 = (h - ch) // 2
-            rgb = rgb[y0:y0 + ch]
+        x0, y0, cw, ch = crop_box(w, h, width, height)
+        rgb = rgb[y0:y0 + ch, x0:x0 + cw]
     if rgb.shape[1] != width or rgb.shape[0] != height:
         rgb = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
     return np.ascontiguousarray(rgb)
