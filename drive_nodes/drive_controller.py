@@ -6,8 +6,12 @@ Subscribes (relative names): indicators (sensor_msgs/JointState from indicator_f
   (std_msgs/Bool: true stops at once and holds until false), enable (std_msgs/Bool: gates
   driving; the node starts disabled unless start_enabled:=true).
 Publishes: cmd_vel (geometry_msgs/Twist, or TwistStamped with stamped:=true), /diagnostics.
-Parameters: v_max, max_yaw_rate, max_accel, max_decel, max_yaw_accel, timeout,
-  max_stamp_age, rate_hz, stamped, frame_id, start_enabled, zero_while_disabled.
+Parameters (multicam_drive.drive_nodes.params.DRIVE_CONTROLLER): v_max, max_yaw_rate,
+  max_accel, max_decel, max_yaw_accel, timeout, max_stamp_age, rate_hz, stamped, frame_id,
+  start_enabled, zero_while_disabled. The output limits (v_max ... max_yaw_accel),
+  max_stamp_age, frame_id and zero_while_disabled may change while running (ros2 param set,
+  or any rcl_interfaces/srv/SetParameters client): the next command uses them, the speed
+  moving to a lower v_max at max_decel.
 
 Fusion decides and this node only shapes and supervises, so Algorithm 1 runs once a frame,
 on the frame's own center steering, with one set of thresholds and one held avoid side.
@@ -22,7 +26,8 @@ simulation advances one step per frame).
 """
 from __future__ import annotations
 
-from diagnostic_msgs.msg import DiagnosticArray
+from dataclasses import fields
+
 from geometry_msgs.msg import Twist, TwistStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
@@ -31,72 +36,67 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
 from multicam_drive.core.controller import DriveSupervisor, ShaperParams
-from multicam_drive.drive_nodes.common import COMMAND_QOS, RESULT_QOS, FaultLog, declare, run_node
-from multicam_drive.msg_bridges import BridgeError
-from multicam_drive.msg_bridges.control import (
-    DIAG_ERROR,
-    DIAG_OK,
-    DIAG_WARN,
-    diagnostics_msg,
-    velocity_to_msg,
-)
+from multicam_drive.core.diagnostics import ERROR, OK, WARN, Status
+from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
+from multicam_drive.drive_nodes.diagnostics import Updater
+from multicam_drive.drive_nodes.params import DRIVE_CONTROLLER, Table
+from multicam_drive.drive_nodes.qos import COMMAND_QOS, RESULT_QOS
+from multicam_drive.msg_bridges.control import velocity_to_msg
 from multicam_drive.msg_bridges.results import make_header, msg_to_indicators
+
+SHAPER_FIELDS = tuple(f.name for f in fields(ShaperParams))
 
 
 class SupervisedDriver(Node):
     """cmd_vel under a supervisor: the output limits, e-stop / enable, the stale timer, the
-    watchdog and /diagnostics. Shared by drive_controller and e2e_policy; a subclass feeds
-    ``self.sup`` and calls ``step()``."""
+    watchdog and /diagnostics. Shared by drive_controller and e2e_policy (``table``: the
+    node's parameters, SUPERVISED_DRIVER's among them); a subclass feeds ``self.sup`` and
+    calls ``step()``, and may override ``params_changed`` for its own live parameters."""
 
-    def __init__(self, name: str, supervisor_factory):
+    def __init__(self, name: str, table: Table, supervisor_factory):
         super().__init__(name)
-        shaper = ShaperParams(
-            v_max=declare(self, 'v_max', 1.0, 'top forward speed (m/s) at Lc = 1', 0.0, 5.0),
-            max_yaw_rate=declare(self, 'max_yaw_rate', 1.5, 'yaw rate (rad/s) at steering 1',
-                                 0.0, 10.0),
-            max_accel=declare(self, 'max_accel', 1.0, 'speed-up limit (m/s^2)', 0.01, 20.0),
-            max_decel=declare(self, 'max_decel', 2.0, 'slow-down limit (m/s^2)', 0.01, 50.0),
-            max_yaw_accel=declare(self, 'max_yaw_accel', 6.0, 'yaw-rate change limit (rad/s^2)',
-                                  0.01, 100.0))
-        timeout = declare(self, 'timeout', 0.5, 'inputs older than this (s) -> zero velocity',
-                          0.01, 10.0)
-        rate = declare(self, 'rate_hz', 20.0, 'watchdog rate (Hz) for zero commands', 1.0,
-                       500.0)
-        self.stamped = declare(self, 'stamped', False, 'publish TwistStamped instead of Twist')
-        self.frame_id = declare(self, 'frame_id', 'base_link', 'frame_id of TwistStamped')
-        enabled = declare(self, 'start_enabled', False, 'drive without waiting for enable')
-        max_age = declare(self, 'max_stamp_age', 0.0,
-                          'inputs whose frame stamp is older than this (s) on the node clock '
-                          '-> zero velocity, however late they arrived; 0 = off (stamps on '
-                          'another clock)', 0.0, 10.0)
-        zeros = declare(self, 'zero_while_disabled', False,
-                        'keep sending zero twists at rate_hz while disabled or e-stopped '
-                        '(false: one zero, then cmd_vel is left to other drivers)')
-        self.sup = supervisor_factory(shaper, timeout, enabled, max_age, zeros)
+        self.p = p = declare_params(self, table, on_change=self.on_params)
+        self.stamped = p.stamped
+        self.sup = supervisor_factory(self.shaper_params(), p.timeout, p.start_enabled,
+                                      p.max_stamp_age, p.zero_while_disabled)
         self.faults = FaultLog(self)
         self.state = 'starting'
         self.sent = 0
         self.pub = self.create_publisher(TwistStamped if self.stamped else Twist, 'cmd_vel',
                                          COMMAND_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(Bool, 'estop', self.on_estop, COMMAND_QOS)
         self.create_subscription(Bool, 'enable', self.on_enable, COMMAND_QOS)
         # the watchdog runs on the steady clock: zeros keep coming while /clock stands still,
         # and in a lock-stepped simulation a stale controller's zeros step the world at this
         # wall rate (not once per simulated step, which would outrun the pipeline for ever)
-        self.create_timer(1.0 / rate, self.watchdog, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(1.0 / p.rate_hz, self.watchdog,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         # fires `timeout` after the newest input (reset on each one): the zero goes out at the
         # moment the inputs go stale, not up to one watchdog period later
-        self.stale_timer = self.create_timer(timeout, self.watchdog)
-        self.create_timer(1.0, self.publish_diagnostics)
-        if not enabled:
+        self.stale_timer = self.create_timer(p.timeout, self.watchdog)
+        self.diagnostics = Updater(self, self.health, faults=self.faults)
+        if not p.start_enabled:
             self.get_logger().info("disabled until std_msgs/Bool true arrives on 'enable'")
+
+    def shaper_params(self) -> ShaperParams:
+        return ShaperParams(**{name: getattr(self.p, name) for name in SHAPER_FIELDS})
+
+    def on_params(self, changed: dict) -> None:
+        """Accepted parameter changes, applied before the next command."""
+        if changed.keys() & set(SHAPER_FIELDS):
+            self.sup.shaper.params = self.shaper_params()
+        self.sup.max_stamp_age = self.p.max_stamp_age
+        self.sup.zero_while_disabled = self.p.zero_while_disabled
+        self.params_changed(changed)
+
+    def params_changed(self, changed: dict) -> None:
+        """A subclass's own live parameters (after the supervisor's are applied)."""
 
     def now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
     def send(self, v: float, w: float) -> None:
-        header = make_header(self.get_clock().now().nanoseconds, self.frame_id) \
+        header = make_header(self.get_clock().now().nanoseconds, self.p.frame_id) \
             if self.stamped else None
         self.pub.publish(velocity_to_msg(v, w, header))
         self.sent += 1
@@ -127,29 +127,23 @@ class SupervisedDriver(Node):
     def diagnostic_values(self) -> dict:
         return {}
 
-    def publish_diagnostics(self) -> None:
-        level = {'driving': DIAG_OK, 'disabled': DIAG_OK, 'estop': DIAG_WARN}.get(
-            self.state, DIAG_ERROR)
-        values = {'state': self.state, 'commands_sent': self.sent,
-                  **self.diagnostic_values(), 'enabled': int(self.sup.enabled),
-                  'estop': int(self.sup.estopped),
-                  **{f'rejected_{k}': n for k, n in self.faults.counts.items()}}
-        self.diag_pub.publish(diagnostics_msg(self.get_fully_qualified_name(), level,
-                                              self.state, values,
-                                              make_header(self.get_clock().now().nanoseconds)))
+    def health(self) -> Status:
+        level = {'driving': OK, 'disabled': OK, 'estop': WARN}.get(self.state, ERROR)
+        return Status(level, self.state, {
+            'state': self.state, 'commands_sent': self.sent, **self.diagnostic_values(),
+            'enabled': int(self.sup.enabled), 'estop': int(self.sup.estopped)})
 
 
 class DriveController(SupervisedDriver):
     def __init__(self):
-        super().__init__('drive_controller', DriveSupervisor)
+        super().__init__('drive_controller', DRIVE_CONTROLLER, DriveSupervisor)
         self.create_subscription(JointState, 'indicators', self.on_indicators, RESULT_QOS)
 
     def on_indicators(self, msg: JointState) -> None:
-        try:
-            stamp, _, decision = msg_to_indicators(msg)
-        except BridgeError as exc:
-            self.faults.report(exc.kind, str(exc))
+        got = self.faults.guard(msg_to_indicators, msg)
+        if got is None:
             return
+        stamp, _, decision = got
         self.sup.set_decision(decision, self.now(), stamp.ns)
         self.stale_timer.reset()
         self.step()

@@ -9,10 +9,12 @@ Subscribes (relative names; which cameras depends on the policy):
             command_timeout): picks the network's output branch
   estop, enable  std_msgs/Bool, as drive_controller
 Publishes: cmd_vel (geometry_msgs/Twist, or TwistStamped with stamped:=true), /diagnostics.
-Parameters: policy (pilotnet | dronet | mve2e | dave | five_action), model (default
-  models/weights/e2e_<policy>.onnx), threads, stamp_tolerance, command_timeout, and the
-  controller's v_max, max_yaw_rate, max_accel, max_decel, max_yaw_accel, timeout,
-  max_stamp_age, rate_hz, stamped, frame_id, start_enabled.
+Parameters (multicam_drive.drive_nodes.params.E2E_POLICY): policy (pilotnet | dronet |
+  mve2e | dave | five_action), model (default models/weights/e2e_<policy>.onnx), threads,
+  stamp_tolerance, command_timeout, dt, and the controller's v_max, max_yaw_rate,
+  max_accel, max_decel, max_yaw_accel, timeout, max_stamp_age, rate_hz, stamped, frame_id,
+  start_enabled, zero_while_disabled (live as there; a new v_max or max_yaw_rate also
+  rebuilds the law, which starts again from rest).
 
 One cmd_vel per input frame (set): multicam_drive.core.e2e.preprocess ->
 multicam_drive.models.runtime
@@ -29,19 +31,19 @@ from collections import deque
 from functools import partial
 
 import numpy as np
-from rclpy.exceptions import InvalidParameterValueException
 from sensor_msgs.msg import Image, JointState
 
 from multicam_drive.core import e2e
 from multicam_drive.core.controller import TargetSupervisor
+from multicam_drive.core.diagnostics import timing_values
 from multicam_drive.core.fusion import fresh
 from multicam_drive.core.sources import TripleMatcher
-from multicam_drive.drive_nodes.common import COMMAND_QOS, declare, run_node
+from multicam_drive.drive_nodes.common import run_node
 from multicam_drive.drive_nodes.drive_controller import SupervisedDriver, _final_zero
-from multicam_drive.drive_nodes.perception import IMAGE_QOS
+from multicam_drive.drive_nodes.params import E2E_POLICY
+from multicam_drive.drive_nodes.qos import CAMERA_SUB_QOS, COMMAND_QOS
 from multicam_drive.models.errors import ModelFileError
 from multicam_drive.models.runtime import PolicyRuntime, default_policy_path
-from multicam_drive.msg_bridges import BridgeError
 from multicam_drive.msg_bridges.image import image_to_rgb8
 from multicam_drive.msg_bridges.results import msg_to_command, read_header
 
@@ -51,61 +53,54 @@ COMMANDS, GO_FORWARD = e2e.COMMANDS, e2e.GO_FORWARD
 
 class E2EPolicy(SupervisedDriver):
     def __init__(self):
-        super().__init__('e2e_policy', TargetSupervisor)
-        self.policy = declare(self, 'policy', 'pilotnet', 'pilotnet | dronet | mve2e | dave | '
-                              'five_action', read_only=True)
-        if self.policy not in e2e.POLICIES:
-            raise InvalidParameterValueException('policy', self.policy,
-                                                 f'must be one of {e2e.POLICIES}')
-        model = declare(self, 'model', '', 'policy ONNX file (empty = the shipped '
-                        'models/weights/e2e_<policy>.onnx)', read_only=True)
-        threads = declare(self, 'threads', 1, 'ONNX Runtime intra-op threads', 1, 64,
-                          read_only=True)
-        tol = declare(self, 'stamp_tolerance', 0.0, 'max stamp difference (s) of the '
-                      'cameras of one frame (0 = exact)', 0.0, 1.0)
-        self.command_timeout = declare(self, 'command_timeout', 2.0, 'route command older '
-                                       'than this (s) -> go_forward', 0.1, 60.0)
-        self.default_dt = declare(self, 'dt', 0.05, "the law's step (s) for the first frame "
-                                  '(then the stamp difference)', 0.001, 1.0)
+        super().__init__('e2e_policy', E2E_POLICY, TargetSupervisor)
+        p = self.p
+        self.policy = p.policy
+        self.default_dt = p.dt
         self.spec = e2e.SPECS[self.policy]
-        self.runtime = PolicyRuntime(model or default_policy_path(self.policy), threads,
+        self.runtime = PolicyRuntime(p.model or default_policy_path(self.policy), p.threads,
                                      expected_policy=self.policy)
-        shaper = self.sup.shaper.params
-        self.law = e2e.make_law(self.policy, v_max=shaper.v_max,
-                                max_yaw_rate=shaper.max_yaw_rate, dt=self.default_dt)
+        self.law = self.make_law()
         self.command = (GO_FORWARD, None)     # (index, receive time)
         self.last_stamp: int | None = None
         self.frames = 0
         self.infer_ms: deque[float] = deque(maxlen=200)
         cams = self.spec.cameras
-        self.matcher = TripleMatcher(cams, int(round(tol * NS))) if len(cams) > 1 else None
+        self.matcher = (TripleMatcher(cams, int(round(p.stamp_tolerance * NS)))
+                        if len(cams) > 1 else None)
         for cam in cams:
             self.create_subscription(Image, e2e.CAMERA_TOPICS[cam], partial(self.on_image, cam),
-                                     IMAGE_QOS)
+                                     CAMERA_SUB_QOS)
         self.create_subscription(JointState, 'command', self.on_command, COMMAND_QOS)
         self.get_logger().info(f'{self.policy} on {", ".join(e2e.CAMERA_TOPICS[c] for c in cams)}'
                                f': {self.runtime.path}')
 
+    def make_law(self) -> e2e.Law:
+        return e2e.make_law(self.policy, v_max=self.p.v_max, max_yaw_rate=self.p.max_yaw_rate,
+                            dt=self.default_dt)
+
+    def params_changed(self, changed: dict) -> None:
+        if changed.keys() & {'v_max', 'max_yaw_rate'}:
+            self.law = self.make_law()
+
     # -------------------------------------------------------------- inputs
     def on_command(self, msg: JointState) -> None:
-        try:
-            _, name, _ = msg_to_command(msg)
-        except BridgeError as exc:
-            self.faults.report(exc.kind, str(exc))
-            return
-        self.command = (COMMANDS.index(name), self.now())
+        cmd = self.faults.guard(msg_to_command, msg)
+        if cmd is not None:
+            self.command = (COMMANDS.index(cmd[1]), self.now())
 
     def current_command(self) -> int:
-        return fresh(*self.command, self.now(), self.command_timeout, GO_FORWARD)
+        return fresh(*self.command, self.now(), self.p.command_timeout, GO_FORWARD)
+
+    @staticmethod
+    def _frame(msg: Image) -> tuple[int, np.ndarray]:
+        return read_header(msg.header, 'image.header').ns, image_to_rgb8(msg)
 
     def on_image(self, cam: str, msg: Image) -> None:
-        try:
-            stamp = read_header(msg.header, 'image.header').ns
-            rgb = image_to_rgb8(msg)
-        except BridgeError as exc:
-            self.faults.report(exc.kind, str(exc))
-            self.reject()
+        frame = self.faults.guard(self._frame, msg, on_reject=self.reject)
+        if frame is None:
             return
+        stamp, rgb = frame
         if self.matcher is None:
             self.process(stamp, [rgb])
             return
@@ -149,10 +144,9 @@ class E2EPolicy(SupervisedDriver):
         self.step()
 
     def diagnostic_values(self) -> dict:
-        ms = np.asarray(self.infer_ms, dtype=np.float64)
         return {'policy': self.policy, 'frames': self.frames,
                 'command': COMMANDS[self.current_command()],
-                'infer_ms_mean': f'{ms.mean():.3f}' if ms.size else 'n/a'}
+                **timing_values(self.infer_ms, stats=('mean',))}
 
 
 def main(args=None):

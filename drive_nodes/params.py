@@ -149,13 +149,17 @@ ROUTE_COMMAND = table(
 # Algorithm 1's constants: it runs once a frame, in fusion (whose published decision the
 # controller acts on), so they are fusion's parameters only.
 _DECISION = (
-    Param('sigma', _CTRL.sigma, 'Lc below this = obstacle avoidance', 0.0, 1.0,
+    Param('sigma', _CTRL.sigma, 'Algorithm 1: Lc below this = obstacle avoidance', 0.0, 1.0,
           dynamic=True),
-    Param('m_eps', _CTRL.m_eps, 'navigation threshold on M_l/M_r', 0.0, 1.0, dynamic=True),
-    Param('avoid_hold', _CTRL.avoid_hold, 'avoid branch keeps its side unless the other '
-          'mean(W2) is larger by more than this', 0.0, 1.0, dynamic=True),
+    Param('m_eps', _CTRL.m_eps, 'Algorithm 1: navigation threshold on M_l/M_r', 0.0, 1.0,
+          dynamic=True),
+    Param('avoid_hold', _CTRL.avoid_hold, 'Algorithm 1: the avoid branch keeps its side '
+          'unless the other mean(W2) is larger by more than this', 0.0, 1.0, dynamic=True),
 )
 
+# Every fusion constant applies live through FusionPipeline.configure (the free-space memory
+# starts afresh when min_wc_rise or min_wc_window change); image_height must equal the
+# camera height, so it is fixed at start-up.
 INDICATOR_FUSION = table(
     Param('image_height', 128, 'height H of the model input the bottom-pixel rows refer to',
           8, 4096),
@@ -167,20 +171,20 @@ INDICATOR_FUSION = table(
           '(centred) in Wc, the window Lc takes its min over', 0.05, 1.0, dynamic=True),
     Param('min_wc_rise', _IND.min_wc_rise, 'the most min(Wc), the free space Lc reads, may '
           'rise per second of frame stamps: one frame that misses a seen obstacle does not '
-          'lift Lc (0 = per-frame)', 0.0, 100.0),
+          'lift Lc (0 = per-frame)', 0.0, 100.0, dynamic=True),
     Param('min_wc_window', _IND.min_wc_window, 'frames (odd) whose median min(Wc) the rise '
           'cap starts from (1 = the last frame; 3: a drop in one frame of three is not '
-          'held)', 1, 15, step=2),
+          'held)', 1, 15, step=2, dynamic=True),
     Param('column_spike', _IND.column_spike, 'a bottom-quarter row in one column more than '
           'this many rows below both neighbours is read as its nearer neighbour (no '
           'obstacle is one column wide at the bumper; 0 = off)', 0, 4096, dynamic=True),
     *_DECISION,
     Param('stamp_tolerance', 0.05, 'max stamp difference (s) between matched camera '
-          'results', 0.0, 1.0),
+          'results', 0.0, 1.0, dynamic=True),
     Param('side_timeout', 0.5, 'a side camera silent this long (s) -> center-only rule',
-          0.05, 10.0),
+          0.05, 10.0, dynamic=True),
     Param('sync_wait', 0.1, 'how long (s) a center frame waits for matching side frames',
-          0.0, 1.0),
+          0.0, 1.0, dynamic=True),
     Param('command_timeout', 2.0, 'route command older than this (s) -> go_forward',
           0.1, 60.0, dynamic=True),
     Param('odom_timeout', 0.5, 'odometry older than this (s) -> assumed_speed', 0.05, 10.0,
@@ -208,7 +212,8 @@ SUPERVISED_DRIVER = table(
     Param('frame_id', 'base_link', 'frame_id of TwistStamped', dynamic=True),
     Param('start_enabled', False, 'drive without waiting for enable'),
     Param('zero_while_disabled', False, 'keep sending zero twists at rate_hz while disabled '
-          'or e-stopped (false: one zero, then cmd_vel is left to other drivers)'),
+          'or e-stopped (false: one zero, then cmd_vel is left to other drivers)',
+          dynamic=True),
     Param('max_stamp_age', 0.0, 'inputs whose frame stamp is older than this (s) on the node '
           'clock -> zero velocity, however late they arrived; 0 = off (stamps on another '
           'clock)', 0.0, 10.0, dynamic=True),

@@ -1,5 +1,6 @@
 """drive_controller alone, as a process: TwistStamped output, start disabled until `enable`,
-/diagnostics, and a zero twist as the last command on shutdown (SIGINT and SIGTERM)."""
+/diagnostics, a zero twist as the last command on shutdown (SIGINT and SIGTERM), and
+parameters changed live through the real parameter service."""
 from __future__ import annotations
 
 import signal
@@ -94,4 +95,53 @@ def test_max_stamp_age_zero_for_old_frames_however_fresh_their_arrival(ros_node,
     got.clear()
     feed(20, 0.0)
     assert got and got[-1].linear.x == pytest.approx(1.0, abs=1e-3), ctrl.output()
+    assert ctrl.stop(signal.SIGINT) == 0
+
+
+def _set(ros_node, client, **values):
+    """One SetParameters call over the real parameter service: [(successful, reason)]."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                            for k, v in values.items()])
+    future = client.call_async(req)
+    assert spin_until(ros_node, future.done, 10.0), 'no answer from the parameter service'
+    return [(r.successful, r.reason) for r in future.result().results]
+
+
+def test_live_parameters_change_the_speed_and_refuse_bad_values(ros_node, start_node):
+    """v_max set through /drive_controller/set_parameters scales cmd_vel at once; a value
+    outside the table's range and a read-only parameter are refused with a reason, and
+    leave the command as it was."""
+    from rcl_interfaces.srv import SetParameters
+
+    ctrl = start_node('drive_controller', '--ros-args', '-p', 'start_enabled:=true',
+                      '-p', 'max_accel:=20.0', '-p', 'max_decel:=50.0',
+                      '-p', 'max_yaw_accel:=100.0')
+    got: list[Twist] = []
+    cmd_sub = ros_node.create_subscription(Twist, 'cmd_vel', got.append, COMMAND_QOS)
+    feed = _Feed(ros_node)
+    client = ros_node.create_client(SetParameters, '/drive_controller/set_parameters')
+    assert spin_until(ros_node, lambda: feed.matched() and matched(cmd_sub)
+                      and client.service_is_ready(), 20.0), ctrl.output()
+    feed(10)
+    assert got[-1].linear.x == pytest.approx(1.0, abs=1e-3)
+    assert got[-1].angular.z == pytest.approx(0.4 * 1.5, abs=1e-3)
+
+    assert _set(ros_node, client, v_max=0.4, max_yaw_rate=0.5) == [(True, ''), (True, '')]
+    got.clear()
+    feed(10)
+    assert got[-1].linear.x == pytest.approx(0.4, abs=1e-3), [m.linear.x for m in got]
+    assert got[-1].angular.z == pytest.approx(0.4 * 0.5, abs=1e-3)
+
+    [(ok, reason)] = _set(ros_node, client, v_max=9.0)
+    assert not ok and 'v_max' in reason and 'range' in reason and '5' in reason, reason
+    [(ok, reason)] = _set(ros_node, client, timeout=2.0)
+    assert not ok and 'read-only' in reason and 'timeout' in reason, reason
+    [(ok, reason)] = _set(ros_node, client, v_max='fast')
+    assert not ok and 'type' in reason, reason
+    got.clear()
+    feed(10)
+    assert got[-1].linear.x == pytest.approx(0.4, abs=1e-3), [m.linear.x for m in got]
     assert ctrl.stop(signal.SIGINT) == 0
