@@ -29,12 +29,6 @@ from multicam_drive import graph
 BOOLS = {'true': True, 'false': False}
 
 
-def _namespace(push: str, own: str) -> str:
-    """``/push/own`` (either may be empty)."""
-    parts = [p.strip('/') for p in (push, own) if p.strip('/')]
-    return '/' + '/'.join(parts) if parts else ''
-
-
 def _nodes(context, *args, **kwargs):
     path = LaunchConfiguration('params_file').perform(context)
     remaps = LaunchConfiguration('remaps_file').perform(context)
@@ -44,17 +38,17 @@ def _nodes(context, *args, **kwargs):
         raise RuntimeError(f'multicam_drive: use_sim_time:={sim_time!r}: must be true or false')
     try:
         cfg = graph.load_robot_config(path, remaps)
-    except graph.ConfigError as exc:
+        # the nodes read the validated copy: a node respawned later gets the values that
+        # were checked, even if the file was edited since
+        ros_file = graph.write_ros_params(cfg, tempfile.mkdtemp(prefix='multicam_drive_'))
+        specs = graph.robot_graph(cfg, ros_file, push, BOOLS[sim_time])
+    except ValueError as exc:           # graph.ConfigError (a file's key) or the namespace
         raise RuntimeError(f'multicam_drive: {exc}') from None
-    # the nodes read the validated copy: a node respawned later gets the values that were
-    # checked, even if the file was edited since
-    ros_file = str(graph.write_ros_params(cfg, tempfile.mkdtemp(prefix='multicam_drive_')))
     return [Node(package='multicam_drive', executable=s.script, name=s.script,
-                 namespace=_namespace(push, s.namespace or ''),
-                 parameters=[*s.params_files, s.params,
-                             {'use_sim_time': BOOLS[sim_time]}],
+                 namespace='/' + s.namespace if s.namespace else '',
+                 parameters=[*s.params_files, s.params],
                  remappings=s.remaps, output='screen', emulate_tty=True)
-            for s in graph.robot_graph(cfg, ros_file)]
+            for s in specs]
 
 
 def generate_launch_description():

@@ -293,6 +293,22 @@ def test_up_dry_run_prints_the_exact_processes(tmp_path, capsys):
     assert any('route_command: off' in line for line in out)
 
 
+def test_up_dry_run_with_a_namespace_and_sim_time(tmp_path, capsys):
+    assert main(['up', '--params', str(ROBOT_YAML), '--dry-run', '--namespace', '/robot1',
+                 '--use-sim-time', '--run-dir', str(tmp_path)]) == 0
+    cmds = [ln for ln in capsys.readouterr().out.splitlines() if not ln.startswith('#')]
+    assert cmds[0].startswith(f'left/camera_ingest: {Path(sys.executable).parent}/camera_ingest '
+                              '--ros-args -r __ns:=/robot1/left ')
+    assert ' -r __ns:=/robot1 ' in cmds[3]
+    assert cmds[3].endswith('-p role:=all -p use_sim_time:=true')
+    assert all('-p use_sim_time:=true' in c for c in cmds)
+    run = tmp_path / 'bad'
+    assert main(['up', '--params', str(ROBOT_YAML), '--namespace', '2robots',
+                 '--run-dir', str(run)]) == 2
+    assert "error: namespace '2robots': ROS names" in capsys.readouterr().err
+    assert not run.exists()
+
+
 def test_up_bad_params_file_exits_non_zero_naming_the_key(tmp_path, capsys):
     f = tmp_path / 'robot.yaml'
     f.write_text(ROBOT_YAML.read_text().replace('v_max: 0.5', 'v_max: -1.0'))
@@ -346,7 +362,8 @@ def test_launch_file_starts_the_same_graph_as_up(monkeypatch, tmp_path):
     assert [(n.kwargs['executable'], n.kwargs['namespace'], n.kwargs['remappings'])
             for n in nodes] == [(s.script, '/' + s.namespace if s.namespace else '', s.remaps)
                                 for s in expected]
-    assert nodes[3].kwargs['parameters'][1:] == [{'role': 'all'}, {'use_sim_time': False}]
+    assert nodes[3].kwargs['parameters'][1:] == [{'role': 'all'}]
+    assert all('use_sim_time' not in n.kwargs['parameters'][-1] for n in nodes)
     ros_file = Path(nodes[0].kwargs['parameters'][0])
     assert 'v_max: 0.5' in ros_file.read_text()
     # namespace:= goes in front of each node's own; use_sim_time:= reaches every node
@@ -359,9 +376,12 @@ def test_launch_file_starts_the_same_graph_as_up(monkeypatch, tmp_path):
         '/robot1']
     assert [n.kwargs['executable'] for n in pushed][3:] == [
         'perception', 'route_command', 'indicator_fusion', 'drive_controller']
-    assert all(n.kwargs['parameters'][-1] == {'use_sim_time': True} for n in pushed)
+    assert all(n.kwargs['parameters'][-1]['use_sim_time'] is True for n in pushed)
+    assert pushed[3].kwargs['parameters'][-1] == {'role': 'all', 'use_sim_time': True}
     with pytest.raises(RuntimeError, match="use_sim_time:='yes please': must be true or false"):
         opaque.kwargs['function']({**defaults, 'use_sim_time': 'yes please'})
+    with pytest.raises(RuntimeError, match="namespace 'robot 1': ROS names are letters"):
+        opaque.kwargs['function']({**defaults, 'namespace': 'robot 1'})
     bad = tmp_path / 'bad.yaml'
     bad.write_text('drive_controller:\n  ros__parameters:\n    v_max: 99.0\n')
     with pytest.raises(RuntimeError, match='v_max: 99.0 is outside'):

@@ -4,6 +4,7 @@ starts. Used by ``multicam-drive demo`` (:func:`sim_graph`), ``multicam-drive ev
 :func:`robot_graph` on a params file), so they always start the same graph."""
 from __future__ import annotations
 
+import re
 import shlex
 import sys
 from dataclasses import dataclass, field
@@ -59,6 +60,7 @@ ENUMS: dict[tuple[str, str], tuple[str, ...]] = {
     ('e2e_policy', 'policy'): e2e.POLICIES,
 }
 COMMON_PARAMS = ('use_sim_time', 'start_type_description_service')  # every rclpy node
+NAMESPACE_RE = re.compile(r'[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*')
 
 
 class ConfigError(ValueError):
@@ -391,17 +393,27 @@ def write_ros_params(cfg: RobotConfig, directory: str | Path) -> Path:
     return out
 
 
-def robot_graph(cfg: RobotConfig, ros_params_file: str | Path) -> list[NodeSpec]:
+def robot_graph(cfg: RobotConfig, ros_params_file: str | Path, namespace: str = '',
+                use_sim_time: bool = False) -> list[NodeSpec]:
     """The real-robot processes of ``ROBOT_PROCESSES`` with the remaps file's remaps;
-    route_command only when that file names a route_map source."""
+    route_command only when that file names a route_map source. ``namespace`` goes in front
+    of every node's own (``robot1`` -> ``/robot1/left/camera_ingest``, ``/robot1/perception``);
+    ``use_sim_time`` sets that parameter on every node."""
+    push = namespace.strip('/')
+    if push and not NAMESPACE_RE.fullmatch(push):
+        raise ValueError(f'namespace {namespace!r}: ROS names are letters, digits and _ '
+                         'between /, not starting with a digit')
     specs = []
-    for proc, (script, ns) in ROBOT_PROCESSES.items():
+    for proc, (script, own) in ROBOT_PROCESSES.items():
         if proc in OPTIONAL_PROCESSES and not cfg.route_map_source:
             continue
+        ns = '/'.join(n for n in (push, own) if n)
         # perception (role all) subscribes <cam>/image relative to its namespace, where
         # camera_ingest in namespace <cam> publishes image: no remap, so a namespace pushed in
         # front of the whole graph (the launch file's namespace:=) keeps them connected
         params = {'role': 'all'} if script == 'perception' else {}
+        if use_sim_time:
+            params['use_sim_time'] = True
         remaps = list(cfg.remaps.get(proc, {}).items())
         specs.append(NodeSpec(proc, script, ns, params, remaps, [str(ros_params_file)]))
     return specs

@@ -33,10 +33,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--remaps', default=None, metavar='FILE',
                         help='topic remaps file, {process: {from: to}} (default: the shipped '
                         'config/robot_remaps.yaml)')
+    parser.add_argument('--namespace', default='', metavar='NS',
+                        help='namespace in front of every node (/NS/left/camera_ingest, '
+                        '/NS/perception, ...)')
+    parser.add_argument('--use-sim-time', action='store_true',
+                        help='every node on /clock (a bag played with --clock, a simulator)')
     parser.add_argument('--dry-run', action='store_true',
                         help='print the processes it would start, start nothing')
     parser.add_argument('--run-dir', default=None, help='where the nodes\' params file copy '
                         'and logs go (default: a new folder under the temp dir)')
+    parser.add_argument('--view', action='store_true', help='also start live_view: watch it '
+                        'drive in Foxglove at ws://HOST:PORT (docs/live_view.md)')
+    parser.add_argument('--view-host', default='127.0.0.1', help='live view address '
+                        '(default 127.0.0.1: this computer only)')
+    parser.add_argument('--view-port', type=int, default=8765, help='live view port '
+                        '(default 8765)')
 
 
 def up_env() -> dict:
@@ -72,12 +83,27 @@ def _missing_model(cfg: graph.RobotConfig) -> str | None:
     return None
 
 
+def _live_view(args: argparse.Namespace, ros_file: Path) -> graph.NodeSpec:
+    """The live_view process beside the robot graph, in its namespace, with its params file
+    (a ``live_view:`` section there configures it)."""
+    from multicam_drive.graph.specs import live_view_spec
+
+    spec = live_view_spec(args.view_host, args.view_port)
+    spec.namespace = args.namespace.strip('/')
+    if args.use_sim_time:
+        spec.params['use_sim_time'] = True
+    spec.params_files = [str(ros_file)]
+    return spec
+
+
 def run(args: argparse.Namespace) -> int:
     """Validate, then start (or print) the graph; 0 on Ctrl-C, 1 if a node dies."""
     path = Path(args.params) if args.params else graph.config_path('robot.yaml')
     try:
         cfg = graph.load_robot_config(path, args.remaps)
-    except graph.ConfigError as exc:
+        # robot_graph refuses a bad --namespace: asked before the run dir is written
+        graph.robot_graph(cfg, path, args.namespace)
+    except ValueError as exc:           # graph.ConfigError (a file's key) or the namespace
         print(f'error: {exc}', file=sys.stderr)
         return 2
     missing_model = _missing_model(cfg)
@@ -87,7 +113,9 @@ def run(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir) if args.run_dir else \
         Path(tempfile.mkdtemp(prefix='multicam_drive_up_'))
     ros_file = graph.write_ros_params(cfg, run_dir)
-    specs = graph.robot_graph(cfg, ros_file)
+    specs = graph.robot_graph(cfg, ros_file, args.namespace, args.use_sim_time)
+    if args.view:
+        specs.append(_live_view(args, ros_file))
     env = up_env()
     bin_dir = node_scripts_dir()
     missing = [s for s in specs if not (bin_dir / s.script).exists()]
