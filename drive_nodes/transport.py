@@ -1,0 +1,163 @@
+"""How camera frames cross between processes: the camera subscriptions and the Fast DDS
+profile every node loads.
+
+Fast DDS sends a message larger than its shared-memory segment (512 KB by default) or a UDP
+datagram (64 KB) in fragments. A 640x480 rgb8 frame is 900 KB, a 1920x1080 one 6.2 MB; a
+best-effort reader that misses one fragment loses the whole frame, and at 30 Hz between
+processes it misses most (docs/transport.md has the measured table). Two measures, one per
+side of the connection:
+
+* **Subscriber side** (works with any camera driver, whatever its process loads): the camera
+  subscriptions are RELIABLE with depth 1 (:data:`multicam_drive.drive_nodes.qos.CAMERA_SUB_QOS`).
+  A lost fragment is resent, and the depth-1 reader history still holds only the newest
+  frame: a busy node skips the frames that arrived while it worked (never a queue), and
+  nothing is lost in transport. A driver that publishes best effort (sensor-data QoS) is
+  incompatible with a reliable reader, so :class:`CameraSubscription` switches to best effort
+  for it once and says why in one log line. The standard ROS ``qos_overrides`` parameters
+  choose the reliability explicitly, e.g.
+  ``-p qos_overrides./left/image_raw.subscription.reliability:=best_effort``.
+* **Publisher side** (our own processes): :func:`apply_profile` points Fast DDS at
+  ``config/fastdds_large_frames.xml`` (a 64 MB shared-memory segment, so a frame travels
+  whole) unless the user chose a profile file. The segment belongs to the writer, so this
+  helps what our processes publish (the simulator's cameras, a camera_ingest set to a large
+  output size, bag playback started by our tools) and any driver the user starts with the
+  same file exported; it cannot reach a driver in a process of its own.
+
+:class:`CameraSubscription` counts the frames DDS reports lost (``lost``) so the nodes can
+put them in /diagnostics: with a reliable reader the count stays 0.
+"""
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable, MutableMapping
+from pathlib import Path
+
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.node import Node
+from rclpy.qos import QoSPolicyKind, QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
+
+from multicam_drive.drive_nodes.qos import CAMERA_SUB_QOS
+
+#: Fast DDS reads the first of these that is set (the older name first, as rmw_fastrtps does)
+PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+PROFILE_FILE = 'fastdds_large_frames.xml'
+#: the RMWs that read a Fast DDS profile (an empty RMW_IMPLEMENTATION is Jazzy's default,
+#: rmw_fastrtps_cpp)
+FASTDDS_RMWS = ('', 'rmw_fastrtps_cpp', 'rmw_fastrtps_dynamic_cpp')
+
+
+def profile_path(name: str = PROFILE_FILE) -> Path:
+    """The shipped Fast DDS profile: the source tree's ``config/`` (editable install), the
+    ament index's ``share/multicam_drive/config/`` (colcon), else ``<prefix>/share/...``
+    (pip install)."""
+    here = Path(__file__).resolve().parents[1] / 'config' / name
+    if here.is_file():
+        return here
+    if os.environ.get('AMENT_PREFIX_PATH'):
+        try:
+            from ament_index_python.packages import get_package_share_directory
+
+            shared = Path(get_package_share_directory('multicam_drive')) / 'config' / name
+            if shared.is_file():
+                return shared
+        except (LookupError, OSError, ValueError):
+            pass
+    return Path(sys.prefix) / 'share' / 'multicam_drive' / 'config' / name
+
+
+def profile_env(env: MutableMapping[str, str] | None = None) -> dict[str, str]:
+    """The variables that make Fast DDS load the shipped profile in a process started with
+    ``env`` (default: this one's): none when the user chose a profile file (either variable
+    set, even to an empty string, which means "Fast DDS defaults"), another RMW is selected,
+    or the file is missing."""
+    env = os.environ if env is None else env
+    if any(v in env for v in PROFILE_VARS):
+        return {}
+    if env.get('RMW_IMPLEMENTATION', '') not in FASTDDS_RMWS:
+        return {}
+    path = profile_path()
+    return {PROFILE_VARS[0]: str(path)} if path.is_file() else {}
+
+
+def apply_profile(env: MutableMapping[str, str] | None = None) -> dict[str, str]:
+    """Add :func:`profile_env` to ``env`` (default ``os.environ``, before ``rclpy.init``: Fast
+    DDS reads the variable when the first participant is created); return what was added."""
+    env = os.environ if env is None else env
+    added = profile_env(env)
+    env.update(added)
+    return added
+
+
+def _reliability_name(qos: QoSProfile) -> str:
+    return 'reliable' if qos.reliability == ReliabilityPolicy.RELIABLE else 'best_effort'
+
+
+class CameraSubscription:
+    """One camera subscription (``CAMERA_SUB_QOS``, overridable with ``qos_overrides``) that
+    counts the frames DDS reports lost and falls back to best effort, once, for a publisher
+    that only offers best effort.
+
+    ``callback`` is passed to rclpy unchanged (a two-argument callback gets the message info).
+    """
+
+    def __init__(self, node: Node, msg_type, topic: str, callback: Callable,
+                 qos: QoSProfile = CAMERA_SUB_QOS):
+        self.node = node
+        self.msg_type = msg_type
+        self.topic = topic
+        self.callback = callback
+        #: frames DDS reported lost (fragments missing, or dropped by the writer first)
+        self.lost = 0
+        self._switch_timer = None
+        self.subscription = node.create_subscription(
+            msg_type, topic, callback, qos, event_callbacks=self._events(),
+            qos_overriding_options=QoSOverridingOptions.with_default_policies())
+        self.qos = self.subscription.qos_profile
+
+    @property
+    def reliability(self) -> str:
+        """'reliable' or 'best_effort': what the subscription requests now."""
+        return _reliability_name(self.qos)
+
+    def _events(self) -> SubscriptionEventCallbacks:
+        # use_default_callbacks=False: rclpy's own incompatible-QoS warning would repeat
+        # ours, without what to do about it
+        return SubscriptionEventCallbacks(message_lost=self._on_lost,
+                                          incompatible_qos=self._on_incompatible,
+                                          use_default_callbacks=False)
+
+    def _on_lost(self, info) -> None:
+        self.lost += int(info.total_count_change)
+
+    def _on_incompatible(self, info) -> None:
+        if (info.last_policy_kind != QoSPolicyKind.RELIABILITY
+                or self.qos.reliability != ReliabilityPolicy.RELIABLE):
+            self.node.get_logger().error(
+                f'{self.subscription.topic_name}: a publisher offers QoS incompatible with '
+                f'this subscription ({info.last_policy_kind.name}); nothing from it is '
+                'received')
+            return
+        if self._switch_timer is None:
+            # not from inside the subscription's own event handler: the executor is still
+            # using it; a timer runs the switch next
+            self._switch_timer = self.node.create_timer(0.0, self._fall_back)
+
+    def _fall_back(self) -> None:
+        self.node.destroy_timer(self._switch_timer)
+        name = self.subscription.topic_name
+        qos = QoSProfile(history=self.qos.history, depth=self.qos.depth,
+                         reliability=ReliabilityPolicy.BEST_EFFORT,
+                         durability=self.qos.durability)
+        self.node.destroy_subscription(self.subscription)
+        # no qos_overriding_options again: their parameters are declared already
+        self.subscription = self.node.create_subscription(
+            self.msg_type, self.topic, self.callback, qos, event_callbacks=self._events())
+        self.qos = self.subscription.qos_profile
+        self.node.get_logger().warning(
+            f'{name}: the publisher offers best effort only, so this subscription is best '
+            'effort now; frames larger than one Fast DDS fragment are then often lost '
+            "(docs/transport.md). Make the driver's image publisher reliable, or start the "
+            'driver with FASTRTPS_DEFAULT_PROFILES_FILE set to the shipped '
+            f'{PROFILE_FILE}')
