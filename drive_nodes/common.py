@@ -38,6 +38,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from multicam_drive.drive_nodes.params import Param, Table, by_name
+from multicam_drive.drive_nodes.transport import apply_profile
 from multicam_drive.msg_bridges import BridgeError
 
 
@@ -229,6 +230,9 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
     if {'-h', '--help'} & set(user_args):
         print(help_text or 'usage: <node> [--ros-args -p name:=value -r from:=to ...]')
         raise SystemExit(0)
+    # the shipped Fast DDS profile (whole frames over shared memory) unless the user chose
+    # one; read when rclpy.init creates the participant
+    apply_profile()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGTERM, _raise_interrupt)
     node = None

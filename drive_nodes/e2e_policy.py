@@ -41,7 +41,8 @@ from multicam_drive.core.sources import TripleMatcher
 from multicam_drive.drive_nodes.common import run_node
 from multicam_drive.drive_nodes.drive_controller import SupervisedDriver, _final_zero
 from multicam_drive.drive_nodes.params import E2E_POLICY
-from multicam_drive.drive_nodes.qos import CAMERA_SUB_QOS, COMMAND_QOS
+from multicam_drive.drive_nodes.qos import COMMAND_QOS
+from multicam_drive.drive_nodes.transport import CameraSubscription
 from multicam_drive.models.errors import ModelFileError
 from multicam_drive.models.runtime import PolicyRuntime, default_policy_path
 from multicam_drive.msg_bridges.image import image_to_rgb8
@@ -68,9 +69,9 @@ class E2EPolicy(SupervisedDriver):
         cams = self.spec.cameras
         self.matcher = (TripleMatcher(cams, int(round(p.stamp_tolerance * NS)))
                         if len(cams) > 1 else None)
-        for cam in cams:
-            self.create_subscription(Image, e2e.CAMERA_TOPICS[cam], partial(self.on_image, cam),
-                                     CAMERA_SUB_QOS)
+        # qos.CAMERA_SUB_QOS: newest frame only, whole (drive_nodes.transport)
+        self.camera_subs = [CameraSubscription(self, Image, e2e.CAMERA_TOPICS[cam],
+                                               partial(self.on_image, cam)) for cam in cams]
         self.create_subscription(JointState, 'command', self.on_command, COMMAND_QOS)
         self.get_logger().info(f'{self.policy} on {", ".join(e2e.CAMERA_TOPICS[c] for c in cams)}'
                                f': {self.runtime.path}')
@@ -145,6 +146,7 @@ class E2EPolicy(SupervisedDriver):
 
     def diagnostic_values(self) -> dict:
         return {'policy': self.policy, 'frames': self.frames,
+                'lost_in_transport': sum(c.lost for c in self.camera_subs),
                 'command': COMMANDS[self.current_command()],
                 **timing_values(self.infer_ms, stats=('mean',))}
 
