@@ -146,11 +146,15 @@ def test_estop_wins_and_wrong_model_exits_2(ros_node, tiny_pilotnet, tmp_path):
         rig.frames(3)
         assert rig.cmds[-1][1] > 0.5
         assert spin_until(ros_node, lambda: estop.get_subscription_count() > 0, 10.0)
+        n = len(rig.cmds)
         estop.publish(Bool(data=True))
+        spin_until(ros_node, lambda: len(rig.cmds) > n, 2.0)
         spin_until(ros_node, lambda: False, 0.3)
+        assert [c[1:] for c in rig.cmds[n:]] == [(0.0, 0.0)]   # one zero at once
         n = len(rig.cmds)
         rig.frames(3)
-        assert len(rig.cmds) > n and all(c[1:] == (0.0, 0.0) for c in rig.cmds[n:])
+        # e-stopped, frames drive nothing and send nothing: cmd_vel is left to other drivers
+        assert len(rig.cmds) == n, rig.cmds[n:]
     finally:
         proc.stop()
     # a model of another policy: one line naming the file, exit 2
