@@ -15,10 +15,11 @@ Publishes:
                                         decision (branch, side, steering, velocity scale)
                                         and its ratios (multicam_drive.msg_bridges.results)
   /diagnostics  diagnostic_msgs/DiagnosticArray
-Parameters: image_height, alpha, beta, gamma, center_window, min_wc_rise, min_wc_window,
-  column_spike, sigma, m_eps, avoid_hold, stamp_tolerance, side_timeout, sync_wait,
-  command_timeout, odom_timeout, assumed_speed, rig_file and use_tf (the rig, as for
-  perception: drive_nodes.rig_source) (see --ros-args -p name:=value).
+Parameters (multicam_drive.drive_nodes.params.INDICATOR_FUSION): image_height, alpha, beta,
+  gamma, center_window, min_wc_rise, min_wc_window, column_spike, sigma, m_eps, avoid_hold,
+  stamp_tolerance, side_timeout, sync_wait, command_timeout, odom_timeout, assumed_speed,
+  rig_file and use_tf (the rig, as for perception: drive_nodes.rig_source). All but
+  image_height and the rig may change while running (the next frame uses them).
 
 The per-frame logic is multicam_drive.core.fusion.FusionPipeline; this node feeds it and
 publishes its steps. A side camera silent for longer than side_timeout makes fusion fall
@@ -30,28 +31,24 @@ reset) does too.
 """
 from __future__ import annotations
 
+from dataclasses import fields
 from functools import partial
 
-from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image, JointState
 
 from multicam_drive.core.camera import CAMERA_NAMES
 from multicam_drive.core.controller import ControllerParams
+from multicam_drive.core.diagnostics import ERROR, OK, WARN, Status, age_text
 from multicam_drive.core.fusion import NS, SIDES, FrameRejected, FusionConfig, FusionPipeline
 from multicam_drive.core.indicators import IndicatorParams
-from multicam_drive.drive_nodes.common import COMMAND_QOS, RESULT_QOS, FaultLog, declare, run_node
-from multicam_drive.drive_nodes.qos import SENSOR_QOS
+from multicam_drive.drive_nodes.common import FaultLog, Params, declare_params, run_node
+from multicam_drive.drive_nodes.diagnostics import Updater
+from multicam_drive.drive_nodes.params import INDICATOR_FUSION, by_name
+from multicam_drive.drive_nodes.qos import COMMAND_QOS, QUEUED_QOS, RESULT_QOS, SENSOR_QOS
 from multicam_drive.drive_nodes.rig_source import RigSource
-from multicam_drive.msg_bridges import BridgeError
-from multicam_drive.msg_bridges.control import (
-    DIAG_ERROR,
-    DIAG_OK,
-    DIAG_WARN,
-    diagnostics_msg,
-    odom_to_speed,
-)
+from multicam_drive.msg_bridges.control import odom_to_speed
 from multicam_drive.msg_bridges.results import (
     indicators_to_msg,
     make_header,
@@ -62,73 +59,35 @@ from multicam_drive.msg_bridges.results import (
 )
 
 
+def fusion_config(p: Params) -> FusionConfig:
+    """The pipeline's configuration from the node's parameter values (the table's names
+    are the dataclasses' field names)."""
+    names = by_name(INDICATOR_FUSION)
+
+    def pick(cls):
+        return cls(**{f.name: getattr(p, f.name) for f in fields(cls) if f.name in names})
+
+    return FusionConfig(**{
+        f.name: getattr(p, f.name) for f in fields(FusionConfig) if f.name in names},
+        indicators=pick(IndicatorParams), controller=pick(ControllerParams))
+
+
 class IndicatorFusion(Node):
     def __init__(self):
         super().__init__('indicator_fusion')
-        self.height = declare(self, 'image_height', 128, 'height H of the model input the '
-                              'bottom-pixel rows refer to', 8, 4096)
-        iparams = IndicatorParams(
-            alpha=declare(self, 'alpha', 20.0, 'sigmoid gain of the safety indicators',
-                          0.1, 200.0),
-            beta=declare(self, 'beta', 0.25, 'longitudinal free-space threshold', 0.0, 1.0),
-            gamma=declare(self, 'gamma', 0.15, 'lateral free-space threshold', 0.0, 1.0),
-            center_window=declare(self, 'center_window', 1.0,
-                                  'fraction of the center camera\'s columns (centred) in Wc, '
-                                  'the window Lc takes its min over (METHOD.md: 0.5)',
-                                  0.05, 1.0),
-            min_wc_rise=declare(self, 'min_wc_rise', 1.0,
-                                'the most min(Wc), the free space Lc reads, may rise per '
-                                'second of frame stamps: one frame that misses a seen '
-                                'obstacle does not lift Lc (0 = per-frame, METHOD.md)',
-                                0.0, 100.0),
-            min_wc_window=declare(self, 'min_wc_window', 1,
-                                  'frames (odd) whose median min(Wc) the rise cap starts '
-                                  'from (1 = the last frame; 3: a drop in one frame of three '
-                                  'is not held)', 1, 15, step=2),
-            column_spike=declare(self, 'column_spike', 20,
-                                 'a bottom-quarter row in one column more than this many rows '
-                                 'below both neighbours is read as its nearer neighbour (no '
-                                 'obstacle is one column wide at the bumper; 0 = off, '
-                                 'METHOD.md)', 0, 4096))
-        cparams = ControllerParams(
-            sigma=declare(self, 'sigma', 0.5, 'Algorithm 1: Lc below this = obstacle '
-                          'avoidance', 0.0, 1.0),
-            m_eps=declare(self, 'm_eps', 0.1, 'Algorithm 1: navigation threshold on '
-                          'M_l/M_r', 0.0, 1.0),
-            avoid_hold=declare(self, 'avoid_hold', 0.1,
-                               'Algorithm 1: the avoid branch keeps its side unless the other '
-                               'mean(W2) is larger by more than this', 0.0, 1.0))
-        tol = declare(self, 'stamp_tolerance', 0.05, 'max stamp difference (s) between '
-                      'matched camera results', 0.0, 1.0)
-        side_timeout = declare(self, 'side_timeout', 0.5, 'a side camera silent this long '
-                               '(s) -> center-only rule', 0.05, 10.0)
-        wait = declare(self, 'sync_wait', 0.1, 'how long (s) a center frame waits for matching '
-                       'side frames', 0.0, 1.0)
-        command_timeout = declare(self, 'command_timeout', 2.0, 'route command older than '
-                                  'this (s) -> go_forward', 0.1, 60.0)
-        odom_timeout = declare(self, 'odom_timeout', 0.5, 'odometry older than this (s) '
-                               '-> assumed_speed', 0.05, 10.0)
-        assumed_speed = declare(self, 'assumed_speed', 1.0, 'forward speed (m/s) used '
-                                'without fresh odometry (high = cautious)', 0.0, 10.0)
-        rig_file = declare(self, 'rig_file', '', "rig YAML (docs/rig.md): the cameras' "
-                           'frames, extrinsics and intrinsics; empty = tf (when tf2_ros is '
-                           'importable) or the simulated rig', read_only=True)
-        use_tf = declare(self, 'use_tf', True, "read each camera's extrinsics from tf (base "
-                         'frame -> optical frame) when tf2_ros is importable', read_only=True)
-        self.pipeline = FusionPipeline(FusionConfig(
-            image_height=self.height, indicators=iparams, controller=cparams,
-            stamp_tolerance=tol, side_timeout=side_timeout, sync_wait=wait,
-            command_timeout=command_timeout, odom_timeout=odom_timeout,
-            assumed_speed=assumed_speed))
+        self.p = p = declare_params(
+            self, INDICATOR_FUSION,
+            on_change=lambda changed: self.pipeline.configure(fusion_config(self.p)))
+        self.height = p.image_height
+        self.pipeline = FusionPipeline(fusion_config(p))
         self.faults = FaultLog(self)
-        self.rig = RigSource(self, CAMERA_NAMES, 160, self.height, self.faults, rig_file,
-                             use_tf)
+        self.rig = RigSource(self, CAMERA_NAMES, 160, self.height, self.faults, p.rig_file,
+                             p.use_tf)
 
         self.pub = self.create_publisher(JointState, 'indicators', RESULT_QOS)
         for cam in CAMERA_NAMES:
             self.create_subscription(CameraInfo, f'{cam}/camera_info',
                                      partial(self.rig.on_camera_info, cam), SENSOR_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(Image, 'center/bottom_pixels', self.on_center_rows, RESULT_QOS)
         self.create_subscription(JointState, 'center/steering', self.on_steering, RESULT_QOS)
         for side in SIDES:
@@ -137,20 +96,18 @@ class IndicatorFusion(Node):
             self.create_subscription(JointState, f'{side}/intersection',
                                      partial(self.on_side_prob, side), RESULT_QOS)
         self.create_subscription(JointState, 'command', self.on_command, COMMAND_QOS)
-        self.create_subscription(Odometry, 'odom', self.on_odom, 10)
+        self.create_subscription(Odometry, 'odom', self.on_odom, QUEUED_QOS)
         self.create_timer(0.02, self.try_publish)
-        self.create_timer(1.0, self.publish_diagnostics)
+        self.diagnostics = Updater(self, self.health, faults=self.faults)
 
     def now(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def _guard(self, fn, msg) -> None:
-        try:
-            fn(msg)
-        except BridgeError as exc:
-            self.faults.report(exc.kind, str(exc))
-            return
-        self.try_publish()
+    def _accept(self, take, msg) -> None:
+        """One input through the guard (``take`` returns True once it is in); an accepted
+        input may complete a frame."""
+        if self.faults.guard(take, msg):
+            self.try_publish()
 
     def _jumped(self, jump_ns: int | None) -> None:
         if jump_ns is not None:
@@ -164,47 +121,42 @@ class IndicatorFusion(Node):
             self.pipeline.cameras = self.rig.models(rows.shape[-1])
             self._jumped(self.pipeline.add_center_rows(stamp.ns, stamp.frame_id, rows,
                                                        self.now()))
-        self._guard(take, msg)
+            return True
+        self._accept(take, msg)
 
     def on_steering(self, msg: JointState) -> None:
         def take(m):
             stamp, s = msg_to_steering(m)
             self._jumped(self.pipeline.add_center_steering(stamp.ns, s, self.now()))
-        self._guard(take, msg)
+            return True
+        self._accept(take, msg)
 
     def on_side_rows(self, side: str, msg: Image) -> None:
         def take(m):
             stamp, rows = msg_to_bottom_pixels(m, self.height)
             self.pipeline.add_side_rows(side, stamp.ns, rows, self.now())
-        self._guard(take, msg)
+            return True
+        self._accept(take, msg)
 
     def on_side_prob(self, side: str, msg: JointState) -> None:
         def take(m):
             stamp, p = msg_to_intersection(m)
             self.pipeline.add_side_probability(side, stamp.ns, p, self.now())
-        self._guard(take, msg)
+            return True
+        self._accept(take, msg)
 
     def on_command(self, msg: JointState) -> None:
-        try:
-            _, cmd, _ = msg_to_command(msg)
-        except BridgeError as exc:
-            self.faults.report(exc.kind, str(exc))
-            return
-        self.pipeline.set_command(cmd, self.now())
+        got = self.faults.guard(msg_to_command, msg)
+        if got is not None:
+            self.pipeline.set_command(got[1], self.now())
 
     def on_odom(self, msg: Odometry) -> None:
-        try:
-            stamp, speed = odom_to_speed(msg)
-            self.pipeline.add_odom(stamp.ns, speed, self.now())
-        except BridgeError as exc:
-            self.faults.report(exc.kind, str(exc))
+        got = self.faults.guard(odom_to_speed, msg)
+        if got is not None:
+            self.pipeline.add_odom(got[0].ns, got[1], self.now())
 
     def try_publish(self) -> None:
-        try:
-            step = self.pipeline.step(self.now())
-        except FrameRejected as exc:
-            self.faults.report(exc.kind, str(exc))
-            return
+        step = self.faults.guard(self.pipeline.step, self.now(), also=(FrameRejected,))
         if step is None:
             return
         if step.center_only_changed and step.center_only:
@@ -216,23 +168,19 @@ class IndicatorFusion(Node):
         self.pub.publish(indicators_to_msg(step.indicators, step.decision, make_header(
             step.frame.stamp, step.frame.frame_id)))
 
-    def publish_diagnostics(self) -> None:
-        now = self.now()
+    def health(self) -> Status:
         p = self.pipeline
-        age = None if p.last_fused_rx is None else (now - p.last_fused_rx) / NS
+        age = None if p.last_fused_rx is None else (self.now() - p.last_fused_rx) / NS
         if age is None or age > p.config.side_timeout:
-            level, text = DIAG_ERROR, 'no center-camera frames: nothing fused'
+            level, text = ERROR, 'no center-camera frames: nothing fused'
         elif p.center_only:
-            level, text = DIAG_WARN, 'side camera missing: center-only rule'
+            level, text = WARN, 'side camera missing: center-only rule'
         else:
-            level, text = DIAG_OK, 'fusing three cameras'
-        values = {'frames_fused': p.fused, 'center_only': int(p.center_only),
-                  'last_fused_age_s': 'never' if age is None else f'{age:.3f}',
-                  'approximate_matches': p.matcher.approximate_count,
-                  'stamp_jumps': p.stamp_jumps,
-                  **{f'rejected_{k}': n for k, n in self.faults.counts.items()}}
-        self.diag_pub.publish(diagnostics_msg(self.get_fully_qualified_name(), level, text,
-                                              values, make_header(now)))
+            level, text = OK, 'fusing three cameras'
+        return Status(level, text, {
+            'frames_fused': p.fused, 'center_only': int(p.center_only),
+            'last_fused_age_s': age_text(age), 'approximate_matches': p.matcher.approximate_count,
+            'stamp_jumps': p.stamp_jumps})
 
 
 def main(args=None):
