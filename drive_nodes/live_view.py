@@ -1,0 +1,152 @@
+"""live_view: the driving graph in Foxglove (or Lichtblick) while it drives.
+
+A Foxglove WebSocket server (the Foxglove SDK) on ``host``:``port`` (127.0.0.1:8765; any
+other host logs a warning: everyone who reaches it sees the cameras). Open
+``ws://127.0.0.1:8765`` in Foxglove and import docs/foxglove/layout.json (docs/live_view.md).
+
+Subscribes (relative names, remap freely), each only while a client subscribes to a channel
+made from it (nothing is received or converted otherwise: the graph pays nothing without a
+viewer), newest message only:
+  left|center|right/image           sensor_msgs/Image (perception's input)
+  left|center|right/bottom_pixels   sensor_msgs/Image 32FC1 (the line drawn on the image)
+  center/steering, left|right/intersection   sensor_msgs/JointState (the overlay text)
+  left|center|right/scan            sensor_msgs/LaserScan (scan_from_rows:=false)
+  indicators, command               sensor_msgs/JointState
+  cmd_vel                           geometry_msgs/Twist (TwistStamped with stamped:=true)
+  odom, plan                        nav_msgs/Odometry, nav_msgs/Path
+  route_map, top_down               sensor_msgs/Image
+  /diagnostics                      diagnostic_msgs/DiagnosticArray
+  events, episode_metrics           std_msgs/String JSON (the simulator)
+Channels (multicam_drive.core.live_view.CHANNELS): /<cam>/image, /<cam>/annotations,
+  /<cam>/scan, /indicators, /decision, /command, /cmd_vel, /odom, /tf, /path, /plan,
+  /route_map, /top_down, /diagnostics, /events, /episode_metrics.
+Publishes: /diagnostics (clients, subscribed topics, messages sent).
+Parameters (multicam_drive.drive_nodes.params.LIVE_VIEW): host, port, image_height,
+  max_rate_hz (dynamic), scan_from_rows, range_max, scan_frame, stamped, mcap.
+
+A port in use: one error line, exit status 2. Bad messages are skipped with one throttled
+log line per kind of fault.
+"""
+from __future__ import annotations
+
+from functools import partial
+
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+
+from multicam_drive.core.diagnostics import OK, WARN, Status
+from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
+from multicam_drive.drive_nodes.diagnostics import Updater
+from multicam_drive.drive_nodes.params import LIVE_VIEW
+from multicam_drive.drive_nodes.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
+from multicam_drive.drive_nodes.transport import CameraSubscription
+from multicam_drive.tools import foxglove_view as fv
+
+# How often the node compares what clients subscribe to with its ROS subscriptions (wall
+# seconds): a new viewer sees data within this, and it never runs on the data path.
+SYNC_PERIOD_S = 0.25
+# Images ('frame') go through CameraSubscription (newest frame only, reliable so a frame of
+# many fragments arrives whole, best effort for a driver that offers nothing else); the
+# scans are best-effort writers (SENSOR_QOS); results and commands the newest one, reliable;
+# latched topics (the plan, the episode metrics) transient local, so a late viewer gets them.
+QOS = {'scan': SENSOR_QOS, 'state': COMMAND_QOS, 'latched': LATCHED_QOS}
+
+
+class ServerError(RuntimeError):
+    """The WebSocket server could not start (port in use, bad host)."""
+
+
+class Clients:
+    """The Foxglove server's listener: which clients subscribe to something (for
+    /diagnostics; the subscriptions themselves are read from the channels)."""
+
+    def __init__(self):
+        self.subscriptions: dict[int, int] = {}
+
+    def on_subscribe(self, client, channel) -> None:
+        self.subscriptions[client.id] = self.subscriptions.get(client.id, 0) + 1
+
+    def on_unsubscribe(self, client, channel) -> None:
+        n = self.subscriptions.get(client.id, 0) - 1
+        if n > 0:
+            self.subscriptions[client.id] = n
+        else:
+            self.subscriptions.pop(client.id, None)
+
+
+class LiveView(Node):
+    def __init__(self):
+        super().__init__('live_view')
+        self.p = p = declare_params(self, LIVE_VIEW, on_change=self.on_params)
+        self.faults = FaultLog(self)
+        self.channels = fv.ViewChannels()
+        self.feeder = fv.Feeder(self.channels, p.image_height, p.max_rate_hz,
+                                p.scan_from_rows, p.range_max, p.scan_frame, p.stamped)
+        self.viewers = Clients()
+        if not fv.is_loopback(p.host):
+            self.get_logger().warning(
+                f'host {p.host}: the live view is open to other machines; anyone who '
+                'reaches this port sees the cameras and the robot\'s position')
+        try:
+            self.server = fv.start_server(self.channels, p.host, p.port, self.viewers)
+        except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
+            raise ServerError(f'cannot serve on {p.host}:{p.port}: {exc}') from None
+        self.mcap = None
+        if p.mcap:
+            try:
+                self.mcap = fv.open_mcap(self.channels, p.mcap)
+            except Exception as exc:  # noqa: BLE001
+                self.server.stop()
+                raise ServerError(f'mcap {p.mcap}: {exc}') from None
+        self.subs: dict[str, object] = {}
+        self.timer = self.create_timer(SYNC_PERIOD_S, self.sync,
+                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.diagnostics = Updater(self, self.health, faults=self.faults)
+        self.get_logger().info(f'live view on ws://{p.host}:{self.server.port} '
+                               '(open it in Foxglove; layout docs/foxglove/layout.json)'
+                               + (f', recording {p.mcap}' if p.mcap else ''))
+
+    def on_params(self, changed: dict) -> None:
+        if 'max_rate_hz' in changed:
+            rate = changed['max_rate_hz']
+            self.feeder.throttle.min_interval_s = 1.0 / rate if rate > 0 else 0.0
+
+    def sync(self) -> None:
+        """Subscribe to the ROS topics some client (or the MCAP file) wants, drop the rest."""
+        wanted = self.feeder.wanted_sources()
+        for topic in set(self.subs) - wanted:
+            sub = self.subs.pop(topic)
+            self.destroy_subscription(getattr(sub, 'subscription', sub))
+        for topic in wanted - set(self.subs):
+            src = self.feeder.sources[topic]
+            cls, callback = fv.message_class(src.msg_type), partial(self.on_msg, topic)
+            self.subs[topic] = CameraSubscription(self, cls, topic, callback) \
+                if src.qos == 'frame' else \
+                self.create_subscription(cls, topic, callback, QOS[src.qos])
+
+    def on_msg(self, topic: str, msg) -> None:
+        self.faults.guard(self.feeder.feed, topic, msg, self.get_clock().now().nanoseconds,
+                          also=(ValueError,))
+
+    def health(self) -> Status:
+        clients = len(self.viewers.subscriptions)
+        values = {'url': f'ws://{self.p.host}:{self.server.port}', 'clients': clients,
+                  'subscribed_topics': ' '.join(sorted(self.subs)) or '-',
+                  'messages_sent': sum(self.channels.sent.values())}
+        if self.p.host and not fv.is_loopback(self.p.host):
+            return Status(WARN, f'serving {clients} client(s), open to other machines', values)
+        return Status(OK, f'serving {clients} client(s)', values)
+
+    def close(self) -> None:
+        if self.mcap is not None:
+            self.mcap.close()
+        self.server.stop()
+
+
+def main(args=None):
+    run_node(LiveView, args, on_shutdown=lambda node: node.close(), help_text=__doc__,
+             fatal=(ServerError,))
+
+
+if __name__ == '__main__':
+    main()
