@@ -15,6 +15,7 @@ NODES = {
     'sim_vehicle': 'multicam_drive.drive_nodes.sim.sim_vehicle:main',
     'demo_recorder': 'multicam_drive.drive_nodes.sim.demo_recorder:main',
     'e2e_policy': 'multicam_drive.drive_nodes.e2e_policy:main',
+    'live_view': 'multicam_drive.drive_nodes.live_view:main',
     'route_map_from_path': 'multicam_drive.drive_nodes.route_map_from_path:main',
 }
 

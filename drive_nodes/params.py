@@ -287,6 +287,23 @@ DEMO_RECORDER = table(
     Param('jpeg_quality', 85, 'JPEG quality of kept frames', 10, 100),
 )
 
+LIVE_VIEW = table(
+    Param('host', '127.0.0.1', 'WebSocket address to bind (another than loopback lets '
+          'other machines watch: a warning is logged)'),
+    Param('port', 8765, 'WebSocket port (0: any free port, logged)', 0, 65535),
+    Param('image_height', 128, 'height H of the model input the bottom-pixel rows refer to',
+          8, 4096),
+    Param('max_rate_hz', 15.0, 'frames per image / scan / map channel and wall second; '
+          'newer ones are dropped in between (0: every frame)', 0.0, 1000.0, dynamic=True),
+    Param('scan_from_rows', False, 'draw the scans from the bottom pixels (a graph without '
+          'perception: the oracle simulator) instead of reading <cam>/scan'),
+    Param('range_max', DEFAULT_RANGE_MAX_M, 'scan_from_rows: farthest range (m)', 0.1,
+          1000.0),
+    Param('scan_frame', 'base_link', 'scan_from_rows: frame of the scans'),
+    Param('stamped', False, 'cmd_vel is geometry_msgs/TwistStamped'),
+    Param('mcap', '', 'also write every channel to this MCAP file (must not exist)'),
+)
+
 # console-script name -> its table
 TABLES: dict[str, Table] = {
     'camera_ingest': CAMERA_INGEST,
@@ -297,4 +314,5 @@ TABLES: dict[str, Table] = {
     'e2e_policy': E2E_POLICY,
     'sim_vehicle': SIM_VEHICLE,
     'demo_recorder': DEMO_RECORDER,
+    'live_view': LIVE_VIEW,
 }

@@ -283,7 +283,9 @@ class SimVehicle(Node):
         self.pub_gt_cmd.publish(command_to_msg(COMMANDS[obs.command], 1.0, hc))
         hb = make_header(stamp, 'base_link')
         self.pub_map.publish(route_map_to_msg(obs.route_map, hb))
-        if self.publish_top_down:
+        # the map view costs a render a step: only for a reader (the live view subscribes
+        # while a client watches it)
+        if self.publish_top_down and self.pub_top.get_subscription_count() > 0:
             self.pub_top.publish(numpy_to_image(self.env.top_down(), 'rgb8', header=hb))
         self.last_pub_wall = time.monotonic()
 

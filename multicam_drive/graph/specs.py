@@ -47,7 +47,8 @@ ROBOT_PROCESSES: dict[str, tuple[str, str]] = {
 OPTIONAL_PROCESSES = ('route_command',)
 # Nodes a params file may configure (node names; a namespace prefix selects instances).
 PARAM_NODES = ('camera_ingest', 'perception', 'route_command', 'indicator_fusion',
-               'drive_controller', 'e2e_policy', 'sim_vehicle', 'demo_recorder')
+               'drive_controller', 'e2e_policy', 'sim_vehicle', 'demo_recorder',
+               'live_view')
 ROBOT_NODES = tuple(dict.fromkeys(script for script, _ in ROBOT_PROCESSES.values()))
 NAMESPACES = ('', *CAMERAS)
 # String parameters with a fixed set of values (the nodes check them at start-up too).
@@ -134,6 +135,9 @@ class DemoConfig:
     #                                     by route_map_from_path from its plan and odom
     params_file: str = ''               # ROS params file for every process (config/sim.yaml)
     extra_params: dict[str, dict] = field(default_factory=dict)   # process -> {param: v}
+    view: bool = False                  # add the live_view process (Foxglove WebSocket)
+    view_host: str = '127.0.0.1'
+    view_port: int = 8765
 
 def sim_time_nodes(specs: list[NodeSpec]) -> int:
     """How many of ``specs`` run on sim time, i.e. read /clock."""
@@ -180,15 +184,38 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
                           list(gt_remaps) if oracle else []))
     specs.append(NodeSpec('drive_controller', 'drive_controller', '',
                           {**sim_time, 'start_enabled': True}))
+    if cfg.view:
+        specs.append(live_view_spec(cfg.view_host, cfg.view_port, sim=True,
+                                    gt_remaps=gt_remaps if oracle else None))
     # the simulator is the clock source: its own timers run on wall time
     specs.append(NodeSpec('sim_vehicle', 'sim_vehicle', '', {
         'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
         'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
         'metrics_path': str(cfg.metrics_path),
+        # the map view is rendered only while someone subscribes to it (the live view)
+        **({'publish_top_down': True} if cfg.view else {}),
         **wait_params(sim_watch('ours', oracle, cfg.task, recorder=True,
                                 route_source=cfg.route_source), sim_time_nodes(specs))},
         list(SIM_PATH_REMAPS) if path else []))
     return _finish(specs, cfg.params_file, cfg.extra_params)
+
+
+def live_view_spec(host: str = '127.0.0.1', port: int = 8765, sim: bool = False,
+                   gt_remaps: list[tuple[str, str]] | None = None) -> NodeSpec:
+    """The live_view process (Foxglove WebSocket server, docs/live_view.md). ``sim``: on sim
+    time, reading the simulator's camera topics (``<cam>/image_raw``); ``gt_remaps`` (the
+    oracle graph): the label topics instead of perception's, and the scans drawn from the
+    label rows, since no perception runs to publish them. On a robot it reads
+    ``<cam>/image`` (camera_ingest's output)."""
+    params: dict = {'host': str(host), 'port': int(port)}
+    remaps: list[tuple[str, str]] = []
+    if sim:
+        params['use_sim_time'] = True
+        remaps += [(f'{c}/image', f'{c}/image_raw') for c in CAMERAS]
+    if gt_remaps is not None:
+        params['scan_from_rows'] = True
+        remaps += list(gt_remaps)
+    return NodeSpec('live_view', 'live_view', '', params, remaps)
 
 
 def path_route_specs(mapnet_model: str = '') -> list[NodeSpec]:

@@ -67,6 +67,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--frame-stride', type=int, default=2,
                         help='video: keep every n-th simulation step (default 2)')
     parser.add_argument('--json', action='store_true', help='print report.json to stdout')
+    parser.add_argument('--view', action='store_true', help='also start live_view: watch the '
+                        'run in Foxglove at ws://HOST:PORT (docs/live_view.md)')
+    parser.add_argument('--view-host', default='127.0.0.1', help='live view address '
+                        '(default 127.0.0.1: this computer only)')
+    parser.add_argument('--view-port', type=int, default=8765, help='live view port '
+                        '(default 8765)')
 
 
 def parse_params(items: list[str]) -> dict[str, dict]:
@@ -171,7 +177,8 @@ def run(args: argparse.Namespace) -> int:
                            out_dir=str(out), metrics_path=str(out / 'metrics.jsonl'),
                            frame_stride=args.frame_stride, video=not args.no_video,
                            params_file=params_file, extra_params=extra,
-                           route_source=args.route_source)
+                           route_source=args.route_source, view=args.view,
+                           view_host=args.view_host, view_port=args.view_port)
     try:
         specs = graph.sim_graph(cfg)
     except ValueError as exc:
