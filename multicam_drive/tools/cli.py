@@ -26,6 +26,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'evaluate-offline': ('models.evaluate_offline', 'Table I metrics on held-out data'),
     'evaluate': ('tools.evaluate', 'closed-loop benchmark: Table II, avoidance rate'),
     'bag': ('tools.bag', 'rosbag2 tools without a ROS install: record | play | info'),
+    'view': ('tools.view', 'watch it drive in Foxglove: live view server, or a bag as MCAP'),
     'bench': ('tools.bench_graph', 'pipeline throughput and latency over DDS'),
     'bench-core': ('tools.bench_core', 'time one fusion + controller core step'),
     'fuzz': ('tools.fuzz', 'malformed messages through msg_bridges and running nodes'),
