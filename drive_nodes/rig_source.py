@@ -6,22 +6,26 @@ tf2_ros (and tf2_msgs) ship with a ROS install, not as PyPI wheels: without them
 extrinsics come from the rig file, and without a rig file from the simulated rig. With them
 (and ``use_tf``), each camera's transform base_frame -> its optical frame (the frame_id of
 its camera_info, else the rig's) is looked up every second until found, then kept (a rig
-is static). Intrinsics: the newest valid camera_info of each camera, used only for images of
-the size it describes. Where each value comes from is decided in ``rig.CameraSpec.camera``.
+is static). Intrinsics: the newest valid camera_info of each camera and image size, used only
+for images of that size. Where each value comes from is decided in ``rig.CameraSpec.camera``.
 """
 from __future__ import annotations
 
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo
+from std_msgs.msg import Header
 
 from multicam_drive.core.camera import Intrinsics, PinholeCamera
 from multicam_drive.core.rig import Rig, RigError, load_rig
+from multicam_drive.core.sources import crop_box
 from multicam_drive.drive_nodes.common import FaultLog
+from multicam_drive.drive_nodes.qos import RESULT_QOS, SENSOR_QOS
 from multicam_drive.msg_bridges import BridgeError
 from multicam_drive.msg_bridges.camera_info import (
     camera_info_to_intrinsics,
     has_distortion,
+    scale_camera_info,
     transform_to_extrinsics,
 )
 
@@ -51,7 +55,8 @@ class RigSource:
                 'rig_file', path, f'its base_frame {self.rig.base_frame!r} differs from '
                 f'scan_frame {base_frame!r}: the scans\' angles must refer to the rig\'s frame')
         self.base_frame = base_frame or self.rig.base_frame
-        self.info: dict[str, Intrinsics] = {}
+        # camera -> {image size: the newest valid camera_info's intrinsics for that size}
+        self.info: dict[str, dict[tuple[int, int], Intrinsics]] = {}
         self.frame_ids = {n: self.rig.spec(n).frame_id for n in names}
         self._distorted: set[str] = set()
         self._models: dict[tuple, object] = {}
@@ -86,24 +91,31 @@ class RigSource:
                 f'{name} camera_info has distortion {list(msg.d)}: the flat-ground model is '
                 'a pinhole, so ranges away from the image centre are off; rectify upstream '
                 '(image_proc) for exact ranges')
-        if self.info.get(name) != k:
-            self.info[name] = k
-            cam = self.camera(name)
+        sizes = self.info.setdefault(name, {})
+        size = (k.width, k.height)
+        if sizes.get(size) != k:
+            if size not in sizes and len(sizes) >= 4:
+                sizes.clear()
+            sizes[size] = k
+            cam = self.rig.camera(name, self.width, self.height, k)
             self.node.get_logger().info(
                 f'{name} intrinsics from camera_info ({k.width}x{k.height}, fx {k.fx:g}): '
                 f'{cam.width}x{cam.height} model input, hfov {cam.hfov_deg:.3f} deg')
 
     def camera(self, name: str, image_size: tuple[int, int] | None = None) -> PinholeCamera:
-        """The model-size camera for an image of ``image_size`` (None = any): a camera_info
-        for another size is not used for it (logged)."""
-        info = self.info.get(name)
-        if info is not None and image_size is not None \
-                and (info.width, info.height) != tuple(image_size):
-            self.faults.report('camera_info', f'{name} camera_info is for {info.width}x'
-                               f'{info.height} images, the image is {image_size[0]}x'
-                               f'{image_size[1]}: using the rig\'s intrinsics for it')
-            info = None
-        key = (name, info, self.rig)
+        """The model-size camera for an image of ``image_size`` (None: the model input
+        size). Only a camera_info of that size is used: a driver's camera_info and
+        camera_ingest's resized one may share a topic, and an image never takes the
+        intrinsics of another resolution (logged, then the rig's)."""
+        size = (self.width, self.height) if image_size is None else tuple(image_size)
+        sizes = self.info.get(name, {})
+        info = sizes.get(size)
+        if info is None and sizes:
+            have = ', '.join(f'{w}x{h}' for w, h in sizes)
+            self.faults.report('camera_info', f'{name} camera_info is for {have} images, '
+                               f'the image is {size[0]}x{size[1]}: using the rig\'s '
+                               'intrinsics for it')
+        key = (name, info, self.rig, self.width)
         if key not in self._models:
             if len(self._models) > 32:
                 self._models.clear()
@@ -111,17 +123,14 @@ class RigSource:
         return self._models[key]
 
     def models(self, width: int) -> dict[str, PinholeCamera] | None:
-        """Every camera at ``width`` x ``height`` (for the indicators of rows ``width``
-        wide); None while they are the simulated rig's, so the default path is unchanged."""
+        """Every camera for bottom-pixel rows ``width`` wide (the model input ``width`` x
+        ``height``, whose camera_info camera_ingest publishes); None while they are the
+        simulated rig's, so the default path is unchanged."""
         if self._default and not self.info:
             return None
-        key = (width, tuple(sorted(self.info.items())), self.rig)
-        if key not in self._models:
-            if len(self._models) > 32:
-                self._models.clear()
-            self._models[key] = {n: self.rig.camera(n, width, self.height, self.info.get(n))
-                                 for n in self.names}
-        return self._models[key]
+        if width != self.width:
+            self.width = width
+        return {n: self.camera(n) for n in self.names}
 
     def _poll_tf(self) -> None:   # pragma: no cover - needs tf2_ros (a ROS install)
         from rclpy.time import Time
@@ -145,3 +154,49 @@ class RigSource:
                 f'{name} extrinsics from tf {self.base_frame} -> {frame}: yaw '
                 f'{ext.yaw_deg:.2f} deg, pitch {ext.pitch_deg:.2f} deg, height '
                 f'{ext.height_m:.3f} m')
+
+
+class CameraInfoRelay:
+    """camera_ingest's camera_info: the driver's (``camera_info_raw``) made to match each
+    resized image it publishes (``camera_info``, the image's header), for perception and
+    fusion. A driver camera_info for another resolution than the images, or a malformed one,
+    is refused by kind and nothing is published with those images (the readers then use the
+    rig's intrinsics)."""
+
+    def __init__(self, node: Node, width: int, height: int, crop: bool, faults: FaultLog):
+        self.width, self.height, self.crop, self.faults = width, height, crop, faults
+        self.raw: CameraInfo | None = None
+        # (image size, the camera_info for it) until the next raw camera_info
+        self._scaled: tuple[tuple[int, int] | None, CameraInfo | None] | None = None
+        self.pub = node.create_publisher(CameraInfo, 'camera_info', RESULT_QOS)
+        node.create_subscription(CameraInfo, 'camera_info_raw', self.on_raw, SENSOR_QOS)
+
+    def on_raw(self, msg: CameraInfo) -> None:
+        self.raw, self._scaled = msg, None
+
+    def publish(self, header: Header, image_size: tuple[int, int] | None) -> None:
+        """The camera_info of the image just published with ``header``; ``image_size`` is
+        the driver image's (None: not known, a compressed frame)."""
+        raw = self.raw
+        if raw is None:
+            return
+        if self._scaled is None or self._scaled[0] != image_size:
+            self._scaled = (image_size, self._scale(raw, image_size))
+        out = self._scaled[1]
+        if out is not None:
+            out.header = header
+            self.pub.publish(out)
+
+    def _scale(self, raw: CameraInfo, image_size) -> CameraInfo | None:
+        try:
+            k = camera_info_to_intrinsics(raw)
+            if image_size is not None and (k.width, k.height) != tuple(image_size):
+                self.faults.report('camera_info', f'camera_info is for {k.width}x{k.height} '
+                                   f'images, the image is {image_size[0]}x{image_size[1]}: '
+                                   'no camera_info published with it')
+                return None
+            box = crop_box(k.width, k.height, self.width, self.height) if self.crop else None
+            return scale_camera_info(raw, self.width, self.height, box)
+        except BridgeError as exc:
+            self.faults.report(exc.kind, str(exc))
+            return None

@@ -109,11 +109,20 @@ def test_scan_angles_follow_camera_info(onnx_models, probe_node, tmp_path):  # n
         # no camera_info yet: the simulated rig's 60 deg
         scan, _ = probe.frame(['center'], 10 * NS)['center']
         assert scan.angle_max == pytest.approx(HALF60, abs=1e-6)
+        # a camera_info for another image size only is not used for these images
+        small = intrinsics_to_camera_info(Intrinsics(320, 256, 100.0, 100.0, 159.5, 127.5),
+                                          make_header(0, 'cam'))
+        for n in range(20):
+            scan, _ = probe.frame(['center'], (11 + n) * NS, small)['center']
+            assert scan.angle_max == pytest.approx(HALF60, abs=1e-6)
+            if 'camera_info is for 320x256 images, the image is 640x512' in proc.output():
+                break
+        assert 'camera_info is for 320x256 images, the image is 640x512' in proc.output()
         # a 70 deg camera at 640 x 512: every later scan spans +-34.83 deg
         k70 = Intrinsics(IW, IH, FX70_640, FX70_640, 319.5, 255.5)
         info = intrinsics_to_camera_info(k70, make_header(0, 'cam'))
         for n in range(20):
-            scan, rows = probe.frame(['center'], (20 + n) * NS, info)['center']
+            scan, rows = probe.frame(['center'], (40 + n) * NS, info)['center']
             if scan.angle_max != pytest.approx(HALF60, abs=1e-6):
                 break
         assert math.degrees(HALF70) == pytest.approx(34.8314, abs=1e-4)
@@ -122,18 +131,12 @@ def test_scan_angles_follow_camera_info(onnx_models, probe_node, tmp_path):  # n
         assert scan.angle_increment == pytest.approx(2 * HALF70 / (W - 1), abs=1e-7)
         want = ScanGeometry(PinholeCamera(W, H, intrinsics=k70.scaled(W, H))).scan(rows)
         np.testing.assert_allclose(scan.ranges, want.ranges, rtol=1e-6)
-        # an uncalibrated camera's zeros are refused by name; the 70 deg intrinsics stay
-        scan, _ = probe.frame(['center'], 60 * NS, CameraInfo())['center']
-        assert scan.angle_max == pytest.approx(HALF70, abs=1e-6)
-        # a camera_info for another image size is not used for these images
-        small = intrinsics_to_camera_info(Intrinsics(320, 256, 100.0, 100.0, 159.5, 127.5),
-                                          make_header(0, 'cam'))
-        for n in range(20):
-            scan, _ = probe.frame(['center'], (70 + n) * NS, small)['center']
-            if 'is for 320x256 images' in proc.output():
-                break
-        scan, _ = probe.frame(['center'], 95 * NS)['center']
-        assert scan.angle_max == pytest.approx(HALF60, abs=1e-6)
+        # an uncalibrated camera's zeros are refused by name; the 70 deg intrinsics stay, and
+        # so they do beside a camera_info of another size (a driver's and camera_ingest's
+        # may share a topic)
+        for n, msg in enumerate((CameraInfo(), small)):
+            scan, _ = probe.frame(['center'], (70 + n) * NS, msg)['center']
+            assert scan.angle_max == pytest.approx(HALF70, abs=1e-6)
         assert proc.alive()
         log = proc.output()
         assert 'built-in simulated rig' in log, log
@@ -266,3 +269,4 @@ def test_fusion_bearings_follow_the_rig_file_and_camera_info(probe_node, tmp_pat
         assert proc.alive()
     finally:
         proc.stop()
+
