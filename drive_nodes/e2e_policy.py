@@ -42,7 +42,7 @@ from multicam_drive.drive_nodes.common import run_node
 from multicam_drive.drive_nodes.drive_controller import SupervisedDriver, _final_zero
 from multicam_drive.drive_nodes.params import E2E_POLICY
 from multicam_drive.drive_nodes.qos import COMMAND_QOS
-from multicam_drive.drive_nodes.transport import CameraSubscription
+from multicam_drive.drive_nodes.transport import CameraSubscription, camera_counts
 from multicam_drive.models.errors import ModelFileError
 from multicam_drive.models.runtime import PolicyRuntime, default_policy_path
 from multicam_drive.msg_bridges.image import image_to_rgb8
@@ -146,7 +146,7 @@ class E2EPolicy(SupervisedDriver):
 
     def diagnostic_values(self) -> dict:
         return {'policy': self.policy, 'frames': self.frames,
-                'lost_in_transport': sum(c.lost for c in self.camera_subs),
+                **camera_counts(self.camera_subs),
                 'command': COMMANDS[self.current_command()],
                 **timing_values(self.infer_ms, stats=('mean',))}
 

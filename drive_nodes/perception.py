@@ -48,7 +48,7 @@ from multicam_drive.drive_nodes.diagnostics import Updater
 from multicam_drive.drive_nodes.params import PERCEPTION
 from multicam_drive.drive_nodes.qos import RESULT_QOS, SENSOR_QOS
 from multicam_drive.drive_nodes.rig_source import RigSource
-from multicam_drive.drive_nodes.transport import CameraSubscription
+from multicam_drive.drive_nodes.transport import CameraSubscription, camera_counts
 from multicam_drive.models.errors import ModelFileError
 from multicam_drive.models.runtime import PerceptionRuntime
 from multicam_drive.msg_bridges.image import image_to_rgb8, numpy_to_image
@@ -181,7 +181,7 @@ class Perception(Node):
         st = freshness(age, 2.0, f'inferring ({self.role})', 'no images: nothing inferred')
         values = {'role': self.role, 'model': str(self.runtime.path), 'frames': self.frames,
                   **timing_values(self.infer_ms), 'last_frame_age_s': age_text(age),
-                  'lost_in_transport': sum(c.lost for c in self.camera_subs)}
+                  **camera_counts(self.camera_subs)}
         if self.role == 'all':
             values['approximate_matches'] = self.matcher.approximate
         return Status(st.level, st.message, values)

@@ -23,11 +23,14 @@ side of the connection:
   output size, bag playback started by our tools) and any driver the user starts with the
   same file exported; it cannot reach a driver in a process of its own.
 
-:class:`CameraSubscription` counts the frames DDS reports lost (``lost``) so the nodes can
-put them in /diagnostics: with a reliable reader the count stays 0.
+:class:`CameraSubscription` counts, for the nodes' /diagnostics, the frames that reached the
+callback (``arrived``), the frames DDS reported lost on the way (``lost``: 0 with a reliable
+reader) and the frames the depth-1 reader overwrote while the node was busy (``skipped``:
+the publisher's sequence-number gaps less the lost ones; by design, never a queue).
 """
 from __future__ import annotations
 
+import inspect
 import os
 import sys
 from collections.abc import Callable, MutableMapping
@@ -90,6 +93,15 @@ def apply_profile(env: MutableMapping[str, str] | None = None) -> dict[str, str]
     return added
 
 
+def _takes_info(callback: Callable) -> bool:
+    """Whether ``callback`` takes (msg, info), as rclpy decides it."""
+    try:
+        inspect.signature(callback).bind(object(), object())
+    except TypeError:
+        return False
+    return True
+
+
 def _reliability_name(qos: QoSProfile) -> str:
     return 'reliable' if qos.reliability == ReliabilityPolicy.RELIABLE else 'best_effort'
 
@@ -99,7 +111,9 @@ class CameraSubscription:
     counts the frames DDS reports lost and falls back to best effort, once, for a publisher
     that only offers best effort.
 
-    ``callback`` is passed to rclpy unchanged (a two-argument callback gets the message info).
+    ``callback(msg)``, or ``callback(msg, info)`` to get rclpy's message info too. Under
+    the EventsExecutor (``MULTICAM_DRIVE_EXECUTOR=events``), which cannot deliver message
+    info, ``skipped`` is None.
     """
 
     def __init__(self, node: Node, msg_type, topic: str, callback: Callable,
@@ -108,13 +122,45 @@ class CameraSubscription:
         self.msg_type = msg_type
         self.topic = topic
         self.callback = callback
+        #: frames that reached the callback
+        self.arrived = 0
         #: frames DDS reported lost (fragments missing, or dropped by the writer first)
         self.lost = 0
+        self._gaps = 0
+        self._last_seq: int | None = None
+        self._with_info = os.environ.get('MULTICAM_DRIVE_EXECUTOR', '') != 'events'
+        self._pass_info = _takes_info(callback)
         self._switch_timer = None
         self.subscription = node.create_subscription(
-            msg_type, topic, callback, qos, event_callbacks=self._events(),
+            msg_type, topic, self._deliver, qos, event_callbacks=self._events(),
             qos_overriding_options=QoSOverridingOptions.with_default_policies())
         self.qos = self.subscription.qos_profile
+
+    @property
+    def skipped(self) -> int | None:
+        """Frames overwritten in the depth-1 reader while the node was busy (None when the
+        executor gives no sequence numbers)."""
+        return max(0, self._gaps - self.lost) if self._with_info else None
+
+    @property
+    def _deliver(self) -> Callable:
+        return self._on_message_info if self._with_info else self._on_message
+
+    def _on_message(self, msg) -> None:
+        self.arrived += 1
+        self.callback(msg)
+
+    def _on_message_info(self, msg, info) -> None:
+        seq = info.get('publication_sequence_number') if isinstance(info, dict) else None
+        if seq:
+            if self._last_seq is not None and seq > self._last_seq + 1:
+                self._gaps += seq - self._last_seq - 1
+            self._last_seq = seq        # a restarted driver (lower number): a new baseline
+        self.arrived += 1
+        if self._pass_info:
+            self.callback(msg, info)
+        else:
+            self.callback(msg)
 
     @property
     def reliability(self) -> str:
@@ -153,7 +199,7 @@ class CameraSubscription:
         self.node.destroy_subscription(self.subscription)
         # no qos_overriding_options again: their parameters are declared already
         self.subscription = self.node.create_subscription(
-            self.msg_type, self.topic, self.callback, qos, event_callbacks=self._events())
+            self.msg_type, self.topic, self._deliver, qos, event_callbacks=self._events())
         self.qos = self.subscription.qos_profile
         self.node.get_logger().warning(
             f'{name}: the publisher offers best effort only, so this subscription is best '
@@ -161,3 +207,13 @@ class CameraSubscription:
             "(docs/transport.md). Make the driver's image publisher reliable, or start the "
             'driver with FASTRTPS_DEFAULT_PROFILES_FILE set to the shipped '
             f'{PROFILE_FILE}')
+
+
+def camera_counts(subs: list[CameraSubscription]) -> dict[str, int | str]:
+    """The /diagnostics values of a node's camera subscriptions, summed: frames_arrived,
+    frames_skipped (overwritten while busy, by design) and lost_in_transport."""
+    skipped = [s.skipped for s in subs]
+    return {'frames_arrived': sum(s.arrived for s in subs),
+            'frames_skipped': ('n/a (events executor)' if None in skipped
+                               else sum(skipped)),
+            'lost_in_transport': sum(s.lost for s in subs)}

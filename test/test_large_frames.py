@@ -8,9 +8,10 @@ image_raw``, with a perception on its output (multicam_drive.tools.transport_ben
 counting; ``multicam-drive transport`` prints the same counts as a table).
 
 "Nothing lost in transport": every node's ``lost_in_transport`` (the frames DDS reported
-lost) is 0, the last frame of each size came out of every node, and camera_ingest's frames
-in + frames skipped while busy (sequence-number gaps) = frames sent. A busy node skipping a
-frame (depth 1, newest frame only) is by design and not a loss. The old settings
+lost) is 0, the last frame of each size came out of every node, and from the first frame a
+node took on, the frames that reached its callback + the frames its depth-1 reader
+overwrote while it was busy (sequence-number gaps) = the frames sent. A busy node skipping
+a frame (newest frame only) is by design and not a loss. The old settings
 (best-effort subscriptions, no profile) lose most of those frames, and the counter sees it.
 """
 from __future__ import annotations
@@ -48,12 +49,15 @@ def test_large_frames_arrive_whole(onnx_models, tmp_path):  # noqa: F811
     # callback or was overwritten in the depth-1 reader while it worked (a sequence-number
     # gap, by design); none is unaccounted for
     raw_sent = sum(r.sent for r in rows if r.phase.transport == 'raw')
-    ing = diag['camera_ingest']
-    first = rows[0].first_out['camera_ingest']
-    assert int(ing['frames_in']) + int(ing['dropped']) == raw_sent - first, (ing, first)
-    jpg = diag['camera_ingest_jpeg']
-    first = jpeg.first_out['camera_ingest_jpeg']
-    assert int(jpg['frames_in']) + int(jpg['dropped']) == jpeg.sent - first, (jpg, first)
+    for name, sent, first in (
+            ('camera_ingest', raw_sent, rows[0].first_out['camera_ingest']),
+            ('perception', raw_sent, rows[0].first_out['perception']),
+            ('camera_ingest_jpeg', jpeg.sent, jpeg.first_out['camera_ingest_jpeg'])):
+        d = diag[name]
+        assert int(d['frames_arrived']) + int(d['frames_skipped']) == sent - first, (name, d)
+    ing = diag['camera_ingest']           # its own count of the same frames agrees
+    assert int(ing['frames_in']) == int(ing['frames_arrived'])
+    assert int(ing['dropped']) == int(ing['frames_skipped'])
     # the compressed frames came through /left_camera/image_raw/compressed, the remapped
     # base topic + /compressed (image_transport), and reached perception downstream
     assert jpeg.out['camera_ingest_jpeg'] >= 1 and jpeg.out['perception_jpeg'] >= 1

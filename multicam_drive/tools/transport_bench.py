@@ -14,9 +14,9 @@ bag's frame). The readers, each a separate process started as ``ros2 run`` would
   ``perception`` on its output.
 
 Printed per row: frames sent, frames out of each camera_ingest and perception (counted by
-stamp from their outputs), and the frames DDS reported lost on the way into each
-(``lost_in_transport`` from their /diagnostics). A node that is busy when a frame arrives
-skips it by design (depth 1, newest frame only); such frames are neither out nor lost.
+stamp from their outputs), the frames each skipped because it was busy when they arrived
+(``frames_skipped``: depth 1, newest frame only, by design) and the frames DDS reported
+lost on the way into each (``lost_in_transport``), both from their /diagnostics.
 
 Configurations (``--configs``): ``after`` = what a user gets (reliable camera subscriptions,
 the shipped profile applied by run_node); ``before`` = the old settings: best-effort camera
@@ -165,6 +165,8 @@ class Row:
     bytes: int = 0
     out: dict[str, int] = field(default_factory=dict)
     lost: dict[str, int] = field(default_factory=dict)
+    #: frames the node's depth-1 reader overwrote while it was busy (by design)
+    skipped: dict[str, int] = field(default_factory=dict)
     #: whether the phase's last frame came out (a reliable depth-1 reader always gets it)
     last_out: dict[str, bool] = field(default_factory=dict)
     #: the index of the phase's first frame that came out (None: none did)
@@ -269,9 +271,10 @@ class _Probe:
     def matched(self) -> bool:
         return all(s.get_publisher_count() > 0 for s in self.subs.values())
 
-    def lost(self, name: str) -> int | None:
-        v = self.diag.get(OUTPUTS[name][2], {}).get('lost_in_transport')
-        return None if v is None else int(v)
+    def count(self, name: str, key: str) -> int | None:
+        """A counter from reader ``name``'s latest /diagnostics (None: not reported)."""
+        v = self.diag.get(OUTPUTS[name][2], {}).get(key)
+        return int(v) if v is not None and v.isdigit() else None
 
     def close(self) -> None:
         import rclpy
@@ -334,7 +337,8 @@ def measure(config: str, phases: list[Phase], model: str, start_timeout: float =
         lines: queue.Queue = queue.Queue()
         threading.Thread(target=_reader_lines, args=(pub.stdout, lines), daemon=True).start()
         rows = [Row(p) for p in phases]
-        last_lost = {name: 0 for name in readers}
+        counters = {'lost': 'lost_in_transport', 'skipped': 'frames_skipped'}
+        last = {(name, c): 0 for name in readers for c in counters}
         pending: list[tuple[float, int]] = []
         timeout = time.monotonic() + start_timeout + sum(
             p.frames / p.hz + PHASE_GAP_S + 2.0 for p in phases)
@@ -359,10 +363,11 @@ def measure(config: str, phases: list[Phase], model: str, start_timeout: float =
             while pending and time.monotonic() >= pending[0][0]:
                 _, k = pending.pop(0)
                 for name in readers:
-                    lost = probe.lost(name)
-                    if lost is not None:
-                        rows[k].lost[name] = lost - last_lost[name]
-                        last_lost[name] = lost
+                    for attr, key in counters.items():
+                        now = probe.count(name, key)
+                        if now is not None:
+                            getattr(rows[k], attr)[name] = now - last[name, attr]
+                            last[name, attr] = now
         pub.wait(timeout=10)
         probe.spin(1.2)      # the last diagnostics
         for k, row in enumerate(rows):
@@ -397,7 +402,7 @@ def _reader_columns(row: Row) -> list[str]:
     else:
         names = ('camera_ingest_jpeg', 'perception_jpeg')
     return [f'{row.out.get(n, 0)}' for n in names] + [
-        '/'.join(str(row.lost.get(n, '?')) for n in names)]
+        '/'.join(str(getattr(row, a).get(n, '?')) for n in names) for a in ('skipped', 'lost')]
 
 
 def format_table(results: dict[str, list[Row]]) -> str:
@@ -405,7 +410,8 @@ def format_table(results: dict[str, list[Row]]) -> str:
     configs = list(results)
     head = ['frame', 'encoding', 'transport', 'KB', 'sent']
     for c in configs:
-        head += [f'{c}: camera_ingest', f'{c}: perception', f'{c}: lost (ingest/perc.)']
+        head += [f'{c}: camera_ingest', f'{c}: perception', f'{c}: skipped (ingest/perc.)',
+                 f'{c}: lost (ingest/perc.)']
     lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
     for k, row in enumerate(results[configs[0]]):
         p = row.phase
@@ -454,7 +460,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(
             {c: [{**asdict(r.phase), 'sent': r.sent, 'bytes': r.bytes, 'out': r.out,
-                  'lost': r.lost} for r in rows] for c, rows in results.items()}, indent=1))
+                  'skipped': r.skipped, 'lost': r.lost} for r in rows]
+             for c, rows in results.items()}, indent=1))
     return 0
 
 
