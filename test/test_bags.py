@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import spin_until
+from conftest import matched, spin_until
 
 from multicam_drive.bags.rosbag2 import (
     BagError,
@@ -41,6 +41,7 @@ TIMING_TOL_S = 0.075
 T0 = 1_765_000_000_000_000_000
 IMAGE = 'sensor_msgs/msg/Image'
 TWIST = 'geometry_msgs/msg/Twist'
+CLOCK = 'rosgraph_msgs/msg/Clock'
 # irregular gaps (ms) so a player that ignores the schedule cannot pass by accident
 OFFSETS_MS = [0, 30, 45, 120, 160, 175, 260, 300, 390, 420, 480, 600]
 
@@ -149,30 +150,51 @@ def _ros1_bag(root: Path) -> tuple[Path, list]:
     return dst, expected
 
 
-def _subscribe(node, topics: dict[str, str], got: list) -> None:
+def _subscribe(node, topics: dict[str, str], got: list) -> list:
     """Raw subscriptions: images best effort, others reliable; (topic, publish time, bytes)
     appended to got. The publish time is DDS's source timestamp (the player's write), so the
-    schedule checks measure the player, not this test's executor."""
+    schedule checks measure the player, not this test's executor. Returns them."""
     from geometry_msgs.msg import Twist
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Image
 
-    classes = {IMAGE: Image, TWIST: Twist}
+    classes = {IMAGE: Image, TWIST: Twist, CLOCK: Clock}
+    subs = []
     for name, msgtype in topics.items():
         rel = (ReliabilityPolicy.BEST_EFFORT if msgtype == IMAGE
                else ReliabilityPolicy.RELIABLE)
-        node.create_subscription(
+        subs.append(node.create_subscription(
             classes[msgtype], name,
             lambda data, info, n=name: got.append(
                 (n, (info.get('source_timestamp') or time.time_ns()) * 1e-9, data)),
-            QoSProfile(depth=200, reliability=rel), raw=True)
+            QoSProfile(depth=200, reliability=rel), raw=True))
+    return subs
+
+
+def _gated(topics) -> tuple[str, ...]:
+    """Player options that hold playback until each topic has two matched subscribers: the
+    test's own and the second one :func:`_open_gate` adds."""
+    return ('--wait', '30', '--subscribers', *[f'{t}=2' for t in topics])
+
+
+def _open_gate(node, subs: list, topics: dict[str, str], proc) -> None:
+    """Once the test's subscriptions ``subs`` are matched with the player's writers (the
+    reader's side of discovery, which the player cannot see and which can lag its own
+    side by seconds on a loaded machine: a sample sent before is lost to the reader), add
+    the second subscriber per topic that lets the player start (:func:`_gated`)."""
+    assert spin_until(node, lambda: matched(*subs), 30), proc.output()
+    _subscribe(node, topics, [])
 
 
 def _play(node, start_node, bag: Path, topics: dict[str, str], n_expected: int,
-          *args: str, timeout: float = 20.0) -> tuple[list, int, str]:
+          *args: str, timeout: float = 20.0, gate: bool = True) -> tuple[list, int, str]:
     got: list = []
-    _subscribe(node, topics, got)
-    proc = start_node('multicam-drive', 'bag', 'play', str(bag), *args)
+    subs = _subscribe(node, topics, got)
+    proc = start_node('multicam-drive', 'bag', 'play', str(bag), *args,
+                      *(_gated(topics) if gate else ()))
+    if gate:
+        _open_gate(node, subs, topics, proc)
     offered: dict[str, str] = {}  # topic -> the player's offered reliability
 
     def done() -> bool:
@@ -365,7 +387,7 @@ def test_play_remap_topics_clock_qos(bags, ros_node, start_node):
     bag, msgs = bags['mcap']
     expected = [m for m in msgs if m[0] == '/bagtest/cmd']
     clocks: list[int] = []
-    ros_node.create_subscription(
+    clock_sub = ros_node.create_subscription(
         Clock, '/clock', lambda m: clocks.append(m.clock.sec * 10**9 + m.clock.nanosec), 100)
     qos_seen = []
 
@@ -375,12 +397,14 @@ def test_play_remap_topics_clock_qos(bags, ros_node, start_node):
         return bool(infos)
 
     got: list = []
-    _subscribe(ros_node, {'/bagtest/robot/cmd': TWIST, '/bagtest/cam': IMAGE,
-                          '/bagtest/cmd': TWIST}, got)
+    played = {'/bagtest/robot/cmd': TWIST, '/clock': CLOCK}
+    subs = _subscribe(ros_node, {'/bagtest/robot/cmd': TWIST, '/bagtest/cam': IMAGE,
+                                 '/bagtest/cmd': TWIST}, got)
     proc = start_node('multicam-drive', 'bag', 'play', str(bag),
                       '--remap', '/bagtest/cmd:=/bagtest/robot/cmd', '--topics', '/bagtest/cmd',
-                      '--clock', '--wait', '20')
+                      '--clock', *_gated(played))
     assert spin_until(ros_node, durability_seen, 15)
+    _open_gate(ros_node, [subs[0], clock_sub], played, proc)
     spin_until(ros_node, lambda: not proc.alive() and len(got) >= len(expected), 20)
     spin_until(ros_node, lambda: False, 0.2)
     assert proc.stop() == 0, proc.log_path.read_text()
@@ -402,9 +426,11 @@ def test_play_waits_for_the_subscribers_asked_for(bags, ros_node, start_node):
     t0 = time.monotonic()
     got, rc, out = _play(ros_node, start_node, bag,
                          {'/bagtest/cam': IMAGE, '/bagtest/cmd': TWIST}, len(expected),
-                         '--wait', '3', '--delay', '0', '--subscribers', '/bagtest/cmd=2')
+                         '--wait', '3', '--delay', '0', '--subscribers', '/bagtest/cmd=2',
+                         gate=False)
     assert rc == 0, out
-    assert 'too few subscribers after 3s on: /bagtest/cmd (1 of 2); playing anyway' in out
+    assert 'too few subscribers after 3s on: /bagtest/cmd (1 of 2); playing anyway' in out, \
+        out
     assert '/bagtest/cam (' not in out, out                 # one asked for, one there
     assert time.monotonic() - t0 >= 3.0
     assert len(got) == len(expected), out
@@ -415,9 +441,11 @@ def test_play_loop_and_start(bags, ros_node, start_node):
     # --start 0.25 s: the first message played is the one at 260 ms
     tail = [m for m in msgs if m[2] >= T0 + 250_000_000]
     got: list = []
-    _subscribe(ros_node, {'/bagtest/cam': IMAGE, '/bagtest/cmd': TWIST}, got)
+    topics = {'/bagtest/cam': IMAGE, '/bagtest/cmd': TWIST}
+    subs = _subscribe(ros_node, topics, got)
     proc = start_node('multicam-drive', 'bag', 'play', str(bag), '--loop', '--start', '0.25',
-                      '--rate', '2')
+                      '--rate', '2', *_gated(topics))
+    _open_gate(ros_node, subs, topics, proc)
     need = {t: 2 * sum(1 for m in tail if m[0] == t) for t in ('/bagtest/cam', '/bagtest/cmd')}
     assert spin_until(ros_node, lambda: all(
         sum(1 for g in got if g[0] == t) >= k for t, k in need.items()), 20), proc.output()
@@ -503,3 +531,26 @@ def test_record_duration_ends_with_finished_bag(tmp_path):
     assert 'no publisher after 0.5s on: /nobody/publishes' in r.stdout
     info = bag_info(out)
     assert info.message_count == 0 and info.storage == 'mcap' and info.version == 9
+
+
+def test_record_stop_keeps_what_arrived(tmp_path, ros_node, start_node):
+    """A recorder behind its publisher (a burst faster than it writes) is stopped as soon as
+    the burst is delivered (every sample acknowledged by its reader): every message is in
+    the bag, none lost in the reader's queue."""
+    from geometry_msgs.msg import Twist
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    out = tmp_path / 'burst'
+    pub = ros_node.create_publisher(Twist, '/bagtest/burst', QoSProfile(
+        depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    proc = start_node('multicam-drive', 'bag', 'record', '--out', str(out), '/bagtest/burst')
+    assert spin_until(ros_node, lambda: pub.get_subscription_count() > 0, 20), proc.output()
+    n = 90
+    for i in range(n):
+        pub.publish(_twist(i))
+    assert pub.wait_for_all_acked(Duration(seconds=10))
+    assert proc.stop(signal.SIGINT) == 0, proc.log_path.read_text()
+    log = proc.log_path.read_text()
+    assert f'/bagtest/burst={n}' in log, log
+    assert {t.name: t.count for t in bag_info(out).topics} == {'/bagtest/burst': n}

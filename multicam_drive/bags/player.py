@@ -164,9 +164,10 @@ def _publish(reader, conns, selected: list[PlayTopic], classes, start_ns: int, r
             if not loop:
                 break
         played_s = time.monotonic() - t0
-        # reliable subscribers: wait (bounded, ACK_WAIT_S in all) until delivered
+        # reliable subscribers: wait (bounded, ACK_WAIT_S in all) until delivered, /clock
+        # included: its last sample is the bag time sim-time nodes are left at
         ack_deadline = time.monotonic() + ACK_WAIT_S
-        for p in pubs.values():
+        for p in [*pubs.values(), *([clock_pub] if clock_pub is not None else [])]:
             left = ack_deadline - time.monotonic()
             if left <= 0 or not p.wait_for_all_acked(rclpy.duration.Duration(seconds=left)):
                 break

@@ -27,6 +27,8 @@ from multicam_drive.bags.rosbag2 import (
 )
 
 DISCOVERY_PERIOD_S = 0.1
+DRAIN_QUIET_S = 0.05    # on stop: taken until nothing is ready for this long ...
+DRAIN_MAX_S = 2.0       # ... or for this long at most
 
 
 class _Stop:
@@ -101,6 +103,7 @@ def record(out: str, topics: Sequence[str] = (), all_topics: bool = False,
                     print(f'warning: no publisher after {discovery_timeout:g}s on: '
                           f'{", ".join(missing)} (still waiting)', flush=True)
             executor.spin_once(timeout_sec=0.02)
+        _drain(executor, writer)
         ok = True
     except Exception as exc:  # noqa: BLE001 - one line, partial bag removed below
         raise BagError(out, f'recording failed: {type(exc).__name__}: {exc}') from None
@@ -121,6 +124,18 @@ def record(out: str, topics: Sequence[str] = (), all_topics: bool = False,
     print(f'recorded {n} messages on {len(writer.counts)} topics to {out}: '
           + ', '.join(f'{t}={c}' for t, c in writer.counts.items()), flush=True)
     return 0
+
+
+def _drain(executor, writer: BagWriter) -> None:
+    """Write what has arrived but not been taken yet: the executor takes one message a spin,
+    so a recorder behind its publishers (a loaded machine) holds a queue in its readers, and
+    ending without taking it would lose the recording's last messages."""
+    end = time.monotonic() + DRAIN_MAX_S
+    while time.monotonic() < end:
+        before = sum(writer.counts.values())
+        executor.spin_once(timeout_sec=DRAIN_QUIET_S)
+        if sum(writer.counts.values()) == before:
+            return
 
 
 def _discover(node, writer: BagWriter, subs: dict, wanted: list[str], all_topics: bool) -> None:
