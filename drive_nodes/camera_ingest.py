@@ -9,12 +9,16 @@ Source (parameter ``source``):
   /dev/videoN      a V4L2 device
   <file>           a video file (paced at rate_hz, or the file's rate when rate_hz is 0)
   <folder>         an image folder: sorted files played at rate_hz, loop:=true repeats
+  camera_info_raw  topic source: the driver's sensor_msgs/CameraInfo (remap it to the
+                   driver's camera_info); republished as camera_info, see below
   Local sources: a capture thread writes a latest-only slot, a timer publishes the newest
   frame; stamp = capture time on the node clock, frame_id = the frame_id parameter; frames
   overwritten before publishing are counted as dropped (in /diagnostics).
 Publishes:
   image         sensor_msgs/Image rgb8, width x height (optional centre crop to that aspect
                 first, then cv2.INTER_AREA resize)
+  camera_info   sensor_msgs/CameraInfo of each image (topic source, once camera_info_raw
+                arrived): the image's header, K and P scaled to it (docs/rig.md)
   /diagnostics  diagnostic_msgs/DiagnosticArray  frames in / out / dropped, rejected frames
                 (topic source: dropped = gaps in the publisher's sequence numbers, i.e.
                 frames the depth-1 reader overwrote while busy; n/a under the
@@ -43,6 +47,7 @@ from multicam_drive.core.sources import (
     prepare_frame,
 )
 from multicam_drive.drive_nodes.common import SENSOR_QOS, FaultLog, declare, run_node
+from multicam_drive.drive_nodes.rig_source import CameraInfoRelay
 from multicam_drive.msg_bridges import BridgeError
 from multicam_drive.msg_bridges.control import DIAG_ERROR, DIAG_OK, DIAG_WARN, diagnostics_msg
 from multicam_drive.msg_bridges.image import compressed_to_rgb8, image_to_rgb8, numpy_to_image
@@ -89,7 +94,10 @@ class CameraIngest(Node):
         self.slot: LatestSlot | None = None
         self.pub = self.create_publisher(Image, 'image', SENSOR_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.info_relay: CameraInfoRelay | None = None
         if self.source_spec == 'topic':
+            self.info_relay = CameraInfoRelay(self, self.width, self.height, self.crop,
+                                              self.faults)
             if transport == 'compressed':
                 cb = self.on_compressed_info if with_info else self.on_compressed
                 self.create_subscription(CompressedImage, 'image_raw/compressed', cb,
@@ -131,6 +139,9 @@ class CameraIngest(Node):
             self.faults.report(exc.kind, str(exc))
             return
         self._publish(rgb, msg.header)
+        if self.info_relay is not None:
+            self.info_relay.publish(msg.header, (msg.width, msg.height)
+                                    if isinstance(msg, Image) else None)
 
     def on_image(self, msg: Image) -> None:
         self._convert(image_to_rgb8, msg)

@@ -270,3 +270,65 @@ def test_fusion_bearings_follow_the_rig_file_and_camera_info(probe_node, tmp_pat
     finally:
         proc.stop()
 
+
+@pytest.mark.parametrize('crop', [False, True])
+def test_camera_ingest_republishes_a_matching_camera_info(probe_node, tmp_path, crop):
+    from multicam_drive.msg_bridges.camera_info import camera_info_to_intrinsics
+
+    ns = f'/ing{int(crop)}'
+    proc = NodeProcess('camera_ingest', ['--ros-args', '-r', f'__ns:={ns}', '-p',
+                                         f'crop:={str(crop).lower()}'],
+                       tmp_path / 'ingest.log')
+    node = probe_node
+    try:
+        raw = node.create_publisher(Image, f'{ns}/image_raw', SENSOR_QOS)
+        info_raw = node.create_publisher(CameraInfo, f'{ns}/camera_info_raw', RESULT_QOS)
+        images: dict[int, Image] = {}
+        infos: dict[int, CameraInfo] = {}
+        subs = [node.create_subscription(Image, f'{ns}/image', lambda m: images.__setitem__(
+                    stamp_of(m), m), SENSOR_QOS),
+                node.create_subscription(CameraInfo, f'{ns}/camera_info',
+                                         lambda m: infos.__setitem__(stamp_of(m), m),
+                                         SENSOR_QOS)]
+        assert spin_until(node, lambda: matched(*subs) and raw.get_subscription_count() > 0
+                          and info_raw.get_subscription_count() > 0, 30.0)
+        # a 640 x 480 driver camera, principal point off centre
+        k = Intrinsics(640, 480, 400.0, 401.0, 330.0, 250.0)
+        bgr = np.random.default_rng(3).integers(0, 256, (480, 640, 3), np.uint8)
+        stamp = 40 * NS + 9
+
+        def publish():
+            h = make_header(stamp, 'left_optical')
+            info_raw.publish(intrinsics_to_camera_info(k, h))
+            raw.publish(numpy_to_image(bgr, 'bgr8', h))
+
+        assert publish_until(node, publish, lambda: stamp in infos and stamp in images, 15.0)
+        img, info = images[stamp], infos[stamp]
+        assert (info.width, info.height) == (img.width, img.height) == (W, H)
+        assert info.header.frame_id == img.header.frame_id == 'left_optical'
+        got = camera_info_to_intrinsics(info)
+        # crop: 640x480 -> the centred 600x480 (x0 = 20) first, then 600 -> 160 and 480 -> 128
+        want = (k.cropped(20, 0, 600, 480) if crop else k).scaled(W, H)
+        assert (got.width, got.height) == (want.width, want.height)
+        assert (got.fx, got.fy, got.cx, got.cy) == pytest.approx(
+            (want.fx, want.fy, want.cx, want.cy))
+        sx = W / (600 if crop else 640)
+        assert got.fx == pytest.approx(400.0 * sx)
+        assert got.cx == pytest.approx(((330.0 - (20 if crop else 0)) + 0.5) * sx - 0.5)
+        assert list(info.p[:3]) == pytest.approx([got.fx, 0.0, got.cx])
+        # a camera_info for another resolution is refused by name, not republished
+        stamp2 = 41 * NS
+
+        def publish_wrong():
+            h = make_header(stamp2, 'left_optical')
+            info_raw.publish(intrinsics_to_camera_info(Intrinsics(320, 240, 200.0, 200.0,
+                                                                  160.0, 120.0), h))
+            raw.publish(numpy_to_image(bgr, 'bgr8', h))
+
+        assert publish_until(node, publish_wrong, lambda: stamp2 in images, 15.0)
+        spin_until(node, lambda: False, 0.5)
+        assert stamp2 not in infos
+        assert 'camera_info is for 320x240 images, the image is 640x480' in proc.output()
+        assert proc.alive()
+    finally:
+        proc.stop()
