@@ -84,6 +84,39 @@ def test_crop_from_path_is_the_simulators_route_map(gps_noise_m):
     assert a['command_agreement'] == 1.0
 
 
+def test_crop_after_a_missed_junctions_replan():
+    """The expert is sent down another exit at the route's first junction: the simulator
+    counts the miss and re-plans from there, and the crop drawn from the new route (a
+    fresh RouteMapper search) is still the simulator's, pixel for pixel."""
+    from multicam_drive.sim import SimEnv
+    from multicam_drive.sim import world as W
+    from multicam_drive.sim.expert import Expert
+
+    for seed in range(3):
+        env = SimEnv(seed, 'complex', 'with_map', render=False, gps_noise_m=1.0)
+        obs, expert, mapper, sent, routes, crops = env.reset(0), Expert(), RouteMapper(), \
+            None, 0, 0
+        junction, planned, _ = env._passages[0]
+        seq = env.route.nodes
+        k = seq.index(junction)
+        other = next(n for n in env.world.adj[junction] if n not in (planned, seq[k - 1]))
+        expert._route_id, expert._pts = id(env.route), W.lane_path(
+            env.world, seq[:k + 1] + [other]).pts
+        for step in range(900):
+            if env.route is not sent:
+                sent, routes = env.route, routes + 1
+                mapper.set_route(sent.pts)
+            if step % 3 == 0:
+                ours = mapper.crop(env.gps_pose(), at=(env.x, env.y))
+                assert np.array_equal(obs.route_map, ours), (seed, step)
+                crops += 1
+            obs = env.step(*expert.act(env), 0.05)
+            if obs.done:
+                break
+        assert env.metrics()['missed_intersections'] == 1 and routes == 2, seed
+        assert crops >= 250
+
+
 def test_straight_route_hand_computed():
     """A route along +x; the robot at x = 10 heading +x: the line (OpenCV's 2 px line about
     column 24.5: columns 24-26) runs up the middle from 4 m behind (row 35 + 4 / 0.4 = 45)
