@@ -48,8 +48,10 @@ class Probe:
             self.subs.append(node.create_subscription(
                 Image, topic, lambda m, t=topic: self.got[t].append((time.time(), m)),
                 SENSOR_QOS))
-        self.diag: list[DiagnosticArray] = []
-        node.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, 10)
+        # (array, when it was sent: DDS source timestamp, time.time() ns)
+        self.diag: list[tuple[DiagnosticArray, int]] = []
+        node.create_subscription(DiagnosticArray, '/diagnostics', lambda m, info:
+                                 self.diag.append((m, info['source_timestamp'])), 10)
 
     def by_stamp(self, topic: str, stamp: int):
         return next((m for _, m in self.got[topic] if stamp_of(m) == stamp), None)
@@ -187,20 +189,32 @@ def test_image_folder_plays_at_its_rate(graph):
 
 
 def test_folder_diagnostics_count_frames(graph):
+    """The folder source's counts add up: each frame read is published or counted dropped
+    (overwritten in the latest-only slot before the publisher took it), the node published
+    at least what the probe received before the status was sent, and at 10 Hz against a
+    40 Hz poll next to nothing is dropped."""
     probe, _ = graph
+    got = probe.got['/folder/image']
+    assert spin_until(probe.node, lambda: len(got) >= 10, 10.0), len(got)
     probe.diag.clear()
 
-    def vals():
-        for arr in probe.diag:
+    def status():
+        for arr, sent_ns in probe.diag:
             for st in arr.status:
                 if st.name == '/folder/camera_ingest':
-                    return {kv.key: kv.value for kv in st.values}
+                    return {kv.key: kv.value for kv in st.values}, sent_ns
         return None
 
-    assert spin_until(probe.node, lambda: vals() is not None, 5.0)
-    v = vals()
-    assert int(v['frames_out']) > 0 and int(v['dropped']) >= 0
-    assert int(v['frames_in']) >= int(v['frames_out'])
+    assert spin_until(probe.node, lambda: status() is not None, 5.0)
+    v, sent_ns = status()
+    frames_in, frames_out, dropped = (int(v[k]) for k in ('frames_in', 'frames_out', 'dropped'))
+    received = sum(1 for t, _ in got if t * 1e9 < sent_ns)
+    assert frames_out >= received >= 10, (v, received)
+    # frames_in counts what was read up to just after the publisher's last take: each one
+    # published, dropped, or (one at most) read in that instant and not yet taken; a drop
+    # needs the 40 Hz poll to miss two 10 Hz frames
+    assert 0 <= frames_in - frames_out <= dropped + 1, v
+    assert dropped <= frames_in // 10, v
 
 
 def test_flood_does_not_build_a_queue(graph):
