@@ -4,8 +4,12 @@ left | center | right).
 Source (parameter ``source``):
   topic (default)  subscribes image_raw (sensor_msgs/Image, any encoding msg_bridges
                    converts) or, with transport:=compressed, image_raw/compressed
-                   (sensor_msgs/CompressedImage); stamp and frame_id are kept. Sensor QoS,
-                   depth 1: only the newest frame is processed, a flood never builds a queue.
+                   (sensor_msgs/CompressedImage) — image_transport's convention: the
+                   compressed topic is the remapped image_raw name + /compressed, so
+                   -r image_raw:=/left_camera/image_raw reads
+                   /left_camera/image_raw/compressed; stamp and frame_id are kept.
+                   Reliable, depth 1 (drive_nodes.transport: large frames arrive whole):
+                   only the newest frame is processed, a flood never builds a queue.
   /dev/videoN      a V4L2 device
   <file>           a video file (paced at rate_hz, or the file's rate when rate_hz is 0)
   <folder>         an image folder: sorted files played at rate_hz, loop:=true repeats
@@ -22,9 +26,13 @@ Publishes:
   /diagnostics  diagnostic_msgs/DiagnosticArray  frames in / out / dropped, rejected frames
                 (topic source: dropped = gaps in the publisher's sequence numbers, i.e.
                 frames the depth-1 reader overwrote while busy; n/a under the
-                EventsExecutor, which cannot deliver message info)
-Parameters: source, transport (raw | compressed), width (160), height (128), crop (false),
-  rate_hz (30), loop (false), frame_id (camera).
+                EventsExecutor, which cannot deliver message info); frames_arrived /
+                frames_skipped / lost_in_transport (drive_nodes.transport.camera_counts):
+                frames that reached the callback / were overwritten while busy / DDS
+                reported lost on the way (0 with a reliable subscription)
+Parameters (multicam_drive.drive_nodes.params.CAMERA_INGEST): source, transport (raw |
+  compressed), width (160), height (128), crop (false), rate_hz (30), loop (false),
+  frame_id (camera; may change while running).
 
 Bad frames (unsupported encoding, truncated data, undecodable JPEG, unreadable file) are
 skipped with one throttled log line per kind of fault.
@@ -33,12 +41,11 @@ from __future__ import annotations
 
 import os
 
-from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image
 
+from multicam_drive.core.diagnostics import ERROR, OK, WARN, Status, age_text
 from multicam_drive.core.sources import (
     CaptureThread,
     LatestSlot,
@@ -46,42 +53,24 @@ from multicam_drive.core.sources import (
     open_source,
     prepare_frame,
 )
-from multicam_drive.drive_nodes.common import SENSOR_QOS, FaultLog, declare, run_node
+from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
+from multicam_drive.drive_nodes.diagnostics import Updater
+from multicam_drive.drive_nodes.params import CAMERA_INGEST
+from multicam_drive.drive_nodes.qos import CAMERA_PUB_QOS
 from multicam_drive.drive_nodes.rig_source import CameraInfoRelay
-from multicam_drive.msg_bridges import BridgeError
-from multicam_drive.msg_bridges.control import DIAG_ERROR, DIAG_OK, DIAG_WARN, diagnostics_msg
+from multicam_drive.drive_nodes.transport import CameraSubscription, camera_counts
 from multicam_drive.msg_bridges.image import compressed_to_rgb8, image_to_rgb8, numpy_to_image
 from multicam_drive.msg_bridges.results import make_header, read_header
 
 NS = 1_000_000_000
-# newest frame only (a driver flooding us never builds a queue in the reader)
-LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                        reliability=ReliabilityPolicy.BEST_EFFORT,
-                        durability=DurabilityPolicy.VOLATILE)
 
 
 class CameraIngest(Node):
     def __init__(self):
         super().__init__('camera_ingest')
-        self.source_spec = declare(self, 'source', 'topic', "'topic', a V4L2 device "
-                                   '(/dev/videoN), a video file or an image folder',
-                                   read_only=True)
-        transport = declare(self, 'transport', 'raw', "topic source: 'raw' (image_raw) or "
-                            "'compressed' (image_raw/compressed)", read_only=True)
-        if transport not in ('raw', 'compressed'):
-            raise InvalidParameterValueException('transport', transport,
-                                                 "must be 'raw' or 'compressed'")
-        self.width = declare(self, 'width', 160, 'output width (px)', 8, 4096, read_only=True)
-        self.height = declare(self, 'height', 128, 'output height (px)', 8, 4096,
-                              read_only=True)
-        self.crop = declare(self, 'crop', False, 'centre-crop to the output aspect before '
-                            'resizing', read_only=True)
-        rate = declare(self, 'rate_hz', 30.0, 'local sources: playback rate (Hz) of folders '
-                       'and video files (0 = the file rate)', 0.0, 1000.0, read_only=True)
-        loop = declare(self, 'loop', False, 'local sources: restart at the end',
-                       read_only=True)
-        self.frame_id = declare(self, 'frame_id', 'camera', 'local sources: frame_id of the '
-                                'published images')
+        self.p = p = declare_params(self, CAMERA_INGEST)
+        self.source_spec = p.source
+        self.width, self.height, self.crop = p.width, p.height, p.crop
         self.faults = FaultLog(self)
         self.frames_in = 0
         self.frames_out = 0
@@ -92,22 +81,24 @@ class CameraIngest(Node):
         self.with_info = with_info = os.environ.get('MULTICAM_DRIVE_EXECUTOR', '') != 'events'
         self.capture: CaptureThread | None = None
         self.slot: LatestSlot | None = None
-        self.pub = self.create_publisher(Image, 'image', SENSOR_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # reliable: perception's camera subscription is reliable (drive_nodes.transport)
+        self.pub = self.create_publisher(Image, 'image', CAMERA_PUB_QOS)
+        self.camera: CameraSubscription | None = None
         self.info_relay: CameraInfoRelay | None = None
         if self.source_spec == 'topic':
             self.info_relay = CameraInfoRelay(self, self.width, self.height, self.crop,
                                               self.faults)
-            if transport == 'compressed':
+            if p.transport == 'compressed':
                 cb = self.on_compressed_info if with_info else self.on_compressed
-                self.create_subscription(CompressedImage, 'image_raw/compressed', cb,
-                                         LATEST_QOS)
+                # image_transport: <base topic after remapping>/compressed
+                topic = self.resolve_topic_name('image_raw') + '/compressed'
+                self.camera = CameraSubscription(self, CompressedImage, topic, cb)
             else:
                 cb = self.on_image_info if with_info else self.on_image
-                self.create_subscription(Image, 'image_raw', cb, LATEST_QOS)
+                self.camera = CameraSubscription(self, Image, 'image_raw', cb)
         else:
             try:
-                source = open_source(self.source_spec, rate, loop)
+                source = open_source(self.source_spec, p.rate_hz, p.loop)
             except SourceError as exc:
                 raise InvalidParameterValueException('source', self.source_spec,
                                                      str(exc)) from None
@@ -116,32 +107,31 @@ class CameraIngest(Node):
                 source, self.slot, lambda: self.get_clock().now().nanoseconds,
                 transform=lambda rgb: prepare_frame(rgb, self.width, self.height, self.crop),
                 on_fault=self.faults.report)
-            poll_hz = min(500.0, max(50.0, 4.0 * rate))
+            poll_hz = min(500.0, max(50.0, 4.0 * p.rate_hz))
             self.create_timer(1.0 / poll_hz, self.publish_latest)
             self.capture.start()
             self.get_logger().info(f'playing {self.source_spec}')
-        self.create_timer(1.0, self.publish_diagnostics)
+        self.diagnostics = Updater(self, self.health, faults=self.faults)
 
     def _publish(self, rgb, header) -> None:
         self.pub.publish(numpy_to_image(rgb, 'rgb8', header))
         self.frames_out += 1
         self.last_out = self.get_clock().now().nanoseconds
 
+    def _decode(self, convert, msg):
+        read_header(msg.header, 'image_raw.header')
+        if self.crop:
+            return prepare_frame(convert(msg), self.width, self.height, crop=True)
+        return convert(msg, self.width, self.height)
+
     def _convert(self, convert, msg) -> None:
         self.frames_in += 1
-        try:
-            read_header(msg.header, 'image_raw.header')
-            if self.crop:
-                rgb = prepare_frame(convert(msg), self.width, self.height, crop=True)
-            else:
-                rgb = convert(msg, self.width, self.height)
-        except (BridgeError, SourceError) as exc:
-            self.faults.report(exc.kind, str(exc))
-            return
-        self._publish(rgb, msg.header)
-        if self.info_relay is not None:
-            self.info_relay.publish(msg.header, (msg.width, msg.height)
-                                    if isinstance(msg, Image) else None)
+        rgb = self.faults.guard(self._decode, convert, msg, also=(SourceError,))
+        if rgb is not None:
+            self._publish(rgb, msg.header)
+            if self.info_relay is not None:
+                self.info_relay.publish(msg.header, (msg.width, msg.height)
+                                        if isinstance(msg, Image) else None)
 
     def on_image(self, msg: Image) -> None:
         self._convert(image_to_rgb8, msg)
@@ -171,25 +161,24 @@ class CameraIngest(Node):
             return
         rgb, stamp = item
         self.frames_in = self.slot.written
-        self._publish(rgb, make_header(stamp, self.frame_id))
+        self._publish(rgb, make_header(stamp, self.p.frame_id))
 
-    def publish_diagnostics(self) -> None:
+    def health(self) -> Status:
         now = self.get_clock().now().nanoseconds
         age = None if self.last_out is None else (now - self.last_out) / NS
         if self.capture is not None and self.capture.ended:
-            level, text = DIAG_WARN, f'source {self.source_spec} ended'
+            level, text = WARN, f'source {self.source_spec} ended'
         elif age is None or age > 2.0:
-            level, text = DIAG_ERROR, 'no frames'
+            level, text = ERROR, 'no frames'
         else:
-            level, text = DIAG_OK, 'publishing'
-        values = {'source': self.source_spec, 'frames_in': self.frames_in,
-                  'frames_out': self.frames_out,
-                  'dropped': self.slot.dropped if self.slot is not None else (
-                      self.topic_dropped if self.with_info else 'n/a (events executor)'),
-                  'last_frame_age_s': 'never' if age is None else f'{age:.3f}',
-                  **{f'rejected_{k}': n for k, n in dict(self.faults.counts).items()}}
-        self.diag_pub.publish(diagnostics_msg(self.get_fully_qualified_name(), level, text,
-                                              values, make_header(now)))
+            level, text = OK, 'publishing'
+        return Status(level, text, {
+            'source': self.source_spec, 'frames_in': self.frames_in,
+            'frames_out': self.frames_out,
+            'dropped': self.slot.dropped if self.slot is not None else (
+                self.topic_dropped if self.with_info else 'n/a (events executor)'),
+            **({} if self.camera is None else camera_counts([self.camera])),
+            'last_frame_age_s': age_text(age)})
 
     def destroy_node(self):
         if self.capture is not None:

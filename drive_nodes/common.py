@@ -145,8 +145,9 @@ class FaultLog:
     so far), and the counts (``counts``, in /diagnostics as ``rejected_<kind>``).
 
     ``guard(fn, *args)`` is the one way a node converts input: ``fn(*args)``, or None after
-    a :class:`BridgeError` (or one of ``also``, each with a ``kind``) was reported;
-    ``on_reject`` (e.g. send a zero command) runs after the report."""
+    a :class:`BridgeError` (or one of ``also``, each with a ``kind``) was reported, under
+    ``<what>.<kind>`` when ``what`` names the input (a node with two inputs that share
+    kinds); ``on_reject`` (e.g. send a zero command) runs after the report."""
 
     def __init__(self, node: Node, period_s: float = 5.0):
         self._node = node
@@ -163,11 +164,12 @@ class FaultLog:
                 f'rejected input [{kind}] (x{self.counts[kind]} so far): {message}')
 
     def guard(self, fn: Callable[..., Any], *args: Any, also: tuple[type[Exception], ...] = (),
-              on_reject: Callable[[], None] | None = None) -> Any:
+              what: str = '', on_reject: Callable[[], None] | None = None) -> Any:
         try:
             return fn(*args)
         except (BridgeError, *also) as exc:
-            self.report(getattr(exc, 'kind', type(exc).__name__), str(exc))
+            kind = getattr(exc, 'kind', type(exc).__name__)
+            self.report(f'{what}.{kind}' if what else kind, str(exc))
             if on_reject is not None:
                 on_reject()
             return None
@@ -258,21 +260,3 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
                     pass
             node.destroy_node()
         rclpy.try_shutdown()
-
-
-# Transitional: nodes not yet moved to declare_params / drive_nodes.qos.
-from multicam_drive.drive_nodes.qos import CAMERA_PUB_QOS as SENSOR_PUB_QOS  # noqa: E402, F401
-from multicam_drive.drive_nodes.qos import (  # noqa: E402, F401
-    COMMAND_QOS,
-    LATCHED_QOS,
-    RESULT_QOS,
-    SENSOR_QOS,
-)
-
-
-def declare(node: Node, name: str, default: Any, description: str,
-            lo: float | None = None, hi: float | None = None, step: float = 0.0,
-            read_only: bool = False) -> Any:
-    """Declare one parameter outside a table (transitional)."""
-    p = Param(name, default, description, lo, hi, step, dynamic=not read_only)
-    return node.declare_parameter(name, default, descriptor(p)).value

@@ -304,9 +304,28 @@ LIVE_VIEW = table(
     Param('mcap', '', 'also write every channel to this MCAP file (must not exist)'),
 )
 
+ROUTE_MAP_FROM_PATH = table(
+    Param('rate_hz', 20.0, 'most route maps a second (by odom stamps)', 0.1, 1000.0),
+    Param('odom_timeout', 0.5, 'odom older than this (s) gives no route map', 0.01, 60.0),
+    Param('plan_timeout', 0.0, 'a plan received longer ago than this (s) is stale (0: it '
+          'holds until the next)', 0.0, 3600.0),
+    Param('transform_from', '', 'frame of a plan not in the odom frame'),
+    Param('transform_to', '', 'the odom frame it is moved into'),
+    *(Param(f'transform_{k}', 0.0, f'{k} of the pose of transform_from in transform_to '
+            f'({u})', -1e7, 1e7) for k, u in (('x', 'm'), ('y', 'm'), ('yaw', 'rad'))),
+)
+
+RIG_TF = table(
+    Param('rig_file', '', 'rig YAML (docs/rig.md); empty = the shipped config/rig_sim.yaml'),
+    Param('width', 160, 'model input width (px)', 8, 4096),
+    Param('height', 128, 'model input height (px)', 8, 4096),
+)
+
 # console-script name -> its table
 TABLES: dict[str, Table] = {
     'camera_ingest': CAMERA_INGEST,
+    'route_map_from_path': ROUTE_MAP_FROM_PATH,
+    'rig_tf': RIG_TF,
     'perception': PERCEPTION,
     'route_command': ROUTE_COMMAND,
     'indicator_fusion': INDICATOR_FUSION,

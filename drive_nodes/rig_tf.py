@@ -18,7 +18,8 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 
 from multicam_drive.core.rig import RigError, load_rig
-from multicam_drive.drive_nodes.common import declare, run_node
+from multicam_drive.drive_nodes.common import declare_params, run_node
+from multicam_drive.drive_nodes.params import RIG_TF
 from multicam_drive.msg_bridges.camera_info import extrinsics_to_transform
 from multicam_drive.msg_bridges.results import make_header
 from multicam_drive.share import share_dir
@@ -36,12 +37,9 @@ MISSING_TF2 = ('rig_tf: error: tf2_ros is not importable (it comes with a ROS 2 
 class RigTf(Node):   # pragma: no cover - needs tf2_ros (a ROS install)
     def __init__(self):
         super().__init__('rig_tf')
-        path = declare(self, 'rig_file', '', 'rig YAML (docs/rig.md); empty = the shipped '
-                       'config/rig_sim.yaml', read_only=True)
-        path = path or str(share_dir('config') / 'rig_sim.yaml')
-        width = declare(self, 'width', 160, 'model input width (px)', 8, 4096, read_only=True)
-        height = declare(self, 'height', 128, 'model input height (px)', 8, 4096,
-                         read_only=True)
+        p = declare_params(self, RIG_TF)
+        path = p.rig_file or str(share_dir('config') / 'rig_sim.yaml')
+        width, height = p.width, p.height
         try:
             rig = load_rig(path)
         except RigError as exc:

@@ -29,8 +29,9 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image
 
 from multicam_drive.core.route_map import PathRouteMap, Skip
-from multicam_drive.drive_nodes.common import COMMAND_QOS, FaultLog, declare, run_node
-from multicam_drive.msg_bridges import BridgeError
+from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
+from multicam_drive.drive_nodes.params import ROUTE_MAP_FROM_PATH
+from multicam_drive.drive_nodes.qos import COMMAND_QOS, QUEUED_QOS
 from multicam_drive.msg_bridges.path import msg_to_odom_pose, msg_to_path
 from multicam_drive.msg_bridges.results import make_header
 from multicam_drive.msg_bridges.state import route_map_to_msg
@@ -39,52 +40,37 @@ from multicam_drive.msg_bridges.state import route_map_to_msg
 class RouteMapFromPath(Node):
     def __init__(self):
         super().__init__('route_map_from_path')
-        rate = declare(self, 'rate_hz', 20.0, 'most route maps a second (by odom stamps)',
-                       0.1, 1000.0)
-        odom_timeout = declare(self, 'odom_timeout', 0.5, 'odom older than this (s) gives no '
-                               'route map', 0.01, 60.0)
-        plan_timeout = declare(self, 'plan_timeout', 0.0, 'a plan received longer ago than '
-                               'this (s) is stale (0: it holds until the next)', 0.0, 3600.0)
-        src = declare(self, 'transform_from', '', 'frame of a plan not in the odom frame')
-        dst = declare(self, 'transform_to', '', 'the odom frame it is moved into')
-        tf = tuple(declare(self, f'transform_{k}', 0.0, f'{k} of the pose of transform_from '
-                           f'in transform_to ({u})', -1e7, 1e7)
-                   for k, u in (('x', 'm'), ('y', 'm'), ('yaw', 'rad')))
+        p = declare_params(self, ROUTE_MAP_FROM_PATH)
+        src, dst = p.transform_from, p.transform_to
+        tf = (p.transform_x, p.transform_y, p.transform_yaw)
         if bool(src) != bool(dst):
             raise ValueError('transform_from and transform_to are set together (got '
                              f'{src!r}, {dst!r})')
-        self.core = PathRouteMap(rate, odom_timeout, plan_timeout,
+        self.core = PathRouteMap(p.rate_hz, p.odom_timeout, p.plan_timeout,
                                  {(src, dst): tf} if src else {})
         self.faults = FaultLog(self)
         self.pub = self.create_publisher(Image, 'route_map', COMMAND_QOS)
         self.create_subscription(Path, 'plan', self.on_plan, COMMAND_QOS)
-        self.create_subscription(Odometry, 'odom', self.on_odom, 10)
+        self.create_subscription(Odometry, 'odom', self.on_odom, QUEUED_QOS)
 
     def now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
     def on_plan(self, msg: Path) -> None:
-        try:
-            stamp, pts = msg_to_path(msg)
-        except BridgeError as exc:
-            self.faults.report(f'plan.{exc.kind}', str(exc))
+        got = self.faults.guard(msg_to_path, msg, what='plan')
+        if got is None:
             return
+        stamp, pts = got
         self.core.set_plan(stamp.frame_id, pts, self.now_ns())
         self.get_logger().info(f'plan: {len(pts)} poses in {stamp.frame_id!r}',
                                throttle_duration_sec=10.0)
 
     def on_odom(self, msg: Odometry) -> None:
-        try:
-            odom = msg_to_odom_pose(msg)
-        except BridgeError as exc:
-            self.faults.report(f'odom.{exc.kind}', str(exc))
+        odom = self.faults.guard(msg_to_odom_pose, msg, what='odom')
+        if odom is None:
             return
-        try:
-            crop = self.core.update(odom.stamp.frame_id, odom.stamp.ns,
-                                    (odom.x, odom.y, odom.yaw), self.now_ns())
-        except Skip as exc:
-            self.faults.report(exc.kind, str(exc))
-            return
+        crop = self.faults.guard(self.core.update, odom.stamp.frame_id, odom.stamp.ns,
+                                 (odom.x, odom.y, odom.yaw), self.now_ns(), also=(Skip,))
         if crop is not None:
             header = make_header(odom.stamp.ns, odom.child_frame_id or 'base_link')
             self.pub.publish(route_map_to_msg(crop, header))

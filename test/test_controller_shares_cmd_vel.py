@@ -19,7 +19,7 @@ from std_msgs.msg import Bool
 
 from multicam_drive.core.controller import decide
 from multicam_drive.core.indicators import compute_indicators
-from multicam_drive.drive_nodes.common import COMMAND_QOS, RESULT_QOS
+from multicam_drive.drive_nodes.qos import COMMAND_QOS, RESULT_QOS
 from multicam_drive.msg_bridges.results import indicators_to_msg, make_header
 
 pytestmark = pytest.mark.timeout(120)

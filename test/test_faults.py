@@ -39,7 +39,7 @@ from std_msgs.msg import Bool
 
 from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from multicam_drive.core.camera import CAMERA_NAMES
-from multicam_drive.drive_nodes.common import COMMAND_QOS, RESULT_QOS, SENSOR_QOS
+from multicam_drive.drive_nodes.qos import COMMAND_QOS, RESULT_QOS, SENSOR_QOS
 from multicam_drive.graph import rss_mb
 from multicam_drive.msg_bridges.image import numpy_to_image
 from multicam_drive.msg_bridges.results import (

@@ -256,7 +256,8 @@ def test_tables_match_the_running_nodes_declarations():
             node = cls()
             try:
                 schema = graph.node_schema(script)
-                names = set(node._parameters) - set(graph.COMMON_PARAMS)
+                names = {n for n in set(node._parameters) - set(graph.COMMON_PARAMS)
+                         if not n.startswith('qos_overrides.')}
                 assert names == set(schema), script
                 for name in names:
                     d = node.describe_parameter(name)
@@ -535,12 +536,31 @@ def test_sim_choices_in_the_table_are_the_simulators():
 
 
 def test_every_node_has_a_table_and_the_validator_imports_no_rclpy():
+    import ast
     import subprocess
 
-    assert set(graph.PARAM_NODES) == set(__import__(
-        'multicam_drive.drive_nodes.params', fromlist=['TABLES']).TABLES)
+    from multicam_drive.drive_nodes.params import TABLES
+
+    tree = ast.parse((ROOT / 'setup.py').read_text())
+    nodes = next(ast.literal_eval(n.value) for n in tree.body if isinstance(n, ast.Assign)
+                 and getattr(n.targets[0], 'id', '') == 'NODES')
+    assert set(nodes) <= set(TABLES) and set(graph.PARAM_NODES) <= set(TABLES)
     code = ('import sys; from multicam_drive import graph; '
             "graph.load_robot_config(sys.argv[1]); print('rclpy' in sys.modules)")
     r = subprocess.run([sys.executable, '-c', code, str(ROBOT_YAML)], capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 0 and r.stdout.strip() == 'False', r.stderr
+
+
+def test_params_file_may_set_ros_qos_overrides(tmp_path):
+    """The standard qos_overrides parameters (the camera subscriptions accept them) pass the
+    validator; a misspelt parameter beside them still fails."""
+    f = tmp_path / 'q.yaml'
+    body = ('perception:\n  ros__parameters:\n    qos_overrides:\n      /center/image:\n'
+            '        subscription:\n          reliability: best_effort\n')
+    f.write_text(body)
+    assert graph.load_params_file(f).ros_params['perception']['ros__parameters'][
+        'qos_overrides'] == {'/center/image': {'subscription': {'reliability': 'best_effort'}}}
+    f.write_text(body + '    tresholds: 1\n')
+    with pytest.raises(graph.ConfigError, match="perception has no parameter 'tresholds'"):
+        graph.load_params_file(f)

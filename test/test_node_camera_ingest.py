@@ -14,7 +14,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image
 
-from multicam_drive.drive_nodes.common import SENSOR_QOS
+from multicam_drive.drive_nodes.qos import SENSOR_QOS
 from multicam_drive.msg_bridges.image import (
     compressed_to_rgb8,
     image_to_numpy,
@@ -254,7 +254,7 @@ def test_flood_does_not_build_a_queue(graph):
 
 def test_bad_source_or_transport_exits_2_with_one_line(tmp_path):
     for params, words in (([f'source:={tmp_path / "nope"}'], ('nope', 'no such device')),
-                          (['transport:=foo'], ('transport', "'raw' or 'compressed'"))):
+                          (['transport:=foo'], ('transport', 'one of raw, compressed', "'foo'"))):
         r = subprocess.run([str(BIN / 'camera_ingest'), '--ros-args',
                             *[a for p in params for a in ('-p', p)]],
                            capture_output=True, text=True, timeout=60)

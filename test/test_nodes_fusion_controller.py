@@ -21,7 +21,7 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Bool
 
-from multicam_drive.drive_nodes.common import COMMAND_QOS, RESULT_QOS
+from multicam_drive.drive_nodes.qos import COMMAND_QOS, RESULT_QOS
 from multicam_drive.msg_bridges.results import (
     INDICATOR_FIELDS,
     bottom_pixels_to_msg,

@@ -262,7 +262,7 @@ def node_graph(tmp_path_factory):
     from rclpy.context import Context
     from sensor_msgs.msg import Image
 
-    from multicam_drive.drive_nodes.common import COMMAND_QOS, LATCHED_QOS
+    from multicam_drive.drive_nodes.qos import COMMAND_QOS, LATCHED_QOS
 
     logs = tmp_path_factory.mktemp('route_map_from_path')
     procs = {

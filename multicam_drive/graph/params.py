@@ -126,6 +126,8 @@ def check_param(path, key: str, node: str | None, name: str, value,
         if not isinstance(value, bool):
             raise ConfigError(path, key, f'must be true or false, got {value!r}')
         return
+    if name.split('.')[0] == QOS_OVERRIDES:
+        return      # rclpy's own (the camera subscriptions accept them) and checks them
     nodes = nodes if node is None else (node,)
     schemas = {n: node_schema(n) for n in nodes}
     known = {n: s for n, s in schemas.items() if name in s}
@@ -136,6 +138,10 @@ def check_param(path, key: str, node: str | None, name: str, value,
         err = schema[name].check(value)
         if err:
             raise ConfigError(path, key, err)
+
+
+# ROS's standard QoS-override parameters (qos_overrides./topic.subscription.reliability ...)
+QOS_OVERRIDES = 'qos_overrides'
 
 
 def node_schema(script: str) -> dict[str, Param]:
