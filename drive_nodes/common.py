@@ -44,11 +44,10 @@ from multicam_drive.msg_bridges import BridgeError
 
 def descriptor(p: Param) -> ParameterDescriptor:
     """The ROS descriptor of a table entry: description, read_only unless dynamic, the
-    range of a number (the choices of a string go into the description)."""
-    text = p.description
-    if p.choices and not all(c in text for c in p.choices):
-        text += f' ({" | ".join(p.choices)})'
-    desc = ParameterDescriptor(description=text, read_only=p.read_only)
+    range of a number, the choices of a string (as additional_constraints)."""
+    desc = ParameterDescriptor(description=p.description, read_only=p.read_only)
+    if p.choices:
+        desc.additional_constraints = f'one of {", ".join(p.choices)}'
     if p.lo is not None and p.hi is not None and not isinstance(p.default, bool):
         if isinstance(p.default, int):
             desc.integer_range = [IntegerRange(from_value=int(p.lo), to_value=int(p.hi),

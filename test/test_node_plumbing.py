@@ -1,0 +1,168 @@
+"""The node plumbing: diagnostics statuses (pure), the parameter check behind every node's
+set-parameters callback, the reject guard, and the diagnostics Updater over DDS."""
+from __future__ import annotations
+
+import pytest
+from conftest import spin_until
+
+from multicam_drive.core import diagnostics as diag
+from multicam_drive.core.diagnostics import ERROR, OK, STALE, WARN, Status
+from multicam_drive.msg_bridges import BridgeError
+
+# ------------------------------------------------------------------- statuses (no ROS)
+
+
+def test_levels_are_diagnostic_msgs_levels():
+    from diagnostic_msgs.msg import DiagnosticStatus as D
+
+    assert [bytes([x]) for x in (OK, WARN, ERROR, STALE)] == [D.OK, D.WARN, D.ERROR, D.STALE]
+    with pytest.raises(ValueError, match='level'):
+        Status(7, 'x')
+
+
+def test_merge_takes_the_worst_level_and_says_every_reason_for_it():
+    m = diag.merge(Status(OK, 'publishing', {'a': 1}), Status(ERROR, 'no odom', {'b': 2}),
+                   Status(WARN, 'slow', {'a': 3}), Status(ERROR, 'no map'))
+    assert m == Status(ERROR, 'no odom; no map', {'a': 3, 'b': 2})
+    assert diag.merge(Status(OK, 'ok'), Status(OK, 'ok')).message == 'ok'
+    with pytest.raises(ValueError):
+        diag.merge()
+
+
+def test_freshness_age_and_timing_values():
+    assert diag.freshness(None, 2.0, 'fine', 'no frames') == Status(ERROR, 'no frames')
+    assert diag.freshness(2.5, 2.0, 'fine', 'no frames', WARN) == Status(WARN, 'no frames')
+    assert diag.freshness(2.0, 2.0, 'fine', 'no frames') == Status(OK, 'fine')
+    assert diag.age_text(None) == 'never' and diag.age_text(0.12345) == '0.123'
+    assert diag.timing_values([1.0, 4.0, 2.5]) == {
+        'infer_ms_mean': '2.500', 'infer_ms_max': '4.000', 'infer_ms_last': '2.500'}
+    assert diag.timing_values([], 'x', ('mean',)) == {'x_mean': 'n/a'}
+    assert diag.rejected_values({'nan': 2, 'size': 1}) == {'rejected_nan': 2,
+                                                            'rejected_size': 1}
+
+
+# ------------------------------------------------------------------- parameters
+
+
+def test_check_parameters_refuses_with_the_tables_reason():
+    from rclpy.parameter import Parameter
+
+    from multicam_drive.drive_nodes.common import check_parameters
+    from multicam_drive.drive_nodes.params import CAMERA_INGEST, INDICATOR_FUSION, by_name
+
+    cam, fus = by_name(CAMERA_INGEST), by_name(INDICATOR_FUSION)
+    r = check_parameters(cam, [Parameter('transport', value='h264')], declared=False)
+    assert not r.successful
+    assert r.reason == "transport: must be one of raw, compressed, got 'h264'"
+    r = check_parameters(fus, [Parameter('alpha', value=30.0),
+                               Parameter('min_wc_window', value=4)], declared=True)
+    assert not r.successful and r.reason == 'min_wc_window: 4 is not lo + a multiple of 2 ' \
+                                            '(lo = 1)'
+    r = check_parameters(fus, [Parameter('image_height', value=256)], declared=True)
+    assert not r.successful and r.reason.startswith('image_height is read-only')
+    # at start-up a read-only value is what the params file sets: allowed
+    assert check_parameters(fus, [Parameter('image_height', value=256)], False).successful
+    assert check_parameters(fus, [Parameter('alpha', value=30.0),
+                                  Parameter('use_sim_time', value=True)], True).successful
+
+
+def test_descriptor_carries_range_step_read_only_and_choices():
+    from multicam_drive.drive_nodes.common import descriptor
+    from multicam_drive.drive_nodes.params import CAMERA_INGEST, INDICATOR_FUSION, by_name
+
+    fus, cam = by_name(INDICATOR_FUSION), by_name(CAMERA_INGEST)
+    d = descriptor(fus['min_wc_window'])
+    assert (d.integer_range[0].from_value, d.integer_range[0].to_value,
+            d.integer_range[0].step) == (1, 15, 2)
+    assert not d.read_only and descriptor(fus['image_height']).read_only
+    d = descriptor(fus['alpha'])
+    assert (d.floating_point_range[0].from_value, d.floating_point_range[0].to_value) == \
+        (0.1, 200.0)
+    assert descriptor(cam['transport']).additional_constraints == 'one of raw, compressed'
+
+
+# ------------------------------------------------------------------- reject guard
+
+
+class _Logger:
+    def __init__(self):
+        self.lines: list[str] = []
+
+    def warning(self, text):
+        self.lines.append(text)
+
+
+class _Node:
+    def __init__(self):
+        self.logger = _Logger()
+
+    def get_logger(self):
+        return self.logger
+
+
+def _bridge(x):
+    if x < 0:
+        raise BridgeError('nan', f'value must be >= 0, got {x}')
+    return x * 2
+
+
+def test_guard_returns_the_value_or_none_with_one_line_per_kind():
+    from multicam_drive.drive_nodes.common import FaultLog
+
+    node = _Node()
+    faults = FaultLog(node, period_s=60.0)
+    rejected = []
+    assert faults.guard(_bridge, 3) == 6
+    assert faults.guard(_bridge, -1, on_reject=lambda: rejected.append(1)) is None
+    assert faults.guard(_bridge, -2, what='odom') is None
+    assert faults.guard(_bridge, -3) is None
+    assert rejected == [1]
+    assert faults.counts == {'nan': 2, 'odom.nan': 1}
+    assert node.logger.lines == [
+        'rejected input [nan] (x1 so far): value must be >= 0, got -1',
+        'rejected input [odom.nan] (x1 so far): value must be >= 0, got -2']
+
+    class Other(ValueError):
+        kind = 'source'
+
+    def boom():
+        raise Other('unreadable')
+
+    assert faults.guard(boom, also=(Other,)) is None and faults.counts['source'] == 1
+    with pytest.raises(ZeroDivisionError):      # only the named faults are inputs' faults
+        faults.guard(lambda: 1 / 0)
+
+
+# ------------------------------------------------------------------- Updater over DDS
+
+
+def test_updater_publishes_the_status_with_the_rejected_counts(ros_node):
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rclpy.context import Context
+
+    from multicam_drive.drive_nodes.common import FaultLog
+    from multicam_drive.drive_nodes.diagnostics import Updater
+    from multicam_drive.drive_nodes.qos import DIAGNOSTICS_QOS
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node('plumbing_probe', namespace='/probe', context=ctx)
+    try:
+        faults = FaultLog(node)
+        faults.guard(_bridge, -1)
+        upd = Updater(node, lambda: Status(WARN, 'side camera missing', {'frames': 12}),
+                      faults=faults, hardware_id='rig7', period_s=60.0)
+        got: list[DiagnosticArray] = []
+        ros_node.create_subscription(DiagnosticArray, '/diagnostics', got.append,
+                                     DIAGNOSTICS_QOS)
+        assert spin_until(ros_node, lambda: upd.pub.get_subscription_count() > 0, 10.0)
+        upd.update()
+        assert spin_until(ros_node, lambda: bool(got), 10.0)
+        [st] = got[0].status
+        assert (st.level, st.name, st.message, st.hardware_id) == (
+            DiagnosticStatus.WARN, '/probe/plumbing_probe', 'side camera missing', 'rig7')
+        assert {kv.key: kv.value for kv in st.values} == {'frames': '12', 'rejected_nan': '1'}
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
