@@ -60,7 +60,7 @@ def test_sim_holds_its_first_frame_until_subscribers_match(ros_node, start_node)
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Image
 
-    from multicam_drive.drive_nodes.qos import SENSOR_QOS
+    from multicam_drive.drive_nodes.qos import QUEUED_QOS, SENSOR_QOS
 
     sim = start_node('sim_vehicle', '--ros-args', '-p', 'scenario:=simple', '-p', 'seed:=0',
                      '-p', 'lockstep_timeout:=0.05', '-p', 'wait_subscribers:=1')
@@ -72,7 +72,7 @@ def test_sim_holds_its_first_frame_until_subscribers_match(ros_node, start_node)
     subs = [ros_node.create_subscription(Image, f'/{c}/image_raw', lambda m: None, SENSOR_QOS)
             for c in ('left', 'right')]
     subs += [ros_node.create_subscription(Odometry, '/odom', lambda m: None, 10),
-             ros_node.create_subscription(Clock, '/clock', lambda m: None, 10)]
+             ros_node.create_subscription(Clock, '/clock', lambda m: None, QUEUED_QOS)]
     spin_until(ros_node, lambda: False, 1.0)   # the center camera is still unmatched
     stamps = []
     ros_node.create_subscription(Image, '/center/image_raw',
@@ -91,12 +91,12 @@ def test_wait_topics_narrows_the_hold_to_the_topics_a_graph_reads(ros_node, star
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Image
 
-    from multicam_drive.drive_nodes.qos import SENSOR_QOS
+    from multicam_drive.drive_nodes.qos import QUEUED_QOS, SENSOR_QOS
 
     _refused(start_node, 'center/image_raw,no/such/topic', "publishes no ['/no/such/topic']")
     sim = _held_sim(start_node, 'center/image_raw,/clock')
     stamps = []
-    ros_node.create_subscription(Clock, '/clock', lambda m: None, 10)
+    ros_node.create_subscription(Clock, '/clock', lambda m: None, QUEUED_QOS)
     ros_node.create_subscription(Image, '/center/image_raw',
                                  lambda m: stamps.append(_stamp(m)), SENSOR_QOS)
     assert spin_until(ros_node, lambda: len(stamps) >= 2, 60), sim.output()
@@ -111,13 +111,13 @@ def test_wait_topics_counts_hold_until_each_topic_has_its_readers(ros_node, star
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Image
 
-    from multicam_drive.drive_nodes.qos import SENSOR_QOS
+    from multicam_drive.drive_nodes.qos import QUEUED_QOS, SENSOR_QOS
 
     _refused(start_node, 'center/image_raw=two',
              "'center/image_raw=two' is not TOPIC or TOPIC=N")
     sim = _held_sim(start_node, 'center/image_raw=2,/clock')
     first, second = [], []
-    ros_node.create_subscription(Clock, '/clock', lambda m: None, 10)
+    ros_node.create_subscription(Clock, '/clock', lambda m: None, QUEUED_QOS)
     ros_node.create_subscription(Image, '/center/image_raw',
                                  lambda m: first.append(_stamp(m)), SENSOR_QOS)
     assert spin_until(ros_node, lambda: '/center/image_raw=1/2' in sim.output(), 60), \

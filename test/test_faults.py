@@ -39,7 +39,7 @@ from std_msgs.msg import Bool
 
 from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from multicam_drive.core.camera import CAMERA_NAMES
-from multicam_drive.drive_nodes.qos import COMMAND_QOS, RESULT_QOS, SENSOR_QOS
+from multicam_drive.drive_nodes.qos import COMMAND_QOS, QUEUED_QOS, RESULT_QOS, SENSOR_QOS
 from multicam_drive.graph import rss_mb
 from multicam_drive.msg_bridges.image import numpy_to_image
 from multicam_drive.msg_bridges.results import (
@@ -361,7 +361,7 @@ class ResultRig:
                                '/left/bottom_pixels', '/left/intersection',
                                '/right/bottom_pixels', '/right/intersection')}
         self.enable = node.create_publisher(Bool, f'{ns}/enable', COMMAND_QOS)
-        self.clock = node.create_publisher(Clock, '/clock', 10)
+        self.clock = node.create_publisher(Clock, '/clock', QUEUED_QOS)
         self.sim_ns: int | None = None
 
     def publish(self, stamp_ns: int, center: np.ndarray | None = None,

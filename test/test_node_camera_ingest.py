@@ -14,7 +14,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image
 
-from multicam_drive.drive_nodes.qos import SENSOR_QOS
+from multicam_drive.drive_nodes.qos import DIAGNOSTICS_QOS, SENSOR_QOS
 from multicam_drive.msg_bridges.image import (
     compressed_to_rgb8,
     image_to_numpy,
@@ -51,7 +51,7 @@ class Probe:
         # (array, when it was sent: DDS source timestamp, time.time() ns)
         self.diag: list[tuple[DiagnosticArray, int]] = []
         node.create_subscription(DiagnosticArray, '/diagnostics', lambda m, info:
-                                 self.diag.append((m, info['source_timestamp'])), 10)
+                                 self.diag.append((m, info['source_timestamp'])), DIAGNOSTICS_QOS)
 
     def by_stamp(self, topic: str, stamp: int):
         return next((m for _, m in self.got[topic] if stamp_of(m) == stamp), None)

@@ -15,7 +15,7 @@ from std_msgs.msg import Bool
 
 from multicam_drive.core.controller import decide
 from multicam_drive.core.indicators import compute_indicators
-from multicam_drive.drive_nodes.qos import COMMAND_QOS, RESULT_QOS
+from multicam_drive.drive_nodes.qos import COMMAND_QOS, DIAGNOSTICS_QOS, RESULT_QOS
 from multicam_drive.msg_bridges.results import indicators_to_msg, make_header
 
 pytestmark = pytest.mark.timeout(120)
@@ -51,7 +51,8 @@ def test_disabled_until_enable_then_zero_twist_on_shutdown(ros_node, start_node,
     got: list[TwistStamped] = []
     diags: list[DiagnosticArray] = []
     cmd_sub = ros_node.create_subscription(TwistStamped, 'cmd_vel', got.append, COMMAND_QOS)
-    ros_node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
+    ros_node.create_subscription(DiagnosticArray, '/diagnostics', diags.append,
+                             DIAGNOSTICS_QOS)
     feed = _Feed(ros_node)
     enable_pub = ros_node.create_publisher(Bool, 'enable', COMMAND_QOS)
     assert spin_until(ros_node, lambda: feed.matched()

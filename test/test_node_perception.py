@@ -19,7 +19,7 @@ from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from multicam_drive.core.camera import CAMERA_NAMES, CAMERA_YAWS_DEG, PinholeCamera
 from multicam_drive.core.overlay import draw_overlay
 from multicam_drive.core.scan import ScanGeometry
-from multicam_drive.drive_nodes.qos import RESULT_QOS, SENSOR_QOS
+from multicam_drive.drive_nodes.qos import DIAGNOSTICS_QOS, RESULT_QOS, SENSOR_QOS
 from multicam_drive.models.runtime import PerceptionRuntime
 from multicam_drive.msg_bridges.image import image_to_numpy, image_to_rgb8, numpy_to_image
 from multicam_drive.msg_bridges.results import (
@@ -59,7 +59,8 @@ class Probe:
                                         ('scan', LaserScan, SENSOR_QOS)):
                     self._sub(f'/{g}/{c}/{topic}', typ, qos)
         self._sub('/single/center/debug_image', Image, SENSOR_QOS)
-        node.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append, 10)
+        node.create_subscription(DiagnosticArray, '/diagnostics', self.diag.append,
+                                 DIAGNOSTICS_QOS)
 
     def _sub(self, topic, typ, qos):
         self.got[topic] = {}

@@ -21,7 +21,7 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Bool
 
-from multicam_drive.drive_nodes.qos import COMMAND_QOS, RESULT_QOS
+from multicam_drive.drive_nodes.qos import COMMAND_QOS, QUEUED_QOS, RESULT_QOS
 from multicam_drive.msg_bridges.results import (
     INDICATOR_FIELDS,
     bottom_pixels_to_msg,
@@ -55,7 +55,7 @@ class Rig:
                                'left/intersection', 'right/bottom_pixels',
                                'right/intersection')}
         self.cmd_pub = node.create_publisher(JointState, 'command', COMMAND_QOS)
-        self.odom_pub = node.create_publisher(Odometry, 'odom', 10)
+        self.odom_pub = node.create_publisher(Odometry, 'odom', QUEUED_QOS)
         self.estop_pub = node.create_publisher(Bool, 'estop', COMMAND_QOS)
         self.cmds: list[tuple[float, float, float]] = []   # (receive time, v, w)
         self.indicators: list[JointState] = []
