@@ -166,3 +166,74 @@ def test_updater_publishes_the_status_with_the_rejected_counts(ros_node):
     finally:
         node.destroy_node()
         rclpy.shutdown(context=ctx)
+
+
+# ------------------------------------------------------------------- live fusion constants
+
+
+def test_fusion_constants_change_live_over_the_parameter_service(ros_node, start_node):
+    """beta (the longitudinal free-space threshold) set on a running indicator_fusion moves
+    the next frames' Lc to what the core computes with the new value; image_height (fixed at
+    start-up) is refused."""
+    import numpy as np
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import Image, JointState
+
+    from multicam_drive.core.indicators import IndicatorParams, compute_indicators
+    from multicam_drive.drive_nodes.qos import RESULT_QOS
+    from multicam_drive.msg_bridges.results import (
+        bottom_pixels_to_msg,
+        intersection_to_msg,
+        make_header,
+        msg_to_indicators,
+        steering_to_msg,
+    )
+
+    fusion = start_node('indicator_fusion', '--ros-args', '-r', '__ns:=/plumb',
+                        '-p', 'min_wc_rise:=0.0')
+    topics = ('center/bottom_pixels', 'center/steering', 'left/bottom_pixels',
+              'left/intersection', 'right/bottom_pixels', 'right/intersection')
+    pubs = {t: ros_node.create_publisher(Image if t.endswith('pixels') else JointState,
+                                         f'/plumb/{t}', RESULT_QOS) for t in topics}
+    got: list[JointState] = []
+    sub = ros_node.create_subscription(JointState, '/plumb/indicators', got.append, RESULT_QOS)
+    client = ros_node.create_client(SetParameters, '/plumb/indicator_fusion/set_parameters')
+    assert spin_until(ros_node, lambda: all(p.get_subscription_count() for p in pubs.values())
+                      and sub.get_publisher_count() and client.service_is_ready(), 20.0), \
+        fusion.output()
+    center, side = np.full(160, 80.0), np.full(160, 40.0)
+
+    def lc_of_new_frames() -> float:
+        got.clear()
+        for _ in range(5):
+            h = make_header(ros_node.get_clock().now().nanoseconds, 'cam')
+            pubs['center/steering'].publish(steering_to_msg(0.0, h))
+            for s in ('left', 'right'):
+                pubs[f'{s}/bottom_pixels'].publish(bottom_pixels_to_msg(side, h))
+                pubs[f'{s}/intersection'].publish(intersection_to_msg(0.0, h))
+            pubs['center/bottom_pixels'].publish(bottom_pixels_to_msg(center, h))
+            spin_until(ros_node, lambda: False, 0.05)
+        assert spin_until(ros_node, lambda: len(got) >= 3, 5.0), fusion.output()
+        return msg_to_indicators(got[-1])[1].Lc
+
+    def expected(beta: float) -> float:
+        return compute_indicators(center, side, side, 128, speed=1.0,
+                                  params=IndicatorParams(beta=beta, min_wc_rise=0.0)).Lc
+
+    assert lc_of_new_frames() == pytest.approx(expected(0.25), abs=1e-6)
+
+    def set_(**values):
+        req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                                for k, v in values.items()])
+        future = client.call_async(req)
+        assert spin_until(ros_node, future.done, 10.0)
+        return [(r.successful, r.reason) for r in future.result().results]
+
+    assert set_(beta=0.6) == [(True, '')]
+    lc = lc_of_new_frames()
+    assert lc == pytest.approx(expected(0.6), abs=1e-6)
+    assert abs(expected(0.6) - expected(0.25)) > 0.05       # the change is visible
+    [(ok, reason)] = set_(image_height=256)
+    assert not ok and 'read-only' in reason, reason
+    assert lc_of_new_frames() == pytest.approx(expected(0.6), abs=1e-6)
