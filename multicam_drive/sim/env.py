@@ -25,6 +25,7 @@ from multicam_drive.core.camera import (  # noqa: E402
     rig,
     stereo_pair,
 )
+from multicam_drive.core.rig import Rig  # noqa: E402
 from multicam_drive.core.route_map import (  # noqa: E402, F401 - the sim's route map API
     AHEAD_M,
     BEHIND_M,
@@ -91,12 +92,29 @@ class Observation:
                 'turn_ahead': self.turn_ahead}
 
 
+def _renderable(cams: dict[str, PinholeCamera]) -> dict[str, PinholeCamera]:
+    """The rig's cameras, if MuJoCo can render them: square pixels, principal point centred
+    (a MuJoCo camera has one field of view and no offset)."""
+    for name, c in cams.items():
+        if c.intrinsics is not None and not (
+                math.isclose(c.fx, c.fy, rel_tol=1e-9)
+                and math.isclose(c.cx, (c.width - 1) / 2.0, abs_tol=1e-9)
+                and math.isclose(c.cy, (c.height - 1) / 2.0, abs_tol=1e-9)):
+            raise ValueError(f'{name} camera: the simulator renders ideal pinholes only '
+                             f'(fx = fy, centred principal point); got fx {c.fx:g}, fy '
+                             f'{c.fy:g}, cx {c.cx:g}, cy {c.cy:g}')
+    return cams
+
+
 class SimEnv:
     """A drivable world from ``seed`` with a three-camera differential-drive robot.
 
     ``stereo=True`` adds the forward stereo pair (camera.py ``stereo_pair``); off, it costs
     nothing. ``task='avoid'`` uses ``obstacle_kind`` (world.AVOID_KINDS: box, cone, barricade,
     parked_car, pedestrian) and ``obstacle_distance`` (1-2 m), see ``world.avoid_course``.
+    ``cameras``: the three cameras' rig (``core.rig.Rig``, e.g. a rig file); None = the
+    simulated rig. MuJoCo renders ideal pinholes only (square pixels, centred principal
+    point), so a rig with a calibrated off-centre K is refused.
     See the package docstring (``multicam_drive.sim``) for the full API.
     """
 
@@ -104,7 +122,8 @@ class SimEnv:
                  width: int = 160, height: int = 128, randomize: bool = True,
                  gps_noise_m: float = 1.0, perturb_start: bool = False, episode: int = 0,
                  render: bool = True, world: W.World | None = None, stereo: bool = False,
-                 obstacle_kind: str = 'box', obstacle_distance: float = 1.5):
+                 obstacle_kind: str = 'box', obstacle_distance: float = 1.5,
+                 cameras: Rig | None = None):
         if task not in TASKS:
             raise ValueError(f'task must be one of {TASKS}, got {task!r}')
         self.seed, self.scenario, self.task = int(seed), scenario, task
@@ -121,8 +140,9 @@ class SimEnv:
                                                      obstacle_distance, randomize)
         self.stereo = bool(stereo)
         self.camera_names = CAMERA_NAMES + (STEREO_NAMES if self.stereo else ())
-        self.cams: dict[str, PinholeCamera] = {**rig(self.width, self.height),
-                                               **stereo_pair(self.width, self.height)}
+        three = rig(self.width, self.height) if cameras is None else \
+            _renderable(cameras.models(self.width, self.height))
+        self.cams: dict[str, PinholeCamera] = {**three, **stereo_pair(self.width, self.height)}
         self._car_paths = [W.lane_path(self.world, c.nodes) for c in self.world.cars]
         self._car_pts = []
         for cp in self._car_paths:
@@ -144,10 +164,6 @@ class SimEnv:
         tex_path = os.path.join(tmp, 'ground.png')
         # MuJoCo maps image row 0 to +y (north): flip the south-first raster
         cv2.imwrite(tex_path, cv2.cvtColor(w.texture[::-1], cv2.COLOR_RGB2BGR))
-        cam = self.cams['center']
-        fovy = cam.vfov_deg
-        pitch = cam.pitch_rad
-
         sky = (0.55, 0.7, 0.9, 0.85, 0.9, 0.95)
         if self.randomize:
             g = np.random.default_rng([w.seed, 11])
@@ -216,17 +232,20 @@ class SimEnv:
 ''')
         cams = []
         for name in CAMERA_NAMES:
-            yaw = math.radians(self.cams[name].yaw_deg)
+            c = self.cams[name]
+            yaw, pitch = math.radians(c.yaw_deg), c.pitch_rad
             xa = (math.sin(yaw), -math.cos(yaw), 0.0)
             ya = (math.sin(pitch) * math.cos(yaw), math.sin(pitch) * math.sin(yaw),
                   math.cos(pitch))
-            cams.append(f'    <camera name="{name}" pos="0 0 {MOUNT_HEIGHT_M}" fovy="{fovy:.6f}" '
+            pos = f'{c.offset_xy[0]:g} {c.offset_xy[1]:g} {c.mount_height_m}'
+            cams.append(f'    <camera name="{name}" pos="{pos}" fovy="{c.vfov_deg:.6f}" '
                         f'xyaxes="{xa[0]:.9f} {xa[1]:.9f} 0 {ya[0]:.9f} {ya[1]:.9f} '
                         f'{ya[2]:.9f}"/>\n')
         for name in STEREO_NAMES if self.stereo else ():
-            ya = (math.sin(pitch), 0.0, math.cos(pitch))
-            cams.append(f'    <camera name="{name}" pos="0 {self.cams[name].offset_xy[1]:.4f} '
-                        f'{MOUNT_HEIGHT_M}" fovy="{fovy:.6f}" '
+            c = self.cams[name]
+            ya = (math.sin(c.pitch_rad), 0.0, math.cos(c.pitch_rad))
+            cams.append(f'    <camera name="{name}" pos="0 {c.offset_xy[1]:.4f} '
+                        f'{MOUNT_HEIGHT_M}" fovy="{c.vfov_deg:.6f}" '
                         f'xyaxes="0 -1 0 {ya[0]:.9f} {ya[1]:.9f} {ya[2]:.9f}"/>\n')
         xml.append(f'''  <body name="ego" pos="0 0 0">
     <joint name="ego_x" type="slide" axis="1 0 0"/>
@@ -816,7 +835,8 @@ class SimEnv:
             if w.degree(j) < 3:
                 continue
             jl = self._local(w.nodes[j])
-            if _in_footprint(jl, 0.0):
+            mid = self.cams['center']
+            if _in_footprint(jl, mid.yaw_deg, mid.hfov_deg / 2.0):
                 out[1] = 1
             for n in w.adj[j]:
                 bd = w.direction(j, n)
@@ -829,8 +849,8 @@ class SimEnv:
                 pts = [w.nodes[j] + bd * (W.ROAD_HALF + dd) + perp * t
                        for dd in (0.0, 1.0) for t in (-0.8, -0.4, 0.0, 0.4, 0.8)]
                 loc = self._local(np.array(pts))
-                yaw_cam = 60.0 if k == 0 else -60.0
-                if any(_in_footprint(q, yaw_cam) for q in loc):
+                side = self.cams['left' if k == 0 else 'right']
+                if any(_in_footprint(q, side.yaw_deg, side.hfov_deg / 2.0) for q in loc):
                     out[k] = 1
         return out
 
@@ -1026,11 +1046,11 @@ class _RigRenderer:
         self._base.close()
 
 
-def _in_footprint(q: np.ndarray, yaw_deg: float) -> bool:
+def _in_footprint(q: np.ndarray, yaw_deg: float, half_fov_deg: float = 30.0) -> bool:
     """Is vehicle-frame point ``q`` inside a camera's ground footprint (bearing, range)?"""
     rng_ = float(np.hypot(q[0], q[1]))
     if rng_ < 0.6 or rng_ > FOOTPRINT_RANGE:
         return False
     bearing = math.degrees(math.atan2(q[1], q[0])) - yaw_deg
     bearing = (bearing + 180.0) % 360.0 - 180.0
-    return abs(bearing) <= 30.0
+    return abs(bearing) <= half_fov_deg
