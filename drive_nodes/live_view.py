@@ -33,23 +33,25 @@ from functools import partial
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
 from multicam_drive.core.diagnostics import OK, WARN, Status
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
 from multicam_drive.drive_nodes.diagnostics import Updater
 from multicam_drive.drive_nodes.params import LIVE_VIEW
-from multicam_drive.drive_nodes.qos import COMMAND_QOS, LATCHED_QOS, SENSOR_QOS
-from multicam_drive.drive_nodes.transport import CameraSubscription
+from multicam_drive.drive_nodes.qos import COMMAND_QOS, LATCHED_QOS, VIEW_QOS
 from multicam_drive.tools import foxglove_view as fv
 
 # How often the node compares what clients subscribe to with its ROS subscriptions (wall
 # seconds): a new viewer sees data within this, and it never runs on the data path.
 SYNC_PERIOD_S = 0.25
-# Images ('frame') go through CameraSubscription (newest frame only, reliable so a frame of
-# many fragments arrives whole, best effort for a driver that offers nothing else); the
-# scans are best-effort writers (SENSOR_QOS); results and commands the newest one, reliable;
-# latched topics (the plan, the episode metrics) transient local, so a late viewer gets them.
-QOS = {'scan': SENSOR_QOS, 'state': COMMAND_QOS, 'latched': LATCHED_QOS}
+# Frames (images, scans, maps) arrive serialized and are decoded only when the view will
+# send them (Feeder.due: a client wants the channel and its frame interval has passed): a
+# lock-stepped simulation publishes faster than a viewer needs, and decoding every 160x128
+# frame in Python would cost the shared CPU what the graph needs. Results and commands: the
+# newest one, reliable; latched topics (the plan, the episode metrics) transient local, so a
+# viewer that connects late still gets them.
+QOS = {'frame': VIEW_QOS, 'scan': VIEW_QOS, 'state': COMMAND_QOS, 'latched': LATCHED_QOS}
 
 
 class ServerError(RuntimeError):
@@ -115,14 +117,18 @@ class LiveView(Node):
         """Subscribe to the ROS topics some client (or the MCAP file) wants, drop the rest."""
         wanted = self.feeder.wanted_sources()
         for topic in set(self.subs) - wanted:
-            sub = self.subs.pop(topic)
-            self.destroy_subscription(getattr(sub, 'subscription', sub))
+            self.destroy_subscription(self.subs.pop(topic))
         for topic in wanted - set(self.subs):
             src = self.feeder.sources[topic]
-            cls, callback = fv.message_class(src.msg_type), partial(self.on_msg, topic)
-            self.subs[topic] = CameraSubscription(self, cls, topic, callback) \
-                if src.qos == 'frame' else \
-                self.create_subscription(cls, topic, callback, QOS[src.qos])
+            cls = fv.message_class(src.msg_type)
+            raw = src.qos in ('frame', 'scan')
+            callback = partial(self.on_raw, topic, cls) if raw else partial(self.on_msg, topic)
+            self.subs[topic] = self.create_subscription(cls, topic, callback, QOS[src.qos],
+                                                        raw=raw)
+
+    def on_raw(self, topic: str, cls, data: bytes) -> None:
+        if self.feeder.due(topic):
+            self.on_msg(topic, deserialize_message(data, cls))
 
     def on_msg(self, topic: str, msg) -> None:
         self.faults.guard(self.feeder.feed, topic, msg, self.get_clock().now().nanoseconds,

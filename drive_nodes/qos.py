@@ -69,3 +69,10 @@ QUEUED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 DIAGNOSTICS_QOS = QUEUED_QOS
+
+# The live view's frame subscriptions (images, scans, maps; drive_nodes/live_view.py): the
+# newest frame only, best effort, so it matches every writer and never has a writer resend a
+# fragment for it: a viewer may miss a frame, the driving graph never works for one.
+VIEW_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)

@@ -222,12 +222,14 @@ def test_demo_view_streams_to_a_foxglove_client_without_slowing_the_loop(tmp_pat
     proc = _demo(tmp_path / 'view', '--view', '--view-port', str(port))
     try:
         assert wait_for_port(port, 120), 'the live view did not open its port'
-        got = watch(port, STREAMS, want=5, timeout=120)
+        # connected for the whole run: the server closes when the demo stops its processes
+        got = watch(port, STREAMS, want=10**9, timeout=180)
     finally:
         out, err = proc.communicate(timeout=200)
     assert proc.returncode == 0, err[-3000:]
     rep = json.loads(out)
     assert 'live_view' in rep['processes']
+    assert got['closed'], 'the client left before the run ended'
     assert set(got['channels']) == set(lv.CHANNELS)
     msgs = got['messages']
     short = {t: len(msgs.get(t, [])) for t in STREAMS if len(msgs.get(t, [])) < 5}

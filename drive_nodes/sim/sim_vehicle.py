@@ -94,6 +94,8 @@ from multicam_drive.sim import COMMANDS, SimEnv
 
 NS = 1_000_000_000
 
+TOP_DOWN_HZ = 5.0        # top_down frames per wall second, at most
+
 
 class SimVehicle(Node):
     def __init__(self):
@@ -116,6 +118,7 @@ class SimVehicle(Node):
         self.cmd = (0.0, 0.0)
         self.cmd_rx = None
         self.last_pub_wall = time.monotonic()
+        self.top_down_wall = -1e9
         self.waiting = False
         self.steps = 0
         self.finished = False
@@ -283,9 +286,12 @@ class SimVehicle(Node):
         self.pub_gt_cmd.publish(command_to_msg(COMMANDS[obs.command], 1.0, hc))
         hb = make_header(stamp, 'base_link')
         self.pub_map.publish(route_map_to_msg(obs.route_map, hb))
-        # the map view costs a render a step: only for a reader (the live view subscribes
-        # while a client watches it)
-        if self.publish_top_down and self.pub_top.get_subscription_count() > 0:
+        # the map view costs a render and a frame of ~0.8 MB: only for a reader (the live
+        # view subscribes while a client watches it), at most TOP_DOWN_HZ frames per wall
+        # second (a lock-stepped run steps faster than anyone watches)
+        if self.publish_top_down and self.pub_top.get_subscription_count() > 0 \
+                and time.monotonic() - self.top_down_wall >= 1.0 / TOP_DOWN_HZ:
+            self.top_down_wall = time.monotonic()
             self.pub_top.publish(numpy_to_image(self.env.top_down(), 'rgb8', header=hb))
         self.last_pub_wall = time.monotonic()
 

@@ -199,9 +199,14 @@ class Throttle:
         self.min_interval_s = float(min_interval_s)
         self._last: dict[str, float] = {}
 
-    def ready(self, key: str, now_s: float) -> bool:
+    def peek(self, key: str, now_s: float) -> bool:
+        """Would a frame for ``key`` go through now (nothing is recorded)?"""
         last = self._last.get(key)
-        if last is not None and 0.0 <= now_s - last < self.min_interval_s:
+        return last is None or not 0.0 <= now_s - last < self.min_interval_s
+
+    def ready(self, key: str, now_s: float) -> bool:
+        """Let a frame through now (and start the next interval), or False."""
+        if not self.peek(key, now_s):
             return False
         self._last[key] = now_s
         return True

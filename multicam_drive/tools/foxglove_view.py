@@ -267,6 +267,20 @@ class Feeder:
         """The ROS topics behind the channels some sink takes now."""
         return {t for t, s in self.sources.items() if any(self.ch.wanted(c) for c in s.channels)}
 
+    def due(self, topic: str) -> bool:
+        """Would a message on source ``topic`` be used now? For the frame sources (images,
+        scans, maps) only while a channel made from it is wanted and its frame interval has
+        passed, so a reader can skip even decoding a frame that would be dropped."""
+        src = self.sources[topic]
+        if src.qos not in ('frame', 'scan'):
+            return any(self.ch.wanted(c) for c in src.channels)
+        camera = topic.partition('/')[0]
+        if camera in CAMERA_NAMES and src.qos == 'frame' and camera not in self.image_size:
+            return True                 # the first frame gives the annotations their size
+        now = self.clock()
+        return any(self.ch.wanted(c) and self.throttle.peek(c, now) for c in src.channels
+                   if c != f'/{camera}/annotations')
+
     def _due(self, key: str) -> bool:
         return self.ch.wanted(key) and self.throttle.ready(key, self.clock())
 

@@ -47,7 +47,7 @@ def _decoder(channel: dict):
 
 
 async def _session(url: str, topics: list[str] | None, want: int, timeout: float,
-                   advertised_only: bool) -> dict:
+                   advertised_only: bool, decode: bool) -> dict:
     out = {'server_info': None, 'channels': {}, 'messages': {}, 'subprotocol': None,
            'closed': False}
     async with websockets.connect(url, subprotocols=SUBPROTOCOLS, compression=None,
@@ -78,7 +78,8 @@ async def _session(url: str, topics: list[str] | None, want: int, timeout: float
                     subs = []
                     for i, name in enumerate(n for n in names if n in out['channels']):
                         ch = out['channels'][name]
-                        by_sub[i + 1] = (name, _decoder(ch))
+                        by_sub[i + 1] = (name, _decoder(ch) if decode else len)
+                        out['messages'][name] = []
                         subs.append({'id': i + 1, 'channelId': ch['id']})
                     await ws.send(json.dumps({'op': 'subscribe', 'subscriptions': subs}))
                     subscribed = True
@@ -86,19 +87,24 @@ async def _session(url: str, topics: list[str] | None, want: int, timeout: float
             op, sub_id, log_ns = struct.unpack_from('<BIQ', frame)
             if op != MESSAGE_DATA or sub_id not in by_sub:
                 continue
-            name, decode = by_sub[sub_id]
-            out['messages'].setdefault(name, []).append((log_ns, decode(frame[13:])))
+            name, _ = by_sub[sub_id]
+            out['messages'][name].append((log_ns, frame[13:]))
             if topics is not None and all(len(out['messages'].get(t, [])) >= want
                                           for t in topics):
                 break
+    # decoded after the session, so the client's own work does not compete with the graph
+    # it watches for the CPU while it runs
+    for name, decode in by_sub.values():
+        out['messages'][name] = [(t, decode(b)) for t, b in out['messages'][name]]
     return out
 
 
 def watch(port: int, topics: list[str] | None = None, want: int = 3, timeout: float = 30.0,
-          advertised_only: bool = False) -> dict:
+          advertised_only: bool = False, decode: bool = True) -> dict:
     """Connect to ws://127.0.0.1:``port``, subscribe to ``topics`` (all when None) and collect
     until each has ``want`` messages or ``timeout`` s passed. Returns server_info, channels
     (topic -> advertised channel), messages (topic -> [(log_time_ns, decoded)]),
-    subprotocol."""
+    subprotocol. ``decode`` False keeps each payload's size only (a client that costs this
+    machine little, for rate measurements)."""
     return asyncio.run(_session(f'ws://127.0.0.1:{port}', topics, want, timeout,
-                                advertised_only))
+                                advertised_only, decode))
