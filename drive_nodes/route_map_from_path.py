@@ -31,7 +31,7 @@ from sensor_msgs.msg import Image
 from multicam_drive.core.route_map import PathRouteMap, Skip
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
 from multicam_drive.drive_nodes.params import ROUTE_MAP_FROM_PATH
-from multicam_drive.drive_nodes.qos import COMMAND_QOS, QUEUED_QOS
+from multicam_drive.drive_nodes.qos import COMMAND_QOS
 from multicam_drive.msg_bridges.path import msg_to_odom_pose, msg_to_path
 from multicam_drive.msg_bridges.results import make_header
 from multicam_drive.msg_bridges.state import route_map_to_msg
@@ -51,7 +51,8 @@ class RouteMapFromPath(Node):
         self.faults = FaultLog(self)
         self.pub = self.create_publisher(Image, 'route_map', COMMAND_QOS)
         self.create_subscription(Path, 'plan', self.on_plan, COMMAND_QOS)
-        self.create_subscription(Odometry, 'odom', self.on_odom, QUEUED_QOS)
+        # the newest pose only: a backlog would be drawn around poses already left behind
+        self.create_subscription(Odometry, 'odom', self.on_odom, COMMAND_QOS)
 
     def now_ns(self) -> int:
         return self.get_clock().now().nanoseconds

@@ -462,6 +462,6 @@ def test_with_map_episode_driven_from_the_plan(tmp_path):
     assert rep['driving_time_s'] < 90.0
     rec = json.loads((out / 'recording.json').read_text())
     commands = set(rec['command'].values())
-    assert {'turn_left', 'turn_right'} <= commands       # MapNet's, from the drawn maps
+    assert {'turn_left', 'turn_right'} <= commands, commands   # MapNet's, from the maps
     log = (out / 'logs' / 'route_map_from_path.log').read_text()
-    assert 'rejected input' not in log and "poses in 'odom'" in log
+    assert 'rejected input' not in log and "poses in 'odom'" in log, log[-2000:]

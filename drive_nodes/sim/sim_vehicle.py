@@ -57,6 +57,7 @@ from pathlib import Path
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
@@ -93,6 +94,7 @@ from multicam_drive.msg_bridges.state import (
 from multicam_drive.sim import COMMANDS, SimEnv
 
 NS = 1_000_000_000
+PLAN_ACK_TIMEOUT_S = 1.0  # wall seconds a new plan may take to reach its readers
 
 TOP_DOWN_HZ = 5.0        # top_down frames per wall second, at most
 
@@ -265,6 +267,9 @@ class SimVehicle(Node):
             self.plan_route = self.env.route
             self.pub_plan.publish(path_to_msg(self.plan_route.pts, make_header(stamp, 'odom'),
                                               self.plan_route.heading))
+            # delivered before this step's odom: a reader that took the odom first would
+            # have no plan (or the old route) for it
+            self.pub_plan.wait_for_all_acked(Duration(seconds=PLAN_ACK_TIMEOUT_S))
         # odometry before the images: fusion takes the sample stamped with the frame, which
         # is then there before perception's results, live and in a recorded bag
         x, y, yaw = obs.pose
