@@ -80,6 +80,38 @@ def test_diagnostic_lines():
     assert line == '[WARN] /perception: slow (frames=3, p50_ms=40)'
 
 
+def test_shipped_layout_places_every_panel_and_reads_only_view_channels():
+    root = Path(__file__).resolve().parents[1]
+    layout = json.loads((root / 'docs' / 'foxglove' / 'layout.json').read_text())
+    placed = []
+
+    def walk(node):
+        if isinstance(node, str):
+            placed.append(node)
+        else:
+            walk(node['first'])
+            walk(node['second'])
+
+    walk(layout['layout'])
+    assert sorted(placed) == sorted(layout['configById'])       # each panel once, all placed
+    cfg = layout['configById']
+    topics = set()
+    for c in cfg.values():
+        mode = c.get('imageMode') or {}
+        topics |= {mode['imageTopic'], *mode.get('annotations', {})} if mode else set()
+        topics |= {p['value'].split('.')[0] for p in c.get('paths', [])}
+        topics |= {c[k].split('.')[0] for k in ('topicPath', 'path', 'topicToRender') if k in c}
+        topics |= set(c.get('topics', {}))
+    assert topics <= set(lv.CHANNELS), topics - set(lv.CHANNELS)
+    assert {'/left/image', '/center/image', '/right/image', '/indicators', '/cmd_vel',
+            '/decision', '/top_down', '/path'} <= topics
+    # every plotted field is a number the view's JSON schema declares
+    for c in cfg.values():
+        for p in c.get('paths', []):
+            topic, field = p['value'].split('.')
+            assert lv.JSON_SCHEMAS[topic][1]['properties'][field]['type'] == 'number'
+
+
 # ------------------------------------------------------------------ feeder: no sink, no work
 
 def _messages():
@@ -261,3 +293,50 @@ def test_demo_view_streams_to_a_foxglove_client_without_slowing_the_loop(tmp_pat
         (rep['control_rate_sim_hz'], rep_base['control_rate_sim_hz'])
     print(f"\nsim Hz {rep_base['control_rate_sim_hz']} -> {rep['control_rate_sim_hz']} "
           f"with a client; wall Hz {rep_base['control_rate_hz']} -> {rep['control_rate_hz']}")
+
+
+# ------------------------------------------------------------------ a recorded bag
+
+def test_view_converts_a_recorded_bag_into_the_live_view_channels(tmp_path):
+    """A rosbag2 as ``bag record`` writes it, with the simulator's names (image_raw, the
+    oracle's gt/ rows), becomes an MCAP with the live view's channels."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import String
+
+    from multicam_drive.bags.rosbag2 import write_bag
+
+    rename = {'center/image': '/center/image_raw', 'center/bottom_pixels':
+              '/center/gt/bottom_pixels', 'center/steering': '/center/gt/steering'}
+    types = {'center/image': 'sensor_msgs/msg/Image', 'center/steering':
+             'sensor_msgs/msg/JointState', 'center/bottom_pixels': 'sensor_msgs/msg/Image',
+             'indicators': 'sensor_msgs/msg/JointState', 'cmd_vel': 'geometry_msgs/msg/Twist',
+             'odom': 'nav_msgs/msg/Odometry', '/diagnostics':
+             'diagnostic_msgs/msg/DiagnosticArray'}
+    records = []
+    for i in range(3):
+        for topic, msg in _messages():
+            name = rename.get(topic, topic if topic.startswith('/') else '/' + topic)
+            records.append((name, types[topic], 10**9 * (i + 1), serialize_message(msg)))
+    records.append(('/unrelated', 'std_msgs/msg/String', 4 * 10**9,
+                    serialize_message(String(data='x'))))
+    bag = tmp_path / 'bag'
+    write_bag(bag, records)
+    out = tmp_path / 'view.mcap'
+    r = subprocess.run([str(BIN / 'multicam-drive'), 'view', '--mcap', str(bag), '--out',
+                        str(out), '--scan-from-rows'], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert '/center/image_raw -> center/image' in r.stderr
+    assert '/center/gt/bottom_pixels -> center/bottom_pixels' in r.stderr
+    assert '/unrelated' not in r.stderr.split('\n')[0]
+    # 3 x (image, annotations, scan, indicators, decision, cmd_vel, odom, tf, path,
+    # diagnostics); the path only grows when the robot moved (it did not)
+    assert 'view: 28 messages written to' in r.stderr, r.stderr
+    data = out.read_bytes()
+    assert data[:8] == b'\x89MCAP0\r\n'
+    for name in (b'/center/image', b'/center/annotations', b'/center/scan', b'/indicators',
+                 b'/cmd_vel', b'/tf', b'/path'):
+        assert name in data, name
+    again = subprocess.run([str(BIN / 'multicam-drive'), 'view', '--mcap', str(bag), '--out',
+                            str(out)], capture_output=True, text=True, timeout=120)
+    assert again.returncode == 2 and 'never overwritten' in again.stderr
