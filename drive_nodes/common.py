@@ -219,7 +219,8 @@ def _spin(node: Node) -> None:
 def run_node(factory: Callable[[], Node], args: list[str] | None = None,
              on_shutdown: Callable[[Node], None] | None = None,
              help_text: str | None = None,
-             fatal: tuple[type[Exception], ...] = ()) -> None:
+             fatal: tuple[type[Exception], ...] = (),
+             large_frames: bool = False) -> None:
     """init / spin / try_shutdown, as in ros2/demos.
 
     rclpy's own signal handlers would shut the context down before we could publish, so
@@ -231,9 +232,11 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
     if {'-h', '--help'} & set(user_args):
         print(help_text or 'usage: <node> [--ros-args -p name:=value -r from:=to ...]')
         raise SystemExit(0)
-    # the shipped Fast DDS profile (whole frames over shared memory) unless the user chose
-    # one; read when rclpy.init creates the participant
-    apply_profile()
+    if large_frames:
+        # a node that publishes camera frames: the shipped Fast DDS profile (whole frames
+        # over shared memory) unless the user chose one; read when rclpy.init creates the
+        # participant (drive_nodes.transport says why only these nodes)
+        apply_profile()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGTERM, _raise_interrupt)
     node = None

@@ -1,5 +1,5 @@
 """How camera frames cross between processes: the camera subscriptions and the Fast DDS
-profile every node loads.
+profile the frame publishers load.
 
 Fast DDS sends a message larger than its shared-memory segment (512 KB by default) or a UDP
 datagram (64 KB) in fragments. A 640x480 rgb8 frame is 900 KB, a 1920x1080 one 6.2 MB; a
@@ -16,12 +16,16 @@ side of the connection:
   for it once and says why in one log line. The standard ROS ``qos_overrides`` parameters
   choose the reliability explicitly, e.g.
   ``-p qos_overrides./left/image_raw.subscription.reliability:=best_effort``.
-* **Publisher side** (our own processes): :func:`apply_profile` points Fast DDS at
-  ``config/fastdds_large_frames.xml`` (a 64 MB shared-memory segment, so a frame travels
-  whole) unless the user chose a profile file. The segment belongs to the writer, so this
-  helps what our processes publish (the simulator's cameras, a camera_ingest set to a large
-  output size, bag playback started by our tools) and any driver the user starts with the
-  same file exported; it cannot reach a driver in a process of its own.
+* **Publisher side**: :func:`apply_profile` points Fast DDS at
+  ``config/fastdds_large_frames.xml`` (a 32 MB shared-memory segment, so a frame travels
+  whole) unless the user chose a profile file. The segment belongs to the writer, so it
+  helps only what the process that loads it publishes, for best-effort readers (rviz, a
+  recorder); reliable readers get every frame without it. Fast DDS reserves the whole
+  segment in /dev/shm when the participant starts (33 MB a process, measured), so only the
+  processes that publish camera frames load it: ``run_node(..., large_frames=True)``
+  (sim_vehicle) and ``multicam-drive bag play``. The nodes that read cameras and publish
+  small results (camera_ingest's model-size images are 61 KB) keep Fast DDS's 512 KB
+  segment. A user's camera driver gets it by exporting the variable (docs/transport.md).
 
 :class:`CameraSubscription` counts, for the nodes' /diagnostics, the frames that reached the
 callback (``arrived``), the frames DDS reported lost on the way (``lost``: 0 with a reliable

@@ -40,21 +40,24 @@ def test_large_frames_arrive_whole(onnx_models, tmp_path):  # noqa: F811
         what = f'{p.width}x{p.height} {p.encoding}: out {row.out}, lost {row.lost}'
         assert row.sent == 30, what
         for name in names:
-            assert row.lost.get(name) == 0, what
+            # per row from the diagnostics between rows (absent: none came in time); the
+            # totals below are the nodes' own final counts
+            assert row.lost.get(name, 0) == 0, what
             assert row.last_out[name], what           # the newest frame always arrives
             assert row.out[name] >= 1, what
     for name in ('camera_ingest', 'perception', 'camera_ingest_jpeg', 'perception_jpeg'):
         assert diag[name]['lost_in_transport'] == '0', (name, diag[name])
-    # camera_ingest: from the first frame it took on, every frame sent either reached its
-    # callback or was overwritten in the depth-1 reader while it worked (a sequence-number
-    # gap, by design); none is unaccounted for
+    # from the first frame a node took on (or later: the probe may have missed that output),
+    # every frame sent either reached its callback or was overwritten in the depth-1 reader
+    # while it worked (a sequence-number gap, by design), up to the last one sent
     raw_sent = sum(r.sent for r in rows if r.phase.transport == 'raw')
     for name, sent, first in (
             ('camera_ingest', raw_sent, rows[0].first_out['camera_ingest']),
             ('perception', raw_sent, rows[0].first_out['perception']),
             ('camera_ingest_jpeg', jpeg.sent, jpeg.first_out['camera_ingest_jpeg'])):
         d = diag[name]
-        assert int(d['frames_arrived']) + int(d['frames_skipped']) == sent - first, (name, d)
+        taken = int(d['frames_arrived']) + int(d['frames_skipped'])
+        assert sent - first <= taken <= sent, (name, d, first)
     ing = diag['camera_ingest']           # its own count of the same frames agrees
     assert int(ing['frames_in']) == int(ing['frames_arrived'])
     assert int(ing['dropped']) == int(ing['frames_skipped'])
@@ -69,8 +72,18 @@ def test_old_settings_lose_frames_and_the_counter_sees_it(tmp_path):
     rows, diag = tb.measure('before', [tb.Phase(640, 480, 'rgb8')], '', log_dir=tmp_path,
                             readers=('camera_ingest',))
     row = rows[0]
-    assert row.lost['camera_ingest'] > 0 and row.out['camera_ingest'] < row.sent, row
-    assert int(diag['camera_ingest']['lost_in_transport']) > 0
+    assert row.out['camera_ingest'] < row.sent, row
+    assert int(diag['camera_ingest']['lost_in_transport']) > 0, diag
+
+
+def test_profile_gives_best_effort_readers_whole_frames(tmp_path):
+    """The shipped profile exported for the driver: a best-effort reader (as rviz is) of its
+    640x480 frames gets them whole, nothing reported lost."""
+    rows, diag = tb.measure('profile', [tb.Phase(640, 480, 'rgb8')], '', log_dir=tmp_path,
+                            readers=('camera_ingest',))
+    row = rows[0]
+    assert row.last_out['camera_ingest'], row
+    assert int(diag['camera_ingest']['lost_in_transport']) == 0, diag
 
 
 def test_best_effort_driver_gets_a_best_effort_subscription(tmp_path):
@@ -85,9 +98,9 @@ def test_best_effort_driver_gets_a_best_effort_subscription(tmp_path):
 
 def test_profile_env(monkeypatch):
     """The shipped profile is applied unless the user chose one (even an empty one) or
-    another RMW; it is a readable Fast DDS profile with a 64 MB shared-memory segment."""
+    another RMW; it is a readable Fast DDS profile with a 32 MB shared-memory segment."""
     path = transport.profile_path()
-    assert path.is_file() and '<segment_size>67108864</segment_size>' in path.read_text()
+    assert path.is_file() and '<segment_size>33554432</segment_size>' in path.read_text()
     assert transport.profile_env({}) == {'FASTRTPS_DEFAULT_PROFILES_FILE': str(path)}
     assert transport.profile_env({'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}) != {}
     for user in ({'FASTRTPS_DEFAULT_PROFILES_FILE': '/my.xml'},

@@ -302,7 +302,8 @@ class SimVehicle(Node):
 
 
 def main(args=None):
-    run_node(SimVehicle, args, help_text=__doc__, fatal=(ValueError,))
+    # its cameras are camera-sized frames (up to 1920x1080): drive_nodes.transport's profile
+    run_node(SimVehicle, args, help_text=__doc__, fatal=(ValueError,), large_frames=True)
 
 
 if __name__ == '__main__':

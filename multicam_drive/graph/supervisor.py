@@ -14,14 +14,8 @@ from multicam_drive.graph.specs import NodeSpec
 
 def ros_env(base: dict | None = None, domain_id: int | None = None) -> dict:
     """Environment for node processes: DDS on loopback, a ROS_DOMAIN_ID (the caller's, else
-    ``domain_id``, else a random one in 1..100), MUJOCO_GL=egl, unbuffered output, and the
-    shipped Fast DDS profile unless the caller chose one (drive_nodes.transport; the nodes'
-    run_node applies it too, this gives it to the other processes a tool starts, e.g. a bag
-    player)."""
-    from multicam_drive.drive_nodes.transport import apply_profile  # imports rclpy
-
+    ``domain_id``, else a random one in 1..100), MUJOCO_GL=egl, unbuffered output."""
     env = dict(os.environ if base is None else base)
-    apply_profile(env)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE') \
         or 'LOCALHOST'
     if not env.get('ROS_DOMAIN_ID'):

@@ -85,7 +85,9 @@ def run(args: argparse.Namespace) -> int:
             return 0
         if cmd == 'play':
             from multicam_drive.bags.player import play
+            from multicam_drive.drive_nodes.transport import apply_profile
 
+            apply_profile()      # a camera bag's frames: whole over shared memory
             return play(args.bag, rate=args.rate, loop=args.loop, start_s=args.start,
                         remaps=args.remap, topics=args.topics, clock=args.clock,
                         clock_hz=args.clock_hz, wait_s=args.wait, delay_s=args.delay,

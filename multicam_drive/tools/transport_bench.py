@@ -18,10 +18,11 @@ stamp from their outputs), the frames each skipped because it was busy when they
 (``frames_skipped``: depth 1, newest frame only, by design) and the frames DDS reported
 lost on the way into each (``lost_in_transport``), both from their /diagnostics.
 
-Configurations (``--configs``): ``after`` = what a user gets (reliable camera subscriptions,
-the shipped profile applied by run_node); ``before`` = the old settings: best-effort camera
-subscriptions (through the standard ``qos_overrides`` parameters) and no profile
-(``FASTRTPS_DEFAULT_PROFILES_FILE`` set empty).
+Configurations (``--configs``): ``before`` = the old settings: best-effort camera
+subscriptions (through the standard ``qos_overrides`` parameters), no profile anywhere
+(``FASTRTPS_DEFAULT_PROFILES_FILE`` set empty); ``after`` = what a user gets (reliable camera
+subscriptions; the driver still without the profile); ``profile`` = best-effort readers (as
+rviz is) of a driver started with the shipped profile exported: what the profile alone buys.
 
 ``multicam-drive transport --profile`` prints the shipped profile's path, for::
 
@@ -176,7 +177,7 @@ class Row:
 def node_commands(config: str, model: str) -> dict[str, list[str]]:
     """The four reader processes: name -> argv."""
     py = [sys.executable, '-m']
-    before = config == 'before'
+    before = config in ('before', 'profile')
     model_arg = ['-p', f'model:={model}'] if model else []
 
     def best_effort(topic: str) -> list[str]:
@@ -214,19 +215,22 @@ def reader_env(config: str, base: dict | None = None) -> dict:
     env = graph.ros_env(base)
     for v in PROFILE_VARS:
         env.pop(v, None)
-    if config == 'before':
+    if config in ('before', 'profile'):
         env[PROFILE_VARS[0]] = ''
     return env
 
 
-def publisher_env(base: dict | None = None) -> dict:
-    """The camera driver's environment: Fast DDS defaults, no profile."""
+def publisher_env(config: str, base: dict | None = None) -> dict:
+    """The camera driver's environment: Fast DDS defaults, or with ``config`` 'profile' the
+    shipped profile exported."""
     from multicam_drive import graph
-    from multicam_drive.drive_nodes.transport import PROFILE_VARS
+    from multicam_drive.drive_nodes.transport import PROFILE_VARS, profile_path
 
     env = graph.ros_env(base)
     for v in PROFILE_VARS:
         env.pop(v, None)
+    if config == 'profile':
+        env[PROFILE_VARS[0]] = str(profile_path())
     return env
 
 
@@ -324,7 +328,7 @@ def measure(config: str, phases: list[Phase], model: str, start_timeout: float =
                 raise graph.StartError('readers', f'outputs not matched in {start_timeout} s')
             probe.spin(0.1)
         probe.spin(1.0)
-        pub_env = publisher_env()
+        pub_env = publisher_env(config)
         pub_env['ROS_DOMAIN_ID'] = domain
         spec = json.dumps({'phases': [asdict(p) for p in phases],
                            'readers': {
@@ -428,7 +432,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="print the shipped Fast DDS profile's path and exit")
     parser.add_argument('--configs', default='before,after',
                         help='comma-separated: before (best-effort subscriptions, no '
-                        'profile), after (the defaults)')
+                        'profile), after (the defaults), profile (best-effort readers, the '
+                        'driver with the shipped profile)')
     parser.add_argument('--frames', type=int, default=30, help='frames per row')
     parser.add_argument('--hz', type=float, default=30.0, help='publish rate')
     parser.add_argument('--model', default='', help='perception ONNX file (default: the '
@@ -444,7 +449,7 @@ def run(args: argparse.Namespace) -> int:
         print(profile_path())
         return 0
     configs = [c.strip() for c in args.configs.split(',') if c.strip()]
-    bad = [c for c in configs if c not in ('before', 'after')]
+    bad = [c for c in configs if c not in ('before', 'after', 'profile')]
     if bad or not configs:
         print(f'multicam-drive transport: error: --configs: unknown {bad}', file=sys.stderr)
         return 2
