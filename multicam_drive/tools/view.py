@@ -68,7 +68,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _live(args: argparse.Namespace) -> int:
-    from multicam_drive.drive_nodes.live_view import main
+    """Replace this process with the live_view node (its console script), so Ctrl-C and
+    SIGTERM reach the node itself."""
+    import os
+
+    from multicam_drive.share import node_scripts_dir
 
     ros = ['--ros-args', '-p', f'host:={args.host}', '-p', f'port:={args.port}',
            '-p', f'max_rate_hz:={float(args.max_rate)}',
@@ -78,11 +82,12 @@ def _live(args: argparse.Namespace) -> int:
         ros += ['-p', 'use_sim_time:=true']
     if args.mcap_out:
         ros += ['-p', f'mcap:={args.mcap_out}']
-    try:
-        main(ros)
-    except SystemExit as exc:
-        return int(exc.code or 0)
-    return 0
+    script = node_scripts_dir() / 'live_view'
+    if not script.exists():
+        print(f'error: console script live_view is not installed ({script})', file=sys.stderr)
+        return 1
+    os.execv(str(script), [str(script), *ros])
+    return 0                            # not reached
 
 
 def match_topics(bag_topics: dict[str, str], wanted: list[str], remaps: dict[str, str]
