@@ -55,7 +55,7 @@ from multicam_drive.core.sources import (
 )
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
 from multicam_drive.drive_nodes.diagnostics import Updater
-from multicam_drive.drive_nodes.params import CAMERA_INGEST
+from multicam_drive.drive_nodes.params import CAMERA_INGEST, help_text
 from multicam_drive.drive_nodes.qos import CAMERA_PUB_QOS
 from multicam_drive.drive_nodes.rig_source import CameraInfoRelay
 from multicam_drive.drive_nodes.transport import CameraSubscription, camera_counts
@@ -187,7 +187,7 @@ class CameraIngest(Node):
 
 
 def main(args=None):
-    run_node(CameraIngest, args, help_text=__doc__)
+    run_node(CameraIngest, args, help_text=help_text(__doc__, CAMERA_INGEST))
 
 
 if __name__ == '__main__':

@@ -39,7 +39,7 @@ from multicam_drive.core.controller import DriveSupervisor, ShaperParams
 from multicam_drive.core.diagnostics import ERROR, OK, WARN, Status
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
 from multicam_drive.drive_nodes.diagnostics import Updater
-from multicam_drive.drive_nodes.params import DRIVE_CONTROLLER, Table
+from multicam_drive.drive_nodes.params import DRIVE_CONTROLLER, Table, help_text
 from multicam_drive.drive_nodes.qos import COMMAND_QOS, RESULT_QOS
 from multicam_drive.msg_bridges.control import velocity_to_msg
 from multicam_drive.msg_bridges.results import make_header, msg_to_indicators
@@ -160,7 +160,8 @@ def _final_zero(node: SupervisedDriver) -> None:
 
 
 def main(args=None):
-    run_node(DriveController, args, on_shutdown=_final_zero, help_text=__doc__)
+    run_node(DriveController, args, on_shutdown=_final_zero,
+             help_text=help_text(__doc__, DRIVE_CONTROLLER))
 
 
 if __name__ == '__main__':

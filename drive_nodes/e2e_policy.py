@@ -40,7 +40,7 @@ from multicam_drive.core.fusion import fresh
 from multicam_drive.core.sources import TripleMatcher
 from multicam_drive.drive_nodes.common import run_node
 from multicam_drive.drive_nodes.drive_controller import SupervisedDriver, _final_zero
-from multicam_drive.drive_nodes.params import E2E_POLICY
+from multicam_drive.drive_nodes.params import E2E_POLICY, help_text
 from multicam_drive.drive_nodes.qos import COMMAND_QOS
 from multicam_drive.drive_nodes.transport import CameraSubscription, camera_counts
 from multicam_drive.models.errors import ModelFileError
@@ -152,7 +152,7 @@ class E2EPolicy(SupervisedDriver):
 
 
 def main(args=None):
-    run_node(E2EPolicy, args, on_shutdown=_final_zero, help_text=__doc__,
+    run_node(E2EPolicy, args, on_shutdown=_final_zero, help_text=help_text(__doc__, E2E_POLICY),
              fatal=(ModelFileError,))
 
 

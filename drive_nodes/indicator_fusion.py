@@ -45,7 +45,7 @@ from multicam_drive.core.fusion import NS, SIDES, FrameRejected, FusionConfig, F
 from multicam_drive.core.indicators import IndicatorParams
 from multicam_drive.drive_nodes.common import FaultLog, Params, declare_params, run_node
 from multicam_drive.drive_nodes.diagnostics import Updater
-from multicam_drive.drive_nodes.params import INDICATOR_FUSION, by_name
+from multicam_drive.drive_nodes.params import INDICATOR_FUSION, by_name, help_text
 from multicam_drive.drive_nodes.qos import COMMAND_QOS, QUEUED_QOS, RESULT_QOS, SENSOR_QOS
 from multicam_drive.drive_nodes.rig_source import RigSource
 from multicam_drive.msg_bridges.control import odom_to_speed
@@ -184,7 +184,7 @@ class IndicatorFusion(Node):
 
 
 def main(args=None):
-    run_node(IndicatorFusion, args, help_text=__doc__)
+    run_node(IndicatorFusion, args, help_text=help_text(__doc__, INDICATOR_FUSION))
 
 
 if __name__ == '__main__':

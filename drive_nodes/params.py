@@ -97,6 +97,27 @@ def defaults(tab: Table) -> dict[str, Value]:
     return {p.name: p.default for p in tab}
 
 
+def help_text(doc: str, tab: Table) -> str:
+    """A node's ``--help``: its docstring, then every parameter of its table (default, the
+    values it takes, 'live' when it may change while running, what it means), so the help
+    can never list other parameters than the node declares."""
+    def allowed(p: Param) -> str:
+        if p.choices:
+            return ' | '.join(p.choices)
+        if p.lo is not None and p.hi is not None:
+            step = f' step {p.step:g}' if p.step else ''
+            return f'[{p.lo:g}, {p.hi:g}]{step}'
+        return ''
+
+    rows = [(p.name, repr(p.default), allowed(p), 'live' if p.dynamic else '', p.description)
+            for p in tab]
+    widths = [max(len(r[i]) for r in rows) for i in range(4)]
+    lines = ['  ' + '  '.join(c.ljust(w) for c, w in zip(r[:4], widths)) + '  ' + r[4]
+             for r in rows]
+    return (doc.rstrip() + '\n\nParameters (name, default, allowed, live = may change '
+            'while running):\n' + '\n'.join(line.rstrip() for line in lines) + '\n')
+
+
 _IND, _CTRL, _SHAPE = IndicatorParams(), ControllerParams(), ShaperParams()
 THREADS = Param('threads', 1, 'ONNX Runtime intra-op threads', 1, 64)
 

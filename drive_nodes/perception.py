@@ -45,7 +45,7 @@ from multicam_drive.core.scan import ScanGeometry
 from multicam_drive.core.sources import TripleMatcher
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
 from multicam_drive.drive_nodes.diagnostics import Updater
-from multicam_drive.drive_nodes.params import PERCEPTION
+from multicam_drive.drive_nodes.params import PERCEPTION, help_text
 from multicam_drive.drive_nodes.qos import RESULT_QOS, SENSOR_QOS
 from multicam_drive.drive_nodes.rig_source import RigSource
 from multicam_drive.drive_nodes.transport import CameraSubscription, camera_counts
@@ -188,7 +188,7 @@ class Perception(Node):
 
 
 def main(args=None):
-    run_node(Perception, args, help_text=__doc__, fatal=(ModelFileError,))
+    run_node(Perception, args, help_text=help_text(__doc__, PERCEPTION), fatal=(ModelFileError,))
 
 
 if __name__ == '__main__':

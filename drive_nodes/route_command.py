@@ -25,7 +25,7 @@ from sensor_msgs.msg import Image, JointState
 from multicam_drive.core.diagnostics import ERROR, OK, Status, age_text, timing_values
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
 from multicam_drive.drive_nodes.diagnostics import Updater
-from multicam_drive.drive_nodes.params import ROUTE_COMMAND
+from multicam_drive.drive_nodes.params import ROUTE_COMMAND, help_text
 from multicam_drive.drive_nodes.qos import COMMAND_QOS
 from multicam_drive.models.errors import ModelFileError
 from multicam_drive.models.runtime import COMMANDS, CommandRuntime
@@ -85,7 +85,8 @@ class RouteCommand(Node):
 
 
 def main(args=None):
-    run_node(RouteCommand, args, help_text=__doc__, fatal=(ModelFileError,))
+    run_node(RouteCommand, args,
+             help_text=help_text(__doc__, ROUTE_COMMAND), fatal=(ModelFileError,))
 
 
 if __name__ == '__main__':

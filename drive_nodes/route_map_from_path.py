@@ -30,7 +30,7 @@ from sensor_msgs.msg import Image
 
 from multicam_drive.core.route_map import PathRouteMap, Skip
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
-from multicam_drive.drive_nodes.params import ROUTE_MAP_FROM_PATH
+from multicam_drive.drive_nodes.params import ROUTE_MAP_FROM_PATH, help_text
 from multicam_drive.drive_nodes.qos import COMMAND_QOS
 from multicam_drive.msg_bridges.path import msg_to_odom_pose, msg_to_path
 from multicam_drive.msg_bridges.results import make_header
@@ -78,7 +78,8 @@ class RouteMapFromPath(Node):
 
 
 def main(args=None):
-    run_node(RouteMapFromPath, args, help_text=__doc__, fatal=(ValueError,))
+    run_node(RouteMapFromPath, args,
+             help_text=help_text(__doc__, ROUTE_MAP_FROM_PATH), fatal=(ValueError,))
 
 
 if __name__ == '__main__':

@@ -237,3 +237,30 @@ def test_fusion_constants_change_live_over_the_parameter_service(ros_node, start
     [(ok, reason)] = set_(image_height=256)
     assert not ok and 'read-only' in reason, reason
     assert lc_of_new_frames() == pytest.approx(expected(0.6), abs=1e-6)
+
+
+# ------------------------------------------------------------------- --help from the table
+
+
+def test_every_node_help_lists_its_tables_parameters():
+    """``<node> --help`` ends with the node's table: every parameter, its default, range or
+    choices, and whether it may change while running."""
+    import subprocess
+
+    from conftest import BIN
+
+    from multicam_drive.drive_nodes.params import TABLES, help_text
+
+    scripts = ('camera_ingest', 'perception', 'route_command', 'indicator_fusion',
+               'drive_controller', 'e2e_policy', 'demo_recorder', 'route_map_from_path')
+    for script in scripts:
+        r = subprocess.run([str(BIN / script), '--help'], capture_output=True, text=True,
+                           timeout=60)
+        assert r.returncode == 0, (script, r.stderr)
+        table = r.stdout.split('Parameters (name, default, allowed, live')[-1]
+        for p in TABLES[script]:
+            [row] = [ln for ln in table.splitlines() if ln.split()[:1] == [p.name]]
+            assert repr(p.default) in row and (' live ' in row) == p.dynamic, (script, row)
+    text = help_text('doc', TABLES['drive_controller'])
+    assert any(ln.split()[:4] == ['v_max', '1.0', '[0,', '5]'] and ln.split()[4] == 'live'
+               for ln in text.splitlines()), text

@@ -39,7 +39,7 @@ from std_msgs.msg import String
 
 from multicam_drive.core.camera import CAMERA_NAMES
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
-from multicam_drive.drive_nodes.params import DEMO_RECORDER
+from multicam_drive.drive_nodes.params import DEMO_RECORDER, help_text
 from multicam_drive.drive_nodes.qos import (
     COMMAND_QOS,
     DIAGNOSTICS_QOS,
@@ -239,7 +239,8 @@ class DemoRecorder(Node):
 
 
 def main(args=None):
-    run_node(DemoRecorder, args, on_shutdown=lambda n: n.dump(), help_text=__doc__)
+    run_node(DemoRecorder, args, on_shutdown=lambda n: n.dump(),
+             help_text=help_text(__doc__, DEMO_RECORDER))
 
 
 if __name__ == '__main__':
