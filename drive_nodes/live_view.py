@@ -38,7 +38,7 @@ from rclpy.serialization import deserialize_message
 from multicam_drive.core.diagnostics import OK, WARN, Status
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
 from multicam_drive.drive_nodes.diagnostics import Updater
-from multicam_drive.drive_nodes.params import LIVE_VIEW
+from multicam_drive.drive_nodes.params import LIVE_VIEW, help_text
 from multicam_drive.drive_nodes.qos import COMMAND_QOS, LATCHED_QOS, VIEW_QOS
 from multicam_drive.tools import foxglove_view as fv
 
@@ -150,8 +150,8 @@ class LiveView(Node):
 
 
 def main(args=None):
-    run_node(LiveView, args, on_shutdown=lambda node: node.close(), help_text=__doc__,
-             fatal=(ServerError,))
+    run_node(LiveView, args, on_shutdown=lambda node: node.close(),
+             help_text=help_text(__doc__, LIVE_VIEW), fatal=(ServerError,))
 
 
 if __name__ == '__main__':

@@ -52,7 +52,7 @@ from foxglove.messages import (
 
 from multicam_drive.core import live_view as lv
 from multicam_drive.core.camera import CAMERA_NAMES, CAMERA_YAWS_DEG, PinholeCamera
-from multicam_drive.core.scan import Scan, ScanGeometry
+from multicam_drive.core.scan import DEFAULT_RANGE_MAX_M, Scan, ScanGeometry
 from multicam_drive.msg_bridges.control import msg_to_velocity, odom_to_speed
 from multicam_drive.msg_bridges.diagnostics import msg_to_statuses
 from multicam_drive.msg_bridges.image import image_to_numpy, image_to_rgb8
@@ -242,7 +242,7 @@ class Feeder:
 
     def __init__(self, channels: ViewChannels, image_height: int = 128,
                  max_rate_hz: float = 15.0, scan_from_rows: bool = False,
-                 range_max: float = 5.0, scan_frame: str = 'base_link',
+                 range_max: float = DEFAULT_RANGE_MAX_M, scan_frame: str = 'base_link',
                  stamped: bool = False, clock: Callable[[], float] | None = None):
         self.ch = channels
         self.image_height = int(image_height)
