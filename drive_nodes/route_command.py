@@ -29,9 +29,8 @@ from multicam_drive.drive_nodes.params import ROUTE_COMMAND, help_text
 from multicam_drive.drive_nodes.qos import COMMAND_QOS
 from multicam_drive.models.errors import ModelFileError
 from multicam_drive.models.runtime import COMMANDS, CommandRuntime
-from multicam_drive.msg_bridges import BridgeError
-from multicam_drive.msg_bridges.image import image_to_numpy
-from multicam_drive.msg_bridges.results import command_to_msg, read_header
+from multicam_drive.msg_bridges.results import command_to_msg
+from multicam_drive.msg_bridges.state import msg_to_route_map
 
 NS = 1_000_000_000
 
@@ -49,21 +48,8 @@ class RouteCommand(Node):
         self.create_subscription(Image, 'route_map', self.on_map, COMMAND_QOS)
         self.diagnostics = Updater(self, self.health, faults=self.faults)
 
-    def decode(self, msg: Image) -> np.ndarray:
-        """The binarised (S, S) uint8 route map of a message (BridgeError if malformed)."""
-        read_header(msg.header, 'route_map.header')
-        arr = image_to_numpy(msg)
-        size = self.runtime.size
-        if arr.ndim != 2:
-            raise BridgeError('encoding', f'route_map.encoding {msg.encoding!r}: expected one '
-                                          'channel (mono8)')
-        if arr.shape != (size, size):
-            raise BridgeError('size', f'route_map is {arr.shape[1]}x{arr.shape[0]}, expected '
-                                      f'{size}x{size}')
-        return (arr > self.p.threshold).astype(np.uint8)
-
     def on_map(self, msg: Image) -> None:
-        route = self.faults.guard(self.decode, msg)
+        route = self.faults.guard(msg_to_route_map, msg, self.runtime.size, self.p.threshold)
         if route is None:
             return
         t0 = time.perf_counter()

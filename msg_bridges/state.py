@@ -22,6 +22,7 @@ from std_msgs.msg import Header, String
 
 from multicam_drive.msg_bridges.errors import BridgeError
 from multicam_drive.msg_bridges.image import image_to_numpy, numpy_to_image
+from multicam_drive.msg_bridges.results import read_header
 
 
 def camera_info_msg(info: dict, header: Header) -> CameraInfo:
@@ -67,16 +68,19 @@ def route_map_to_msg(route_map: np.ndarray, header: Header) -> Image:
     return numpy_to_image(img, 'mono8', header=header)
 
 
-def msg_to_route_map(msg: Image, size: int, threshold: int = 0) -> np.ndarray:
-    """(size, size) uint8 0/1 from a mono8 route map: pixels > ``threshold`` are route
-    (the default 0 reads both 0/255 and 0/1 maps)."""
-    if msg.encoding != 'mono8':
-        raise BridgeError('encoding', f'route_map.encoding must be mono8, got '
-                                      f'{msg.encoding!r}')
+def msg_to_route_map(msg: Image, size: int, threshold: float = 0) -> np.ndarray:
+    """(size, size) uint8 0/1 from a one-channel route map (mono8, 8UC1, mono16, ...):
+    pixels > ``threshold`` are route (the default 0 reads both 0/255 and 0/1 maps).
+    BridgeError: a bad header ('stamp', ...), more than one channel ('encoding'), another
+    size ('size')."""
+    read_header(msg.header, 'route_map.header')
     img = image_to_numpy(msg)
+    if img.ndim != 2:
+        raise BridgeError('encoding', f'route_map.encoding {msg.encoding!r}: expected one '
+                                      'channel (mono8)')
     if img.shape != (size, size):
-        raise BridgeError('shape', f'route_map must be {size}x{size}, got '
-                                   f'{img.shape[1]}x{img.shape[0]}')
+        raise BridgeError('size', f'route_map is {img.shape[1]}x{img.shape[0]}, expected '
+                                  f'{size}x{size}')
     return (img > threshold).astype(np.uint8)
 
 
