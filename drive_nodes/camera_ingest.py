@@ -49,6 +49,7 @@ from multicam_drive.core.diagnostics import ERROR, OK, WARN, Status, age_text
 from multicam_drive.core.sources import (
     CaptureThread,
     LatestSlot,
+    SequenceGaps,
     SourceError,
     open_source,
     prepare_frame,
@@ -76,8 +77,7 @@ class CameraIngest(Node):
         self.frames_out = 0
         self.last_out: int | None = None
         # topic source: frames lost between the driver and us (sequence-number gaps)
-        self.topic_dropped = 0
-        self._last_seq: int | None = None
+        self.gaps = SequenceGaps()
         self.with_info = with_info = os.environ.get('MULTICAM_DRIVE_EXECUTOR', '') != 'events'
         self.capture: CaptureThread | None = None
         self.slot: LatestSlot | None = None
@@ -140,12 +140,8 @@ class CameraIngest(Node):
         self._convert(compressed_to_rgb8, msg)
 
     def _count_gap(self, info) -> None:
-        seq = info.get('publication_sequence_number') if isinstance(info, dict) else None
-        if not seq:
-            return
-        if self._last_seq is not None and seq > self._last_seq + 1:
-            self.topic_dropped += seq - self._last_seq - 1
-        self._last_seq = seq   # a restarted driver (lower number) starts a new baseline
+        self.gaps.add(info.get('publication_sequence_number') if isinstance(info, dict)
+                      else None)
 
     def on_image_info(self, msg: Image, info) -> None:
         self._count_gap(info)
@@ -176,7 +172,7 @@ class CameraIngest(Node):
             'source': self.source_spec, 'frames_in': self.frames_in,
             'frames_out': self.frames_out,
             'dropped': self.slot.dropped if self.slot is not None else (
-                self.topic_dropped if self.with_info else 'n/a (events executor)'),
+                self.gaps.missed if self.with_info else 'n/a (events executor)'),
             **({} if self.camera is None else camera_counts([self.camera])),
             'last_frame_age_s': age_text(age)})
 

@@ -264,3 +264,15 @@ def test_every_node_help_lists_its_tables_parameters():
     text = help_text('doc', TABLES['drive_controller'])
     assert any(ln.split()[:4] == ['v_max', '1.0', '[0,', '5]'] and ln.split()[4] == 'live'
                for ln in text.splitlines()), text
+
+
+def test_sequence_gaps_count_lost_samples_and_restart_on_a_lower_number():
+    from multicam_drive.core.sources import SequenceGaps
+
+    g = SequenceGaps()
+    for seq in (1, 2, 5, None, 0, 6, 10):     # 3, 4 and 7, 8, 9 lost; None / 0 unknown
+        g.add(seq)
+    assert g.missed == 5
+    for seq in (1, 2, 4):                      # a restarted publisher: 3 lost, no negative gap
+        g.add(seq)
+    assert g.missed == 6

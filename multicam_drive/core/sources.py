@@ -66,6 +66,24 @@ def prepare_frame(rgb: np.ndarray, width: int, height: int, crop: bool = False) 
     return np.ascontiguousarray(rgb)
 
 
+class SequenceGaps:
+    """Frames lost between a publisher and us: the gaps in its publication sequence numbers
+    (DDS numbers each writer's samples 1, 2, ...). A lower number than the last one is a
+    restarted publisher and starts a new baseline, not a gap."""
+
+    def __init__(self):
+        self.missed = 0
+        self._last: int | None = None
+
+    def add(self, seq: int | None) -> None:
+        """One received sample's number (None or 0: unknown, ignored)."""
+        if not seq:
+            return
+        if self._last is not None and seq > self._last + 1:
+            self.missed += seq - self._last - 1
+        self._last = seq
+
+
 class LatestSlot:
     """Latest-only hand-over between a capture thread and a publisher."""
 
