@@ -2,7 +2,7 @@
 Foxglove client received (no Foxglove app runs here). Usage, with a demo serving the view::
 
     multicam-drive demo --view --view-port 8765 --scenario complex --duration 20 &
-    python docs/foxglove/preview.py --port 8765 --out docs/live_view.png
+    python docs/foxglove/preview.py --port 8765 --out docs/live_view.png --at 0.72 --branch avoid
 
 It subscribes like Foxglove does (test/helpers/foxglove_client.py speaks the protocol),
 keeps everything until the demo ends, and draws the three Image panels (with their
@@ -37,7 +37,7 @@ def _nearest(items, t):
     return min(items, key=lambda m: abs(m[0] - t))[1]
 
 
-def render(got: dict, out: Path, at: float) -> None:
+def render(got: dict, out: Path, at: float, branch: str = '') -> None:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -46,6 +46,8 @@ def render(got: dict, out: Path, at: float) -> None:
     ind = m['/indicators']
     t0, t1 = ind[0][0], ind[-1][0]
     t = t0 + at * (t1 - t0)
+    if branch:
+        t = next((k for k, d in m['/decision'] if k >= t and d['branch'] == branch), t)
     fig = plt.figure(figsize=(16, 9), facecolor='#1b1b22')
     grid = fig.add_gridspec(3, 6, height_ratios=[1.0, 1.25, 0.35], hspace=0.3, wspace=0.25)
     for i, cam in enumerate(('left', 'center', 'right')):
@@ -109,12 +111,14 @@ def main() -> int:
     ap.add_argument('--port', type=int, default=8765)
     ap.add_argument('--out', default='docs/live_view.png')
     ap.add_argument('--at', type=float, default=0.6, help='moment, as a fraction of the run')
+    ap.add_argument('--branch', default='', help='the first moment after --at whose decision '
+                    'is this branch (keep | avoid | navigate) instead')
     args = ap.parse_args()
     if not wait_for_port(args.port, 120):
         print(f'nothing serves on port {args.port}', file=sys.stderr)
         return 1
     got = watch(args.port, TOPICS, want=10**9, timeout=600)
-    render(got, Path(args.out), args.at)
+    render(got, Path(args.out), args.at, args.branch)
     print(f'wrote {args.out}')
     return 0
 
