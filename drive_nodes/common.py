@@ -146,7 +146,8 @@ class FaultLog:
     ``guard(fn, *args)`` is the one way a node converts input: ``fn(*args)``, or None after
     a :class:`BridgeError` (or one of ``also``, each with a ``kind``) was reported, under
     ``<what>.<kind>`` when ``what`` names the input (a node with two inputs that share
-    kinds); ``on_reject`` (e.g. send a zero command) runs after the report."""
+    kinds) and under ``kind`` when given (an ``also`` exception without one);
+    ``on_reject`` (e.g. send a zero command) runs after the report."""
 
     def __init__(self, node: Node, period_s: float = 5.0):
         self._node = node
@@ -163,11 +164,12 @@ class FaultLog:
                 f'rejected input [{kind}] (x{self.counts[kind]} so far): {message}')
 
     def guard(self, fn: Callable[..., Any], *args: Any, also: tuple[type[Exception], ...] = (),
-              what: str = '', on_reject: Callable[[], None] | None = None) -> Any:
+              what: str = '', kind: str | None = None,
+              on_reject: Callable[[], None] | None = None) -> Any:
         try:
             return fn(*args)
         except (BridgeError, *also) as exc:
-            kind = getattr(exc, 'kind', type(exc).__name__)
+            kind = kind or getattr(exc, 'kind', type(exc).__name__)
             self.report(f'{what}.{kind}' if what else kind, str(exc))
             if on_reject is not None:
                 on_reject()

@@ -119,28 +119,25 @@ class E2EPolicy(SupervisedDriver):
 
     # -------------------------------------------------------------- one frame
     def process(self, stamp: int, images: list[np.ndarray]) -> None:
-        if self.last_stamp is not None and stamp < self.last_stamp:
-            self.law.reset()            # sim reset / bag loop: the law's memory is stale
-        dt = self.default_dt if self.last_stamp is None or stamp <= self.last_stamp \
-            else min((stamp - self.last_stamp) / NS, 0.25)
+        dt, restart = e2e.frame_dt(self.last_stamp, stamp, self.default_dt)
+        if restart:
+            self.law.reset()
         self.last_stamp = stamp
         t0 = time.perf_counter()
-        try:
-            x = e2e.preprocess(self.policy, images)
-        except ValueError as exc:
-            self.faults.report('image', str(exc))
-            self.reject()
+        x = self.faults.guard(e2e.preprocess, self.policy, images, also=(ValueError,),
+                              kind='image', on_reject=self.reject)
+        if x is None:
             return
         out = self.runtime.run(x)
         self.infer_ms.append((time.perf_counter() - t0) * 1e3)
         self.frames += 1
-        try:
-            v, w = self.law.step(e2e.branch(out, self.current_command()), dt)
-        except ValueError as exc:       # non-finite or misshaped outputs: never drive on them
-            self.faults.report('model', str(exc))
-            self.reject()
+        # non-finite or misshaped outputs: never drive on them
+        vw = self.faults.guard(lambda: self.law.step(e2e.branch(out, self.current_command()),
+                                                     dt),
+                               also=(ValueError,), kind='model', on_reject=self.reject)
+        if vw is None:
             return
-        self.sup.set_target(v, w, self.now(), stamp)
+        self.sup.set_target(*vw, self.now(), stamp)
         self.stale_timer.reset()
         self.step()
 

@@ -276,3 +276,28 @@ def test_sequence_gaps_count_lost_samples_and_restart_on_a_lower_number():
     for seq in (1, 2, 4):                      # a restarted publisher: 3 lost, no negative gap
         g.add(seq)
     assert g.missed == 6
+
+
+def test_frame_dt_is_the_stamp_step_capped_and_restarts_on_a_jump_back():
+    from multicam_drive.core.e2e import MAX_FRAME_DT, frame_dt
+
+    assert frame_dt(None, 5_000_000_000, 0.05) == (0.05, False)
+    assert frame_dt(5_000_000_000, 5_100_000_000, 0.05) == (pytest.approx(0.1), False)
+    assert frame_dt(5_000_000_000, 9_000_000_000, 0.05) == (MAX_FRAME_DT, False)
+    assert frame_dt(5_000_000_000, 5_000_000_000, 0.05) == (0.05, False)
+    assert frame_dt(5_000_000_000, 1_000_000_000, 0.05) == (0.05, True)
+
+
+def test_guard_kind_names_an_exception_without_one():
+    from multicam_drive.drive_nodes.common import FaultLog
+
+    node = _Node()
+    faults = FaultLog(node)
+
+    def bad():
+        raise ValueError('policy outputs must be finite')
+
+    assert faults.guard(bad, also=(ValueError,), kind='model') is None
+    assert faults.counts == {'model': 1}
+    assert node.logger.lines == ['rejected input [model] (x1 so far): policy outputs must '
+                                 'be finite']

@@ -266,6 +266,19 @@ def mirror(name: str, frames: np.ndarray, target: np.ndarray,
 
 # ---------------------------------------------------------------- laws
 
+MAX_FRAME_DT = 0.25   # s: a long gap between frames never lets a law take one huge step
+
+
+def frame_dt(last_stamp: int | None, stamp: int, default_dt: float) -> tuple[float, bool]:
+    """(dt, restart) of a law step for the frame stamped ``stamp`` (ns): the stamp
+    difference to the last frame (at most MAX_FRAME_DT), ``default_dt`` for the first frame
+    or a repeated stamp; ``restart`` when the stamps ran backwards (a sim reset, a bag loop),
+    so the law's memory is stale and must be reset."""
+    if last_stamp is None or stamp <= last_stamp:
+        return default_dt, last_stamp is not None and stamp < last_stamp
+    return min((stamp - last_stamp) / 1e9, MAX_FRAME_DT), False
+
+
 def branch(outputs: np.ndarray, command: int | None) -> np.ndarray:
     """The (K,) row of (3, K) ``outputs`` for ``command`` (go_forward when None)."""
     out = np.asarray(outputs)
