@@ -187,7 +187,13 @@ def test_node_subscribes_only_while_a_client_watches(tmp_path):
     probe = rclpy.create_node('live_view_probe')
     try:
         assert wait_for_port(port, 60), 'live_view did not open its port'
-        time.sleep(1.5)                                 # discovery of the node's endpoints
+        # the node's own /diagnostics publisher discovered: its endpoints are known here, so
+        # the zero subscriber counts below are the node's, not discovery's
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and probe.count_publishers('/diagnostics') < 1:
+            time.sleep(0.1)
+        assert probe.count_publishers('/diagnostics') >= 1
+        time.sleep(0.5)
         assert _count(probe, '/center/image') == 0 and _count(probe, '/cmd_vel') == 0
         ad = watch(port, advertised_only=True, timeout=20)
         assert set(ad['channels']) == set(lv.CHANNELS)
@@ -198,19 +204,19 @@ def test_node_subscribes_only_while_a_client_watches(tmp_path):
         import threading
         seen: list[int] = []
 
-        def client():
-            watch(port, ['/center/image'], want=10**6, timeout=6.0)
+        def client():       # stays until the probe has seen the subscription (or 30 s)
+            watch(port, ['/center/image'], want=10**6, timeout=30.0, until=lambda: seen)
 
         t = threading.Thread(target=client)
         t.start()
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 25.0
         while time.monotonic() < deadline and not seen:
             if _count(probe, '/center/image') == 1:
                 seen.append(_count(probe, '/cmd_vel'))
             time.sleep(0.1)
         t.join()
         assert seen == [0], 'a client on /center/image subscribes that topic only'
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 20.0
         while time.monotonic() < deadline and _count(probe, '/center/image'):
             time.sleep(0.1)
         assert _count(probe, '/center/image') == 0, 'the subscription outlived the client'

@@ -1,7 +1,7 @@
 """Render docs/live_view.png: the live view's layout drawn with matplotlib from the messages a
 Foxglove client received (no Foxglove app runs here). Usage, with a demo serving the view::
 
-    multicam-drive demo --view --view-port 8765 --scenario complex --duration 20 &
+    multicam-drive demo --perception oracle --view --scenario complex --duration 20 &
     python docs/foxglove/preview.py --port 8765 --out docs/live_view.png --at 0.72 --branch avoid
 
 It subscribes like Foxglove does (test/helpers/foxglove_client.py speaks the protocol),

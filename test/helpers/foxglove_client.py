@@ -47,7 +47,7 @@ def _decoder(channel: dict):
 
 
 async def _session(url: str, topics: list[str] | None, want: int, timeout: float,
-                   advertised_only: bool, decode: bool) -> dict:
+                   advertised_only: bool, decode: bool, until) -> dict:
     out = {'server_info': None, 'channels': {}, 'messages': {}, 'subprotocol': None,
            'closed': False}
     async with websockets.connect(url, subprotocols=SUBPROTOCOLS, compression=None,
@@ -56,11 +56,12 @@ async def _session(url: str, topics: list[str] | None, want: int, timeout: float
         deadline = time.monotonic() + timeout
         by_sub: dict[int, tuple[str, object]] = {}
         subscribed = False
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and not (until is not None and until()):
             try:
-                frame = await asyncio.wait_for(ws.recv(), max(0.05, deadline - time.monotonic()))
+                frame = await asyncio.wait_for(
+                    ws.recv(), max(0.05, min(0.2, deadline - time.monotonic())))
             except TimeoutError:
-                break
+                continue
             except websockets.ConnectionClosed:
                 out['closed'] = True        # the server went away (its run ended)
                 break
@@ -100,11 +101,12 @@ async def _session(url: str, topics: list[str] | None, want: int, timeout: float
 
 
 def watch(port: int, topics: list[str] | None = None, want: int = 3, timeout: float = 30.0,
-          advertised_only: bool = False, decode: bool = True) -> dict:
+          advertised_only: bool = False, decode: bool = True, until=None) -> dict:
     """Connect to ws://127.0.0.1:``port``, subscribe to ``topics`` (all when None) and collect
     until each has ``want`` messages or ``timeout`` s passed. Returns server_info, channels
     (topic -> advertised channel), messages (topic -> [(log_time_ns, decoded)]),
     subprotocol. ``decode`` False keeps each payload's size only (a client that costs this
-    machine little, for rate measurements)."""
+    machine little, for rate measurements). ``until``: a callable; the client leaves as soon
+    as it returns True."""
     return asyncio.run(_session(f'ws://127.0.0.1:{port}', topics, want, timeout,
-                                advertised_only, decode))
+                                advertised_only, decode, until))
