@@ -19,7 +19,7 @@ from rclpy.node import Node
 
 from multicam_drive.core.rig import RigError, load_rig
 from multicam_drive.drive_nodes.common import declare_params, run_node
-from multicam_drive.drive_nodes.params import RIG_TF
+from multicam_drive.drive_nodes.params import RIG_TF, help_text
 from multicam_drive.msg_bridges.camera_info import extrinsics_to_transform
 from multicam_drive.msg_bridges.results import make_header
 from multicam_drive.share import share_dir
@@ -60,7 +60,7 @@ def main(args=None):
             raise SystemExit(0)
         print(MISSING_TF2, file=sys.stderr)
         raise SystemExit(2)
-    run_node(RigTf, args, help_text=__doc__)   # pragma: no cover
+    run_node(RigTf, args, help_text=help_text(__doc__, RIG_TF))   # pragma: no cover
 
 
 if __name__ == '__main__':

@@ -252,7 +252,8 @@ def test_every_node_help_lists_its_tables_parameters():
     from multicam_drive.drive_nodes.params import TABLES, help_text
 
     scripts = ('camera_ingest', 'perception', 'route_command', 'indicator_fusion',
-               'drive_controller', 'e2e_policy', 'demo_recorder', 'route_map_from_path')
+               'drive_controller', 'e2e_policy', 'demo_recorder', 'route_map_from_path',
+               'sim_vehicle')
     for script in scripts:
         r = subprocess.run([str(BIN / script), '--help'], capture_output=True, text=True,
                            timeout=60)

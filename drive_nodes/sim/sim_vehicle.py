@@ -65,7 +65,7 @@ from std_msgs.msg import String
 
 from multicam_drive.core.camera import CAMERA_NAMES, STEREO_NAMES
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
-from multicam_drive.drive_nodes.params import SIM_VEHICLE
+from multicam_drive.drive_nodes.params import SIM_VEHICLE, help_text
 from multicam_drive.drive_nodes.qos import (
     CAMERA_PUB_QOS,
     COMMAND_QOS,
@@ -303,7 +303,8 @@ class SimVehicle(Node):
 
 def main(args=None):
     # its cameras are camera-sized frames (up to 1920x1080): drive_nodes.transport's profile
-    run_node(SimVehicle, args, help_text=__doc__, fatal=(ValueError,), large_frames=True)
+    run_node(SimVehicle, args, help_text=help_text(__doc__, SIM_VEHICLE), fatal=(ValueError,),
+             large_frames=True)
 
 
 if __name__ == '__main__':
