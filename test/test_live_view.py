@@ -197,7 +197,7 @@ def test_node_subscribes_only_while_a_client_watches(tmp_path):
         assert _count(probe, '/center/image') == 0 and _count(probe, '/cmd_vel') == 0
         ad = watch(port, advertised_only=True, timeout=20)
         assert set(ad['channels']) == set(lv.CHANNELS)
-        assert ad['subprotocol'] in ('foxglove.sdk.v1', 'foxglove.websocket.v1')
+        assert ad['subprotocol'] == 'foxglove.sdk.v1'
         assert ad['channels']['/center/image']['schemaName'] == 'foxglove.RawImage'
         assert ad['channels']['/indicators']['encoding'] == 'json'
 

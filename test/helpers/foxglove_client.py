@@ -14,7 +14,8 @@ import time
 import websockets
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
-# Foxglove's current subprotocol first, then the original one Lichtblick still offers.
+# What Foxglove offers: the current name of the protocol (the SDK's server accepts only this
+# one) and its original name.
 SUBPROTOCOLS = ['foxglove.sdk.v1', 'foxglove.websocket.v1']
 MESSAGE_DATA = 1
 
