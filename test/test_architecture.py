@@ -143,15 +143,23 @@ def test_bridges_never_import_nodes_tools_or_graph():
     assert {m: b for m, b in bad.items() if b} == {}
 
 
-def test_only_nodes_and_node_launchers_import_node_modules():
-    internal, _ = _graph()
-    bad = {m: sorted(i for i in imps if i.startswith('multicam_drive.drive_nodes'))
+def test_only_nodes_import_node_modules():
+    internal, external = _graph()
+    # what the rest of the package may know of the nodes: their parameter tables (the
+    # params-file validator), their QoS profiles (tools that publish to them) and the DDS
+    # transport defaults (tools that start them). These three are plain data, no rclpy
+    # node code, so importing them starts nothing.
+    contract = {'multicam_drive.drive_nodes.params', 'multicam_drive.drive_nodes.qos',
+                'multicam_drive.drive_nodes.transport'}
+    bad = {m: sorted(i for i in imps if i.startswith('multicam_drive.drive_nodes')
+                     and i not in contract and i != 'multicam_drive.drive_nodes')
            for m, imps in internal.items() if not m.startswith('multicam_drive.drive_nodes')}
-    # the tools that start nodes in-process (pipeline bench, fuzzer) and the bag tools
-    # share the nodes' QoS module; nothing else reaches into drive_nodes
-    allowed = {'multicam_drive.drive_nodes.qos', 'multicam_drive.drive_nodes.common'}
-    assert {m: [i for i in b if i not in allowed] for m, b in bad.items()
-            if [i for i in b if i not in allowed]} == {}
+    assert {m: b for m, b in bad.items() if b} == {}
+    node_code = {m: sorted(i for i in internal[m] if i.startswith('multicam_drive.drive_nodes')
+                           and i not in contract) for m in contract if m in internal}
+    assert {m: n for m, n in node_code.items() if n} == {}
+    assert 'multicam_drive.drive_nodes.params' in internal
+    assert 'rclpy' not in external['multicam_drive.drive_nodes.params']
 
 
 def test_print_layer_graph():
