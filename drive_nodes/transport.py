@@ -45,6 +45,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSPolicyKind, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
+from multicam_drive.core.sources import SequenceGaps
 from multicam_drive.drive_nodes.qos import CAMERA_SUB_QOS
 
 #: Fast DDS reads the first of these that is set (the older name first, as rmw_fastrtps does)
@@ -130,8 +131,7 @@ class CameraSubscription:
         self.arrived = 0
         #: frames DDS reported lost (fragments missing, or dropped by the writer first)
         self.lost = 0
-        self._gaps = 0
-        self._last_seq: int | None = None
+        self._gaps = SequenceGaps()
         self._with_info = os.environ.get('MULTICAM_DRIVE_EXECUTOR', '') != 'events'
         self._pass_info = _takes_info(callback)
         self._switch_timer = None
@@ -144,7 +144,7 @@ class CameraSubscription:
     def skipped(self) -> int | None:
         """Frames overwritten in the depth-1 reader while the node was busy (None when the
         executor gives no sequence numbers)."""
-        return max(0, self._gaps - self.lost) if self._with_info else None
+        return max(0, self._gaps.missed - self.lost) if self._with_info else None
 
     @property
     def _deliver(self) -> Callable:
@@ -155,11 +155,8 @@ class CameraSubscription:
         self.callback(msg)
 
     def _on_message_info(self, msg, info) -> None:
-        seq = info.get('publication_sequence_number') if isinstance(info, dict) else None
-        if seq:
-            if self._last_seq is not None and seq > self._last_seq + 1:
-                self._gaps += seq - self._last_seq - 1
-            self._last_seq = seq        # a restarted driver (lower number): a new baseline
+        self._gaps.add(info.get('publication_sequence_number') if isinstance(info, dict)
+                       else None)
         self.arrived += 1
         if self._pass_info:
             self.callback(msg, info)

@@ -29,6 +29,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'view': ('tools.view', 'watch it drive in Foxglove: live view server, or a bag as MCAP'),
     'bench': ('tools.bench_graph', 'pipeline throughput and latency over DDS'),
     'bench-core': ('tools.bench_core', 'time one fusion + controller core step'),
+    'transport': ('tools.transport_bench', 'camera frames between processes: frames sent / '
+                  'received per size, encoding and transport (docs/transport.md)'),
     'fuzz': ('tools.fuzz', 'malformed messages through msg_bridges and running nodes'),
     'version': ('tools.cli', 'print the package version'),
 }

@@ -22,7 +22,8 @@ Configurations (``--configs``): ``before`` = the old settings: best-effort camer
 subscriptions (through the standard ``qos_overrides`` parameters), no profile anywhere
 (``FASTRTPS_DEFAULT_PROFILES_FILE`` set empty); ``after`` = what a user gets (reliable camera
 subscriptions; the driver still without the profile); ``profile`` = best-effort readers (as
-rviz is) of a driver started with the shipped profile exported: what the profile alone buys.
+rviz is) of a driver started with the shipped profile exported: what the profile alone buys;
+``both`` = the defaults and a driver with the profile (the recommended setup).
 
 ``multicam-drive transport --profile`` prints the shipped profile's path, for::
 
@@ -53,6 +54,7 @@ JPEG_TOPIC = JPEG_BASE + '/compressed'
 #: a camera bag's JPEG: 1280x960, about 600 KB a message
 BAG_JPEG = (1280, 960)
 PHASE_GAP_S = 1.5
+CONFIGS = ('before', 'after', 'profile', 'both')
 
 
 @dataclass(frozen=True)
@@ -215,8 +217,8 @@ def reader_env(config: str, base: dict | None = None) -> dict:
     env = graph.ros_env(base)
     for v in PROFILE_VARS:
         env.pop(v, None)
-    if config in ('before', 'profile'):
-        env[PROFILE_VARS[0]] = ''
+    if config in ('before', 'profile', 'both'):
+        env[PROFILE_VARS[0]] = ''       # the readers: no profile (run_node adds none either)
     return env
 
 
@@ -229,7 +231,7 @@ def publisher_env(config: str, base: dict | None = None) -> dict:
     env = graph.ros_env(base)
     for v in PROFILE_VARS:
         env.pop(v, None)
-    if config == 'profile':
+    if config in ('profile', 'both'):
         env[PROFILE_VARS[0]] = str(profile_path())
     return env
 
@@ -433,7 +435,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--configs', default='before,after',
                         help='comma-separated: before (best-effort subscriptions, no '
                         'profile), after (the defaults), profile (best-effort readers, the '
-                        'driver with the shipped profile)')
+                        'driver with the shipped profile), both (the defaults, the driver '
+                        'with the profile)')
     parser.add_argument('--frames', type=int, default=30, help='frames per row')
     parser.add_argument('--hz', type=float, default=30.0, help='publish rate')
     parser.add_argument('--model', default='', help='perception ONNX file (default: the '
@@ -449,7 +452,7 @@ def run(args: argparse.Namespace) -> int:
         print(profile_path())
         return 0
     configs = [c.strip() for c in args.configs.split(',') if c.strip()]
-    bad = [c for c in configs if c not in ('before', 'after', 'profile')]
+    bad = [c for c in configs if c not in CONFIGS]
     if bad or not configs:
         print(f'multicam-drive transport: error: --configs: unknown {bad}', file=sys.stderr)
         return 2
