@@ -302,3 +302,49 @@ def test_guard_kind_names_an_exception_without_one():
     assert faults.counts == {'model': 1}
     assert node.logger.lines == ['rejected input [model] (x1 so far): policy outputs must '
                                  'be finite']
+
+
+def test_perception_range_max_changes_live(ros_node, start_node):
+    """range_max set on a running perception is the next scans' range_max; a negative one
+    is refused and changes nothing."""
+    import numpy as np
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import Image, LaserScan
+
+    from multicam_drive.drive_nodes.qos import CAMERA_PUB_QOS, SENSOR_QOS
+    from multicam_drive.msg_bridges.image import numpy_to_image
+    from multicam_drive.msg_bridges.results import make_header
+
+    node = start_node('perception', '--ros-args', '-r', '__ns:=/plive')
+    pub = ros_node.create_publisher(Image, '/plive/image', CAMERA_PUB_QOS)
+    scans: list[LaserScan] = []
+    sub = ros_node.create_subscription(LaserScan, '/plive/scan', scans.append, SENSOR_QOS)
+    client = ros_node.create_client(SetParameters, '/plive/perception/set_parameters')
+    assert spin_until(ros_node, lambda: pub.get_subscription_count() and
+                      sub.get_publisher_count() and client.service_is_ready(), 30.0), \
+        node.output()
+    img = np.random.default_rng(0).integers(0, 255, (128, 160, 3), dtype=np.uint8)
+
+    def next_range_max() -> float:
+        scans.clear()
+        for _ in range(20):
+            pub.publish(numpy_to_image(img, 'rgb8', make_header(
+                ros_node.get_clock().now().nanoseconds, 'center_camera')))
+            if spin_until(ros_node, lambda: bool(scans), 0.5):
+                break
+        assert scans, node.output()
+        return scans[-1].range_max
+
+    def set_(**values):
+        future = client.call_async(SetParameters.Request(parameters=[
+            Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]))
+        assert spin_until(ros_node, future.done, 10.0)
+        return [(r.successful, r.reason) for r in future.result().results]
+
+    assert next_range_max() == pytest.approx(30.0)
+    assert set_(range_max=5.0) == [(True, '')]
+    assert next_range_max() == pytest.approx(5.0)
+    [(ok, reason)] = set_(range_max=-1.0)
+    assert not ok and 'range_max' in reason, reason
+    assert next_range_max() == pytest.approx(5.0)
