@@ -1,11 +1,16 @@
-"""Replay testing (issue 5 item 7): record the camera topics of a live simulator run, replay
-the bag through fresh nodes, and compare the cmd_vel streams frame by frame.
+"""Replay testing: record the camera topics of a live simulator run, replay the bag through
+fresh nodes, and compare the cmd_vel streams frame by frame.
 
 Live run: sim_vehicle (lockstep, simple scenario, 6 s of sim time) -> perception (role all)
 -> indicator_fusion -> drive_controller -> cmd_vel -> sim_vehicle, all on sim time, while
 ``multicam-drive bag record`` records ``/left|center|right/image_raw``, ``/clock`` and
-``/odom``. Replay: ``multicam-drive bag play`` of that bag (rate 0.5, the recorded ``/clock``
-drives the nodes' sim time) into a fresh perception + fusion + controller; no simulator.
+``/odom``. Replay: ``multicam-drive bag play`` of that bag (the recorded ``/clock`` drives the
+nodes' sim time) into a fresh perception + fusion + controller; no simulator. The bag is
+played on its sim-time schedule (:func:`on_sim_time`, what ``ros2 bag record
+--use-sim-time`` records) at REPLAY_RATE, 7 frames a second of wall time: the recorder
+stamps arrival on the wall clock, and a loaded machine delivers a lock-stepped run's frames
+to it in bursts (120 frames within 1.0 s of a 3.8 s run), which a replay at any rate plays
+as bursts; perception keeps only the newest frame of each camera, so a burst loses frames.
 Fusion matches stamps exactly (``stamp_tolerance:=0``: the default 0.05 s equals the frame
 period, so a center frame can be fused with the previous side frame while the side's own
 frame is still in flight).
@@ -40,7 +45,9 @@ out: (1) the controller's center steering is the newest it received, which is th
 frame's when it handles a frame's indicators before that frame's steering (a few frames per
 run); (2) fusion fuses the newest odometry, and the simulator publishes odom after the
 images, so in the replay (perception is fast) fusion may fuse frame k before odom k arrives
-(about 10-20 frames per run, mostly while the robot accelerates).
+(about 10-20 frames per run, mostly while the robot accelerates). Frames after one that
+only one run fused are left out as well, until the two runs' indicators agree again: fusion
+carries state from frame to frame (the rise cap on min(Wc), the held avoid side).
 
 Tolerance: TOL = 1e-9 (m/s, rad/s, and indicator units). Same inputs -> the same numbers up
 to float64 round-off: the replay gives perception the recorded image bytes, ONNX Runtime runs
@@ -68,6 +75,7 @@ from helpers.replay import (
     CMD,
     IND,
     Answer,
+    after_a_gap,
     attribute,
     compare,
     expected_command,
@@ -79,7 +87,7 @@ from multicam_drive.core.indicators import Indicators
 
 TOL = 1e-9
 SIM_DURATION_S = 6.0            # 120 lockstep steps of 0.05 s
-REPLAY_RATE = 0.5
+REPLAY_RATE = 0.35             # of sim time: 7 of the 20 Hz frames a second
 RECORDED = ('/left/image_raw', '/center/image_raw', '/right/image_raw', '/clock', '/odom')
 SIM_TIME = ('-p', 'use_sim_time:=true')
 # rate limits far above one step's change: commands equal Algorithm 1's target
@@ -211,6 +219,17 @@ def test_compare_matches_by_stamp_and_applies_the_tolerance():
         compare(live, replay, -1.0)
 
 
+def test_after_a_gap_marks_frames_until_the_runs_agree_again():
+    ms = 1_000_000
+    live = {k * 50 * ms: _ind(0.5 + 0.01 * k) for k in range(8)}
+    replay = {k: v for k, v in live.items() if k != 2 * 50 * ms}    # frame 2 lost
+    replay[3 * 50 * ms] = _ind(0.9)                                # then two frames differ
+    replay[4 * 50 * ms] = _ind(0.8)
+    replay[7 * 50 * ms] = _ind(0.1)                                # no gap before: a bug
+    assert after_a_gap(live, replay, 1e-9) == {3 * 50 * ms, 4 * 50 * ms}
+    assert after_a_gap(live, live, 1e-9) == set()
+
+
 def test_free_space_model_follows_the_image(tmp_path):
     from multicam_drive.models.runtime import PerceptionRuntime
 
@@ -309,6 +328,52 @@ def _wait_ready(node, probe: Probe, procs: list, timeout: float = 60.0) -> None:
         assert p.alive(), p.output()[-2000:]
 
 
+def on_sim_time(bag: Path, out: Path) -> Path:
+    """A copy of ``bag`` whose messages are timed by the sim time they carry (an image's or
+    odometry's header stamp, a /clock value) instead of their arrival at the recorder; the
+    bytes and the offered QoS are the recorded ones."""
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Image
+
+    from multicam_drive.bags.rosbag2 import iter_messages, open_reader, write_bag
+
+    classes = {'sensor_msgs/msg/Image': Image, 'nav_msgs/msg/Odometry': Odometry,
+               'rosgraph_msgs/msg/Clock': Clock}
+    reader = open_reader(bag)
+    try:
+        conns = list(reader.connections)
+        types = {c.topic: c.msgtype for c in conns}
+        qos = {c.topic: c.ext.offered_qos_profiles for c in conns}
+        msgs = []
+        for topic, _, data in iter_messages(reader, conns):
+            m = deserialize_message(data, classes[types[topic]])
+            t = m.clock if types[topic] == 'rosgraph_msgs/msg/Clock' else m.header.stamp
+            msgs.append((topic, types[topic], t.sec * 1_000_000_000 + t.nanosec, data))
+    finally:
+        reader.close()
+    msgs.sort(key=lambda m: m[2])       # stable: the recorded order within one sim time
+    write_bag(out, msgs, 'mcap', qos=qos)
+    return out
+
+
+def _settle(node, probe: Probe, quiet: float = 0.5, timeout: float = 5.0) -> None:
+    """Spin until nothing has reached the probe for ``quiet`` s (``timeout`` at most). Once
+    the simulator or the player has ended, nothing new is sent (on a clock that stands
+    still an enabled controller with fresh input stays silent), so this waits for what is
+    still on its way, as long as that takes on a loaded machine."""
+    seen = [len(probe.events), len(probe.steering), time.monotonic()]
+
+    def quiet_now() -> bool:
+        now = (len(probe.events), len(probe.steering))
+        if now != tuple(seen[:2]):
+            seen[:] = [*now, time.monotonic()]
+        return time.monotonic() - seen[2] >= quiet
+
+    spin_until(node, quiet_now, timeout)
+
+
 def _stop(procs: list) -> None:
     for p in procs:
         p.stop(signal.SIGINT)
@@ -346,7 +411,7 @@ def test_replayed_bag_gives_the_live_commands(tmp_path, ros_node, start_node):
     assert spin_until(ros_node, lambda: not sim.alive(), 150), sim.output()[-3000:]
     live_wall = time.monotonic() - t0
     assert sim.proc.returncode == 0, sim.output()[-3000:]
-    spin_until(ros_node, lambda: False, 1.0)            # last messages into bag and probe
+    _settle(ros_node, probe)                            # what is in flight, into the probe
     assert recorder.stop(signal.SIGINT, timeout=20) == 0, recorder.output()[-3000:]
     _stop(live_nodes)
     live_events, live_ind, live_steer, live_holds = probe.snapshot()
@@ -365,16 +430,17 @@ def test_replayed_bag_gives_the_live_commands(tmp_path, ros_node, start_node):
     _wait_ready(ros_node, probe, replay_nodes)
     t1 = time.monotonic()
     # every node on sim time must read the bag's /clock from its first message: a
-    # controller whose clock stands still answers zeros (stop 11's CI: the replay's first
-    # 2.45 s unanswered after one /clock reader matched)
-    player = start_node('multicam-drive', 'bag', 'play', str(bag), '--rate', str(REPLAY_RATE),
+    # controller whose clock stands still answers zeros, and one matched /clock reader
+    # says nothing of the others
+    paced = on_sim_time(bag, tmp_path / 'sim_time_bag')
+    player = start_node('multicam-drive', 'bag', 'play', str(paced), '--rate', str(REPLAY_RATE),
                         '--wait', '30', '--delay', '1.0',
                         '--subscribers', f'/clock={len(replay_nodes)}')
     assert spin_until(ros_node, lambda: not player.alive(), 150), player.output()[-3000:]
     replay_wall = time.monotonic() - t1
     assert player.proc.returncode == 0, player.output()[-3000:]
     assert f'played {info.message_count} messages' in player.output(), player.output()
-    spin_until(ros_node, lambda: False, 1.0)
+    _settle(ros_node, probe)                            # the last frames through the nodes
     _stop(replay_nodes)
     replay_events, rep_ind, rep_steer, rep_holds = probe.snapshot()
 
@@ -387,14 +453,20 @@ def test_replayed_bag_gives_the_live_commands(tmp_path, ros_node, start_node):
     frames = sorted(set(live) & set(replay))
     report = {'live_indicators': len(live_ind), 'live_answers': len(live),
               'replay_answers': len(replay), 'matched': len(frames),
-              'live_wall_s': round(live_wall, 1), 'replay_wall_s': round(replay_wall, 1)}
+              'live_wall_s': round(live_wall, 1), 'replay_wall_s': round(replay_wall, 1),
+              'unanswered_live_s': sorted(k / 1e9 for k in set(live_ind) - set(live)),
+              'missing_in_replay_s': sorted(k / 1e9 for k in set(live) - set(replay))}
+    print(report)                                # shown with a failure below
     assert len(live) >= 100, report            # nearly every one of the 120 steps answered
     assert len(frames) >= 0.9 * len(live), report
     # perception: the same frames give the same steering; fusion: the same indicators, unless
     # it fused another odometry sample (the one stamped with the frame had not come yet), or
     # other side-camera results (under load a side frame can miss its center frame: after
-    # sync_wait fusion takes the nearest); the center camera's own values never differ
+    # sync_wait fusion takes the nearest), or the frame follows one that only one run fused
+    # (fusion's frame-to-frame state, helpers.replay.after_a_gap); else the center camera's
+    # own values never differ
     odom_differs, side_differs = set(), set()
+    history_differs = after_a_gap(live_ind, rep_ind, TOL) & set(frames)
     for k in frames:
         assert abs(live_steer[k] - rep_steer[k]) <= TOL, (k, live_steer[k], rep_steer[k])
         a, b = live_ind[k].as_dict(), rep_ind[k].as_dict()
@@ -402,27 +474,32 @@ def test_replayed_bag_gives_the_live_commands(tmp_path, ros_node, start_node):
         if 'speed' in differ:
             odom_differs.add(k)
             continue
+        if k in history_differs:
+            continue
         assert not [f for f in differ if not f.endswith(('_l', '_r', 'center_only'))], (
             k, differ)
         if differ:
             side_differs.add(k)
     report['odom_differs'] = len(odom_differs)
     report['side_differs'] = len(side_differs)
+    # the avoid side a frame's decision holds comes from the frames before it too
+    hold_differs = {k for k in frames if live_holds.get(k) != rep_holds.get(k)}
+    report['history_differs'] = len(history_differs | hold_differs)
     steering_differs = {k for k in frames if live[k].steering_stamp != replay[k].steering_stamp}
     report['steering_frame_differs'] = len(steering_differs)
     for name, run in runs.items():
         report[f'{name}_own_frame_steering'] = sum(a.steering_stamp == k
                                                    for k, a in run.items())
-    # same inputs: the same indicators (same odometry and side results) and the same
-    # center-steering frame
-    same = [k for k in frames if k not in odom_differs | side_differs | steering_differs]
+    # same inputs: the same indicators (same odometry and side results, same history) and
+    # the same center-steering frame
+    same = [k for k in frames if k not in odom_differs | side_differs | steering_differs
+            | history_differs | hold_differs]
     report['same_inputs'] = len(same)
     c = compare({k: (a.v, a.w) for k, a in live.items()},
                 {k: (a.v, a.w) for k, a in replay.items()}, TOL,
                 exclude=set(frames) - set(same))
     report.update(max_abs_diff_v=c.max_abs_diff_v, max_abs_diff_w=c.max_abs_diff_w,
                   mismatches=len(c.mismatches))
-    report['missing_in_replay_s'] = sorted(k / 1e9 for k in set(live) - set(replay))
     print(report)
     assert c.matched == len(same) >= 0.5 * len(frames), report
     assert c.ok, (report, c.mismatches[:5])             # same inputs -> same commands

@@ -6,7 +6,8 @@ recorded camera topics are each observed by a probe that logs, in arrival order,
 and keeps each frame's indicators and center steering by stamp. :func:`attribute` finds the
 command that answered each frame (by value: Algorithm 1 on that frame's indicators and a
 nearby center steering, since arrival order across topics is not reliable), :func:`compare`
-matches two runs' answers by frame stamp, :func:`shifted` is the negative control.
+matches two runs' answers by frame stamp, :func:`shifted` is the negative control, and
+:func:`after_a_gap` finds the frames whose fusion history differs between the runs.
 """
 from __future__ import annotations
 
@@ -146,3 +147,25 @@ def attribute(events: Sequence[tuple], indicators: dict[int, Indicators],
         if found:
             answered[found[0]] = Answer(v, w, found[1])
     return answered
+
+
+def after_a_gap(a: dict[int, Indicators], b: dict[int, Indicators], tol: float) -> set[int]:
+    """Frames both runs fused but after a frame only one of them fused, up to the first frame
+    on which every indicator agrees again (within ``tol``).
+
+    Fusion carries state from frame to frame (min_wc_rise caps how far min(Wc) rises since
+    the previous fused frame; the avoid branch holds its side), so a frame one run lost
+    changes what the next frames read in the other, until that state has caught up."""
+    out: set[int] = set()
+    diverged = False
+    for k in sorted(set(a) | set(b)):
+        if (k in a) != (k in b):
+            diverged = True
+            continue
+        x, y = a[k].as_dict(), b[k].as_dict()
+        same = all(abs(x[f] - y[f]) <= tol for f in x)
+        if diverged and not same:
+            out.add(k)
+        else:
+            diverged = False
+    return out
