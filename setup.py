@@ -17,6 +17,7 @@ NODES = {
     'e2e_policy': 'multicam_drive.drive_nodes.e2e_policy:main',
     'live_view': 'multicam_drive.drive_nodes.live_view:main',
     'route_map_from_path': 'multicam_drive.drive_nodes.route_map_from_path:main',
+    'rig_tf': 'multicam_drive.drive_nodes.rig_tf:main',
 }
 
 # drive_nodes/, msg_bridges/ and models/ keep their place at the top of the repository (the

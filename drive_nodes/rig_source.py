@@ -65,7 +65,7 @@ class RigSource:
         if self._tf_pending:
             self._buffer = tf2_ros.Buffer()
             self._listener = tf2_ros.TransformListener(self._buffer, node)
-            node.create_timer(1.0, self._poll_tf)
+            self._tf_timer = node.create_timer(1.0, self._poll_tf)
         if self._tf_pending:
             note = 'extrinsics from tf once published; until then '
         elif path:
@@ -132,7 +132,11 @@ class RigSource:
             self.width = width
         return {n: self.camera(n) for n in self.names}
 
-    def _poll_tf(self) -> None:   # pragma: no cover - needs tf2_ros (a ROS install)
+    def _poll_tf(self) -> None:
+        """Look up each camera still without tf extrinsics; a transform not (yet) published
+        is tried again next second. Every tf2 exception is caught: a timer callback that
+        raises ends the node, and tf2 raises InvalidArgumentException for a frame id it
+        cannot look up at all (empty, or a leading '/' that a camera_info may carry)."""
         from rclpy.time import Time
 
         for name in sorted(self._tf_pending):
@@ -142,6 +146,11 @@ class RigSource:
             except (tf2_ros.LookupException, tf2_ros.ConnectivityException,
                     tf2_ros.ExtrapolationException):
                 continue
+            except tf2_ros.TransformException as exc:
+                self.faults.report('tf', f'{name}: tf lookup {self.base_frame} -> {frame!r} '
+                                   f'refused ({type(exc).__name__}: {exc}); its extrinsics '
+                                   'stay the rig\'s')
+                continue
             try:
                 ext = transform_to_extrinsics(t)
             except BridgeError as exc:
@@ -150,6 +159,8 @@ class RigSource:
             self.rig = self.rig.with_extrinsics(name, ext, 'tf')
             self._default = False
             self._tf_pending.discard(name)
+            if not self._tf_pending:
+                self._tf_timer.cancel()
             self.node.get_logger().info(
                 f'{name} extrinsics from tf {self.base_frame} -> {frame}: yaw '
                 f'{ext.yaw_deg:.2f} deg, pitch {ext.pitch_deg:.2f} deg, height '

@@ -34,7 +34,7 @@ MISSING_TF2 = ('rig_tf: error: tf2_ros is not importable (it comes with a ROS 2 
                'the same rig from rig_file instead')
 
 
-class RigTf(Node):   # pragma: no cover - needs tf2_ros (a ROS install)
+class RigTf(Node):
     def __init__(self):
         super().__init__('rig_tf')
         p = declare_params(self, RIG_TF)
@@ -60,7 +60,7 @@ def main(args=None):
             raise SystemExit(0)
         print(MISSING_TF2, file=sys.stderr)
         raise SystemExit(2)
-    run_node(RigTf, args, help_text=help_text(__doc__, RIG_TF))   # pragma: no cover
+    run_node(RigTf, args, help_text=help_text(__doc__, RIG_TF))
 
 
 if __name__ == '__main__':
