@@ -20,7 +20,6 @@ from multicam_drive.graph.specs import (  # noqa: F401
     CAMERAS,
     COMMON_PARAMS,
     E2E_POLICIES,
-    ENUMS,
     EVAL_POLICIES,
     GT_REMAPS,
     NAMESPACES,
