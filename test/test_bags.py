@@ -16,6 +16,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -349,8 +350,11 @@ def test_errors_one_line_nonzero(bags, tmp_path):
     custom = tmp_path / 'custom_type'
     write_bag(custom, [('/x', 'foo_msgs/msg/Bar', T0, b'\x00\x01\x00\x00')], 'mcap')
     cases['type not installed'] = (['play', str(custom)], 'foo_msgs/msg/Bar is not installed')
+    # all at once: each is a process of its own that fails before touching anything shared
+    with ThreadPoolExecutor(len(cases)) as pool:
+        results = dict(zip(cases, pool.map(lambda c: _bag_cli(*c[0]), cases.values())))
     for name, (args, needle) in cases.items():
-        r = _bag_cli(*args)
+        r = results[name]
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 1, (name, r.returncode, r.stderr)
         assert len(lines) == 1, (name, r.stderr)

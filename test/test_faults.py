@@ -671,9 +671,10 @@ def test_camera_flood_bounded_latency_flat_memory_drops_reported(onnx_models, tm
         out = node.create_subscription(Image, '/flood/bottom_pixels', lambda m: lat.append(
             (time.time(), time.time() - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9))),
             LATEST)
-        diags: list = []
-        node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: diags.extend(
-            s for s in m.status if s.name == '/flood/camera_ingest'), 50)
+        diags: list = []            # (sent: DDS source timestamp, time.time() ns; status)
+        node.create_subscription(DiagnosticArray, '/diagnostics', lambda m, info: diags.extend(
+            (info['source_timestamp'], s) for s in m.status
+            if s.name == '/flood/camera_ingest'), 50)
         assert spin_until(node, lambda: raw.get_subscription_count() > 0
                           and matched(out), 40.0)
         ex = SingleThreadedExecutor(context=ctx)
@@ -695,16 +696,20 @@ def test_camera_flood_bounded_latency_flat_memory_drops_reported(onnx_models, tm
                 next_rss += 1.0
                 rss['ingest'].append(rss_mb(ingest.proc.pid))
                 rss['perception'].append(rss_mb(perc.proc.pid))
-        end = time.monotonic() + 2.5                    # one more diagnostics period
-        while time.monotonic() < end:
+        # the counts once every flooded frame is in: a status sent 0.2 s after the flood
+        # (1 Hz: at most 1.2 s; the frames still queued are taken by then)
+        t_end_ns = time.time_ns() + 200_000_000
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end and not (diags and diags[-1][0] > t_end_ns):
             ex.spin_once(timeout_sec=0.01)
+        assert diags and diags[-1][0] > t_end_ns, diags[-1:]
         late = [d for t, d in lat if t - t0 > 1.0]
         assert len(late) >= 20, (sent, len(lat))
         assert float(np.median(late)) < 0.1 and float(np.percentile(late, 90)) < 0.25, late
         assert len(lat) < 0.8 * sent, (len(lat), sent)  # frames were dropped on the way
         for name, series in rss.items():                # memory flat: no queue grows
             assert max(series) - series[0] < 15.0, (name, series)
-        values = {kv.key: kv.value for kv in diags[-1].values}
+        values = {kv.key: kv.value for kv in diags[-1][1].values}
         frames_in, dropped = int(values['frames_in']), int(values['dropped'])
         assert dropped > 0, values                       # the drops are reported ...
         assert frames_in + dropped <= sent, (values, sent)  # ... and never over-counted
