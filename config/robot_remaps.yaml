@@ -7,12 +7,17 @@
 
 # usb_cam (one node per camera, namespaced):   /left_camera/image_raw
 # v4l2_camera:                                   /left/image_raw (then no remap needed)
+# camera_info_raw: the driver's calibration, published next to its images; camera_ingest
+# republishes it matching the resized image for perception and fusion (docs/rig.md)
 left/camera_ingest:
   image_raw: /left_camera/image_raw
+  camera_info_raw: /left_camera/camera_info
 center/camera_ingest:
   image_raw: /center_camera/image_raw
+  camera_info_raw: /center_camera/camera_info
 right/camera_ingest:
   image_raw: /right_camera/image_raw
+  camera_info_raw: /right_camera/camera_info
 indicator_fusion:
   odom: /odom            # the base's odometry (speed for the safety indicators)
 drive_controller:

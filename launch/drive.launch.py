@@ -10,7 +10,11 @@ namespace, wall time):
   names its route_map source;
 - ``namespace``: pushed in front of every node's namespace (``/robot1/center/camera_ingest``);
   relative topics follow it, absolute ones in the remaps file stay where they are;
-- ``use_sim_time``: true for a bag played with ``--clock`` or a simulator.
+- ``use_sim_time``: true for a bag played with ``--clock`` or a simulator;
+- ``rig_file``: the camera rig (docs/rig.md) for perception and indicator_fusion ('' = none:
+  tf or the simulated rig);
+- ``publish_rig_tf``: true also starts rig_tf, publishing ``rig_file`` on /tf_static (for
+  rviz and tf; skip it when a URDF's robot_state_publisher already has the optical frames).
 
 The processes come from multicam_drive.graph.robot_graph (the one table `up` uses too):
 camera_ingest x3 in namespaces left / center / right, perception (role all), route_command,
@@ -33,15 +37,20 @@ def _nodes(context, *args, **kwargs):
     path = LaunchConfiguration('params_file').perform(context)
     remaps = LaunchConfiguration('remaps_file').perform(context)
     push = LaunchConfiguration('namespace').perform(context)
-    sim_time = LaunchConfiguration('use_sim_time').perform(context).strip().lower()
-    if sim_time not in BOOLS:
-        raise RuntimeError(f'multicam_drive: use_sim_time:={sim_time!r}: must be true or false')
+    rig = LaunchConfiguration('rig_file').perform(context).strip()
+    flags = {}
+    for name in ('use_sim_time', 'publish_rig_tf'):
+        text = LaunchConfiguration(name).perform(context).strip().lower()
+        if text not in BOOLS:
+            raise RuntimeError(f'multicam_drive: {name}:={text!r}: must be true or false')
+        flags[name] = BOOLS[text]
     try:
         cfg = graph.load_robot_config(path, remaps)
         # the nodes read the validated copy: a node respawned later gets the values that
         # were checked, even if the file was edited since
         ros_file = graph.write_ros_params(cfg, tempfile.mkdtemp(prefix='multicam_drive_'))
-        specs = graph.robot_graph(cfg, ros_file, push, BOOLS[sim_time])
+        specs = graph.robot_graph(cfg, ros_file, push, flags['use_sim_time'], rig_file=rig,
+                                  publish_rig_tf=flags['publish_rig_tf'])
     except ValueError as exc:           # graph.ConfigError (a file's key) or the namespace
         raise RuntimeError(f'multicam_drive: {exc}') from None
     return [Node(package='multicam_drive', executable=s.script, name=s.script,
@@ -63,5 +72,10 @@ def generate_launch_description():
                               description='namespace pushed in front of every node'),
         DeclareLaunchArgument('use_sim_time', default_value='false',
                               description='true: run on /clock (bag --clock, simulator)'),
+        DeclareLaunchArgument('rig_file', default_value='',
+                              description='camera rig file for perception and fusion '
+                              "(docs/rig.md; '' = tf or the simulated rig)"),
+        DeclareLaunchArgument('publish_rig_tf', default_value='false',
+                              description='true: also publish rig_file on /tf_static (rig_tf)'),
         OpaqueFunction(function=_nodes),
     ])

@@ -116,7 +116,8 @@ def test_robot_graph_from_the_shipped_params_file(tmp_path):
                        'perception', 'indicator_fusion', 'drive_controller']
     for c in graph.CAMERAS:
         s = n[f'{c}/camera_ingest']
-        assert s.namespace == c and s.remaps == [('image_raw', f'/{c}_camera/image_raw')]
+        assert s.namespace == c and s.remaps == [('image_raw', f'/{c}_camera/image_raw'),
+                                                 ('camera_info_raw', f'/{c}_camera/camera_info')]
     assert n['perception'].params == {'role': 'all'}
     assert n['perception'].remaps == []     # <cam>/image, relative: camera_ingest's topics
     assert ('cmd_vel', '/cmd_vel') in n['drive_controller'].remaps
@@ -286,12 +287,64 @@ def test_up_dry_run_prints_the_exact_processes(tmp_path, capsys):
     f = tmp_path / 'robot.ros.yaml'
     assert f.is_file()
     assert cmds[0] == (f'left/camera_ingest: {b}/camera_ingest --ros-args -r __ns:=/left '
-                       f'--params-file {f} -r image_raw:=/left_camera/image_raw')
+                       f'--params-file {f} -r image_raw:=/left_camera/image_raw '
+                       '-r camera_info_raw:=/left_camera/camera_info')
     assert cmds[3] == f'perception: {b}/perception --ros-args --params-file {f} -p role:=all'
     assert [c.split(':')[0] for c in cmds] == ['left/camera_ingest', 'center/camera_ingest',
                                                'right/camera_ingest', 'perception',
                                                'indicator_fusion', 'drive_controller']
     assert any('route_command: off' in line for line in out)
+    assert not any('rig_file' in c or c.startswith('rig_tf') for c in cmds)
+
+
+def test_up_dry_run_with_a_rig_file_and_rig_tf(tmp_path, capsys, monkeypatch):
+    rig = ROOT / 'config' / 'rig_sim.yaml'
+    assert main(['up', '--params', str(ROBOT_YAML), '--dry-run', '--rig', str(rig),
+                 '--rig-tf', '--run-dir', str(tmp_path)]) == 0
+    cap = capsys.readouterr()
+    cmds = [line for line in cap.out.splitlines() if not line.startswith('#')]
+    b = Path(sys.executable).parent
+    f = tmp_path / 'robot.ros.yaml'
+    assert [c.split(':')[0] for c in cmds] == ['left/camera_ingest', 'center/camera_ingest',
+                                               'right/camera_ingest', 'perception',
+                                               'indicator_fusion', 'drive_controller', 'rig_tf']
+    assert cmds[3] == (f'perception: {b}/perception --ros-args --params-file {f} -p role:=all '
+                       f'-p rig_file:={rig}')
+    assert cmds[4] == (f'indicator_fusion: {b}/indicator_fusion --ros-args --params-file {f} '
+                       f'-p rig_file:={rig} -r odom:=/odom')
+    assert cmds[6] == f'rig_tf: {b}/rig_tf --ros-args --params-file {f} -p rig_file:={rig}'
+    assert not any('rig_file' in c for c in cmds[:3] + cmds[5:6])
+    try:
+        import tf2_ros  # noqa: F401
+    except ImportError:
+        assert '# warning: --rig-tf: tf2_ros is not importable' in cap.err
+        # for real, without tf2_ros: refused before anything is written or started
+        assert main(['up', '--params', str(ROBOT_YAML), '--rig', str(rig), '--rig-tf',
+                     '--run-dir', str(tmp_path / 'run')]) == 2
+        assert 'error: --rig-tf: tf2_ros is not importable' in capsys.readouterr().err
+        assert not (tmp_path / 'run').exists()
+    # a relative --rig reaches the nodes as an absolute path (they run in the run dir);
+    # with --namespace and --use-sim-time rig_tf is pushed and on /clock like the rest
+    monkeypatch.chdir(rig.parent)
+    assert main(['up', '--params', str(ROBOT_YAML), '--dry-run', '--rig', rig.name, '--rig-tf',
+                 '--namespace', 'robot1', '--use-sim-time', '--run-dir', str(tmp_path)]) == 0
+    last = [ln for ln in capsys.readouterr().out.splitlines() if not ln.startswith('#')][-1]
+    assert last == (f'rig_tf: {b}/rig_tf --ros-args -r __ns:=/robot1 --params-file {f} '
+                    f'-p rig_file:={rig} -p use_sim_time:=true')
+
+
+def test_up_refuses_a_bad_rig_file_or_rig_tf_without_one(tmp_path, capsys):
+    bad = tmp_path / 'rig.yaml'
+    bad.write_text((ROOT / 'config' / 'rig_sim.yaml').read_text().replace(
+        'yaw_deg: 0.0', 'yaw_deg: 0.0\n    roll_deg: 3.0'))
+    run = tmp_path / 'run'
+    assert main(['up', '--params', str(ROBOT_YAML), '--rig', str(bad), '--dry-run',
+                 '--run-dir', str(run)]) == 2
+    assert "cameras.center: unknown key(s) ['roll_deg']" in capsys.readouterr().err
+    assert main(['up', '--params', str(ROBOT_YAML), '--rig-tf', '--dry-run',
+                 '--run-dir', str(run)]) == 2
+    assert 'error: publishing the rig on /tf_static needs a rig file' in capsys.readouterr().err
+    assert not run.exists()
 
 
 def test_up_dry_run_with_a_namespace_and_sim_time(tmp_path, capsys):
@@ -357,7 +410,8 @@ def test_launch_file_starts_the_same_graph_as_up(monkeypatch, tmp_path):
     defaults = {d.args[0]: d.kwargs['default_value'] for d in declares}
     assert defaults == {'params_file': str(ROBOT_YAML),
                         'remaps_file': str(ROOT / 'config' / 'robot_remaps.yaml'),
-                        'namespace': '', 'use_sim_time': 'false'}
+                        'namespace': '', 'use_sim_time': 'false', 'rig_file': '',
+                        'publish_rig_tf': 'false'}
     nodes = opaque.kwargs['function'](defaults)
     expected = graph.robot_graph(graph.load_robot_config(ROBOT_YAML), 'x')
     assert [(n.kwargs['executable'], n.kwargs['namespace'], n.kwargs['remappings'])
@@ -381,6 +435,20 @@ def test_launch_file_starts_the_same_graph_as_up(monkeypatch, tmp_path):
     assert pushed[3].kwargs['parameters'][-1] == {'role': 'all', 'use_sim_time': True}
     with pytest.raises(RuntimeError, match="use_sim_time:='yes please': must be true or false"):
         opaque.kwargs['function']({**defaults, 'use_sim_time': 'yes please'})
+    # rig_file:= reaches perception and fusion; publish_rig_tf:=true adds rig_tf with it
+    rig = str(ROOT / 'config' / 'rig_sim.yaml')
+    rigged = opaque.kwargs['function']({**defaults, 'rig_file': rig, 'publish_rig_tf': 'true'})
+    assert [n.kwargs['executable'] for n in rigged][3:] == [
+        'perception', 'indicator_fusion', 'drive_controller', 'rig_tf']
+    assert rigged[3].kwargs['parameters'][-1] == {'role': 'all', 'rig_file': rig}
+    assert rigged[4].kwargs['parameters'][-1] == {'rig_file': rig}
+    assert rigged[6].kwargs['parameters'][-1] == {'rig_file': rig}
+    assert rigged[6].kwargs['namespace'] == '' and rigged[6].kwargs['name'] == 'rig_tf'
+    assert len(opaque.kwargs['function']({**defaults, 'rig_file': rig})) == 6
+    with pytest.raises(RuntimeError, match="publish_rig_tf:='1': must be true or false"):
+        opaque.kwargs['function']({**defaults, 'rig_file': rig, 'publish_rig_tf': '1'})
+    with pytest.raises(RuntimeError, match='needs a rig file'):
+        opaque.kwargs['function']({**defaults, 'publish_rig_tf': 'true'})
     with pytest.raises(RuntimeError, match="namespace 'robot 1': ROS names are letters"):
         opaque.kwargs['function']({**defaults, 'namespace': 'robot 1'})
     bad = tmp_path / 'bad.yaml'

@@ -421,15 +421,19 @@ def write_ros_params(cfg: RobotConfig, directory: str | Path) -> Path:
 
 
 def robot_graph(cfg: RobotConfig, ros_params_file: str | Path, namespace: str = '',
-                use_sim_time: bool = False) -> list[NodeSpec]:
+                use_sim_time: bool = False, rig_file: str | Path | None = None,
+                publish_rig_tf: bool = False) -> list[NodeSpec]:
     """The real-robot processes of ``ROBOT_PROCESSES`` with the remaps file's remaps;
     route_command only when that file names a route_map source. ``namespace`` goes in front
     of every node's own (``robot1`` -> ``/robot1/left/camera_ingest``, ``/robot1/perception``);
-    ``use_sim_time`` sets that parameter on every node."""
+    ``use_sim_time`` sets that parameter on every node. ``rig_file`` (docs/rig.md, checked
+    here) goes to perception and indicator_fusion as their ``rig_file``; ``publish_rig_tf``
+    adds rig_tf, which publishes that rig on /tf_static (it needs tf2_ros, a ROS install)."""
     push = namespace.strip('/')
     if push and not NAMESPACE_RE.fullmatch(push):
         raise ValueError(f'namespace {namespace!r}: ROS names are letters, digits and _ '
                          'between /, not starting with a digit')
+    rig = _rig_path(rig_file, publish_rig_tf)
     specs = []
     for proc, (script, own) in ROBOT_PROCESSES.items():
         if proc in OPTIONAL_PROCESSES and not cfg.route_map_source:
@@ -439,11 +443,34 @@ def robot_graph(cfg: RobotConfig, ros_params_file: str | Path, namespace: str = 
         # camera_ingest in namespace <cam> publishes image: no remap, so a namespace pushed in
         # front of the whole graph (the launch file's namespace:=) keeps them connected
         params = {'role': 'all'} if script == 'perception' else {}
+        if rig and script in RIG_NODES:
+            params['rig_file'] = rig
         if use_sim_time:
             params['use_sim_time'] = True
         remaps = list(cfg.remaps.get(proc, {}).items())
         specs.append(NodeSpec(proc, script, ns, params, remaps, [str(ros_params_file)]))
+    if publish_rig_tf:
+        params = {'rig_file': rig, **({'use_sim_time': True} if use_sim_time else {})}
+        specs.append(NodeSpec('rig_tf', 'rig_tf', push, params, [], [str(ros_params_file)]))
     return specs
+
+
+# the robot nodes that take a rig file (drive_nodes.params.RIG)
+RIG_NODES = ('perception', 'indicator_fusion')
+
+
+def _rig_path(rig_file: str | Path | None, publish_rig_tf: bool) -> str:
+    """The rig file as an absolute path after checking it (multicam_drive.core.rig raises
+    RigError, a ValueError, naming the key); '' for none."""
+    if not rig_file:
+        if publish_rig_tf:
+            raise ValueError('publishing the rig on /tf_static needs a rig file (docs/rig.md; '
+                             'config/rig_sim.yaml is the simulated one)')
+        return ''
+    from multicam_drive.core.rig import load_rig
+
+    load_rig(rig_file)
+    return str(Path(rig_file).resolve())
 
 
 # ------------------------------------------------------------------- the supervisor

@@ -6,7 +6,8 @@ drive_controller: :func:`multicam_drive.graph.robot_graph`, the same graph the l
 starts. The params file (``--params``, ROS parameters only) and the remaps file
 (``--remaps``, ``{process: {from: to}}``) are validated (node and process names, parameter
 names, types and ranges) before anything starts; ``--dry-run`` prints the exact commands
-instead of running them.
+instead of running them. ``--rig FILE`` gives perception and indicator_fusion the camera rig
+(docs/rig.md); ``--rig-tf`` also starts rig_tf, publishing it on /tf_static.
 
 Environment: the caller's ROS_DOMAIN_ID is kept (unset = ROS's default 0, the drivers'
 domain); ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST (drivers on this computer).
@@ -14,6 +15,7 @@ domain); ROS_AUTOMATIC_DISCOVERY_RANGE defaults to LOCALHOST (drivers on this co
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import shlex
 import sys
@@ -24,6 +26,9 @@ from pathlib import Path
 from multicam_drive import graph
 from multicam_drive.graph.params import REMAPS_FILE
 from multicam_drive.share import node_scripts_dir
+
+NO_TF2 = ('tf2_ros is not importable (it comes with a ROS 2 install, not from PyPI), so '
+          'rig_tf cannot publish; --rig alone gives perception and indicator_fusion the rig')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -38,6 +43,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         '/NS/perception, ...)')
     parser.add_argument('--use-sim-time', action='store_true',
                         help='every node on /clock (a bag played with --clock, a simulator)')
+    parser.add_argument('--rig', default=None, metavar='FILE',
+                        help='rig file (docs/rig.md): the cameras\' frames, extrinsics and '
+                        'intrinsics, given to perception and indicator_fusion as rig_file')
+    parser.add_argument('--rig-tf', action='store_true',
+                        help='also start rig_tf, publishing the --rig file on /tf_static (for '
+                        'rviz and tf; needs tf2_ros, a ROS install)')
     parser.add_argument('--dry-run', action='store_true',
                         help='print the processes it would start, start nothing')
     parser.add_argument('--run-dir', default=None, help='where the nodes\' params file copy '
@@ -101,10 +112,16 @@ def run(args: argparse.Namespace) -> int:
     path = Path(args.params) if args.params else graph.config_path('robot.yaml')
     try:
         cfg = graph.load_robot_config(path, args.remaps)
-        # robot_graph refuses a bad --namespace: asked before the run dir is written
-        graph.robot_graph(cfg, path, args.namespace)
+        # robot_graph refuses a bad --namespace or rig file: asked before the run dir is
+        # written
+        graph.robot_graph(cfg, path, args.namespace, rig_file=args.rig,
+                          publish_rig_tf=args.rig_tf)
     except ValueError as exc:           # graph.ConfigError (a file's key) or the namespace
         print(f'error: {exc}', file=sys.stderr)
+        return 2
+    no_tf2 = args.rig_tf and importlib.util.find_spec('tf2_ros') is None
+    if no_tf2 and not args.dry_run:
+        print(f'error: --rig-tf: {NO_TF2}', file=sys.stderr)
         return 2
     missing_model = _missing_model(cfg)
     if missing_model and not args.dry_run:
@@ -113,7 +130,8 @@ def run(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir) if args.run_dir else \
         Path(tempfile.mkdtemp(prefix='multicam_drive_up_'))
     ros_file = graph.write_ros_params(cfg, run_dir)
-    specs = graph.robot_graph(cfg, ros_file, args.namespace, args.use_sim_time)
+    specs = graph.robot_graph(cfg, ros_file, args.namespace, args.use_sim_time,
+                              rig_file=args.rig, publish_rig_tf=args.rig_tf)
     if args.view:
         specs.append(_live_view(args, ros_file))
     env = up_env()
@@ -132,6 +150,8 @@ def run(args: argparse.Namespace) -> int:
             print(f'{s.name}: {shlex.join(s.argv(bin_dir))}')
         if missing_model:
             print(f'# warning: {missing_model}', file=sys.stderr)
+        if no_tf2:
+            print(f'# warning: --rig-tf: {NO_TF2}', file=sys.stderr)
         for s in missing:
             print(f'# warning: console script {s.script!r} is not installed', file=sys.stderr)
         return 0
