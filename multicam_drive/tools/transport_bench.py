@@ -1,8 +1,9 @@
 """`multicam-drive transport`: camera frames between processes, counted (a benchmark and the
 measurement behind docs/transport.md).
 
-A usb_cam-like publisher in a process of its own (reliable, depth 10, and it does NOT load
-the package's Fast DDS profile, as a user's camera driver would not) sends ``--frames``
+A usb_cam-like publisher in a process of its own (reliable, depth 10; it loads the package's
+Fast DDS profile only in the ``profile`` and ``both`` configurations, as a user's camera
+driver does only when the user exports it) sends ``--frames``
 frames at ``--hz`` for each frame size x encoding (raw ``sensor_msgs/Image``) and, per size,
 as JPEG (``sensor_msgs/CompressedImage``), plus a 1280x960 JPEG of about 600 KB (a camera
 bag's frame). The readers, each a separate process started as ``ros2 run`` would:
