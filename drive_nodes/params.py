@@ -298,6 +298,9 @@ SIM_VEHICLE = table(
           choices=SIM_OBSTACLE_KINDS),
     Param('obstacle_distance', 1.5, "task avoid: free gap from the robot's front to the "
           'obstacle (m)', *SIM_OBSTACLE_DISTANCE),
+    Param('rig_file', '', 'rig YAML (docs/rig.md) the three cameras render, label and publish '
+          'camera_info with, images stamped with its frame_ids (ideal pinholes only: hfov_deg, '
+          'or a centred square-pixel camera_matrix); empty = the simulated rig'),
 )
 
 DEMO_RECORDER = table(

@@ -75,3 +75,49 @@ def test_a_calibrated_off_centre_camera_is_refused(tmp_path):
                                 '1]}'))
     with pytest.raises(ValueError, match='renders ideal pinholes only'):
         SimEnv(4, 'simple', render=False, cameras=load_rig(p))
+
+
+@pytest.mark.timeout(180)
+def test_sim_vehicle_publishes_the_rigs_camera_info(tmp_path, start_node, ros_node):
+    """sim_vehicle with rig_file: each camera's camera_info is the 70 deg rig's K, and its
+    images and camera_info carry the rig's frame_id; a rig MuJoCo cannot render stops it
+    with one line naming rig_file."""
+    from conftest import spin_until
+    from sensor_msgs.msg import CameraInfo, Image
+
+    from multicam_drive.drive_nodes.qos import SENSOR_QOS
+
+    path = tmp_path / 'rig70.yaml'
+    path.write_text(RIG_70)
+    sim = start_node('sim_vehicle', '--ros-args', '-r', '__ns:=/simrig', '-p', 'seed:=0',
+                     '-p', 'scenario:=simple', '-p', 'lockstep_timeout:=0.1',
+                     '-p', 'publish_clock:=false', '-p', f'rig_file:={path}')
+    infos: dict[str, CameraInfo] = {}
+    frames: dict[str, str] = {}
+    subs = []
+    for c in ('left', 'center', 'right'):
+        subs.append(ros_node.create_subscription(
+            CameraInfo, f'/simrig/{c}/camera_info', lambda m, c=c: infos.setdefault(c, m),
+            SENSOR_QOS))
+        subs.append(ros_node.create_subscription(
+            Image, f'/simrig/{c}/image_raw',
+            lambda m, c=c: frames.setdefault(c, m.header.frame_id), SENSOR_QOS))
+    assert spin_until(ros_node, lambda: len(infos) == 3 and len(frames) == 3, 90), sim.output()
+    for c, frame in (('left', 'l'), ('center', 'c'), ('right', 'r')):
+        info = infos[c]
+        assert (info.width, info.height) == (160, 128)
+        assert list(info.k) == pytest.approx([FX70, 0.0, 79.5, 0.0, FX70, 63.5, 0.0, 0.0, 1.0])
+        assert list(info.p) == pytest.approx([FX70, 0.0, 79.5, 0.0, 0.0, FX70, 63.5, 0.0,
+                                              0.0, 0.0, 1.0, 0.0])
+        assert info.header.frame_id == frames[c] == frame
+    assert FX70 == pytest.approx(114.252, abs=1e-3)
+    assert sim.alive()
+    bad = tmp_path / 'k.yaml'
+    bad.write_text(RIG_70.replace('yaw_deg: 0.0, hfov_deg: 70.0', 'yaw_deg: 0.0, camera_matrix: '
+                                  '{width: 640, height: 480, K: [400, 0, 330, 0, 400, 250, 0, '
+                                  '0, 1]}'))
+    refused = start_node('sim_vehicle', '--ros-args', '-r', '__ns:=/simrig_bad',
+                         '-p', f'rig_file:={bad}')
+    assert refused.proc.wait(90) == 2, refused.output()
+    assert 'rig_file' in refused.output() and 'renders ideal pinholes only' in refused.output()
+    assert 'Traceback' not in refused.output()

@@ -24,7 +24,12 @@ Parameters (multicam_drive.drive_nodes.params.SIM_VEHICLE): seed, scenario
   mode (lockstep|realtime), rate_hz, lockstep_timeout, cmd_timeout (these two may change
   while running), duration, episodes, exit_on_done, metrics_path, trajectory_path, stamped,
   wait_subscribers, wait_topics, publish_clock, publish_top_down, stereo, obstacle_kind,
-  obstacle_distance.
+  obstacle_distance, rig_file.
+
+rig_file (docs/rig.md): the three cameras are the rig file's (FOV, yaw, pitch, position,
+mount height; ideal pinholes only, as MuJoCo renders them), so a shifted rig can be simulated;
+each camera's images and camera_info carry its frame_id and camera_info its K. Without one,
+the simulated rig, frames left_camera, center_camera, right_camera.
 
 task:=avoid: one obstacle (obstacle_kind: box, cone, barricade, parked_car or pedestrian, a
 person standing still) on the lane centre of a straight stretch, obstacle_distance (1-2 m) ahead
@@ -58,12 +63,14 @@ from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
 from rclpy.duration import Duration
+from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import String
 
 from multicam_drive.core.camera import CAMERA_NAMES, STEREO_NAMES
+from multicam_drive.core.rig import SIM_FRAME_IDS, RigError, load_rig
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
 from multicam_drive.drive_nodes.params import SIM_VEHICLE, help_text
 from multicam_drive.drive_nodes.qos import (
@@ -110,10 +117,27 @@ class SimVehicle(Node):
         self.publish_clock, self.publish_top_down = p.publish_clock, p.publish_top_down
         self.trajectory_path, self.stereo = p.trajectory_path, p.stereo
 
+        try:
+            rig = load_rig(p.rig_file) if p.rig_file else None
+        except RigError as exc:
+            raise InvalidParameterValueException('rig_file', p.rig_file, str(exc)) from None
+        # the frame of each camera's images and camera_info: the rig's, which perception's tf
+        # lookup and rig_tf use too
+        self.frame_ids = dict(SIM_FRAME_IDS) if rig is None else {
+            c: rig.spec(c).frame_id for c in CAMERA_NAMES}
         # MuJoCo's EGL context belongs to this (the spinning) thread: step only from callbacks
-        self.env = SimEnv(p.seed, p.scenario, p.task, p.width, p.height, p.randomize,
-                          gps_noise_m=p.gps_noise_m, stereo=p.stereo,
-                          obstacle_kind=p.obstacle_kind, obstacle_distance=p.obstacle_distance)
+        try:
+            self.env = SimEnv(p.seed, p.scenario, p.task, p.width, p.height, p.randomize,
+                              gps_noise_m=p.gps_noise_m, stereo=p.stereo,
+                              obstacle_kind=p.obstacle_kind,
+                              obstacle_distance=p.obstacle_distance, cameras=rig)
+        except ValueError as exc:
+            if rig is None:
+                raise
+            # a rig MuJoCo cannot render (an off-centre or non-square calibrated K)
+            raise InvalidParameterValueException('rig_file', p.rig_file, str(exc)) from None
+        if rig is not None:
+            self.get_logger().info(f'cameras: {rig.describe()}')
         self.faults = FaultLog(self)
         self.episode = 0
         self.t_offset = 0.0       # sim time of earlier episodes: stamps stay monotonic
@@ -276,7 +300,7 @@ class SimVehicle(Node):
         self.pub_odom.publish(odometry_msg(x, y, yaw, obs.twist[0], obs.twist[1],
                                            make_header(stamp, 'odom')))
         for i, c in enumerate(CAMERA_NAMES):
-            h = make_header(stamp, f'{c}_camera')
+            h = make_header(stamp, self.frame_ids[c])
             self.pubs_img[c].publish(numpy_to_image(obs.images[c], 'rgb8', header=h))
             self.pubs_info[c].publish(camera_info_msg(self.infos[c], h))
             self.pub_gt_rows[c].publish(bottom_pixels_to_msg(obs.bottom[i], h))
@@ -286,7 +310,7 @@ class SimVehicle(Node):
             h = make_header(stamp, f'{n}_camera')
             self.pubs_img[n].publish(numpy_to_image(obs.images[n], 'rgb8', header=h))
             self.pubs_info[n].publish(camera_info_msg(self.infos[n], h))
-        hc = make_header(stamp, 'center_camera')
+        hc = make_header(stamp, self.frame_ids['center'])
         self.pub_gt_steer.publish(steering_to_msg(float(obs.steering), hc))
         self.pub_gt_cmd.publish(command_to_msg(COMMANDS[obs.command], 1.0, hc))
         hb = make_header(stamp, 'base_link')
