@@ -51,15 +51,6 @@ PARAM_NODES = ('camera_ingest', 'perception', 'route_command', 'indicator_fusion
                'live_view')
 ROBOT_NODES = tuple(dict.fromkeys(script for script, _ in ROBOT_PROCESSES.values()))
 NAMESPACES = ('', *CAMERAS)
-# String parameters with a fixed set of values (the nodes check them at start-up too).
-ENUMS: dict[tuple[str, str], tuple[str, ...]] = {
-    ('perception', 'role'): ('left', 'center', 'right', 'all'),
-    ('camera_ingest', 'transport'): ('raw', 'compressed'),
-    ('sim_vehicle', 'scenario'): ('simple', 'complex'),
-    ('sim_vehicle', 'task'): ('no_map', 'with_map', 'avoid'),
-    ('sim_vehicle', 'mode'): ('lockstep', 'realtime'),
-    ('e2e_policy', 'policy'): e2e.POLICIES,
-}
 COMMON_PARAMS = ('use_sim_time', 'start_type_description_service')  # every rclpy node
 NAMESPACE_RE = re.compile(r'[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*')
 
@@ -415,7 +406,7 @@ def write_ros_params(cfg: RobotConfig, directory: str | Path) -> Path:
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     out = directory / (Path(cfg.path).stem + '.ros.yaml')
-    out.write_text(f'# generated from {cfg.path} (minus its remap section, which rcl refuses)\n'
+    out.write_text(f'# generated from {cfg.path}, validated against the nodes\' tables\n'
                    + ros_params_yaml(cfg))
     return out
 
