@@ -111,11 +111,14 @@ class E2EPolicy(SupervisedDriver):
                          [group[c][1] for c in self.spec.cameras])
 
     def reject(self) -> None:
-        """Never drive on a bad frame: a zero command at once (it also keeps a lock-stepped
-        simulator going) and the limits start again from rest."""
+        """Never drive on a bad frame: while driving, a zero command at once (it also keeps a
+        lock-stepped simulator going) and the limits start again from rest. Disabled or
+        e-stopped the node stays silent, as drive_controller does, so that teleop or nav2 can
+        share cmd_vel (unless zero_while_disabled)."""
         self.sup.shaper.reset()
         self.law.reset()
-        self.send(0.0, 0.0)
+        if (self.sup.enabled and not self.sup.estopped) or self.sup.zero_while_disabled:
+            self.send(0.0, 0.0)
 
     # -------------------------------------------------------------- one frame
     def process(self, stamp: int, images: list[np.ndarray]) -> None:
