@@ -29,8 +29,8 @@ def test_oracle_closed_loop_keeps_lane(tmp_path):
                                             '-p', 'start_enabled:=true'],
                        tmp_path / 'controller.log')
     # held until fusion and the controller are matched, as the demo and evaluate graphs start
-    # (graph.wait_params): on a loaded CI machine late discovery otherwise cost the loop its
-    # first metres (14.48 m in one run against 15.8-16.1 here)
+    # (graph.wait_params): on a loaded machine late discovery otherwise costs the loop its
+    # first metres (14.5 m driven instead of 15.8-16.1), below the bound
     wait = graph.wait_params(graph.sim_watch('ours', True, 'with_map', recorder=False), 2)
     sim = NodeProcess('sim_vehicle', ['--ros-args', '-p', 'scenario:=simple', '-p', 'seed:=0',
                                       '-p', 'duration:=20.0',
@@ -53,8 +53,6 @@ def test_sim_holds_its_first_frame_until_subscribers_match(ros_node, start_node)
     """wait_subscribers:=1 -> nothing is published (and nothing steps, even on the watchdog)
     until every camera, odom and clock publisher is matched; then the first frame (t = 0)
     arrives, not a later one."""
-    import time
-
     from conftest import spin_until
     from nav_msgs.msg import Odometry
     from rosgraph_msgs.msg import Clock
@@ -78,10 +76,8 @@ def test_sim_holds_its_first_frame_until_subscribers_match(ros_node, start_node)
     ros_node.create_subscription(Image, '/center/image_raw',
                                  lambda m: stamps.append(_stamp(m)), SENSOR_QOS)
     assert spin_until(ros_node, lambda: len(stamps) >= 3, 60), sim.output()
-    t0 = time.monotonic()
     assert stamps[0] == 0, stamps                  # the held frame, not the 20th step
     assert stamps[1] == 50_000_000, stamps         # then one dt per zero-command step
-    assert time.monotonic() - t0 < 60
 
 
 def test_wait_topics_narrows_the_hold_to_the_topics_a_graph_reads(ros_node, start_node):

@@ -655,8 +655,9 @@ def test_bag_loop_stamps_jump_back_no_crash_drives_again(results_graph):
 def test_camera_flood_bounded_latency_flat_memory_drops_reported(onnx_models, tmp_path):  # noqa: F811
     import rclpy
 
-    # its own namespace: the module's `chain` (perception x3, fusion, controller) is still up
-    # and on /center it ran inference on every flooded frame too (CI: 5 outputs in 4 s)
+    # its own namespace: the module's chain (perception x3, fusion, controller) is still up,
+    # and its /center perception would run inference on every flooded frame too, starving
+    # this one of CPU on a small machine
     ingest = NodeProcess('camera_ingest', ['--ros-args', '-r', '__ns:=/flood'],
                          tmp_path / 'ingest.log')
     perc = NodeProcess('perception', ['--ros-args', '-r', '__ns:=/flood', '-p',
