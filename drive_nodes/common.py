@@ -123,9 +123,15 @@ def declare_params(node: Node, table: Table,
     for p in table:
         try:
             values[p.name] = node.declare_parameter(p.name, p.default, descriptor(p)).value
-        except InvalidParameterValueException:
-            # rclpy's message wraps the reason in its own text; give the table's one alone
-            raise ParameterError(state['refused']) from None
+        except InvalidParameterValueException as exc:
+            # rclpy's message wraps the reason in its own text; give the table's one alone.
+            # A value outside the descriptor's range is refused by rclpy before our callback
+            # runs, so the table is asked about the value given on the command line then.
+            given = getattr(node, '_parameter_overrides', {}).get(p.name)
+            reason = state['refused'] or (
+                f'{p.name}: {spec[p.name].check(given.value)}' if given is not None
+                and spec[p.name].check(given.value) else f'{p.name}: {exc}')
+            raise ParameterError(reason) from None
     state['declared'] = True
 
     def applied(params: list[Parameter]) -> None:

@@ -21,7 +21,6 @@ from multicam_drive.core.rig import Rig, RigError, load_rig
 from multicam_drive.core.sources import crop_box
 from multicam_drive.drive_nodes.common import FaultLog
 from multicam_drive.drive_nodes.qos import RESULT_QOS, SENSOR_QOS
-from multicam_drive.msg_bridges import BridgeError
 from multicam_drive.msg_bridges.camera_info import (
     camera_info_to_intrinsics,
     has_distortion,
@@ -78,10 +77,8 @@ class RigSource:
 
     def on_camera_info(self, name: str, msg: CameraInfo) -> None:
         """A camera's camera_info: validated, kept (a bad one is logged and ignored)."""
-        try:
-            k = camera_info_to_intrinsics(msg)
-        except BridgeError as exc:
-            self.faults.report(exc.kind, f'{name} {exc}')
+        k = self.faults.guard(camera_info_to_intrinsics, msg, what=name)
+        if k is None:
             return
         if msg.header.frame_id:
             self.frame_ids[name] = msg.header.frame_id
@@ -151,10 +148,8 @@ class RigSource:
                                    f'refused ({type(exc).__name__}: {exc}); its extrinsics '
                                    'stay the rig\'s')
                 continue
-            try:
-                ext = transform_to_extrinsics(t)
-            except BridgeError as exc:
-                self.faults.report(exc.kind, str(exc))
+            ext = self.faults.guard(transform_to_extrinsics, t)
+            if ext is None:
                 continue
             self.rig = self.rig.with_extrinsics(name, ext, 'tf')
             self._default = False
@@ -199,15 +194,13 @@ class CameraInfoRelay:
             self.pub.publish(out)
 
     def _scale(self, raw: CameraInfo, image_size) -> CameraInfo | None:
-        try:
-            k = camera_info_to_intrinsics(raw)
-            if image_size is not None and (k.width, k.height) != tuple(image_size):
-                self.faults.report('camera_info', f'camera_info is for {k.width}x{k.height} '
-                                   f'images, the image is {image_size[0]}x{image_size[1]}: '
-                                   'no camera_info published with it')
-                return None
-            box = crop_box(k.width, k.height, self.width, self.height) if self.crop else None
-            return scale_camera_info(raw, self.width, self.height, box)
-        except BridgeError as exc:
-            self.faults.report(exc.kind, str(exc))
+        k = self.faults.guard(camera_info_to_intrinsics, raw)
+        if k is None:
             return None
+        if image_size is not None and (k.width, k.height) != tuple(image_size):
+            self.faults.report('camera_info', f'camera_info is for {k.width}x{k.height} '
+                               f'images, the image is {image_size[0]}x{image_size[1]}: '
+                               'no camera_info published with it')
+            return None
+        box = crop_box(k.width, k.height, self.width, self.height) if self.crop else None
+        return self.faults.guard(scale_camera_info, raw, self.width, self.height, box)

@@ -140,7 +140,7 @@ def test_scan_angles_follow_camera_info(onnx_models, probe_node, tmp_path):  # n
         assert proc.alive()
         log = proc.output()
         assert 'built-in simulated rig' in log, log
-        assert log.count('rejected input [size]') == 1 and 'uncalibrated camera' in log, log
+        assert log.count('rejected input [center.size]') == 1 and 'uncalibrated camera' in log, log
         assert 'center intrinsics from camera_info (640x512' in log, log
     finally:
         proc.stop()
