@@ -35,7 +35,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from multicam_drive.core.controller import DriveSupervisor, ShaperParams
+from multicam_drive.core.controller import STOPPING_LOG, DriveSupervisor, ShaperParams
 from multicam_drive.core.diagnostics import ERROR, OK, WARN, Status
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
 from multicam_drive.drive_nodes.diagnostics import Updater
@@ -105,7 +105,7 @@ class SupervisedDriver(Node):
         """Send what the supervisor says (:meth:`DriveSupervisor.tick`), if anything."""
         out = self.sup.tick(self.now(), fresh_input)
         if self.sup.state != self.state and self.sup.state != 'driving':
-            self.get_logger().warning(f'stopping: {self.sup.state}')
+            self.get_logger().warning(STOPPING_LOG.format(state=self.sup.state))
         self.state = self.sup.state
         if out is not None:
             self.send(out[0], out[1])

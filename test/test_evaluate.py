@@ -224,9 +224,9 @@ def test_tiny_run_through_the_real_graph(tmp_path, monkeypatch, tiny_pilotnet): 
 def test_stale_transitions_flag_a_graph_that_fell_behind(tmp_path):
     """The driver logs 'stopping: stale' on each transition (SupervisedDriver.step); a sound
     lock-stepped episode has one, at its end. Counted over drive_controller and e2e_policy."""
-    from multicam_drive.drive_nodes import drive_controller
+    from multicam_drive.core.controller import STOPPING_LOG
 
-    assert "f'stopping: {state}'" in open(drive_controller.__file__).read()
+    assert evaluate.STALE_LINE == STOPPING_LOG.format(state='stale') == 'stopping: stale'
     logs = tmp_path / 'logs'
     logs.mkdir()
     assert evaluate.stale_transitions(logs) == 0

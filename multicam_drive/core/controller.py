@@ -152,6 +152,11 @@ class CommandShaper:
         return self.v, self.w
 
 
+#: the line a driver logs when the supervisor stops driving (state: stale, disabled,
+#: estop); the benchmark counts the stale ones to spot a graph that fell behind lock-step
+STOPPING_LOG = 'stopping: {state}'
+
+
 class DriveSupervisor:
     """Safety around the decision fusion made: stale input -> zero, e-stop wins, enable
     gating, output limits, and when a twist goes out at all.

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from multicam_drive import graph
+from multicam_drive.core.controller import STOPPING_LOG
 from multicam_drive.tools.demo import STOP_TIMEOUT_S, parse_params, ros_params_file
 
 TASKS = ('no_map', 'with_map')
@@ -133,7 +134,7 @@ STOPPING = threading.Event()
 # lags (an episode that overlapped another graph on 2 cores: 1354 stale transitions, 29.9 m
 # in 120 s). A sound episode has one, when the simulator stops at its end.
 MAX_STALE = 3
-STALE_LINE = 'stopping: stale'
+STALE_LINE = STOPPING_LOG.format(state='stale')
 
 
 def stale_transitions(logs: Path) -> int:
