@@ -3,7 +3,8 @@
 # left/camera_ingest, center/camera_ingest, right/camera_ingest, perception, route_command,
 # indicator_fusion, drive_controller. Not a ROS params file (rcl would refuse it); the
 # parameters live in robot.yaml. An empty file means no remaps.
-# route_command starts only when this file names its route_map source.
+# route_command starts when this file names its route_map source, or a plan source for
+# route_map_from_path, which then draws the route map from a nav2 global plan.
 
 # usb_cam (one node per camera, namespaced):   /left_camera/image_raw
 # v4l2_camera:                                   /left/image_raw (then no remap needed)
@@ -26,3 +27,7 @@ drive_controller:
   estop: /estop
 # route_command:
 #   route_map: /route_map  # a 50x50 mono8 route crop from your navigation stack
+# or, from a nav2 global plan (nav_msgs/Path) and the odometry:
+# route_map_from_path:
+#   plan: /plan
+#   odom: /odom

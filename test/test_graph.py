@@ -135,6 +135,19 @@ def test_route_command_runs_only_with_a_route_map_source(tmp_path):
     assert 'route_command' not in specs and specs['drive_controller'].remaps == []
 
 
+def test_a_plan_source_starts_route_map_from_path_and_route_command(tmp_path):
+    f = tmp_path / 'remaps.yaml'
+    f.write_text('route_map_from_path: {plan: /plan, odom: /odom}\n')
+    cfg = graph.load_robot_config(ROBOT_YAML, f)
+    assert cfg.plan_source == '/plan' and cfg.route_map_source is None and cfg.routed
+    specs = by_name(graph.robot_graph(cfg, 'x.yaml'))
+    assert specs['route_map_from_path'].remaps == [('plan', '/plan'), ('odom', '/odom')]
+    # route_command reads route_map_from_path's relative route_map: no remap between them
+    assert specs['route_command'].remaps == []
+    names = list(specs)
+    assert names.index('route_map_from_path') < names.index('route_command')
+
+
 @pytest.mark.parametrize('body, key, what', [
     ('camera: {image_raw: /x}\n', 'camera', 'unknown process; one of left/camera_ingest'),
     ('drive_controller: {cmd_vel: 3}\n', 'drive_controller', 'topic names to topic names'),

@@ -13,6 +13,7 @@ from pathlib import Path
 import yaml
 
 from multicam_drive.core import e2e
+from multicam_drive.drive_nodes.params import TABLES
 from multicam_drive.graph.wait import wait_params
 
 CAMERAS = ('left', 'center', 'right')
@@ -39,16 +40,18 @@ ROBOT_PROCESSES: dict[str, tuple[str, str]] = {
     'center/camera_ingest': ('camera_ingest', 'center'),
     'right/camera_ingest': ('camera_ingest', 'right'),
     'perception': ('perception', ''),
+    'route_map_from_path': ('route_map_from_path', ''),
     'route_command': ('route_command', ''),
     'indicator_fusion': ('indicator_fusion', ''),
     'drive_controller': ('drive_controller', ''),
 }
 # perception role all reads <cam>/image, which camera_ingest publishes as /<cam>/image.
-OPTIONAL_PROCESSES = ('route_command',)
-# Nodes a params file may configure (node names; a namespace prefix selects instances).
-PARAM_NODES = ('camera_ingest', 'perception', 'route_command', 'indicator_fusion',
-               'drive_controller', 'e2e_policy', 'sim_vehicle', 'demo_recorder',
-               'live_view')
+# route_map_from_path starts when the remaps file names its plan source (a nav2 global plan),
+# route_command when it names a route_map source or route_map_from_path draws one
+OPTIONAL_PROCESSES = ('route_map_from_path', 'route_command')
+# Nodes a params file may configure (node names; a namespace prefix selects instances):
+# every node with a parameter table.
+PARAM_NODES = tuple(TABLES)
 ROBOT_NODES = tuple(dict.fromkeys(script for script, _ in ROBOT_PROCESSES.values()))
 NAMESPACES = ('', *CAMERAS)
 COMMON_PARAMS = ('use_sim_time', 'start_type_description_service')  # every rclpy node
@@ -395,6 +398,15 @@ class RobotConfig:
     def route_map_source(self) -> str | None:
         return self.remaps.get('route_command', {}).get('route_map')
 
+    @property
+    def plan_source(self) -> str | None:
+        return self.remaps.get('route_map_from_path', {}).get('plan')
+
+    @property
+    def routed(self) -> bool:
+        """Whether route_command runs: a route map from the robot, or one drawn from a plan."""
+        return bool(self.route_map_source or self.plan_source)
+
 
 def ros_params_yaml(cfg: RobotConfig) -> str:
     """The params file as rcl reads it: the ROS parameters only."""
@@ -415,7 +427,8 @@ def robot_graph(cfg: RobotConfig, ros_params_file: str | Path, namespace: str = 
                 use_sim_time: bool = False, rig_file: str | Path | None = None,
                 publish_rig_tf: bool = False) -> list[NodeSpec]:
     """The real-robot processes of ``ROBOT_PROCESSES`` with the remaps file's remaps;
-    route_command only when that file names a route_map source. ``namespace`` goes in front
+    route_map_from_path only when that file names its plan source, route_command only when
+    it names a route_map source or route_map_from_path runs. ``namespace`` goes in front
     of every node's own (``robot1`` -> ``/robot1/left/camera_ingest``, ``/robot1/perception``);
     ``use_sim_time`` sets that parameter on every node. ``rig_file`` (docs/rig.md, checked
     here) goes to perception and indicator_fusion as their ``rig_file``; ``publish_rig_tf``
@@ -427,7 +440,9 @@ def robot_graph(cfg: RobotConfig, ros_params_file: str | Path, namespace: str = 
     rig = _rig_path(rig_file, publish_rig_tf)
     specs = []
     for proc, (script, own) in ROBOT_PROCESSES.items():
-        if proc in OPTIONAL_PROCESSES and not cfg.route_map_source:
+        if proc == 'route_map_from_path' and not cfg.plan_source:
+            continue
+        if proc == 'route_command' and not cfg.routed:
             continue
         ns = '/'.join(n for n in (push, own) if n)
         # perception (role all) subscribes <cam>/image relative to its namespace, where

@@ -84,7 +84,7 @@ def _missing_model(cfg: graph.RobotConfig) -> str | None:
     from multicam_drive.models.runtime import default_mapnet_path, default_perception_path
 
     wanted = [('perception', default_perception_path())]
-    if cfg.route_map_source:
+    if cfg.routed:
         wanted.append(('route_command', default_mapnet_path()))
     for node, default in wanted:
         f = Path(_param(cfg, node, 'model', '') or default)
@@ -141,7 +141,9 @@ def run(args: argparse.Namespace) -> int:
         print(f'# params {path} -> {ros_file}')
         print(f'# remaps {args.remaps or graph.config_path(REMAPS_FILE)}')
         route = (f'on, route_map from {cfg.route_map_source}' if cfg.route_map_source
-                 else 'off (no route_map source in the remaps file; command = go_forward)')
+                 else f'on, route_map drawn from the plan {cfg.plan_source}' if cfg.plan_source
+                 else 'off (no route_map or plan source in the remaps file; '
+                 'command = go_forward)')
         print(f'# route_command: {route}')
         print('# env ROS_AUTOMATIC_DISCOVERY_RANGE='
               f'{env["ROS_AUTOMATIC_DISCOVERY_RANGE"]} ROS_DOMAIN_ID='
