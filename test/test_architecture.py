@@ -145,10 +145,10 @@ def test_bridges_never_import_nodes_tools_or_graph():
 
 def test_only_nodes_import_node_modules():
     internal, external = _graph()
-    # what the rest of the package may know of the nodes: their parameter tables (the
-    # params-file validator), their QoS profiles (tools that publish to them) and the DDS
-    # transport defaults (tools that start them). These three are plain data, no rclpy
-    # node code, so importing them starts nothing.
+    # what the rest of the package may know of the nodes, their contract: the parameter
+    # tables (the params-file validator), the QoS profiles (tools that publish to them) and
+    # the DDS transport defaults (tools that start them). None defines a node, and the
+    # tables import no rclpy at all.
     contract = {'multicam_drive.drive_nodes.params', 'multicam_drive.drive_nodes.qos',
                 'multicam_drive.drive_nodes.transport'}
     bad = {m: sorted(i for i in imps if i.startswith('multicam_drive.drive_nodes')
