@@ -18,6 +18,14 @@ from rclpy.qos import (
     qos_profile_sensor_data,
 )
 
+
+def _keep_last(depth: int, reliable: bool = True, latched: bool = False) -> QoSProfile:
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable
+                      else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                      else DurabilityPolicy.VOLATILE)
+
 # Camera image subscriptions (camera_ingest's image_raw, perception's image, e2e_policy's
 # cameras): the newest frame only (depth 1), so a slow consumer never builds a queue and
 # always works on the latest frame. Reliable: Fast DDS sends a frame larger than 64 KB (UDP)
@@ -25,9 +33,7 @@ from rclpy.qos import (
 # any one of them (1 of 20 640x480 frames at 2 Hz); a reliable one gets the missing fragment
 # resent. drive_nodes.transport.CameraSubscription falls back to best effort for a driver
 # that offers nothing else (docs/transport.md).
-CAMERA_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                            reliability=ReliabilityPolicy.RELIABLE,
-                            durability=DurabilityPolicy.VOLATILE)
+CAMERA_SUB_QOS = _keep_last(1)
 
 # ROS's sensor-data profile (best effort, depth 5): camera_ingest's resized images, the
 # scans and debug overlays, and readers that only watch a camera stream. Lossy on purpose:
@@ -38,9 +44,7 @@ SENSOR_QOS = qos_profile_sensor_data
 # reliable (compatible with any reader, nothing lost in lock-stepped runs), depth 5 so a
 # slow reliable reader (a bag recorder on a loaded machine) gets a lost fragment resent
 # before the sample is overwritten; depth-1 readers still see only the newest one.
-RESULT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
+RESULT_QOS = _keep_last(5)
 
 # Camera publishers (the simulator's image_raw and route_map, test and benchmark probes):
 # the same needs as the results (reliable matches sensor-data and reliable readers alike;
@@ -49,9 +53,7 @@ CAMERA_PUB_QOS = RESULT_QOS
 
 # Commands (cmd_vel, route command, estop, enable): reliable, depth 1: only the newest
 # command matters and an old one must never be replayed after a newer one.
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
+COMMAND_QOS = _keep_last(1)
 
 # The bag player's /clock: the newest time only, reliable (rclpy's time source reads it
 # with a depth of 1); the same settings as the commands.
@@ -59,20 +61,14 @@ CLOCK_QOS = COMMAND_QOS
 
 # Latched results (episode_metrics): transient local, so a reader that joins after the
 # episode ended still gets its one message.
-LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED_QOS = _keep_last(1, latched=True)
 
 # Streams where every sample counts, not only the newest (odometry, the simulator's
 # /clock, events, /diagnostics): reliable with a short queue, rclpy's plain ``depth=10``.
-QUEUED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
+QUEUED_QOS = _keep_last(10)
 DIAGNOSTICS_QOS = QUEUED_QOS
 
 # The live view's frame subscriptions (images, scans, maps; drive_nodes/live_view.py): the
 # newest frame only, best effort, so it matches every writer and never has a writer resend a
 # fragment for it: a viewer may miss a frame, the driving graph never works for one.
-VIEW_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                      reliability=ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.VOLATILE)
+VIEW_QOS = _keep_last(1, reliable=False)
