@@ -138,13 +138,17 @@ def sim_time_nodes(specs: list[NodeSpec]) -> int:
     return sum(bool(s.params.get('use_sim_time')) for s in specs)
 
 
+def _check_route_source(source: str) -> None:
+    if source not in ROUTE_SOURCES:
+        raise ValueError(f'route_source must be one of {", ".join(ROUTE_SOURCES)}, got '
+                         f'{source!r}')
+
+
 def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
     """Processes of the demo, in start order (the simulator last)."""
     if cfg.perception not in ('onnx', 'oracle'):
         raise ValueError(f'perception must be onnx or oracle, got {cfg.perception!r}')
-    if cfg.route_source not in ROUTE_SOURCES:
-        raise ValueError(f'route_source must be one of {", ".join(ROUTE_SOURCES)}, got '
-                         f'{cfg.route_source!r}')
+    _check_route_source(cfg.route_source)
     sim_time = {'use_sim_time': True}
     oracle = cfg.perception == 'oracle'
     path = cfg.route_source == 'path'
@@ -341,9 +345,7 @@ def eval_graph(cfg: EvalConfig) -> list[NodeSpec]:
     (+ ``route_command`` with the map) and the simulator (``stereo:=true`` for dave)."""
     if cfg.policy not in EVAL_POLICIES:
         raise ValueError(f'unknown policy {cfg.policy!r}; one of {", ".join(EVAL_POLICIES)}')
-    if cfg.route_source not in ROUTE_SOURCES:
-        raise ValueError(f'route_source must be one of {", ".join(ROUTE_SOURCES)}, got '
-                         f'{cfg.route_source!r}')
+    _check_route_source(cfg.route_source)
     sim_time = {'use_sim_time': True}
     oracle = cfg.perception == 'oracle'
     if cfg.policy in ('ours', 'sv'):

@@ -23,6 +23,7 @@ import yaml
 from multicam_drive import graph
 from multicam_drive.graph.specs import ROUTE_SOURCES
 from multicam_drive.tools import demo_report as report
+from multicam_drive.tools.view import add_view_arguments
 
 START_TIMEOUT_S = 90.0      # nodes up and discovered (2 shared cores, rclpy + onnxruntime)
 FINISH_TIMEOUT_S = 20.0     # recorder has written the episode after the simulator exits
@@ -67,12 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--frame-stride', type=int, default=2,
                         help='video: keep every n-th simulation step (default 2)')
     parser.add_argument('--json', action='store_true', help='print report.json to stdout')
-    parser.add_argument('--view', action='store_true', help='also start live_view: watch the '
-                        'run in Foxglove at ws://HOST:PORT (docs/live_view.md)')
-    parser.add_argument('--view-host', default='127.0.0.1', help='live view address '
-                        '(default 127.0.0.1: this computer only)')
-    parser.add_argument('--view-port', type=int, default=8765, help='live view port '
-                        '(default 8765)')
+    add_view_arguments(parser, 'the run')
 
 
 def parse_params(items: list[str]) -> dict[str, dict]:

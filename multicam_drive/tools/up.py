@@ -26,6 +26,7 @@ from pathlib import Path
 from multicam_drive import graph
 from multicam_drive.graph.params import REMAPS_FILE
 from multicam_drive.share import node_scripts_dir
+from multicam_drive.tools.view import add_view_arguments
 
 NO_TF2 = ('tf2_ros is not importable (it comes with a ROS 2 install, not from PyPI), so '
           'rig_tf cannot publish; --rig alone gives perception and indicator_fusion the rig')
@@ -53,12 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='print the processes it would start, start nothing')
     parser.add_argument('--run-dir', default=None, help='where the nodes\' params file copy '
                         'and logs go (default: a new folder under the temp dir)')
-    parser.add_argument('--view', action='store_true', help='also start live_view: watch it '
-                        'drive in Foxglove at ws://HOST:PORT (docs/live_view.md)')
-    parser.add_argument('--view-host', default='127.0.0.1', help='live view address '
-                        '(default 127.0.0.1: this computer only)')
-    parser.add_argument('--view-port', type=int, default=8765, help='live view port '
-                        '(default 8765)')
+    add_view_arguments(parser, 'it drive')
 
 
 def up_env() -> dict:

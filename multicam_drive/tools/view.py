@@ -32,6 +32,17 @@ ALIASES: dict[str, tuple[str, ...]] = {
 }
 
 
+
+def add_view_arguments(parser: argparse.ArgumentParser, what: str = 'it drive') -> None:
+    """``--view``, ``--view-host``, ``--view-port``: the live view next to a graph (the demo's,
+    ``up``'s), on this computer only unless a host is given."""
+    parser.add_argument('--view', action='store_true', help=f'also start live_view: watch {what} '
+                        'in Foxglove at ws://HOST:PORT (docs/live_view.md)')
+    parser.add_argument('--view-host', default='127.0.0.1', help='live view address '
+                        '(default 127.0.0.1: this computer only)')
+    parser.add_argument('--view-port', type=int, default=8765, help='live view port '
+                        '(default 8765)')
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``multicam-drive view``."""
     parser.add_argument('--host', default='127.0.0.1',
