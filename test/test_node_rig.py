@@ -17,7 +17,14 @@ from multicam_drive.core.scan import ScanGeometry
 from multicam_drive.drive_nodes.qos import RESULT_QOS, SENSOR_QOS
 from multicam_drive.msg_bridges.camera_info import intrinsics_to_camera_info
 from multicam_drive.msg_bridges.image import numpy_to_image
-from multicam_drive.msg_bridges.results import make_header, msg_to_bottom_pixels
+from multicam_drive.msg_bridges.results import (
+    bottom_pixels_to_msg,
+    intersection_to_msg,
+    make_header,
+    msg_to_bottom_pixels,
+    msg_to_indicators,
+    steering_to_msg,
+)
 from multicam_drive.msg_bridges.scan import msg_to_scan
 
 pytestmark = pytest.mark.timeout(240)
@@ -38,6 +45,44 @@ cameras:
 
 def stamp_of(msg) -> int:
     return msg.header.stamp.sec * NS + msg.header.stamp.nanosec
+
+
+class FusionFeed:
+    """Feeds indicator_fusion in namespace ``ns`` one frame at a time (every camera's bottom
+    pixels and heads, optionally camera_info messages) and collects its indicators by stamp."""
+
+    def __init__(self, node, ns: str, info_cameras: tuple[str, ...] = ()):
+        self.node = node
+        self.rows = {'center': np.full(W, H / 4, np.float32), 'left': window_rows(0),
+                     'right': window_rows(W - W // 4)}
+        self.pubs = {c: node.create_publisher(Image, f'/{ns}/{c}/bottom_pixels', RESULT_QOS)
+                     for c in CAMERA_NAMES}
+        self.heads = {c: node.create_publisher(
+            JointState, f'/{ns}/{c}/{"steering" if c == "center" else "intersection"}',
+            RESULT_QOS) for c in CAMERA_NAMES}
+        self.infos = {c: node.create_publisher(CameraInfo, f'/{ns}/{c}/camera_info', RESULT_QOS)
+                      for c in info_cameras}
+        self.got: dict[int, object] = {}
+        self.sub = node.create_subscription(JointState, f'/{ns}/indicators', lambda m: (
+            self.got.__setitem__(stamp_of(m), msg_to_indicators(m)[1])), RESULT_QOS)
+
+    def connected(self) -> bool:
+        pubs = [*self.pubs.values(), *self.heads.values(), *self.infos.values()]
+        return matched(self.sub) and all(p.get_subscription_count() > 0 for p in pubs)
+
+    def fuse(self, stamp: int, infos: dict[str, CameraInfo] | None = None):
+        """Publish the frame ``stamp`` (again, until fused) and return its indicators."""
+        def publish():
+            h = make_header(stamp, 'base_link')
+            for c, msg in (infos or {}).items():
+                self.infos[c].publish(msg)
+            for c in CAMERA_NAMES:
+                self.pubs[c].publish(bottom_pixels_to_msg(self.rows[c], h))
+            self.heads['center'].publish(steering_to_msg(0.0, h))
+            self.heads['left'].publish(intersection_to_msg(0.0, h))
+            self.heads['right'].publish(intersection_to_msg(0.0, h))
+        assert publish_until(self.node, publish, lambda: stamp in self.got, 15.0), stamp
+        return self.got[stamp]
 
 
 class Probe:
@@ -207,12 +252,6 @@ def window_rows(start: int) -> np.ndarray:
 
 
 def test_fusion_bearings_follow_the_rig_file_and_camera_info(probe_node, tmp_path):
-    from multicam_drive.msg_bridges.results import (
-        bottom_pixels_to_msg,
-        intersection_to_msg,
-        msg_to_indicators,
-        steering_to_msg,
-    )
 
     path = tmp_path / 'rig70.yaml'
     path.write_text(RIG_70)
@@ -220,34 +259,9 @@ def test_fusion_bearings_follow_the_rig_file_and_camera_info(probe_node, tmp_pat
                                             f'rig_file:={path}'], tmp_path / 'fusion.log')
     node = probe_node
     try:
-        rows = {'center': np.full(W, H / 4, np.float32), 'left': window_rows(0),
-                'right': window_rows(W - W // 4)}
-        pubs = {c: node.create_publisher(Image, f'/fu/{c}/bottom_pixels', RESULT_QOS)
-                for c in CAMERA_NAMES}
-        heads = {'center': node.create_publisher(JointState, '/fu/center/steering', RESULT_QOS),
-                 'left': node.create_publisher(JointState, '/fu/left/intersection', RESULT_QOS),
-                 'right': node.create_publisher(JointState, '/fu/right/intersection',
-                                                RESULT_QOS)}
-        info_pub = node.create_publisher(CameraInfo, '/fu/left/camera_info', RESULT_QOS)
-        got: dict[int, object] = {}
-        sub = node.create_subscription(JointState, '/fu/indicators', lambda m: got.__setitem__(
-            stamp_of(m), msg_to_indicators(m)[1]), RESULT_QOS)
-        assert spin_until(node, lambda: matched(sub) and all(
-            p.get_subscription_count() > 0 for p in [*pubs.values(), *heads.values(),
-                                                     info_pub]), 30.0)
-
-        def fuse(stamp: int, info: CameraInfo | None = None):
-            def publish():
-                h = make_header(stamp, 'base_link')
-                if info is not None:
-                    info_pub.publish(info)
-                for c in CAMERA_NAMES:
-                    pubs[c].publish(bottom_pixels_to_msg(rows[c], h))
-                heads['center'].publish(steering_to_msg(0.0, h))
-                heads['left'].publish(intersection_to_msg(0.0, h))
-                heads['right'].publish(intersection_to_msg(0.0, h))
-            assert publish_until(node, publish, lambda: stamp in got, 15.0), stamp
-            return got[stamp]
+        feed = FusionFeed(node, 'fu', info_cameras=('left',))
+        assert spin_until(node, feed.connected, 30.0)
+        fuse = feed.fuse
 
         # the first frames may fuse before a side camera's first result: center-only
         ind = next(i for i in (fuse((1 + n) * NS) for n in range(8)) if not i.center_only)
@@ -259,7 +273,7 @@ def test_fusion_bearings_follow_the_rig_file_and_camera_info(probe_node, tmp_pat
         k = intrinsics_to_camera_info(Intrinsics(W, H, 100.0, 100.0, 79.5, 63.5),
                                       make_header(0, 'l'))
         for n in range(20):
-            ind = fuse((10 + n) * NS, k)
+            ind = fuse((10 + n) * NS, {'left': k})
             if abs(math.degrees(ind.theta_l) - 82.7065) > 1e-3:
                 break
         assert not ind.center_only

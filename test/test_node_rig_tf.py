@@ -17,14 +17,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import NodeProcess, matched, publish_until, spin_until
-from sensor_msgs.msg import CameraInfo, Image, JointState
-from test_node_rig import HALF60, HALF70, NS, RIG_70, Probe, probe_node, window_rows  # noqa: F401
+from conftest import NodeProcess, spin_until
+from test_node_rig import (  # noqa: F401  (probe_node: a pytest fixture)
+    HALF60,
+    HALF70,
+    NS,
+    RIG_70,
+    FusionFeed,
+    Probe,
+    probe_node,
+    window_rows,
+)
 
 from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from multicam_drive.core.camera import CAMERA_NAMES, Intrinsics, PinholeCamera
 from multicam_drive.core.scan import ScanGeometry
-from multicam_drive.drive_nodes.qos import RESULT_QOS
 from multicam_drive.msg_bridges.camera_info import intrinsics_to_camera_info
 from multicam_drive.msg_bridges.results import make_header
 
@@ -218,12 +225,6 @@ def test_fusion_bearings_follow_tf_and_survive_a_frame_tf2_refuses(probe_node,  
     which tf answers with yaw 55 deg, so theta_l follows tf; the right one names
     '/right_camera_optical_frame', a frame id tf2 refuses to look up
     (InvalidArgumentException): the node says so and stays up, theta_r the built-in rig's."""
-    from multicam_drive.msg_bridges.results import (
-        bottom_pixels_to_msg,
-        intersection_to_msg,
-        msg_to_indicators,
-        steering_to_msg,
-    )
 
     stub_tf.answer('base_link', {'left_camera_optical_frame': (55.0, 14.0, 0.30),
                                  'right_camera_optical_frame': (-40.0, 14.0, 0.30)})
@@ -231,39 +232,15 @@ def test_fusion_bearings_follow_tf_and_survive_a_frame_tf2_refuses(probe_node,  
                                             'use_tf:=true'], tmp_path / 'fusion.log')
     node = probe_node
     try:
-        rows = {'center': np.full(W, H / 4, np.float32), 'left': window_rows(0),
-                'right': window_rows(W - W // 4)}
-        pubs = {c: node.create_publisher(Image, f'/tff/{c}/bottom_pixels', RESULT_QOS)
-                for c in CAMERA_NAMES}
-        heads = {'center': node.create_publisher(JointState, '/tff/center/steering', RESULT_QOS),
-                 'left': node.create_publisher(JointState, '/tff/left/intersection', RESULT_QOS),
-                 'right': node.create_publisher(JointState, '/tff/right/intersection',
-                                                RESULT_QOS)}
-        infos = {c: node.create_publisher(CameraInfo, f'/tff/{c}/camera_info', RESULT_QOS)
-                 for c in ('left', 'right')}
+        feed = FusionFeed(node, 'tff', info_cameras=('left', 'right'))
         fx60 = 80.0 / math.tan(math.radians(30.0))
         k60 = Intrinsics(W, H, fx60, fx60, 79.5, 63.5)
         frames = {'left': 'left_camera_optical_frame', 'right': '/right_camera_optical_frame'}
-        got: dict[int, object] = {}
-        sub = node.create_subscription(JointState, '/tff/indicators', lambda m: got.__setitem__(
-            m.header.stamp.sec * NS + m.header.stamp.nanosec, msg_to_indicators(m)[1]),
-            RESULT_QOS)
-        assert spin_until(node, lambda: matched(sub) and all(
-            p.get_subscription_count() > 0 for p in [*pubs.values(), *heads.values(),
-                                                     *infos.values()]), 30.0)
+        assert spin_until(node, feed.connected, 30.0)
 
         def fuse(stamp: int):
-            def publish():
-                h = make_header(stamp, 'base_link')
-                for c, pub in infos.items():
-                    pub.publish(intrinsics_to_camera_info(k60, make_header(stamp, frames[c])))
-                for c in CAMERA_NAMES:
-                    pubs[c].publish(bottom_pixels_to_msg(rows[c], h))
-                heads['center'].publish(steering_to_msg(0.0, h))
-                heads['left'].publish(intersection_to_msg(0.0, h))
-                heads['right'].publish(intersection_to_msg(0.0, h))
-            assert publish_until(node, publish, lambda: stamp in got, 15.0), stamp
-            return got[stamp]
+            return feed.fuse(stamp, {c: intrinsics_to_camera_info(k60, make_header(stamp, f))
+                                     for c, f in frames.items()})
 
         side = math.degrees(math.atan(60.0 / fx60))                     # 23.41 deg
         ind = None
