@@ -175,8 +175,9 @@ def _subscribe(node, topics: dict[str, str], got: list) -> list:
 
 def _gated(topics) -> tuple[str, ...]:
     """Player options that hold playback until each topic has two matched subscribers: the
-    test's own and the second one :func:`_open_gate` adds."""
-    return ('--wait', '30', '--subscribers', *[f'{t}=2' for t in topics])
+    test's own and the second one :func:`_open_gate` adds. No --delay: the reader's side of
+    the test's own subscriptions has matched before the gate opens."""
+    return ('--wait', '30', '--delay', '0', '--subscribers', *[f'{t}=2' for t in topics])
 
 
 def _open_gate(node, subs: list, topics: dict[str, str], proc) -> None:
@@ -425,18 +426,20 @@ def test_play_remap_topics_clock_qos(bags, ros_node, start_node):
 
 def test_play_waits_for_the_subscribers_asked_for(bags, ros_node, start_node):
     """--subscribers /bagtest/cmd=2 with one subscriber: the player waits the whole --wait,
-    says which topic had too few, then plays everything."""
+    says which topic had too few, then plays everything. The wait is the default 5 s: the
+    player's side of discovery must find the test's subscribers within it, and on a loaded
+    machine that can take more than 3 s."""
     bag, expected = bags['mcap']
     t0 = time.monotonic()
     got, rc, out = _play(ros_node, start_node, bag,
                          {'/bagtest/cam': IMAGE, '/bagtest/cmd': TWIST}, len(expected),
-                         '--wait', '3', '--delay', '0', '--subscribers', '/bagtest/cmd=2',
+                         '--wait', '5', '--delay', '0', '--subscribers', '/bagtest/cmd=2',
                          gate=False)
     assert rc == 0, out
-    assert 'too few subscribers after 3s on: /bagtest/cmd (1 of 2); playing anyway' in out, \
+    assert 'too few subscribers after 5s on: /bagtest/cmd (1 of 2); playing anyway' in out, \
         out
     assert '/bagtest/cam (' not in out, out                 # one asked for, one there
-    assert time.monotonic() - t0 >= 3.0
+    assert time.monotonic() - t0 >= 5.0
     assert len(got) == len(expected), out
 
 
