@@ -1,7 +1,8 @@
 """Shared test fixtures.
 
 Every test process gets its own ROS_DOMAIN_ID and keeps DDS on loopback, so parallel runs
-(CI, several developers) never cross-talk. Node processes started by tests inherit both.
+(CI, several developers on one machine) never cross-talk. Node processes started by tests
+inherit both.
 """
 from __future__ import annotations
 
@@ -15,8 +16,33 @@ from pathlib import Path
 
 import pytest
 
+_DOMAIN_LOCKS: list = []
+
+
+def _claim_domain() -> int:
+    """A domain (10..99) no other test process on this machine holds: each holds an flock on
+    a file per domain for as long as it runs (the kernel drops it when the process ends), so
+    two runs started side by side never share one, as two picked by pid modulo 90 can."""
+    import fcntl
+    import tempfile
+
+    first = os.getpid() % 90
+    for i in range(90):
+        domain = 10 + (first + i) % 90
+        f = open(Path(tempfile.gettempdir()) / f'multicam_drive_test_domain_{domain}.lock',
+                 'w')  # noqa: SIM115 - held open (and locked) until the process exits
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        _DOMAIN_LOCKS.append(f)
+        return domain
+    return 10 + first
+
+
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = str(10 + os.getpid() % 90)
+os.environ['ROS_DOMAIN_ID'] = str(_claim_domain())
 os.environ.setdefault('MUJOCO_GL', 'egl')
 os.environ.setdefault('PYTHONUNBUFFERED', '1')
 # Started from a background job (`cmd &` in a script), this process inherits SIGINT ignored,
