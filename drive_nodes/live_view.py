@@ -40,7 +40,13 @@ from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
 from multicam_drive.drive_nodes.diagnostics import Updater
 from multicam_drive.drive_nodes.params import LIVE_VIEW, help_text
 from multicam_drive.drive_nodes.qos import COMMAND_QOS, LATCHED_QOS, VIEW_QOS
-from multicam_drive.tools import foxglove_view as fv
+
+try:    # foxglove-sdk is pip-only (no rosdep key): say so in one line instead of a traceback
+    from multicam_drive.tools import foxglove_view as fv
+except ModuleNotFoundError as exc:
+    if exc.name != 'foxglove':
+        raise
+    fv = None
 
 # How often the node compares what clients subscribe to with its ROS subscriptions (wall
 # seconds): a new viewer sees data within this, and it never runs on the data path.
@@ -150,6 +156,9 @@ class LiveView(Node):
 
 
 def main(args=None):
+    if fv is None:
+        raise SystemExit('live_view: error: the Foxglove SDK is not installed: '
+                         'pip install foxglove-sdk (docs/install.md)')
     run_node(LiveView, args, on_shutdown=lambda node: node.close(),
              help_text=help_text(__doc__, LIVE_VIEW), fatal=(ServerError,))
 

@@ -154,7 +154,7 @@ PERCEPTION = table(
     Param('stamp_tolerance', 0.0, 'role all: max stamp difference (s) of a matched triple '
           '(0 = exact)', 0.0, 1.0),
     Param('scan_frame', 'base_link', 'frame_id of the scans (the vehicle frame the angles '
-          'refer to)', dynamic=True),
+          'refer to; the rig is looked up in it, so it is fixed at start-up)'),
     Param('range_max', DEFAULT_RANGE_MAX_M, 'scan range_max (m); farther ground points = '
           'no return', 0.1, 1000.0, dynamic=True),
     Param('debug', False, 'publish debug_image overlays'),

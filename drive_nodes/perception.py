@@ -23,7 +23,8 @@ Parameters (multicam_drive.drive_nodes.params.PERCEPTION): role (center), model 
   models/weights/perception.onnx), threads (1), stamp_tolerance (s, role all), scan_frame
   (base_link), range_max (m), debug (false), rig_file ('' = none) and use_tf (true: tf
   when tf2_ros is importable) for the cameras' extrinsics (drive_nodes.rig_source);
-  scan_frame and range_max may change while running.
+  range_max may change while running (scan_frame is the frame the rig is looked up in, so it
+  is fixed at start-up).
 
 A missing or unloadable model file: one error line naming the file, exit status 2. Bad images
 are skipped with one throttled log line per kind of fault.

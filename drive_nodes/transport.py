@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import inspect
 import os
-import sys
 from collections.abc import Callable, MutableMapping
 from pathlib import Path
 
@@ -47,6 +46,7 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 
 from multicam_drive.core.sources import SequenceGaps
 from multicam_drive.drive_nodes.qos import CAMERA_SUB_QOS
+from multicam_drive.share import share_dir
 
 #: Fast DDS reads the first of these that is set (the older name first, as rmw_fastrtps does)
 PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
@@ -57,22 +57,8 @@ FASTDDS_RMWS = ('', 'rmw_fastrtps_cpp', 'rmw_fastrtps_dynamic_cpp')
 
 
 def profile_path(name: str = PROFILE_FILE) -> Path:
-    """The shipped Fast DDS profile: the source tree's ``config/`` (editable install), the
-    ament index's ``share/multicam_drive/config/`` (colcon), else ``<prefix>/share/...``
-    (pip install)."""
-    here = Path(__file__).resolve().parents[1] / 'config' / name
-    if here.is_file():
-        return here
-    if os.environ.get('AMENT_PREFIX_PATH'):
-        try:
-            from ament_index_python.packages import get_package_share_directory
-
-            shared = Path(get_package_share_directory('multicam_drive')) / 'config' / name
-            if shared.is_file():
-                return shared
-        except (LookupError, OSError, ValueError):
-            pass
-    return Path(sys.prefix) / 'share' / 'multicam_drive' / 'config' / name
+    """The shipped Fast DDS profile, found where every shipped file is (``share.share_dir``)."""
+    return share_dir('config') / name
 
 
 def profile_env(env: MutableMapping[str, str] | None = None) -> dict[str, str]:
