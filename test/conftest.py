@@ -19,10 +19,12 @@ import pytest
 _DOMAIN_LOCKS: list = []
 
 
-def _claim_domain() -> int:
+def claim_domain() -> int:
     """A domain (10..99) no other test process on this machine holds: each holds an flock on
     a file per domain for as long as it runs (the kernel drops it when the process ends), so
-    two runs started side by side never share one, as two picked by pid modulo 90 can."""
+    two runs started side by side never share one, as two picked by pid modulo 90 can. A
+    test that needs a second graph apart from its own (a demo's) calls it again: each call
+    claims one more domain (``from conftest import claim_domain``)."""
     import fcntl
     import tempfile
 
@@ -42,7 +44,7 @@ def _claim_domain() -> int:
 
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ['ROS_DOMAIN_ID'] = str(_claim_domain())
+os.environ['ROS_DOMAIN_ID'] = str(claim_domain())
 os.environ.setdefault('MUJOCO_GL', 'egl')
 os.environ.setdefault('PYTHONUNBUFFERED', '1')
 # Started from a background job (`cmd &` in a script), this process inherits SIGINT ignored,
