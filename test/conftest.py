@@ -19,28 +19,37 @@ import pytest
 _DOMAIN_LOCKS: list = []
 
 
-def claim_domain() -> int:
-    """A domain (10..99) no other test process on this machine holds: each holds an flock on
-    a file per domain for as long as it runs (the kernel drops it when the process ends), so
-    two runs started side by side never share one, as two picked by pid modulo 90 can. A
-    test that needs a second graph apart from its own (a demo's) calls it again: each call
-    claims one more domain (``from conftest import claim_domain``)."""
+def claim_domain(n: int = 1) -> int:
+    """The first of ``n`` consecutive domains (10..99) that no other test process on this
+    machine holds: each process holds an flock on a file per domain for as long as it runs
+    (the kernel drops it when the process ends), so two runs started side by side never share
+    one, as two picked by pid modulo 90 can. A test that needs graphs apart from its own (a
+    demo's, a benchmark's workers, which take consecutive domains) calls it again: each call
+    claims more (``from conftest import claim_domain``)."""
     import fcntl
     import tempfile
 
     first = os.getpid() % 90
     for i in range(90):
-        domain = 10 + (first + i) % 90
-        f = open(Path(tempfile.gettempdir()) / f'multicam_drive_test_domain_{domain}.lock',
-                 'w')  # noqa: SIM115 - held open (and locked) until the process exits
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            f.close()
+        start = 10 + (first + i) % 90
+        if start + n - 1 > 99:
             continue
-        _DOMAIN_LOCKS.append(f)
-        return domain
-    return 10 + first
+        held = []
+        for domain in range(start, start + n):
+            f = open(Path(tempfile.gettempdir()) / f'multicam_drive_test_domain_{domain}.lock',
+                     'w')  # noqa: SIM115 - held open (and locked) until the process exits
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                f.close()
+                break
+            held.append(f)
+        if len(held) == n:
+            _DOMAIN_LOCKS.extend(held)
+            return start
+        for f in held:
+            f.close()
+    raise RuntimeError(f'no {n} free ROS domains left on this machine')
 
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'

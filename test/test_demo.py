@@ -2,6 +2,7 @@
 that dies at start-up, a missing model file; and the report helpers on known numbers."""
 from __future__ import annotations
 
+import functools
 import json
 import os
 import subprocess
@@ -10,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import claim_domain
 
 from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from multicam_drive.tools import demo
@@ -24,12 +26,17 @@ PIPELINE_KEYS = ('control_rate_hz', 'perception_latency_ms', 'latency_ms_p50',
                  'scenario', 'task', 'wall_time_s')
 
 
+@functools.cache
+def _demo_domain() -> int:
+    return claim_domain()
+
+
 def run_demo(out: Path, *args: str, timeout: float = 200) -> subprocess.CompletedProcess:
     """The demo CLI on a ROS domain of its own (never this test process's): a node another
     test left behind, or its endpoints that discovery still holds, cannot reach the demo's
     root-namespace topics (/cmd_vel steps the lock-stepped world)."""
     env = os.environ.copy()
-    env['ROS_DOMAIN_ID'] = str(1 + (int(env['ROS_DOMAIN_ID']) + 50) % 100)
+    env['ROS_DOMAIN_ID'] = str(_demo_domain())
     return subprocess.run([str(BIN / 'multicam-drive'), 'demo', '--out', str(out), *args],
                           capture_output=True, text=True, timeout=timeout, env=env)
 

@@ -2,15 +2,24 @@
 tiny run through the real node graph (simulator + nodes over DDS)."""
 from __future__ import annotations
 
+import functools
 import json
 
 import numpy as np
 import pytest
+from conftest import claim_domain
 from test_e2e_node import tiny_pilotnet  # noqa: F401  (pytest fixture)
 
 from multicam_drive import graph
 from multicam_drive.tools import benchmark_report, evaluate
 from multicam_drive.tools.cli import main
+
+
+@functools.cache
+def eval_domains() -> int:
+    """The first of four consecutive domains no other test process holds: evaluate runs its
+    workers' graphs on the domains from ROS_DOMAIN_ID on, each on its own."""
+    return claim_domain(4)
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -169,7 +178,7 @@ def test_tiny_run_through_the_real_graph(tmp_path, monkeypatch, tiny_pilotnet): 
     """ours + sv on the oracle and pilotnet on a tiny model (s = 0.5 on go_forward, 0.2 /
     -0.4 on the turns; v = 0.6), one 5 s episode each over DDS: sane numbers, the report
     files, and --report-only rebuilds the same markdown."""
-    monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)     # graph.ros_env picks a random one
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(eval_domains()))   # the workers' first domain
     out = tmp_path / 'eval'
     rc = main(['evaluate', '--policies', 'ours,sv,pilotnet', '--tasks', 'with_map',
                '--scenarios', 'simple', '--runs', '1', '--duration', '5', '--perception',
@@ -240,7 +249,7 @@ def test_stale_transitions_flag_a_graph_that_fell_behind(tmp_path):
 
 
 def test_failed_episode_is_retried_then_reported(tmp_path, monkeypatch):
-    monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(eval_domains()))
     out = tmp_path / 'eval'
     rc = main(['evaluate', '--policies', 'pilotnet', '--tasks', 'no_map', '--scenarios',
                'simple', '--runs', '1', '--duration', '2', '--model',
@@ -264,7 +273,7 @@ def test_sigterm_stops_every_graph_and_resume_goes_on(tmp_path, monkeypatch):
     import sys
     import time
 
-    monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(eval_domains()))
     out = tmp_path / 'eval'
     proc = subprocess.Popen(
         [sys.executable, '-m', 'multicam_drive.tools.cli', 'evaluate', '--policies', 'ours',
@@ -316,7 +325,7 @@ def test_reuse_takes_earlier_runs_except_the_rerun_policies(tmp_path, monkeypatc
     assert reuse_results(earlier, other_world, out) == 0
 
     (tmp_path / 'earlier.json').write_text(json.dumps(earlier))
-    monkeypatch.delenv('ROS_DOMAIN_ID', raising=False)
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(eval_domains()))
     out2 = tmp_path / 'o2'
     rc = main(['evaluate', '--policies', 'pilotnet', '--tasks', 'no_map', '--scenarios',
                'simple', '--runs', '1', '--model', f'pilotnet={tmp_path / "missing.onnx"}',

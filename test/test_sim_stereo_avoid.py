@@ -169,8 +169,10 @@ def test_avoid_ends_after_15_s_when_standing_still():
 
 @pytest.fixture
 def ros_node_62(monkeypatch, request):
-    """The probe node and every node process of this test on ROS_DOMAIN_ID 62."""
-    monkeypatch.setenv('ROS_DOMAIN_ID', '62')
+    """The probe node and every node process of this test on a domain of their own."""
+    from conftest import claim_domain
+
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(claim_domain()))
     return request.getfixturevalue('ros_node')
 
 
