@@ -20,7 +20,8 @@ FOLDERS = {'multicam_drive': 'multicam_drive', 'drive_nodes': 'multicam_drive.dr
            'msg_bridges': 'multicam_drive.msg_bridges', 'models': 'multicam_drive.models'}
 THIRD_PARTY_BANNED_IN_CORE = ('rclpy', 'torch', 'onnxruntime', 'openvino', 'mujoco',
                               'sensor_msgs', 'std_msgs', 'geometry_msgs', 'nav_msgs',
-                              'builtin_interfaces', 'rcl_interfaces', 'diagnostic_msgs')
+                              'builtin_interfaces', 'rcl_interfaces', 'diagnostic_msgs',
+                              'rosgraph_msgs', 'foxglove')
 OUTER_LAYERS = ('multicam_drive.drive_nodes', 'multicam_drive.msg_bridges',
                 'multicam_drive.models', 'multicam_drive.graph', 'multicam_drive.tools',
                 'multicam_drive.sim', 'multicam_drive.bags')
@@ -114,8 +115,9 @@ def test_the_scan_sees_the_whole_package():
 
 def test_no_import_cycles():
     internal, _ = _graph()
-    # a package's __init__ importing its own submodules is how packages re-export; the
-    # submodules importing the package back would be a cycle and is counted
+    # a package's __init__ re-exports its submodules, so a submodule that imports a sibling
+    # runs its own package's __init__ first: that edge (module -> its own parent package) is
+    # how Python packages work, not a cycle between modules, and is left out
     graph = {m: {i for i in imps if i not in _package_parents(m)} for m, imps in internal.items()}
     assert _cycles(graph) == []
 
@@ -162,7 +164,7 @@ def test_only_nodes_import_node_modules():
     assert 'rclpy' not in external['multicam_drive.drive_nodes.params']
 
 
-def test_print_layer_graph():
+def test_layer_graph_has_the_core_at_the_bottom():
     internal, _ = _graph()
     layers = defaultdict(set)
 
@@ -176,5 +178,8 @@ def test_print_layer_graph():
                 layers[layer(m)].add(layer(i))
     for src in sorted(layers):
         print(f'{src} -> {", ".join(sorted(layers[src]))}')
-    assert 'multicam_drive.core' not in {d for deps in layers.values() for d in deps
-                                         if 'multicam_drive.core' in layers.get(d, ())}
+    # the core depends on no other layer; every layer that uses the core sits above it
+    assert 'multicam_drive.core' not in layers
+    assert {src for src, deps in layers.items() if 'multicam_drive.core' in deps} >= {
+        'multicam_drive.drive_nodes', 'multicam_drive.msg_bridges', 'multicam_drive.sim',
+        'multicam_drive.tools'}

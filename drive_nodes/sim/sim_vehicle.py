@@ -80,7 +80,7 @@ from multicam_drive.drive_nodes.qos import (
     QUEUED_QOS,
     RESULT_QOS,
 )
-from multicam_drive.graph import parse_wait_topics
+from multicam_drive.graph.wait import parse_wait_topics
 from multicam_drive.msg_bridges.control import msg_to_velocity
 from multicam_drive.msg_bridges.image import numpy_to_image
 from multicam_drive.msg_bridges.path import path_to_msg
