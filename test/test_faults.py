@@ -32,14 +32,13 @@ from conftest import NodeProcess, matched, spin_until
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Bool
 
 from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from multicam_drive.core.camera import CAMERA_NAMES
-from multicam_drive.drive_nodes.qos import COMMAND_QOS, QUEUED_QOS, RESULT_QOS, SENSOR_QOS
+from multicam_drive.drive_nodes.qos import COMMAND_QOS, QUEUED_QOS, RESULT_QOS, SENSOR_QOS, VIEW_QOS
 from multicam_drive.graph import rss_mb
 from multicam_drive.msg_bridges.image import numpy_to_image
 from multicam_drive.msg_bridges.results import (
@@ -57,8 +56,7 @@ RG = '/rg'   # namespace of the fusion + controller graphs fed with synthetic re
 IN_RG = ['-r', f'__ns:={RG}']
 FAST = ['-p', 'max_accel:=20.0', '-p', 'max_decel:=50.0', '-p', 'max_yaw_accel:=100.0',
         '-p', 'rate_hz:=20.0']
-LATEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                    reliability=ReliabilityPolicy.BEST_EFFORT)
+LATEST = VIEW_QOS    # the newest frame only, best effort: a reader that never queues
 
 
 class Probe:

@@ -163,13 +163,13 @@ def test_bad_remaps_file_names_file_and_key(tmp_path, body, key, what):
     assert what in str(err.value)
 
 
-def test_ros_copy_of_params_file_drops_remap_section(tmp_path):
+def test_ros_copy_of_params_file_keeps_every_value(tmp_path):
     cfg = graph.load_robot_config(ROBOT_YAML)
     out = graph.write_ros_params(cfg, tmp_path)
     import yaml
 
     data = yaml.safe_load(out.read_text())
-    assert 'remap' not in data
+    assert data == yaml.safe_load(ROBOT_YAML.read_text())
     assert data['/**/drive_controller']['ros__parameters']['v_max'] == 0.5
     assert data['/**/camera_ingest']['ros__parameters']['width'] == 160
 

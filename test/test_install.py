@@ -155,6 +155,11 @@ def test_colcon_install_puts_scripts_in_lib_and_shipped_files_in_share(workspace
     # the weights live in share/ only, not a second copy in site-packages
     assert not list((pkg / SITE).rglob('*.onnx'))
     assert (pkg / SITE / 'multicam_drive' / 'drive_nodes' / 'perception.py').is_file()
+    # one import root: the top-level folders install under multicam_drive, so a user's
+    # site-packages gets no package named models, drive_nodes or msg_bridges
+    assert sorted(p.name for p in (pkg / SITE).iterdir() if (p / '__init__.py').is_file()) \
+        == ['multicam_drive']
+    assert (pkg / SITE / 'multicam_drive' / 'models' / 'runtime.py').is_file()
     for script in [*_setup_py_nodes(), 'multicam-drive']:
         assert os.access(pkg / 'lib' / 'multicam_drive' / script, os.X_OK), script
 
