@@ -333,7 +333,10 @@ ROUTE_MAP_FROM_PATH = table(
     Param('odom_timeout', 0.5, 'odom older than this (s) gives no route map', 0.01, 60.0),
     Param('plan_timeout', 0.0, 'a plan received longer ago than this (s) is stale (0: it '
           'holds until the next)', 0.0, 3600.0),
-    Param('transform_from', '', 'frame of a plan not in the odom frame'),
+    Param('use_tf', True, 'look up the plan frame -> odom frame transform in tf at each '
+          'update (when tf2_ros is importable and no fixed transform is given)'),
+    Param('transform_from', '', 'frame of a plan not in the odom frame (a fixed transform, '
+          'without tf; it wins over tf)'),
     Param('transform_to', '', 'the odom frame it is moved into'),
     *(Param(f'transform_{k}', 0.0, f'{k} of the pose of transform_from in transform_to '
             f'({u})', -1e7, 1e7) for k, u in (('x', 'm'), ('y', 'm'), ('yaw', 'rad'))),

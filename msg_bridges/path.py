@@ -7,6 +7,8 @@ against <-> numpy.
   path) but not read: the route crop needs only the line.
 * ``odom``: ``nav_msgs/Odometry``: stamp, pose frame (``header.frame_id``), body frame
   (``child_frame_id``) and x, y, yaw.
+* a tf answer: ``geometry_msgs/TransformStamped`` (the plan frame's pose in the odom frame)
+  -> x, y, yaw on the ground plane.
 """
 from __future__ import annotations
 
@@ -14,10 +16,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TransformStamped
 from nav_msgs.msg import Odometry, Path
 from std_msgs.msg import Header
 
+from multicam_drive.core.route_map import planar_pose
 from multicam_drive.msg_bridges.errors import BridgeError
 from multicam_drive.msg_bridges.results import Stamp, read_header
 from multicam_drive.msg_bridges.state import odometry_to_pose
@@ -92,3 +95,15 @@ def msg_to_odom_pose(msg: Odometry) -> OdomPose:
                                    'to match the plan\'s')
     x, y, yaw = odometry_to_pose(msg)
     return OdomPose(stamp, str(msg.child_frame_id), x, y, yaw)
+
+
+def transform_to_pose2d(msg: TransformStamped) -> tuple[float, float, float]:
+    """(x, y, yaw) of the child frame in the header's frame (a tf lookup's answer), on the
+    ground plane. BridgeError ``nan`` for a non-finite translation or rotation, or a zero
+    quaternion."""
+    t, q = msg.transform.translation, msg.transform.rotation
+    try:
+        return planar_pose((t.x, t.y, t.z), (q.x, q.y, q.z, q.w))
+    except ValueError as exc:
+        raise BridgeError('nan', f'transform {msg.header.frame_id!r} -> '
+                                 f'{msg.child_frame_id!r}: {exc}') from None

@@ -19,10 +19,16 @@ from multicam_drive.core.route_map import (
     RouteMapper,
     Skip,
     draw_route_map,
+    planar_pose,
     transform_points,
 )
 from multicam_drive.msg_bridges import BridgeError
-from multicam_drive.msg_bridges.path import msg_to_odom_pose, msg_to_path, path_to_msg
+from multicam_drive.msg_bridges.path import (
+    msg_to_odom_pose,
+    msg_to_path,
+    path_to_msg,
+    transform_to_pose2d,
+)
 from multicam_drive.msg_bridges.results import make_header
 from multicam_drive.msg_bridges.state import odometry_msg
 
@@ -182,6 +188,72 @@ def test_transform_points_and_frames():
     with pytest.raises(Skip) as e:
         src.update('world', NS, pose, NS)
     assert e.value.kind == 'frame' and "'map'" in str(e.value) and "'world'" in str(e.value)
+
+
+def test_planar_pose_of_a_transform():
+    """The ground-plane pose of a 3-D transform: yaw about z, also when the quaternion is
+    not normalised or carries a small roll (a tilted odom frame), and no pose for NaN."""
+    yaw = 0.7
+    q = (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+    assert planar_pose((1.5, -2.0, 0.3), q) == pytest.approx((1.5, -2.0, yaw), abs=1e-12)
+    assert planar_pose((0, 0, 0), [3.0 * v for v in q])[2] == pytest.approx(yaw, abs=1e-12)
+    r = 0.02                                           # yaw, then a roll of 0.02 rad
+    roll = (math.sin(r / 2), 0.0, 0.0, math.cos(r / 2))
+    qz = (0.0, 0.0, math.sin(-2.5 / 2), math.cos(-2.5 / 2))
+    qx = (qz[3] * roll[0], qz[2] * roll[0], qz[2] * roll[3], qz[3] * roll[3])   # qz * roll
+    assert planar_pose((0, 0, 0), qx)[2] == pytest.approx(-2.5, abs=1e-9)
+    for bad in (((np.nan, 0.0, 0.0), q), ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0))):
+        with pytest.raises(ValueError):
+            planar_pose(*bad)
+    from geometry_msgs.msg import TransformStamped
+
+    t = TransformStamped(child_frame_id='map')
+    t.header.frame_id = 'odom'
+    t.transform.translation.x, t.transform.translation.y = 3.2, -1.7
+    t.transform.rotation.z, t.transform.rotation.w = q[2], q[3]
+    assert transform_to_pose2d(t) == pytest.approx((3.2, -1.7, yaw), abs=1e-12)
+    t.transform.rotation.w = float('inf')
+    with pytest.raises(BridgeError) as e:
+        transform_to_pose2d(t)
+    assert e.value.kind == 'nan' and "'odom' -> 'map'" in str(e.value)
+
+
+def test_looked_up_transform_moves_the_plan():
+    """A plan in map, odometry in odom: the crop is the plan moved by the transform passed
+    for the update (tf's), which is asked for only when no fixed transform is given (a fixed
+    one wins); a new transform keeps the progress point on a route that passes twice."""
+    plan = line((0.0, 0.0), (30.0, 0.0))
+    src = PathRouteMap()
+    assert src.lookup_frame('odom') is None                     # no plan yet
+    src.set_plan('map', plan, 0)
+    assert src.lookup_frame('odom') == 'map' and src.lookup_frame('map') is None
+    with pytest.raises(Skip) as e:
+        src.update('odom', 0, (5.0, 3.0, 0.4), 0)
+    assert e.value.kind == 'frame'
+    pose = (5.0, 3.0, 0.4)
+    for k, tf in enumerate(((2.0, 1.0, 0.3), (2.5, 0.8, 0.35))):  # localisation moved map
+        want = RouteMapper(transform_points(plan, tf)).crop(pose)
+        got = src.update('odom', k * NS, pose, k * NS, tf)
+        assert np.array_equal(got, want) and got.sum() > 50
+    assert not np.array_equal(got, RouteMapper(plan).crop(pose))
+    fixed = PathRouteMap(transforms={('map', 'odom'): (2.0, 1.0, 0.3)})
+    fixed.set_plan('map', plan, 0)
+    assert fixed.lookup_frame('odom') is None
+    assert np.array_equal(fixed.update('odom', 0, pose, 0, (-4.0, 9.0, 2.0)),
+                          RouteMapper(transform_points(plan, (2.0, 1.0, 0.3))).crop(pose))
+    # out along y = 0, back along y = -1: on the return leg at x = 4.5, a transform update
+    # keeps the robot on the return leg (a fresh search would put it on the outbound one)
+    route = np.concatenate([line((0.0, 0.0), (20.0, 0.0)), line((20.0, -1.0), (0.0, -1.0))])
+    uturn = PathRouteMap(rate_hz=1000.0)
+    uturn.set_plan('map', route, 0)
+    t = 0
+    for x in [*np.arange(0.0, 20.0, 0.5), *np.arange(20.0, 4.0, -0.5)]:
+        y = 0.0 if t < 40 else -0.8
+        uturn.update('odom', t * NS // 100, (x, y, 0.0), t * NS // 100, (0.0, 0.0, 0.0))
+        t += 1
+    k0 = uturn.mapper.progress
+    uturn.update('odom', t * NS // 100, (4.5, -0.8, 0.0), t * NS // 100, (0.0, 0.01, 0.0))
+    assert uturn.mapper.s[uturn.mapper.progress] > 20.0 and uturn.mapper.s[k0] > 20.0
 
 
 def test_path_route_map_gates():

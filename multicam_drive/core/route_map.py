@@ -85,14 +85,17 @@ class RouteMapper:
         if pts is not None:
             self.set_route(pts)
 
-    def set_route(self, pts: np.ndarray) -> None:
-        """Take a new route (N >= 1 finite points, (N, 2)); progress is searched afresh.
-        Raises ValueError for an empty or non-finite route (the bridge rejects those first;
-        this keeps the core safe on its own)."""
+    def set_route(self, pts: np.ndarray, keep_progress: bool = False) -> None:
+        """Take a new route (N >= 1 finite points, (N, 2)); progress is searched afresh,
+        unless ``keep_progress`` and the route has as many points as the last (the same
+        plan moved as a whole: a map -> odom transform that tf updated). Raises ValueError
+        for an empty or non-finite route (the bridge rejects those first; this keeps the
+        core safe on its own)."""
         p = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
         if len(p) == 0 or not np.all(np.isfinite(p)):
             raise ValueError('a route needs at least one point, all finite')
-        self.pts, self.s, self.progress = p, arc_length(p), None
+        keep = self.progress if keep_progress and len(p) == len(self.pts) else None
+        self.pts, self.s, self.progress = p, arc_length(p), keep
         seg = np.diff(self.s)
         seg = seg[seg > 1e-9]
         self.stride = max(1, int(round(DRAW_STEP_M / float(np.median(seg))))) if len(seg) \
@@ -145,6 +148,20 @@ def transform_points(pts: np.ndarray, pose) -> np.ndarray:
     return np.stack([x + c * p[:, 0] - s * p[:, 1], y + s * p[:, 0] + c * p[:, 1]], axis=1)
 
 
+def planar_pose(translation, rotation) -> tuple[float, float, float]:
+    """(x, y, yaw) of a 3-D transform, translation (x, y, z) and unit quaternion rotation
+    (x, y, z, w): its projection on the ground plane (yaw about z, as odometry's), which is
+    all a 2-D route crop can use. ValueError for a non-finite or zero quaternion."""
+    tx, ty = float(translation[0]), float(translation[1])
+    qx, qy, qz, qw = (float(v) for v in rotation)
+    n = qx * qx + qy * qy + qz * qz + qw * qw
+    if not all(math.isfinite(v) for v in (tx, ty, n)) or n < 1e-12:
+        raise ValueError(f'transform ({tx}, {ty}), rotation {(qx, qy, qz, qw)} is not a '
+                         'finite pose')
+    yaw = math.atan2(2.0 * (qw * qz + qx * qy), n - 2.0 * (qy * qy + qz * qz))
+    return tx, ty, yaw
+
+
 class Skip(Exception):
     """No crop for this odometry sample, and why: ``kind`` is a short stable tag for one
     throttled log line (``no_plan``, ``stale_plan``, ``stale_odom``, ``frame``)."""
@@ -163,8 +180,12 @@ class PathRouteMap:
     without a plan, with a plan older than ``plan_timeout_s`` by receipt (0: a plan holds
     until the next one, as a latched plan is sent once), with odometry older than
     ``odom_timeout_s`` by its stamp, or with a plan in a frame other than the odometry's
-    that ``transforms`` does not know. ``transforms`` maps (plan frame, odom frame) to the
-    plan frame's pose (x, y, yaw) in the odom frame (a fixed map -> odom, for instance)."""
+    for which no transform is known. ``transforms`` maps (plan frame, odom frame) to the
+    plan frame's pose (x, y, yaw) in the odom frame (a fixed map -> odom, for instance);
+    otherwise the caller looks the pose up (tf) for the frame :meth:`lookup_frame` names
+    and passes it to :meth:`update`. A fixed transform given for the pair wins over tf:
+    it is configured for this robot on purpose, and with it the crop does not depend on a
+    tf tree that may not exist."""
 
     def __init__(self, rate_hz: float = 20.0, odom_timeout_s: float = 0.5,
                  plan_timeout_s: float = 0.0,
@@ -176,7 +197,8 @@ class PathRouteMap:
         self.plan: tuple[str, np.ndarray] | None = None
         self.plan_rx_ns = 0
         self.mapper = RouteMapper()
-        self._in_frame: str | None = None    # the frame self.mapper's route is in
+        # (odom frame, the plan frame's pose in it) self.mapper's route was made for
+        self._in: tuple[str, tuple[float, float, float] | None] | None = None
         self.last_ns: int | None = None
 
     def set_plan(self, frame: str, pts: np.ndarray, now_ns: int) -> None:
@@ -186,12 +208,25 @@ class PathRouteMap:
             raise ValueError('a plan needs at least one point, all finite')
         self.plan = (str(frame), pts)
         self.plan_rx_ns = int(now_ns)
-        self._in_frame = None
+        self._in = None
 
-    def update(self, frame: str, stamp_ns: int, pose, now_ns: int) -> np.ndarray | None:
+    def lookup_frame(self, frame: str) -> str | None:
+        """The plan frame whose pose in ``frame`` (the odometry's) must be looked up for an
+        update: None without a plan, with a plan already in ``frame``, or with a fixed
+        transform for the pair (which wins)."""
+        if self.plan is None:
+            return None
+        plan_frame = self.plan[0]
+        if plan_frame == frame or (plan_frame, frame) in self.transforms:
+            return None
+        return plan_frame
+
+    def update(self, frame: str, stamp_ns: int, pose, now_ns: int,
+               transform: tuple[float, float, float] | None = None) -> np.ndarray | None:
         """The crop for an odometry pose (x, y, yaw) in ``frame`` stamped ``stamp_ns``;
         None when it comes sooner than the rate allows; :class:`Skip` when nothing may be
-        published."""
+        published. ``transform``: the plan frame's pose (x, y, yaw) in ``frame`` as looked
+        up for this update (used only when :meth:`lookup_frame` names the plan's frame)."""
         if self.plan is None:
             raise Skip('no_plan', 'no plan received yet: no route map')
         if self.plan_timeout_ns and now_ns - self.plan_rx_ns > self.plan_timeout_ns:
@@ -203,17 +238,23 @@ class PathRouteMap:
             raise Skip('stale_odom', f'odom is {age / 1e9:.2f} s old (odom_timeout '
                                      f'{self.odom_timeout_ns / 1e9:g} s): no route map')
         plan_frame, pts = self.plan
-        if self._in_frame != frame:
-            if plan_frame == frame:
-                route = pts
-            elif (plan_frame, frame) in self.transforms:
-                route = transform_points(pts, self.transforms[(plan_frame, frame)])
-            else:
-                raise Skip('frame', f'the plan is in frame {plan_frame!r}, odom in {frame!r}, '
-                                    f'and no transform {plan_frame!r} -> {frame!r} is known: '
-                                    'no route map')
-            self.mapper.set_route(route)
-            self._in_frame = frame
+        if plan_frame == frame:
+            tf = None
+        elif (plan_frame, frame) in self.transforms:
+            tf = self.transforms[(plan_frame, frame)]
+        elif transform is not None:
+            tf = tuple(float(v) for v in transform)
+        else:
+            raise Skip('frame', f'the plan is in frame {plan_frame!r}, odom in {frame!r}, '
+                                f'and no transform {plan_frame!r} -> {frame!r} is known: '
+                                'no route map')
+        if self._in != (frame, tf):
+            # the same plan under a transform tf moved keeps its progress point: a route
+            # that passes a place twice stays on the passage being driven
+            same = self._in is not None and self._in[0] == frame
+            self.mapper.set_route(pts if tf is None else transform_points(pts, tf),
+                                  keep_progress=same)
+            self._in = (frame, tf)
         if self.last_ns is not None and 0 <= stamp_ns - self.last_ns < self.period_ns - 1e6:
             return None
         self.last_ns = int(stamp_ns)
