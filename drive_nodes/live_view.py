@@ -29,8 +29,7 @@ log line per kind of fault.
 """
 from __future__ import annotations
 
-from functools import partial
-
+from rclpy.callback_groups import CallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
@@ -39,7 +38,12 @@ from multicam_drive.core.diagnostics import OK, WARN, Status
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
 from multicam_drive.drive_nodes.diagnostics import Updater
 from multicam_drive.drive_nodes.params import LIVE_VIEW, help_text
-from multicam_drive.drive_nodes.qos import COMMAND_QOS, LATCHED_QOS, VIEW_QOS
+from multicam_drive.drive_nodes.qos import (
+    COMMAND_QOS,
+    DIAGNOSTICS_QOS,
+    LATCHED_QOS,
+    VIEW_QOS,
+)
 
 try:    # foxglove-sdk is pip-only (no rosdep key): say so in one line instead of a traceback
     from multicam_drive.tools import foxglove_view as fv
@@ -51,13 +55,33 @@ except ModuleNotFoundError as exc:
 # How often the node compares what clients subscribe to with its ROS subscriptions (wall
 # seconds): a new viewer sees data within this, and it never runs on the data path.
 SYNC_PERIOD_S = 0.25
-# Frames (images, scans, maps) arrive serialized and are decoded only when the view will
-# send them (Feeder.due: a client wants the channel and its frame interval has passed): a
-# lock-stepped simulation publishes faster than a viewer needs, and decoding every 160x128
-# frame in Python would cost the shared CPU what the graph needs. Results and commands: the
-# newest one, reliable; latched topics (the plan, the episode metrics) transient local, so a
-# viewer that connects late still gets them.
-QOS = {'frame': VIEW_QOS, 'scan': VIEW_QOS, 'state': COMMAND_QOS, 'latched': LATCHED_QOS}
+# Every subscription keeps the newest message only, serialized, and is read by one poll timer
+# at max_rate_hz (POLL_PERIOD_S without a limit) instead of a callback per message: a
+# lock-stepped simulation publishes faster than a viewer needs, and Python's executor costs
+# more per callback than the conversion itself, so the view's CPU is bounded by its own
+# rate, not the graph's. A message is decoded only when the view will send it (Feeder.due).
+# Frames best effort; results and commands reliable; /diagnostics and the events a short
+# queue (several nodes publish at once; each message is shown); latched topics (the plan,
+# the episode metrics) transient local, so a viewer that connects late still gets them.
+QOS = {'frame': VIEW_QOS, 'scan': VIEW_QOS, 'state': COMMAND_QOS, 'log': DIAGNOSTICS_QOS,
+       'latched': LATCHED_QOS}
+POLL_PERIOD_S = 0.01            # max_rate_hz 0: read every 10 ms
+# The kinds whose every message is shown; of the others only the newest per poll
+EVERY_MESSAGE = ('log', 'latched')
+
+
+class Polled(CallbackGroup):
+    """The live view's subscriptions: never waited on by the executor (the poll timer takes
+    their messages), so a message costs one C-level take, not an executor round."""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        pass
 
 
 class ServerError(RuntimeError):
@@ -107,17 +131,26 @@ class LiveView(Node):
                 self.server.stop()
                 raise ServerError(f'mcap {p.mcap}: {exc}') from None
         self.subs: dict[str, object] = {}
-        self.timer = self.create_timer(SYNC_PERIOD_S, self.sync,
-                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.polled = Polled()
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.timer = self.create_timer(SYNC_PERIOD_S, self.sync, clock=steady)
+        self.poll_timer = self.create_timer(self._pace(p.max_rate_hz), self.poll, clock=steady)
         self.diagnostics = Updater(self, self.health, faults=self.faults)
         self.get_logger().info(f'live view on ws://{p.host}:{self.server.port} '
                                '(open it in Foxglove; layout docs/foxglove/layout.json)'
                                + (f', recording {p.mcap}' if p.mcap else ''))
 
+    def _pace(self, rate: float) -> float:
+        """The poll period for ``rate`` frames a second. The poll timer paces every channel;
+        the feeder's frame limit is set to half a period so a timer tick that comes a little
+        early still sends its frame."""
+        period = 1.0 / rate if rate > 0 else POLL_PERIOD_S
+        self.feeder.throttle.min_interval_s = 0.5 * period if rate > 0 else 0.0
+        return period
+
     def on_params(self, changed: dict) -> None:
         if 'max_rate_hz' in changed:
-            rate = changed['max_rate_hz']
-            self.feeder.throttle.min_interval_s = 1.0 / rate if rate > 0 else 0.0
+            self.poll_timer.timer_period_ns = int(self._pace(changed['max_rate_hz']) * 1e9)
 
     def sync(self) -> None:
         """Subscribe to the ROS topics some client (or the MCAP file) wants, drop the rest."""
@@ -127,14 +160,24 @@ class LiveView(Node):
         for topic in wanted - set(self.subs):
             src = self.feeder.sources[topic]
             cls = fv.message_class(src.msg_type)
-            raw = src.qos in ('frame', 'scan')
-            callback = partial(self.on_raw, topic, cls) if raw else partial(self.on_msg, topic)
-            self.subs[topic] = self.create_subscription(cls, topic, callback, QOS[src.qos],
-                                                        raw=raw)
+            self.subs[topic] = self.create_subscription(
+                cls, topic, _never_called, QOS[src.qos], raw=True,
+                callback_group=self.polled)
 
-    def on_raw(self, topic: str, cls, data: bytes) -> None:
-        if self.feeder.due(topic):
-            self.on_msg(topic, deserialize_message(data, cls))
+    def poll(self) -> None:
+        """Take what arrived on each subscription since the last poll (serialized) and feed
+        the newest (every one for the log and latched kinds) if the view will send it."""
+        for topic, sub in list(self.subs.items()):
+            taken = []
+            with sub.handle:
+                while (got := sub.handle.take_message(sub.msg_type, True)) is not None:
+                    taken.append(got[0])
+            if not taken or not self.feeder.due(topic):
+                continue
+            if self.feeder.sources[topic].qos not in EVERY_MESSAGE:
+                taken = taken[-1:]
+            for data in taken:
+                self.on_msg(topic, deserialize_message(data, sub.msg_type))
 
     def on_msg(self, topic: str, msg) -> None:
         self.faults.guard(self.feeder.feed, topic, msg, self.get_clock().now().nanoseconds,
@@ -153,6 +196,10 @@ class LiveView(Node):
         if self.mcap is not None:
             self.mcap.close()
         self.server.stop()
+
+
+def _never_called(msg) -> None:
+    """The callback of a polled subscription (the executor never runs it)."""
 
 
 def main(args=None):

@@ -13,8 +13,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import claim_domain
 
 from helpers.foxglove_client import free_port, wait_for_port, watch
+from helpers.proc_cpu import TreeCpu
 from multicam_drive.core import live_view as lv
 from multicam_drive.core.controller import Decision
 from multicam_drive.core.indicators import Indicators
@@ -233,7 +235,7 @@ def test_node_subscribes_only_while_a_client_watches(tmp_path):
 
 def _demo(out: Path, *extra: str) -> subprocess.Popen:
     env = os.environ.copy()
-    env['ROS_DOMAIN_ID'] = str(1 + (int(env['ROS_DOMAIN_ID']) + 30) % 100)
+    env['ROS_DOMAIN_ID'] = str(claim_domain())     # apart from this process's own nodes
     # every lock-stepped step answered even on a loaded machine, so the simulated control
     # rate measures the graph, not the CPU share this test got
     return subprocess.Popen([str(BIN / 'multicam-drive'), 'demo', '--out', str(out),
@@ -243,6 +245,9 @@ def _demo(out: Path, *extra: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
 
 
+# The live view's share of the graph's CPU with a client on every stream (docs/live_view.md:
+# measured 0.13 to 0.14 on the 2-core development machine)
+VIEW_CPU_SHARE = 0.20
 STREAMS = ['/left/image', '/center/image', '/right/image', '/center/annotations',
            '/left/scan', '/center/scan', '/right/scan', '/indicators', '/decision',
            '/cmd_vel', '/command', '/odom', '/tf', '/path', '/top_down']
@@ -258,12 +263,22 @@ def test_demo_view_streams_to_a_foxglove_client_without_slowing_the_loop(tmp_pat
 
     port = free_port()
     proc = _demo(tmp_path / 'view', '--view', '--view-port', str(port))
+    cpu = TreeCpu(proc.pid)
+    marked: list[bool] = []
+
+    def mark() -> bool:             # the CPU window opens once the client is subscribed
+        if not marked:
+            cpu.mark()
+            marked.append(True)
+        return False
+
     try:
         assert wait_for_port(port, 120), 'the live view did not open its port'
         # connected for the whole run: the server closes when the demo stops its processes
-        got = watch(port, STREAMS, want=10**9, timeout=180)
+        got = watch(port, STREAMS, want=10**9, timeout=180, until=mark)
     finally:
         out, err = proc.communicate(timeout=200)
+        cpu.stop()
     assert proc.returncode == 0, err[-3000:]
     rep = json.loads(out)
     assert 'live_view' in rep['processes']
@@ -294,11 +309,23 @@ def test_demo_view_streams_to_a_foxglove_client_without_slowing_the_loop(tmp_pat
     top = msgs['/top_down'][-1][1]
     assert top.width > 200 and top.height > 200 and top.encoding == 'rgb8'
     assert len(msgs['/path'][-1][1].poses) >= 2
-    # a client watching everything costs the lock-stepped loop no step (load-free measure)
+    # a client watching everything costs the lock-stepped loop no step
     assert rep['control_rate_sim_hz'] >= 0.95 * rep_base['control_rate_sim_hz'], \
         (rep['control_rate_sim_hz'], rep_base['control_rate_sim_hz'])
+    # The wall rate of a lock-stepped run on a busy machine follows the CPU share it gets, so
+    # the view's cost is measured as CPU seconds: its share of the whole graph's over the
+    # same run with the client on every stream. The graph's work is per step and the view's
+    # per wall second (max_rate_hz), so a slower machine raises the share: the bound holds
+    # the measured share (docs/live_view.md) with that margin.
+    used = cpu.since_mark()
+    view = sum(t for name, t in used.values() if '/live_view ' in name)
+    graph = sum(t for name, t in used.values() if '/live_view ' not in name)
+    assert view > 0 and graph > 0, used
+    share = view / (view + graph)
     print(f"\nsim Hz {rep_base['control_rate_sim_hz']} -> {rep['control_rate_sim_hz']} "
-          f"with a client; wall Hz {rep_base['control_rate_hz']} -> {rep['control_rate_hz']}")
+          f"with a client; wall Hz {rep_base['control_rate_hz']} -> {rep['control_rate_hz']}; "
+          f"view CPU {view:.2f} s of {view + graph:.2f} s ({100 * share:.1f} %)")
+    assert share <= VIEW_CPU_SHARE, (view, graph, {n[:60]: t for n, t in used.values()})
 
 
 # ------------------------------------------------------------------ a recorded bag

@@ -190,8 +190,8 @@ class ViewChannels:
 @dataclass(frozen=True)
 class Source:
     """One ROS topic the view reads (relative name), its message type (a dotted import
-    path), the QoS kind ('frame': images, 'scan', 'state', 'latched'), and the channels
-    made from it."""
+    path), the QoS kind ('frame': images, 'scan', 'state': the newest result, 'log': each
+    message, 'latched'), and the channels made from it."""
 
     topic: str
     msg_type: str
@@ -224,9 +224,9 @@ def sources(scan_from_rows: bool = False, stamped: bool = False) -> tuple[Source
         Source('plan', 'nav_msgs.msg.Path', 'latched', ('/plan',)),
         Source('route_map', img, 'frame', ('/route_map',)),
         Source('top_down', img, 'frame', ('/top_down',)),
-        Source('/diagnostics', 'diagnostic_msgs.msg.DiagnosticArray', 'state',
+        Source('/diagnostics', 'diagnostic_msgs.msg.DiagnosticArray', 'log',
                ('/diagnostics',)),
-        Source('events', 'std_msgs.msg.String', 'state', ('/events',)),
+        Source('events', 'std_msgs.msg.String', 'log', ('/events',)),
         Source('episode_metrics', 'std_msgs.msg.String', 'latched', ('/episode_metrics',)),
     ]
     return tuple(out)
