@@ -376,6 +376,22 @@ def test_up_dry_run_with_a_namespace_and_sim_time(tmp_path, capsys):
     assert not run.exists()
 
 
+def test_up_dry_run_view_reads_the_topics_the_robot_graph_remaps(tmp_path, capsys):
+    assert main(['up', '--params', str(ROBOT_YAML), '--dry-run', '--view', '--namespace',
+                 '/robot1', '--run-dir', str(tmp_path)]) == 0
+    cmds = dict(ln.split(': ', 1) for ln in capsys.readouterr().out.splitlines()
+                if not ln.startswith('#'))
+    # the shipped remaps: fusion reads the base's /odom, the controller writes /cmd_vel
+    assert ' -r odom:=/odom' in cmds['indicator_fusion']
+    assert ' -r cmd_vel:=/cmd_vel' in cmds['drive_controller']
+    view = cmds['live_view']
+    assert ' -r __ns:=/robot1 ' in view
+    assert view.endswith('-p host:=127.0.0.1 -p port:=8765 -r odom:=/odom '
+                         '-r cmd_vel:=/cmd_vel'), view
+    # the cameras: camera_ingest publishes <cam>/image in the view's namespace, unremapped
+    assert '__ns:=/robot1/left ' in cmds['left/camera_ingest'] and 'image:=' not in view
+
+
 def test_up_bad_params_file_exits_non_zero_naming_the_key(tmp_path, capsys):
     f = tmp_path / 'robot.yaml'
     f.write_text(ROBOT_YAML.read_text().replace('v_max: 0.5', 'v_max: -1.0'))

@@ -198,15 +198,27 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
     return _finish(specs, cfg.params_file, cfg.extra_params)
 
 
+# The live view's topics a robot graph's remaps file may move (camera_ingest's image output
+# is in the camera's namespace, so the view finds it under the same relative name)
+VIEW_REMAPPABLE = ('odom', 'cmd_vel', 'route_map', 'plan', 'command', 'indicators')
+
+
 def live_view_spec(host: str = '127.0.0.1', port: int = 8765, sim: bool = False,
-                   gt_remaps: list[tuple[str, str]] | None = None) -> NodeSpec:
+                   gt_remaps: list[tuple[str, str]] | None = None,
+                   graph: list[NodeSpec] | None = None) -> NodeSpec:
     """The live_view process (Foxglove WebSocket server, docs/live_view.md). ``sim``: on sim
     time, reading the simulator's camera topics (``<cam>/image_raw``); ``gt_remaps`` (the
     oracle graph): the label topics instead of perception's, and the scans drawn from the
     label rows, since no perception runs to publish them. On a robot it reads
-    ``<cam>/image`` (camera_ingest's output)."""
+    ``<cam>/image`` (camera_ingest's output). ``graph``: the robot graph it watches; a
+    node's remap of a topic the view reads (fusion's odom, the controller's cmd_vel) is the
+    view's too, so it shows what the graph reads and writes, not an unremapped name."""
     params: dict = {'host': str(host), 'port': int(port)}
     remaps: list[tuple[str, str]] = []
+    for spec in graph or []:
+        for src, dst in spec.remaps:
+            if src in VIEW_REMAPPABLE and src not in dict(remaps):
+                remaps.append((src, dst))
     if sim:
         params['use_sim_time'] = True
         remaps += [(f'{c}/image', f'{c}/image_raw') for c in CAMERAS]

@@ -90,12 +90,13 @@ def _missing_model(cfg: graph.RobotConfig) -> str | None:
     return None
 
 
-def _live_view(args: argparse.Namespace, ros_file: Path) -> graph.NodeSpec:
-    """The live_view process beside the robot graph, in its namespace, with its params file
-    (a ``live_view:`` section there configures it)."""
+def _live_view(args: argparse.Namespace, ros_file: Path, specs: list[graph.NodeSpec]
+               ) -> graph.NodeSpec:
+    """The live_view process beside the robot graph ``specs``, in its namespace, with its
+    params file (a ``live_view:`` section there configures it) and the graph's remaps."""
     from multicam_drive.graph.specs import live_view_spec
 
-    spec = live_view_spec(args.view_host, args.view_port)
+    spec = live_view_spec(args.view_host, args.view_port, graph=specs)
     spec.namespace = args.namespace.strip('/')
     if args.use_sim_time:
         spec.params['use_sim_time'] = True
@@ -129,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     specs = graph.robot_graph(cfg, ros_file, args.namespace, args.use_sim_time,
                               rig_file=args.rig, publish_rig_tf=args.rig_tf)
     if args.view:
-        specs.append(_live_view(args, ros_file))
+        specs.append(_live_view(args, ros_file, specs))
     env = up_env()
     bin_dir = node_scripts_dir()
     missing = [s for s in specs if not (bin_dir / s.script).exists()]
