@@ -10,7 +10,8 @@
 # launch file's namespace:=, `-r __ns:=`).
 # The graph: camera_ingest x3 (namespaces left, center, right) -> perception (role all)
 # -> indicator_fusion -> drive_controller -> cmd_vel; route_command only when the remaps file
-# names its route_map source (without one, fusion's route command defaults to go_forward).
+# names its route_map source (without one, fusion's route command defaults to go_forward),
+# and route_map_from_path before it when the remaps file names its plan (a nav2 global plan).
 # `up` and the launch file check every value against the nodes' own declared ranges before
 # anything starts.
 
@@ -36,6 +37,21 @@
   ros__parameters:
     model: ''              # '' = the shipped weights/mapnet.onnx
     threads: 1
+
+# --- route map from a nav2 plan: runs only when robot_remaps.yaml names its plan -------
+/**/route_map_from_path:
+  ros__parameters:
+    rate_hz: 20.0          # most route maps a second (by odom stamps)
+    odom_timeout: 0.5      # s, odometry older than this -> no route map
+    plan_timeout: 0.0      # s, a plan received longer ago is stale (0: holds until the next)
+    use_tf: true           # a plan in another frame than odom's (nav2: map) is moved into
+                           # odom's by tf, looked up at each update (tf2_ros of the ROS install)
+    # Without tf: the fixed pose of frame transform_from in transform_to (it wins over tf)
+    transform_from: ''     # e.g. map
+    transform_to: ''       # e.g. odom
+    transform_x: 0.0       # m
+    transform_y: 0.0       # m
+    transform_yaw: 0.0     # rad
 
 # --- fusion: the navigation indicators ---------------------------------------------------
 /**/indicator_fusion:

@@ -1,8 +1,9 @@
 # Topic remaps of the robot graph (`multicam-drive up --remaps FILE`, or the launch file's
 # remaps_file:=FILE): process -> {topic in the node: topic on the robot}. Processes:
-# left/camera_ingest, center/camera_ingest, right/camera_ingest, perception, route_command,
-# indicator_fusion, drive_controller. Not a ROS params file (rcl would refuse it); the
-# parameters live in robot.yaml. An empty file means no remaps.
+# left/camera_ingest, center/camera_ingest, right/camera_ingest, perception,
+# route_map_from_path, route_command, indicator_fusion, drive_controller. Not a ROS params
+# file (rcl would refuse it); the parameters live in robot.yaml. An empty file means no
+# remaps.
 # route_command starts when this file names its route_map source, or a plan source for
 # route_map_from_path, which then draws the route map from a nav2 global plan.
 

@@ -7,7 +7,7 @@ Arguments (defaults: the installed config/robot.yaml and config/robot_remaps.yam
 namespace, wall time):
 - ``params_file``: a plain ROS 2 params file, given to every node as it is validated;
 - ``remaps_file``: ``{process: {from: to}}`` topic remaps; route_command starts only when it
-  names its route_map source;
+  names its route_map source or route_map_from_path's plan;
 - ``namespace``: pushed in front of every node's namespace (``/robot1/center/camera_ingest``);
   relative topics follow it, absolute ones in the remaps file stay where they are;
 - ``use_sim_time``: true for a bag played with ``--clock`` or a simulator;
@@ -17,9 +17,12 @@ namespace, wall time):
   rviz and tf; skip it when a URDF's robot_state_publisher already has the optical frames).
 
 The processes come from multicam_drive.graph.robot_graph (the one table `up` uses too):
-camera_ingest x3 in namespaces left / center / right, perception (role all), route_command,
-indicator_fusion, drive_controller. Both files are validated first (unknown nodes, processes
-or out-of-range values stop the launch with one error naming the file and key).
+camera_ingest x3 in namespaces left / center / right, perception (role all),
+route_map_from_path (only when the remaps file names its plan: a nav2 global plan drawn as
+the route map, moved into odom's frame by tf), route_command, indicator_fusion,
+drive_controller, and rig_tf with ``publish_rig_tf``. Both files are validated first
+(unknown nodes, processes or out-of-range values stop the launch with one error naming the
+file and key).
 """
 import tempfile
 

@@ -577,7 +577,10 @@ def test_up_starts_the_robot_graph_and_stops_on_ctrl_c(tmp_path, onnx_models):  
     assert p.returncode == 0, err
     assert 'stopped.' in err
     text = (run / 'robot.ros.yaml').read_text()
-    assert str(onnx_models.perception) in text and 'route_map' not in text
+    # the remap route_map: /route_map stays out of the params file (route_map_from_path's
+    # parameters section is in it, under /**/route_map_from_path)
+    assert str(onnx_models.perception) in text and 'route_map:' not in text
+    assert '/**/route_map_from_path:' in text
 
 
 def test_node_defaults_equal_the_core_defaults():
