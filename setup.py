@@ -43,6 +43,7 @@ setup(
             + glob('models/weights/*.md'))),
         ('share/' + PACKAGE + '/config', sorted(glob('config/*.yaml') + glob('config/*.xml'))),
         ('share/' + PACKAGE + '/launch', sorted(glob('launch/*.launch.py'))),
+        ('share/' + PACKAGE + '/foxglove', ['docs/foxglove/layout.json']),
     ] + ([('share/' + PACKAGE + '/rviz', sorted(glob('rviz/*.rviz')))] if glob('rviz/*.rviz')
          else []),
     install_requires=['setuptools'],

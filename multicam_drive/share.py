@@ -20,7 +20,8 @@ from pathlib import Path
 
 PACKAGE = 'multicam_drive'
 # folder under share/multicam_drive -> the same folder in a source checkout
-SOURCE_LAYOUT = {'weights': 'models/weights', 'config': 'config', 'launch': 'launch'}
+SOURCE_LAYOUT = {'weights': 'models/weights', 'config': 'config', 'launch': 'launch',
+                 'foxglove': 'docs/foxglove'}
 
 
 def source_root() -> Path | None:
@@ -45,7 +46,8 @@ def installed_share() -> Path:
 
 
 def share_dir(kind: str) -> Path:
-    """The folder of shipped ``kind`` files: ``weights``, ``config`` or ``launch``."""
+    """The folder of shipped ``kind`` files: ``weights``, ``config``, ``launch`` or
+    ``foxglove`` (the live view's layout)."""
     if kind not in SOURCE_LAYOUT:
         raise ValueError(f'unknown share folder {kind!r}; one of {", ".join(SOURCE_LAYOUT)}')
     root = source_root()

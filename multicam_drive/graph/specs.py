@@ -183,8 +183,10 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
     specs.append(NodeSpec('drive_controller', 'drive_controller', '',
                           {**sim_time, 'start_enabled': True}))
     if cfg.view:
+        # the run's channels in an MCAP file next to its report: it opens in the same layout
         specs.append(live_view_spec(cfg.view_host, cfg.view_port, sim=True,
-                                    gt_remaps=gt_remaps if oracle else None))
+                                    gt_remaps=gt_remaps if oracle else None,
+                                    mcap=str(Path(cfg.out_dir) / 'view.mcap')))
     # the simulator is the clock source: its own timers run on wall time
     specs.append(NodeSpec('sim_vehicle', 'sim_vehicle', '', {
         'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
@@ -205,15 +207,18 @@ VIEW_REMAPPABLE = ('odom', 'cmd_vel', 'route_map', 'plan', 'command', 'indicator
 
 def live_view_spec(host: str = '127.0.0.1', port: int = 8765, sim: bool = False,
                    gt_remaps: list[tuple[str, str]] | None = None,
-                   graph: list[NodeSpec] | None = None) -> NodeSpec:
+                   graph: list[NodeSpec] | None = None, mcap: str = '') -> NodeSpec:
     """The live_view process (Foxglove WebSocket server, docs/live_view.md). ``sim``: on sim
     time, reading the simulator's camera topics (``<cam>/image_raw``); ``gt_remaps`` (the
     oracle graph): the label topics instead of perception's, and the scans drawn from the
     label rows, since no perception runs to publish them. On a robot it reads
     ``<cam>/image`` (camera_ingest's output). ``graph``: the robot graph it watches; a
     node's remap of a topic the view reads (fusion's odom, the controller's cmd_vel) is the
-    view's too, so it shows what the graph reads and writes, not an unremapped name."""
+    view's too, so it shows what the graph reads and writes, not an unremapped name.
+    ``mcap``: also record every channel to that file (the layout opens it)."""
     params: dict = {'host': str(host), 'port': int(port)}
+    if mcap:
+        params['mcap'] = str(mcap)
     remaps: list[tuple[str, str]] = []
     for spec in graph or []:
         for src, dst in spec.remaps:

@@ -164,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
         print(f'error: {exc}', file=sys.stderr)
         return 2
     for name in ('recording.json', 'frames.npz', 'progress.json', 'metrics.jsonl',
-                 'report.json', 'report.md', 'trajectory.png', 'run.mp4'):
+                 'report.json', 'report.md', 'trajectory.png', 'run.mp4', 'view.mcap'):
         (out / name).unlink(missing_ok=True)
     cfg = graph.DemoConfig(seed=args.seed, scenario=args.scenario, task=args.task,
                            duration=args.duration, mode=args.mode, perception=perception,

@@ -111,3 +111,27 @@ def watch(port: int, topics: list[str] | None = None, want: int = 3, timeout: fl
     as it returns True."""
     return asyncio.run(_session(f'ws://127.0.0.1:{port}', topics, want, timeout,
                                 advertised_only, decode, until))
+
+
+def mcap_message_counts(path) -> dict[str, int]:
+    """Topic -> message count of an MCAP file, from its summary (Channel and Statistics
+    records), read with the format's own framing so a test needs no MCAP library."""
+    data = open(path, 'rb').read()
+    if data[:8] != b'\x89MCAP0\r\n':
+        raise ValueError(f'{path}: not an MCAP file')
+    pos, topics, counts = 8, {}, {}
+    while pos + 9 <= len(data):
+        op, length = struct.unpack_from('<BQ', data, pos)
+        body = data[pos + 9:pos + 9 + length]
+        pos += 9 + length
+        if op == 0x04:                              # Channel: id, schema id, topic, ...
+            cid, _, n = struct.unpack_from('<HHI', body)
+            topics[cid] = body[8:8 + n].decode()
+        elif op == 0x0B:                            # Statistics: ..., per-channel counts
+            n, = struct.unpack_from('<I', body, 42)
+            for off in range(46, 46 + n, 10):
+                cid, count = struct.unpack_from('<HQ', body, off)
+                counts[cid] = count
+        elif op == 0x02:                            # Footer
+            break
+    return {topics[c]: counts.get(c, 0) for c in topics}
