@@ -116,9 +116,7 @@ class LiveView(Node):
                                 p.scan_from_rows, p.range_max, p.scan_frame, p.stamped)
         self.viewers = Clients()
         if not fv.is_loopback(p.host):
-            self.get_logger().warning(
-                f'host {p.host}: the live view is open to other machines; anyone who '
-                'reaches this port sees the cameras and the robot\'s position')
+            self.get_logger().warning(fv.open_host_warning(p.host))
         try:
             self.server = fv.start_server(self.channels, p.host, p.port, self.viewers)
         except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
@@ -137,7 +135,7 @@ class LiveView(Node):
         self.poll_timer = self.create_timer(self._pace(p.max_rate_hz), self.poll, clock=steady)
         self.diagnostics = Updater(self, self.health, faults=self.faults)
         self.get_logger().info(f'live view on ws://{p.host}:{self.server.port} '
-                               '(open it in Foxglove; layout docs/foxglove/layout.json)'
+                               f'(open it in Foxglove; layout {fv.layout_path()})'
                                + (f', recording {p.mcap}' if p.mcap else ''))
 
     def _pace(self, rate: float) -> float:

@@ -54,6 +54,16 @@ def odom_to_speed(msg: Odometry) -> tuple[Stamp, float]:
     return stamp, v
 
 
+def odom_to_twist(msg: Odometry) -> tuple[Stamp, float, float]:
+    """(the header's stamp, the forward speed ``twist.twist.linear.x``, the yaw rate
+    ``twist.twist.angular.z``), both finite."""
+    stamp, v = odom_to_speed(msg)
+    w = float(msg.twist.twist.angular.z)
+    if not math.isfinite(w):
+        raise BridgeError('nan', f'odom.twist.twist.angular.z must be finite, got {w!r}')
+    return stamp, v, w
+
+
 def diagnostics_msg(name: str, level: int | bytes, message: str, values: dict[str, object],
                     header: Header, hardware_id: str = 'multicam_drive') -> DiagnosticArray:
     """A one-status DiagnosticArray; ``level`` is a DIAG_* byte or the same number as an int

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from conftest import claim_domain
 
-from helpers.foxglove_client import free_port, wait_for_port, watch
+from helpers.foxglove_client import free_port, mcap_message_counts, wait_for_port, watch
 from helpers.proc_cpu import TreeCpu
 from multicam_drive.core import live_view as lv
 from multicam_drive.core.controller import Decision
@@ -309,6 +309,11 @@ def test_demo_view_streams_to_a_foxglove_client_without_slowing_the_loop(tmp_pat
     top = msgs['/top_down'][-1][1]
     assert top.width > 200 and top.height > 200 and top.encoding == 'rgb8'
     assert len(msgs['/path'][-1][1].poses) >= 2
+    # the run's recording next to its report, with the same channels (the layout opens it)
+    recorded = mcap_message_counts(tmp_path / 'view' / 'view.mcap')
+    assert set(recorded) <= set(lv.CHANNELS), set(recorded) - set(lv.CHANNELS)
+    short = {t: recorded[t] for t in STREAMS if recorded[t] < 5}
+    assert not short, f'too few messages recorded: {short}'
     # a client watching everything costs the lock-stepped loop no step
     assert rep['control_rate_sim_hz'] >= 0.95 * rep_base['control_rate_sim_hz'], \
         (rep['control_rate_sim_hz'], rep_base['control_rate_sim_hz'])
@@ -373,3 +378,46 @@ def test_view_converts_a_recorded_bag_into_the_live_view_channels(tmp_path):
     again = subprocess.run([str(BIN / 'multicam-drive'), 'view', '--mcap', str(bag), '--out',
                             str(out)], capture_output=True, text=True, timeout=120)
     assert again.returncode == 2 and 'never overwritten' in again.stderr
+
+
+# ------------------------------------------------------------------ open hosts, busy ports
+
+def test_is_loopback():
+    from multicam_drive.tools import foxglove_view as fv
+
+    assert all(fv.is_loopback(h) for h in ('127.0.0.1', '127.3.0.9', '::1', 'localhost'))
+    assert not any(fv.is_loopback(h) for h in ('0.0.0.0', '::', '192.168.1.20', 'robot.local',
+                                                ''))
+
+
+@pytest.mark.timeout(120)
+def test_open_host_warns_and_a_busy_port_exits_2(tmp_path):
+    """The node and ``view --mcap`` both warn before serving a host other machines reach, and
+    a port already taken is one error line and exit status 2."""
+    import socket
+
+    from rclpy.serialization import serialize_message
+
+    from multicam_drive.bags.rosbag2 import write_bag
+
+    bag = tmp_path / 'bag'
+    msg = next(m for t, m in _messages() if t == 'cmd_vel')
+    write_bag(bag, [('/cmd_vel', 'geometry_msgs/msg/Twist', 10**9, serialize_message(msg))])
+    with socket.socket() as busy:
+        busy.bind(('0.0.0.0', 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        r = subprocess.run([str(BIN / 'multicam-drive'), 'view', '--mcap', str(bag), '--host',
+                            '0.0.0.0', '--port', str(port)], capture_output=True, text=True,
+                           timeout=60)
+        node = subprocess.run([str(BIN / 'live_view'), '--ros-args', '-p', 'host:=0.0.0.0',
+                               '-p', f'port:={port}'], capture_output=True, text=True,
+                              timeout=60)
+    warning = 'host 0.0.0.0: the live view is open to other machines'
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert f'warning: {warning}' in r.stderr
+    assert f'error: cannot serve on 0.0.0.0:{port}' in r.stderr
+    out = node.stdout + node.stderr
+    assert node.returncode == 2, out[-2000:]
+    assert warning in out and f'cannot serve on 0.0.0.0:{port}' in out
+    assert 'Traceback' not in out

@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import ipaddress
 import json
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import foxglove
 import numpy as np
@@ -53,7 +53,7 @@ from foxglove.messages import (
 from multicam_drive.core import live_view as lv
 from multicam_drive.core.camera import CAMERA_NAMES, CAMERA_YAWS_DEG, PinholeCamera
 from multicam_drive.core.scan import DEFAULT_RANGE_MAX_M, Scan, ScanGeometry
-from multicam_drive.msg_bridges.control import msg_to_velocity, odom_to_speed
+from multicam_drive.msg_bridges.control import msg_to_velocity, odom_to_twist
 from multicam_drive.msg_bridges.diagnostics import msg_to_statuses
 from multicam_drive.msg_bridges.image import image_to_numpy, image_to_rgb8
 from multicam_drive.msg_bridges.path import msg_to_odom_pose, msg_to_path
@@ -85,6 +85,12 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def open_host_warning(host: str) -> str:
+    """What the view says when it serves ``host``, reachable from other machines."""
+    return (f'host {host}: the live view is open to other machines; anyone who reaches this '
+            "port sees the cameras and the robot's position")
 
 
 def _stamp(ns: int) -> Timestamp:
@@ -359,10 +365,8 @@ class Feeder:
 
     def _odom(self, topic: str, msg, now_ns: int) -> None:
         pose = msg_to_odom_pose(msg)
-        _, v = odom_to_speed(msg)
+        _, v, w = odom_to_twist(msg)
         ns, frame = pose.stamp.ns, pose.stamp.frame_id
-        w = float(msg.twist.twist.angular.z) if math.isfinite(msg.twist.twist.angular.z) \
-            else 0.0
         if self.ch.wanted('/odom'):
             self.ch.json('/odom', ns, {'x': pose.x, 'y': pose.y, 'yaw': pose.yaw, 'v': v,
                                        'w': w})
@@ -420,6 +424,14 @@ def start_server(channels: ViewChannels, host: str = '127.0.0.1', port: int = 87
     queue in this process."""
     return foxglove.start_server(name=name, host=host, port=port, context=channels.context,
                                  server_listener=listener, message_backlog_size=64)
+
+
+def layout_path() -> Path:
+    """The shipped Foxglove layout (share/multicam_drive/foxglove/layout.json, or the
+    checkout's docs/foxglove/layout.json)."""
+    from multicam_drive.share import share_dir
+
+    return share_dir('foxglove') / 'layout.json'
 
 
 def message_class(dotted: str):

@@ -163,7 +163,14 @@ def _from_bag(args: argparse.Namespace) -> int:
         if args.out:
             writer = fv.open_mcap(channels, args.out)
         else:
-            server = fv.start_server(channels, args.host, args.port)
+            if not fv.is_loopback(args.host):
+                print(f'warning: {fv.open_host_warning(args.host)}', file=sys.stderr)
+            try:
+                server = fv.start_server(channels, args.host, args.port)
+            except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
+                print(f'error: cannot serve on {args.host}:{args.port}: {exc}',
+                      file=sys.stderr)
+                return 2
             print(f'view: ws://{args.host}:{server.port} (Ctrl-C stops)', file=sys.stderr)
         while True:
             wall0 = time.monotonic()
