@@ -24,12 +24,14 @@ Publishes:
   camera_info   sensor_msgs/CameraInfo of each image (topic source, once camera_info_raw
                 arrived): the image's header, K and P scaled to it (docs/rig.md)
   /diagnostics  diagnostic_msgs/DiagnosticArray  frames in / out / dropped, rejected frames
-                (topic source: dropped = gaps in the publisher's sequence numbers, i.e.
-                frames the depth-1 reader overwrote while busy; n/a under the
-                EventsExecutor, which cannot deliver message info); frames_arrived /
-                frames_skipped / lost_in_transport (drive_nodes.transport.camera_counts):
-                frames that reached the callback / were overwritten while busy / DDS
-                reported lost on the way (0 with a reliable subscription)
+                (dropped: frames overwritten before they were used, by design: a local
+                source's latest-only slot, or the topic source's depth-1 reader while the
+                node was busy, the same count as frames_skipped); topic source also
+                frames_arrived / frames_skipped / lost_in_transport
+                (drive_nodes.transport.camera_counts): frames that reached the callback /
+                were overwritten while busy (n/a under the EventsExecutor, which cannot
+                deliver message info) / DDS reported lost on the way (0 with a reliable
+                subscription; never part of dropped)
 Parameters (multicam_drive.drive_nodes.params.CAMERA_INGEST): source, transport (raw |
   compressed), width (160), height (128), crop (false), rate_hz (30), loop (false),
   frame_id (camera; may change while running).
@@ -39,8 +41,6 @@ skipped with one throttled log line per kind of fault.
 """
 from __future__ import annotations
 
-import os
-
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage, Image
@@ -49,7 +49,6 @@ from multicam_drive.core.diagnostics import ERROR, OK, WARN, Status, age_text
 from multicam_drive.core.sources import (
     CaptureThread,
     LatestSlot,
-    SequenceGaps,
     SourceError,
     open_source,
     prepare_frame,
@@ -76,9 +75,6 @@ class CameraIngest(Node):
         self.frames_in = 0
         self.frames_out = 0
         self.last_out: int | None = None
-        # topic source: frames lost between the driver and us (sequence-number gaps)
-        self.gaps = SequenceGaps()
-        self.with_info = with_info = os.environ.get('MULTICAM_DRIVE_EXECUTOR', '') != 'events'
         self.capture: CaptureThread | None = None
         self.slot: LatestSlot | None = None
         # reliable: perception's camera subscription is reliable (drive_nodes.transport)
@@ -89,13 +85,12 @@ class CameraIngest(Node):
             self.info_relay = CameraInfoRelay(self, self.width, self.height, self.crop,
                                               self.faults)
             if p.transport == 'compressed':
-                cb = self.on_compressed_info if with_info else self.on_compressed
                 # image_transport: <base topic after remapping>/compressed
                 topic = self.resolve_topic_name('image_raw') + '/compressed'
-                self.camera = CameraSubscription(self, CompressedImage, topic, cb)
+                self.camera = CameraSubscription(self, CompressedImage, topic,
+                                                 self.on_compressed)
             else:
-                cb = self.on_image_info if with_info else self.on_image
-                self.camera = CameraSubscription(self, Image, 'image_raw', cb)
+                self.camera = CameraSubscription(self, Image, 'image_raw', self.on_image)
         else:
             try:
                 source = open_source(self.source_spec, p.rate_hz, p.loop)
@@ -139,18 +134,6 @@ class CameraIngest(Node):
     def on_compressed(self, msg: CompressedImage) -> None:
         self._convert(compressed_to_rgb8, msg)
 
-    def _count_gap(self, info) -> None:
-        self.gaps.add(info.get('publication_sequence_number') if isinstance(info, dict)
-                      else None)
-
-    def on_image_info(self, msg: Image, info) -> None:
-        self._count_gap(info)
-        self.on_image(msg)
-
-    def on_compressed_info(self, msg: CompressedImage, info) -> None:
-        self._count_gap(info)
-        self.on_compressed(msg)
-
     def publish_latest(self) -> None:
         item = self.slot.take()
         if item is None:
@@ -168,13 +151,14 @@ class CameraIngest(Node):
             level, text = ERROR, 'no frames'
         else:
             level, text = OK, 'publishing'
+        # one count of the frames overwritten before use: the slot's, or the camera
+        # subscription's (lost frames are its lost_in_transport, not dropped)
+        counts = {} if self.camera is None else camera_counts([self.camera])
         return Status(level, text, {
             'source': self.source_spec, 'frames_in': self.frames_in,
             'frames_out': self.frames_out,
-            'dropped': self.slot.dropped if self.slot is not None else (
-                self.gaps.missed if self.with_info else 'n/a (events executor)'),
-            **({} if self.camera is None else camera_counts([self.camera])),
-            'last_frame_age_s': age_text(age)})
+            'dropped': self.slot.dropped if self.slot is not None else counts['frames_skipped'],
+            **counts, 'last_frame_age_s': age_text(age)})
 
     def destroy_node(self):
         if self.capture is not None:

@@ -53,6 +53,18 @@ class Probe:
         node.create_subscription(DiagnosticArray, '/diagnostics', lambda m, info:
                                  self.diag.append((m, info['source_timestamp'])), DIAGNOSTICS_QOS)
 
+    def status(self, name: str, after_ns: int, timeout: float = 5.0) -> dict[str, str]:
+        """The values of the first status ``name`` sent after ``after_ns`` (time.time() ns)."""
+        def find():
+            for arr, sent_ns in self.diag:
+                for st in arr.status:
+                    if st.name == name and sent_ns > after_ns:
+                        return {kv.key: kv.value for kv in st.values}
+            return None
+
+        assert spin_until(self.node, lambda: find() is not None, timeout), name
+        return find()
+
     def by_stamp(self, topic: str, stamp: int):
         return next((m for _, m in self.got[topic] if stamp_of(m) == stamp), None)
 
@@ -219,10 +231,15 @@ def test_folder_diagnostics_count_frames(graph):
 
 def test_flood_does_not_build_a_queue(graph):
     """640x480 bgr8 as fast as the test can publish for 3 s: the latency of what comes out
-    (receive time - source stamp) stays bounded instead of growing with a backlog."""
+    (receive time - source stamp) stays bounded instead of growing with a backlog. The
+    flooded frames are counted once each in /diagnostics: reached the callback (frames_in =
+    frames_arrived), overwritten while busy (dropped = frames_skipped) or lost on the way
+    (lost_in_transport: the test's publisher is best effort), never more than were sent."""
     probe, _ = graph
     got = probe.got['/raw/image']
     got.clear()
+    probe.diag.clear()
+    before = probe.status('/raw/camera_ingest', time.time_ns())
     # a shallow probe subscription so the probe's own queue does not count
     lat: list[tuple[float, float]] = []
     probe.node.create_subscription(
@@ -244,6 +261,19 @@ def test_flood_does_not_build_a_queue(graph):
     finally:
         executor.remove_node(probe.node)
     spin_until(probe.node, lambda: False, 0.5)
+    # a status sent once every flooded frame is in (1 Hz: within about a second)
+    after = probe.status('/raw/camera_ingest', time.time_ns() + 200_000_000)
+    delta = {k: int(after[k]) - int(before[k]) for k in
+             ('frames_in', 'frames_arrived', 'dropped', 'frames_skipped', 'lost_in_transport')}
+    assert delta['frames_in'] == delta['frames_arrived'] >= 5, (delta, sent)
+    assert delta['dropped'] == delta['frames_skipped'], delta
+    # a lost frame is a gap in the sequence numbers too: counted in dropped as well it
+    # would be counted twice, and the sum would pass what was sent by thousands (a flood
+    # loses about as many 900 KB frames as it delivers). The slack: a copy that an earlier
+    # test's publish_until resent after the one the node answered, lost after the node's
+    # last receipt, has its loss counted before the flood and its gap in it
+    assert delta['frames_arrived'] + delta['dropped'] + delta['lost_in_transport'] <= (
+        sent + 5), (delta, sent)
     late = [d for t, d in lat if t - t0 > 1.5]
     assert len(late) >= 5, (sent, len(lat))
     # a backlog makes the latency grow through the flood (a depth-1000 reader: up to ~1 s,
