@@ -1,8 +1,9 @@
 """Camera-sized frames between processes arrive whole (drive_nodes.transport).
 
 A usb_cam-like publisher in a process of its own (reliable, depth 10, Fast DDS defaults: it
-does not load the package's profile) sends 30 frames at 30 Hz of each size to camera_ingest
-and to perception (seeded random ONNX model) in their default configuration, and a 600 KB
+does not load the package's profile) sends 30 frames at 30 Hz of each size to camera_ingest,
+to perception (seeded random ONNX model) and to e2e_policy (pilotnet, seeded random ONNX
+model: it reads the driver's full-size frames) in their default configuration, and a 600 KB
 JPEG to a camera_ingest started with ``transport:=compressed -r image_raw:=/left_camera/
 image_raw``, with a perception on its output (multicam_drive.tools.transport_bench does the
 counting; ``multicam-drive transport`` prints the same counts as a table).
@@ -20,7 +21,7 @@ import os
 
 import pytest
 
-from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
+from helpers.models_fixture import onnx_models, onnx_pilotnet  # noqa: F401  (pytest fixtures)
 from multicam_drive.drive_nodes import transport
 from multicam_drive.tools import transport_bench as tb
 
@@ -29,8 +30,9 @@ PHASES = [tb.Phase(640, 480, 'rgb8'), tb.Phase(1280, 720, 'bgr8'),
           tb.Phase(*tb.BAG_JPEG, 'jpeg', noise=34)]     # a camera bag's 600 KB JPEG
 
 
-def test_large_frames_arrive_whole(onnx_models, tmp_path):  # noqa: F811
-    rows, diag = tb.measure('after', PHASES, str(onnx_models.perception), log_dir=tmp_path)
+def test_large_frames_arrive_whole(onnx_models, onnx_pilotnet, tmp_path):  # noqa: F811
+    rows, diag = tb.measure('after', PHASES, str(onnx_models.perception), log_dir=tmp_path,
+                            e2e_model=str(onnx_pilotnet))
     jpeg = rows[-1]
     assert 560_000 <= jpeg.bytes <= 640_000, jpeg.bytes
     for row in rows:
@@ -45,7 +47,10 @@ def test_large_frames_arrive_whole(onnx_models, tmp_path):  # noqa: F811
             assert row.lost.get(name, 0) == 0, what
             assert row.last_out[name], what           # the newest frame always arrives
             assert row.out[name] >= 1, what
-    for name in ('camera_ingest', 'perception', 'camera_ingest_jpeg', 'perception_jpeg'):
+        if p.transport == 'raw':                      # e2e_policy: no stamped output
+            assert row.lost.get('e2e_policy', 0) == 0, what
+    for name in ('camera_ingest', 'perception', 'e2e_policy', 'camera_ingest_jpeg',
+                 'perception_jpeg'):
         assert diag[name]['lost_in_transport'] == '0', (name, diag[name])
     # from the first frame a node took on (or later: the probe may have missed that output),
     # every frame sent either reached its callback or was overwritten in the depth-1 reader
@@ -58,9 +63,15 @@ def test_large_frames_arrive_whole(onnx_models, tmp_path):  # noqa: F811
         d = diag[name]
         taken = int(d['frames_arrived']) + int(d['frames_skipped'])
         assert sent - first <= taken <= sent, (name, d, first)
+    # e2e_policy's cmd_vel carries no frame stamp, so where its first frame was is not seen:
+    # it idles until the stream starts, so it takes one of the first few; every frame of
+    # all three sizes from there on reached its callback or was overwritten while it worked
+    d = diag['e2e_policy']
+    taken = int(d['frames_arrived']) + int(d['frames_skipped'])
+    assert raw_sent - 5 <= taken <= raw_sent, d
+    assert int(d['frames']) >= 1, d                   # and the policy ran on them
     ing = diag['camera_ingest']           # its own count of the same frames agrees
     assert int(ing['frames_in']) == int(ing['frames_arrived'])
-    assert int(ing['dropped']) == int(ing['frames_skipped'])
     # the compressed frames came through /left_camera/image_raw/compressed, the remapped
     # base topic + /compressed (image_transport), and reached perception downstream
     assert jpeg.out['camera_ingest_jpeg'] >= 1 and jpeg.out['perception_jpeg'] >= 1

@@ -8,16 +8,19 @@ frames at ``--hz`` for each frame size x encoding (raw ``sensor_msgs/Image``) an
 as JPEG (``sensor_msgs/CompressedImage``), plus a 1280x960 JPEG of about 600 KB (a camera
 bag's frame). The readers, each a separate process started as ``ros2 run`` would:
 
-* ``camera_ingest`` on the raw topic (``/bench/image_raw``) and ``perception`` on the same
-  raw topic (``-r image:=/bench/image_raw``);
+* ``camera_ingest`` on the raw topic (``/bench/image_raw``), ``perception`` on the same
+  raw topic (``-r image:=/bench/image_raw``) and ``e2e_policy`` (pilotnet, which reads the
+  driver's full-size centre camera: ``-r center/image_raw:=/bench/image_raw``);
 * ``camera_ingest`` with ``transport:=compressed`` and ``-r image_raw:=/left_camera/image_raw``
   (so it reads ``/left_camera/image_raw/compressed``, image_transport's convention) and a
   ``perception`` on its output.
 
 Printed per row: frames sent, frames out of each camera_ingest and perception (counted by
-stamp from their outputs), the frames each skipped because it was busy when they arrived
-(``frames_skipped``: depth 1, newest frame only, by design) and the frames DDS reported
-lost on the way into each (``lost_in_transport``), both from their /diagnostics.
+stamp from their outputs), the frames that reached e2e_policy's callback (its cmd_vel
+carries no frame stamp, so its own ``frames_arrived`` counts them), the frames each skipped
+because it was busy when they arrived (``frames_skipped``: depth 1, newest frame only, by
+design) and the frames DDS reported lost on the way into each (``lost_in_transport``), all
+from their /diagnostics.
 
 Configurations (``--configs``): ``before`` = the old settings: best-effort camera
 subscriptions (through the standard ``qos_overrides`` parameters), no profile anywhere
@@ -56,6 +59,9 @@ JPEG_TOPIC = JPEG_BASE + '/compressed'
 BAG_JPEG = (1280, 960)
 PHASE_GAP_S = 1.5
 CONFIGS = ('before', 'after', 'profile', 'both')
+#: the readers of the driver's raw topic, in the table's order
+RAW_READERS = ('camera_ingest', 'perception', 'e2e_policy')
+JPEG_READERS = ('camera_ingest_jpeg', 'perception_jpeg')
 
 
 @dataclass(frozen=True)
@@ -171,17 +177,21 @@ class Row:
     lost: dict[str, int] = field(default_factory=dict)
     #: frames the node's depth-1 reader overwrote while it was busy (by design)
     skipped: dict[str, int] = field(default_factory=dict)
+    #: frames that reached the node's callback (its frames_arrived)
+    arrived: dict[str, int] = field(default_factory=dict)
     #: whether the phase's last frame came out (a reliable depth-1 reader always gets it)
     last_out: dict[str, bool] = field(default_factory=dict)
     #: the index of the phase's first frame that came out (None: none did)
     first_out: dict[str, int | None] = field(default_factory=dict)
 
 
-def node_commands(config: str, model: str) -> dict[str, list[str]]:
-    """The four reader processes: name -> argv."""
+def node_commands(config: str, model: str, e2e_model: str = '') -> dict[str, list[str]]:
+    """The reader processes: name -> argv (``model``: perception's ONNX file, ``e2e_model``
+    e2e_policy's pilotnet one; empty: the shipped one)."""
     py = [sys.executable, '-m']
     before = config in ('before', 'profile')
     model_arg = ['-p', f'model:={model}'] if model else []
+    e2e_model_arg = ['-p', f'model:={e2e_model}'] if e2e_model else []
 
     def best_effort(topic: str) -> list[str]:
         return (['-p', f'qos_overrides.{topic}.subscription.reliability:=best_effort']
@@ -193,6 +203,10 @@ def node_commands(config: str, model: str) -> dict[str, list[str]]:
         'perception': py + ['multicam_drive.drive_nodes.perception', '--ros-args',
                             '-r', '__ns:=/benchp', '-r', f'image:={RAW_TOPIC}',
                             *model_arg, *best_effort(RAW_TOPIC)],
+        'e2e_policy': py + ['multicam_drive.drive_nodes.e2e_policy', '--ros-args',
+                            '-r', '__ns:=/benche', '-r', f'center/image_raw:={RAW_TOPIC}',
+                            '-p', 'policy:=pilotnet', *e2e_model_arg,
+                            *best_effort(RAW_TOPIC)],
         'camera_ingest_jpeg': py + ['multicam_drive.drive_nodes.camera_ingest', '--ros-args',
                                     '-r', '__ns:=/benchz', '-r', f'image_raw:={JPEG_BASE}',
                                     '-p', 'transport:=compressed', *best_effort(JPEG_TOPIC)],
@@ -202,9 +216,11 @@ def node_commands(config: str, model: str) -> dict[str, list[str]]:
     }
 
 
-#: reader name -> (output topic, its type, the /diagnostics status name)
+#: reader name -> (output topic, its type, the /diagnostics status name); e2e_policy's
+#: cmd_vel carries no frame stamp (None: counted from its /diagnostics only)
 OUTPUTS = {'camera_ingest': ('/bench/image', 'Image', '/bench/camera_ingest'),
            'perception': ('/benchp/bottom_pixels', 'Image', '/benchp/perception'),
+           'e2e_policy': (None, None, '/benche/e2e_policy'),
            'camera_ingest_jpeg': ('/benchz/image', 'Image', '/benchz/camera_ingest'),
            'perception_jpeg': ('/benchz/bottom_pixels', 'Image', '/benchz/perception')}
 
@@ -257,6 +273,8 @@ class _Probe:
         self.subs = {}
         for name in readers:
             topic = OUTPUTS[name][0]
+            if topic is None:
+                continue
             self.subs[name] = self.node.create_subscription(
                 Image, topic, lambda m, n=name: self.stamps[n].add(
                     m.header.stamp.sec * NS + m.header.stamp.nanosec), deep)
@@ -276,7 +294,9 @@ class _Probe:
             self.executor.spin_once(timeout_sec=min(left, 0.05))
 
     def matched(self) -> bool:
-        return all(s.get_publisher_count() > 0 for s in self.subs.values())
+        """Every output matched, and a /diagnostics status from each reader without one."""
+        return (all(s.get_publisher_count() > 0 for s in self.subs.values())
+                and all(OUTPUTS[n][2] in self.diag for n in self.stamps if n not in self.subs))
 
     def count(self, name: str, key: str) -> int | None:
         """A counter from reader ``name``'s latest /diagnostics (None: not reported)."""
@@ -299,10 +319,12 @@ def _reader_lines(stream, q: queue.Queue) -> None:
 
 def measure(config: str, phases: list[Phase], model: str, start_timeout: float = 60.0,
             log_dir: Path | None = None, publisher_reliability: str = 'reliable',
-            readers: tuple[str, ...] = tuple(OUTPUTS)
+            readers: tuple[str, ...] = tuple(OUTPUTS), e2e_model: str = ''
             ) -> tuple[list[Row], dict[str, dict[str, str]]]:
     """Start ``readers`` (names of :data:`OUTPUTS`) with ``config``, run the publisher
-    through ``phases``, count. Returns the rows and each reader's last /diagnostics values."""
+    through ``phases``, count. Returns the rows and each reader's last /diagnostics values.
+    ``Row.out`` of e2e_policy is the frames that reached its callback (``frames_arrived``);
+    its ``last_out`` and ``first_out`` are not known (no stamped output)."""
     from multicam_drive import graph
 
     env = reader_env(config)
@@ -314,7 +336,7 @@ def measure(config: str, phases: list[Phase], model: str, start_timeout: float =
     try:
         os.environ['ROS_DOMAIN_ID'] = domain
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
-        for name, argv in node_commands(config, model).items():
+        for name, argv in node_commands(config, model, e2e_model).items():
             if name not in readers:
                 continue
             log = open(log_dir / f'{config}_{name}.log', 'w')  # noqa: SIM115 - closed by exit
@@ -335,7 +357,7 @@ def measure(config: str, phases: list[Phase], model: str, start_timeout: float =
         pub_env['ROS_DOMAIN_ID'] = domain
         spec = json.dumps({'phases': [asdict(p) for p in phases],
                            'readers': {
-                               RAW_TOPIC: len({'camera_ingest', 'perception'} & set(readers)),
+                               RAW_TOPIC: len(set(RAW_READERS) & set(readers)),
                                JPEG_TOPIC: int('camera_ingest_jpeg' in readers)},
                            'reliability': publisher_reliability})
         pub = subprocess.Popen([sys.executable, '-m', 'multicam_drive.tools.transport_bench',
@@ -344,7 +366,8 @@ def measure(config: str, phases: list[Phase], model: str, start_timeout: float =
         lines: queue.Queue = queue.Queue()
         threading.Thread(target=_reader_lines, args=(pub.stdout, lines), daemon=True).start()
         rows = [Row(p) for p in phases]
-        counters = {'lost': 'lost_in_transport', 'skipped': 'frames_skipped'}
+        counters = {'lost': 'lost_in_transport', 'skipped': 'frames_skipped',
+                    'arrived': 'frames_arrived'}
         last = {(name, c): 0 for name in readers for c in counters}
         pending: list[tuple[float, int]] = []
         timeout = time.monotonic() + start_timeout + sum(
@@ -380,6 +403,9 @@ def measure(config: str, phases: list[Phase], model: str, start_timeout: float =
         for k, row in enumerate(rows):
             lo, hi = stamp_of(k, 0), stamp_of(k, row.phase.frames)
             for name in readers:
+                if name not in probe.subs:
+                    row.out[name] = row.arrived.get(name, 0)
+                    continue
                 got = [s - lo for s in probe.stamps[name] if lo <= s < hi]
                 row.out[name] = len(got)
                 row.last_out[name] = hi - 1 - lo in got
@@ -404,12 +430,15 @@ def measure(config: str, phases: list[Phase], model: str, start_timeout: float =
 
 
 def _reader_columns(row: Row) -> list[str]:
-    if row.phase.transport == 'raw':
-        names = ('camera_ingest', 'perception')
-    else:
-        names = ('camera_ingest_jpeg', 'perception_jpeg')
-    return [f'{row.out.get(n, 0)}' for n in names] + [
-        '/'.join(str(getattr(row, a).get(n, '?')) for n in names) for a in ('skipped', 'lost')]
+    """camera_ingest, perception, e2e_policy (``-`` for JPEG rows: it reads raw frames), then
+    skipped and lost as ingest/perc./e2e."""
+    names = RAW_READERS if row.phase.transport == 'raw' else JPEG_READERS + ('',)
+
+    def cell(values: dict, n: str) -> str:
+        return str(values.get(n, '?')) if n else '-'
+
+    return [cell(row.out, n) for n in names] + [
+        '/'.join(cell(getattr(row, a), n) for n in names) for a in ('skipped', 'lost')]
 
 
 def format_table(results: dict[str, list[Row]]) -> str:
@@ -417,8 +446,8 @@ def format_table(results: dict[str, list[Row]]) -> str:
     configs = list(results)
     head = ['frame', 'encoding', 'transport', 'KB', 'sent']
     for c in configs:
-        head += [f'{c}: camera_ingest', f'{c}: perception', f'{c}: skipped (ingest/perc.)',
-                 f'{c}: lost (ingest/perc.)']
+        head += [f'{c}: camera_ingest', f'{c}: perception', f'{c}: e2e_policy (arrived)',
+                 f'{c}: skipped (ingest/perc./e2e)', f'{c}: lost (ingest/perc./e2e)']
     lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
     for k, row in enumerate(results[configs[0]]):
         p = row.phase
@@ -442,6 +471,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--hz', type=float, default=30.0, help='publish rate')
     parser.add_argument('--model', default='', help='perception ONNX file (default: the '
                         'shipped one)')
+    parser.add_argument('--e2e-model', default='', help="e2e_policy's pilotnet ONNX file "
+                        '(default: the shipped one)')
     parser.add_argument('--json', default=None, help='also write the counts here')
 
 
@@ -461,7 +492,7 @@ def run(args: argparse.Namespace) -> int:
     results = {}
     try:
         for c in configs:
-            results[c] = measure(c, phases, args.model)[0]
+            results[c] = measure(c, phases, args.model, e2e_model=args.e2e_model)[0]
     except graph.StartError as exc:
         print(f'multicam-drive transport: error: {exc}', file=sys.stderr)
         return 1
@@ -469,7 +500,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(
             {c: [{**asdict(r.phase), 'sent': r.sent, 'bytes': r.bytes, 'out': r.out,
-                  'skipped': r.skipped, 'lost': r.lost} for r in rows]
+                  'skipped': r.skipped, 'lost': r.lost, 'arrived': r.arrived}
+                 for r in rows]
              for c, rows in results.items()}, indent=1))
     return 0
 

@@ -12,6 +12,8 @@ Use in a test module::
 
     def test_x(onnx_models):
         onnx_models.perception, onnx_models.mapnet   # paths
+
+and ``onnx_pilotnet`` (import it the same way) for a seeded random PilotNet e2e policy.
 """
 from __future__ import annotations
 
@@ -62,3 +64,25 @@ def onnx_models(tmp_path_factory) -> Models:
     if 'models' not in _CACHE:
         _CACHE['models'] = export_random_models(tmp_path_factory.mktemp('onnx_models'))
     return _CACHE['models']
+
+
+def export_random_policy(folder: Path, policy: str = 'pilotnet', seed: int = SEED) -> Path:
+    """Export a seeded random e2e ``policy`` network (``multicam_drive.models.baselines``) to
+    ``folder/e2e_<policy>.onnx`` with the package's own e2e export (its metadata included)."""
+    import torch
+
+    from multicam_drive.models.baselines import build_policy
+    from multicam_drive.models.export import export_policy
+
+    torch.manual_seed(seed)
+    path = folder / f'e2e_{policy}.onnx'
+    export_policy(build_policy(policy), path, {'random_init_seed': str(seed)}, seed=seed)
+    return path
+
+
+@pytest.fixture(scope='session')
+def onnx_pilotnet(tmp_path_factory) -> Path:
+    """A seeded random PilotNet ONNX file, exported once per session."""
+    if 'pilotnet' not in _CACHE:
+        _CACHE['pilotnet'] = export_random_policy(tmp_path_factory.mktemp('onnx_e2e'))
+    return _CACHE['pilotnet']
