@@ -11,10 +11,9 @@ import pytest
 from conftest import BIN, NodeProcess, matched, publish_until, spin_until
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image
 
-from multicam_drive.drive_nodes.qos import DIAGNOSTICS_QOS, SENSOR_QOS
+from multicam_drive.drive_nodes.qos import DIAGNOSTICS_QOS, SENSOR_QOS, VIEW_QOS
 from multicam_drive.msg_bridges.image import (
     compressed_to_rgb8,
     image_to_numpy,
@@ -26,8 +25,7 @@ from multicam_drive.msg_bridges.results import make_header
 pytestmark = pytest.mark.timeout(240)
 NS = 1_000_000_000
 W, H = 160, 128
-LATEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                    reliability=ReliabilityPolicy.BEST_EFFORT)
+LATEST = VIEW_QOS    # the newest frame only, best effort: a reader that never queues
 
 
 def stamp_of(msg) -> int:
