@@ -317,8 +317,9 @@ LIVE_VIEW = table(
     Param('port', 8765, 'WebSocket port (0: any free port, logged)', 0, 65535),
     Param('image_height', 128, 'height H of the model input the bottom-pixel rows refer to',
           8, 4096),
-    Param('max_rate_hz', 15.0, 'frames per image / scan / map channel and wall second; '
-          'newer ones are dropped in between (0: every frame)', 0.0, 1000.0, dynamic=True),
+    Param('max_rate_hz', 15.0, 'messages per channel and wall second (the newest one; '
+          'every /diagnostics and event message); others are dropped in between (0: read '
+          'every 10 ms)', 0.0, 1000.0, dynamic=True),
     Param('scan_from_rows', False, 'draw the scans from the bottom pixels (a graph without '
           'perception: the oracle simulator) instead of reading <cam>/scan'),
     Param('range_max', DEFAULT_RANGE_MAX_M, 'scan_from_rows: farthest range (m)', 0.1,

@@ -182,6 +182,8 @@ def _count(node, topic: str) -> int:
 def test_node_subscribes_only_while_a_client_watches(tmp_path):
     import rclpy
 
+    from multicam_drive.tools import foxglove_view as fv
+
     port = free_port()
     proc = subprocess.Popen([str(BIN / 'live_view'), '--ros-args', '-p', f'port:={port}'],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -229,6 +231,7 @@ def test_node_subscribes_only_while_a_client_watches(tmp_path):
         out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 0, out[-2000:]
     assert f'ws://127.0.0.1:{port}' in out
+    assert f'layout {fv.layout_path()}' in out and fv.layout_path().is_file()
 
 
 # ------------------------------------------------------------------ demo --view
@@ -245,8 +248,9 @@ def _demo(out: Path, *extra: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
 
 
-# The live view's share of the graph's CPU with a client on every stream (docs/live_view.md:
-# measured 0.13 to 0.14 on the 2-core development machine)
+# The live view's share of the demo's CPU seconds with a client on every stream and the
+# run's view.mcap recording (docs/live_view.md: 0.11 to 0.17 in 8 s runs on the 2-core
+# development machine)
 VIEW_CPU_SHARE = 0.20
 STREAMS = ['/left/image', '/center/image', '/right/image', '/center/annotations',
            '/left/scan', '/center/scan', '/right/scan', '/indicators', '/decision',

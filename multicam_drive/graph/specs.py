@@ -132,6 +132,7 @@ class DemoConfig:
     view: bool = False                  # add the live_view process (Foxglove WebSocket)
     view_host: str = '127.0.0.1'
     view_port: int = 8765
+    view_mcap: bool = True              # the live view records <out_dir>/view.mcap
 
 def sim_time_nodes(specs: list[NodeSpec]) -> int:
     """How many of ``specs`` run on sim time, i.e. read /clock."""
@@ -186,7 +187,8 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
         # the run's channels in an MCAP file next to its report: it opens in the same layout
         specs.append(live_view_spec(cfg.view_host, cfg.view_port, sim=True,
                                     gt_remaps=gt_remaps if oracle else None,
-                                    mcap=str(Path(cfg.out_dir) / 'view.mcap')))
+                                    mcap=str(Path(cfg.out_dir) / 'view.mcap')
+                                    if cfg.view_mcap else ''))
     # the simulator is the clock source: its own timers run on wall time
     specs.append(NodeSpec('sim_vehicle', 'sim_vehicle', '', {
         'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,

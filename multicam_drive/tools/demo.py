@@ -69,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='video: keep every n-th simulation step (default 2)')
     parser.add_argument('--json', action='store_true', help='print report.json to stdout')
     add_view_arguments(parser, 'the run')
+    parser.add_argument('--no-view-mcap', action='store_true', help='with --view: do not '
+                        'record OUT/view.mcap (then the view converts nothing while no '
+                        'client watches)')
 
 
 def parse_params(items: list[str]) -> dict[str, dict]:
@@ -174,7 +177,8 @@ def run(args: argparse.Namespace) -> int:
                            frame_stride=args.frame_stride, video=not args.no_video,
                            params_file=params_file, extra_params=extra,
                            route_source=args.route_source, view=args.view,
-                           view_host=args.view_host, view_port=args.view_port)
+                           view_host=args.view_host, view_port=args.view_port,
+                           view_mcap=not args.no_view_mcap)
     try:
         specs = graph.sim_graph(cfg)
     except ValueError as exc:

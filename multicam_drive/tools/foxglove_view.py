@@ -97,8 +97,16 @@ def _stamp(ns: int) -> Timestamp:
     return Timestamp(sec=int(ns // NS), nsec=int(ns % NS))
 
 
+_COLORS: dict[tuple, Color] = {}
+
+
 def _color(c) -> Color:
-    return Color(r=c[0], g=c[1], b=c[2], a=c[3])
+    """Foxglove's Color of an RGBA tuple, made once per colour (the line has one per column,
+    15 times a second per camera)."""
+    color = _COLORS.get(c)
+    if color is None:
+        color = _COLORS[c] = Color(r=c[0], g=c[1], b=c[2], a=c[3])
+    return color
 
 
 class ViewChannels:
