@@ -46,7 +46,7 @@ from multicam_drive.drive_nodes.qos import (
 )
 
 try:    # foxglove-sdk is pip-only (no rosdep key): say so in one line instead of a traceback
-    from multicam_drive.tools import foxglove_view as fv
+    from multicam_drive.view import foxglove as fv
 except ModuleNotFoundError as exc:
     if exc.name != 'foxglove':
         raise

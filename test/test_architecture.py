@@ -24,7 +24,7 @@ THIRD_PARTY_BANNED_IN_CORE = ('rclpy', 'torch', 'onnxruntime', 'openvino', 'mujo
                               'rosgraph_msgs', 'foxglove')
 OUTER_LAYERS = ('multicam_drive.drive_nodes', 'multicam_drive.msg_bridges',
                 'multicam_drive.models', 'multicam_drive.graph', 'multicam_drive.tools',
-                'multicam_drive.sim', 'multicam_drive.bags')
+                'multicam_drive.sim', 'multicam_drive.bags', 'multicam_drive.view')
 
 
 def _modules() -> dict[str, Path]:
@@ -162,6 +162,14 @@ def test_only_nodes_import_node_modules():
     assert {m: n for m, n in node_code.items() if n} == {}
     assert 'multicam_drive.drive_nodes.params' in internal
     assert 'rclpy' not in external['multicam_drive.drive_nodes.params']
+
+
+def test_nodes_never_import_the_command_line():
+    internal, _ = _graph()
+    bad = {m: sorted(i for i in imps if i.startswith('multicam_drive.tools'))
+           for m, imps in internal.items() if m.startswith('multicam_drive.drive_nodes')}
+    assert {m: b for m, b in bad.items() if b} == {}
+    assert 'multicam_drive.view.foxglove' in internal['multicam_drive.drive_nodes.live_view']
 
 
 def test_layer_graph_has_the_core_at_the_bottom():

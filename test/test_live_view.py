@@ -147,7 +147,7 @@ def _messages():
 def test_feeder_converts_nothing_without_a_sink_and_everything_into_an_mcap(tmp_path):
     import foxglove
 
-    from multicam_drive.tools import foxglove_view as fv
+    from multicam_drive.view import foxglove as fv
 
     channels = fv.ViewChannels(foxglove.Context())
     feeder = fv.Feeder(channels, 128, max_rate_hz=0.0, scan_from_rows=True)
@@ -182,7 +182,7 @@ def _count(node, topic: str) -> int:
 def test_node_subscribes_only_while_a_client_watches(tmp_path):
     import rclpy
 
-    from multicam_drive.tools import foxglove_view as fv
+    from multicam_drive.view import foxglove as fv
 
     port = free_port()
     proc = subprocess.Popen([str(BIN / 'live_view'), '--ros-args', '-p', f'port:={port}'],
@@ -387,7 +387,7 @@ def test_view_converts_a_recorded_bag_into_the_live_view_channels(tmp_path):
 # ------------------------------------------------------------------ open hosts, busy ports
 
 def test_is_loopback():
-    from multicam_drive.tools import foxglove_view as fv
+    from multicam_drive.view import foxglove as fv
 
     assert all(fv.is_loopback(h) for h in ('127.0.0.1', '127.3.0.9', '::1', 'localhost'))
     assert not any(fv.is_loopback(h) for h in ('0.0.0.0', '::', '192.168.1.20', 'robot.local',

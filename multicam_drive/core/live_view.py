@@ -3,7 +3,7 @@ bottom-pixel line as image-annotation points, the head outputs and the decision 
 plottable numbers, the driven path, and the per-channel frame limiter.
 
 The SDK-facing packing (Foxglove schemas, the WebSocket server, MCAP files) is in
-:mod:`multicam_drive.tools.foxglove_view`; the node (``drive_nodes/live_view.py``) only feeds
+:mod:`multicam_drive.view.foxglove`; the node (``drive_nodes/live_view.py``) only feeds
 decoded messages in. Keeping the content here lets the recorded-bag converter
 (``multicam-drive view --mcap``) and the live node draw exactly the same things.
 """

@@ -125,7 +125,7 @@ def _from_bag(args: argparse.Namespace) -> int:
 
     from multicam_drive.bags.rosbag2 import BagError, open_reader, parse_remaps
     from multicam_drive.msg_bridges import BridgeError
-    from multicam_drive.tools import foxglove_view as fv
+    from multicam_drive.view import foxglove as fv
 
     try:
         remaps = parse_remaps(args.remap)
