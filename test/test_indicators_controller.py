@@ -250,6 +250,33 @@ def test_shaper_limits_rate_and_magnitude():
     assert sh.shape(0.0, 0.0, 0.25)[0] == pytest.approx(0.5)
 
 
+
+NS = 1_000_000_000
+
+
+def test_limits_step_over_the_frames_time_when_the_clock_lags():
+    """Under sim time a frame can arrive before the /clock message of its own step: the node
+    clock has not moved, the frame stamps say 50 ms passed. The command moves as far as 50 ms
+    allow (not a zero step), and never more than ``timeout`` of frame time."""
+    params = ShaperParams(max_accel=1.0, max_decel=2.0, max_yaw_accel=6.0)
+    sup = DriveSupervisor(params, timeout=0.5, enabled=True)
+    ref = CommandShaper(params)
+    d = _free(0.2)
+    sup.set_decision(d, 10.0, stamp=10 * NS)
+    assert sup.tick(10.0, fresh_input=True)[:2] == pytest.approx(ref.shape(1.0, 0.3, 0.0))
+    sup.set_decision(d, 10.0, stamp=10 * NS + NS // 20)          # the clock still reads 10.0
+    v, w, _ = sup.tick(10.0, fresh_input=True)
+    assert (v, w) == pytest.approx(ref.shape(1.0, 0.3, 0.05)) and v == pytest.approx(0.05)
+    sup.set_decision(d, 10.1, stamp=10 * NS + NS // 10)          # the clock caught up: 0.1 s
+    assert sup.tick(10.1, fresh_input=True)[0] == pytest.approx(0.15)
+    sup.set_decision(d, 10.1, stamp=40 * NS)                      # a far jump: <= timeout
+    assert sup.tick(10.1, fresh_input=True)[0] == pytest.approx(0.15 + 0.25)  # shaper's cap
+    sup.set_enabled(False)
+    sup.tick(10.2)
+    sup.set_enabled(True)
+    sup.set_decision(d, 10.2, stamp=41 * NS)       # after a stop the ramp starts from rest
+    assert sup.tick(10.2, fresh_input=True)[0] == pytest.approx(0.0)
+
 def _ind(**kw):
     ind, _ = step(rows(FREE), rows(FREE), rows(FREE), **kw)
     return ind

@@ -191,12 +191,13 @@ class DriveSupervisor:
         self._stamp: int | None = None
         self._rx: float | None = None
         self._last_t: float | None = None
+        self._shaped_stamp: int | None = None   # the frame stamp of the last shaped command
 
     def _clock(self, now: float) -> None:
         if self._last_t is not None and now < self._last_t:
             self.decision = None
             self._rx = self._stamp = None
-            self._last_t = None
+            self._last_t = self._shaped_stamp = None
             self.shaper.reset()
 
     def _take(self, now: float, stamp: int | None) -> None:
@@ -212,11 +213,13 @@ class DriveSupervisor:
         self.estopped = bool(active)
         if self.estopped:
             self.shaper.reset()
+            self._shaped_stamp = None
 
     def set_enabled(self, enabled: bool) -> None:
         self.enabled = bool(enabled)
         if not self.enabled:
             self.shaper.reset()
+            self._shaped_stamp = None
 
     def stale(self, now: float) -> bool:
         if self._rx is None or not 0.0 <= now - self._rx <= self.timeout:
@@ -239,10 +242,22 @@ class DriveSupervisor:
         dt = 0.0 if self._last_t is None else now - self._last_t
         self._last_t = now
         if state == 'driving':
-            v, w = self.shaper.shape(*self._target(), dt)
+            v, w = self.shaper.shape(*self._target(), max(dt, self._frame_dt()))
+            self._shaped_stamp = self._stamp
             return v, w, state
         self.shaper.reset()
+        self._shaped_stamp = None
         return 0.0, 0.0, state
+
+    def _frame_dt(self) -> float:
+        """The time between the frames of this command and the last one (s), at most
+        ``timeout``. The limits step over the longer of this and the node clock's step: a
+        frame can arrive before the clock message of its own time step (sim time: /clock and
+        the results travel on different topics), and its command must then move as far as the
+        frames say time went on, not stand still for a zero clock step."""
+        if self._stamp is None or self._shaped_stamp is None:
+            return 0.0
+        return min(max(0.0, (self._stamp - self._shaped_stamp) * 1e-9), self.timeout)
 
     def tick(self, now: float, fresh_input: bool = False) -> tuple[float, float, str] | None:
         """What to send at ``now``: (v, w, state), or None to stay silent. ``fresh_input``:
