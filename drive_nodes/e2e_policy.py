@@ -117,7 +117,7 @@ class E2EPolicy(SupervisedDriver):
         share cmd_vel (unless zero_while_disabled)."""
         self.sup.shaper.reset()
         self.law.reset()
-        if (self.sup.enabled and not self.sup.estopped) or self.sup.zero_while_disabled:
+        if self.sup.zeros_allowed():
             self.send(0.0, 0.0)
 
     # -------------------------------------------------------------- one frame

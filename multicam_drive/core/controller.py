@@ -238,7 +238,9 @@ class DriveSupervisor:
 
     def command(self, now: float) -> tuple[float, float, str]:
         """(v, w, state) at ``now``: the shaped command while driving, else zero."""
-        state = self.state_at(now)
+        return self._command(now, self.state_at(now))
+
+    def _command(self, now: float, state: str) -> tuple[float, float, str]:
         dt = 0.0 if self._last_t is None else now - self._last_t
         self._last_t = now
         if state == 'driving':
@@ -248,6 +250,12 @@ class DriveSupervisor:
         self.shaper.reset()
         self._shaped_stamp = None
         return 0.0, 0.0, state
+
+    def zeros_allowed(self) -> bool:
+        """Whether a zero twist may go out outside :meth:`tick` (a node rejecting a bad
+        frame): while driving, or with ``zero_while_disabled``; disabled or e-stopped, cmd_vel
+        belongs to whoever else drives."""
+        return (self.enabled and not self.estopped) or self.zero_while_disabled
 
     def _frame_dt(self) -> float:
         """The time between the frames of this command and the last one (s), at most
@@ -265,10 +273,10 @@ class DriveSupervisor:
         state = self.state_at(now)
         entered, self.state = state != self.state, state
         if state == 'driving':
-            return self.command(now) if fresh_input else None
+            return self._command(now, state) if fresh_input else None
         # a silent tick still counts as a zero step: the first command after it is limited
         # from rest over one tick, not over the whole silence
-        out = self.command(now)
+        out = self._command(now, state)
         return out if state == 'stale' or entered or self.zero_while_disabled else None
 
     def _target(self) -> tuple[float, float]:
