@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 from multicam_drive.core.controller import ControllerParams, ShaperParams
 from multicam_drive.core.e2e import POLICIES
+from multicam_drive.core.fusion import FusionConfig
 from multicam_drive.core.indicators import IndicatorParams
 from multicam_drive.core.scan import DEFAULT_RANGE_MAX_M
 
@@ -93,10 +94,6 @@ def by_name(tab: Table) -> dict[str, Param]:
     return {p.name: p for p in tab}
 
 
-def defaults(tab: Table) -> dict[str, Value]:
-    return {p.name: p.default for p in tab}
-
-
 def help_text(doc: str, tab: Table) -> str:
     """A node's ``--help``: its docstring, then every parameter of its table (default, the
     values it takes, 'live' when it may change while running, what it means), so the help
@@ -119,6 +116,7 @@ def help_text(doc: str, tab: Table) -> str:
 
 
 _IND, _CTRL, _SHAPE = IndicatorParams(), ControllerParams(), ShaperParams()
+_FUS = FusionConfig()
 THREADS = Param('threads', 1, 'ONNX Runtime intra-op threads', 1, 64)
 
 CAMERA_INGEST = table(
@@ -182,8 +180,8 @@ _DECISION = (
 # starts afresh when min_wc_rise or min_wc_window change); image_height must equal the
 # camera height, so it is fixed at start-up.
 INDICATOR_FUSION = table(
-    Param('image_height', 128, 'height H of the model input the bottom-pixel rows refer to',
-          8, 4096),
+    Param('image_height', _FUS.image_height, 'height H of the model input the bottom-pixel '
+          'rows refer to', 8, 4096),
     Param('alpha', _IND.alpha, 'sigmoid gain of the safety indicators', 0.1, 200.0,
           dynamic=True),
     Param('beta', _IND.beta, 'longitudinal free-space threshold', 0.0, 1.0, dynamic=True),
@@ -200,18 +198,18 @@ INDICATOR_FUSION = table(
           'this many rows below both neighbours is read as its nearer neighbour (no '
           'obstacle is one column wide at the bumper; 0 = off)', 0, 4096, dynamic=True),
     *_DECISION,
-    Param('stamp_tolerance', 0.05, 'max stamp difference (s) between matched camera '
-          'results', 0.0, 1.0, dynamic=True),
-    Param('side_timeout', 0.5, 'a side camera silent this long (s) -> center-only rule',
+    Param('stamp_tolerance', _FUS.stamp_tolerance, 'max stamp difference (s) between '
+          'matched camera results', 0.0, 1.0, dynamic=True),
+    Param('side_timeout', _FUS.side_timeout, 'a side camera silent this long (s) -> '
+          'center-only rule', 0.05, 10.0, dynamic=True),
+    Param('sync_wait', _FUS.sync_wait, 'how long (s) a center frame waits for matching side '
+          'frames', 0.0, 1.0, dynamic=True),
+    Param('command_timeout', _FUS.command_timeout, 'route command older than this (s) -> '
+          'go_forward', 0.1, 60.0, dynamic=True),
+    Param('odom_timeout', _FUS.odom_timeout, 'odometry older than this (s) -> assumed_speed',
           0.05, 10.0, dynamic=True),
-    Param('sync_wait', 0.1, 'how long (s) a center frame waits for matching side frames',
-          0.0, 1.0, dynamic=True),
-    Param('command_timeout', 2.0, 'route command older than this (s) -> go_forward',
-          0.1, 60.0, dynamic=True),
-    Param('odom_timeout', 0.5, 'odometry older than this (s) -> assumed_speed', 0.05, 10.0,
-          dynamic=True),
-    Param('assumed_speed', 1.0, 'forward speed (m/s) used without fresh odometry (high = '
-          'cautious)', 0.0, 10.0, dynamic=True),
+    Param('assumed_speed', _FUS.assumed_speed, 'forward speed (m/s) used without fresh '
+          'odometry (high = cautious)', 0.0, 10.0, dynamic=True),
     *RIG,
 )
 

@@ -605,6 +605,12 @@ def test_node_defaults_equal_the_core_defaults():
             for schema in schemas:
                 assert schema[f.name].default == getattr(cls(), f.name), f.name
                 assert type(schema[f.name].default) is type(getattr(cls(), f.name)), f.name
+    # fusion's own settings (the nested indicator and controller dataclasses are above)
+    from multicam_drive.core.fusion import FusionConfig
+
+    for f in fields(FusionConfig):
+        if f.name not in ('indicators', 'controller'):
+            assert fusion[f.name].default == getattr(FusionConfig(), f.name), f.name
 
 
 def test_shipped_sim_params_file_states_the_defaults():
