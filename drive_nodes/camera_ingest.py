@@ -45,7 +45,7 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage, Image
 
-from multicam_drive.core.diagnostics import ERROR, OK, WARN, Status, age_text
+from multicam_drive.core.diagnostics import WARN, Status, age_text, freshness
 from multicam_drive.core.sources import (
     CaptureThread,
     LatestSlot,
@@ -147,10 +147,9 @@ class CameraIngest(Node):
         age = None if self.last_out is None else (now - self.last_out) / NS
         if self.capture is not None and self.capture.ended:
             level, text = WARN, f'source {self.source_spec} ended'
-        elif age is None or age > 2.0:
-            level, text = ERROR, 'no frames'
         else:
-            level, text = OK, 'publishing'
+            fresh = freshness(age, 2.0, 'publishing', 'no frames')
+            level, text = fresh.level, fresh.message
         # one count of the frames overwritten before use: the slot's, or the camera
         # subscription's (lost frames are its lost_in_transport, not dropped)
         counts = {} if self.camera is None else camera_counts([self.camera])

@@ -79,9 +79,6 @@ class Params:
     def __setattr__(self, name, value):
         raise AttributeError('parameters change through the parameter service only')
 
-    def as_dict(self) -> dict[str, Any]:
-        return dict(self._values)
-
 
 def check_parameters(table: dict[str, Param], params: list[Parameter],
                      declared: bool) -> SetParametersResult:

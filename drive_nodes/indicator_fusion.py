@@ -64,12 +64,11 @@ def fusion_config(p: Params) -> FusionConfig:
     are the dataclasses' field names)."""
     names = by_name(INDICATOR_FUSION)
 
-    def pick(cls):
-        return cls(**{f.name: getattr(p, f.name) for f in fields(cls) if f.name in names})
+    def pick(cls, **nested):
+        return cls(**{f.name: getattr(p, f.name) for f in fields(cls) if f.name in names},
+                   **nested)
 
-    return FusionConfig(**{
-        f.name: getattr(p, f.name) for f in fields(FusionConfig) if f.name in names},
-        indicators=pick(IndicatorParams), controller=pick(ControllerParams))
+    return pick(FusionConfig, indicators=pick(IndicatorParams), controller=pick(ControllerParams))
 
 
 class IndicatorFusion(Node):

@@ -65,7 +65,6 @@ class RigSource:
             self._buffer = tf2_ros.Buffer()
             self._listener = tf2_ros.TransformListener(self._buffer, node)
             self._tf_timer = node.create_timer(1.0, self._poll_tf)
-        if self._tf_pending:
             note = 'extrinsics from tf once published; until then '
         elif path:
             note = ''
@@ -82,7 +81,7 @@ class RigSource:
             return
         if msg.header.frame_id:
             self.frame_ids[name] = msg.header.frame_id
-        if has_distortion(msg) and name not in self._distorted:
+        if name not in self._distorted and has_distortion(msg):
             self._distorted.add(name)
             self.node.get_logger().warning(
                 f'{name} camera_info has distortion {list(msg.d)}: the flat-ground model is '
@@ -125,8 +124,7 @@ class RigSource:
         simulated rig's, so the default path is unchanged."""
         if self._default and not self.info:
             return None
-        if width != self.width:
-            self.width = width
+        self.width = width
         return {n: self.camera(n) for n in self.names}
 
     def _poll_tf(self) -> None:

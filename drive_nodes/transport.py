@@ -93,10 +93,6 @@ def _takes_info(callback: Callable) -> bool:
     return True
 
 
-def _reliability_name(qos: QoSProfile) -> str:
-    return 'reliable' if qos.reliability == ReliabilityPolicy.RELIABLE else 'best_effort'
-
-
 class CameraSubscription:
     """One camera subscription (``CAMERA_SUB_QOS``, overridable with ``qos_overrides``) that
     counts the frames DDS reports lost and falls back to best effort, once, for a publisher
@@ -148,11 +144,6 @@ class CameraSubscription:
             self.callback(msg, info)
         else:
             self.callback(msg)
-
-    @property
-    def reliability(self) -> str:
-        """'reliable' or 'best_effort': what the subscription requests now."""
-        return _reliability_name(self.qos)
 
     def _events(self) -> SubscriptionEventCallbacks:
         # use_default_callbacks=False: rclpy's own incompatible-QoS warning would repeat

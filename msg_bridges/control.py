@@ -18,9 +18,6 @@ from std_msgs.msg import Header
 from multicam_drive.msg_bridges.errors import BridgeError
 from multicam_drive.msg_bridges.results import Stamp, read_header
 
-DIAG_OK, DIAG_WARN, DIAG_ERROR, DIAG_STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN,
-                                              DiagnosticStatus.ERROR, DiagnosticStatus.STALE)
-
 
 def velocity_to_msg(v: float, w: float, header: Header | None = None
                     ) -> Twist | TwistStamped:
@@ -64,13 +61,11 @@ def odom_to_twist(msg: Odometry) -> tuple[Stamp, float, float]:
     return stamp, v, w
 
 
-def diagnostics_msg(name: str, level: int | bytes, message: str, values: dict[str, object],
+def diagnostics_msg(name: str, level: int, message: str, values: dict[str, object],
                     header: Header, hardware_id: str = 'multicam_drive') -> DiagnosticArray:
-    """A one-status DiagnosticArray; ``level`` is a DIAG_* byte or the same number as an int
-    (multicam_drive.core.diagnostics.OK ... STALE)."""
-    if isinstance(level, int):
-        level = bytes([level])
-    status = DiagnosticStatus(level=level, name=name, message=message,
+    """A one-status DiagnosticArray; ``level`` is multicam_drive.core.diagnostics.OK ... STALE
+    (the numbers of diagnostic_msgs' levels)."""
+    status = DiagnosticStatus(level=bytes([level]), name=name, message=message,
                               hardware_id=hardware_id,
                               values=[KeyValue(key=str(k), value=str(v))
                                       for k, v in values.items()])

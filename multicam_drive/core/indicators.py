@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from multicam_drive.core.camera import CAMERA_YAWS_DEG, PinholeCamera
+from multicam_drive.core.camera import CAMERA_NAMES, PinholeCamera, rig
 
 COMMANDS = ('turn_left', 'go_forward', 'turn_right')
 
@@ -171,10 +171,9 @@ class _CameraGeometry:
         self.width, self.height = width, height
         self.k = width // 4
         if cameras is None:
-            cams = {n: PinholeCamera(width=width, height=height, yaw_deg=y)
-                    for n, y in CAMERA_YAWS_DEG.items()}
+            cams = rig(width, height)
         else:
-            cams = dict(zip(('left', 'center', 'right'), cameras))
+            cams = dict(zip(CAMERA_NAMES, cameras))
             for n, c in cams.items():
                 if (c.width, c.height) != (width, height):
                     raise ValueError(f'{n} camera is {c.width} x {c.height}, the bottom '
@@ -244,7 +243,7 @@ def compute_indicators(center: np.ndarray, left: np.ndarray | None, right: np.nd
     center = drop_column_spikes(center, height, params.column_spike)
     width = center.shape[-1]
     geo = _CameraGeometry.get(width, height, None if cameras is None else tuple(
-        cameras[n] for n in ('left', 'center', 'right')))
+        cameras[n] for n in CAMERA_NAMES))
     k, half, q = geo.k, width // 2, width // 4
     wc_all = free_space(center, height)
     center_only = left is None or right is None

@@ -33,6 +33,7 @@ from multicam_drive.core.route_map import (  # noqa: E402, F401 - the sim's rout
     MAP_SCALE,
     MAP_SIZE,
     draw_route_map,
+    window,
 )
 from multicam_drive.sim import world as W  # noqa: E402
 
@@ -831,11 +832,11 @@ class SimEnv:
         for j in w.junctions():
             if np.all(np.abs(p - w.nodes[j]) <= W.ROAD_HALF + 0.3):
                 near.add(j)
+        mid = self.cams['center']
         for j in near:
             if w.degree(j) < 3:
                 continue
             jl = self._local(w.nodes[j])
-            mid = self.cams['center']
             if _in_footprint(jl, mid.yaw_deg, mid.hfov_deg / 2.0):
                 out[1] = 1
             for n in w.adj[j]:
@@ -914,8 +915,7 @@ class SimEnv:
         """(50, 50) uint8 heading-up binary crop of the route ahead around the GPS position."""
         path = self.route
         k = self._prog
-        lo = path.index_at(float(path.s[k]) - BEHIND_M)
-        hi = path.index_at(float(path.s[k]) + AHEAD_M)
+        lo, hi = window(path.s, k)
         return draw_route_map(path.pts[lo:hi + 1:4], self.gps_pose())
 
     # ------------------------------------------------------------------ extras
@@ -1046,7 +1046,7 @@ class _RigRenderer:
         self._base.close()
 
 
-def _in_footprint(q: np.ndarray, yaw_deg: float, half_fov_deg: float = 30.0) -> bool:
+def _in_footprint(q: np.ndarray, yaw_deg: float, half_fov_deg: float) -> bool:
     """Is vehicle-frame point ``q`` inside a camera's ground footprint (bearing, range)?"""
     rng_ = float(np.hypot(q[0], q[1]))
     if rng_ < 0.6 or rng_ > FOOTPRINT_RANGE:
