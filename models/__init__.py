@@ -1,11 +1,9 @@
 """Networks, training, ONNX export and the inference runtime (docs/method.md).
 
-Kept import-light on purpose: importing ``models`` or ``multicam_drive.models.runtime`` never
-imports torch,
-so the ROS nodes run on ONNX Runtime alone. The torch parts live in
-``multicam_drive.models.networks``,
-``multicam_drive.models.train``, ``multicam_drive.models.export`` and
-``multicam_drive.models.evaluate_offline``.
+Kept import-light on purpose: importing ``multicam_drive.models`` or
+``multicam_drive.models.runtime`` never imports torch, so the ROS nodes run on ONNX Runtime
+alone. The torch parts live in ``multicam_drive.models.networks``, ``.train``, ``.export``
+and ``.evaluate_offline``.
 """
 from __future__ import annotations
 

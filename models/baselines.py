@@ -20,8 +20,8 @@ argmax of the five-action logits.
   subsampling, a full 9x4 conv to 100 units, the output layer; tanh as the sigmoid. Deviation:
   the paper's sparse connection tables (layer 1: one map per eye and 4 binocular maps; layer 3:
   96 kernels) are simplified to full connections (so ~90 k parameters instead of ~72 k).
-- ``FiveAction``: ``multicam_drive.models.networks.MobileNetV2Encoder`` + ``PooledHead`` -> 3 x 5
-logits;
+- ``FiveAction``: ``multicam_drive.models.networks.MobileNetV2Encoder`` + ``PooledHead`` ->
+  3 x 5 logits;
   ``freeze`` 'none' | 'some' (stem and the 16/24/32-channel stages fixed) | 'most' (the whole
   encoder fixed); frozen layers keep their BatchNorm statistics (eval mode).
   ``init_encoder_from(path)`` copies the encoder of a perception checkpoint (``multicam-drive

@@ -1,5 +1,5 @@
-"""Reading the trajectory file ``sim_vehicle`` writes for an episode (a leaf module: both the
-benchmark runner and its report read trajectories)."""
+"""Reading the trajectory file ``sim_vehicle`` writes for an episode: a leaf module, so the
+benchmark report reads trajectories without importing the benchmark runner."""
 from __future__ import annotations
 
 import json
@@ -17,7 +17,7 @@ def read_trajectory(path: Path) -> np.ndarray | None:
                 d = {k: z[k] for k in z.files}
         else:       # JSON, or JSON lines (one per episode): the last episode's
             lines = path.read_text().strip().splitlines()
-            d = json.loads(lines[-1]) if len(lines) > 1 else json.loads(lines[0])
+            d = json.loads(lines[-1])
     except (OSError, ValueError, IndexError):
         return None
     if isinstance(d, dict) and 'samples' in d:

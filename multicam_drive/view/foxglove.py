@@ -77,6 +77,14 @@ _TYPED = {'foxglove.RawImage': RawImageChannel, 'foxglove.ImageAnnotations':
 PASSTHROUGH_ENCODINGS = ('rgb8', 'bgr8', 'rgba8', 'bgra8', 'mono8', 'mono16')
 
 
+def display_array(msg) -> tuple[np.ndarray, str]:
+    """An Image message as the array and encoding a RawImage channel sends: as it is for an
+    encoding Foxglove shows, else converted to rgb8."""
+    if msg.encoding in PASSTHROUGH_ENCODINGS:
+        return image_to_numpy(msg), msg.encoding
+    return image_to_rgb8(msg), 'rgb8'
+
+
 def is_loopback(host: str) -> bool:
     """True for a host only this machine reaches (127.0.0.0/8, ::1, 'localhost')."""
     if host == 'localhost':
@@ -315,10 +323,7 @@ class Feeder:
         if not self._due(key):
             return
         stamp = read_header(msg.header, 'image.header')
-        if msg.encoding in PASSTHROUGH_ENCODINGS:
-            arr, encoding = image_to_numpy(msg), msg.encoding
-        else:
-            arr, encoding = image_to_rgb8(msg), 'rgb8'
+        arr, encoding = display_array(msg)
         self.ch.image(key, stamp.ns, stamp.frame_id, arr, encoding)
 
     def _rows(self, camera: str, msg) -> None:
@@ -401,10 +406,7 @@ class Feeder:
         if not self._due(key):
             return
         stamp = read_header(msg.header, f'{topic}.header')
-        if msg.encoding in PASSTHROUGH_ENCODINGS:
-            arr, encoding = image_to_numpy(msg), msg.encoding
-        else:
-            arr, encoding = image_to_rgb8(msg), 'rgb8'
+        arr, encoding = display_array(msg)
         self.ch.image(key, stamp.ns or now_ns, stamp.frame_id, arr, encoding)
 
     def _diagnostics(self, topic: str, msg, now_ns: int) -> None:

@@ -39,12 +39,6 @@ class Comparison:
     def ok(self) -> bool:
         return not self.mismatches
 
-    def to_dict(self) -> dict:
-        return {'tol': self.tol, 'live_frames': self.live_frames,
-                'replay_frames': self.replay_frames, 'matched': self.matched,
-                'match_fraction': self.match_fraction, 'max_abs_diff_v': self.max_abs_diff_v,
-                'max_abs_diff_w': self.max_abs_diff_w, 'mismatches': len(self.mismatches)}
-
 
 def compare(live: dict[int, tuple[float, float]], replay: dict[int, tuple[float, float]],
             tol: float, exclude: Iterable[int] = ()) -> Comparison:
