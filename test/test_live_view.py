@@ -240,10 +240,12 @@ def _demo(out: Path, *extra: str) -> subprocess.Popen:
     env = os.environ.copy()
     env['ROS_DOMAIN_ID'] = str(claim_domain())     # apart from this process's own nodes
     # every lock-stepped step answered even on a loaded machine, so the simulated control
-    # rate measures the graph, not the CPU share this test got
+    # rate measures the graph, not the CPU share this test got. 12 simulated seconds: the
+    # lock-stepped demo runs faster than real time, and /path goes out at most twice a wall
+    # second: in 8 s one run saw only 4 of them
     return subprocess.Popen([str(BIN / 'multicam-drive'), 'demo', '--out', str(out),
                              '--perception', 'oracle', '--seed', '0', '--scenario', 'simple',
-                             '--duration', '8', '--no-video', '--json',
+                             '--duration', '12', '--no-video', '--json',
                              '--param', 'sim_vehicle.lockstep_timeout=3.0', *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
 
