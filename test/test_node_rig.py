@@ -170,7 +170,6 @@ def test_scan_angles_follow_camera_info(onnx_models, probe_node, tmp_path):  # n
             scan, rows = probe.frame(['center'], (40 + n) * NS, info)['center']
             if scan.angle_max != pytest.approx(HALF60, abs=1e-6):
                 break
-        assert math.degrees(HALF70) == pytest.approx(34.8314, abs=1e-4)
         assert scan.angle_max == pytest.approx(HALF70, abs=1e-6)
         assert scan.angle_min == pytest.approx(-HALF70, abs=1e-6)
         assert scan.angle_increment == pytest.approx(2 * HALF70 / (W - 1), abs=1e-7)

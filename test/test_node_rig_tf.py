@@ -202,9 +202,8 @@ def test_tf_wins_over_the_rig_file(onnx_models, probe_node, stub_tf, tmp_path,  
         yaw = 10.0 if use_tf else 0.0
         t0 = time.monotonic()
         got = scans_until(probe, ['center'], 20, lambda c, s: s.angle_min == pytest.approx(
-            math.radians(yaw) - HALF70, abs=1e-6) and time.monotonic() - t0 > 2.5)
+            math.radians(yaw) - HALF70, abs=1e-6) and time.monotonic() - t0 > 2.5)  # two tf polls
         scan, rows = got['center']
-        assert time.monotonic() - t0 > 2.5       # at least two polls of tf had their chance
         assert scan.angle_min == pytest.approx(math.radians(yaw) - HALF70, abs=1e-6)
         assert scan.angle_max == pytest.approx(math.radians(yaw) + HALF70, abs=1e-6)
         cam = (PinholeCamera(W, H, hfov_deg=70.0, yaw_deg=10.0, mount_height_m=0.45,

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 import re
-import time
 
 import numpy as np
 import pytest
@@ -458,9 +457,7 @@ def test_node_stale_plan_gives_nothing(node_graph):
     node, plans, odoms, got, procs = node_graph
     plan = path_to_msg(line((0.0, 0.0), (30.0, 0.0)), make_header(0, 'map'))
     assert _send(node, plans, odoms, got, 'tf', plan, (3.0, 0.0, 0.0))[0] is not None
-    t0 = time.monotonic()
-    spin_until(node, lambda: False, 1.3)
-    assert time.monotonic() - t0 >= 1.3
+    spin_until(node, lambda: False, 1.3)        # the plan ages past plan_timeout (1.0 s)
     assert _send(node, plans, odoms, got, 'tf', None, (3.0, 0.0, 0.0), timeout=1.5)[0] is None
     assert 'rejected input [stale_plan]' in procs['tf'].output()
     assert _send(node, plans, odoms, got, 'tf', plan, (3.0, 0.0, 0.0))[0] is not None
