@@ -103,7 +103,7 @@ def test_best_effort_driver_gets_a_best_effort_subscription(tmp_path):
     rows, _diag = tb.measure('after', [tb.Phase(320, 240, 'rgb8')], '', log_dir=tmp_path,
                              publisher_reliability='best_effort', readers=('camera_ingest',))
     assert rows[0].out['camera_ingest'] >= 20, rows[0]      # 320x240 fits one fragment
-    log = (tmp_path / 'after_camera_ingest.log').read_text()
+    log = (tmp_path / 'after' / 'camera_ingest.log').read_text()
     assert log.count('offers best effort only') == 1, log
 
 

@@ -185,34 +185,33 @@ class Row:
     first_out: dict[str, int | None] = field(default_factory=dict)
 
 
-def node_commands(config: str, model: str, e2e_model: str = '') -> dict[str, list[str]]:
-    """The reader processes: name -> argv (``model``: perception's ONNX file, ``e2e_model``
-    e2e_policy's pilotnet one; empty: the shipped one)."""
-    py = [sys.executable, '-m']
+def node_specs(config: str, model: str, e2e_model: str = '') -> dict:
+    """The reader processes: name -> graph.NodeSpec (``model``: perception's ONNX file,
+    ``e2e_model`` e2e_policy's pilotnet one; empty: the shipped one)."""
+    from multicam_drive.graph import NodeSpec
+
     before = config in ('before', 'profile')
-    model_arg = ['-p', f'model:={model}'] if model else []
-    e2e_model_arg = ['-p', f'model:={e2e_model}'] if e2e_model else []
 
-    def best_effort(topic: str) -> list[str]:
-        return (['-p', f'qos_overrides.{topic}.subscription.reliability:=best_effort']
-                if before else [])
+    def params(topic: str, **more) -> dict:
+        if model and more.pop('with_model', False):
+            more['model'] = model
+        if before:
+            more[f'qos_overrides.{topic}.subscription.reliability'] = 'best_effort'
+        return more
 
+    e2e = {'policy': 'pilotnet', **({'model': e2e_model} if e2e_model else {})}
     return {
-        'camera_ingest': py + ['multicam_drive.drive_nodes.camera_ingest', '--ros-args',
-                               '-r', '__ns:=/bench', *best_effort(RAW_TOPIC)],
-        'perception': py + ['multicam_drive.drive_nodes.perception', '--ros-args',
-                            '-r', '__ns:=/benchp', '-r', f'image:={RAW_TOPIC}',
-                            *model_arg, *best_effort(RAW_TOPIC)],
-        'e2e_policy': py + ['multicam_drive.drive_nodes.e2e_policy', '--ros-args',
-                            '-r', '__ns:=/benche', '-r', f'center/image_raw:={RAW_TOPIC}',
-                            '-p', 'policy:=pilotnet', *e2e_model_arg,
-                            *best_effort(RAW_TOPIC)],
-        'camera_ingest_jpeg': py + ['multicam_drive.drive_nodes.camera_ingest', '--ros-args',
-                                    '-r', '__ns:=/benchz', '-r', f'image_raw:={JPEG_BASE}',
-                                    '-p', 'transport:=compressed', *best_effort(JPEG_TOPIC)],
-        'perception_jpeg': py + ['multicam_drive.drive_nodes.perception', '--ros-args',
-                                 '-r', '__ns:=/benchz', *model_arg,
-                                 *best_effort('/benchz/image')],
+        'camera_ingest': NodeSpec('camera_ingest', 'camera_ingest', 'bench',
+                                  params(RAW_TOPIC)),
+        'perception': NodeSpec('perception', 'perception', 'benchp',
+                               params(RAW_TOPIC, with_model=True), [('image', RAW_TOPIC)]),
+        'e2e_policy': NodeSpec('e2e_policy', 'e2e_policy', 'benche', params(RAW_TOPIC, **e2e),
+                               [('center/image_raw', RAW_TOPIC)]),
+        'camera_ingest_jpeg': NodeSpec('camera_ingest_jpeg', 'camera_ingest', 'benchz',
+                                       params(JPEG_TOPIC, transport='compressed'),
+                                       [('image_raw', JPEG_BASE)]),
+        'perception_jpeg': NodeSpec('perception_jpeg', 'perception', 'benchz',
+                                    params('/benchz/image', with_model=True)),
     }
 
 
@@ -330,25 +329,21 @@ def measure(config: str, phases: list[Phase], model: str, start_timeout: float =
     env = reader_env(config)
     domain = env['ROS_DOMAIN_ID']
     log_dir = Path(tempfile.mkdtemp(prefix='transport_bench_')) if log_dir is None else log_dir
-    procs: dict[str, subprocess.Popen] = {}
-    probe = None
+    group = graph.ProcessGroup(log_dir / config, env=env)
+    probe = pub = None
     saved = {k: os.environ.get(k) for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')}
     try:
         os.environ['ROS_DOMAIN_ID'] = domain
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
-        for name, argv in node_commands(config, model, e2e_model).items():
-            if name not in readers:
-                continue
-            log = open(log_dir / f'{config}_{name}.log', 'w')  # noqa: SIM115 - closed by exit
-            procs[name] = subprocess.Popen(argv, env=env, stdout=log,
-                                           stderr=subprocess.STDOUT)
+        for name, spec in node_specs(config, model, e2e_model).items():
+            if name in readers:
+                group.start(spec)
         probe = _Probe(readers)
         end = time.monotonic() + start_timeout
         while not probe.matched():
-            for name, p in procs.items():
-                if p.poll() is not None:
-                    raise graph.StartError(name, f'exited with {p.returncode} at start-up '
-                                           f'(log: {log_dir / f"{config}_{name}.log"})')
+            if (gone := group.unexpected_exit()) is not None:
+                raise graph.StartError(gone[0], f'exited with {gone[1]} at start-up '
+                                       f'(log: {group.log_path(gone[0])})')
             if time.monotonic() > end:
                 raise graph.StartError('readers', f'outputs not matched in {start_timeout} s')
             probe.spin(0.1)
@@ -414,14 +409,10 @@ def measure(config: str, phases: list[Phase], model: str, start_timeout: float =
     finally:
         if probe is not None:
             probe.close()
-        for p in procs.values():
-            if p.poll() is None:
-                p.terminate()
-        for p in procs.values():
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        if pub is not None and pub.poll() is None:
+            pub.kill()
+            pub.wait(5)
+        group.stop()
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
