@@ -54,6 +54,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--fps-seconds', type=float, default=2.0,
                         help='time spent on each FPS measurement (default 2 s)')
     parser.add_argument('--batch', type=int, default=32, help='frames per inference batch')
+    parser.add_argument('--runtime', default='auto',
+                        choices=('auto', 'onnxruntime', 'openvino', 'openvino-bf16'),
+                        help='the runtime the figures come from (multicam_drive.models.runtime;'
+                             ' auto = the fastest installed on this CPU); FPS is also timed on '
+                             'ONNX Runtime (fps_onnxruntime) and on this one (fps_<runtime>)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     parser.add_argument('--json', action='store_true', help='print the report as JSON')
     parser.add_argument('--heading-offsets', default='10,20', metavar='DEG,...',
@@ -193,8 +198,9 @@ def evaluate(args: argparse.Namespace) -> dict:
 
     weights = Path(args.weights) if args.weights else default_weights_dir()
     threads = max(1, args.threads)
-    perc = PerceptionRuntime(weights / 'perception.onnx', threads=threads)
-    cmd = CommandRuntime(weights / 'mapnet.onnx', threads=threads)
+    runtime = getattr(args, 'runtime', 'onnxruntime')
+    perc = PerceptionRuntime(weights / 'perception.onnx', threads=threads, runtime=runtime)
+    cmd = CommandRuntime(weights / 'mapnet.onnx', threads=threads, runtime=runtime)
     data = Dataset(args.data)
     if (data.width, data.height) != (perc.width, perc.height):
         raise ModelFileError(f'{perc.path}: model input {perc.width}x{perc.height}, but the '
@@ -252,7 +258,7 @@ def evaluate(args: argparse.Namespace) -> dict:
                                                                            'right'))},
         **fps,
         'frames': n, 'seeds': seeds, 'excluded_train_seeds': sorted(trained & set(data.seeds)),
-        'weights': str(weights), 'threads': threads,
+        'weights': str(weights), 'threads': threads, 'runtime': perc.runtime,
     }
     return report
 
@@ -312,8 +318,16 @@ def _measure_fps(args, perc, threads: int) -> dict:
         for name, x in inputs.items():
             xt = torch.from_numpy(x)
             out[f'fps_torch{name}'] = _fps(lambda xt=xt: model(xt), args.fps_seconds)
+    from multicam_drive.models.runtime import PerceptionRuntime
+
+    ort = perc if perc.runtime == 'onnxruntime' else PerceptionRuntime(
+        perc.path, threads=threads, runtime='onnxruntime')
     for name, x in inputs.items():
-        out[f'fps_onnxruntime{name}'] = _fps(lambda x=x: perc.infer(x), args.fps_seconds)
+        out[f'fps_onnxruntime{name}'] = _fps(lambda x=x: ort.infer(x), args.fps_seconds)
+    if perc.runtime != 'onnxruntime':
+        key = perc.runtime.replace('-', '_')
+        for name, x in inputs.items():
+            out[f'fps_{key}{name}'] = _fps(lambda x=x: perc.infer(x), args.fps_seconds)
     out['ort_speedup'] = out['fps_onnxruntime'] / out['fps_torch']
     out['ort_speedup_triple'] = out['fps_onnxruntime_triple'] / out['fps_torch_triple']
     out['torch_weights'] = torch_weights
@@ -321,7 +335,8 @@ def _measure_fps(args, perc, threads: int) -> dict:
 
 
 def _print_table(r: dict) -> None:
-    print(f'held-out seeds {r["seeds"]} ({r["frames"]} frames), threads {r["threads"]}')
+    print(f'held-out seeds {r["seeds"]} ({r["frames"]} frames), threads {r["threads"]}, '
+          f'runtime {r.get("runtime", "onnxruntime")}')
     print(f'  steering RMSE           {r["steering_rmse"]:.4f}   (paper 0.108)')
     print(f'  intersection accuracy   {100 * r["intersection_accuracy"]:.2f} %  '
           f'F1 {r["intersection_f1"]:.3f}   (paper 94.74 %)')

@@ -1,4 +1,4 @@
-"""ONNX Runtime inference for the nodes: numpy in, numpy out, no torch import.
+"""ONNX model inference for the nodes: numpy in, numpy out, no torch import.
 
 ``PerceptionRuntime`` runs the exported perception network (one model serves all three
 cameras; a triple is one batch of 3), ``CommandRuntime`` runs MapNet, ``PolicyRuntime`` an
@@ -6,11 +6,18 @@ end-to-end baseline policy (``multicam_drive.models.export.export_e2e``). Each c
 inputs and
 outputs against the contract when it opens it and raises ``ModelFileError`` naming the file
 and what was expected.
+
+Each takes ``runtime`` (:data:`RUNTIMES`): ``onnxruntime`` (fp32, the reference the export
+checks against), ``openvino`` (fp32, the same outputs within float rounding),
+``openvino-bf16`` (OpenVINO computing in bfloat16 where the CPU has it: about 1.8x faster
+per triple on an AVX512-BF16 CPU, outputs within the bounds docs/speed.md measures), or
+``auto`` (:func:`resolve_runtime`). The ONNX file is the same for all of them.
 """
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -18,9 +25,13 @@ import numpy as np
 from multicam_drive.models import COMMANDS, ROUTE_MAP_SIZE, default_weights_dir
 from multicam_drive.models.errors import ModelFileError
 
-__all__ = ['COMMANDS', 'CommandRuntime', 'ModelFileError', 'PerceptionOutput',
+__all__ = ['COMMANDS', 'RUNTIMES', 'CommandRuntime', 'ModelFileError', 'PerceptionOutput',
            'PerceptionRuntime', 'PolicyRuntime', 'default_weights_dir',
-           'default_perception_path', 'default_mapnet_path', 'default_policy_path']
+           'default_perception_path', 'default_mapnet_path', 'default_policy_path',
+           'installed_runtimes', 'resolve_runtime']
+
+RUNTIMES = ('onnxruntime', 'openvino', 'openvino-bf16')
+RUNTIME_CHOICES = ('auto',) + RUNTIMES
 
 PERCEPTION_OUTPUTS = ('bottom_rows', 'bottom_confidence', 'steering', 'p_intersection')
 MAPNET_OUTPUTS = ('command_probs',)
@@ -52,12 +63,120 @@ class PerceptionOutput:
     p_intersection: np.ndarray     # float32 (N,): [0, 1]
 
 
-def _open_session(path: str | Path, threads: int, what: str):
-    import onnxruntime as ort
+@lru_cache(maxsize=1)
+def _openvino_core():
+    """The process's one OpenVINO Core, or None where openvino is not installed."""
+    try:
+        import openvino
+    except ImportError:
+        return None
+    return openvino.Core()
 
+
+def _has_bf16(core) -> bool:
+    try:
+        return 'BF16' in core.get_property('CPU', 'OPTIMIZATION_CAPABILITIES')
+    except Exception:  # noqa: BLE001 - a CPU plugin that cannot say: treat as no bf16
+        return False
+
+
+def installed_runtimes() -> tuple[str, ...]:
+    """The runtimes this process can open (onnxruntime is a dependency of the package)."""
+    core = _openvino_core()
+    if core is None:
+        return ('onnxruntime',)
+    return RUNTIMES if _has_bf16(core) else ('onnxruntime', 'openvino')
+
+
+def resolve_runtime(runtime: str) -> str:
+    """``auto`` -> the fastest installed runtime on this CPU: ``openvino-bf16`` where
+    OpenVINO is installed and the CPU computes bfloat16 (1.8x ONNX Runtime a triple here),
+    else ``onnxruntime`` (OpenVINO fp32 is no faster than it on the CPUs measured, and
+    ONNX Runtime is the reference). A named runtime is returned as is; one not installed
+    raises ``ModelFileError``."""
+    if runtime not in RUNTIME_CHOICES:
+        raise ModelFileError(f'runtime {runtime!r}: expected one of '
+                             f'{", ".join(RUNTIME_CHOICES)}')
+    have = installed_runtimes()
+    if runtime == 'auto':
+        return 'openvino-bf16' if 'openvino-bf16' in have else 'onnxruntime'
+    if runtime not in have:
+        why = ('openvino is not installed (pip install openvino)'
+               if _openvino_core() is None else 'this CPU has no bfloat16 arithmetic')
+        raise ModelFileError(f'runtime {runtime!r} is not available: {why}')
+    return runtime
+
+
+@dataclass(frozen=True)
+class _Arg:
+    """One input or output as ``onnxruntime.NodeArg`` describes it (what ``_check_io``
+    reads), for a session that is not ONNX Runtime's."""
+
+    name: str
+    type: str
+    shape: list
+
+
+class _Meta:
+    def __init__(self, props: dict):
+        self.custom_metadata_map = props
+
+
+_OV_TYPES = {'u8': 'tensor(uint8)', 'f32': 'tensor(float)', 'i64': 'tensor(int64)',
+             'f16': 'tensor(float16)', 'i32': 'tensor(int32)'}
+
+
+class _OpenVINOSession:
+    """An OpenVINO compiled model behind ONNX Runtime's session interface (``get_inputs``,
+    ``get_outputs``, ``get_modelmeta``, ``run``), so the contract checks and the
+    ``infer`` methods are the same for both runtimes. One infer request, reused: the nodes
+    infer from one thread."""
+
+    def __init__(self, model, compiled):
+        def arg(port):
+            shape = [d.get_length() if d.is_static else 'batch'
+                     for d in port.get_partial_shape()]
+            et = port.get_element_type().get_type_name()
+            return _Arg(port.get_any_name(), _OV_TYPES.get(et, f'tensor({et})'), shape)
+
+        self._inputs = [arg(p) for p in model.inputs]
+        self._outputs = [arg(p) for p in model.outputs]
+        self._compiled = compiled
+        self._request = compiled.create_infer_request()
+        self._ports = {o.name: compiled.output(o.name) for o in self._outputs}
+        props = {}
+        if model.has_rt_info(['framework']):
+            for k, v in model.get_rt_info(['framework']).astype(dict).items():
+                props[k] = v.astype(str)
+        self._meta = _Meta(props)
+        self.precision = str(compiled.get_property('INFERENCE_PRECISION_HINT'))
+
+    def get_inputs(self):
+        return self._inputs
+
+    def get_outputs(self):
+        return self._outputs
+
+    def get_modelmeta(self):
+        return self._meta
+
+    def run(self, names, feeds: dict):
+        (x,) = feeds.values()
+        # share_inputs: the array is read in place (no copy); outputs are copied out of the
+        # request's buffers, which the next call overwrites
+        res = self._request.infer([x], share_inputs=True)
+        return [res[self._ports[n]] for n in names]
+
+
+def _open_session(path: str | Path, threads: int, what: str, runtime: str = 'onnxruntime'):
     path = Path(path)
     if not path.is_file():
         raise ModelFileError(f'{path}: no such file (expected the {what} ONNX model)')
+    runtime = resolve_runtime(runtime)
+    if runtime != 'onnxruntime':
+        return _open_openvino(path, threads, what, runtime == 'openvino-bf16')
+    import onnxruntime as ort
+
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = max(1, int(threads))
     opts.inter_op_num_threads = 1
@@ -70,6 +189,31 @@ def _open_session(path: str | Path, threads: int, what: str):
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ModelFileError(f'{path}: not a loadable ONNX model (expected the {what} '
                              f'model): {first}') from None
+
+
+def _open_openvino(path: Path, threads: int, what: str, bf16: bool) -> _OpenVINOSession:
+    core = _openvino_core()
+    config = {'INFERENCE_NUM_THREADS': max(1, int(threads)), 'NUM_STREAMS': 1,
+              'PERFORMANCE_HINT': 'LATENCY',
+              # several inference processes share a few cores: pinned threads would fight
+              'ENABLE_CPU_PINNING': False,
+              # OpenVINO's own default is bf16 wherever the CPU has it: fp32 must be asked for
+              'INFERENCE_PRECISION_HINT': 'bf16' if bf16 else 'f32'}
+    try:
+        model = core.read_model(str(path))
+        compiled = core.compile_model(model, 'CPU', config)
+    except Exception as exc:  # openvino raises RuntimeError with a multi-line report
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ModelFileError(f'{path}: not a loadable ONNX model (expected the {what} '
+                             f'model): {first}') from None
+    return _OpenVINOSession(model, compiled)
+
+
+def _runtime_name(session) -> str:
+    precision = getattr(session, 'precision', None)
+    if precision is None:
+        return 'onnxruntime'
+    return 'openvino-bf16' if 'bf16' in precision or 'bfloat16' in precision else 'openvino'
 
 
 def _check_io(session, path, in_name: str, in_rank: int, in_type: str,
@@ -98,15 +242,17 @@ def _metadata(session) -> dict:
 
 
 class PerceptionRuntime:
-    """The perception ONNX model on ONNX Runtime (CPU).
+    """The perception ONNX model on ``runtime`` (CPU; ``self.runtime`` names the one opened).
 
     ``infer(images)`` takes uint8 (N, H, W, 3) RGB at the model size (``width``, ``height``,
     read from the file) and returns a ``PerceptionOutput``.
     """
 
-    def __init__(self, path: str | Path | None = None, threads: int = 1):
+    def __init__(self, path: str | Path | None = None, threads: int = 1,
+                 runtime: str = 'onnxruntime'):
         self.path = Path(path) if path is not None else default_perception_path()
-        self.session = _open_session(self.path, threads, 'perception')
+        self.session = _open_session(self.path, threads, 'perception', runtime)
+        self.runtime = _runtime_name(self.session)
         shape = _check_io(self.session, self.path, 'images', 4, 'tensor(uint8)',
                           PERCEPTION_OUTPUTS)
         h, w, c = shape[1:]
@@ -130,12 +276,14 @@ class PerceptionRuntime:
 
 
 class CommandRuntime:
-    """MapNet on ONNX Runtime: ``infer(route_maps uint8 (N, 50, 50) 0/1) -> (N, 3)``
+    """MapNet on ``runtime``: ``infer(route_maps uint8 (N, 50, 50) 0/1) -> (N, 3)``
     probabilities over ``COMMANDS``."""
 
-    def __init__(self, path: str | Path | None = None, threads: int = 1):
+    def __init__(self, path: str | Path | None = None, threads: int = 1,
+                 runtime: str = 'onnxruntime'):
         self.path = Path(path) if path is not None else default_mapnet_path()
-        self.session = _open_session(self.path, threads, 'MapNet')
+        self.session = _open_session(self.path, threads, 'MapNet', runtime)
+        self.runtime = _runtime_name(self.session)
         shape = _check_io(self.session, self.path, 'route_map', 3, 'tensor(uint8)',
                           MAPNET_OUTPUTS)
         if shape[1:] != [ROUTE_MAP_SIZE, ROUTE_MAP_SIZE]:
@@ -158,7 +306,7 @@ class CommandRuntime:
 
 
 class PolicyRuntime:
-    """An end-to-end policy ONNX model (``e2e_<policy>.onnx``) on ONNX Runtime (CPU).
+    """An end-to-end policy ONNX model (``e2e_<policy>.onnx``) on ``runtime`` (CPU).
 
     ``policy`` and ``k`` come from the file's metadata and must match
     ``multicam_drive.core.e2e.SPECS`` (input ``image`` float32 (batch, *input_shape), output
@@ -167,12 +315,14 @@ class PolicyRuntime:
     the batch axis of 1) and returns float32 (3, K); ``run_batch(x)`` (N, 3, K).
     """
 
-    def __init__(self, path: str | Path, threads: int = 1, expected_policy: str | None = None):
+    def __init__(self, path: str | Path, threads: int = 1, expected_policy: str | None = None,
+                 runtime: str = 'onnxruntime'):
         from multicam_drive.core.e2e import SPECS
 
         self.path = Path(path)
         what = f'e2e {expected_policy}' if expected_policy else 'e2e policy'
-        self.session = _open_session(self.path, threads, what)
+        self.session = _open_session(self.path, threads, what, runtime)
+        self.runtime = _runtime_name(self.session)
         self.metadata = _metadata(self.session)
         policy = self.metadata.get('policy')
         if policy not in SPECS:
@@ -183,8 +333,9 @@ class PolicyRuntime:
             raise ModelFileError(f'{self.path}: holds policy {policy!r}, expected '
                                  f'{expected_policy!r}')
         spec = SPECS[policy]
+        self.output_names = POLICY_OUTPUTS + spec.extra_outputs
         shape = _check_io(self.session, self.path, 'image', len(spec.input_shape) + 1,
-                          'tensor(float)', POLICY_OUTPUTS)
+                          'tensor(float)', self.output_names)
         k = self.metadata.get('k')
         if list(shape[1:]) != list(spec.input_shape) or str(k) != str(spec.k):
             raise ModelFileError(f'{self.path}: input "image" {shape}, k {k!r}: expected '
@@ -201,6 +352,18 @@ class PolicyRuntime:
                              f'got {x.shape}')
         (out,) = self.session.run(list(POLICY_OUTPUTS), {'image': np.ascontiguousarray(x)})
         return np.asarray(out, dtype=np.float32)
+
+    def run_all(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """float32 (N, *input_shape) -> every output (``outputs`` and the spec's
+        ``extra_outputs``, e.g. ALVINN's ``expected``) by name."""
+        x = np.asarray(x, dtype=np.float32)
+        if x.shape == self.input_shape:
+            x = x[None]
+        if x.shape[1:] != self.input_shape:
+            raise ValueError(f'image: expected float32 (N, *{self.input_shape}), '
+                             f'got {x.shape}')
+        res = self.session.run(list(self.output_names), {'image': np.ascontiguousarray(x)})
+        return {n: np.asarray(r, dtype=np.float32) for n, r in zip(self.output_names, res)}
 
     def run(self, x: np.ndarray) -> np.ndarray:
         """One frame (*input_shape) or (1, *input_shape) -> (3, K)."""

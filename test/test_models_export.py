@@ -170,9 +170,9 @@ def test_evaluate_offline_report(exported, data160, capsys):
     assert set(rot) == {'+10', '-10', '+20', '-20'} and all(0 <= v <= 1 for v in rot.values())
     assert all(math.isfinite(report[k]) and report[k] > 0 for k in ('fps_torch',
                                                                      'fps_onnxruntime'))
-    # the reported MAE is the runtime's own error on those frames
+    # the reported MAE is the runtime's own error on those frames (the runtime it names)
     split = Dataset(data160).subset([3])
-    rt = PerceptionRuntime(onnx_dir / 'perception.onnx')
+    rt = PerceptionRuntime(onnx_dir / 'perception.onnx', runtime=report['runtime'])
     rows = rt.infer(split.images(np.repeat(np.arange(3), 3), np.tile(np.arange(3), 3)))
     mae = np.abs(rows.bottom_rows.reshape(3, 3, 160) - split.labels['bottom']).mean()
     assert report['bottom_pixel_mae_px'] == pytest.approx(float(mae), abs=1e-4)
