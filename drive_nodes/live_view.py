@@ -44,6 +44,7 @@ from multicam_drive.drive_nodes.qos import (
     LATCHED_QOS,
     VIEW_QOS,
 )
+from multicam_drive.msg_bridges.types import msg_class
 
 try:    # foxglove-sdk is pip-only (no rosdep key): say so in one line instead of a traceback
     from multicam_drive.view import foxglove as fv
@@ -157,7 +158,7 @@ class LiveView(Node):
             self.destroy_subscription(self.subs.pop(topic))
         for topic in wanted - set(self.subs):
             src = self.feeder.sources[topic]
-            cls = fv.message_class(src.msg_type)
+            cls = msg_class(src.msg_type)
             self.subs[topic] = self.create_subscription(
                 cls, topic, _never_called, QOS[src.qos], raw=True,
                 callback_group=self.polled)

@@ -8,7 +8,6 @@ truncated or corrupted bag fails with one line and publishes nothing.
 """
 from __future__ import annotations
 
-import importlib
 import signal
 import time
 from collections.abc import Sequence
@@ -25,6 +24,7 @@ from multicam_drive.bags.rosbag2 import (
     select_topics,
     verify,
 )
+from multicam_drive.msg_bridges import types
 
 ACK_WAIT_S = 1.0    # at the end, how long to wait for reliable subscribers' acks
 CHUNK_S = 0.02      # longest sleep between stop-flag checks
@@ -32,20 +32,10 @@ CHUNK_S = 0.02      # longest sleep between stop-flag checks
 
 def msg_class(msgtype: str, path: str = ''):
     """The installed Python class for ``pkg/msg/Name``; :class:`BagError` if absent."""
-    try:  # rosidl_runtime_py where a ROS install provides it; else import by name
-        from rosidl_runtime_py.utilities import get_message
-
-        return get_message(msgtype)
-    except (ImportError, AttributeError, ValueError, ModuleNotFoundError):
-        pass
-    pkg, _, name = msgtype.partition('/msg/')
-    if not name:
-        pkg, _, name = msgtype.partition('/')
     try:
-        return getattr(importlib.import_module(f'{pkg}.msg'), name)
-    except (ImportError, AttributeError):
-        raise BagError(path, f'message type {msgtype} is not installed '
-                             f'(no Python module {pkg}.msg.{name})') from None
+        return types.msg_class(msgtype)
+    except LookupError as e:
+        raise BagError(path, str(e)) from None
 
 
 def to_rclpy_qos(q):

@@ -83,16 +83,16 @@ def _live(args: argparse.Namespace) -> int:
     SIGTERM reach the node itself."""
     import os
 
+    from multicam_drive.graph import NodeSpec
     from multicam_drive.share import node_scripts_dir
 
-    ros = ['--ros-args', '-p', f'host:={args.host}', '-p', f'port:={args.port}',
-           '-p', f'max_rate_hz:={float(args.max_rate)}',
-           '-p', f'image_height:={args.image_height}',
-           '-p', f'scan_from_rows:={"true" if args.scan_from_rows else "false"}']
+    params = {'host': args.host, 'port': args.port, 'max_rate_hz': float(args.max_rate),
+              'image_height': args.image_height, 'scan_from_rows': bool(args.scan_from_rows)}
     if args.use_sim_time:
-        ros += ['-p', 'use_sim_time:=true']
+        params['use_sim_time'] = True
     if args.mcap_out:
-        ros += ['-p', f'mcap:={args.mcap_out}']
+        params['mcap'] = args.mcap_out
+    ros = NodeSpec('live_view', 'live_view', params=params).ros_args()
     script = node_scripts_dir() / 'live_view'
     if not script.exists():
         print(f'error: console script live_view is not installed ({script})', file=sys.stderr)
@@ -125,6 +125,7 @@ def _from_bag(args: argparse.Namespace) -> int:
 
     from multicam_drive.bags.rosbag2 import BagError, open_reader, parse_remaps
     from multicam_drive.msg_bridges import BridgeError
+    from multicam_drive.msg_bridges.types import msg_class
     from multicam_drive.view import foxglove as fv
 
     try:
@@ -153,7 +154,7 @@ def _from_bag(args: argparse.Namespace) -> int:
               file=sys.stderr)
         reader.close()
         return 1
-    classes = {t: fv.message_class(feeder.sources[s].msg_type) for t, s in matched.items()}
+    classes = {t: msg_class(feeder.sources[s].msg_type) for t, s in matched.items()}
     conns = [c for c in reader.connections if c.topic in matched]
     print(f'view: {len(matched)} bag topics -> the live view: '
           + ', '.join(f'{t} -> {s}' for t, s in sorted(matched.items())), file=sys.stderr)

@@ -444,14 +444,6 @@ def layout_path() -> Path:
     return share_dir('foxglove') / 'layout.json'
 
 
-def message_class(dotted: str):
-    """'sensor_msgs.msg.Image' -> the rclpy message class."""
-    import importlib
-
-    module, _, cls = dotted.rpartition('.')
-    return getattr(importlib.import_module(module), cls)
-
-
 def open_mcap(channels: ViewChannels, path: str):
     """An MCAP writer taking every channel of ``channels`` (close it to finish the file).
     An existing file is refused, so a run never overwrites an earlier recording."""
