@@ -419,6 +419,9 @@ def test_open_host_warns_and_a_busy_port_exits_2(tmp_path):
         node = subprocess.run([str(BIN / 'live_view'), '--ros-args', '-p', 'host:=0.0.0.0',
                                '-p', f'port:={port}'], capture_output=True, text=True,
                               timeout=60)
+        # `view` without --mcap is the live_view node, given its parameters on the command line
+        live = subprocess.run([str(BIN / 'multicam-drive'), 'view', '--host', '0.0.0.0',
+                               '--port', str(port)], capture_output=True, text=True, timeout=60)
     warning = 'host 0.0.0.0: the live view is open to other machines'
     assert r.returncode == 2, r.stderr[-2000:]
     assert f'warning: {warning}' in r.stderr
@@ -427,3 +430,6 @@ def test_open_host_warns_and_a_busy_port_exits_2(tmp_path):
     assert node.returncode == 2, out[-2000:]
     assert warning in out and f'cannot serve on 0.0.0.0:{port}' in out
     assert 'Traceback' not in out
+    out = live.stdout + live.stderr
+    assert live.returncode == 2, out[-2000:]
+    assert warning in out and f'cannot serve on 0.0.0.0:{port}' in out
