@@ -21,17 +21,13 @@ from multicam_drive.core.rig import Rig, RigError, load_rig
 from multicam_drive.core.sources import crop_box
 from multicam_drive.drive_nodes.common import FaultLog
 from multicam_drive.drive_nodes.qos import RESULT_QOS, SENSOR_QOS
+from multicam_drive.drive_nodes.tf2 import tf2_ros
 from multicam_drive.msg_bridges.camera_info import (
     camera_info_to_intrinsics,
     has_distortion,
     scale_camera_info,
     transform_to_extrinsics,
 )
-
-try:   # a ROS install; there is no PyPI wheel of tf2_ros
-    import tf2_ros
-except ImportError:   # pragma: no cover - depends on the install
-    tf2_ros = None
 
 
 class RigSource:

@@ -20,18 +20,13 @@ from rclpy.node import Node
 from multicam_drive.core.rig import RigError, load_rig
 from multicam_drive.drive_nodes.common import declare_params, run_node
 from multicam_drive.drive_nodes.params import RIG_TF, help_text
+from multicam_drive.drive_nodes.tf2 import NOT_IMPORTABLE, tf2_ros
 from multicam_drive.msg_bridges.camera_info import extrinsics_to_transform
 from multicam_drive.msg_bridges.results import make_header
 from multicam_drive.share import share_dir
 
-try:   # a ROS install; there is no PyPI wheel of tf2_ros
-    import tf2_ros
-except ImportError:
-    tf2_ros = None
-
-MISSING_TF2 = ('rig_tf: error: tf2_ros is not importable (it comes with a ROS 2 install, '
-               'not from PyPI): no /tf_static publisher; perception and indicator_fusion read '
-               'the same rig from rig_file instead')
+MISSING_TF2 = (f'rig_tf: error: {NOT_IMPORTABLE}: no /tf_static publisher; perception and '
+               'indicator_fusion read the same rig from rig_file instead')
 
 
 class RigTf(Node):

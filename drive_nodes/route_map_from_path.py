@@ -40,14 +40,10 @@ from multicam_drive.core.route_map import PathRouteMap, Skip
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
 from multicam_drive.drive_nodes.params import ROUTE_MAP_FROM_PATH, help_text
 from multicam_drive.drive_nodes.qos import COMMAND_QOS
+from multicam_drive.drive_nodes.tf2 import tf2_ros
 from multicam_drive.msg_bridges.path import msg_to_odom_pose, msg_to_path, transform_to_pose2d
 from multicam_drive.msg_bridges.results import make_header
 from multicam_drive.msg_bridges.state import route_map_to_msg
-
-try:   # a ROS install; there is no PyPI wheel of tf2_ros
-    import tf2_ros
-except ImportError:   # pragma: no cover - depends on the install
-    tf2_ros = None
 
 
 class RouteMapFromPath(Node):
