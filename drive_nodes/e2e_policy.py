@@ -11,7 +11,7 @@ Subscribes (relative names; which cameras depends on the policy):
 Publishes: cmd_vel (geometry_msgs/Twist, or TwistStamped with stamped:=true), /diagnostics.
 Parameters (multicam_drive.drive_nodes.params.E2E_POLICY): policy (pilotnet | dronet |
   mve2e | dave | five_action), model (default models/weights/e2e_<policy>.onnx), threads,
-  stamp_tolerance, command_timeout, dt, and the controller's v_max, max_yaw_rate,
+  runtime, stamp_tolerance, command_timeout, dt, and the controller's v_max, max_yaw_rate,
   max_accel, max_decel, max_yaw_accel, timeout, max_stamp_age, rate_hz, stamped, frame_id,
   start_enabled, zero_while_disabled (live as there; a new v_max or max_yaw_rate also
   rebuilds the law, which starts again from rest).
@@ -60,7 +60,7 @@ class E2EPolicy(SupervisedDriver):
         self.default_dt = p.dt
         self.spec = e2e.SPECS[self.policy]
         self.runtime = PolicyRuntime(p.model or default_policy_path(self.policy), p.threads,
-                                     expected_policy=self.policy)
+                                     expected_policy=self.policy, runtime=p.runtime)
         self.law = self.make_law()
         self.command = (GO_FORWARD, None)     # (index, receive time)
         self.last_stamp: int | None = None
@@ -74,7 +74,8 @@ class E2EPolicy(SupervisedDriver):
                                                partial(self.on_image, cam)) for cam in cams]
         self.create_subscription(JointState, 'command', self.on_command, COMMAND_QOS)
         self.get_logger().info(f'{self.policy} on {", ".join(e2e.CAMERA_TOPICS[c] for c in cams)}'
-                               f': {self.runtime.path}')
+                               f': {self.runtime.path} on {self.runtime.runtime}'
+                               + (' (auto)' if p.runtime == 'auto' else ''))
 
     def make_law(self) -> e2e.Law:
         return e2e.make_law(self.policy, v_max=self.p.v_max, max_yaw_rate=self.p.max_yaw_rate,

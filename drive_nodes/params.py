@@ -117,7 +117,12 @@ def help_text(doc: str, tab: Table) -> str:
 
 _IND, _CTRL, _SHAPE = IndicatorParams(), ControllerParams(), ShaperParams()
 _FUS = FusionConfig()
-THREADS = Param('threads', 1, 'ONNX Runtime intra-op threads', 1, 64)
+THREADS = Param('threads', 1, 'inference intra-op threads', 1, 64)
+# multicam_drive.models.runtime.RUNTIME_CHOICES (test_runtimes checks they agree); auto =
+# the fastest installed on this CPU, named in the node's start-up line
+RUNTIME = Param('runtime', 'auto', 'inference runtime of the ONNX file: auto | onnxruntime | '
+                'openvino | openvino-bf16', choices=('auto', 'onnxruntime', 'openvino',
+                                                     'openvino-bf16'))
 
 CAMERA_INGEST = table(
     Param('source', 'topic', "'topic', a V4L2 device (/dev/videoN), a video file or an "
@@ -149,6 +154,7 @@ PERCEPTION = table(
     Param('model', '', 'perception ONNX file (empty = the shipped '
           'models/weights/perception.onnx)'),
     THREADS,
+    RUNTIME,
     Param('stamp_tolerance', 0.0, 'role all: max stamp difference (s) of a matched triple '
           '(0 = exact)', 0.0, 1.0),
     Param('scan_frame', 'base_link', 'frame_id of the scans (the vehicle frame the angles '
@@ -162,6 +168,7 @@ PERCEPTION = table(
 ROUTE_COMMAND = table(
     Param('model', '', 'MapNet ONNX file (empty = the shipped models/weights/mapnet.onnx)'),
     THREADS,
+    RUNTIME,
     Param('threshold', 0.0, 'route pixels are > threshold', 0.0, 65535.0, dynamic=True),
 )
 
@@ -246,6 +253,7 @@ E2E_POLICY = table(
     Param('model', '', 'policy ONNX file (empty = the shipped '
           'models/weights/e2e_<policy>.onnx)'),
     THREADS,
+    RUNTIME,
     Param('stamp_tolerance', 0.0, 'max stamp difference (s) of the cameras of one frame '
           '(0 = exact)', 0.0, 1.0),
     Param('command_timeout', 2.0, 'route command older than this (s) -> go_forward',

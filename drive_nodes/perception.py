@@ -20,9 +20,11 @@ Publishes (with the image's header; role all: prefixed left/ center/ right/):
                                                bottom-pixel line and the head outputs
   /diagnostics   diagnostic_msgs/DiagnosticArray  per-frame inference time, counts
 Parameters (multicam_drive.drive_nodes.params.PERCEPTION): role (center), model (default
-  models/weights/perception.onnx), threads (1), stamp_tolerance (s, role all), scan_frame
-  (base_link), range_max (m), debug (false), rig_file ('' = none) and use_tf (true: tf
-  when tf2_ros is importable) for the cameras' extrinsics (drive_nodes.rig_source);
+  models/weights/perception.onnx), threads (1), runtime (auto: the fastest installed,
+  multicam_drive.models.runtime.resolve_runtime; named in the start-up line),
+  stamp_tolerance (s, role all), scan_frame (base_link), range_max (m), debug (false),
+  rig_file ('' = none) and use_tf (true: tf when tf2_ros is importable) for the cameras'
+  extrinsics (drive_nodes.rig_source);
   range_max may change while running (scan_frame is the frame the rig is looked up in, so it
   is fixed at start-up).
 
@@ -91,7 +93,7 @@ class Perception(Node):
         super().__init__('perception')
         self.p = p = declare_params(self, PERCEPTION, on_change=self.on_params)
         self.role = p.role
-        self.runtime = PerceptionRuntime(p.model or None, p.threads)
+        self.runtime = PerceptionRuntime(p.model or None, p.threads, p.runtime)
         self.width, self.height = self.runtime.width, self.runtime.height
         self.faults = FaultLog(self)
         self.frames = 0
@@ -117,7 +119,8 @@ class Perception(Node):
             self.camera_subs = [CameraSubscription(self, Image, 'image', self.on_image)]
         self.diagnostics = Updater(self, self.health, faults=self.faults)
         self.get_logger().info(f'role {self.role}: {self.runtime.path} '
-                               f'({self.width}x{self.height})')
+                               f'({self.width}x{self.height}) on {self.runtime.runtime}'
+                               + (' (auto)' if p.runtime == 'auto' else ''))
 
     def on_params(self, changed: dict) -> None:
         if 'range_max' in changed:
@@ -180,7 +183,8 @@ class Perception(Node):
         now = self.get_clock().now().nanoseconds
         age = None if self.last_rx is None else (now - self.last_rx) / NS
         st = freshness(age, 2.0, f'inferring ({self.role})', 'no images: nothing inferred')
-        values = {'role': self.role, 'model': str(self.runtime.path), 'frames': self.frames,
+        values = {'role': self.role, 'model': str(self.runtime.path),
+                  'runtime': self.runtime.runtime, 'frames': self.frames,
                   **timing_values(self.infer_ms), 'last_frame_age_s': age_text(age),
                   **camera_counts(self.camera_subs)}
         if self.role == 'all':

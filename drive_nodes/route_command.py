@@ -8,7 +8,7 @@ Publishes:
                 with its probability as the confidence, with the map's header
   /diagnostics  diagnostic_msgs/DiagnosticArray
 Parameters (multicam_drive.drive_nodes.params.ROUTE_COMMAND): model (default
-  models/weights/mapnet.onnx), threads (1), threshold (0; may change while running).
+  models/weights/mapnet.onnx), threads (1), runtime (auto), threshold (0; may change while running).
 
 A missing or unloadable model file: one error line naming the file, exit status 2. Bad maps
 are skipped with one throttled log line per kind of fault.
@@ -39,7 +39,9 @@ class RouteCommand(Node):
     def __init__(self):
         super().__init__('route_command')
         self.p = declare_params(self, ROUTE_COMMAND)
-        self.runtime = CommandRuntime(self.p.model or None, self.p.threads)
+        self.runtime = CommandRuntime(self.p.model or None, self.p.threads, self.p.runtime)
+        self.get_logger().info(f'{self.runtime.path} on {self.runtime.runtime}'
+                               + (' (auto)' if self.p.runtime == 'auto' else ''))
         self.faults = FaultLog(self)
         self.sent = 0
         self.last_rx: int | None = None
@@ -66,7 +68,8 @@ class RouteCommand(Node):
         level, text = ((ERROR, 'no route maps') if age is None
                        else (OK, 'publishing route commands'))
         return Status(level, text, {
-            'model': str(self.runtime.path), 'commands_sent': self.sent,
+            'model': str(self.runtime.path), 'runtime': self.runtime.runtime,
+            'commands_sent': self.sent,
             **timing_values(self.infer_ms, stats=('mean',)), 'last_map_age_s': age_text(age)})
 
 

@@ -109,7 +109,8 @@ def graph(onnx_models, tmp_path_factory):  # noqa: F811
     probe = Probe(node)
     try:
         probe.wait_connected()
-        yield probe, procs, PerceptionRuntime(model)
+        # the runtime the nodes run by default (runtime:=auto)
+        yield probe, procs, PerceptionRuntime(model, runtime='auto')
     finally:
         node.destroy_node()
         rclpy.shutdown(context=ctx)

@@ -50,7 +50,8 @@ def graph(onnx_models, tmp_path_factory):  # noqa: F811
                                           for p in pubs.values())
                         and matched(*subs), 30.0)
         assert ok, 'route_command did not connect'
-        yield node, pubs, got, procs, CommandRuntime(onnx_models.mapnet)
+        # the runtime the node runs by default (runtime:=auto)
+        yield node, pubs, got, procs, CommandRuntime(onnx_models.mapnet, runtime='auto')
     finally:
         node.destroy_node()
         rclpy.shutdown(context=ctx)

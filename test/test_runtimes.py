@@ -93,3 +93,13 @@ def test_auto_and_bad_names(tmp_path):
     # the MapNet file opened as perception: the contract check is the same on OpenVINO
     with pytest.raises(ModelFileError, match='inputs/outputs do not match'):
         PerceptionRuntime(CommandRuntime().path, runtime='openvino')
+
+
+def test_node_parameter_offers_every_runtime():
+    from multicam_drive.drive_nodes.params import E2E_POLICY, PERCEPTION, ROUTE_COMMAND, by_name
+    from multicam_drive.models.runtime import RUNTIME_CHOICES
+
+    for tab in (PERCEPTION, ROUTE_COMMAND, E2E_POLICY):
+        p = by_name(tab)['runtime']
+        assert p.choices == RUNTIME_CHOICES and p.default == 'auto'
+        assert p.check('openvino') is None and 'must be one of' in p.check('tensorrt')
