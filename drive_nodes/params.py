@@ -307,6 +307,9 @@ SIM_VEHICLE = table(
     Param('rig_file', '', 'rig YAML (docs/rig.md) the three cameras render, label and publish '
           'camera_info with, images stamped with its frame_ids (ideal pinholes only: hfov_deg, '
           'or a centred square-pixel camera_matrix); empty = the simulated rig'),
+    Param('distractors', False, 'draw the lane-keeping distractors (extra lane-like lines, '
+          'bright road edges, shadows, patches, passing cars, a reflection on the vehicle: '
+          'multicam_drive.sim.world.distract_world)'),
 )
 
 DEMO_RECORDER = table(

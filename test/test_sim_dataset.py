@@ -41,8 +41,11 @@ def test_generate_writes_documented_format(tmp_path):
               'intersection': (np.uint8, (n, 3)), 'steering': (np.float32, (n,)),
               'command': (np.int8, (n,)), 'turn_ahead': (np.uint8, (n,)),
               'route_map': (np.uint8, (n, 50, 50)),
-              'speed': (np.float32, (n,)), 'pose': (np.float32, (n, 3))}
+              'speed': (np.float32, (n,)), 'pose': (np.float32, (n, 3)),
+              'lane_u': (np.float32, (n, 95)), 'obstacle_cols': (np.uint8, (n, 3, 160)),
+              'obstacle_seen': (np.uint8, (n, 3, 160))}
     assert set(z) == set(expect)
+    assert meta['lane_rows'] == list(range(33, 128)) and 'distractors' not in meta
     for k, (dt, shape) in expect.items():
         assert z[k].dtype == dt and z[k].shape == shape, k
     assert z['bottom'].min() >= 32 and z['bottom'].max() <= 127

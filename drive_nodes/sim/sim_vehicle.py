@@ -24,7 +24,7 @@ Parameters (multicam_drive.drive_nodes.params.SIM_VEHICLE): seed, scenario
   mode (lockstep|realtime), rate_hz, lockstep_timeout, cmd_timeout (these two may change
   while running), duration, episodes, exit_on_done, metrics_path, trajectory_path, stamped,
   wait_subscribers, wait_topics, publish_clock, publish_top_down, stereo, obstacle_kind,
-  obstacle_distance, rig_file.
+  obstacle_distance, rig_file, distractors (the lane-keeping distractor worlds).
 
 rig_file (docs/rig.md): the three cameras are the rig file's (FOV, yaw, pitch, position,
 mount height; ideal pinholes only, as MuJoCo renders them), so a shifted rig can be simulated;
@@ -130,7 +130,8 @@ class SimVehicle(Node):
             self.env = SimEnv(p.seed, p.scenario, p.task, p.width, p.height, p.randomize,
                               gps_noise_m=p.gps_noise_m, stereo=p.stereo,
                               obstacle_kind=p.obstacle_kind,
-                              obstacle_distance=p.obstacle_distance, cameras=rig)
+                              obstacle_distance=p.obstacle_distance, cameras=rig,
+                              distractors=p.distractors)
         except ValueError as exc:
             if rig is None:
                 raise

@@ -332,6 +332,7 @@ class EvalConfig:
     obstacle_kind: str = ''             # task avoid
     obstacle_distance: float = 0.0
     route_source: str = 'sim'           # sim | path (DemoConfig.route_source)
+    distractors: bool = False           # the lane-keeping distractor worlds (sim_vehicle)
     extra_params: dict[str, dict] = field(default_factory=dict)
 
 
@@ -349,6 +350,8 @@ def _sim_params(cfg: EvalConfig, specs: list[NodeSpec]) -> dict:
         p['trajectory_path'] = str(cfg.trajectory_path)
     if stereo:
         p['stereo'] = True
+    if cfg.distractors:
+        p['distractors'] = True
     if cfg.task == 'avoid':
         p['obstacle_kind'] = cfg.obstacle_kind
         p['obstacle_distance'] = float(cfg.obstacle_distance)

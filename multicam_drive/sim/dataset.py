@@ -49,6 +49,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'shape and shading (default 0: off; sim.world.harden_world)')
     parser.add_argument('--stereo', action='store_true',
                         help='also record the forward stereo pair (the `stereo` key)')
+    parser.add_argument('--distractors', action='store_true',
+                        help='draw the lane-keeping distractors into each world: extra '
+                             'lane-like lines, bright road edges, shadows, road patches, '
+                             'passing cars, a reflection on the vehicle (labels unchanged; '
+                             'sim.world.distract_world)')
     parser.add_argument('--json', action='store_true', help='print the summary as JSON')
 
 
@@ -89,6 +94,8 @@ def record_shard(job: dict) -> dict:
         'route_map': np.zeros((n, 50, 50), np.uint8),
         'speed': np.zeros(n, np.float32),
         'pose': np.zeros((n, 3), np.float32),
+        'obstacle_cols': np.zeros((n, 3, w), np.uint8),
+        'obstacle_seen': np.zeros((n, 3, w), np.uint8),
     }
     stereo = bool(job.get('stereo', False))
     if stereo:
@@ -100,7 +107,8 @@ def record_shard(job: dict) -> dict:
                                np.random.default_rng([job['seed'], 97]), extra, coloured)
     env = SimEnv(job['seed'], job['scenario'], task='with_map', width=w, height=h,
                  randomize=job['randomize'], perturb_start=True, episode=0, stereo=stereo,
-                 world=world)
+                 world=world, distractors=bool(job.get('distractors', False)))
+    arrays['lane_u'] = np.full((n, len(env.lane_rows)), np.nan, np.float32)
     rng = np.random.default_rng([job['seed'], 99])
     expert = Expert(v_max=float(rng.uniform(0.7, 1.0)))
     drift = DriftInjector(rng)
@@ -126,6 +134,9 @@ def record_shard(job: dict) -> dict:
                 arrays['route_map'][i] = obs.route_map
                 arrays['speed'][i] = obs.twist[0]
                 arrays['pose'][i] = obs.pose
+                arrays['lane_u'][i] = obs.lane_u
+                arrays['obstacle_cols'][i] = obs.obstacle_cols
+                arrays['obstacle_seen'][i] = obs.obstacle_seen
                 if stereo:
                     arrays['stereo'][i] = np.stack([obs.images[c] for c in STEREO_NAMES])
                 i += 1
@@ -144,7 +155,7 @@ def record_shard(job: dict) -> dict:
 
 def write_meta(out: Path, shards: list[dict], width: int, height: int,
                stereo: bool = False, lateral_offsets: float = 0.0, extra_obstacles: int = 0,
-               road_coloured: float = 0.0) -> dict:
+               road_coloured: float = 0.0, distractors: bool = False) -> dict:
     """Write ``meta.json`` (DATASET.md) for ``shards`` and return it."""
     from multicam_drive.core.camera import STEREO_BASELINE_M
     from multicam_drive.sim.env import MAP_EGO_ROW, MAP_SIZE
@@ -155,10 +166,13 @@ def write_meta(out: Path, shards: list[dict], width: int, height: int,
             'stereo': bool(stereo),
             'commands': ['turn_left', 'go_forward', 'turn_right'],
             'frames': int(sum(s['frames'] for s in shards)),
+            # the center camera rows of `lane_u`: every row below the horizon (SimEnv)
+            'lane_rows': list(range(height // 4 + 1, height)),
             **({'stereo_baseline_m': STEREO_BASELINE_M} if stereo else {}),
             **({'lateral_offsets': lateral_offsets} if lateral_offsets > 0 else {}),
             **({'extra_obstacles': extra_obstacles} if extra_obstacles > 0 else {}),
             **({'road_coloured': road_coloured} if road_coloured > 0 else {}),
+            **({'distractors': True} if distractors else {}),
             'shards': [{k: s[k] for k in ('file', 'seed', 'scenario', 'frames')} for s in shards]}
     (out / 'meta.json').write_text(json.dumps(meta, indent=1))
     return meta
@@ -181,7 +195,7 @@ def load_shard(path: str | Path) -> dict[str, np.ndarray]:
 def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per_shard: int,
              every: int, width: int, height: int, randomize: bool, progress: bool = True,
              stereo: bool = False, lateral_offsets: float = 0.0, extra_obstacles: int = 0,
-             road_coloured: float = 0.0) -> dict:
+             road_coloured: float = 0.0, distractors: bool = False) -> dict:
     """Generate the data set; returns a summary with frames/s."""
     from tqdm import tqdm
 
@@ -189,7 +203,8 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
     shards = plan_shards(frames, seed, scenario, per_shard)
     jobs = [dict(s, path=str(out / s['file']), width=width, height=height, every=every,
                  randomize=randomize, stereo=stereo, lateral_offsets=lateral_offsets,
-                 extra_obstacles=extra_obstacles, road_coloured=road_coloured)
+                 extra_obstacles=extra_obstacles, road_coloured=road_coloured,
+                 distractors=distractors)
             for s in shards]
     os.environ['LP_NUM_THREADS'] = '1'
     t0 = time.perf_counter()
@@ -210,7 +225,7 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
     bar.close()
     elapsed = time.perf_counter() - t0
     write_meta(out, shards, width, height, stereo, lateral_offsets, extra_obstacles,
-               road_coloured)
+               road_coloured, distractors)
     return {'out': str(out), 'frames': frames, 'shards': len(shards),
             'seconds': round(elapsed, 2), 'frames_per_s': round(frames / max(elapsed, 1e-9), 2),
             'intersection_positives': int(sum(r['intersections'] for r in results)),
@@ -235,7 +250,8 @@ def run(args: argparse.Namespace) -> int:
                        max(1, args.workers), max(1, args.frames_per_shard), max(1, args.every),
                        args.width, args.height, not args.no_randomize,
                        stereo=args.stereo, lateral_offsets=args.lateral_offsets,
-                       extra_obstacles=args.extra_obstacles, road_coloured=args.road_coloured)
+                       extra_obstacles=args.extra_obstacles, road_coloured=args.road_coloured,
+                       distractors=args.distractors)
     if args.json:
         print(json.dumps(summary))
     else:

@@ -85,6 +85,12 @@ class Observation:
     done: bool
     events: list[str] = field(default_factory=list)   # interventions/collisions this step
     turn_ahead: int = 0           # 1: the route turns within TURN_AHEAD_M (turn_ahead_label)
+    # rendered frames only (SimEnv.lane_labels, SimEnv.free_space): the center camera's
+    # lane-marking column per row of SimEnv.lane_rows (NaN: not visible), and per camera
+    # column whether an obstacle ends the free space / is seen below the horizon
+    lane_u: np.ndarray | None = None          # (R,) float32
+    obstacle_cols: np.ndarray | None = None   # (3, W) uint8 0/1
+    obstacle_seen: np.ndarray | None = None   # (3, W) uint8 0/1
 
     @property
     def labels(self) -> dict:
@@ -124,7 +130,7 @@ class SimEnv:
                  gps_noise_m: float = 1.0, perturb_start: bool = False, episode: int = 0,
                  render: bool = True, world: W.World | None = None, stereo: bool = False,
                  obstacle_kind: str = 'box', obstacle_distance: float = 1.5,
-                 cameras: Rig | None = None):
+                 cameras: Rig | None = None, distractors: bool = False):
         if task not in TASKS:
             raise ValueError(f'task must be one of {TASKS}, got {task!r}')
         self.seed, self.scenario, self.task = int(seed), scenario, task
@@ -135,6 +141,10 @@ class SimEnv:
         self.episode = episode
         self.do_render = render
         self.world = world if world is not None else W.make_world(self.seed, scenario, randomize)
+        self.distractors = bool(distractors)
+        if self.distractors and self.world.reflection is None:
+            # a given world gets the seed's distractors too (in place), once
+            W.distract_world(self.world, W.distractor_rng(self.seed))
         self.course: W.AvoidCourse | None = None
         if task == 'avoid':
             self.world, self.course = W.avoid_course(self.world, obstacle_kind,
@@ -344,6 +354,8 @@ class SimEnv:
         self._car_xy = np.zeros((len(w.cars), 2))
         self._car_yaw = np.zeros(len(w.cars))
         self.x, self.y = -1e3, -1e3          # agents first, with the robot out of the way
+        self._passing_rng = np.random.default_rng(key + [12])
+        self._place_passing_cars(self.route.index_at(1.0), initial=True)
         self._update_agents(0.0)
         # start pose
         if self.course is not None:
@@ -528,6 +540,7 @@ class SimEnv:
         self.yaw = (self.yaw + math.pi) % (2 * math.pi) - math.pi
         self.t += dt
         self._update_agents(dt)
+        self._place_passing_cars(self._prog)
         self._apply_pose()
         self._gps_step(dt)
         events = self._account(dt, dist)
@@ -735,6 +748,7 @@ class SimEnv:
             'collisions': dict(m['collisions']),
             'goal_reached': bool(m['goal']),
             'seed': self.seed, 'scenario': self.scenario, 'task': self.task,
+            'distractors': self.distractors,
         }
         if self.course is not None:
             out.update(avoided=bool(m['passed'] and ncol == 0),
@@ -746,14 +760,17 @@ class SimEnv:
     def _observe(self, events: list[str], render: bool | None = None) -> Observation:
         images = {}
         bottom = np.full((3, self.width), self.height - 1, np.int16)
+        lane_u = cols = seen = None
         if self.do_render and render is not False:
             images, seg = self._render()
-            bottom = self.bottom_labels(seg)
+            bottom, cols, seen = self.free_space(seg)
+            lane_u = self.lane_labels(seg[1])
         return Observation(images=images, bottom=bottom, intersection=self.intersection_labels(),
                            steering=self.steering_label(), command=self.command_label(),
                            route_map=self.route_map(), pose=np.array([self.x, self.y, self.yaw]),
                            twist=np.array([self.v, self.omega]), time=self.t, done=self.done,
-                           events=events, turn_ahead=self.turn_ahead_label())
+                           events=events, turn_ahead=self.turn_ahead_label(), lane_u=lane_u,
+                           obstacle_cols=cols, obstacle_seen=seen)
 
     def _render(self) -> tuple[dict[str, np.ndarray], np.ndarray]:
         rgb, ids = self.renderer.render(self.data)
@@ -773,6 +790,8 @@ class SimEnv:
                 img = np.clip(f, 0, 255).astype(np.uint8)
             else:
                 img = np.ascontiguousarray(img)
+            if self.world.reflection is not None:
+                img = self._reflect(img, self.cams[name])
             images[name] = img
         seg = np.where(ids >= 0, self.geom_class[np.maximum(ids, 0)], C_SKY)
         return images, seg
@@ -781,18 +800,159 @@ class SimEnv:
         """Exact bottom pixels (3, W) from segmentation classes (3, H, W), the road mask and
         the obstacles' footprints: ground seen under an obstacle (a barricade's bars on two
         legs, a car's body) is not traversable, though it is ground in the image."""
+        return self.free_space(seg)[0]
+
+    def free_space(self, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``bottom_labels`` (3, W) int16, plus per column (3, W) uint8: 1 where an obstacle
+        (static, pedestrian, car: its pixels or its ground footprint) is what ends the free
+        space at that bottom pixel, rather than the road edge; and 1 where any obstacle pixel
+        is seen below the horizon row (also behind the road edge). Both score an obstacle
+        cue against exactly what ``bottom`` says."""
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         g = self._ground_pts
         wx = self.x + g[..., 0] * c - g[..., 1] * s
         wy = self.y + g[..., 0] * s + g[..., 1] * c
         road = self.world.on_road(np.stack([wx, wy], axis=-1))
-        trav = road & (seg[:, self._r0:, :] == C_GROUND) & ~self.footprints(wx, wy)
+        below = seg[:, self._r0:, :]
+        fp = self.footprints(wx, wy)
+        trav = road & (below == C_GROUND) & ~fp
+        obstacle = np.isin(below, (C_STATIC, C_PED, C_CAR))
         rev = trav[:, ::-1, :]                       # index 0 = bottom row
         first_bad = np.argmax(~rev, axis=1)
         all_ok = rev.all(axis=1)
         rows = (self.height - 1 - first_bad).astype(np.int16)
         rows[all_ok] = self.height // 4
-        return np.clip(rows, self.height // 4, self.height - 1).astype(np.int16)
+        idx = (self.height - 1 - self._r0 - first_bad)[:, None, :]
+        at = np.take_along_axis(obstacle | fp, idx, axis=1)[:, 0, :] & ~all_ok
+        return (np.clip(rows, self.height // 4, self.height - 1).astype(np.int16),
+                at.astype(np.uint8), obstacle.any(axis=1).astype(np.uint8))
+
+    # ------------------------------------------------------------------ distractors, lanes
+    @property
+    def lane_rows(self) -> tuple[int, ...]:
+        """The center camera rows ``lane_labels`` gives the lane marking's column in: every
+        row strictly below the horizon (H/4 + 1 .. H - 1)."""
+        return tuple(range(self._r0, self.height))
+
+    def _lane_line(self) -> tuple[np.ndarray, np.ndarray]:
+        """The route's road centre line (its lane centre shifted LANE_W / 2 left: the line
+        the centre marking is painted on, the corner arcs included) and where a marking is
+        painted along it (not inside a junction box, nor through a turn or U-turn there)."""
+        if getattr(self, '_lane_route', None) is not self.route:
+            path, w = self.route, self.world
+            left = np.stack([-np.sin(path.heading), np.cos(path.heading)], axis=1)
+            pts = path.pts + left * (W.LANE_W / 2)
+            ok = np.ones(len(pts), bool)
+            for k in np.unique(path.node_of[path.node_of >= 0]):
+                if w.kind(path.nodes[int(k)]) != 'corner':
+                    ok[path.node_of == k] = False
+            for j in w.junctions():
+                ok &= ~np.all(np.abs(pts - w.nodes[j]) <= W.JUNCTION_TRIM + 0.3, axis=1)
+            self._lane_pts, self._lane_ok, self._lane_route = pts, ok, path
+        return self._lane_pts, self._lane_ok
+
+    def lane_labels(self, seg_center: np.ndarray, ahead_m: float = 25.0) -> np.ndarray:
+        """(R,) float32: the column (sub-pixel, u = 0 the centre of the leftmost column) where
+        the ego road's centre-line marking crosses each center camera row of ``lane_rows``,
+        following the route (the nearest crossing along it inside the image); NaN where it is
+        out of the image, not painted (a junction box) or hidden (``seg_center`` (H, W): the
+        pixel is not ground). Between dashes the line's position is still the label."""
+        pts, ok = self._lane_line()
+        k0 = max(self._prog - 20, 0)
+        k1 = self.route.index_at(float(self.route.s[self._prog]) + ahead_m) + 1
+        loc = self._local(pts[k0:k1])
+        ok = ok[k0:k1]
+        cam = self.cams['center']
+        yaw = math.radians(cam.yaw_deg)
+        rel = loc - np.array(cam.offset_xy)
+        along = rel[:, 0] * math.cos(yaw) + rel[:, 1] * math.sin(yaw)
+        right = rel[:, 0] * math.sin(yaw) - rel[:, 1] * math.cos(yaw)
+        h, cp, sp = cam.mount_height_m, math.cos(cam.pitch_rad), math.sin(cam.pitch_rad)
+        den = h * sp + along * cp                    # > 0: in front of the image plane
+        front = den > 1e-3
+        with np.errstate(divide='ignore', invalid='ignore'):
+            yr = (h * cp - along * sp) / den
+            t = h / (yr * cp + sp)
+            u = cam.cx + cam.fx * right / t
+            v = cam.cy + cam.fy * yr
+        rows = np.asarray(self.lane_rows, np.float64)[:, None]
+        seg_ok = (ok[:-1] & ok[1:] & front[:-1] & front[1:])[None, :]
+        v0, v1, u0, u1 = v[None, :-1], v[None, 1:], u[None, :-1], u[None, 1:]
+        with np.errstate(divide='ignore', invalid='ignore'):
+            f = (rows - v0) / (v1 - v0)
+            uc = u0 + f * (u1 - u0)
+        hit = seg_ok & (f >= 0) & (f <= 1) & (v1 != v0) & (uc >= 0) & (uc <= self.width - 1)
+        first = np.argmax(hit, axis=1)
+        out = np.where(hit.any(axis=1), uc[np.arange(len(rows)), first], np.nan)
+        col = np.clip(np.round(np.nan_to_num(out)).astype(np.int64), 0, self.width - 1)
+        hidden = seg_center[np.asarray(self.lane_rows), col] != C_GROUND
+        out[hidden] = np.nan
+        return out.astype(np.float32)
+
+    def _reflect(self, img: np.ndarray, cam: PinholeCamera) -> np.ndarray:
+        """``img`` with the world's reflection band (world.Reflection) added over its lower
+        rows: centred where the sun's bearing relative to the camera falls (it sweeps across
+        as the vehicle turns), fading in and out over the episode."""
+        ref = self.world.reflection
+        a = float(np.clip(0.5 + math.sin(2 * math.pi * self.t / ref.period_s + ref.phase),
+                          0.0, 1.0))
+        if a <= 0.0:
+            return img
+        h, w = img.shape[:2]
+        rel = (ref.sun_azimuth - self.yaw - math.radians(cam.yaw_deg) + math.pi) % \
+            (2 * math.pi) - math.pi
+        uc = cam.cx - 0.6 * w * math.sin(rel)
+        top = h * (1.0 - ref.rows)
+        vert = np.clip((np.arange(h) - top) / max(h - top, 1.0), 0.0, 1.0) ** 0.7
+        horiz = np.exp(-0.5 * ((np.arange(w) - uc) / (ref.width_px * w / 160.0)) ** 2)
+        add = (ref.gain * a) * vert[:, None] * horiz[None, :]
+        return np.clip(img + add[..., None], 0, 255).astype(np.uint8)
+
+    def _place_passing_cars(self, prog: int, initial: bool = False) -> None:
+        """Put distract_world's passing cars on the opposite lane of the route, coming toward
+        the ego: at the start 5-10 m and 13-18 m ahead; later, a car that is behind the ego,
+        far away or at the end of its path goes back 14-22 m ahead (small there, so it seems
+        to come round the next bend rather than appear)."""
+        s_ego = float(self.route.s[prog])
+        for i, car in enumerate(self.world.cars):
+            if not car.passing:
+                continue
+            if initial:
+                ahead = 5.0 + 8.0 * sum(c.passing for c in self.world.cars[:i]) + \
+                    float(self._passing_rng.uniform(0, 5))
+            else:
+                fwd = np.array([math.cos(self.yaw), math.sin(self.yaw)])
+                rel = self._car_xy[i] - np.array([self.x, self.y])
+                done = self._car_s[i] >= self._car_paths[i].length - 0.1
+                if not (done or float(rel @ fwd) < -6.0 or float(np.hypot(*rel)) > 30.0):
+                    continue
+                ahead = float(self._passing_rng.uniform(14, 22))
+            self._passing_path(i, s_ego + ahead)
+
+    def _passing_path(self, i: int, s_target: float) -> None:
+        """Car ``i`` drives the route backwards (its opposite lane) from the first route node
+        past ``s_target`` to the route's start, behind the ego, where it is put ahead again;
+        it starts abreast of ``s_target``."""
+        path, w = self.route, self.world
+        if s_target > path.length - 1.0:
+            return
+        seq = path.nodes
+        k = len(seq) - 1
+        for j in range(1, len(seq)):
+            d = np.linalg.norm(path.pts - w.nodes[seq[j]], axis=1)
+            if float(path.s[int(np.argmin(d))]) > s_target + 3.0:
+                k = j
+                break
+        cp = W.lane_path(w, seq[k::-1])
+        off = W.avoidance_offsets(cp, w.obstacles, 0.25, 0.1)
+        self._car_paths[i] = cp
+        self._car_pts[i] = W.offset_points(cp, off)
+        j = path.index_at(s_target)
+        # abreast of the target on the opposite lane (a path that U-turns at a dead end comes
+        # back along the ego's lane: not there)
+        d = np.linalg.norm(cp.pts - path.pts[j], axis=1)
+        d[np.cos(cp.heading - path.heading[j]) > -0.5] = np.inf
+        self._car_s[i] = float(cp.s[int(np.argmin(d))])
 
     def footprints(self, wx: np.ndarray, wy: np.ndarray, reach: float = 15.0) -> np.ndarray:
         """Boolean, same shape as ``wx``: is each world point (wx, wy) inside the footprint of

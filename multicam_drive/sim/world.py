@@ -81,6 +81,9 @@ class Car:
     half: tuple[float, float]
     height: float
     rgba: tuple[float, float, float, float]
+    # a distractor car (distract_world): each episode SimEnv puts it on the opposite lane of
+    # the ego's route, coming toward the ego, instead of driving ``nodes``
+    passing: bool = False
 
 
 @dataclass
@@ -103,6 +106,20 @@ class Appearance:
     headlight: float = 0.15
     gain: float = 1.0
     noise_sigma: float = 0.0
+
+
+@dataclass
+class Reflection:
+    """A bright band over the lower image rows (the sun reflected on the vehicle's bonnet):
+    it lies where the sun's bearing, seen from the vehicle, falls, so it moves as the vehicle
+    turns and comes and goes over the episode."""
+
+    sun_azimuth: float       # rad, world frame
+    gain: float              # peak brightness added, 0-255 scale
+    rows: float              # fraction of the image height it covers, from the bottom
+    width_px: float          # Gaussian sigma of the band across columns at 160 px width
+    period_s: float          # it fades in and out with this period
+    phase: float             # rad
 
 
 @dataclass
@@ -147,6 +164,8 @@ class World:
     cars: list[Car]
     appearance: Appearance
     res: float = RES
+    # distract_world's: the per-frame reflection band over the lower image (SimEnv draws it)
+    reflection: Reflection | None = None
 
     # ---- graph ------------------------------------------------------------------------
     def degree(self, n: int) -> int:
@@ -789,6 +808,114 @@ def harden_world(world: World, rng: np.random.Generator, extra_obstacles: int = 
         for car in world.cars:
             if rng.random() < road_coloured:
                 car.rgba = near_road()
+    return world
+
+
+PASSING_CARS = 2        # distract_world's cars on the opposite lane, per episode
+
+
+def distractor_rng(seed: int) -> np.random.Generator:
+    """The stream distract_world draws a seed's distractors from (the data generator and the
+    simulator use it, so one seed has one set of distractors everywhere)."""
+    return np.random.default_rng([int(seed), 96])
+
+
+def distract_world(world: World, rng: np.random.Generator) -> World:
+    """Add the distractors of the lane-keeping tests to ``world``, in place, and return it.
+
+    Things a lane follower must not follow, which leave the labels as they are (the road
+    mask, the centre-line marking, ``lane_u``): on the asphalt, extra lane-like lines (stray
+    dashed or solid lines parallel to the road in either lane, and diagonal ones across it),
+    bright solid edge lines along the kerbs, dark shadows across road and sidewalk, and
+    lighter or darker road patches (repairs, stains) inside one lane, so the centre marking
+    stays visible; PASSING_CARS cars that SimEnv puts on the opposite lane of each episode's
+    route, coming toward the ego (real obstacles: ``bottom`` and the collisions count them);
+    and a bright reflection band over the lower image (``Reflection``, drawn per frame).
+    ``make_world(seed)`` is not touched: the benchmark's worlds stay as they are."""
+    n = world.texture.shape[0]
+    tex = world.texture.astype(np.float64)
+    road = world.road_mask
+    lines = np.zeros((n, n), np.float32)        # brightness of the painted extra lines
+    patch = np.zeros((n, n), np.float32)        # added asphalt brightness, +-
+    shade = np.zeros((n, n), np.float32)        # darkening fraction before blurring
+
+    def pt(p_a, d, r, along, lat):
+        q = p_a + d * along + r * lat
+        return _px(world, q)
+
+    edges = list(range(len(world.edges)))
+    for e in edges:
+        a, b = world.edges[e]
+        p_a, d, r, length = _edge_frame(world, e)
+        lo, hi = world.trim(a), length - world.trim(b)
+        if hi - lo < 2.0:
+            continue
+        # extra lane-like lines
+        for _ in range(int(rng.integers(1, 3))):
+            span = float(rng.uniform(3.0, 9.0))
+            s0 = float(rng.uniform(lo, max(hi - span, lo + 0.1)))
+            s1 = min(s0 + span, hi)
+            width = max(int(round(float(rng.uniform(0.07, 0.12)) / world.res)), 1)
+            value = float(rng.uniform(190, 245))
+            if rng.random() < 0.3:               # diagonal, across the lanes
+                l0, l1 = rng.uniform(-ROAD_HALF + 0.1, ROAD_HALF - 0.1, 2)
+            else:                                # parallel, inside one lane
+                side = 1.0 if rng.random() < 0.5 else -1.0
+                l0 = l1 = side * float(rng.uniform(0.3, ROAD_HALF - 0.15))
+            dashed = rng.random() < 0.5
+            step = 1.6 if dashed else span
+            dash = 0.8 if dashed else span
+            t = s0
+            while t < s1:
+                t1 = min(t + dash, s1)
+                f0, f1 = (t - s0) / span, (t1 - s0) / span
+                cv2.line(lines, pt(p_a, d, r, t, l0 + (l1 - l0) * f0),
+                         pt(p_a, d, r, t1, l0 + (l1 - l0) * f1), value, width)
+                t += step
+        # bright road edges
+        for side in (1.0, -1.0):
+            if rng.random() < 0.45:
+                width = max(int(round(0.1 / world.res)), 1)
+                lat = side * (ROAD_HALF - 0.08)
+                cv2.line(lines, pt(p_a, d, r, lo, lat), pt(p_a, d, r, hi, lat),
+                         float(rng.uniform(200, 250)), width)
+        # patches inside one lane
+        for _ in range(int(rng.integers(0, 3))):
+            side = 1.0 if rng.random() < 0.5 else -1.0
+            along = float(rng.uniform(lo, hi))
+            ln = float(rng.uniform(0.6, 2.5))
+            l0 = side * float(rng.uniform(0.15, 0.5))
+            l1 = side * float(rng.uniform(0.7, ROAD_HALF - 0.05))
+            poly = np.array([pt(p_a, d, r, along, l0), pt(p_a, d, r, along + ln, l0),
+                             pt(p_a, d, r, along + ln, l1), pt(p_a, d, r, along, l1)])
+            cv2.fillPoly(patch, [poly.astype(np.int32)],
+                         float(rng.choice([-1.0, 1.0]) * rng.uniform(25, 60)))
+        # shadows across road and sidewalk
+        for _ in range(int(rng.integers(0, 3))):
+            along = float(rng.uniform(lo, hi))
+            c = p_a + d * along + r * float(rng.uniform(-ROAD_HALF, ROAD_HALF))
+            half = (float(rng.uniform(0.4, 2.0)), float(rng.uniform(0.3, 1.2)))
+            ang = float(rng.uniform(0, 180))
+            box = cv2.boxPoints(((c[0] / world.res, c[1] / world.res),
+                                 (2 * half[0] / world.res, 2 * half[1] / world.res), ang))
+            cv2.fillPoly(shade, [np.round(box).astype(np.int32)],
+                         float(rng.uniform(0.35, 0.6)))
+    shade = cv2.GaussianBlur(shade, (0, 0), 0.15 / world.res)
+    on = (lines > 0) & road
+    tex[on] = lines[on, None] * np.array([1.0, 1.0, 0.95])
+    tex[road] += patch[road, None]
+    tex *= (1.0 - shade)[..., None]
+    world.texture = np.clip(tex, 0, 255).astype(np.uint8)
+    for _ in range(PASSING_CARS):
+        world.cars.append(Car(nodes=list(world.edges[0]), speed=float(rng.uniform(0.6, 1.0)),
+                              s0=0.0, half=(0.45, 0.25),
+                              height=float(rng.uniform(0.3, 0.45)), rgba=_rand_color(rng),
+                              passing=True))
+    lx, ly, _ = world.appearance.light_dir
+    world.reflection = Reflection(
+        sun_azimuth=float(math.atan2(-ly, -lx)), gain=float(rng.uniform(70, 130)),
+        rows=float(rng.uniform(0.12, 0.3)), width_px=float(rng.uniform(10, 30)),
+        period_s=float(rng.uniform(8, 20)), phase=float(rng.uniform(0, 2 * math.pi)))
     return world
 
 

@@ -28,7 +28,7 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +65,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='episode limit in simulated seconds (default 120)')
     parser.add_argument('--avoidance', action='store_true',
                         help='also run the avoidance-rate test (task avoid)')
+    parser.add_argument('--distractors', action='store_true',
+                        help='every episode on its seed\'s distractor world: extra lane-like '
+                        'lines, bright road edges, shadows, patches, passing cars, a '
+                        'reflection on the vehicle (sim.world.distract_world)')
     parser.add_argument('--avoid-policies', default=None, metavar='LIST',
                         help='policies of the avoidance test (default: --policies)')
     parser.add_argument('--avoid-runs', type=int, default=10,
@@ -115,6 +119,7 @@ class Episode:
     seed: int
     obstacle_kind: str = ''
     obstacle_distance: float = 0.0
+    distractors: bool = False
 
     @property
     def id(self) -> str:
@@ -147,11 +152,12 @@ def stale_transitions(logs: Path) -> int:
     return n
 
 
-def plan(policies, tasks, scenarios, runs: int, seed_base: int) -> list[Episode]:
+def plan(policies, tasks, scenarios, runs: int, seed_base: int, distractors: bool = False
+         ) -> list[Episode]:
     """The Table II episodes, run index first: a run cut short (Ctrl-C, then ``--resume``
     later) has the same number of runs in every cell so far."""
-    return [Episode(p, t, s, i, seed_base + i) for i in range(runs) for p in policies
-            for t in tasks for s in scenarios]
+    return [Episode(p, t, s, i, seed_base + i, distractors=distractors) for i in range(runs)
+            for p in policies for t in tasks for s in scenarios]
 
 
 def plan_avoidance(policies, runs: int, seed_base: int, kinds=None, distances=None
@@ -216,9 +222,10 @@ def run_episode(cfg: graph.EvalConfig, work: Path, domain_id: int, timeout_s: fl
 
 
 def same_world(ep: Episode, m: dict) -> bool:
-    """Do the metrics ``m`` come from ``ep``'s world (seed, scenario, task; avoid: obstacle
-    kind and distance)?"""
-    same = (m.get('seed'), m.get('scenario'), m.get('task')) == (ep.seed, ep.scenario, ep.task)
+    """Do the metrics ``m`` come from ``ep``'s world (seed, scenario, task, distractors or
+    not; avoid: obstacle kind and distance)?"""
+    same = (m.get('seed'), m.get('scenario'), m.get('task'), bool(m.get('distractors'))) == \
+        (ep.seed, ep.scenario, ep.task, ep.distractors)
     if ep.task == 'avoid':
         same = same and m.get('obstacle_kind') == ep.obstacle_kind and \
             abs(float(m.get('obstacle_distance_m') or 0.0) - ep.obstacle_distance) < 1e-6
@@ -377,9 +384,10 @@ def run(args: argparse.Namespace) -> int:
         print(f'error: {exc}', file=sys.stderr)
         return 2
     episodes = [] if args.no_benchmark else plan(policies, tasks, scenarios, args.runs,
-                                                 args.seed_base)
+                                                 args.seed_base, args.distractors)
     if args.avoidance:
-        episodes += plan_avoidance(avoid_policies, args.avoid_runs, args.seed_base)
+        episodes += [replace(ep, distractors=args.distractors) for ep in
+                     plan_avoidance(avoid_policies, args.avoid_runs, args.seed_base)]
     timeout_s = args.episode_timeout or 60.0 + 20.0 * args.duration
     if args.reuse:
         try:
@@ -398,7 +406,8 @@ def run(args: argparse.Namespace) -> int:
             model=models.get(ep.policy, ''), threads=args.threads,
             metrics_path=str(work / 'metrics.jsonl'),
             trajectory_path=str(work / 'trajectory.json'), params_file=params_file,
-            obstacle_kind=ep.obstacle_kind, obstacle_distance=ep.obstacle_distance)
+            obstacle_kind=ep.obstacle_kind, obstacle_distance=ep.obstacle_distance,
+            distractors=ep.distractors)
         names = {s.name for s in graph.eval_graph(cfg)}
         # --param PROC.NAME=VALUE applies to the graphs that have PROC
         cfg.extra_params = {p: dict(v) for p, v in extra.items() if p in names}
@@ -478,6 +487,7 @@ def run(args: argparse.Namespace) -> int:
                    'runs': args.runs, 'seed_base': args.seed_base, 'duration_s': args.duration,
                    'workers': args.workers, 'perception': args.perception,
                    'avoidance': bool(args.avoidance), 'avoid_runs': args.avoid_runs,
+                   'distractors': bool(args.distractors),
                    'avoid_policies': avoid_policies if args.avoidance else [],
                    'reused_from': args.reuse, 'rerun': sorted(rerun),
                    'mode': 'lockstep', 'models': models,

@@ -1,0 +1,138 @@
+"""Distractor worlds (sim.world.distract_world) and the lane / obstacle labels (ROS-free)."""
+from __future__ import annotations
+
+import json
+import math
+import os
+
+os.environ.setdefault('MUJOCO_GL', 'egl')
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from multicam_drive.sim import dataset  # noqa: E402
+from multicam_drive.sim import world as W  # noqa: E402
+
+
+def test_distract_world_keeps_the_labels_world_and_is_one_per_seed():
+    plain = W.make_world(101, 'simple')
+    w = W.distract_world(W.make_world(101, 'simple'), W.distractor_rng(101))
+    again = W.distract_world(W.make_world(101, 'simple'), W.distractor_rng(101))
+    # what the labels come from is untouched: road surface, obstacles, nodes
+    assert np.array_equal(w.road_mask, plain.road_mask)
+    assert [(o.kind, o.x, o.y) for o in w.obstacles] == \
+        [(o.kind, o.x, o.y) for o in plain.obstacles]
+    assert plain.reflection is None and not any(c.passing for c in plain.cars)
+    # the same distractors for the seed every time, and they are really there
+    assert np.array_equal(w.texture, again.texture)
+    changed = np.any(w.texture != plain.texture, axis=-1)
+    assert 0.03 < changed[w.road_mask].mean() < 0.6       # lines, patches, shadows on road
+    assert sum(c.passing for c in w.cars) == W.PASSING_CARS
+    assert w.reflection is not None and w.reflection.gain >= 70
+    # make_world itself is the benchmark's (the frozen seed of test_sim_dataset)
+    assert [o.kind for o in W.make_world(101, 'simple').obstacles][:3] == \
+        ['cone', 'barricade', 'parked_car']
+
+
+def test_lane_u_is_the_centre_line_and_the_rendered_marking():
+    """lane_u's ground point lies on the road centre line, and the rendered center image is
+    bright there where a dash is painted and asphalt-dark in the gaps."""
+    from multicam_drive.sim.env import SimEnv
+    from multicam_drive.sim.expert import Expert
+
+    env = SimEnv(4, 'simple', task='with_map', randomize=False)
+    try:
+        ex = Expert()
+        cam = env.cams['center']
+        rows = np.asarray(env.lane_rows)
+        assert rows[0] == 128 // 4 + 1 and rows[-1] == 127
+        off, on_dash, in_gap = [], [], []
+        for i in range(120):
+            obs = env.step(*ex.act(env), 0.05)
+            if i % 8:
+                continue
+            assert obs.lane_u.shape == rows.shape and obs.lane_u.dtype == np.float32
+            ok = np.isfinite(obs.lane_u)
+            assert ok.sum() > 30                 # a straight road: most rows see the line
+            assert np.all((obs.lane_u[ok] >= 0) & (obs.lane_u[ok] <= 159))
+            g = cam.ground_points(obs.lane_u[ok].astype(np.float64), rows[ok])
+            c, s = math.cos(env.yaw), math.sin(env.yaw)
+            xy = np.stack([env.x + g[:, 0] * c - g[:, 1] * s,
+                           env.y + g[:, 0] * s + g[:, 1] * c], 1)
+            for p, u, r in zip(xy, obs.lane_u[ok], rows[ok]):
+                off.append(env.world.edge_query(p)[2])
+                painted = env.world.texture[int(p[1] / W.RES), int(p[0] / W.RES)].mean() > 200
+                pix = float(obs.images['center'][r, int(round(float(u)))].mean())
+                (on_dash if painted else in_gap).append(pix)
+        assert max(off) < 0.01                   # m from the centre line
+        assert len(on_dash) > 100 and len(in_gap) > 100
+        assert np.median(on_dash) > 170 and np.median(in_gap) < 110
+    finally:
+        env.close()
+
+
+def test_distractor_episode_passing_cars_reflection_and_obstacle_columns():
+    from multicam_drive.sim.env import SimEnv
+
+    env = SimEnv(3, 'simple', task='no_map', distractors=True)
+    try:
+        obs = env.reset()
+        assert env.metrics()['distractors'] is True
+        # the passing cars start ahead on the opposite lane, heading toward the ego
+        fwd = np.array([math.cos(env.yaw), math.sin(env.yaw)])
+        left = np.array([-fwd[1], fwd[0]])
+        idx = [i for i, c in enumerate(env.world.cars) if c.passing]
+        assert len(idx) == W.PASSING_CARS
+        rel = env._car_xy[idx] - np.array([env.x, env.y])
+        ahead = rel @ fwd
+        assert ahead.min() > 3.0 and ahead.min() < 12.0
+        near = int(np.argmin(ahead))
+        assert rel[near] @ left == pytest.approx(W.LANE_W, abs=0.3)   # the other lane
+        assert math.cos(env._car_yaw[idx[near]] - env.yaw) < -0.9       # coming toward us
+        # a car is an obstacle: where it ends the free space, obstacle_cols says so
+        seen_car = False
+        for _ in range(60):
+            obs = env.step(0.0, 0.0, 0.05)
+            cols = obs.obstacle_cols.astype(bool)
+            assert np.all(obs.bottom[cols] < 127) and np.all(obs.obstacle_seen[cols] == 1)
+            seen_car |= bool(cols[1].any())
+        assert seen_car
+        # the reflection: brighter lower rows only, where the band is
+        img = np.full((128, 160, 3), 60, np.uint8)
+        ref = env.world.reflection
+        ref.phase, ref.sun_azimuth, env.t = math.pi / 2, env.yaw, 0.0   # on, mid-image
+        out = env._reflect(img, env.cams['center'])
+        top = 128 - int(128 * env.world.reflection.rows)
+        assert np.array_equal(out[:top], img[:top])
+        assert out[-1].max() > 60 + 0.9 * env.world.reflection.gain
+    finally:
+        env.close()
+
+
+def test_distractors_reach_the_data_set_meta_and_labels(tmp_path):
+    out = tmp_path / 'ds'
+    dataset.generate(out, frames=6, seed=5, scenario='simple', workers=1, per_shard=6,
+                     every=2, width=160, height=128, randomize=True, progress=False,
+                     distractors=True)
+    meta = json.loads((out / 'meta.json').read_text())
+    assert meta['distractors'] is True and len(meta['lane_rows']) == 95
+    z = dataset.load_shard(out / meta['shards'][0]['file'])
+    assert z['lane_u'].shape == (6, 95) and np.isfinite(z['lane_u']).any()
+    assert z['obstacle_cols'].shape == (6, 3, 160)
+
+
+def test_evaluate_distractors_reach_the_simulator_and_keep_runs_apart():
+    from multicam_drive import graph
+    from multicam_drive.tools import evaluate
+
+    eps = evaluate.plan(['ours'], ['no_map'], ['simple'], 2, 100, distractors=True)
+    assert all(ep.distractors for ep in eps)
+    cfg = graph.EvalConfig(policy='ours', seed=100, scenario='simple', task='no_map',
+                           distractors=True)
+    sim = graph.eval_graph(cfg)[-1]
+    assert sim.name == 'sim_vehicle' and sim.params['distractors'] is True
+    plain = graph.eval_graph(graph.EvalConfig(policy='ours', seed=100, task='no_map'))[-1]
+    assert 'distractors' not in plain.params
+    m = {'seed': 100, 'scenario': 'simple', 'task': 'no_map'}
+    assert not evaluate.same_world(eps[0], m)              # a plain run is not reused
+    assert evaluate.same_world(eps[0], {**m, 'distractors': True})
