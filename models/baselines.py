@@ -33,6 +33,7 @@ import torch
 from torch import nn
 
 from multicam_drive.core.e2e import SPECS, spec
+from multicam_drive.models.alvinn import NETWORKS as ALVINN_NETWORKS
 from multicam_drive.models.checkpoint import load_checkpoint, load_state
 from multicam_drive.models.networks import OUTPUT_STRIDE, MobileNetV2Encoder, PooledHead
 
@@ -206,7 +207,7 @@ class FiveAction(_Policy):
 
 
 NETWORKS = {'pilotnet': PilotNet, 'dronet': DroNet, 'mve2e': MVE2E, 'dave': Dave,
-            'five_action': FiveAction}
+            'five_action': FiveAction, **ALVINN_NETWORKS}
 
 
 def build_policy(name: str, **kw) -> _Policy:

@@ -66,7 +66,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'off the road by +-each angle (models.augment.rotate_maps_by; '
                              'the closed loop swings 5-12 deg a run); empty = off')
     parser.add_argument('--policy', default=None,
-                        choices=('pilotnet', 'dronet', 'mve2e', 'dave', 'five_action'),
+                        choices=('pilotnet', 'dronet', 'mve2e', 'dave', 'five_action',
+                                 'alvinn', 'alvinn_attention'),
                         help='evaluate an end-to-end baseline policy instead')
     parser.add_argument('--model', default=None,
                         help='the policy ONNX file (default WEIGHTS/e2e_<policy>.onnx)')
@@ -172,6 +173,8 @@ def evaluate_policy(args: argparse.Namespace) -> dict:
         raise DatasetError(f'{data.root}: every world seed {data.seeds} was used in training '
                            '(pass --all-seeds to evaluate anyway)')
     split = data.subset(seeds)
+    if rt.spec.name in ('alvinn', 'alvinn_attention'):
+        return evaluate_alvinn(args, rt, data, split, seeds, trained, model)
     targets = split_targets(split, name)
     n = len(split)
     outs = []
@@ -185,6 +188,32 @@ def evaluate_policy(args: argparse.Namespace) -> dict:
     report['fps_onnxruntime'] = _fps(lambda: rt.run(x), args.fps_seconds)
     report.update({'seeds': seeds, 'excluded_train_seeds': sorted(trained & set(data.seeds)),
                    'model': str(model), 'threads': threads})
+    return report
+
+
+def evaluate_alvinn(args, rt, data, split, seeds, trained, model) -> dict:
+    """ALVINN (``--policy alvinn|alvinn_attention``): each held-out episode run frame by
+    frame in order, alvinn_attention filtering each retina with the previous frame's
+    expectation (``multicam_drive.models.alvinn.sequence_metrics``): ``steering_rmse``,
+    ``lane_marking_error_px`` (retina pixels; needs the data set's ``lane_u``), the same under
+    a random walk of translations, the obstacle cue's precision / recall (``obstacle_cols``),
+    and the cost per frame of the network and of the filter (ms)."""
+    from multicam_drive.core import alvinn as core
+    from multicam_drive.models.alvinn import Sequences, onnx_step, sequence_metrics
+
+    seq = Sequences(split, data.meta.get('lane_rows'))
+    step = onnx_step(rt)
+    report = {'policy': rt.spec.name, 'attention': rt.spec.attention,
+              **sequence_metrics(step, seq, rt.spec.attention)}
+    x = seq.retina[0]
+    filt = core.AttentionFilter()
+    filt.update(step(x)[2])
+    report['infer_ms'] = 1e3 / _fps(lambda: step(x), args.fps_seconds)
+    report['filter_ms'] = 1e3 / _fps(lambda: filt.apply(x), args.fps_seconds)
+    report['fps_onnxruntime'] = 1e3 / report['infer_ms']
+    report.update({'seeds': seeds, 'excluded_train_seeds': sorted(trained & set(data.seeds)),
+                   'distractors': bool(data.meta.get('distractors', False)),
+                   'model': str(model), 'threads': max(1, args.threads)})
     return report
 
 

@@ -148,11 +148,15 @@ def export_policy(net, path: str | Path, extra_metadata: dict | None = None,
     net = net.eval()
     gen = torch.Generator().manual_seed(seed)
     example = torch.rand(2, *net.input_shape, generator=gen) * 2 - 1
-    export_module(net, example, path, 'image', ['outputs'], e2e_metadata(net, extra_metadata))
+    # ALVINN exports its expectation head too (``export_module``, ``output_names``)
+    module = net.export_module().eval() if hasattr(net, 'export_module') else net
+    names = list(getattr(net, 'output_names', ('outputs',)))
+    export_module(module, example, path, 'image', names, e2e_metadata(net, extra_metadata))
     with torch.no_grad():
-        ref = net(example).numpy()
-    got = PolicyRuntime(path).run_batch(example.numpy())
-    return float(np.max(np.abs(ref - got)))
+        ref = module(example)
+    ref = [r.numpy() for r in (ref if isinstance(ref, tuple) else (ref,))]
+    got = PolicyRuntime(path).run_all(example.numpy())
+    return max(float(np.max(np.abs(r - got[n]))) for r, n in zip(ref, names))
 
 
 def export_e2e(ckpt_path: str | Path, onnx_path: str | Path) -> dict:

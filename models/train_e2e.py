@@ -51,10 +51,13 @@ from pathlib import Path
 
 import numpy as np
 
+from multicam_drive.core.e2e import ALVINN_POLICIES
 from multicam_drive.models.data import load_frames, split_targets
 from multicam_drive.models.errors import DatasetError, ModelFileError
 
 DEFAULT_IMAGES = 6400
+DEFAULT_BATCH = 32
+DEFAULT_LR = 1e-4
 DEFAULT_VAL_FRAMES = 1200
 VAL_BATCH = 64
 MAX_POS_WEIGHT = 20.0
@@ -76,8 +79,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f'training samples to train on (default {DEFAULT_IMAGES}, the same '
                              'for every policy); ignored with --epochs')
     parser.add_argument('--epochs', type=int, default=None, help='full epochs instead')
-    parser.add_argument('--batch', type=int, default=32)
-    parser.add_argument('--lr', type=float, default=1e-4)
+    parser.add_argument('--batch', type=int, default=None,
+                        help=f'samples per step (default {DEFAULT_BATCH}; alvinn 64)')
+    parser.add_argument('--lr', type=float, default=None,
+                        help=f'Adam learning rate (default {DEFAULT_LR:g}; alvinn 1e-3)')
     parser.add_argument('--seed', type=int, default=0, help='one seed makes the run repeatable')
     parser.add_argument('--val-fraction', type=float, default=0.2,
                         help='fraction of world seeds held out for validation')
@@ -85,7 +90,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='validate on at most N evenly spaced held-out frames (default '
                              f'{DEFAULT_VAL_FRAMES}; 0 = all)')
     parser.add_argument('--init', default=None,
-                        help='five_action: perception checkpoint whose encoder initialises it')
+                        help='five_action: perception checkpoint (or perception.onnx) whose '
+                             'encoder initialises it')
     parser.add_argument('--freeze', choices=FREEZE, default=None,
                         help='five_action: encoder layers kept fixed (default none)')
     parser.add_argument('--threads', type=int, default=1,
@@ -150,17 +156,35 @@ def collision_pos_weight(target: np.ndarray) -> float | None:
 
 # ---------------------------------------------------------------- training
 
-def _build(args):
+def _build(args, train=None):
     from multicam_drive.models.baselines import build_policy
 
     if args.policy != 'five_action' and (args.init or args.freeze):
         raise UsageError('--init and --freeze apply to --policy five_action only')
     if args.policy == 'five_action':
         net = build_policy('five_action', freeze=args.freeze or 'none')
-        if args.init:
+        if args.init and Path(args.init).suffix == '.onnx':
+            _init_encoder_from_onnx(net, Path(args.init), train, args.seed)
+        elif args.init:
             net.init_encoder_from(args.init)
         return net
     return build_policy(args.policy)
+
+
+def _init_encoder_from_onnx(net, path: Path, train, seed: int) -> dict:
+    """five_action's encoder from a perception.onnx (the shipped weights: its encoder is the
+    bottom-pixel stage's, stage 2 keeps it frozen). The exporter folded the BatchNorms, so
+    ``onnx_import`` rebuilds them from training images first (as ``train --init`` does)."""
+    from multicam_drive.models.checkpoint import load_state
+    from multicam_drive.models.onnx_import import perception_from_onnx
+    from multicam_drive.models.train import ONNX_CALIBRATION_IMAGES
+
+    rng = np.random.default_rng(seed)
+    n = min(ONNX_CALIBRATION_IMAGES, len(train))
+    frames = np.sort(rng.choice(len(train), n, replace=False))
+    rebuilt, report = perception_from_onnx(path, train.images(frames, rng.integers(0, 3, n)))
+    load_state(net.encoder, rebuilt.encoder.state_dict(), path)
+    return report
 
 
 def _predict(net, split, name: str, frames: np.ndarray) -> np.ndarray:
@@ -210,13 +234,20 @@ def train_e2e(args: argparse.Namespace) -> dict:
     from multicam_drive.models.data import Dataset, split_seeds
     from multicam_drive.models.train import write_curves
 
-    if args.batch < 1:
+    if args.batch is not None and args.batch < 1:
         raise UsageError(f'--batch {args.batch}: must be >= 1')
     if args.images is not None and args.images < 1:
         raise UsageError(f'--images {args.images}: must be >= 1')
     if args.epochs is not None and args.epochs < 1:
         raise UsageError(f'--epochs {args.epochs}: must be >= 1')
     name = args.policy
+    if name in ALVINN_POLICIES:          # its own data (retina sequences) and loop
+        from multicam_drive.models.train_alvinn import train_alvinn
+
+        if args.init or args.freeze:
+            raise UsageError('--init and --freeze apply to --policy five_action only')
+        summary = train_alvinn(args)
+        return _finish(args, Path(args.out), name, Path(summary['checkpoint']), summary)
     torch.set_num_threads(max(1, args.threads))
     torch.manual_seed(args.seed)
     data = Dataset(args.data)
@@ -227,12 +258,13 @@ def train_e2e(args: argparse.Namespace) -> dict:
     t_train, t_val = split_targets(train, name), split_targets(val, name)
     load_frames(train, name, np.zeros(1, np.int64))          # fail early without stereo
     pos_weight = collision_pos_weight(t_train['target']) if name == 'dronet' else None
-    net = _build(args)
+    net = _build(args, train)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    opt = torch.optim.Adam([p for p in net.parameters() if p.requires_grad], lr=args.lr)
+    opt = torch.optim.Adam([p for p in net.parameters() if p.requires_grad],
+                           lr=args.lr if args.lr is not None else DEFAULT_LR)
 
-    b = args.batch
+    b = args.batch or DEFAULT_BATCH
     per_epoch = max(1, len(train) // b)
     if args.epochs:
         total_steps = args.epochs * per_epoch
@@ -308,6 +340,16 @@ def train_e2e(args: argparse.Namespace) -> dict:
                'images_per_s': seen / max(train_time, 1e-9), 'train_seconds': train_time,
                'train_frames': len(train), 'val_frames': len(val), 'train_seeds': train_seeds,
                'val_seeds': val_seeds, 'metrics': metrics}
+    if name == 'five_action':       # the class balance it trained on (before the mirror)
+        from multicam_drive.core.e2e import ACTIONS
+
+        summary['train_actions'] = dict(zip(ACTIONS, np.bincount(
+            t_train['target'], minlength=len(ACTIONS)).tolist()))
+    return _finish(args, out_dir, name, ckpt_path, summary)
+
+
+def _finish(args, out_dir: Path, name: str, ckpt_path: Path, summary: dict) -> dict:
+    """Export the checkpoint to ONNX (unless --no-export) and write summary.json."""
     if not args.no_export:
         from multicam_drive.models.export import export_e2e
 

@@ -11,11 +11,11 @@ def test_specs_match_the_table_and_sim_commands():
     from multicam_drive.core.indicators import COMMANDS
     assert e2e.COMMANDS == COMMANDS
     assert tuple(e2e.SPECS) == e2e.POLICIES
-    assert [e2e.SPECS[n].k for n in e2e.POLICIES] == [1, 2, 2, 2, 5]
+    assert [e2e.SPECS[n].k for n in e2e.POLICIES] == [1, 2, 2, 2, 5, 30, 30]
     assert e2e.SPECS['mve2e'].cameras == ('left', 'center', 'right')
     assert e2e.SPECS['dave'].input_shape == (6, 58, 149)
     with pytest.raises(ValueError, match='unknown e2e policy'):
-        e2e.spec('alvinn')
+        e2e.spec('alvin')
 
 
 def test_bilinear_resize_half_pixel():

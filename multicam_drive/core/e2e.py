@@ -15,6 +15,12 @@ the ONNX input ``image`` is exactly their output.
 | mve2e | left, center, right | (3, 3, 128, 160) RGB in [-1, 1] | 2 | steering, speed (m/s) |
 | dave | stereo_left, stereo_right | (6, 58, 149) YUV left then right | 2 | left, right |
 | five_action | center | (3, 128, 160) RGB in [-1, 1] | 5 | logits over ``ACTIONS`` |
+| alvinn, alvinn_attention | center | (1, 30, 32) the ``core.alvinn`` retina | 30 | steering units |
+
+ALVINN's ONNX files have two more outputs (``PolicySpec.extra_outputs``): ``lane_units``
+(N, 30) and ``expected`` (N, 1, 30, 32), the next frame's predicted retina;
+alvinn_attention filters each retina with the previous frame's ``expected``
+(``multicam_drive.core.alvinn.AttentionFilter``) before the network sees it.
 
 YUV is BT.601 on RGB scaled to [0, 1] (Y in [0, 1], U in +-0.436, V in +-0.615); gray = Y.
 "RGB in [-1, 1]" is the perception networks' normalisation (x / 127.5 - 1, NCHW). Resizing is a
@@ -32,10 +38,12 @@ from functools import lru_cache
 
 import numpy as np
 
+from multicam_drive.core import alvinn
 from multicam_drive.core.camera import PinholeCamera
 from multicam_drive.core.indicators import COMMANDS
 
-POLICIES = ('pilotnet', 'dronet', 'mve2e', 'dave', 'five_action')
+POLICIES = ('pilotnet', 'dronet', 'mve2e', 'dave', 'five_action', 'alvinn', 'alvinn_attention')
+ALVINN_POLICIES = ('alvinn', 'alvinn_attention')
 TURN_LEFT, GO_FORWARD, TURN_RIGHT = 0, 1, 2
 ACTIONS = ('forward', 'forward_left', 'forward_right', 'rotate_left', 'rotate_right')
 # (fraction of v_max, fraction of max_yaw_rate) per action
@@ -63,6 +71,8 @@ class PolicySpec:
     cameras: tuple[str, ...]
     k: int
     input_shape: tuple[int, ...]     # per frame, without the batch axis
+    extra_outputs: tuple[str, ...] = ()   # ONNX outputs besides ``outputs``
+    attention: bool = False          # filter the input with the last frame's ``expected``
 
 
 SPECS: dict[str, PolicySpec] = {
@@ -71,6 +81,10 @@ SPECS: dict[str, PolicySpec] = {
     'mve2e': PolicySpec('mve2e', ('left', 'center', 'right'), 2, (3, 3, 128, 160)),
     'dave': PolicySpec('dave', ('stereo_left', 'stereo_right'), 2, (6, 58, 149)),
     'five_action': PolicySpec('five_action', ('center',), 5, (3, 128, 160)),
+    'alvinn': PolicySpec('alvinn', ('center',), alvinn.UNITS, (1, *alvinn.RETINA),
+                         ('lane_units', 'expected')),
+    'alvinn_attention': PolicySpec('alvinn_attention', ('center',), alvinn.UNITS,
+                                   (1, *alvinn.RETINA), ('lane_units', 'expected'), True),
 }
 
 # camera name in ``SPECS`` -> the simulator's (and e2e_policy's input) image topic
@@ -145,6 +159,8 @@ def preprocess_batch(name: str, frames: np.ndarray) -> np.ndarray:
         x0 = (new_w - side) // 2
         gray = resize_bilinear(frames[:, 0], side, new_w)[:, :, x0:x0 + side]
         out = (gray @ (YUV_BT601[0] / 255.0))[:, None]
+    elif name in ALVINN_POLICIES:
+        out = alvinn.retina(frames[:, 0])[:, None]
     elif name == 'dave':
         yuv = _chw(rgb_to_yuv(resize_bilinear(frames, *sp.input_shape[1:])))  # N,2,3,h,w
         out = yuv.reshape(n, 6, *sp.input_shape[1:])
@@ -204,7 +220,7 @@ def collision_labels(bottom: np.ndarray, height: int,
 def labels(name: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Training targets from a shard's arrays (docs/DATASET.md keys).
 
-    Returns ``command`` int64 (N,) and ``target``: pilotnet float32 (N, 1) [s]; dronet
+    Returns ``command`` int64 (N,) and ``target``: pilotnet, alvinn float32 (N, 1) [s]; dronet
     (N, 2) [s, collision 0/1]; mve2e (N, 2) [s, speed]; dave (N, 2) [max(s, 0), max(-s, 0)];
     five_action int64 (N,) action index. The height for the collision geometry comes from
     ``images`` (or ``arrays['height']``, default 128).
@@ -212,7 +228,7 @@ def labels(name: str, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     spec(name)
     s = np.asarray(arrays['steering'], dtype=np.float32)
     command = np.asarray(arrays['command'], dtype=np.int64)
-    if name == 'pilotnet':
+    if name == 'pilotnet' or name in ALVINN_POLICIES:
         target = s[:, None]
     elif name == 'dronet':
         if 'images' in arrays:
@@ -410,8 +426,19 @@ class FiveActionLaw(Law):
         return fv * self.v_max, fw * self.max_yaw_rate
 
 
+class AlvinnLaw(Law):
+    """The steering units' best-fitting bump (``alvinn.steering_from_units``) -> s;
+    v = v_const, w = s * max_yaw_rate."""
+
+    k = alvinn.UNITS
+
+    def step(self, outputs, dt=None):
+        o = self._check(outputs)
+        return self.v_const, self._w(float(alvinn.steering_from_units(o)))
+
+
 LAWS = {'pilotnet': PilotNetLaw, 'dronet': DroNetLaw, 'mve2e': MVE2ELaw, 'dave': DaveLaw,
-        'five_action': FiveActionLaw}
+        'five_action': FiveActionLaw, 'alvinn': AlvinnLaw, 'alvinn_attention': AlvinnLaw}
 
 
 def make_law(name: str, v_max: float = 1.0, max_yaw_rate: float = 1.5, dt: float = 0.05,
