@@ -8,14 +8,17 @@ API
 ---
 ``SimEnv(seed, scenario='simple'|'complex', task='no_map'|'with_map'|'avoid', width=160,
 height=128, randomize=True, gps_noise_m=1.0, perturb_start=False, episode=0, render=True,
-stereo=False, obstacle_kind='box', obstacle_distance=1.5)``
+stereo=False, obstacle_kind='box', obstacle_distance=1.5, distractors=False)``
     One seed's world (``env.world``, see ``world.World``) with the ego robot (0.6 x 0.5 m
     differential drive, limits ``V_MIN..V_MAX`` = -0.5..1.5 m/s, ``W_MAX`` = 2 rad/s,
     ``A_MAX`` = 1.5 m/s^2, ``ALPHA_MAX`` = 6 rad/s^2) and three cameras (camera.py rig).
     The same (seed, scenario, task, episode) always gives the same world and episode.
     ``stereo=True`` also renders the forward stereo pair (camera.py ``stereo_pair``: at the
     center camera, 0.11 m apart, stereo_left at +0.055 m y); off, it costs nothing and the
-    three cameras' images are the same either way.
+    three cameras' images are the same either way. ``distractors=True`` draws the seed's
+    lane-keeping distractors (``world.distract_world``: extra lane-like lines, bright road
+    edges, shadows, patches, two passing cars on the route's opposite lane, a reflection band
+    over the lower image); the labels stay the real road's.
 
 ``env.reset(episode=None) -> Observation``
 ``env.step(v_cmd, omega_cmd, dt=0.05) -> Observation``
@@ -26,13 +29,17 @@ stereo=False, obstacle_kind='box', obstacle_distance=1.5)``
     int16 in [H/4, H-1], ``intersection`` (3,) uint8, ``steering`` float in [-1, 1],
     ``command`` int (index into ``COMMANDS``), ``route_map`` (50, 50) uint8 0/1,
     ``pose`` (x, y, yaw), ``twist`` (v, omega), ``time`` (sim s), ``done``, ``events``
-    (e.g. ``'intervention:collision:static'``), ``labels`` (dict of the four labels).
+    (e.g. ``'intervention:collision:static'``), ``labels`` (dict of the four labels);
+    rendered frames also carry ``lane_u`` (R,) float32, the center camera column of the road
+    centre-line marking at each row of ``env.lane_rows`` (NaN: not visible), and
+    ``obstacle_cols`` / ``obstacle_seen`` (3, W) uint8 (an obstacle ends the column's free
+    space / is seen in it; ``env.free_space``).
 ``env.metrics() -> dict``: ``METRIC_KEYS`` = driving_length_m, driving_time_s, interventions,
     missed_intersections, route_completion (None for no_map), collisions_per_km,
     centerline_deviation_m, heading_deviation_deg, wrong_lane_s, min_clearance_m; plus
     ``collisions`` (by type: static, pedestrian, car, building), ``goal_reached``, ``seed``,
-    ``scenario``, ``task``; task avoid adds ``avoided`` (passed without a collision),
-    ``obstacle_kind``, ``obstacle_distance_m``.
+    ``scenario``, ``task``, ``distractors``; task avoid adds ``avoided`` (passed without a
+    collision), ``obstacle_kind``, ``obstacle_distance_m``.
 ``env.camera_info(name)`` covers the stereo pair too (its right P has Tx = -fx * 0.11).
 ``env.camera_info(name) -> dict`` (width, height, fx, fy, cx, cy, k, d, p, distortion_model),
 ``env.top_down(px_per_m=12) -> RGB`` north-up map with vehicle, obstacles and route,
