@@ -33,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help='expert steps (0.05 s) to drive before the picture')
     p.add_argument('--width', type=int, default=160)
     p.add_argument('--height', type=int, default=128)
+    p.add_argument('--distractors', action='store_true',
+                   help="the seed's distractor world (sim.world.distract_world)")
     p.set_defaults(_sim=_snapshot)
     p = sub.add_parser('bench', help='lock-stepped simulator steps per second')
     p.add_argument('--steps', type=int, default=400)
@@ -66,15 +68,18 @@ def run(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------- snapshot
 def snapshot_image(seed: int, scenario: str, steps: int = 60, width: int = 160,
-                   height: int = 128) -> np.ndarray:
-    """The snapshot picture (RGB uint8) of ``seed``'s world after ``steps`` expert steps."""
+                   height: int = 128, distractors: bool = False) -> np.ndarray:
+    """The snapshot picture (RGB uint8) of ``seed``'s world after ``steps`` expert steps:
+    bottom-pixel labels in red (magenta where an obstacle ends the free space), the center
+    camera's lane-marking label (``lane_u``) as green dots."""
     import cv2
 
     from multicam_drive.core.camera import CAMERA_NAMES
     from multicam_drive.sim.env import COMMANDS, SimEnv
     from multicam_drive.sim.expert import Expert
 
-    env = SimEnv(seed, scenario, task='with_map', width=width, height=height)
+    env = SimEnv(seed, scenario, task='with_map', width=width, height=height,
+                 distractors=distractors)
     try:
         ex = Expert()
         obs = env.reset()
@@ -91,6 +96,13 @@ def snapshot_image(seed: int, scenario: str, steps: int = 60, width: int = 160,
             pts = np.stack([np.arange(width) * scale + scale // 2,
                             obs.bottom[k].astype(np.int64) * scale + scale // 2], 1)
             cv2.polylines(im, [pts.astype(np.int32)], False, (255, 0, 0), 2)
+            for x, y in pts[obs.obstacle_cols[k].astype(bool)]:
+                cv2.circle(im, (int(x), int(y)), max(scale // 2, 1), (255, 0, 255), -1)
+            if name == 'center':
+                for r, u in zip(env.lane_rows[::4], obs.lane_u[::4]):
+                    if np.isfinite(u):
+                        cv2.circle(im, (int(u * scale + scale / 2), r * scale + scale // 2),
+                                   max(scale // 2, 1) + 1, (0, 255, 0), -1)
             cv2.line(im, (0, height * scale // 4), (width * scale, height * scale // 4),
                      (255, 255, 0), 1)
             tag = f'{name}  intersection={int(obs.intersection[k])}'
@@ -109,7 +121,8 @@ def snapshot_image(seed: int, scenario: str, steps: int = 60, width: int = 160,
                  f'command: {COMMANDS[obs.command]}',
                  f'steering label: {obs.steering:+.3f}',
                  f'speed {obs.twist[0]:.2f} m/s  yaw rate {obs.twist[1]:+.2f} rad/s',
-                 'red: bottom-pixel labels; yellow: H/4 line',
+                 'red: bottom pixels (magenta: obstacle), green: lane_u',
+                 'yellow: H/4 line' + ('; distractor world' if distractors else ''),
                  'map: route cyan, goal magenta, robot blue,',
                  '  obstacles orange, pedestrians yellow, cars purple']
         for i, t in enumerate(lines):
@@ -124,7 +137,8 @@ def snapshot_image(seed: int, scenario: str, steps: int = 60, width: int = 160,
 def _snapshot(args: argparse.Namespace) -> int:
     import cv2
 
-    img = snapshot_image(args.seed, args.scenario, args.steps, args.width, args.height)
+    img = snapshot_image(args.seed, args.scenario, args.steps, args.width, args.height,
+                         args.distractors)
     if not cv2.imwrite(args.out, cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
         print(f'sim snapshot: could not write {args.out}', file=sys.stderr)
         return 1
