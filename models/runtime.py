@@ -16,6 +16,7 @@ per triple on an AVX512-BF16 CPU, outputs within the bounds docs/speed.md measur
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -66,6 +67,9 @@ class PerceptionOutput:
 @lru_cache(maxsize=1)
 def _openvino_core():
     """The process's one OpenVINO Core, or None where openvino is not installed."""
+    # openvino_telemetry would post usage events to Google Analytics from every node that
+    # reads an ONNX file (a thread calling urlopen): a robot does not phone home
+    os.environ.setdefault('OPENVINO_TELEMETRY_OPTOUT', '1')
     try:
         import openvino
     except ImportError:

@@ -103,3 +103,29 @@ def test_node_parameter_offers_every_runtime():
         p = by_name(tab)['runtime']
         assert p.choices == RUNTIME_CHOICES and p.default == 'auto'
         assert p.check('openvino') is None and 'must be one of' in p.check('tensorrt')
+
+
+def test_openvino_sends_no_telemetry():
+    """OpenVINO's telemetry posts to Google Analytics on every ONNX read unless opted out:
+    opening a model through the runtime must not open any URL."""
+    import os
+    import subprocess
+    import sys
+
+    code = ('import urllib.request\n'
+            'def spy(*a, **k):\n'
+            '    print("URLOPEN", flush=True)\n'
+            '    raise OSError("no network")\n'
+            'urllib.request.urlopen = spy\n'
+            'from multicam_drive.models.runtime import PerceptionRuntime\n'
+            'PerceptionRuntime(runtime="openvino")\n'
+            'import threading, time\n'
+            'for t in threading.enumerate():\n'
+            '    if t is not threading.current_thread() and not t.daemon: t.join(5)\n'
+            'time.sleep(0.5)\n'
+            'print("opened", flush=True)\n')
+    env = {k: v for k, v in os.environ.items() if k != 'OPENVINO_TELEMETRY_OPTOUT'}
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=60, env=env)
+    assert out.returncode == 0, out.stderr
+    assert 'opened' in out.stdout and 'URLOPEN' not in out.stdout

@@ -11,8 +11,11 @@ separate processes over DDS, and prints:
   with the bench's clock) to receiving the cmd_vel it causes, in the lock-step phase (the
   controller answers each fresh indicators message at once; the j-th cmd_vel after the
   warm-up answers the j-th indicators message, whose stamp names the triple);
-* ``perception_ms_onnxruntime`` / ``perception_ms_torch`` and ``ort_speedup``: one frame
-  (batch 1, the bag's frames, 1 thread each), the same weights in both;
+* ``perception_ms_<runtime>`` / ``perception_triple_ms_<runtime>``: one frame (batch 1) and
+  one triple (batch 3) of the bag's frames, 1 thread, for torch and every installed runtime
+  (``onnxruntime``, ``openvino``, ``openvino_bf16``: multicam_drive.models.runtime) in
+  turn, the same frames and weights for all; ``ort_speedup`` = torch / ONNX Runtime a frame;
+  ``runtime``: the one the graph's perception ran (``--runtime``, default auto);
 * ``rss_mb``: peak resident memory per node process; ``sim_steps_per_s`` of the simulator.
 
 Weights: ``--model`` (an ONNX file, with ``--checkpoint`` for the torch side), else the
@@ -64,6 +67,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="nodes' executor: rclpy's C++ EventsExecutor or the default "
                         'SingleThreadedExecutor (MULTICAM_DRIVE_EXECUTOR)')
     parser.add_argument('--model', default=None, help='perception ONNX file')
+    parser.add_argument('--runtime', default='auto',
+                        choices=('auto', 'onnxruntime', 'openvino', 'openvino-bf16'),
+                        help="the perception nodes' runtime (auto = the fastest installed)")
     parser.add_argument('--checkpoint', default=None,
                         help='perception.pt holding the same weights (torch timing)')
     parser.add_argument('--infer-repeats', type=int, default=60,
@@ -215,49 +221,61 @@ def resolve_models(model: str | None, checkpoint: str | None, work: Path) -> dic
                              f'{model}); speed only'}
 
 
+def _ms_per_call(fn, batches: list[np.ndarray]) -> float:
+    """Mean ms of ``fn(batch)`` over ``batches`` after five untimed calls."""
+    for b in batches[:5]:
+        fn(b)
+    t0 = time.perf_counter()
+    for b in batches:
+        fn(b)
+    return (time.perf_counter() - t0) / len(batches) * 1e3
+
+
 def time_perception(onnx_path: Path, torch_module, frames: np.ndarray, repeats: int) -> dict:
-    """ms per frame (batch 1, 1 thread) of ONNX Runtime and torch eager on ``frames``."""
+    """ms per frame (batch 1) and per triple (batch 3), 1 thread, of torch eager and every
+    installed runtime on the same ``frames`` (consecutive frames = the bag's triples)."""
     import torch
 
-    from multicam_drive.models.runtime import PerceptionRuntime
+    from multicam_drive.models.runtime import PerceptionRuntime, installed_runtimes
 
     torch.set_num_threads(1)
     n = max(1, repeats)
-    idx = [i % len(frames) for i in range(n)]
+    ones = [frames[i % len(frames)][None] for i in range(n)]
+    k = max(1, len(frames) // 3)
+    threes = [frames[3 * (i % k):3 * (i % k) + 3] for i in range(n)]
+    out: dict = {}
     # torch first: ORT's worker threads would spin and steal the core if interleaved
     with torch.no_grad():
-        for i in idx[:5]:
-            torch_module(torch.from_numpy(frames[i:i + 1]))
-        t0 = time.perf_counter()
-        for i in idx:
-            torch_module(torch.from_numpy(frames[i:i + 1]))
-        torch_ms = (time.perf_counter() - t0) / n * 1e3
-    rt = PerceptionRuntime(onnx_path, threads=1)
-    for i in idx[:5]:
-        rt.infer(frames[i:i + 1])
-    t0 = time.perf_counter()
-    for i in idx:
-        rt.infer(frames[i:i + 1])
-    ort_ms = (time.perf_counter() - t0) / n * 1e3
-    return {'perception_ms_onnxruntime': round(ort_ms, 3),
-            'perception_ms_torch': round(torch_ms, 3),
-            'ort_speedup': round(torch_ms / ort_ms, 2), 'perception_threads': 1,
-            'perception_frames_timed': n}
+        def run_torch(b):
+            return torch_module(torch.from_numpy(b))
+
+        out['perception_ms_torch'] = round(_ms_per_call(run_torch, ones), 3)
+        out['perception_triple_ms_torch'] = round(_ms_per_call(run_torch, threes), 3)
+    for name in installed_runtimes():
+        rt = PerceptionRuntime(onnx_path, threads=1, runtime=name)
+        key = name.replace('-', '_')
+        out[f'perception_ms_{key}'] = round(_ms_per_call(rt.infer, ones), 3)
+        out[f'perception_triple_ms_{key}'] = round(_ms_per_call(rt.infer, threes), 3)
+        del rt
+    out['ort_speedup'] = round(out['perception_ms_torch'] / out['perception_ms_onnxruntime'], 2)
+    out.update({'perception_threads': 1, 'perception_frames_timed': n})
+    return out
 
 
 # ------------------------------------------------------------------ the graph
 
-def graph_specs(onnx_path: Path, perception: str) -> list:
+def graph_specs(onnx_path: Path, perception: str, runtime: str = 'auto') -> list:
     """camera_ingest x3, perception (x3 or role all), fusion, controller (enabled)."""
     from multicam_drive.graph import NodeSpec
 
     specs = [NodeSpec(f'{c}/camera_ingest', 'camera_ingest', c) for c in CAMERAS]
     if perception == 'all':
         specs.append(NodeSpec('perception', 'perception', '',
-                              {'role': 'all', 'model': str(onnx_path)}))
+                              {'role': 'all', 'model': str(onnx_path), 'runtime': runtime}))
     else:
         specs += [NodeSpec(f'{c}/perception', 'perception', c,
-                           {'role': c, 'model': str(onnx_path)}) for c in CAMERAS]
+                           {'role': c, 'model': str(onnx_path), 'runtime': runtime})
+                  for c in CAMERAS]
     # the bench's triples carry one exact stamp: fuse exactly matched frames only
     specs.append(NodeSpec('indicator_fusion', 'indicator_fusion', '',
                           {'stamp_tolerance': 0.0}))
@@ -394,7 +412,7 @@ def run_graph(args, triples: list, onnx_path: Path, work: Path) -> dict:
 
     probe = None
     try:
-        for spec in graph_specs(onnx_path, args.perception):
+        for spec in graph_specs(onnx_path, args.perception, args.runtime):
             group.start(spec)
         probe = _Probe()
         deadline = time.monotonic() + 60.0
@@ -432,6 +450,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the bench; print the figures (JSON with ``--json``). 1 on a bad input / node."""
     from multicam_drive.bags.rosbag2 import BagError
     from multicam_drive.models.errors import ModelFileError
+    from multicam_drive.models.runtime import resolve_runtime
 
     os.environ.setdefault('OMP_NUM_THREADS', '1')
     try:
@@ -475,7 +494,8 @@ def run(args: argparse.Namespace) -> int:
         'rss_mb': g['rss_mb'], **sim,
         'lost_lockstep': lock['lost'], 'lost_pipelined': pipe['lost'],
         'triples_timed': args.triples, 'inflight': args.inflight,
-        'perception': args.perception, 'executor': args.executor, 'bag': str(bag),
+        'perception': args.perception, 'executor': args.executor,
+        'runtime': resolve_runtime(args.runtime), 'bag': str(bag),
         'bag_triples': len(triples),
         'model': str(models['onnx']), 'cpu_count': os.cpu_count(),
     }
@@ -501,6 +521,10 @@ def _print_table(r: dict) -> None:
           f"p99 {r['latency_ms_p99']} ms (lost {r['lost_lockstep']} / {r['lost_pipelined']})")
     print(f"perception one frame: ONNX Runtime {r['perception_ms_onnxruntime']} ms, torch "
           f"{r['perception_ms_torch']} ms (x{r['ort_speedup']}; torch: {r['torch_weights']})")
+    print('perception ms a frame / a triple (1 thread): ' + ', '.join(
+        f"{k[len('perception_ms_'):]} {v} / {r['perception_triple_ms_' + k[14:]]}"
+        for k, v in r.items() if k.startswith('perception_ms_'))
+        + f"; the graph ran {r['runtime']}")
     print('rss_mb: ' + ', '.join(f'{k} {v}' for k, v in r['rss_mb'].items()))
     if 'sim_steps_per_s' in r:
         print(f"sim_steps_per_s {r['sim_steps_per_s']} ({r['sim_scenario']})")
