@@ -54,6 +54,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'lane-like lines, bright road edges, shadows, road patches, '
                              'passing cars, a reflection on the vehicle (labels unchanged; '
                              'sim.world.distract_world)')
+    parser.add_argument('--avoid-demos', type=float, default=0.0, metavar='FRACTION',
+                        help='record about this fraction of each shard as avoidance '
+                             'demonstrations: an obstacle 1-3 m ahead, approached and avoided '
+                             'with the five actions (sim.avoid_demo; default 0: off)')
     parser.add_argument('--json', action='store_true', help='print the summary as JSON')
 
 
@@ -118,6 +122,12 @@ def record_shard(job: dict) -> dict:
     i = 0
     step = 0
     episode = 0
+    demo_stats = {}
+    if job.get('avoid_demos', 0.0) > 0:      # the demonstrations first, the expert the rest
+        from multicam_drive.sim.avoid_demo import record_demos
+
+        i, demo_stats = record_demos(job, env.world, arrays,
+                                     int(round(n * job['avoid_demos'])))
     try:
         while i < n:
             if obs.done:
@@ -149,8 +159,12 @@ def record_shard(job: dict) -> dict:
     finally:
         env.close()
     np.savez(job['path'], **arrays)
+    from multicam_drive.core.e2e import ACTIONS, five_action_labels
+
+    actions = five_action_labels(arrays['steering'], arrays['speed'])
     return {'file': job['file'], 'frames': n, 'intersections': int(arrays['intersection'].sum()),
-            'turn_commands': int((arrays['command'] != 1).sum())}
+            'turn_commands': int((arrays['command'] != 1).sum()),
+            'five_action': np.bincount(actions, minlength=len(ACTIONS)).tolist(), **demo_stats}
 
 
 def write_meta(out: Path, shards: list[dict], width: int, height: int,
@@ -195,8 +209,10 @@ def load_shard(path: str | Path) -> dict[str, np.ndarray]:
 def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per_shard: int,
              every: int, width: int, height: int, randomize: bool, progress: bool = True,
              stereo: bool = False, lateral_offsets: float = 0.0, extra_obstacles: int = 0,
-             road_coloured: float = 0.0, distractors: bool = False) -> dict:
-    """Generate the data set; returns a summary with frames/s."""
+             road_coloured: float = 0.0, distractors: bool = False,
+             avoid_demos: float = 0.0) -> dict:
+    """Generate the data set; returns a summary with frames/s (and the five-action class
+    balance, ``five_action``: frames per ``core.e2e.ACTIONS`` label)."""
     from tqdm import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
@@ -204,7 +220,7 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
     jobs = [dict(s, path=str(out / s['file']), width=width, height=height, every=every,
                  randomize=randomize, stereo=stereo, lateral_offsets=lateral_offsets,
                  extra_obstacles=extra_obstacles, road_coloured=road_coloured,
-                 distractors=distractors)
+                 distractors=distractors, avoid_demos=avoid_demos)
             for s in shards]
     os.environ['LP_NUM_THREADS'] = '1'
     t0 = time.perf_counter()
@@ -224,9 +240,22 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
                 bar.update(r['frames'])
     bar.close()
     elapsed = time.perf_counter() - t0
-    write_meta(out, shards, width, height, stereo, lateral_offsets, extra_obstacles,
-               road_coloured, distractors)
-    return {'out': str(out), 'frames': frames, 'shards': len(shards),
+    meta = write_meta(out, shards, width, height, stereo, lateral_offsets, extra_obstacles,
+                      road_coloured, distractors)
+    if avoid_demos > 0:
+        meta['avoid_demos'] = avoid_demos
+        (out / 'meta.json').write_text(json.dumps(meta, indent=1))
+    from multicam_drive.core.e2e import ACTIONS
+
+    demo = {k: int(sum(r.get(k, 0) for r in results))
+            for k in ('avoid_demo_frames', 'avoid_demo_episodes', 'avoid_demo_failed')}
+    if avoid_demos > 0:
+        demo['avoid_demo_actions'] = dict(zip(ACTIONS, np.sum(
+            [r.get('avoid_demo_actions', [0] * len(ACTIONS)) for r in results], axis=0).tolist()))
+    return {**(demo if avoid_demos > 0 else {}),
+            'five_action': dict(zip(ACTIONS, np.sum([r['five_action'] for r in results],
+                                                    axis=0).tolist())),
+            'out': str(out), 'frames': frames, 'shards': len(shards),
             'seconds': round(elapsed, 2), 'frames_per_s': round(frames / max(elapsed, 1e-9), 2),
             'intersection_positives': int(sum(r['intersections'] for r in results)),
             'turn_command_frames': int(sum(r['turn_commands'] for r in results)),
@@ -246,12 +275,15 @@ def run(args: argparse.Namespace) -> int:
     if args.extra_obstacles < 0:
         print('dataset: --extra-obstacles must be >= 0', file=sys.stderr)
         return 2
+    if not 0.0 <= args.avoid_demos <= 1.0:
+        print('dataset: --avoid-demos must be a fraction in [0, 1]', file=sys.stderr)
+        return 2
     summary = generate(Path(args.out), args.frames, args.seed, args.scenario,
                        max(1, args.workers), max(1, args.frames_per_shard), max(1, args.every),
                        args.width, args.height, not args.no_randomize,
                        stereo=args.stereo, lateral_offsets=args.lateral_offsets,
                        extra_obstacles=args.extra_obstacles, road_coloured=args.road_coloured,
-                       distractors=args.distractors)
+                       distractors=args.distractors, avoid_demos=args.avoid_demos)
     if args.json:
         print(json.dumps(summary))
     else:

@@ -118,7 +118,8 @@ class SimEnv:
 
     ``stereo=True`` adds the forward stereo pair (camera.py ``stereo_pair``); off, it costs
     nothing. ``task='avoid'`` uses ``obstacle_kind`` (world.AVOID_KINDS: box, cone, barricade,
-    parked_car, pedestrian) and ``obstacle_distance`` (1-2 m), see ``world.avoid_course``.
+    parked_car, pedestrian) and ``obstacle_distance`` (within ``obstacle_distance_range``,
+    the test's 1-2 m by default), see ``world.avoid_course``.
     ``cameras``: the three cameras' rig (``core.rig.Rig``, e.g. a rig file); None = the
     simulated rig. MuJoCo renders ideal pinholes only (square pixels, centred principal
     point), so a rig with a calibrated off-centre K is refused.
@@ -130,7 +131,8 @@ class SimEnv:
                  gps_noise_m: float = 1.0, perturb_start: bool = False, episode: int = 0,
                  render: bool = True, world: W.World | None = None, stereo: bool = False,
                  obstacle_kind: str = 'box', obstacle_distance: float = 1.5,
-                 cameras: Rig | None = None, distractors: bool = False):
+                 cameras: Rig | None = None, distractors: bool = False,
+                 obstacle_distance_range: tuple[float, float] = W.AVOID_DISTANCE_RANGE):
         if task not in TASKS:
             raise ValueError(f'task must be one of {TASKS}, got {task!r}')
         self.seed, self.scenario, self.task = int(seed), scenario, task
@@ -148,7 +150,8 @@ class SimEnv:
         self.course: W.AvoidCourse | None = None
         if task == 'avoid':
             self.world, self.course = W.avoid_course(self.world, obstacle_kind,
-                                                     obstacle_distance, randomize)
+                                                     obstacle_distance, randomize,
+                                                     obstacle_distance_range)
         self.stereo = bool(stereo)
         self.camera_names = CAMERA_NAMES + (STEREO_NAMES if self.stereo else ())
         three = rig(self.width, self.height) if cameras is None else \

@@ -978,16 +978,18 @@ class AvoidCourse:
     pass_s: float               # and where the robot centre has passed (far side + AVOID_PASS_M)
 
 
-def avoid_course(world: World, kind: str, distance: float, randomize: bool = True
+def avoid_course(world: World, kind: str, distance: float, randomize: bool = True,
+                 distance_range: tuple[float, float] = AVOID_DISTANCE_RANGE
                  ) -> tuple[World, AvoidCourse]:
     """The avoid task of ``world``'s seed: a copy of the world without cars, pedestrians and
     static obstacles near the course, plus ONE obstacle of ``kind`` (AVOID_KINDS) on the lane
     centre of a straight stretch, its near side ``distance`` m (AVOID_DISTANCE_RANGE) ahead of
-    the robot's front. The stretch depends on the seed only, the obstacle's shape on the seed
-    and kind: the same seed gives the same course."""
+    the robot's front. The stretch depends on the seed (and ``distance_range``: the avoidance
+    demonstrations of the data generator start further back) only, the obstacle's shape on
+    the seed and kind: the same seed gives the same course."""
     if kind not in AVOID_KINDS:
         raise ValueError(f'obstacle_kind must be one of {AVOID_KINDS}, got {kind!r}')
-    lo, hi = AVOID_DISTANCE_RANGE
+    lo, hi = distance_range
     if not lo <= float(distance) <= hi:
         raise ValueError(f'obstacle_distance must be in [{lo}, {hi}] m, got {distance!r}')
     key = [int(world.seed), SCENARIOS.index(world.scenario)]
