@@ -10,7 +10,8 @@ Subscribes (relative names; which cameras depends on the policy):
   estop, enable  std_msgs/Bool, as drive_controller
 Publishes: cmd_vel (geometry_msgs/Twist, or TwistStamped with stamped:=true), /diagnostics.
 Parameters (multicam_drive.drive_nodes.params.E2E_POLICY): policy (pilotnet | dronet |
-  mve2e | dave | five_action), model (default models/weights/e2e_<policy>.onnx), threads,
+  mve2e | dave | five_action | alvinn | alvinn_attention), model (default
+  models/weights/e2e_<policy>.onnx), threads,
   runtime, stamp_tolerance, command_timeout, dt, and the controller's v_max, max_yaw_rate,
   max_accel, max_decel, max_yaw_accel, timeout, max_stamp_age, rate_hz, stamped, frame_id,
   start_enabled, zero_while_disabled (live as there; a new v_max or max_yaw_rate also
@@ -23,6 +24,10 @@ make_law) -> output limits -> multicam_drive.core.controller.TargetSupervisor (s
 e-stop wins, disabled until enable unless start_enabled). A bad image is rejected with one
 throttled log line and answered with a zero command; the last command on shutdown is zero.
 A missing or wrong model file: one error line naming it, exit status 2.
+
+alvinn_attention filters each retina with the expectation the network formed from the
+previous frame (multicam_drive.core.alvinn.AttentionFilter: forgotten after a 0.5 s stamp gap,
+stamps running backwards or a rejected frame, so a new scene is never filtered by an old one).
 """
 from __future__ import annotations
 
@@ -34,6 +39,7 @@ import numpy as np
 from sensor_msgs.msg import Image, JointState
 
 from multicam_drive.core import e2e
+from multicam_drive.core.alvinn import AttentionFilter
 from multicam_drive.core.controller import TargetSupervisor
 from multicam_drive.core.diagnostics import timing_values
 from multicam_drive.core.fusion import fresh
@@ -62,6 +68,8 @@ class E2EPolicy(SupervisedDriver):
         self.runtime = PolicyRuntime(p.model or default_policy_path(self.policy), p.threads,
                                      expected_policy=self.policy, runtime=p.runtime)
         self.law = self.make_law()
+        # alvinn_attention: the previous frame's expected retina filters the next one
+        self.attention = AttentionFilter() if self.spec.attention else None
         self.command = (GO_FORWARD, None)     # (index, receive time)
         self.last_stamp: int | None = None
         self.frames = 0
@@ -118,6 +126,8 @@ class E2EPolicy(SupervisedDriver):
         share cmd_vel (unless zero_while_disabled)."""
         self.sup.shaper.reset()
         self.law.reset()
+        if self.attention is not None:
+            self.attention.reset()
         if self.sup.zeros_allowed():
             self.send(0.0, 0.0)
 
@@ -132,7 +142,12 @@ class E2EPolicy(SupervisedDriver):
                               kind='image', on_reject=self.reject)
         if x is None:
             return
-        out = self.runtime.run(x)
+        if self.attention is not None:
+            out = self.attend_and_run(x, stamp)
+            if out is None:
+                return
+        else:
+            out = self.runtime.run(x)
         self.infer_ms.append((time.perf_counter() - t0) * 1e3)
         self.frames += 1
         # non-finite or misshaped outputs: never drive on them
@@ -144,6 +159,16 @@ class E2EPolicy(SupervisedDriver):
         self.sup.set_target(*vw, self.now(), stamp)
         self.stale_timer.reset()
         self.step()
+
+    def attend_and_run(self, x: np.ndarray, stamp: int) -> np.ndarray | None:
+        """Filter the retina with the last expectation, run the net, keep its new one (a
+        non-finite expectation is rejected like a bad output: never filter with it)."""
+        filtered, _ = self.attention.apply(x[0, 0], stamp)
+        res = self.runtime.run_all(filtered[None, None])
+        ok = self.faults.guard(lambda: self.attention.update(res['expected'][0, 0], stamp)
+                               or True, also=(ValueError,), kind='model',
+                               on_reject=self.reject)
+        return None if ok is None else res['outputs'][0]
 
     def diagnostic_values(self) -> dict:
         return {'policy': self.policy, 'frames': self.frames,
