@@ -1,9 +1,11 @@
 """Distractor worlds (sim.world.distract_world) and the lane / obstacle labels (ROS-free)."""
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
+from dataclasses import replace
 
 os.environ.setdefault('MUJOCO_GL', 'egl')
 
@@ -136,3 +138,36 @@ def test_evaluate_distractors_reach_the_simulator_and_keep_runs_apart():
     m = {'seed': 100, 'scenario': 'simple', 'task': 'no_map'}
     assert not evaluate.same_world(eps[0], m)              # a plain run is not reused
     assert evaluate.same_world(eps[0], {**m, 'distractors': True})
+
+
+def test_evaluate_label_and_merge_put_two_runs_of_one_policy_side_by_side(tmp_path):
+    from multicam_drive.tools import benchmark_report, evaluate
+
+    def report(label: str, length: float) -> dict:
+        eps = [replace(ep, label=label) for ep in
+               evaluate.plan(['ours'], ['no_map'], ['simple'], 2, 100, distractors=True)]
+        done = {ep.id: {'driving_length_m': length + ep.run, 'seed': ep.seed,
+                        'wall_time_s': 1.0} for ep in eps}
+        return {'config': {'policies': [label or 'ours'], 'tasks': ['no_map'],
+                           'scenarios': ['simple']}, **evaluate.build_results(done, eps),
+                'failed': [], 'retried': [], 'episodes': 2, 'wall_time_s': 2.0}
+
+    plain, filtered = report('', 50.0), report('ours_filter', 80.0)
+    assert replace(evaluate.Episode('ours', 'no_map', 'simple', 3, 103),
+                            label='ours_filter').id == 'ours_filter_no_map_simple_03'
+    for rep, name in ((plain, 'a'), (filtered, 'b')):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / 'report.json').write_text(json.dumps(rep))
+    out = tmp_path / 'merged'
+    parser = argparse.ArgumentParser()
+    evaluate.add_arguments(parser)
+    args = parser.parse_args(['--report-only', str(out), '--merge', str(tmp_path / 'a'),
+                              str(tmp_path / 'b')])
+    assert evaluate.run(args) == 0
+    rep = json.loads((out / 'report.json').read_text())
+    assert rep['config']['policies'] == ['ours', 'ours_filter'] and rep['episodes'] == 4
+    assert rep['results']['ours']['no_map']['simple']['mean']['driving_length_m'] == 50.5
+    assert rep['results']['ours_filter']['no_map']['simple']['mean']['driving_length_m'] == 80.5
+    assert '| ours_filter | 80.5 ± 0.7' in benchmark_report.markdown(rep)
+    with pytest.raises(ValueError, match='--label'):
+        evaluate.merge_reports([plain, plain], ['a', 'a2'])

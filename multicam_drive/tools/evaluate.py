@@ -103,6 +103,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "against the committed baselines)")
     parser.add_argument('--rerun', default='', metavar='LIST',
                         help='policies --reuse never takes from REPORT: they run')
+    parser.add_argument('--label', default='', metavar='NAME',
+                        help='report the (one) policy under NAME: its episodes and cells, so a '
+                        'run with --param (e.g. ours with another perception setting) sits '
+                        'next to the plain policy in a --merge')
+    parser.add_argument('--merge', nargs='+', default=[], metavar='DIR',
+                        help='with --report-only OUT: OUT/report.json is written from the '
+                        "reports of these runs (their cells side by side, each run's "
+                        'configuration kept under merged_from)')
     parser.add_argument('--json', action='store_true', help='print report.json to stdout')
 
 
@@ -120,11 +128,16 @@ class Episode:
     obstacle_kind: str = ''
     obstacle_distance: float = 0.0
     distractors: bool = False
+    label: str = ''              # the name it is reported under (default: the policy)
+
+    @property
+    def name(self) -> str:
+        return self.label or self.policy
 
     @property
     def id(self) -> str:
         extra = f'_{self.obstacle_kind}' if self.obstacle_kind else ''
-        return f'{self.policy}_{self.task}_{self.scenario}{extra}_{self.run:02d}'
+        return f'{self.name}_{self.task}_{self.scenario}{extra}_{self.run:02d}'
 
 
 class EpisodeError(RuntimeError):
@@ -313,9 +326,9 @@ def build_results(done: dict[str, dict], episodes: list[Episode]) -> dict:
         row = {'run': ep.run, 'seed': ep.seed, **m}
         if ep.task == 'avoid':
             row['obstacle_distance'] = ep.obstacle_distance
-            avoid.setdefault(ep.policy, {}).setdefault(ep.obstacle_kind, []).append(row)
+            avoid.setdefault(ep.name, {}).setdefault(ep.obstacle_kind, []).append(row)
         else:
-            results.setdefault(ep.policy, {}).setdefault(ep.task, {}).setdefault(
+            results.setdefault(ep.name, {}).setdefault(ep.task, {}).setdefault(
                 ep.scenario, []).append(row)
     return {
         'results': {p: {t: {s: aggregate(r) for s, r in ts.items()} for t, ts in tasks.items()}
@@ -323,6 +336,34 @@ def build_results(done: dict[str, dict], episodes: list[Episode]) -> dict:
         'avoidance': {p: {k: avoidance_summary(r) for k, r in kinds.items()}
                       for p, kinds in avoid.items()},
     }
+
+
+def merge_reports(reports: list[dict], sources: list[str]) -> dict:
+    """One report of several runs' reports (each a report.json): their cells side by side,
+    the policies in run order; a policy two runs share must come from one of them (name the
+    other with --label). ``config`` is the first run's, with every run's configuration and
+    ``source`` under ``merged_from``."""
+    out = {'config': dict(reports[0].get('config', {})), 'results': {}, 'avoidance': {},
+           'failed': [], 'retried': [], 'episodes': 0, 'wall_time_s': 0.0}
+    policies: list[str] = []
+    for rep, src in zip(reports, sources):
+        for key in ('results', 'avoidance'):
+            for policy, cells in (rep.get(key) or {}).items():
+                if policy in out[key]:
+                    raise ValueError(f'{src}: {policy} is in two of the merged reports '
+                                     '(run one of them with --label)')
+                out[key][policy] = cells
+        for policy in rep.get('config', {}).get('policies') or rep.get('results', {}):
+            if policy not in policies:
+                policies.append(policy)
+        out['failed'] += rep.get('failed', [])
+        out['retried'] += rep.get('retried', [])
+        out['episodes'] += int(rep.get('episodes', 0))
+        out['wall_time_s'] += float(rep.get('wall_time_s', 0.0))
+    out['config']['policies'] = policies
+    out['config']['merged_from'] = [{'source': src, **rep.get('config', {})}
+                                    for rep, src in zip(reports, sources)]
+    return out
 
 
 # ------------------------------------------------------------------- the command
@@ -355,9 +396,14 @@ def run(args: argparse.Namespace) -> int:
     if args.report_only:
         out = Path(args.report_only)
         try:
+            if args.merge:
+                rep = merge_reports([json.loads((Path(d) / 'report.json').read_text())
+                                     for d in args.merge], args.merge)
+                out.mkdir(parents=True, exist_ok=True)
+                (out / 'report.json').write_text(json.dumps(rep, indent=2) + '\n')
             rep = json.loads((out / 'report.json').read_text())
         except (OSError, ValueError) as exc:
-            print(f'error: {out / "report.json"}: {exc}', file=sys.stderr)
+            print(f'error: {exc}', file=sys.stderr)
             return 1
         benchmark_report.write_all(rep, out)
         print(benchmark_report.markdown(rep) if not args.json else json.dumps(rep, indent=2))
@@ -373,6 +419,12 @@ def run(args: argparse.Namespace) -> int:
         extra = parse_params(args.param)
         if args.runs < 1 or args.workers < 1 or args.duration <= 0:
             raise ValueError('--runs, --workers and --duration must be positive')
+        if args.label and (len(set(policies) | set(avoid_policies)) != 1
+                           or args.label in graph.EVAL_POLICIES):
+            raise ValueError("--label names the run of ONE policy, with a name that is no "
+                             "policy's")
+        if args.merge:
+            raise ValueError('--merge needs --report-only OUT')
     except ValueError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
@@ -388,6 +440,7 @@ def run(args: argparse.Namespace) -> int:
     if args.avoidance:
         episodes += [replace(ep, distractors=args.distractors) for ep in
                      plan_avoidance(avoid_policies, args.avoid_runs, args.seed_base)]
+    episodes = [replace(ep, label=args.label) for ep in episodes]
     timeout_s = args.episode_timeout or 60.0 + 20.0 * args.duration
     if args.reuse:
         try:
@@ -483,7 +536,8 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, previous)
     pool.shutdown()
     rep = {
-        'config': {'policies': policies, 'tasks': tasks, 'scenarios': scenarios,
+        'config': {'policies': [args.label] if args.label else policies,
+                   'label': args.label or None, 'tasks': tasks, 'scenarios': scenarios,
                    'runs': args.runs, 'seed_base': args.seed_base, 'duration_s': args.duration,
                    'workers': args.workers, 'perception': args.perception,
                    'avoidance': bool(args.avoidance), 'avoid_runs': args.avoid_runs,
