@@ -44,6 +44,7 @@ setup(
         ('share/' + PACKAGE + '/config', sorted(glob('config/*.yaml') + glob('config/*.xml'))),
         ('share/' + PACKAGE + '/launch', sorted(glob('launch/*.launch.py'))),
         ('share/' + PACKAGE + '/foxglove', ['docs/foxglove/layout.json']),
+        ('share/' + PACKAGE + '/review', ['multicam_drive/review/review.html']),
     ] + ([('share/' + PACKAGE + '/rviz', sorted(glob('rviz/*.rviz')))] if glob('rviz/*.rviz')
          else []),
     install_requires=['setuptools'],

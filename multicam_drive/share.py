@@ -21,7 +21,7 @@ from pathlib import Path
 PACKAGE = 'multicam_drive'
 # folder under share/multicam_drive -> the same folder in a source checkout
 SOURCE_LAYOUT = {'weights': 'models/weights', 'config': 'config', 'launch': 'launch',
-                 'foxglove': 'docs/foxglove'}
+                 'foxglove': 'docs/foxglove', 'review': 'multicam_drive/review'}
 
 
 def source_root() -> Path | None:
@@ -46,8 +46,8 @@ def installed_share() -> Path:
 
 
 def share_dir(kind: str) -> Path:
-    """The folder of shipped ``kind`` files: ``weights``, ``config``, ``launch`` or
-    ``foxglove`` (the live view's layout)."""
+    """The folder of shipped ``kind`` files: ``weights``, ``config``, ``launch``,
+    ``foxglove`` (the live view's layout) or ``review`` (the review page)."""
     if kind not in SOURCE_LAYOUT:
         raise ValueError(f'unknown share folder {kind!r}; one of {", ".join(SOURCE_LAYOUT)}')
     root = source_root()

@@ -12,7 +12,6 @@ subscribes to those alone.
 """
 from __future__ import annotations
 
-import ipaddress
 import json
 import time
 from collections.abc import Callable
@@ -52,6 +51,7 @@ from foxglove.messages import (
 
 from multicam_drive.core import live_view as lv
 from multicam_drive.core.camera import CAMERA_NAMES, CAMERA_YAWS_DEG, PinholeCamera
+from multicam_drive.core.hosts import is_loopback  # noqa: F401 - the nodes' and tools' name for it
 from multicam_drive.core.scan import DEFAULT_RANGE_MAX_M, Scan, ScanGeometry
 from multicam_drive.msg_bridges.control import msg_to_velocity, odom_to_twist
 from multicam_drive.msg_bridges.diagnostics import msg_to_statuses
@@ -83,16 +83,6 @@ def display_array(msg) -> tuple[np.ndarray, str]:
     if msg.encoding in PASSTHROUGH_ENCODINGS:
         return image_to_numpy(msg), msg.encoding
     return image_to_rgb8(msg), 'rgb8'
-
-
-def is_loopback(host: str) -> bool:
-    """True for a host only this machine reaches (127.0.0.0/8, ::1, 'localhost')."""
-    if host == 'localhost':
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def open_host_warning(host: str) -> str:
