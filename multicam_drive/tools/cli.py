@@ -27,6 +27,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'evaluate': ('tools.evaluate', 'closed-loop benchmark: Table II, avoidance rate'),
     'bag': ('tools.bag', 'rosbag2 tools without a ROS install: record | play | info'),
     'view': ('tools.view', 'watch it drive in Foxglove: live view server, or a bag as MCAP'),
+    'review': ('tools.review', 'see and correct a data set\'s labels in a local web page'),
     'bench': ('tools.bench_graph', 'pipeline throughput and latency over DDS'),
     'bench-core': ('tools.bench_core', 'time one fusion + controller core step'),
     'transport': ('tools.transport_bench', 'camera frames between processes: frames sent / '
