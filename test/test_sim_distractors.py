@@ -99,6 +99,18 @@ def test_distractor_episode_passing_cars_reflection_and_obstacle_columns():
             assert np.all(obs.bottom[cols] < 127) and np.all(obs.obstacle_seen[cols] == 1)
             seen_car |= bool(cols[1].any())
         assert seen_car
+        # before a swerve round an obstacle into the ego's lane, it waits for the ego to pass
+        i = idx[near]
+        env._car_off[i] = np.zeros(len(env._car_paths[i].s))
+        k = env._car_paths[i].index_at(float(env._car_s[i]))
+        env._car_off[i][k + 10:k + 40] = 0.6
+        hd = env._car_yaw[i]
+        f, lf = np.array([math.cos(hd), math.sin(hd)]), np.array([-math.sin(hd), math.cos(hd)])
+        assert env._passing_yields(i, k, 6.0 * f - 1.25 * lf, f, lf)        # ego 6 m ahead
+        assert not env._passing_yields(i, k, 14.0 * f - 1.25 * lf, f, lf)   # still far
+        assert not env._passing_yields(i, k, -3.0 * f - 1.25 * lf, f, lf)   # passed
+        env._car_off[i][:] = 0.0
+        assert not env._passing_yields(i, k, 6.0 * f - 1.25 * lf, f, lf)    # no swerve
         # the reflection: brighter lower rows only, where the band is
         img = np.full((128, 160, 3), 60, np.uint8)
         ref = env.world.reflection

@@ -158,6 +158,7 @@ class SimEnv:
             _renderable(cameras.models(self.width, self.height))
         self.cams: dict[str, PinholeCamera] = {**three, **stereo_pair(self.width, self.height)}
         self._car_paths = [W.lane_path(self.world, c.nodes) for c in self.world.cars]
+        self._car_off: dict[int, np.ndarray] = {}     # passing cars: their paths' offsets
         self._car_pts = []
         for cp in self._car_paths:
             off = W.avoidance_offsets(cp, self.world.obstacles, 0.25, 0.1)
@@ -479,6 +480,8 @@ class SimEnv:
                 ax, lat = float(rel @ fwd), float(rel @ lef)
                 if 0.0 < ax < c.half[0] + 1.6 and abs(lat) < 0.75:
                     stop = True
+            if c.passing and self._passing_yields(i, k, ego - pos, fwd, lef):
+                stop = True
             v = 0.0 if stop else c.speed
             self._car_v[i] = v
             self._car_s[i] = min(self._car_s[i] + v * dt, path.length)
@@ -932,6 +935,20 @@ class SimEnv:
                 ahead = float(self._passing_rng.uniform(14, 22))
             self._passing_path(i, s_ego + ahead)
 
+    def _passing_yields(self, i: int, k: int, rel: np.ndarray, fwd: np.ndarray,
+                        lef: np.ndarray) -> bool:
+        """Does passing car ``i`` (at index ``k`` of its path, the ego at ``rel`` from it)
+        wait in its own lane? Where its path swerves into the ego's lane round an obstacle in
+        the next 1.5 m, it waits while the ego comes within 10 m, as a driver lets oncoming
+        traffic by first (else it would stop face to face with the ego in the ego's lane)."""
+        off = self._car_off.get(i)
+        if off is None or off[k] >= 0.3:            # not before a swerve, or already in it
+            return False
+        path = self._car_paths[i]
+        j = path.index_at(float(path.s[k]) + 1.5)
+        ax, lat = float(rel @ fwd), float(rel @ lef)
+        return float(off[k:j + 1].max()) > 0.05 and -1.0 < ax < 10.0 and abs(lat) < 3.0
+
     def _passing_path(self, i: int, s_target: float) -> None:
         """Car ``i`` drives the route backwards (its opposite lane) from the first route node
         past ``s_target`` to the route's start, behind the ego, where it is put ahead again;
@@ -950,6 +967,7 @@ class SimEnv:
         off = W.avoidance_offsets(cp, w.obstacles, 0.25, 0.1)
         self._car_paths[i] = cp
         self._car_pts[i] = W.offset_points(cp, off)
+        self._car_off[i] = off
         j = path.index_at(s_target)
         # abreast of the target on the opposite lane (a path that U-turns at a dead end comes
         # back along the ego's lane: not there)
