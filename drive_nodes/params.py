@@ -310,6 +310,9 @@ SIM_VEHICLE = table(
     Param('distractors', False, 'draw the lane-keeping distractors (extra lane-like lines, '
           'bright road edges, shadows, patches, passing cars, a reflection on the vehicle: '
           'multicam_drive.sim.world.distract_world)'),
+    Param('expert_drive', False, "publish the privileged expert's command on cmd_vel each "
+          "step (a person's joystick in a recorded drive: multicam-drive demo --driver "
+          'expert); the simulator steps on it as on any cmd_vel'),
 )
 
 DEMO_RECORDER = table(

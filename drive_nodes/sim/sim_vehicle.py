@@ -24,7 +24,13 @@ Parameters (multicam_drive.drive_nodes.params.SIM_VEHICLE): seed, scenario
   mode (lockstep|realtime), rate_hz, lockstep_timeout, cmd_timeout (these two may change
   while running), duration, episodes, exit_on_done, metrics_path, trajectory_path, stamped,
   wait_subscribers, wait_topics, publish_clock, publish_top_down, stereo, obstacle_kind,
-  obstacle_distance, rig_file, distractors (the lane-keeping distractor worlds).
+  obstacle_distance, rig_file, distractors (the lane-keeping distractor worlds),
+  expert_drive.
+
+expert_drive:=true: after each observation the privileged expert (multicam_drive.sim.expert)
+publishes its command on cmd_vel, where a person's joystick would, and the simulator steps on
+it like on any other command: a recorded drive then holds a driver's cmd_vel on the wire
+(multicam-drive demo --driver expert --record DIR).
 
 rig_file (docs/rig.md): the three cameras are the rig file's (FOV, yaw, pitch, position,
 mount height; ideal pinholes only, as MuJoCo renders them), so a shifted rig can be simulated;
@@ -81,7 +87,7 @@ from multicam_drive.drive_nodes.qos import (
     RESULT_QOS,
 )
 from multicam_drive.graph.wait import parse_wait_topics
-from multicam_drive.msg_bridges.control import msg_to_velocity
+from multicam_drive.msg_bridges.control import msg_to_velocity, velocity_to_msg
 from multicam_drive.msg_bridges.image import numpy_to_image
 from multicam_drive.msg_bridges.path import path_to_msg
 from multicam_drive.msg_bridges.results import (
@@ -176,6 +182,13 @@ class SimVehicle(Node):
         self.pub_events = self.create_publisher(String, 'events', QUEUED_QOS)
         self.create_subscription(TwistStamped if p.stamped else Twist, 'cmd_vel', self.on_cmd,
                                  COMMAND_QOS)
+        self.expert = self.pub_expert = None
+        if p.expert_drive:
+            from multicam_drive.sim.expert import Expert
+
+            self.expert = Expert()
+            self.pub_expert = self.create_publisher(TwistStamped if p.stamped else Twist,
+                                                    'cmd_vel', COMMAND_QOS)
         self.held = self.env.reset(0)     # the first observation, until subscribers match
         self.trajectory = {k: [] for k in ('t', 'x', 'y', 'yaw')}
         self.record(self.held)
@@ -323,6 +336,9 @@ class SimVehicle(Node):
                 and time.monotonic() - self.top_down_wall >= 1.0 / TOP_DOWN_HZ:
             self.top_down_wall = time.monotonic()
             self.pub_top.publish(numpy_to_image(self.env.top_down(), 'rgb8', header=hb))
+        if self.expert is not None:      # last: the command answers this observation
+            v, w = self.expert.act(self.env)
+            self.pub_expert.publish(velocity_to_msg(v, w, hb if self.p.stamped else None))
         self.last_pub_wall = time.monotonic()
 
 

@@ -19,6 +19,7 @@ from multicam_drive.graph.params import (  # noqa: F401
 from multicam_drive.graph.specs import (  # noqa: F401
     CAMERAS,
     COMMON_PARAMS,
+    DRIVERS,
     E2E_POLICIES,
     EVAL_POLICIES,
     GT_REMAPS,

@@ -133,6 +133,14 @@ class DemoConfig:
     view_host: str = '127.0.0.1'
     view_port: int = 8765
     view_mcap: bool = True              # the live view records <out_dir>/view.mcap
+    driver: str = 'networks'            # DRIVERS: who publishes cmd_vel
+
+
+# Who drives the demo: the node graph (perception ... drive_controller), or the simulator's
+# privileged expert publishing cmd_vel where a person's joystick would (a recorded drive to
+# label from, multicam-drive dataset from-bag)
+DRIVERS = ('networks', 'expert')
+
 
 def sim_time_nodes(specs: list[NodeSpec]) -> int:
     """How many of ``specs`` run on sim time, i.e. read /clock."""
@@ -150,6 +158,10 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
     if cfg.perception not in ('onnx', 'oracle'):
         raise ValueError(f'perception must be onnx or oracle, got {cfg.perception!r}')
     _check_route_source(cfg.route_source)
+    if cfg.driver not in DRIVERS:
+        raise ValueError(f'driver must be one of {", ".join(DRIVERS)}, got {cfg.driver!r}')
+    if cfg.driver == 'expert':
+        return _expert_graph(cfg)
     sim_time = {'use_sim_time': True}
     oracle = cfg.perception == 'oracle'
     path = cfg.route_source == 'path'
@@ -199,6 +211,24 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
         **wait_params(sim_watch('ours', oracle, cfg.task, recorder=True,
                                 route_source=cfg.route_source), sim_time_nodes(specs))},
         list(SIM_PATH_REMAPS) if path else []))
+    return _finish(specs, cfg.params_file, cfg.extra_params)
+
+
+def _expert_graph(cfg: DemoConfig) -> list[NodeSpec]:
+    """The demo recorder and the simulator with its expert driving (``expert_drive``): no
+    network, fusion or controller runs, cmd_vel comes from the simulator itself."""
+    specs = [NodeSpec('demo_recorder', 'demo_recorder',
+                      params={'use_sim_time': True, 'out_dir': str(cfg.out_dir),
+                              'frame_stride': int(cfg.frame_stride),
+                              'keep_images': bool(cfg.video)})]
+    # the recorder reads the cameras, odom, episode_metrics; the simulator its own cmd_vel
+    watch = {**{f'{c}/image_raw': 1 for c in CAMERAS}, 'odom': 1, 'episode_metrics': 1,
+             'cmd_vel': 1}
+    specs.append(NodeSpec('sim_vehicle', 'sim_vehicle', '', {
+        'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
+        'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
+        'metrics_path': str(cfg.metrics_path), 'expert_drive': True,
+        **wait_params(watch, sim_time_nodes(specs))}))
     return _finish(specs, cfg.params_file, cfg.extra_params)
 
 

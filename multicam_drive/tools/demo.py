@@ -5,9 +5,13 @@ The graph is :func:`multicam_drive.graph.sim_graph`: with ``--perception onnx`` 
 -> perception -> indicator_fusion -> drive_controller -> cmd_vel -> sim_vehicle, route_map ->
 route_command -> command; with ``oracle`` fusion and the controller read the simulator's
 exact labels (``<cam>/gt/...``) and no network runs; ``auto`` picks onnx when both model
-files exist. Nodes run with use_sim_time:=true (the simulator is the clock) on
-ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a fresh ROS_DOMAIN_ID unless one is set. Node
-logs go to ``DIR/logs/``.
+files exist. ``--driver expert``: the simulator's privileged expert publishes cmd_vel where a
+person's joystick would, and no network, fusion or controller runs. ``--record BAG`` also
+writes a rosbag2 of the drive with ``multicam-drive bag record`` (:data:`RECORD_TOPICS`: what a
+robot has, plus the simulator's exact labels on their ``gt`` topics, for scoring only), the
+input of ``multicam-drive dataset from-bag``. Nodes run with use_sim_time:=true (the simulator
+is the clock) on ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a fresh ROS_DOMAIN_ID unless one
+is set. Node logs go to ``DIR/logs/``.
 """
 from __future__ import annotations
 
@@ -32,6 +36,16 @@ FINISH_TIMEOUT_S = 20.0     # recorder has written the episode after the simulat
 # (multicam_drive.drive_nodes.common.run_node
 # spins without a wall-clock wakeup), so they are SIGKILLed after this grace period.
 STOP_TIMEOUT_S = 3.0
+RECORD_STOP_TIMEOUT_S = 60.0  # the bag recorder drains its queues and writes the index
+
+# ``--record``: what a robot has (cameras + camera_info, tf, odometry, the driver's cmd_vel,
+# the route as nav_msgs/Path and route_map) ...
+RECORD_TOPICS = (*(f'{c}/{t}' for c in graph.CAMERAS for t in ('image_raw', 'camera_info')),
+                 'tf', 'tf_static', 'odom', 'cmd_vel', 'plan', 'route_map')
+# ... and the simulator's exact labels, for scoring the labels from-bag derives (it never
+# labels from these topics)
+RECORD_LABEL_TOPICS = (*(f'{c}/gt/bottom_pixels' for c in graph.CAMERAS), 'center/gt/steering',
+                       'left/gt/intersection', 'right/gt/intersection', 'gt/command')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -63,6 +77,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         'route_map_from_path draws it from the simulator\'s plan '
                         '(nav_msgs/Path) and odom, as on a robot with a global planner; '
                         'MapNet then gives the command with oracle perception too')
+    parser.add_argument('--driver', choices=graph.DRIVERS, default='networks',
+                        help="who drives: the node graph (networks), or the simulator's "
+                        "expert publishing cmd_vel as a person's joystick would (expert)")
+    parser.add_argument('--record', default='', metavar='BAG',
+                        help='also record the drive to this rosbag2 directory (must not '
+                        'exist): cameras, camera_info, tf, odom, cmd_vel, plan, route_map and '
+                        "the simulator's exact labels (gt topics, for scoring only)")
     parser.add_argument('--no-video', action='store_true', help='skip run.mp4')
     parser.add_argument('--fps', type=float, default=10.0, help='video frame rate')
     parser.add_argument('--frame-stride', type=int, default=2,
@@ -136,6 +157,49 @@ def _fail(group: graph.ProcessGroup, name: str, message: str) -> int:
     return 1
 
 
+def record_readers(sim: graph.NodeSpec, topics) -> None:
+    """The simulator holds its first frame until the bag recorder too has subscribed each of
+    ``topics`` that it publishes: one more reader each in its ``wait_topics``."""
+    from multicam_drive.graph.wait import parse_wait_topics
+
+    counts = dict(parse_wait_topics(sim.params.get('wait_topics', ''), 1))
+    for topic in topics:
+        counts[topic] = counts.get(topic, 0) + 1
+    sim.params['wait_topics'] = ','.join(f'{k}={n}' for k, n in counts.items())
+
+
+def sim_record_topics(driver: str, route_source: str) -> list[str]:
+    """Of :data:`RECORD_TOPICS` and :data:`RECORD_LABEL_TOPICS`, the ones the simulator
+    publishes under those names (its route_map moves to sim/route_map with a path route
+    source; cmd_vel is its own with the expert driving)."""
+    own = {*(f'{c}/{t}' for c in graph.CAMERAS for t in ('image_raw', 'camera_info')), 'odom',
+           'plan', *(('route_map',) if route_source == 'sim' else ()),
+           *(('cmd_vel',) if driver == 'expert' else ())}
+    return [t for t in (*RECORD_TOPICS, *RECORD_LABEL_TOPICS)
+            if t in own or t in RECORD_LABEL_TOPICS]
+
+
+def start_bag_recorder(bag: Path, logs: Path, env: dict):
+    """``multicam-drive bag record`` of :data:`RECORD_TOPICS` and the label topics into
+    ``bag``; its output goes to ``logs/bag_record.log``."""
+    import subprocess
+
+    logs.mkdir(parents=True, exist_ok=True)
+    log = open(logs / 'bag_record.log', 'wb')  # noqa: SIM115 - the process keeps it
+    argv = [str(Path(sys.executable).parent / 'multicam-drive'), 'bag', 'record', '--out',
+            str(bag), *(f'/{t}' for t in (*RECORD_TOPICS, *RECORD_LABEL_TOPICS))]
+    return subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, env=env,
+                            stdin=subprocess.DEVNULL)
+
+
+def _recorder_subscribed(logs: Path, topic: str) -> bool:
+    try:
+        text = (logs / 'bag_record.log').read_text(errors='replace')
+    except OSError:
+        return False
+    return f'subscribed /{topic} [' in text
+
+
 def _required_publishers(perception: str, route_source: str = 'sim') -> tuple[str, ...]:
     """The recorder's inputs that must be matched with a writer before the simulator
     starts: fusion's and the controller's outputs, and with the networks perception's (each
@@ -147,17 +211,54 @@ def _required_publishers(perception: str, route_source: str = 'sim') -> tuple[st
     return ('indicators', 'cmd_vel') + nets + route
 
 
+class _BagRecording:
+    """The ``--record`` bag recorder process; :meth:`stop` ends it (SIGINT: it drains its
+    queues and finishes the bag) and returns its exit status."""
+
+    def __init__(self):
+        self.proc = None
+
+    def stop(self) -> int | None:
+        import signal
+        import subprocess
+
+        if self.proc is None:
+            return None
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(RECORD_STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        return self.proc.returncode
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the demo; 0 when the episode ran to its end and the report was written."""
+    recorder = _BagRecording()
+    try:
+        return _run(args, recorder)
+    finally:
+        recorder.stop()
+
+
+def _run(args: argparse.Namespace, recorder: _BagRecording) -> int:
     from tqdm import tqdm
 
     t_start = time.monotonic()
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
+    bag = Path(args.record).resolve() if args.record else None
+    if bag is not None and bag.exists():
+        print(f'error: --record {bag}: exists already (a bag is never overwritten)',
+              file=sys.stderr)
+        return 2
     try:
         extra = parse_params(args.param)
-        perception = resolve_perception(args.perception, args.perception_model,
-                                        args.mapnet_model)
+        # the expert drives on the simulator's state: no network runs
+        perception = 'oracle' if args.driver == 'expert' else resolve_perception(
+            args.perception, args.perception_model, args.mapnet_model)
     except ValueError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
@@ -178,7 +279,7 @@ def run(args: argparse.Namespace) -> int:
                            params_file=params_file, extra_params=extra,
                            route_source=args.route_source, view=args.view,
                            view_host=args.view_host, view_port=args.view_port,
-                           view_mcap=not args.no_view_mcap)
+                           view_mcap=not args.no_view_mcap, driver=args.driver)
     try:
         specs = graph.sim_graph(cfg)
     except ValueError as exc:
@@ -190,19 +291,29 @@ def run(args: argparse.Namespace) -> int:
           f'{args.duration:g} s {args.mode}; ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}; '
           f'{len(specs)} processes; logs in {out / "logs"}', file=sys.stderr)
     sim = specs[-1]
+    if bag is not None:
+        record_readers(sim, sim_record_topics(args.driver, args.route_source))
+        recorder.proc = start_bag_recorder(bag, out / 'logs', env)
     try:
         for s in specs[:-1]:
             group.start(s)
-        # wait until the recorder is matched with fusion + controller (+ perception)
-        need = _required_publishers(perception, args.route_source)
+        # wait until the recorder is matched with fusion + controller (+ perception), and
+        # the bag recorder subscribed the controller's cmd_vel
+        need = () if args.driver == 'expert' else \
+            _required_publishers(perception, args.route_source)
         deadline = time.monotonic() + START_TIMEOUT_S
         while True:
             if (dead := group.unexpected_exit()) is not None:
                 name, rc = dead
                 return _fail(group, name, f'exited during start-up (exit code {rc})')
+            if recorder.proc is not None and recorder.proc.poll() is not None:
+                return _fail(group, 'bag_record', f'exited during start-up (exit code '
+                             f'{recorder.proc.returncode}; see {out / "logs/bag_record.log"})')
             prog = _read_json(out / 'progress.json') or {}
             pubs = prog.get('publishers', {})
-            if all(pubs.get(t, 0) >= 1 for t in need):
+            if all(pubs.get(t, 0) >= 1 for t in need) and (
+                    recorder.proc is None or args.driver == 'expert'
+                    or _recorder_subscribed(out / 'logs', 'cmd_vel')):
                 break
             if time.monotonic() > deadline:
                 missing = [t for t in need if pubs.get(t, 0) < 1]
@@ -246,6 +357,10 @@ def run(args: argparse.Namespace) -> int:
         return 130
     rcs = group.stop(timeout=STOP_TIMEOUT_S)
     killed = [n for n, rc in rcs.items() if rc == -9]
+    if bag is not None and (rc := recorder.stop()) != 0:
+        print(f'error: the bag recorder failed (exit code {rc}); see '
+              f'{out / "logs/bag_record.log"}', file=sys.stderr)
+        return 1
 
     lines = (out / 'metrics.jsonl').read_text().splitlines() \
         if (out / 'metrics.jsonl').is_file() else []
@@ -263,6 +378,12 @@ def run(args: argparse.Namespace) -> int:
             'processes': [s.name for s in specs], 'stopped_by_sigkill': killed,
             'wall_time_s': round(wall_episode, 2)}
     rep = report.build_report(metrics, rec, meta, group.rss)
+    if bag is not None:
+        from multicam_drive.bags.rosbag2 import bag_info
+
+        info = bag_info(bag)
+        rep['bag'] = {'path': str(bag), 'duration_s': round(info.duration_s, 3),
+                      'messages': {t.name: t.count for t in info.topics}}
     base = report.world_map(args.seed, args.scenario, args.task)
     report.trajectory_png(out / 'trajectory.png', base, rec)
     frames = None if args.no_video else report.load_frames(out)
