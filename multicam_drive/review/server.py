@@ -95,6 +95,8 @@ class ReviewHandler(BaseHTTPRequestHandler):
         try:
             if url.path in ('/', '/index.html'):
                 return self._send(200, self.page, 'text/html; charset=utf-8')
+            if url.path == '/favicon.ico':         # browsers ask; the page has none
+                return self._send(204, b'', 'image/x-icon')
             if url.path == '/api/meta':
                 return self._json(self.dataset.describe())
             if url.path == '/api/frames':
