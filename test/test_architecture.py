@@ -24,7 +24,8 @@ THIRD_PARTY_BANNED_IN_CORE = ('rclpy', 'torch', 'onnxruntime', 'openvino', 'mujo
                               'rosgraph_msgs', 'foxglove')
 OUTER_LAYERS = ('multicam_drive.drive_nodes', 'multicam_drive.msg_bridges',
                 'multicam_drive.models', 'multicam_drive.graph', 'multicam_drive.tools',
-                'multicam_drive.sim', 'multicam_drive.bags', 'multicam_drive.view')
+                'multicam_drive.sim', 'multicam_drive.bags', 'multicam_drive.view',
+                'multicam_drive.review')
 
 
 def _modules() -> dict[str, Path]:

@@ -231,3 +231,46 @@ def test_cli_refuses_a_folder_that_is_no_data_set(tmp_path, capsys):
 
     assert main(['review', str(tmp_path), '--no-browser', '--port', '0']) == 1
     assert 'no meta.json' in capsys.readouterr().err
+
+
+def _start_review(data, *args):
+    """``multicam-drive review`` as a process: (process, the address line, its stderr so far)."""
+    import os
+    import select
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    proc = subprocess.Popen([str(Path(sys.executable).parent / 'multicam-drive'), 'review',
+                             str(data), '--port', '0', '--no-browser', *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    out = err = b''
+    deadline = time.monotonic() + 60
+    while not out.endswith(b'\n') and time.monotonic() < deadline and proc.poll() is None:
+        for f in select.select([proc.stdout, proc.stderr], [], [], 0.2)[0]:
+            chunk = os.read(f.fileno(), 4096)
+            if f is proc.stdout:
+                out += chunk
+            else:
+                err += chunk
+    return proc, out.decode(), err.decode()
+
+
+def test_cli_serves_this_computer_only_unless_told_and_then_warns(data):
+    proc, url, err = _start_review(data)
+    try:
+        assert url.startswith('http://127.0.0.1:'), (url, err)
+        assert 'warning' not in err
+        meta = json.loads(_get(url.strip() + 'api/meta')[2])
+        assert meta['frames'] == BAG_FRAMES + SIM_FRAMES
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    proc, url, err = _start_review(data, '--host', '0.0.0.0')
+    try:
+        assert url.startswith('http://0.0.0.0:'), (url, err)
+        assert 'warning: host 0.0.0.0: the review page is open to other machines' in err
+    finally:
+        proc.terminate()
+        proc.wait(10)
