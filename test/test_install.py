@@ -149,6 +149,8 @@ def test_colcon_install_puts_scripts_in_lib_and_shipped_files_in_share(workspace
         assert (share / 'config' / name).read_bytes() == \
             (ROOT / 'config' / name).read_bytes(), name
     assert (share / 'launch' / 'drive.launch.py').is_file()
+    assert (share / 'review' / 'review.html').read_bytes() == \
+        (ROOT / 'multicam_drive' / 'review' / 'review.html').read_bytes()
     assert (share / 'package.xml').is_file()
     assert (pkg / 'share' / 'ament_index' / 'resource_index' / 'packages' /
             'multicam_drive').is_file()
