@@ -101,6 +101,8 @@ def resolve_runtime(runtime: str) -> str:
     if runtime not in RUNTIME_CHOICES:
         raise ModelFileError(f'runtime {runtime!r}: expected one of '
                              f'{", ".join(RUNTIME_CHOICES)}')
+    if runtime == 'onnxruntime':
+        return runtime     # without importing openvino (30 MB more resident per process)
     have = installed_runtimes()
     if runtime == 'auto':
         return 'openvino-bf16' if 'openvino-bf16' in have else 'onnxruntime'

@@ -16,7 +16,14 @@ separate processes over DDS, and prints:
   (``onnxruntime``, ``openvino``, ``openvino_bf16``: multicam_drive.models.runtime) in
   turn, the same frames and weights for all; ``ort_speedup`` = torch / ONNX Runtime a frame;
   ``runtime``: the one the graph's perception ran (``--runtime``, default auto);
-* ``rss_mb``: peak resident memory per node process; ``sim_steps_per_s`` of the simulator.
+* ``rss_mb``: peak resident memory per node process; ``sim_steps_per_s`` of the simulator;
+* ``cpu_ms_per_triple`` / ``cpu_ms_per_triple_lockstep``: CPU time (user + system, from
+  /proc) each node process and the bench's own publisher (``bench``) spent per published
+  triple in the pipelined / lock-step phase: where the milliseconds go, process by process
+  (the sum over processes / the core count bounds the throughput).
+
+``--ingest off`` leaves camera_ingest out: perception reads the cameras' ``image_raw``
+itself (it converts and resizes any Image; docs/speed.md measures both).
 
 Weights: ``--model`` (an ONNX file, with ``--checkpoint`` for the torch side), else the
 shipped ``models/weights/perception.onnx`` (+ ``perception.pt`` next to it if present), else
@@ -63,6 +70,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='pipelined phase: triples in flight at once')
     parser.add_argument('--perception', choices=('per-camera', 'all'), default='per-camera',
                         help='three perception processes, or one batched role-all process')
+    parser.add_argument('--ingest', choices=('on', 'off'), default='on',
+                        help='camera_ingest x3 in front of perception, or perception reading '
+                        'image_raw itself')
     parser.add_argument('--executor', choices=('events', 'single'), default='events',
                         help="nodes' executor: rclpy's C++ EventsExecutor or the default "
                         'SingleThreadedExecutor (MULTICAM_DRIVE_EXECUTOR)')
@@ -107,6 +117,25 @@ def pair_commands(ind_stamps: list[int], cmd_times: list[float],
     for stamp, t in zip(ind_stamps, cmd_times):
         if stamp in sent and t >= sent[stamp]:
             out[stamp] = t - sent[stamp]
+    return out
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time (s) of a live process, from /proc/<pid>/stat."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def cpu_per_triple(before: dict[str, float], after: dict[str, float],
+                   triples: int) -> dict[str, float]:
+    """ms of CPU per triple per process between two :func:`cpu_seconds` snapshots, and
+    their ``total``."""
+    out = {k: round((after[k] - before[k]) / max(1, triples) * 1e3, 3)
+           for k in before if k in after}
+    out['total'] = round(sum(out.values()), 3)
     return out
 
 
@@ -264,18 +293,23 @@ def time_perception(onnx_path: Path, torch_module, frames: np.ndarray, repeats: 
 
 # ------------------------------------------------------------------ the graph
 
-def graph_specs(onnx_path: Path, perception: str, runtime: str = 'auto') -> list:
-    """camera_ingest x3, perception (x3 or role all), fusion, controller (enabled)."""
+def graph_specs(onnx_path: Path, perception: str, runtime: str = 'auto',
+                ingest: bool = True) -> list:
+    """camera_ingest x3 (``ingest``; else perception reads image_raw), perception (x3 or
+    role all), fusion, controller (enabled)."""
     from multicam_drive.graph import NodeSpec
 
-    specs = [NodeSpec(f'{c}/camera_ingest', 'camera_ingest', c) for c in CAMERAS]
+    specs = ([NodeSpec(f'{c}/camera_ingest', 'camera_ingest', c) for c in CAMERAS]
+             if ingest else [])
+    params = {'model': str(onnx_path), 'runtime': runtime}
     if perception == 'all':
-        specs.append(NodeSpec('perception', 'perception', '',
-                              {'role': 'all', 'model': str(onnx_path), 'runtime': runtime}))
+        remaps = [] if ingest else [(f'{c}/image', f'{c}/image_raw') for c in CAMERAS]
+        specs.append(NodeSpec('perception', 'perception', '', {'role': 'all', **params},
+                              remaps=remaps))
     else:
-        specs += [NodeSpec(f'{c}/perception', 'perception', c,
-                           {'role': c, 'model': str(onnx_path), 'runtime': runtime})
-                  for c in CAMERAS]
+        remaps = [] if ingest else [('image', 'image_raw')]
+        specs += [NodeSpec(f'{c}/perception', 'perception', c, {'role': c, **params},
+                           remaps=remaps) for c in CAMERAS]
     # the bench's triples carry one exact stamp: fuse exactly matched frames only
     specs.append(NodeSpec('indicator_fusion', 'indicator_fusion', '',
                           {'stamp_tolerance': 0.0}))
@@ -350,6 +384,13 @@ def run_phase(probe: _Probe, triples: list, count: int, inflight: int, timeout: 
     probe.spin(0.3)                     # quiescent: no triple in flight
     probe.ind_stamps.clear()
     probe.cmd_times.clear()
+
+    def cpu_now() -> dict[str, float]:
+        got = {name: cpu_seconds(p.pid) for name, p in group.procs.items()}
+        got['bench'] = time.process_time()
+        return {k: v for k, v in got.items() if v is not None}
+
+    cpu0 = cpu_now()
     sent: dict[int, float] = {}
     pending: dict[int, float] = {}
     answered: dict[int, float] = {}
@@ -389,8 +430,10 @@ def run_phase(probe: _Probe, triples: list, count: int, inflight: int, timeout: 
                     if v is not None:
                         rss[name] = max(rss.get(name, 0.0), round(v, 1))
     elapsed = time.perf_counter() - t_start
+    cpu = cpu_per_triple(cpu0, cpu_now(), count)
     done = len(answered)
     return {'triples': count, 'answered': done, 'lost': lost, 'elapsed_s': round(elapsed, 3),
+            'cpu_ms_per_triple': cpu,
             'triples_per_s': round(done / elapsed, 2) if elapsed > 0 else None,
             **latency_summary(list(answered.values()))}
 
@@ -412,7 +455,8 @@ def run_graph(args, triples: list, onnx_path: Path, work: Path) -> dict:
 
     probe = None
     try:
-        for spec in graph_specs(onnx_path, args.perception, args.runtime):
+        for spec in graph_specs(onnx_path, args.perception, args.runtime,
+                                args.ingest == 'on'):
             group.start(spec)
         probe = _Probe()
         deadline = time.monotonic() + 60.0
@@ -491,10 +535,11 @@ def run(args: argparse.Namespace) -> int:
         'pipelined_latency_ms_p50': pipe['latency_ms_p50'],
         'pipelined_latency_ms_p99': pipe['latency_ms_p99'],
         **timing, 'torch_weights': models['torch_weights'],
-        'rss_mb': g['rss_mb'], **sim,
+        'rss_mb': g['rss_mb'], 'cpu_ms_per_triple': pipe['cpu_ms_per_triple'],
+        'cpu_ms_per_triple_lockstep': lock['cpu_ms_per_triple'], **sim,
         'lost_lockstep': lock['lost'], 'lost_pipelined': pipe['lost'],
         'triples_timed': args.triples, 'inflight': args.inflight,
-        'perception': args.perception, 'executor': args.executor,
+        'perception': args.perception, 'ingest': args.ingest, 'executor': args.executor,
         'runtime': resolve_runtime(args.runtime), 'bag': str(bag),
         'bag_triples': len(triples),
         'model': str(models['onnx']), 'cpu_count': os.cpu_count(),
@@ -526,5 +571,7 @@ def _print_table(r: dict) -> None:
         for k, v in r.items() if k.startswith('perception_ms_'))
         + f"; the graph ran {r['runtime']}")
     print('rss_mb: ' + ', '.join(f'{k} {v}' for k, v in r['rss_mb'].items()))
+    print('CPU ms a triple (pipelined): ' + ', '.join(
+        f'{k} {v}' for k, v in r['cpu_ms_per_triple'].items()))
     if 'sim_steps_per_s' in r:
         print(f"sim_steps_per_s {r['sim_steps_per_s']} ({r['sim_scenario']})")
