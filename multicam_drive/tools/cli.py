@@ -35,6 +35,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'fuzz': ('tools.fuzz', 'malformed messages through msg_bridges and running nodes'),
     'version': ('tools.cli', 'print the package version'),
 }
+# `<command> <word>` that another module runs: `dataset from-bag` labels a recorded drive
+# while `dataset` alone generates labelled frames in the simulator
+SUB_SUBCOMMANDS: dict[tuple[str, str], str] = {('dataset', 'from-bag'): 'tools.from_bag'}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:  # for `version`
@@ -53,10 +56,13 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
         description='Drive a robot from three cameras (multi-camera perception navigation).')
     parser.add_argument('--version', action='version', version=f'multicam_drive {__version__}')
     sub = parser.add_subparsers(dest='command', metavar='<command>')
-    wanted = next((a for a in argv if not a.startswith('-')), None)
+    words = [a for a in argv if not a.startswith('-')]
+    wanted = words[0] if words else None
     for name, (module_name, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
         if name == wanted:
+            module_name = SUB_SUBCOMMANDS.get((name, words[1] if len(words) > 1 else ''),
+                                              module_name)
             module = _load(module_name, name)
             module.add_arguments(p)
             p.set_defaults(_run=module.run)

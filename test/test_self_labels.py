@@ -1,0 +1,252 @@
+"""multicam_drive.core.self_labels on synthetic drives with known answers: steering from the
+command and from the path, turns and commands from where the robot turned, driven ground as
+a bottom-pixel bound through the rig, swerves as obstacles, and how the network's
+predictions combine with the drive's evidence."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from multicam_drive.core import self_labels as sl
+from multicam_drive.core.camera import rig
+from multicam_drive.core.route_map import arc_length
+
+H, W = 128, 160
+
+
+def _odom(xy: np.ndarray, v: float = 1.0):
+    """Odometry samples every 5 cm along a polyline at speed v: t, pose, twist, s."""
+    s = arc_length(xy)
+    t = s / v
+    d = np.gradient(xy, axis=0)
+    yaw = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    pose = np.column_stack([xy, yaw])
+    twist = np.column_stack([np.full(len(t), v), np.gradient(yaw, t)])
+    return t, pose, twist, s
+
+
+def _line(p0, p1, step=0.05):
+    n = max(2, int(round(np.hypot(*(np.subtract(p1, p0))) / step)) + 1)
+    return np.linspace(p0, p1, n)
+
+
+def _turn_path(direction: int, radius: float = 1.875) -> np.ndarray:
+    """20 m along +x, a quarter arc to the left (+1) or right (-1), 20 m on."""
+    a = _line((0.0, 0.0), (20.0, 0.0))
+    th = np.linspace(0.0, math.pi / 2, 60)[1:]
+    arc = np.column_stack([20.0 + radius * np.sin(th),
+                           direction * radius * (1 - np.cos(th))])
+    end = arc[-1]
+    b = _line(end, end + np.array([0.0, direction * 20.0]))[1:]
+    return np.vstack([a, arc, b])
+
+
+def test_steering_from_cmd_is_the_datasets_normalisation():
+    steer, src, conf = sl.steering_from_cmd(np.array([1.0, 0.5, 0.0, 1.0, np.nan]),
+                                            np.array([0.75, -0.3, 0.4, 3.0, 0.1]))
+    assert steer[0] == pytest.approx(0.75 / 1.5)             # omega / v / 1.5 rad/s
+    assert steer[1] == pytest.approx(-0.3 / 0.5 / 1.5)
+    assert steer[3] == 1.0                                     # clipped to [-1, 1]
+    assert list(src) == [sl.SOURCE['cmd_vel']] * 2 + [sl.SOURCE['none'],
+                                                      sl.SOURCE['cmd_vel'], sl.SOURCE['none']]
+    assert conf[0] == 1.0 and conf[2] == 0.0 and conf[4] == 0.0
+
+
+def test_steering_from_the_path_of_a_circle_is_its_curvature():
+    r = 2.0
+    th = np.linspace(0, math.pi, 400)
+    xy = np.column_stack([r * np.sin(th), r * (1 - np.cos(th))])      # a left circle
+    t, pose, twist, s = _odom(xy)
+    idx = np.arange(0, 300, 25)
+    steer, src, _ = sl.steering_from_path(pose[idx], s[idx], xy, s, twist[idx, 0])
+    # pure pursuit onto a point of the same circle asks for exactly 1 / r
+    np.testing.assert_allclose(steer, 1.0 / r / sl.STEER_YAW_RATE, atol=0.01)
+    assert (src == sl.SOURCE['odometry']).all()
+    # the recording's last lookahead cannot be labelled
+    steer_end, src_end, _ = sl.steering_from_path(pose[-5:], s[-5:], xy, s, twist[-5:, 0])
+    assert (src_end == sl.SOURCE['none']).all()
+
+
+@pytest.mark.parametrize('direction, command', [(1, 0), (-1, 2)])
+def test_a_turn_gives_the_command_from_six_metres_before_it(direction, command):
+    xy = _turn_path(direction)
+    t, pose, twist, s = _odom(xy)
+    turns = sl.turn_events(xy, pose[:, 2], s)
+    assert len(turns) == 1
+    turn = turns[0]
+    assert turn.command == command
+    arc0, arc1 = 20.0, 20.0 + math.pi / 2 * 1.875
+    assert arc0 - 0.1 < turn.s_start < arc0 + 0.6 and arc1 - 0.6 < turn.s_end < arc1 + 0.1
+    fs = np.arange(0.0, s[-1], 0.5)
+    cmd, ahead, src, conf = sl.command_labels(fs, turns, float(s[-1]))
+    on = (fs >= turn.s_start - sl.COMMAND_DISTANCE_M) & (fs < turn.s_end)
+    labelled = src == sl.SOURCE['path']
+    assert (cmd[on & labelled] == command).all() and (cmd[~on & labelled] == 1).all()
+    near = (fs >= turn.s_start - sl.TURN_AHEAD_M) & (fs < turn.s_end)
+    assert (ahead.astype(bool) == near).all()
+    # the last 6 m past the turn: the next turn could lie beyond the recording
+    assert (src[fs + sl.COMMAND_DISTANCE_M > s[-1]] == sl.SOURCE['none']).all()
+    assert labelled[fs < s[-1] - sl.COMMAND_DISTANCE_M].all()
+
+
+def test_a_u_turn_and_a_straight_drive_are_not_turns():
+    straight = _line((0, 0), (30, 0))
+    _, pose, _, s = _odom(straight)
+    assert sl.turn_events(straight, pose[:, 2], s) == []
+    th = np.linspace(0, math.pi, 40)
+    u = np.vstack([_line((0, 0), (15, 0)), np.column_stack(
+        [15 + 0.6 * np.sin(th), 0.6 * (1 - np.cos(th))])[1:],
+        _line((15, 1.2), (0, 1.2))[1:]])
+    _, pose, _, s = _odom(u)
+    assert sl.turn_events(u, pose[:, 2], s) == []
+
+
+def _bounds(xy, speed, frames):
+    t, pose, twist, s = _odom(xy)
+    twist[:, 0] = speed
+    cams = rig(W, H)
+    grids = [sl.ground_grid(cams[c]) for c in ('left', 'center', 'right')]
+    ends = sl.driven_ends(t, s, twist[:, 0])
+    fo = np.asarray(frames)
+    return cams, sl.driven_upper_bounds(pose[fo], fo, xy, ends, grids, H)
+
+
+def test_driven_ground_bounds_the_center_cameras_bottom_pixels():
+    xy = _line((0, 0), (30, 0))
+    cams, hi = _bounds(xy, 1.0, [0, 100])
+    center = cams['center']
+    # straight ahead the corridor ends where the robot is DRIVEN_HORIZON_S later (at 1 m/s
+    # nearer than DRIVEN_REACH_M), plus half its length
+    far = min(sl.DRIVEN_REACH_M, 1.0 * sl.DRIVEN_HORIZON_S) + sl.EGO_HALF_L
+    expect = math.ceil(center.row_of_ground_distance(far)) - 1
+    for i in range(2):
+        assert abs(int(hi[i, 1, W // 2]) - expect) <= 1
+        # the corridor is the robot's width: the image's outer columns see none of it
+        assert hi[i, 1, 0] == -1 and hi[i, 1, W - 1] == -1
+        assert (hi[i, 0] == -1).all() and (hi[i, 2] == -1).all()   # side cameras
+    # the bounded columns: those whose lowest row sees ground inside the robot's width
+    y = np.abs(sl.ground_grid(center)[H - 1, :, 1])
+    bounded = hi[0, 1] >= 0
+    assert bounded[y < sl.EGO_HALF_W - 2 * sl.GRID_M].all()
+    assert not bounded[y > sl.EGO_HALF_W + 2 * sl.GRID_M].any()
+
+
+def test_slowing_down_ends_the_driven_ground():
+    xy = _line((0, 0), (30, 0))
+    s = arc_length(xy)
+    speed = np.where((s > 4.0) & (s < 6.0), 0.05, 1.0)      # yields at 4 m
+    cams, hi = _bounds(xy, speed, [0])
+    expect = math.ceil(cams['center'].row_of_ground_distance(4.0 + sl.EGO_HALF_L)) - 1
+    assert abs(int(hi[0, 1, W // 2]) - expect) <= 1
+
+
+def test_a_swerve_on_a_straight_road_marks_the_obstacle_it_avoided():
+    x = np.arange(0, 30, 0.05)
+    y = np.where(np.abs(x - 15) < 2, 0.25 * (1 + np.cos(math.pi * (x - 15) / 2)), 0.0)
+    xy = np.column_stack([x, y])
+    t, pose, twist, s = _odom(xy)
+    marks = sl.obstacle_marks(t, xy, pose[:, 2], s, twist[:, 0], [])
+    assert len(marks) == 1 and marks[0].kind == 'swerve'
+    # beside the apex (15, 0.5), away from the swerve
+    np.testing.assert_allclose(marks[0].xy, [15.0, 0.5 - sl.SWERVE_CLEARANCE_M], atol=0.06)
+    cams = rig(W, H)
+    grids = [sl.ground_grid(cams[c]) for c in ('left', 'center', 'right')]
+    lo, _ = sl.obstacle_lower_bounds(np.array([t[200]]), pose[[200]], marks, grids, H)
+    hit = np.nonzero(lo[0, 1] >= 0)[0]
+    assert len(hit) > 0
+    d_far = 15.0 + sl.OBSTACLE_RADIUS_M - xy[200, 0]
+    row = cams['center'].row_of_ground_distance(d_far)
+    assert abs(int(lo[0, 1, hit].min()) - row) <= 2
+    # after the robot passed it the mark says nothing
+    lo2, _ = sl.obstacle_lower_bounds(np.array([t[-1]]), pose[[-1]], marks, grids, H)
+    assert (lo2 == -1).all()
+    # a straight drive has none
+    straight = _line((0, 0), (30, 0))
+    t, pose, twist, s = _odom(straight)
+    assert sl.obstacle_marks(t, straight, pose[:, 2], s, twist[:, 0], []) == []
+
+
+def test_the_network_is_projected_onto_what_the_drive_allows():
+    hi = np.array([[[60, 60, -1, -1, 60]]], np.int16)
+    lo = np.array([[[-1, -1, -1, 90, 70]]], np.int16)
+    net = np.array([[[50.0, 100.0, 80.0, 80.0, 80.0]]])
+    q = np.array([[[0.9, 0.9, 0.2, 0.2, 0.9]]])
+    b, src, conf = sl.combine_bottom(net, q, hi, lo, H)
+    S = sl.SOURCE
+    # agrees with the driven bound: the network's, confirmed
+    assert b[0, 0, 0] == 50 and src[0, 0, 0] == S['network'] and conf[0, 0, 0] >= 0.9
+    # an obstacle where the robot later drove: moved to the driven bound
+    assert b[0, 0, 1] == 60 and src[0, 0, 1] == S['driven'] and conf[0, 0, 1] == \
+        pytest.approx(0.7)
+    # unconfident, no bound: unlabelled (the placeholder is still a valid row)
+    assert src[0, 0, 2] == S['none'] and conf[0, 0, 2] == 0 and H // 4 <= b[0, 0, 2] < H
+    # unconfident, free past a marked obstacle: moved to the obstacle
+    assert b[0, 0, 3] == 90 and src[0, 0, 3] == S['stopped']
+    # a marked obstacle beyond the driven ground contradicts it: the driven ground wins
+    assert b[0, 0, 4] == 60 and src[0, 0, 4] == S['driven']
+    # without a network the bounds are the labels
+    b, src, conf = sl.combine_bottom(None, None, hi, lo, H)
+    assert list(src[0, 0]) == [S['driven'], S['driven'], S['none'], S['stopped'],
+                               S['driven']]
+    assert list(b[0, 0, [0, 3]]) == [60, 90] and (conf[src > 0] == 0.5).all()
+
+
+def test_a_turns_branch_is_an_intersection_unless_the_network_denies_it():
+    xy = _turn_path(1)
+    t, pose, twist, s = _odom(xy)
+    turns = sl.turn_events(xy, pose[:, 2], s)
+    cams = rig(W, H)
+    k = [int(np.searchsorted(s, v)) for v in (17.0, 2.0)]     # 3 m before, far before
+    ev = sl.intersection_from_path(pose[k], s[k], turns, cams)
+    assert ev[0, 0] and not ev[0, 2] and not ev[1].any()
+    p = np.array([[0.4, 0.1, 0.05], [0.1, 0.5, 0.95]])
+    lab, src, conf = sl.intersection_labels(p, ev)
+    assert lab[0, 0] == 1 and src[0, 0] == sl.SOURCE['path']
+    assert lab[0, 2] == 0 and src[0, 2] == sl.SOURCE['network']   # confident 0
+    assert src[1, 1] == sl.SOURCE['none']                           # p = 0.5: no label
+    assert lab[1, 2] == 1 and src[1, 2] == sl.SOURCE['network']
+    lab, src, _ = sl.intersection_labels(np.array([[0.1, 0.1, 0.1]]), ev[:1])
+    assert lab[0, 0] == 0                       # the network denies the branch: a corner
+    _, src, _ = sl.intersection_labels(None, ev)
+    assert (src == sl.SOURCE['none']).all()
+
+
+def test_label_quality_counts_only_labelled_entries():
+    n = 4
+    lab = sl.Labels(
+        bottom=np.full((n, 3, W), 50, np.int16), bottom_source=np.full((n, 3, W), 7, np.uint8),
+        bottom_confidence=np.ones((n, 3, W), np.float32),
+        intersection=np.array([[1, 0, 0]] * n, np.uint8),
+        intersection_source=np.full((n, 3), 7, np.uint8),
+        intersection_confidence=np.ones((n, 3), np.float32),
+        steering=np.array([0.1, 0.2, 0.3, 0.9], np.float32),
+        steering_source=np.array([2, 2, 2, 0], np.uint8),
+        steering_confidence=np.ones(n, np.float32),
+        command=np.array([1, 1, 0, 2], np.int8), turn_ahead=np.zeros(n, np.uint8),
+        command_source=np.array([4, 4, 4, 0], np.uint8),
+        command_confidence=np.ones(n, np.float32))
+    lab.bottom_source[0, 0, :40] = 0
+    exact = {'bottom': np.full((n, 3, W), 52.0), 'steering': np.array([0.1, 0.2, 0.0, 0.0]),
+             'intersection': np.array([[1, -1, 1]] * n), 'command': np.array([1, 0, 0, 0])}
+    q = sl.label_quality(lab, exact, net_rows=np.full((n, 3, W), 55.0))
+    assert q['label_bottom_mae_px'] == 2.0 and q['network_bottom_mae_px'] == 3.0
+    assert q['labelled_fraction'] == round(1 - 40 / (n * 3 * W), 4)
+    assert q['label_steering_rmse'] == pytest.approx(math.sqrt(0.09 / 3), abs=1e-4)
+    assert q['label_intersection_accuracy'] == 0.5            # center: no exact label
+    assert q['label_command_accuracy'] == round(2 / 3, 4)
+    assert q['labelled_fraction_by_kind']['steering'] == 0.75
+
+
+def test_the_labels_use_the_simulators_definitions():
+    from multicam_drive.sim import env, world
+
+    assert sl.STEER_YAW_RATE == env.STEER_YAW_RATE
+    assert sl.STEER_LOOKAHEAD_M == env.STEER_LOOKAHEAD
+    assert sl.COMMAND_DISTANCE_M == env.COMMAND_DISTANCE
+    assert sl.TURN_AHEAD_M == env.TURN_AHEAD_M
+    assert sl.FOOTPRINT_RANGE_M[1] == env.FOOTPRINT_RANGE
+    assert (sl.EGO_HALF_W, sl.EGO_HALF_L, sl.ROAD_HALF_M) == \
+        (world.EGO_HALF_W, world.EGO_HALF_L, world.ROAD_HALF)
+    assert sl.COMMANDS == env.COMMANDS
