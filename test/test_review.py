@@ -274,3 +274,24 @@ def test_cli_serves_this_computer_only_unless_told_and_then_warns(data):
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+def test_a_broken_or_pickled_shard_is_refused_with_its_name(data, served):
+    base, log = served
+    path = data / 'shard_simple_000001.npz'
+    arrays = _load(path)
+    np.savez(path, **{**arrays, 'note': np.array([{'a': 1}], dtype=object)})
+    with pytest.raises(ReviewError, match='shard_simple_000001.npz: not a readable shard'):
+        ReviewSet(data).frame(BAG_FRAMES)
+    path.write_bytes(b'PK\x03\x04 truncated')
+    with pytest.raises(ReviewError, match='not a readable shard'):
+        ReviewSet(data).list_frames()
+    np.savez(path, **{**arrays, 'label_source_bottom': np.zeros((SIM_FRAMES, 3), np.uint8),
+                      'label_confidence_bottom': np.ones((SIM_FRAMES, 3), np.float32)})
+    with pytest.raises(ReviewError, match=r'label_source_bottom has shape \(3, 3\)'):
+        ReviewSet(data).list_frames()
+    # over HTTP: a 400 naming the shard, and the server goes on serving the other one
+    with pytest.raises(urllib.error.HTTPError) as exc:
+        _get(f'{base}/api/frame/{BAG_FRAMES}')
+    assert exc.value.code == 400 and b'bad_shard' in exc.value.read()
+    assert _get(base + '/api/frame/0')[0] == 200

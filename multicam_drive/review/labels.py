@@ -18,6 +18,7 @@ import json
 import os
 import tempfile
 import threading
+import zipfile
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -98,10 +99,16 @@ def select_frames(confidence: np.ndarray, sources: np.ndarray, label_sources: li
     return np.flatnonzero(keep)
 
 
-def load_npz(path: Path) -> dict[str, np.ndarray]:
-    """Every array of a shard, read without pickle (a data set never holds objects)."""
-    with np.load(path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}
+def load_npz(path: Path, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    """The arrays of a shard (``keys``: only those present of them), read without pickle: a
+    data set never holds objects, and a file that does is refused, not run."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files if keys is None or k in keys}
+    except FileNotFoundError:
+        raise ReviewError('bad_shard', f'{path}: the shard meta.json lists is missing') from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise ReviewError('bad_shard', f'{path}: not a readable shard ({exc})') from None
 
 
 def save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -222,6 +229,11 @@ class ReviewSet:
             if source_key(kind) in arrays and confidence_key(kind) in arrays:
                 src[kind] = arrays[source_key(kind)]
                 conf[kind] = arrays[confidence_key(kind)]
+                for key, arr in ((source_key(kind), src[kind]),
+                                 (confidence_key(kind), conf[kind])):
+                    if arr.shape != arrays[kind].shape:
+                        raise ReviewError('bad_shard', f'{key} has shape {arr.shape}, '
+                                          f'{kind} {arrays[kind].shape}')
             else:
                 src[kind] = np.full(arrays[kind].shape, self.code(SIMULATOR), np.uint8)
                 conf[kind] = np.ones(arrays[kind].shape, np.float32)
@@ -238,10 +250,12 @@ class ReviewSet:
             if shard in self._cache:
                 arrays = self._cache[shard]
             else:
-                with np.load(self._path(shard), allow_pickle=False) as z:
-                    names = [k for k in (*KINDS, *(source_key(k) for k in KINDS),
-                                         *(confidence_key(k) for k in KINDS)) if k in z.files]
-                    arrays = {k: z[k] for k in names}
+                arrays = load_npz(self._path(shard), (
+                    *KINDS, *(source_key(k) for k in KINDS), *(confidence_key(k) for k in KINDS)))
+                missing = [k for k in KINDS if k not in arrays]
+                if missing:
+                    raise ReviewError('bad_shard', f'{self._path(shard)}: no '
+                                      f'{", ".join(missing)} array')
             src, conf = self._labels_of(arrays)
             out = (frame_confidence(conf), frame_sources(src, len(self.label_sources)))
             self._summary[shard] = out
