@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-FORMAT = 'multicam_drive.dataset/1'
+from multicam_drive.sim.dataset import FORMAT
+
 # Source names in code order when meta.json has none (a simulator set); the same list
 # `dataset from-bag` writes into meta.json, which is read in preference whenever present.
 DEFAULT_LABEL_SOURCES = ('none', 'manual', 'cmd_vel', 'odometry', 'path', 'driven', 'stopped',
