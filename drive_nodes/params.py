@@ -162,6 +162,10 @@ PERCEPTION = table(
     Param('range_max', DEFAULT_RANGE_MAX_M, 'scan range_max (m); farther ground points = '
           'no return', 0.1, 1000.0, dynamic=True),
     Param('debug', False, 'publish debug_image overlays'),
+    Param('attention_model', '', 'an alvinn / alvinn_attention ONNX file: the center '
+          "camera's steering head sees the image filtered by that net's expectation "
+          '(multicam_drive.core.alvinn.ImageAttention), and surprise is published; '
+          "empty = off"),
     *RIG,
 )
 

@@ -12,6 +12,8 @@ Subscribes (relative names):
   role all: left/image, center/image, right/image and left/camera_info, ...
 Publishes (with the image's header; role all: prefixed left/ center/ right/):
   bottom_pixels  sensor_msgs/Image 32FC1 1xW   bottom-pixel row per column (all roles)
+  surprise       sensor_msgs/Image 32FC1 1xW   center camera with attention_model: how
+                                               unexpected each column is (obstacle cue)
   steering       sensor_msgs/JointState        center camera
   intersection   sensor_msgs/JointState        side cameras
   scan           sensor_msgs/LaserScan         bottom pixels as ranges (flat ground), angles
@@ -28,6 +30,11 @@ Parameters (multicam_drive.drive_nodes.params.PERCEPTION): role (center), model 
   range_max may change while running (scan_frame is the frame the rig is looked up in, so it
   is fixed at start-up).
 
+attention_model (an alvinn ONNX file; '' = off): the center camera's steering comes from a
+second inference on the image filtered by the expectation that net formed from the previous
+frame (forgotten after a 0.5 s stamp gap); the bottom pixels always come from the original
+image, since for obstacles the unexpected is what matters.
+
 A missing or unloadable model file: one error line naming the file, exit status 2. Bad images
 are skipped with one throttled log line per kind of fault.
 """
@@ -41,8 +48,10 @@ import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image, JointState, LaserScan
 
+from multicam_drive.core.alvinn import ImageAttention
 from multicam_drive.core.camera import CAMERA_NAMES, PinholeCamera
 from multicam_drive.core.diagnostics import Status, age_text, freshness, timing_values
+from multicam_drive.core.e2e import ALVINN_POLICIES
 from multicam_drive.core.overlay import draw_overlay
 from multicam_drive.core.scan import ScanGeometry
 from multicam_drive.core.sources import TripleMatcher
@@ -53,7 +62,7 @@ from multicam_drive.drive_nodes.qos import RESULT_QOS, SENSOR_QOS
 from multicam_drive.drive_nodes.rig_source import RigSource
 from multicam_drive.drive_nodes.transport import CameraSubscription, camera_counts
 from multicam_drive.models.errors import ModelFileError
-from multicam_drive.models.runtime import PerceptionRuntime
+from multicam_drive.models.runtime import PerceptionRuntime, PolicyRuntime
 from multicam_drive.msg_bridges.image import image_to_rgb8, numpy_to_image
 from multicam_drive.msg_bridges.results import (
     bottom_pixels_to_msg,
@@ -61,6 +70,7 @@ from multicam_drive.msg_bridges.results import (
     make_header,
     read_header,
     steering_to_msg,
+    surprise_to_msg,
 )
 from multicam_drive.msg_bridges.scan import scan_to_msg
 
@@ -80,6 +90,8 @@ class Camera:
         self.scan_pub = node.create_publisher(LaserScan, prefix + 'scan', SENSOR_QOS)
         self.debug_pub = (node.create_publisher(Image, prefix + 'debug_image', SENSOR_QOS)
                           if debug else None)
+        self.surprise_pub = (node.create_publisher(Image, prefix + 'surprise', RESULT_QOS)
+                             if name == 'center' else None)
 
     def geometry_for(self, camera: PinholeCamera) -> ScanGeometry:
         """The scan geometry of ``camera`` (rebuilt only when the rig or camera_info moved it)."""
@@ -100,6 +112,8 @@ class Perception(Node):
         self.infer_ms: deque[float] = deque(maxlen=200)
         self.last_rx: int | None = None
         names = CAMERA_NAMES if self.role == 'all' else (self.role,)
+        self.attention = self._attention(p.attention_model) if 'center' in names else None
+        self.attention_ms: deque[float] = deque(maxlen=200)
         self.rig = RigSource(self, names, self.width, self.height, self.faults, p.rig_file,
                              p.use_tf, p.scan_frame)
         self.cams: dict[str, Camera] = {}
@@ -121,6 +135,15 @@ class Perception(Node):
         self.get_logger().info(f'role {self.role}: {self.runtime.path} '
                                f'({self.width}x{self.height}) on {self.runtime.runtime}'
                                + (' (auto)' if p.runtime == 'auto' else ''))
+
+    def _attention(self, path: str) -> ImageAttention | None:
+        if not path:
+            return None
+        rt = PolicyRuntime(path, self.p.threads, runtime=self.p.runtime)
+        if rt.policy not in ALVINN_POLICIES:
+            raise ModelFileError(f'{path}: attention_model holds policy {rt.policy!r}, '
+                                 f'expected one of {", ".join(ALVINN_POLICIES)}')
+        return ImageAttention(lambda x: rt.run_all(x[None, None])['expected'][0, 0])
 
     def on_params(self, changed: dict) -> None:
         if 'range_max' in changed:
@@ -151,7 +174,17 @@ class Perception(Node):
 
     def process(self, names: list[str], msgs: list[Image], rgbs: list[np.ndarray]) -> None:
         t0 = time.perf_counter()
-        out = self.runtime.infer(np.stack(rgbs))
+        batch, surprise = rgbs, None
+        if self.attention is not None and 'center' in names:
+            i = names.index('center')
+            stamp = read_header(msgs[i].header).ns
+            res = self.faults.guard(self.attention.step, rgbs[i], stamp, also=(ValueError,),
+                                    kind='attention', on_reject=self.attention.reset)
+            if res is not None:                    # else steer on the original image
+                filtered, surprise = res
+                batch = [*rgbs, filtered]          # the steering head's input: the last
+            self.attention_ms.append((time.perf_counter() - t0) * 1e3)
+        out = self.runtime.infer(np.stack(batch))
         self.infer_ms.append((time.perf_counter() - t0) * 1e3)
         self.frames += 1
         self.last_rx = self.get_clock().now().nanoseconds
@@ -161,8 +194,10 @@ class Perception(Node):
             rows = out.bottom_rows[i]
             cam.rows_pub.publish(bottom_pixels_to_msg(rows, header))
             if name == 'center':
-                head = float(out.steering[i])
+                head = float(out.steering[len(rgbs) if len(batch) > len(rgbs) else i])
                 cam.head_pub.publish(steering_to_msg(head, header))
+                if surprise is not None:
+                    cam.surprise_pub.publish(surprise_to_msg(surprise, header))
             else:
                 head = float(out.p_intersection[i])
                 cam.head_pub.publish(intersection_to_msg(head, header))
@@ -186,6 +221,8 @@ class Perception(Node):
         values = {'role': self.role, 'model': str(self.runtime.path),
                   'runtime': self.runtime.runtime, 'frames': self.frames,
                   **timing_values(self.infer_ms), 'last_frame_age_s': age_text(age),
+                  **(timing_values(self.attention_ms, 'attention_ms', ('mean',))
+                     if self.attention is not None else {}),
                   **camera_counts(self.camera_subs)}
         if self.role == 'all':
             values['approximate_matches'] = self.matcher.approximate

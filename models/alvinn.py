@@ -115,7 +115,7 @@ class Sequences:
             lane.append(col)
             if 'obstacle_cols' in shard.arrays:
                 oc = np.asarray(shard.arrays['obstacle_cols'])[:, CENTER] > 0       # (n, W)
-                rc = np.floor((np.arange(w) + 0.5) * core.COLS / w).astype(np.int64)
+                rc = core.retina_column_of(w)
                 o = np.zeros((shard.frames, core.COLS), bool)
                 for j in range(core.COLS):
                     o[:, j] = oc[:, rc == j].any(1)

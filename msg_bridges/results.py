@@ -9,6 +9,9 @@ Mapping (topic: message, layout):
 * ``bottom_pixels``: ``sensor_msgs/Image``, encoding ``32FC1``, height 1, width W, little
   endian, step 4W; pixel u = the bottom-pixel row of column u in pixels of the model input
   (0 = top row, H-1 = bottom row).
+* ``surprise``: the ``bottom_pixels`` layout; pixel u = how unexpected image column u is
+  (``multicam_drive.core.alvinn.column_surprise``: mean |expected - actual| of the retina
+  column under it, in [0, 2]).
 * ``steering``: ``sensor_msgs/JointState``, name ``['steering']``, position ``[s]``,
   s in [-1, 1], positive = LEFT.
 * ``intersection``: ``sensor_msgs/JointState``, name ``['p_intersection']``, position ``[p]``,
@@ -126,6 +129,37 @@ def msg_to_bottom_pixels(msg: Image, image_height: int) -> tuple[Stamp, np.ndarr
         raise BridgeError('range', f'bottom_pixels column {bad} = {rows[bad]:g} is outside '
                                    f'[0, image_height-1 = {image_height - 1}]')
     return stamp, rows
+
+
+# --- surprise (the expectation filter's obstacle cue) --------------------------------------
+
+SURPRISE_MAX = 2.0     # mean |expected - actual| of retinas in [-1, 1]
+
+
+def surprise_to_msg(scores: np.ndarray, header: Header) -> Image:
+    """Per image column surprise (multicam_drive.core.alvinn.column_surprise) in the
+    ``bottom_pixels`` layout: 32FC1, height 1, width W."""
+    return bottom_pixels_to_msg(scores, header)
+
+
+def msg_to_surprise(msg: Image) -> tuple[Stamp, np.ndarray]:
+    """(stamp, scores float64 (W,)) of a ``surprise`` message; every score in
+    [0, SURPRISE_MAX]."""
+    stamp = read_header(msg.header)
+    if msg.encoding != '32FC1' or msg.height != 1:
+        raise BridgeError('encoding', f'surprise must be 32FC1 of height 1, got '
+                                      f'{msg.encoding!r} height {msg.height}')
+    width = int(msg.width)
+    if not 1 <= width <= MAX_WIDTH or msg.step < 4 * width or len(msg.data) < 4 * width:
+        raise BridgeError('shape', f'surprise: width {width}, step {msg.step}, '
+                                   f'{len(msg.data)} bytes do not fit')
+    dtype = '>f4' if msg.is_bigendian else '<f4'
+    scores = np.frombuffer(bytes(msg.data[:4 * width]), dtype=dtype).astype(np.float64)
+    if not np.all(np.isfinite(scores)) or scores.min() < 0 or scores.max() > SURPRISE_MAX:
+        bad = int(np.argmax(~np.isfinite(scores) | (scores < 0) | (scores > SURPRISE_MAX)))
+        raise BridgeError('range', f'surprise column {bad} = {scores[bad]!r} is outside '
+                                   f'[0, {SURPRISE_MAX:g}]')
+    return stamp, scores
 
 
 # --- named scalars (JointState) ---------------------------------------------------------

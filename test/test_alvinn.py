@@ -56,7 +56,7 @@ def test_retina_puts_the_road_at_zero_and_keeps_a_marking_column():
     sky[:alvinn.crop_top(128)] = (0, 0, 255)
     np.testing.assert_array_equal(alvinn.retina(sky), r)
     assert alvinn.crop_top(128) == 51
-    assert alvinn.retina_row_center(128) == pytest.approx(51 + 19.5 * 77 / 30 - 0.5)
+    assert alvinn.retina_row_center(128, 6) == pytest.approx(51 + 6.5 * 77 / 30 - 0.5)
     batch = e2e.preprocess('alvinn', [img])
     assert batch.shape == (1, 1, 30, 32)
     np.testing.assert_array_equal(batch[0, 0], r)
@@ -79,7 +79,8 @@ def test_saliency_removes_the_unexpected_and_keeps_the_expected():
     assert s[3] == pytest.approx(0.5 / 30)
     cols = alvinn.surprise_to_image_columns(s, 160)
     assert cols.shape == (160,)
-    assert cols[127] == pytest.approx(1.0) and cols[52] == 0.0   # image col 127 = retina 25
+    # image columns 125..129 were averaged into retina column 25
+    assert cols[125:130] == pytest.approx([1.0] * 5) and cols[124] == 0 and cols[130] == 0
 
 
 def test_attention_filter_state_and_gaps():

@@ -2,8 +2,8 @@
 
 The network (``multicam_drive.models.alvinn``) sees a low-resolution *retina* of the center
 camera and answers with Gaussian bumps over ``UNITS`` output units (steering, and the lane
-marking's column in ``LANE_ROW``); from its hidden layer it also predicts the *next* retina
-(the expectation). Everything around the network lives here, in plain numpy, so that
+marking's column in retina row ``LANE_ROW``); from its hidden layer it also predicts the
+*next* retina (the expectation). Everything around the network lives here, in plain numpy, so that
 training, the offline evaluation, ``e2e_policy`` and ``perception`` share one definition:
 
 - ``retina``: the downward crop (rows ``CROP_TOP_FRAC * H`` .. H-1: the road, no sky) of the
@@ -14,7 +14,8 @@ training, the offline evaluation, ``e2e_policy`` and ``perception`` share one de
   exp(-(i - p)^2 / (2 SIGMA^2)); decoding fits that bump to the outputs (least squares over
   positions 0.05 units apart), which is robust to a second, smaller bump.
   Steering s in [-1, 1] (positive = LEFT) sits at unit (1 - s) (UNITS - 1) / 2 (unit 0 = sharp
-  left, as in ALVINN); a retina column c at unit c (UNITS - 1) / (COLS - 1).
+  left, as in ALVINN); a retina column c at unit c (UNITS - 1) / (COLS - 1). The lane marking
+  is labelled in retina row ``LANE_ROW``.
 - ``shift_columns``: the paper's translation augmentation, rows filled with their last known
   pixel; a shift of k columns moves both targets k columns' worth of units (the steering by
   k (UNITS - 1) / (COLS - 1) units towards the side the road moved to).
@@ -37,7 +38,11 @@ RETINA = (30, 32)                 # rows, columns
 ROWS, COLS = RETINA
 UNITS = 30
 SIGMA = 1.5                       # output bump's standard deviation, in units
-LANE_ROW = 19                     # the paper's "20th row" (0-based)
+# The paper labels the marking in row 20 of a camera pointed down at it; this rig's forward
+# center camera loses the ego's centre line off its left edge below image row ~90 (3/4 of the
+# frames at row 100), so the labelled row is retina row 6 (image row 67 at H = 128), where the
+# line is in view in about 3/4 of the frames.
+LANE_ROW = 6
 CROP_TOP_FRAC = 0.4               # below the horizon (row ~0.3 H at the rig's pitch)
 MAX_SHIFT = 5                     # paper: up to 5 columns
 DIFF_SCALE = 1.0
@@ -65,6 +70,12 @@ def retina_row_center(height: int, row: int = LANE_ROW) -> float:
 def image_to_retina_col(u, width: int):
     """Image column(s) (pixel centres) -> retina column(s)."""
     return (np.asarray(u, dtype=np.float64) + 0.5) * COLS / width - 0.5
+
+
+def retina_column_of(width: int) -> np.ndarray:
+    """int (width,): the retina column each image column is averaged into."""
+    c = np.floor((np.arange(width) + 0.5) * COLS / width).astype(np.int64)
+    return np.clip(c, 0, COLS - 1)
 
 
 def retina_to_image_col(c, width: int):
@@ -182,24 +193,25 @@ def column_surprise(expected: np.ndarray, actual: np.ndarray) -> np.ndarray:
 
 
 def surprise_to_image_columns(surprise: np.ndarray, width: int) -> np.ndarray:
-    """(COLS,) per-retina-column scores -> float32 (width,) per image column (linear between
-    retina column centres, the ends held), the layout of the bottom pixels."""
+    """(COLS,) per-retina-column scores -> float32 (width,) per image column: each image
+    column takes the score of the retina column it was averaged into (the layout of the
+    bottom pixels)."""
     s = np.asarray(surprise, np.float64).reshape(-1)
     if s.shape != (COLS,):
         raise ValueError(f'surprise of shape {s.shape}: expected ({COLS},)')
-    c = image_to_retina_col(np.arange(width), width)
-    return np.interp(c, np.arange(COLS), s).astype(np.float32)
+    return s[retina_column_of(width)].astype(np.float32)
 
 
 def filter_image(rgb: np.ndarray, saliency_map: np.ndarray) -> np.ndarray:
     """The camera image under the retina's saliency: inside the crop every pixel is moved
-    towards the crop's median colour (the retina's background) by 1 - the map (bilinearly
-    up-sampled); rows above the crop are kept. uint8 (H, W, 3)."""
+    towards the crop's median colour (the retina's background) by 1 - the map of the retina
+    pixel it falls in; rows above the crop are kept. uint8 (H, W, 3)."""
     img = np.asarray(rgb)
     h, w = img.shape[:2]
     top = crop_top(h)
+    # nearest: each retina pixel's saliency applies to the block of pixels it averages
     m = cv2.resize(np.asarray(saliency_map, np.float32), (w, h - top),
-                   interpolation=cv2.INTER_LINEAR)[..., None]
+                   interpolation=cv2.INTER_NEAREST)[..., None]
     crop = img[top:].astype(np.float32)
     bg = np.median(crop.reshape(-1, 3), axis=0)
     out = img.copy()
@@ -288,3 +300,30 @@ def run_sequence(step, retinas: np.ndarray, attention: bool,
         filt.update(expected[t])
     return {'steer': steer, 'lane': lane, 'expected': expected, 'inputs': inputs,
             'saliency': sal, 'surprise': surprise}
+
+
+class ImageAttention:
+    """The filter in front of another network's steering head (``perception``'s
+    ``attention_model``): each camera image's retina is filtered by the expectation formed
+    from the previous frame, ``expect`` (a retina -> the next retina expected, e.g. an
+    ALVINN ONNX file's ``expected``) forms the next one from the filtered retina, and the
+    camera image is moved towards its road colour where the retina's saliency is low
+    (``filter_image``). ``step`` also returns the per-image-column surprise (the obstacle
+    cue), None while there is no fresh expectation."""
+
+    def __init__(self, expect, max_gap_s: float = MAX_GAP_S, scale: float = DIFF_SCALE):
+        self.expect = expect
+        self.filter = AttentionFilter(max_gap_s, scale)
+
+    def reset(self) -> None:
+        self.filter.reset()
+
+    def step(self, rgb: np.ndarray, stamp: int | None = None
+             ) -> tuple[np.ndarray, np.ndarray | None]:
+        """(the image the steering head should see, surprise (W,) or None)."""
+        x = retina(rgb)
+        s = self.filter.surprise(x, stamp)
+        filtered, m = self.filter.apply(x, stamp)
+        self.filter.update(self.expect(filtered), stamp)
+        out = rgb if m is None else filter_image(rgb, m)
+        return out, (None if s is None else surprise_to_image_columns(s, rgb.shape[1]))
