@@ -25,16 +25,15 @@ from pathlib import Path
 
 import numpy as np
 
+from multicam_drive.core.self_labels import LABEL_KINDS as KINDS
+from multicam_drive.core.self_labels import SOURCES as DEFAULT_LABEL_SOURCES
 from multicam_drive.sim.dataset import FORMAT
 
-# Source names in code order when meta.json has none (a simulator set); the same list
-# `dataset from-bag` writes into meta.json, which is read in preference whenever present.
-DEFAULT_LABEL_SOURCES = ('none', 'manual', 'cmd_vel', 'odometry', 'path', 'driven', 'stopped',
-                         'network', 'sim')
+# DEFAULT_LABEL_SOURCES: the source names in code order, the list `dataset from-bag` writes
+# into meta.json; used for a set whose meta.json has none (a simulator set), and meta.json's
+# own list is read in preference whenever present
 MANUAL = 'manual'
-UNLABELLED = 'none'
 SIMULATOR = 'sim'
-KINDS = ('bottom', 'intersection', 'steering', 'command')
 # the label arrays a correction may change; turn_ahead follows command's source and confidence
 EDITABLE = ('bottom', 'intersection', 'command', 'turn_ahead')
 DEFAULT_THRESHOLD = 0.5
