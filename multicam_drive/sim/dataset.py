@@ -58,6 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='record about this fraction of each shard as avoidance '
                              'demonstrations: an obstacle 1-3 m ahead, approached and avoided '
                              'with the five actions (sim.avoid_demo; default 0: off)')
+    parser.add_argument('--ray', metavar='ADDRESS', default=None,
+                        help='record the shards as Ray tasks (multicam_drive.tools.ray_pool): '
+                        'auto, local or a cluster address; --workers is then unused')
     parser.add_argument('--json', action='store_true', help='print the summary as JSON')
 
 
@@ -210,7 +213,7 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
              every: int, width: int, height: int, randomize: bool, progress: bool = True,
              stereo: bool = False, lateral_offsets: float = 0.0, extra_obstacles: int = 0,
              road_coloured: float = 0.0, distractors: bool = False,
-             avoid_demos: float = 0.0) -> dict:
+             avoid_demos: float = 0.0, ray=None) -> dict:
     """Generate the data set; returns a summary with frames/s (and the five-action class
     balance, ``five_action``: frames per ``core.e2e.ACTIONS`` label)."""
     from tqdm import tqdm
@@ -227,7 +230,14 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
     results = []
     bar = tqdm(total=frames, unit='frame', desc='dataset', disable=not progress,
                file=sys.stderr)
-    if workers <= 1:
+    if ray is not None:                 # a connected ray module (tools.ray_pool.connect)
+        from multicam_drive.tools.ray_pool import cluster_cpus, map_shards
+
+        workers = cluster_cpus(ray)
+        for r in map_shards(ray, jobs):
+            results.append(r)
+            bar.update(r['frames'])
+    elif workers <= 1:
         for job in jobs:
             r = record_shard(job)
             results.append(r)
@@ -278,12 +288,21 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.avoid_demos <= 1.0:
         print('dataset: --avoid-demos must be a fraction in [0, 1]', file=sys.stderr)
         return 2
+    ray = None
+    if args.ray:
+        from multicam_drive.tools import ray_pool
+
+        try:
+            ray = ray_pool.connect(args.ray)
+        except ray_pool.RayError as exc:
+            print(f'dataset: {exc}', file=sys.stderr)
+            return 2
     summary = generate(Path(args.out), args.frames, args.seed, args.scenario,
                        max(1, args.workers), max(1, args.frames_per_shard), max(1, args.every),
                        args.width, args.height, not args.no_randomize,
                        stereo=args.stereo, lateral_offsets=args.lateral_offsets,
                        extra_obstacles=args.extra_obstacles, road_coloured=args.road_coloured,
-                       distractors=args.distractors, avoid_demos=args.avoid_demos)
+                       distractors=args.distractors, avoid_demos=args.avoid_demos, ray=ray)
     if args.json:
         print(json.dumps(summary))
     else:

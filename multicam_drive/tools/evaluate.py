@@ -61,6 +61,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--seed-base', type=int, default=100,
                         help='run i uses world seed SEED_BASE + i (default 100)')
     parser.add_argument('--workers', type=int, default=2, help='episodes in parallel')
+    parser.add_argument('--ray', metavar='ADDRESS', default=None,
+                        help='run the episodes as Ray tasks (multicam_drive.tools.ray_pool): '
+                        'auto (the cluster this machine joined), local (a Ray instance '
+                        'started here) or a cluster address; --workers = episodes in flight')
+    parser.add_argument('--ray-cpus', type=float, default=1.0,
+                        help='--ray: CPUs each episode task reserves on its worker (default 1)')
     parser.add_argument('--duration', type=float, default=120.0,
                         help='episode limit in simulated seconds (default 120)')
     parser.add_argument('--avoidance', action='store_true',
@@ -477,6 +483,15 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 2
+    runner = run_episode
+    if args.ray:
+        from multicam_drive.tools import ray_pool
+
+        try:
+            runner = ray_pool.EpisodeRunner(ray_pool.connect(args.ray), args.ray_cpus, STOPPING)
+        except ray_pool.RayError as exc:
+            print(f'error: {exc}', file=sys.stderr)
+            return 2
     base = int(graph.ros_env()['ROS_DOMAIN_ID'])
     domains: queue.Queue[int] = queue.Queue()
     for i in range(args.workers):
@@ -492,8 +507,8 @@ def run(args: argparse.Namespace) -> int:
                 return ep, None, [*errors, 'interrupted']
             d = domains.get()
             try:
-                return ep, run_episode(config(ep), out / 'episodes' / ep.id, d,
-                                       timeout_s), errors
+                return ep, runner(config(ep), out / 'episodes' / ep.id, d,
+                                  timeout_s), errors
             except EpisodeError as exc:
                 errors.append(str(exc))
             finally:
@@ -539,7 +554,7 @@ def run(args: argparse.Namespace) -> int:
         'config': {'policies': [args.label] if args.label else policies,
                    'label': args.label or None, 'tasks': tasks, 'scenarios': scenarios,
                    'runs': args.runs, 'seed_base': args.seed_base, 'duration_s': args.duration,
-                   'workers': args.workers, 'perception': args.perception,
+                   'workers': args.workers, 'ray': args.ray, 'perception': args.perception,
                    'avoidance': bool(args.avoidance), 'avoid_runs': args.avoid_runs,
                    'distractors': bool(args.distractors),
                    'avoid_policies': avoid_policies if args.avoidance else [],
