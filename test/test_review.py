@@ -97,6 +97,31 @@ def test_accept_makes_every_label_of_the_frame_manual_and_leaves_the_low_list(da
     assert ds.list_frames(0.5)['frames'] == [1]
 
 
+def test_accept_leaves_unlabelled_values_unlabelled(data):
+    path = data / 'shard_bag_000000.npz'
+    arrays = _load(path)
+    none = SOURCES.index('none')
+    arrays['label_source_bottom'][2, 1, :10] = none          # placeholder rows
+    arrays['bottom'][2, 1, :10] = 0
+    arrays['label_confidence_bottom'][2, 1, :10] = 0.0
+    arrays['label_source_steering'][2] = none
+    arrays['label_confidence_steering'][2] = 0.0
+    np.savez(path, **arrays)
+    ReviewSet(data).apply(2, {'accept': True})
+    after = _load(path)
+    assert (after['label_source_bottom'][2, 1, :10] == none).all()
+    assert (after['label_confidence_bottom'][2, 1, :10] == 0.0).all()
+    assert (after['label_source_bottom'][2, 1, 10:] == MANUAL).all()
+    assert (after['label_source_bottom'][2, [0, 2]] == MANUAL).all()
+    assert after['label_source_steering'][2] == none
+    assert after['label_confidence_steering'][2] == 0.0
+    assert after['label_source_command'][2] == MANUAL
+    # setting an unlabelled column by hand labels it
+    ReviewSet(data).apply(2, {'bottom': {'1': {'3': 40}}})
+    after = _load(path)
+    assert after['label_source_bottom'][2, 1, 3] == MANUAL and after['bottom'][2, 1, 3] == 40
+
+
 def test_a_simulator_shard_gets_label_keys_on_its_first_correction(data):
     meta = json.loads((data / 'meta.json').read_text())
     del meta['label_sources']

@@ -34,6 +34,7 @@ from multicam_drive.sim.dataset import FORMAT
 # own list is read in preference whenever present
 MANUAL = 'manual'
 SIMULATOR = 'sim'
+UNLABELLED = 'none'
 # the label arrays a correction may change; turn_ahead follows command's source and confidence
 EDITABLE = ('bottom', 'intersection', 'command', 'turn_ahead')
 DEFAULT_THRESHOLD = 0.5
@@ -377,8 +378,14 @@ class ReviewSet:
                 changed[confidence_key(kind)][(r, *where)] = 1.0
 
             if checked.get('accept'):
+                # an unlabelled value (source none) is a placeholder, nothing to accept: it
+                # stays unlabelled until a person sets it
+                unlabelled = self.code(UNLABELLED)
                 for kind in KINDS:
-                    mark(kind)
+                    src, conf = changed[source_key(kind)], changed[confidence_key(kind)]
+                    keep = src[r] != unlabelled
+                    src[r] = np.where(keep, manual, src[r])
+                    conf[r] = np.where(keep, 1.0, conf[r])
             for cam, cols in checked.get('bottom', {}).items():
                 idx = np.fromiter(cols.keys(), np.int64)
                 changed['bottom'][r, cam, idx] = np.fromiter(cols.values(), np.int64)
