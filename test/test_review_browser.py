@@ -70,6 +70,7 @@ def _pixel(canvas, col: int, row: int) -> tuple[int, int]:
 def test_correct_a_label_in_chromium_and_read_it_back(review_url):
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
 
     url, data = review_url
     shard = data / 'shard_bag_000000.npz'
@@ -95,7 +96,10 @@ def test_correct_a_label_in_chromium_and_read_it_back(review_url):
         wait_state(drv, 'dirty', frame=1)
         body.send_keys('3')                         # the right camera's intersection flag
         flag = drv.find_element(By.ID, 'flag-2')
-        assert ('on' in flag.get_attribute('class')) == (before['intersection'][1, 2] == 0)
+        WebDriverWait(drv, 30, poll_frequency=0.05).until(
+            lambda d: ('on' in flag.get_attribute('class')) == (before['intersection'][1, 2]
+                                                                 == 0),
+            message='the right flag did not toggle')
         body.send_keys('s')
         wait_state(drv, 'saved', frame=1)
 
