@@ -1,10 +1,11 @@
 <?xml version="1.0" encoding="UTF-8" ?>
-<!-- Fast DDS without its shared-memory transport (UDPv4 only), for robots that restart
-     SIGKILLed nodes: a participant that was talking to a killed process over shared memory
-     can stall for good (eProsima/Fast-DDS#5469; README "What happens when ...").
-     export FASTRTPS_DEFAULT_PROFILES_FILE=$PWD/config/fastdds_udp_only.xml
-     rmw_fastrtps applies it with ROS_AUTOMATIC_DISCOVERY_RANGE SUBNET (the default); with
-     LOCALHOST it adds shared memory back. -->
+<!-- Fast DDS without its shared-memory transport (UDPv4 only): what the package's nodes that
+     publish no camera frames load (drive_nodes/transport.py; docs/transport.md). A
+     shared-memory writer that talked to a SIGKILLed reader can deliver little or nothing to
+     the reader's restarted successor (docs/faults.md), so a restarted node would not drive
+     again; over UDP it gets every message. rmw_fastrtps applies it with
+     ROS_AUTOMATIC_DISCOVERY_RANGE SUBNET (the default); for LOCALHOST, where rmw adds shared
+     memory back, the nodes load fastdds_udp_localhost.xml instead. -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
     <transport_descriptor>

@@ -237,11 +237,11 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
     if {'-h', '--help'} & set(user_args):
         print(help_text or 'usage: <node> [--ros-args -p name:=value -r from:=to ...]')
         raise SystemExit(0)
-    if large_frames:
-        # a node that publishes camera frames: the shipped Fast DDS profile (whole frames
-        # over shared memory) unless the user chose one; read when rclpy.init creates the
-        # participant (drive_nodes.transport says why only these nodes)
-        apply_profile()
+    # the shipped Fast DDS profile unless the user chose one, read when rclpy.init creates
+    # the participant: a node that publishes camera frames gets whole frames over shared
+    # memory, every other one UDP only, so it keeps delivering to a node restarted after a
+    # SIGKILL (drive_nodes.transport says why)
+    apply_profile(large_frames=large_frames)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGTERM, _raise_interrupt)
     node = None

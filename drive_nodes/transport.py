@@ -23,9 +23,17 @@ side of the connection:
   recorder); reliable readers get every frame without it. Fast DDS reserves the whole
   segment in /dev/shm when the participant starts (33 MB a process, measured), so only the
   processes that publish camera frames load it: ``run_node(..., large_frames=True)``
-  (sim_vehicle) and ``multicam-drive bag play``. The nodes that read cameras and publish
-  small results (camera_ingest's model-size images are 61 KB) keep Fast DDS's 512 KB
-  segment. A user's camera driver gets it by exporting the variable (docs/transport.md).
+  (sim_vehicle) and ``multicam-drive bag play``.
+* **Every other node** (camera_ingest, perception, route_command, indicator_fusion,
+  drive_controller, ...) runs Fast DDS on UDP only (``config/fastdds_udp_only.xml``;
+  ``config/fastdds_udp_localhost.xml`` with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, for
+  which rmw_fastrtps would put shared memory back: the node then runs with
+  ``SYSTEM_DEFAULT`` and that file, LOCALHOST's discovery without shared memory). A
+  shared-memory writer that talked to a SIGKILLed reader delivers little or nothing to the
+  reader's restarted successor (measured through the robot graph: 33 %, 8 %, 0 % of
+  perception's frames over three restarts; docs/faults.md), so a restarted node would never
+  drive again; over UDP it gets every frame. The cost is the copy through the loopback
+  socket (docs/transport.md has the measured latency and CPU).
 
 :class:`CameraSubscription` counts, for the nodes' /diagnostics, the frames that reached the
 callback (``arrived``), the frames DDS reported lost on the way (``lost``: 0 with a reliable
@@ -51,6 +59,10 @@ from multicam_drive.share import share_dir
 #: Fast DDS reads the first of these that is set (the older name first, as rmw_fastrtps does)
 PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
 PROFILE_FILE = 'fastdds_large_frames.xml'
+#: the profiles of the nodes that publish no camera frames: UDP only, and its LOCALHOST form
+UDP_PROFILE_FILE = 'fastdds_udp_only.xml'
+UDP_LOCALHOST_PROFILE_FILE = 'fastdds_udp_localhost.xml'
+RANGE_VAR = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
 #: the RMWs that read a Fast DDS profile (an empty RMW_IMPLEMENTATION is Jazzy's default,
 #: rmw_fastrtps_cpp)
 FASTDDS_RMWS = ('', 'rmw_fastrtps_cpp', 'rmw_fastrtps_dynamic_cpp')
@@ -61,25 +73,40 @@ def profile_path(name: str = PROFILE_FILE) -> Path:
     return share_dir('config') / name
 
 
-def profile_env(env: MutableMapping[str, str] | None = None) -> dict[str, str]:
+def profile_env(env: MutableMapping[str, str] | None = None,
+                large_frames: bool = True) -> dict[str, str]:
     """The variables that make Fast DDS load the shipped profile in a process started with
-    ``env`` (default: this one's): none when the user chose a profile file (either variable
-    set, even to an empty string, which means "Fast DDS defaults"), another RMW is selected,
-    or the file is missing."""
+    ``env`` (default: this one's): ``large_frames`` the frame publishers' shared-memory
+    profile, else UDP only (with LOCALHOST discovery: the loopback profile and
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT``, since rmw_fastrtps adds shared memory
+    to any profile under LOCALHOST). None when the user chose a profile file (either
+    variable set, even to an empty string, which means "Fast DDS defaults"), another RMW is
+    selected, the deprecated ROS_LOCALHOST_ONLY=1 is set (it overrides the range), or the
+    file is missing."""
     env = os.environ if env is None else env
     if any(v in env for v in PROFILE_VARS):
         return {}
     if env.get('RMW_IMPLEMENTATION', '') not in FASTDDS_RMWS:
         return {}
-    path = profile_path()
+    if large_frames:
+        path = profile_path()
+        return {PROFILE_VARS[0]: str(path)} if path.is_file() else {}
+    if env.get('ROS_LOCALHOST_ONLY', '') == '1':
+        return {}
+    if env.get(RANGE_VAR, '') == 'LOCALHOST':
+        path = profile_path(UDP_LOCALHOST_PROFILE_FILE)
+        return {PROFILE_VARS[0]: str(path), RANGE_VAR: 'SYSTEM_DEFAULT'} \
+            if path.is_file() else {}
+    path = profile_path(UDP_PROFILE_FILE)
     return {PROFILE_VARS[0]: str(path)} if path.is_file() else {}
 
 
-def apply_profile(env: MutableMapping[str, str] | None = None) -> dict[str, str]:
+def apply_profile(env: MutableMapping[str, str] | None = None,
+                  large_frames: bool = True) -> dict[str, str]:
     """Add :func:`profile_env` to ``env`` (default ``os.environ``, before ``rclpy.init``: Fast
     DDS reads the variable when the first participant is created); return what was added."""
     env = os.environ if env is None else env
-    added = profile_env(env)
+    added = profile_env(env, large_frames)
     env.update(added)
     return added
 

@@ -33,6 +33,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'transport': ('tools.transport_bench', 'camera frames between processes: frames sent / '
                   'received per size, encoding and transport (docs/transport.md)'),
     'fuzz': ('tools.fuzz', 'malformed messages through msg_bridges and running nodes'),
+    'soak': ('tools.soak', 'kill and restart nodes of the running graph: recovery trials, '
+             'or a soak with random kills and camera dropouts'),
     'version': ('tools.cli', 'print the package version'),
 }
 # `<command> <word>` that another module runs: `dataset from-bag` labels a recorded drive

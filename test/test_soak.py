@@ -1,0 +1,148 @@
+"""`multicam-drive soak`'s rules (ROS-free: rates, recovery, stalls, RSS growth, schedule,
+pass / fail) and the transport every node runs on so that a restarted node is served:
+the profile choice, and a real node process that maps no shared-memory segment."""
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+
+import pytest
+
+from multicam_drive.drive_nodes import transport
+from multicam_drive.tools import soak
+
+
+def test_counter_rate_from_diagnostics_samples():
+    pts = [(10.0, 0), (11.0, 20), (12.0, 40), (13.0, 60)]
+    assert soak.counter_rate(pts, 10.0, 13.0) == pytest.approx(20.0)
+    assert soak.counter_rate(pts, 11.5, 13.0) is None        # one sample: no rate
+    # a restarted process's counter starts again: measured from its first sample on
+    reset = [(10.0, 500), (11.0, 520), (12.0, 3), (13.0, 13), (14.5, 28)]
+    assert soak.counter_rate(reset, 10.0, 15.0) == pytest.approx(10.0)
+
+
+def test_recovery_needs_the_restarted_output_then_driving():
+    kill = 100.0
+    outputs = [99.0, 104.0, 104.05]           # the killed node's last output, the new one's
+    driving = [99.5, 103.0, 104.2, 104.3]     # 103.0: driving before the new node delivered
+    assert soak.recovery_time(kill, outputs, driving) == pytest.approx(4.2)
+    assert soak.recovery_time(kill, outputs, [99.5, 103.0]) is None
+    assert soak.recovery_time(kill, [99.0], driving) is None
+    assert soak.recovery_time(kill, [], driving, need_output=False) == pytest.approx(3.0)
+
+
+def test_stalls_only_outside_fault_windows():
+    driving = [float(t) for t in range(0, 30)] + [float(t) for t in range(40, 100)]
+    # 30 -> 40 without driving: a fault from 29.5 recovered at 40 explains it
+    assert soak.stalls(driving, 0.0, 99.0, [(29.5, 40.0)], gap_s=5.0) == []
+    # no fault: a stall
+    assert soak.stalls(driving, 0.0, 99.0, [], gap_s=5.0) == [(29.0, 40.0)]
+    # a fault covering only 3 of the 11 s leaves 8 s unexplained
+    assert soak.stalls(driving, 0.0, 99.0, [(29.0, 32.0)], gap_s=5.0) == [(29.0, 40.0)]
+    # the end of the run counts as a gap edge
+    assert soak.stalls(driving[:50], 0.0, 99.0, [], gap_s=5.0)[-1] == (59.0, 99.0)
+
+
+def test_rss_growth_compares_first_and_last_windows():
+    flat = [(t, 100.0 + (t % 3) * 0.1) for t in range(0, 1800, 10)]
+    leak = [(t, 100.0 + t / 60.0) for t in range(0, 1800, 10)]     # 1 MB a minute
+    g = soak.rss_growth({'flat': flat, 'leak': leak}, window_s=300.0, warmup_s=60.0)
+    assert abs(g['flat']) <= 0.1
+    assert 20.0 < g['leak'] < 30.0      # 30 min less warm-up and windows: ~24 MB
+
+
+def test_soak_schedule_is_seeded_spaced_and_covers_every_node():
+    a, b = soak.soak_schedule(30, seed=3), soak.soak_schedule(30, seed=3)
+    assert a == b and a != soak.soak_schedule(30, seed=4)
+    gaps = [y.at_s - x.at_s for x, y in zip(a, a[1:])]
+    assert min(gaps) >= 20.0 and max(gaps) <= 35.0
+    assert a[-1].at_s < 30 * 60.0
+    kills = {f.process for f in a if f.kind == 'kill'}
+    assert kills == set(soak.SOAK_KILLS)
+    drops = [f for f in a if f.kind == 'dropout']
+    assert drops and all(f.process in soak.SOAK_DROPOUTS and 0.5 <= f.hold_s <= 3.0
+                         for f in drops)
+
+
+def test_outcome_passes_on_recovery_and_delivered_rate():
+    ok = soak.Outcome('kill', 'perception', 0.0, recovery_s=4.0, rate_after=57.0,
+                      rate_sent=60.0, rate_before=58.0)
+    assert ok.delivered == pytest.approx(0.95) and ok.ok()
+    # drives again, but the old writers deliver a third of their frames: a failure
+    starved = soak.Outcome('kill', 'perception', 0.0, recovery_s=4.0, rate_after=20.0,
+                           rate_sent=60.0)
+    assert not starved.ok()
+    assert not soak.Outcome('kill', 'perception', 0.0, recovery_s=None).ok()
+    assert not soak.Outcome('kill', 'perception', 0.0, recovery_s=40.0, rate_after=60.0,
+                            rate_sent=60.0).ok()
+    assert soak.Outcome('dropout', 'left/camera_ingest', 0.0, recovery_s=1.0).ok()
+    row = soak.trials_report('perception', [ok, starved], 'shipped')
+    assert (row['trials'], row['ok'], row['recovery_s_median']) == (2, 1, 4.0)
+    assert row['delivered_min'] == pytest.approx(0.333)
+
+
+def test_every_target_and_soak_process_has_a_counter_and_senders():
+    for variant, process, key, topic in soak.TARGETS.values():
+        assert variant in ('all', 'per-camera') and soak.COUNTERS[process] == key
+        assert topic.startswith('/')
+    for process in (*soak.SOAK_KILLS, 'center/perception'):
+        assert process in soak.COUNTERS and soak.REFERENCES[process]
+        assert all(p != process for p, _ in soak.REFERENCES[process])
+
+
+# ------------------------------------------------------------------ the transport
+
+def test_nodes_without_frames_get_udp_only_and_loopback_under_localhost():
+    udp = str(transport.profile_path(transport.UDP_PROFILE_FILE))
+    loop = str(transport.profile_path(transport.UDP_LOCALHOST_PROFILE_FILE))
+    big = str(transport.profile_path())
+    var = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+    assert transport.profile_env({}, large_frames=False) == {var: udp}
+    assert transport.profile_env({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'},
+                                 large_frames=False) == {var: udp}
+    assert transport.profile_env({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'},
+                                 large_frames=False) == {
+        var: loop, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT'}
+    # the frame publishers keep their shared-memory profile, whatever the range
+    assert transport.profile_env({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}) == {var: big}
+    # the user's choice wins: a profile file (even empty), another RMW, ROS_LOCALHOST_ONLY
+    for user in ({var: ''}, {'FASTDDS_DEFAULT_PROFILES_FILE': '/x.xml'},
+                 {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'},
+                 {'ROS_LOCALHOST_ONLY': '1', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}):
+        assert transport.profile_env(user, large_frames=False) == {}, user
+    for name in (transport.UDP_PROFILE_FILE, transport.UDP_LOCALHOST_PROFILE_FILE):
+        text = Path(transport.profile_path(name)).read_text()
+        assert '<type>UDPv4</type>' in text and 'SHM' not in text.split('-->', 1)[1]
+        assert '<useBuiltinTransports>false</useBuiltinTransports>' in text
+
+
+def _shm_segments(pid: int) -> set[str]:
+    maps = Path(f'/proc/{pid}/maps').read_text()
+    return set(re.findall(r'/dev/shm/(fastrtps_\S+|fast_datasharing\S*)', maps))
+
+
+def test_a_node_maps_no_shared_memory_and_still_talks_to_shm_peers(start_node, ros_node):
+    """indicator_fusion started as ``ros2 run`` starts it (LOCALHOST discovery from the
+    environment, no profile variable) maps no Fast DDS shared memory; this test's own
+    participant (LOCALHOST: shared memory + UDP, rmw's defaults) still discovers it and
+    receives its /diagnostics over UDP."""
+    from conftest import spin_until
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from multicam_drive.drive_nodes.qos import DIAGNOSTICS_QOS
+
+    got = []
+    ros_node.create_subscription(
+        DiagnosticArray, '/diagnostics',
+        lambda m: got.extend(s.name for s in m.status), DIAGNOSTICS_QOS)
+    proc = start_node('indicator_fusion', '--ros-args', '-r', '__ns:=/soak_shm')
+    assert spin_until(ros_node, lambda: '/soak_shm/indicator_fusion' in got, 30.0), \
+        proc.output()[-800:]
+    assert proc.alive()
+    assert _shm_segments(proc.proc.pid) == set(), _shm_segments(proc.proc.pid)
+    # and the test's participant does map shared memory: the check can see a segment
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and not _shm_segments(__import__('os').getpid()):
+        time.sleep(0.1)
+    assert _shm_segments(__import__('os').getpid())
