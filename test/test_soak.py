@@ -83,8 +83,8 @@ def test_outcome_passes_on_recovery_and_delivered_rate():
 
 
 def test_every_target_and_soak_process_has_a_counter_and_senders():
-    for variant, process, key, topic in soak.TARGETS.values():
-        assert variant in ('all', 'per-camera') and soak.COUNTERS[process] == key
+    for variant, process, topic in soak.TARGETS.values():
+        assert variant in ('all', 'per-camera') and soak.COUNTERS[process]
         assert topic.startswith('/')
     for process in (*soak.SOAK_KILLS, 'center/perception'):
         assert process in soak.COUNTERS and soak.REFERENCES[process]

@@ -35,44 +35,47 @@ import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-# trial target -> (graph variant, process label, diagnostics counter of the node's input,
-#                  output topic the harness reads to see the restarted node deliver)
-# the counters: camera_ingest's frames from the camera driver, perception's frames from
-# camera_ingest (all three cameras for role all), route_command's commands (one per route
-# map), fusion's fused frames (one per center-camera result), the controller's commands
-# (one per indicators message while it drives)
-TARGETS: dict[str, tuple[str, str, str, str]] = {
-    'camera_ingest': ('all', 'center/camera_ingest', 'frames_in', '/center/image'),
-    'perception': ('all', 'perception', 'frames_arrived', '/center/bottom_pixels'),
-    'perception_center': ('per-camera', 'center/perception', 'frames_arrived',
-                          '/center/bottom_pixels'),
-    'route_command': ('all', 'route_command', 'commands_sent', '/command'),
-    'indicator_fusion': ('all', 'indicator_fusion', 'frames_fused', '/indicators'),
-    'drive_controller': ('all', 'drive_controller', 'commands_sent', '/cmd_vel'),
+# trial target -> (graph variant, process label, output topic the harness reads to see the
+# restarted node deliver). Its input counter (COUNTERS): camera_ingest's frames from the
+# camera driver, perception's frames from camera_ingest (all three cameras for role all),
+# route_command's commands (one per route map), fusion's fused frames (one per
+# center-camera result), the controller's commands (one per indicators message while it
+# drives)
+TARGETS: dict[str, tuple[str, str, str]] = {
+    'camera_ingest': ('all', 'center/camera_ingest', '/center/image'),
+    'perception': ('all', 'perception', '/center/bottom_pixels'),
+    'perception_center': ('per-camera', 'center/perception', '/center/bottom_pixels'),
+    'route_command': ('all', 'route_command', '/command'),
+    'indicator_fusion': ('all', 'indicator_fusion', '/indicators'),
+    'drive_controller': ('all', 'drive_controller', '/cmd_vel'),
 }
 #: what the soak kills (the robot graph's processes; the simulator stands for the robot)
 SOAK_KILLS = ('left/camera_ingest', 'center/camera_ingest', 'right/camera_ingest',
               'perception', 'route_command', 'indicator_fusion', 'drive_controller')
 #: camera dropouts: a camera_ingest stopped (SIGSTOP) for a while
 SOAK_DROPOUTS = ('left/camera_ingest', 'center/camera_ingest', 'right/camera_ingest')
-#: the counter of each soak process (its /diagnostics input count) for the delivered rate
-COUNTERS = {'left/camera_ingest': 'frames_in', 'center/camera_ingest': 'frames_in',
-            'right/camera_ingest': 'frames_in', 'perception': 'frames_arrived',
-            'center/perception': 'frames_arrived', 'route_command': 'commands_sent',
-            'indicator_fusion': 'frames_fused', 'drive_controller': 'commands_sent'}
+#: the counter of each soak process (its /diagnostics input count, summed over the keys) for
+#: the delivered rate: what reached the node's readers. A camera reader holds one frame, so
+#: a busy node overwrites some (frames_skipped, by design): those were delivered too
+CAMERA_IN = ('frames_arrived', 'frames_skipped')
+COUNTERS: dict[str, tuple[str, ...]] = {
+    'left/camera_ingest': CAMERA_IN, 'center/camera_ingest': CAMERA_IN,
+    'right/camera_ingest': CAMERA_IN, 'perception': CAMERA_IN,
+    'center/perception': CAMERA_IN, 'route_command': ('commands_sent',),
+    'indicator_fusion': ('frames_fused',), 'drive_controller': ('commands_sent',)}
 #: what each process's counter is compared with over the same seconds: the old processes
 #: that send it its input, counted on their side (the simulator's cameras by another
 #: camera_ingest, which reads the same writer; its route map comes with every step)
 INGEST = {c: f'{c}/camera_ingest' for c in ('left', 'center', 'right')}
-REFERENCES: dict[str, list[tuple[str, str]]] = {
-    'left/camera_ingest': [(INGEST['center'], 'frames_in')],
-    'center/camera_ingest': [(INGEST['left'], 'frames_in')],
-    'right/camera_ingest': [(INGEST['center'], 'frames_in')],
-    'perception': [(p, 'frames_out') for p in INGEST.values()],
-    'center/perception': [(INGEST['center'], 'frames_out')],
-    'route_command': [(INGEST['left'], 'frames_in')],
-    'indicator_fusion': [(INGEST['center'], 'frames_out')],
-    'drive_controller': [('indicator_fusion', 'frames_fused')],
+REFERENCES: dict[str, list[tuple[str, tuple[str, ...]]]] = {
+    'left/camera_ingest': [(INGEST['center'], CAMERA_IN)],
+    'center/camera_ingest': [(INGEST['left'], CAMERA_IN)],
+    'right/camera_ingest': [(INGEST['center'], CAMERA_IN)],
+    'perception': [(p, ('frames_out',)) for p in INGEST.values()],
+    'center/perception': [(INGEST['center'], ('frames_out',))],
+    'route_command': [(INGEST['left'], CAMERA_IN)],
+    'indicator_fusion': [(INGEST['center'], ('frames_out',))],
+    'drive_controller': [('indicator_fusion', ('frames_fused',))],
 }
 #: a trial passes when the graph drives again within this long after the kill ...
 RECOVERY_LIMIT_S = 30.0

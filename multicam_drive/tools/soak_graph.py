@@ -239,14 +239,15 @@ class Harness:
         pts = self.diags.get(soak.diag_name(process), [])
         return pts[-1][1] if pts and pts[-1][0] >= since else None
 
-    def counter(self, process: str, since: float, key: str | None = None
+    def counter(self, process: str, since: float, keys: tuple[str, ...] | None = None
                 ) -> list[tuple[float, float]]:
-        key = key or soak.COUNTERS[process]
+        """(sent, sum of ``keys``) of ``process``'s /diagnostics since ``since``."""
+        keys = keys or soak.COUNTERS[process]
         out = []
         for t, values in self.diags.get(soak.diag_name(process), []):
-            if t >= since and key in values:
+            if t >= since and all(k in values for k in keys):
                 try:
-                    out.append((t, float(values[key])))
+                    out.append((t, sum(float(values[k]) for k in keys)))
                 except ValueError:
                     pass
         return out
@@ -318,7 +319,7 @@ def _progress(text: str) -> None:
 
 def run_trials(node: str, trials: int, seed: int, transport: str,
                work_dir: str | None) -> dict:
-    variant, process, _, _ = soak.TARGETS[node]
+    variant, process, _ = soak.TARGETS[node]
     h = Harness(variant, transport, seed, work_dir)
     outcomes = []
     try:
