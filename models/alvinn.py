@@ -8,9 +8,13 @@ downward crop) -> one hidden layer of ``HIDDEN`` tanh units -> three heads, all 
   command like every baseline of this package (the harness picks the command's bank; in
   lane keeping it is go_forward);
 - ``lane_units`` (N, 30): the paper's own task, the lane marking's retina column in row 20;
-- ``expected`` (N, 1, 30, 32): the next retina, predicted from the hidden layer *detached*,
-  so the hidden units are trained by the two tasks only and cannot encode what the tasks do
-  not need: the distractors are not reconstructed, which is what makes them stand out.
+- ``expected`` (N, 1, 30, 32): the next retina, predicted from the hidden layer *detached*
+  (through its own hidden layer of ``PRED_HIDDEN`` tanh units, which the paper allows), so the
+  hidden units are trained by the two tasks only and cannot encode what the tasks do not
+  need: the distractors are not reconstructed, which is what makes them stand out.
+
+``HIDDEN`` = 16: with 8 units the held-out lane-marking error of a 1500-step run was 1.02
+retina px on distractor frames, with 16 0.76 (seed 0, both without the filter).
 
 ``alvinn`` and ``alvinn_attention`` are the same network. They differ in training and use:
 alvinn_attention's input is filtered by the previous frame's expectation
@@ -30,7 +34,8 @@ from torch import nn
 
 from multicam_drive.core import alvinn as core
 
-HIDDEN = 8
+HIDDEN = 16
+PRED_HIDDEN = 64                # the expectation's own hidden layer
 N_BRANCHES = 3
 TRANSLATE_SEED = 12345           # the evaluation's random walk of translations
 
@@ -47,7 +52,8 @@ class Alvinn(nn.Module):
         self.hidden = nn.Linear(n_in, HIDDEN)
         self.steer = nn.Linear(HIDDEN, N_BRANCHES * core.UNITS)
         self.lane = nn.Linear(HIDDEN, core.UNITS)
-        self.expect = nn.Linear(HIDDEN, n_in)
+        self.expect = nn.Sequential(nn.Linear(HIDDEN, PRED_HIDDEN), nn.Tanh(),
+                                    nn.Linear(PRED_HIDDEN, n_in))
 
     def config(self) -> dict:
         return {'arch': 'E2E', 'policy': self.policy}
@@ -234,7 +240,7 @@ def sequence_metrics(step, seq: Sequences, attention: bool, translate: bool = Tr
         obst.append(seq.obstacle[a:b])
         if translate and ok.any():
             k = translation_walk(b - a, rng)
-            shifted = np.stack([core.shift_columns(x, kk) for x, kk in zip(seq.retina[a:b], k)])
+            shifted = core.shift_columns(seq.retina[a:b], k)
             rt = core.run_sequence(step, shifted, attention)
             got = core.lane_col_from_units(rt['lane'][ok])
             lane_err_t.append(np.abs(got - (lane[ok] + k[ok])))

@@ -42,7 +42,7 @@ from multicam_drive.models.alvinn import (
 )
 
 ATTENTION_WARMUP = 0.3          # fraction of the steps trained unfiltered first
-DEFAULT_STEPS = 3000
+DEFAULT_STEPS = 1500
 DEFAULT_LR = 1e-3
 DEFAULT_BATCH = 64
 PRED_STEPS = (-1, 0, 1, 2, 3)   # the 5 time steps of the 25 next inputs (t + 1 in the middle)
@@ -64,7 +64,7 @@ def make_batch(seq: Sequences, t: np.ndarray, rng: np.random.Generator) -> dict:
     k2 = np.clip(k1 + rng.integers(-1, 2, b), -core.MAX_SHIFT, core.MAX_SHIFT)
 
     def shifted(idx, ks):
-        return np.stack([core.shift_columns(seq.retina[i], kk) for i, kk in zip(idx, ks)])
+        return core.shift_columns(seq.retina[idx], ks)
 
     nxt = np.zeros((b, *core.RETINA), np.float32)
     for dt in PRED_STEPS:

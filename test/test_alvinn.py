@@ -13,6 +13,10 @@ def test_shift_fills_rows_with_their_last_pixel():
     np.testing.assert_array_equal(alvinn.shift_columns(x, 2), [[1, 1, 1, 2], [5, 5, 5, 6]])
     np.testing.assert_array_equal(alvinn.shift_columns(x, -1), [[2, 3, 4, 4], [6, 7, 8, 8]])
     np.testing.assert_array_equal(alvinn.shift_columns(x, 0), x)
+    # one shift per item of the first axis
+    both = alvinn.shift_columns(np.stack([x, x]), np.array([2, -1]))
+    np.testing.assert_array_equal(both[0], alvinn.shift_columns(x, 2))
+    np.testing.assert_array_equal(both[1], alvinn.shift_columns(x, -1))
 
 
 @pytest.mark.parametrize('pos', [0.0, 3.3, 14.5, 21.75, 29.0])

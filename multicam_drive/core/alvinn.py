@@ -104,16 +104,18 @@ def retina(rgb: np.ndarray) -> np.ndarray:
     return np.clip((g - np.median(g)) / 127.5, -1.0, 1.0).astype(np.float32)
 
 
-def shift_columns(x: np.ndarray, k: int) -> np.ndarray:
+def shift_columns(x: np.ndarray, k) -> np.ndarray:
     """Translate the last axis by ``k`` columns (k > 0: content moves right), each row's
-    uncovered end filled with its last known pixel."""
+    uncovered end filled with its last known pixel. ``k`` an int, or one per item of the
+    first axis of ``x``."""
     x = np.asarray(x)
-    k = int(k)
     n = x.shape[-1]
-    if k == 0:
-        return x.copy()
-    idx = np.clip(np.arange(n) - k, 0, n - 1)
-    return x[..., idx]
+    k = np.asarray(k, dtype=np.int64)
+    if k.ndim == 0:
+        return x[..., np.clip(np.arange(n) - int(k), 0, n - 1)]
+    idx = np.clip(np.arange(n)[None] - k[:, None], 0, n - 1)          # (B, n)
+    idx = idx.reshape(len(k), *([1] * (x.ndim - 2)), n)
+    return np.take_along_axis(x, np.broadcast_to(idx, x.shape), axis=-1)
 
 
 # ---------------------------------------------------------------- the output code
