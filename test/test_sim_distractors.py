@@ -82,15 +82,21 @@ def test_distractor_episode_passing_cars_reflection_and_obstacle_columns():
         assert env.metrics()['distractors'] is True
         # the passing cars start ahead on the opposite lane, heading toward the ego
         fwd = np.array([math.cos(env.yaw), math.sin(env.yaw)])
-        left = np.array([-fwd[1], fwd[0]])
         idx = [i for i, c in enumerate(env.world.cars) if c.passing]
         assert len(idx) == W.PASSING_CARS
-        rel = env._car_xy[idx] - np.array([env.x, env.y])
+        placed = [i for i in idx if env._car_xy[i][0] > -50]     # the others wait off-world
+        assert placed
+        rel = env._car_xy[placed] - np.array([env.x, env.y])
         ahead = rel @ fwd
-        assert ahead.min() > 3.0 and ahead.min() < 12.0
+        assert 3.0 < ahead.min() < 20.0
         near = int(np.argmin(ahead))
-        assert rel[near] @ left == pytest.approx(W.LANE_W, abs=0.3)   # the other lane
-        assert math.cos(env._car_yaw[idx[near]] - env.yaw) < -0.9       # coming toward us
+        # on the route's opposite lane (its lane centre shifted a lane width left), against
+        # the route's direction
+        r = env.route
+        other = r.pts + W.LANE_W * np.stack([-np.sin(r.heading), np.cos(r.heading)], 1)
+        d = np.linalg.norm(other - env._car_xy[placed[near]], axis=1)
+        assert d.min() < 0.2
+        assert math.cos(env._car_yaw[placed[near]] - r.heading[int(np.argmin(d))]) < -0.9
         # a car is an obstacle: where it ends the free space, obstacle_cols says so
         seen_car = False
         for _ in range(60):
@@ -99,18 +105,19 @@ def test_distractor_episode_passing_cars_reflection_and_obstacle_columns():
             assert np.all(obs.bottom[cols] < 127) and np.all(obs.obstacle_seen[cols] == 1)
             seen_car |= bool(cols[1].any())
         assert seen_car
-        # before a swerve round an obstacle into the ego's lane, it waits for the ego to pass
-        i = idx[near]
-        env._car_off[i] = np.zeros(len(env._car_paths[i].s))
-        k = env._car_paths[i].index_at(float(env._car_s[i]))
-        env._car_off[i][k + 10:k + 40] = 0.6
-        hd = env._car_yaw[i]
-        f, lf = np.array([math.cos(hd), math.sin(hd)]), np.array([-math.sin(hd), math.cos(hd)])
-        assert env._passing_yields(i, k, 6.0 * f - 1.25 * lf, f, lf)        # ego 6 m ahead
-        assert not env._passing_yields(i, k, 14.0 * f - 1.25 * lf, f, lf)   # still far
-        assert not env._passing_yields(i, k, -3.0 * f - 1.25 * lf, f, lf)   # passed
-        env._car_off[i][:] = 0.0
-        assert not env._passing_yields(i, k, 6.0 * f - 1.25 * lf, f, lf)    # no swerve
+        # before an obstacle in its lane it waits PASSING_WAIT_S instead of swerving into
+        # the ego's lane, then goes round it
+        from multicam_drive.sim.env import PASSING_WAIT_S
+        i = placed[near]
+        env._car_stop[i], env._car_wait[i] = float(env._car_s[i]), 0.0
+        env._car_swerve[i] = env._car_pts[i] + 0.5
+        s0 = float(env._car_s[i])
+        for _ in range(int(PASSING_WAIT_S / 0.05) - 2):
+            env._update_agents(0.05)
+        assert env._car_s[i] == s0 and env._car_v[i] == 0.0
+        for _ in range(4):
+            env._update_agents(0.05)
+        assert env._car_s[i] > s0 and i not in env._car_stop
         # the reflection: brighter lower rows only, where the band is
         img = np.full((128, 160, 3), 60, np.uint8)
         ref = env.world.reflection

@@ -62,6 +62,7 @@ OFFROAD_S = 1.0
 STUCK_S = 5.0
 NO_MAP_LIMIT_S = 120.0
 AVOID_LIMIT_S = 15.0
+PASSING_WAIT_S = 6.0     # s a passing car waits before an obstacle in its lane (distractors)
 
 # segmentation classes
 C_SKY, C_GROUND, C_BUILDING, C_STATIC, C_PED, C_CAR, C_EGO = -1, 0, 1, 2, 3, 4, 5
@@ -158,7 +159,11 @@ class SimEnv:
             _renderable(cameras.models(self.width, self.height))
         self.cams: dict[str, PinholeCamera] = {**three, **stereo_pair(self.width, self.height)}
         self._car_paths = [W.lane_path(self.world, c.nodes) for c in self.world.cars]
-        self._car_off: dict[int, np.ndarray] = {}     # passing cars: their paths' offsets
+        # passing cars: the path s each waits at before an obstacle, how long it has waited
+        # there, its path round the obstacle
+        self._car_stop: dict[int, float] = {}
+        self._car_wait: dict[int, float] = {}
+        self._car_swerve: dict[int, np.ndarray] = {}
         self._car_pts = []
         for cp in self._car_paths:
             off = W.avoidance_offsets(cp, self.world.obstacles, 0.25, 0.1)
@@ -480,8 +485,8 @@ class SimEnv:
                 ax, lat = float(rel @ fwd), float(rel @ lef)
                 if 0.0 < ax < c.half[0] + 1.6 and abs(lat) < 0.75:
                     stop = True
-            if c.passing and self._passing_yields(i, k, ego - pos, fwd, lef):
-                stop = True
+            if c.passing and self._car_s[i] >= self._car_stop.get(i, math.inf):
+                stop = self._passing_waits(i, dt)
             v = 0.0 if stop else c.speed
             self._car_v[i] = v
             self._car_s[i] = min(self._car_s[i] + v * dt, path.length)
@@ -924,6 +929,7 @@ class SimEnv:
             if not car.passing:
                 continue
             if initial:
+                self._park(i)
                 ahead = 5.0 + 8.0 * sum(c.passing for c in self.world.cars[:i]) + \
                     float(self._passing_rng.uniform(0, 5))
             else:
@@ -933,47 +939,71 @@ class SimEnv:
                 if not (done or float(rel @ fwd) < -6.0 or float(np.hypot(*rel)) > 30.0):
                     continue
                 ahead = float(self._passing_rng.uniform(14, 22))
-            self._passing_path(i, s_ego + ahead)
+            if not self._passing_path(i, prog, s_ego + ahead):
+                self._park(i)            # behind the ego or far: no one sees it go
 
-    def _passing_yields(self, i: int, k: int, rel: np.ndarray, fwd: np.ndarray,
-                        lef: np.ndarray) -> bool:
-        """Does passing car ``i`` (at index ``k`` of its path, the ego at ``rel`` from it)
-        wait in its own lane? Where its path swerves into the ego's lane round an obstacle in
-        the next 1.5 m, it waits while the ego comes within 10 m, as a driver lets oncoming
-        traffic by first (else it would stop face to face with the ego in the ego's lane)."""
-        off = self._car_off.get(i)
-        if off is None or off[k] >= 0.3:            # not before a swerve, or already in it
-            return False
-        path = self._car_paths[i]
-        j = path.index_at(float(path.s[k]) + 1.5)
-        ax, lat = float(rel @ fwd), float(rel @ lef)
-        return float(off[k:j + 1].max()) > 0.05 and -1.0 < ax < 10.0 and abs(lat) < 3.0
+    def _passing_waits(self, i: int, dt: float) -> bool:
+        """Passing car ``i`` at its stop before an obstacle in its lane: it waits there
+        PASSING_WAIT_S (the ego, coming the other way, passes it meanwhile), then swerves
+        round the obstacle like any car (so it never holds up an ego behind it for good)."""
+        self._car_wait[i] = self._car_wait.get(i, 0.0) + dt
+        if self._car_wait[i] < PASSING_WAIT_S:
+            return True
+        self._car_pts[i] = self._car_swerve.pop(i)
+        self._car_stop.pop(i)
+        return False
 
-    def _passing_path(self, i: int, s_target: float) -> None:
+    def _park(self, i: int) -> None:
+        """Car ``i`` off the world (and out of every label) until it is put on a route."""
+        far = np.array([[-100.0, -100.0], [-100.0, -99.0]])
+        self._car_paths[i] = W.LanePath(
+            nodes=[], pts=far, heading=np.full(2, math.pi / 2), s=np.array([0.0, 1.0]),
+            curvature=np.zeros(2), edge_of=np.zeros(2, np.int64), node_of=np.full(2, -1))
+        self._car_pts[i], self._car_s[i] = far, 1.0
+        self._car_stop.pop(i, None)
+        self._car_swerve.pop(i, None)
+
+    def _passing_path(self, i: int, prog: int, s_target: float) -> bool:
         """Car ``i`` drives the route backwards (its opposite lane) from the first route node
-        past ``s_target`` to the route's start, behind the ego, where it is put ahead again;
-        it starts abreast of ``s_target``."""
+        past ``s_target`` to the node before the edge of the ego (at route index ``prog``),
+        behind it, where it is put ahead again; it starts abreast of ``s_target``. False
+        where there is no such place now."""
         path, w = self.route, self.world
         if s_target > path.length - 1.0:
-            return
+            return False
+        # a route that turns back (a U-turn at a dead end) before the target would put the
+        # car's lane, there, next to or on the ego's own: wait for a straighter stretch
+        k0, k1 = prog, path.index_at(s_target + 3.0)
+        back = np.cos(path.heading[k0:k1 + 1] - path.heading[k0]) < -0.5
+        gap = float(np.linalg.norm(path.pts[k1] - path.pts[k0]))
+        if back.any() or gap < 0.6 * (float(path.s[k1] - path.s[k0])):
+            return False
+        # from the first node past the target back to the node before the ego's edge (a
+        # no_map walk passes nodes more than once: by the path's own edge bookkeeping)
         seq = path.nodes
-        k = len(seq) - 1
-        for j in range(1, len(seq)):
-            d = np.linalg.norm(path.pts - w.nodes[seq[j]], axis=1)
-            if float(path.s[int(np.argmin(d))]) > s_target + 3.0:
-                k = j
-                break
-        cp = W.lane_path(w, seq[k::-1])
-        off = W.avoidance_offsets(cp, w.obstacles, 0.25, 0.1)
-        self._car_paths[i] = cp
-        self._car_pts[i] = W.offset_points(cp, off)
-        self._car_off[i] = off
+        here = int(max(path.edge_of[prog], path.node_of[prog] - 1))
+        k = next((j for j in range(here + 1, len(seq) - 1)
+                  if (ii := np.nonzero(path.edge_of == j)[0]).size
+                  and float(path.s[ii[0]]) > s_target + 3.0), len(seq) - 1)
+        cp = W.lane_path(w, seq[max(here - 1, 0):k + 1][::-1])
         j = path.index_at(s_target)
         # abreast of the target on the opposite lane (a path that U-turns at a dead end comes
         # back along the ego's lane: not there)
         d = np.linalg.norm(cp.pts - path.pts[j], axis=1)
         d[np.cos(cp.heading - path.heading[j]) > -0.5] = np.inf
-        self._car_s[i] = float(cp.s[int(np.argmin(d))])
+        start = int(np.argmin(d))
+        # it never swerves round an obstacle into the ego's lane: it waits 0.5 m before the
+        # swerve would begin, and is put ahead again once the ego has passed it
+        off = W.avoidance_offsets(cp, w.obstacles, 0.25, 0.1)
+        if not np.isfinite(d[start]) or off[start] > 0.02:
+            return False                            # no such place, or beside an obstacle
+        swerve = np.nonzero(off[start:] > 0.02)[0]
+        self._car_paths[i], self._car_pts[i] = cp, cp.pts
+        self._car_s[i] = float(cp.s[start])
+        self._car_stop[i] = float(cp.s[start + swerve[0]]) - 0.5 if len(swerve) else math.inf
+        self._car_swerve[i] = W.offset_points(cp, off)
+        self._car_wait[i] = 0.0
+        return True
 
     def footprints(self, wx: np.ndarray, wy: np.ndarray, reach: float = 15.0) -> np.ndarray:
         """Boolean, same shape as ``wx``: is each world point (wx, wy) inside the footprint of
