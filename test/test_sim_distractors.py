@@ -190,3 +190,15 @@ def test_evaluate_label_and_merge_put_two_runs_of_one_policy_side_by_side(tmp_pa
     assert '| ours_filter | 80.5 ± 0.7' in benchmark_report.markdown(rep)
     with pytest.raises(ValueError, match='--label'):
         evaluate.merge_reports([plain, plain], ['a', 'a2'])
+
+
+def test_evaluate_label_forms_and_their_errors():
+    from multicam_drive.tools import evaluate
+
+    assert evaluate._labels('', ['ours']) == {}
+    assert evaluate._labels('ours_filter', ['ours']) == {'ours': 'ours_filter'}
+    assert evaluate._labels('ours=ours_filter', ['alvinn', 'ours']) == {'ours': 'ours_filter'}
+    for text, pol in (('ours_filter', ['alvinn', 'ours']), ('sv=x', ['ours']),
+                      ('ours=pilotnet', ['ours']), ('ours=x,alvinn=x', ['alvinn', 'ours'])):
+        with pytest.raises(ValueError, match='--label'):
+            evaluate._labels(text, pol)

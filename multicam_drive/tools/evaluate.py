@@ -109,10 +109,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "against the committed baselines)")
     parser.add_argument('--rerun', default='', metavar='LIST',
                         help='policies --reuse never takes from REPORT: they run')
-    parser.add_argument('--label', default='', metavar='NAME',
-                        help='report the (one) policy under NAME: its episodes and cells, so a '
-                        'run with --param (e.g. ours with another perception setting) sits '
-                        'next to the plain policy in a --merge')
+    parser.add_argument('--label', default='', metavar='NAME|POLICY=NAME,...',
+                        help='report the (one) policy, or each POLICY named, under NAME: its '
+                        'episodes and cells, so a run with --param (e.g. ours with another '
+                        'perception setting) sits next to the plain policy in a --merge')
     parser.add_argument('--merge', nargs='+', default=[], metavar='DIR',
                         help='with --report-only OUT: OUT/report.json is written from the '
                         "reports of these runs (their cells side by side, each run's "
@@ -394,6 +394,27 @@ def _models(items: list[str]) -> dict[str, str]:
     return out
 
 
+def _labels(text: str, policies: list[str]) -> dict[str, str]:
+    """--label: ``NAME`` (the run has one policy) or ``POLICY=NAME,...`` -> {policy: name};
+    a name is no policy's and names one policy."""
+    if not text:
+        return {}
+    if '=' not in text:
+        if len(policies) != 1:
+            raise ValueError('--label NAME names the run of ONE policy; with more, '
+                             'POLICY=NAME,...')
+        text = f'{policies[0]}={text}'
+    out = {}
+    for item in text.split(','):
+        policy, _, name = (x.strip() for x in item.partition('='))
+        if policy not in policies or not name or name in graph.EVAL_POLICIES or \
+                name in out.values():
+            raise ValueError(f'--label {item!r}: POLICY must be one this run evaluates, NAME '
+                             "new (no policy's, no other label's)")
+        out[policy] = name
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -425,10 +446,7 @@ def run(args: argparse.Namespace) -> int:
         extra = parse_params(args.param)
         if args.runs < 1 or args.workers < 1 or args.duration <= 0:
             raise ValueError('--runs, --workers and --duration must be positive')
-        if args.label and (len(set(policies) | set(avoid_policies)) != 1
-                           or args.label in graph.EVAL_POLICIES):
-            raise ValueError("--label names the run of ONE policy, with a name that is no "
-                             "policy's")
+        labels = _labels(args.label, sorted(set(policies) | set(avoid_policies)))
         if args.merge:
             raise ValueError('--merge needs --report-only OUT')
     except ValueError as exc:
@@ -446,7 +464,7 @@ def run(args: argparse.Namespace) -> int:
     if args.avoidance:
         episodes += [replace(ep, distractors=args.distractors) for ep in
                      plan_avoidance(avoid_policies, args.avoid_runs, args.seed_base)]
-    episodes = [replace(ep, label=args.label) for ep in episodes]
+    episodes = [replace(ep, label=labels.get(ep.policy, '')) for ep in episodes]
     timeout_s = args.episode_timeout or 60.0 + 20.0 * args.duration
     if args.reuse:
         try:
@@ -551,8 +569,8 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, previous)
     pool.shutdown()
     rep = {
-        'config': {'policies': [args.label] if args.label else policies,
-                   'label': args.label or None, 'tasks': tasks, 'scenarios': scenarios,
+        'config': {'policies': [labels.get(p, p) for p in policies],
+                   'labels': labels, 'tasks': tasks, 'scenarios': scenarios,
                    'runs': args.runs, 'seed_base': args.seed_base, 'duration_s': args.duration,
                    'workers': args.workers, 'ray': args.ray, 'perception': args.perception,
                    'avoidance': bool(args.avoidance), 'avoid_runs': args.avoid_runs,
