@@ -71,6 +71,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='evaluate an end-to-end baseline policy instead')
     parser.add_argument('--model', default=None,
                         help='the policy ONNX file (default WEIGHTS/e2e_<policy>.onnx)')
+    parser.add_argument('--figure', default=None, metavar='PNG',
+                        help='alvinn_attention: also write the original / expected / filtered '
+                             'triplets of the frames the filter changed most '
+                             '(models.alvinn_figure)')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -214,6 +218,14 @@ def evaluate_alvinn(args, rt, data, split, seeds, trained, model) -> dict:
     report.update({'seeds': seeds, 'excluded_train_seeds': sorted(trained & set(data.seeds)),
                    'distractors': bool(data.meta.get('distractors', False)),
                    'model': str(model), 'threads': max(1, args.threads)})
+    if getattr(args, 'figure', None):
+        from multicam_drive.models.alvinn_figure import write_figure
+        from multicam_drive.models.data import CENTER
+
+        report['figure'] = str(args.figure)
+        report['figure_frames'] = write_figure(
+            args.figure, step, seq,
+            lambda f: split.images(f, np.full(len(f), CENTER)))
     return report
 
 

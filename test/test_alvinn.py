@@ -167,3 +167,29 @@ def test_training_batch_translates_inputs_and_targets_together():
     assert row.sum() == pytest.approx(1.0, rel=1e-5)
     c = int(np.argmax(b['x'][0, 0])) + 1                    # centred on the next frame's
     np.testing.assert_allclose(row[c - 4:c + 5], np.r_[1:6, 4:0:-1] / 25, atol=1e-6)
+
+
+def test_triplet_figure_shows_the_most_filtered_frames(tmp_path):
+    import cv2
+
+    from multicam_drive.models.alvinn_figure import MIN_APART, SCALE, write_figure
+
+    class Seq:
+        pass
+
+    seq = Seq()
+    n = 80
+    seq.retina = np.zeros((n, *alvinn.RETINA), np.float32)
+    for f in (5, 30):                      # a distractor appears in two frames only
+        seq.retina[f, :, 20] = 1.0
+    seq.episodes = [(0, n)]
+
+    def step(x):                           # expects the empty road
+        return np.zeros((3, 30)), np.zeros(30), np.zeros(alvinn.RETINA)
+
+    cams = lambda f: np.full((len(f), 128, 160, 3), 90, np.uint8)  # noqa: E731
+    shown = write_figure(tmp_path / 'f.png', step, seq, cams)
+    assert shown[:2] == [5, 30] and len(shown) == 4
+    assert all(abs(a - b) >= MIN_APART for a in shown for b in shown if a != b)
+    img = cv2.imread(str(tmp_path / 'f.png'))
+    assert img.shape[0] == 22 + 4 * alvinn.ROWS * SCALE + 3 * 6
