@@ -103,8 +103,8 @@ def test_a_u_turn_and_a_straight_drive_are_not_turns():
     assert sl.turn_events(u, pose[:, 2], s) == []
 
 
-def _bounds(xy, speed, frames):
-    t, pose, twist, s = _odom(xy)
+def _bounds(xy, speed, frames, v=1.0):
+    t, pose, twist, s = _odom(xy, v)
     twist[:, 0] = speed
     cams = rig(W, H)
     grids = [sl.ground_grid(cams[c]) for c in ('left', 'center', 'right')]
@@ -136,8 +136,9 @@ def test_driven_ground_bounds_the_center_cameras_bottom_pixels():
 def test_slowing_down_ends_the_driven_ground():
     xy = _line((0, 0), (30, 0))
     s = arc_length(xy)
-    speed = np.where((s > 4.0) & (s < 6.0), 0.05, 1.0)      # yields at 4 m
-    cams, hi = _bounds(xy, speed, [0])
+    # at 3 m/s the horizon reaches 6 m; the robot yields at 4 m
+    speed = np.where((s > 4.0) & (s < 6.0), 0.05, 3.0)
+    cams, hi = _bounds(xy, speed, [0], v=3.0)
     expect = math.ceil(cams['center'].row_of_ground_distance(4.0 + sl.EGO_HALF_L)) - 1
     assert abs(int(hi[0, 1, W // 2]) - expect) <= 1
 
@@ -169,27 +170,29 @@ def test_a_swerve_on_a_straight_road_marks_the_obstacle_it_avoided():
 
 
 def test_the_network_is_projected_onto_what_the_drive_allows():
-    hi = np.array([[[60, 60, -1, -1, 60]]], np.int16)
-    lo = np.array([[[-1, -1, -1, 90, 70]]], np.int16)
-    net = np.array([[[50.0, 100.0, 80.0, 80.0, 80.0]]])
-    q = np.array([[[0.9, 0.9, 0.2, 0.2, 0.9]]])
+    hi = np.array([[[60, 60, -1, -1, 60, 60]]], np.int16)
+    lo = np.array([[[-1, -1, -1, 90, 70, -1]]], np.int16)
+    net = np.array([[[50.0, 100.0, 80.0, 80.0, 80.0, 100.0]]])
+    q = np.array([[[0.9, 0.9, 0.2, 0.2, 0.2, 0.2]]])
     b, src, conf = sl.combine_bottom(net, q, hi, lo, H)
     S = sl.SOURCE
-    # agrees with the driven bound: the network's, confirmed
+    # a confident prediction the driven bound confirms: the network's, more confident
     assert b[0, 0, 0] == 50 and src[0, 0, 0] == S['network'] and conf[0, 0, 0] >= 0.9
-    # an obstacle where the robot later drove: moved to the driven bound
-    assert b[0, 0, 1] == 60 and src[0, 0, 1] == S['driven'] and conf[0, 0, 1] == \
-        pytest.approx(0.7)
+    # a confident prediction against the bound: kept, but doubtful (the review lists it)
+    assert b[0, 0, 1] == 100 and src[0, 0, 1] == S['network']
+    assert conf[0, 0, 1] == pytest.approx(sl.DISAGREE_CONFIDENCE)
     # unconfident, no bound: unlabelled (the placeholder is still a valid row)
     assert src[0, 0, 2] == S['none'] and conf[0, 0, 2] == 0 and H // 4 <= b[0, 0, 2] < H
     # unconfident, free past a marked obstacle: moved to the obstacle
-    assert b[0, 0, 3] == 90 and src[0, 0, 3] == S['stopped']
+    assert b[0, 0, 3] == 90 and src[0, 0, 3] == S['stopped'] and conf[0, 0, 3] == 0.5
     # a marked obstacle beyond the driven ground contradicts it: the driven ground wins
     assert b[0, 0, 4] == 60 and src[0, 0, 4] == S['driven']
+    # unconfident, an obstacle where the robot later drove: moved up to the driven bound
+    assert b[0, 0, 5] == 60 and src[0, 0, 5] == S['driven'] and conf[0, 0, 5] == 0.5
     # without a network the bounds are the labels
     b, src, conf = sl.combine_bottom(None, None, hi, lo, H)
     assert list(src[0, 0]) == [S['driven'], S['driven'], S['none'], S['stopped'],
-                               S['driven']]
+                               S['driven'], S['driven']]
     assert list(b[0, 0, [0, 3]]) == [60, 90] and (conf[src > 0] == 0.5).all()
 
 

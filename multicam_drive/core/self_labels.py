@@ -71,12 +71,17 @@ TURN_EDGE = 0.1             # a turn starts / ends where this fraction of it is 
 COMMAND_EDGE_M = 0.5        # within this of a switch point the command is less sure
 # bottom pixels
 DRIVEN_REACH_M = 10.0       # driven ground counted this far ahead along the path ...
-DRIVEN_HORIZON_S = 8.0      # ... and this long after the frame (moving obstacles go away)
+DRIVEN_HORIZON_S = 2.0      # ... and this long after the frame: a car ahead in the lane
+#                             holds ground the robot reaches seconds later (with 8 s, 0.6 %
+#                             of the bounded columns of 10 simulated minutes broke the bound,
+#                             with 2 s 0.3 %, and the columns where the network disagreed went
+#                             from 696 to 136)
 V_SLOW = 0.15               # m/s: slowing below this after moving ends the driven ground
 DRIVEN_MIN_ROWS = 3         # a column's driven run from the bottom must be this long
 GRID_M = 0.05               # raster of the driven corridor
 NET_MIN_CONFIDENCE = 0.5    # a network bottom pixel is a pseudo-label from this confidence
 AGREE_PX = 2                # a prediction within this of a bound agrees with it
+DISAGREE_CONFIDENCE = 0.3   # a confident prediction against a bound: kept, to be reviewed
 SWERVE_CHORD_M = 3.0        # swerves: offset from the chord s - L .. s + L of a straight road
 SWERVE_MIN_M = 0.2          # lateral offset that is a swerve
 SWERVE_STRAIGHT_DEG = 10.0  # chord ends' headings agree this well: a straight road
@@ -418,15 +423,17 @@ def driven_upper_bounds(frame_pose: np.ndarray, frame_odom: np.ndarray, odom_xy:
         seg = odom_xy[k:ends[k] + 1]
         if len(seg) < 2:
             continue
-        # the footprint's front and back: the path extended by half a length at both ends
+        # the footprint's front and back half a length beyond the path's ends: OpenCV's
+        # thick line has round caps of half the width, the rest is an extension
+        ext = max(EGO_HALF_L - EGO_HALF_W, 0.0)
         loc = to_local(pose, seg)
         d0 = loc[1] - loc[0]
         d1 = loc[-1] - loc[-2]
         n0, n1 = np.linalg.norm(d0), np.linalg.norm(d1)
         if n0 > 1e-6:
-            loc = np.vstack([loc[0] - d0 / n0 * EGO_HALF_L, loc])
+            loc = np.vstack([loc[0] - d0 / n0 * ext, loc])
         if n1 > 1e-6:
-            loc = np.vstack([loc, loc[-1] + d1 / n1 * EGO_HALF_L])
+            loc = np.vstack([loc, loc[-1] + d1 / n1 * ext])
         img = ras.blank()
         poly = np.round(ras.px(loc) * 16).astype(np.int32)
         cv2.polylines(img, [poly], False, 1, thick, cv2.LINE_8, shift=4)
@@ -540,14 +547,22 @@ def obstacle_lower_bounds(frame_t: np.ndarray, frame_pose: np.ndarray,
 
 def combine_bottom(net_rows: np.ndarray | None, net_conf: np.ndarray | None, hi: np.ndarray,
                    lo: np.ndarray, height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(bottom, source, confidence) (N, 3, W): the network's row projected onto the interval
+    """(bottom, source, confidence) (N, 3, W) from the network's rows and the interval
     [lo, hi] the drive allows (-1 = no bound; where the robot drove over a marked obstacle,
-    the driven ground wins). Labelled where the network is confident
-    (NET_MIN_CONFIDENCE) or a bound checks it. Within AGREE_PX of its prediction: source
-    network, confidence the network's (at least 0.9 where a bound confirms a confident one);
-    moved further: the bound's source (driven / stopped), confidence 0.7 (0.5 for an
-    unconfident prediction). Without a network a bound alone is the label (confidence 0.5:
-    the driven bound is where free ground was seen to end, not where it ends)."""
+    the driven ground wins).
+
+    * a confident prediction (NET_MIN_CONFIDENCE) within AGREE_PX of the interval: the
+      network's, confidence at least 0.9 where a bound confirms it;
+    * a confident prediction against a bound: kept, confidence DISAGREE_CONFIDENCE, so the
+      review lists it (on 10 simulated minutes such predictions were nearer the exact label
+      than the bound: a swerve mark's place is a guess, the network saw the obstacle);
+    * an unconfident prediction with a bound: moved onto the interval (source driven /
+      stopped, confidence 0.5) or, inside it, kept with its own confidence;
+    * an unconfident prediction without a bound: unlabelled.
+
+    Without a network a bound alone is the label (confidence 0.5: the driven bound is where
+    free ground was seen to end, not where it ends). Unlabelled entries hold a valid row
+    (the prediction, or H/4) with confidence 0."""
     top = height // 4
     shape = hi.shape
     has_hi, has_lo = hi >= 0, lo >= 0
@@ -555,7 +570,7 @@ def combine_bottom(net_rows: np.ndarray | None, net_conf: np.ndarray | None, hi:
     b_lo = np.where(has_lo, lo, top).astype(np.int64)
     b_lo = np.minimum(b_lo, b_hi)
     bound = has_hi | has_lo
-    bottom = np.full(shape, top, np.int16)      # unlabelled: a valid row, confidence 0
+    bottom = np.full(shape, top, np.int16)
     src = np.full(shape, SOURCE['none'], np.uint8)
     conf = np.zeros(shape, np.float32)
     if net_rows is None:
@@ -569,18 +584,19 @@ def combine_bottom(net_rows: np.ndarray | None, net_conf: np.ndarray | None, hi:
     n = np.clip(np.rint(net_rows), top, height - 1).astype(np.int64)
     q = np.asarray(net_conf, np.float32)
     sure = q >= NET_MIN_CONFIDENCE
-    use = sure | bound
     val = np.clip(n, b_lo, b_hi)
     moved = np.abs(val - n) > AGREE_PX
-    bottom[:] = n                # unlabelled entries: the prediction, a valid row
-    bottom[use] = val[use]
-    keep = use & ~moved
-    src[keep] = SOURCE['network']
-    conf[keep] = np.where(sure & bound, np.maximum(q, 0.9), q)[keep]
-    fix = use & moved
-    src[fix & (val == b_hi) & has_hi] = SOURCE['driven']
-    src[fix & ~((val == b_hi) & has_hi)] = SOURCE['stopped']
-    conf[fix] = np.where(sure, 0.7, 0.5)[fix]
+    bottom[:] = n
+    src[sure] = SOURCE['network']
+    conf[sure] = np.where(moved, DISAGREE_CONFIDENCE,
+                          np.where(bound, np.maximum(q, 0.9), q))[sure]
+    fix = ~sure & bound
+    bottom[fix] = val[fix]
+    src[fix & ~moved] = SOURCE['network']
+    conf[fix & ~moved] = q[fix & ~moved]
+    src[fix & moved & (val == b_hi) & has_hi] = SOURCE['driven']
+    src[fix & moved & ~((val == b_hi) & has_hi)] = SOURCE['stopped']
+    conf[fix & moved] = 0.5
     return bottom, src, conf
 
 
@@ -617,6 +633,8 @@ def label_quality(labels: Labels, exact: dict[str, np.ndarray],
             mm = m & (labels.bottom_source == SOURCE[name])
             if mm.any():
                 by[name] = {'columns': int(mm.sum()), 'mae_px': round(float(err[mm].mean()), 3)}
+                if net_rows is not None:
+                    by[name]['network_mae_px'] = round(float(ne[mm].mean()), 3)
         out['label_bottom_by_source'] = by
     es = exact.get('steering')
     if es is not None:
