@@ -61,6 +61,7 @@ DEFAULT_LR = 1e-4
 DEFAULT_VAL_FRAMES = 1200
 VAL_BATCH = 64
 MAX_POS_WEIGHT = 20.0
+MAX_CLASS_WEIGHT = 10.0
 
 
 class UsageError(ValueError):
@@ -94,6 +95,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'encoder initialises it')
     parser.add_argument('--freeze', choices=FREEZE, default=None,
                         help='five_action: encoder layers kept fixed (default none)')
+    parser.add_argument('--balance-classes', action='store_true',
+                        help='five_action: weigh each action\'s cross-entropy by the square root '
+                             'of its inverse training frequency (balanced_class_weight)')
     parser.add_argument('--threads', type=int, default=1,
                         help='torch threads (default 1: on the shared 2-core machine 1 thread '
                              'measured 1.5-5x faster than 2)')
@@ -129,20 +133,36 @@ def branch_outputs(out, command):
     return out[torch.arange(out.shape[0]), command]
 
 
-def e2e_loss(name: str, out, target, command, pos_weight: float | None = None):
+def e2e_loss(name: str, out, target, command, pos_weight: float | None = None,
+             class_weight=None):
     """The policy's loss on the command branch (see the module docstring); ``pos_weight``
-    weighs DroNet's (rare) collision positives in the BCE."""
+    weighs DroNet's (rare) collision positives in the BCE, ``class_weight`` (a (5,) tensor)
+    each action's cross-entropy (``--balance-classes``)."""
     import torch
     import torch.nn.functional as F
 
     o = branch_outputs(out, command)
     if name == 'five_action':
-        return F.cross_entropy(o, target)
+        return F.cross_entropy(o, target, weight=class_weight)
     if name == 'dronet':
         pw = None if pos_weight is None else torch.tensor(float(pos_weight))
         return F.mse_loss(o[:, 0], target[:, 0]) + F.binary_cross_entropy_with_logits(
             o[:, 1], target[:, 1], pos_weight=pw)
     return F.mse_loss(o, target)
+
+
+def balanced_class_weight(target: np.ndarray, cap: float = MAX_CLASS_WEIGHT) -> np.ndarray:
+    """five_action: float32 (5,) weights sqrt(N / (5 n_c)) of the training labels, each
+    mirror pair (left / right) pooled as the mirror augmentation pools them, at most ``cap``.
+    The square root: the rotate classes are ~1 % of the frames, full inverse frequency would
+    let a handful of frames steer every step."""
+    from multicam_drive.core.e2e import ACTIONS, MIRROR_ACTION
+
+    k = len(ACTIONS)
+    n = np.bincount(np.asarray(target, dtype=np.int64), minlength=k).astype(np.float64)
+    n = (n + n[MIRROR_ACTION]) / 2.0
+    w = np.sqrt(n.sum() / (k * np.maximum(n, 1.0)))
+    return np.minimum(w, cap).astype(np.float32)
 
 
 def collision_pos_weight(target: np.ndarray) -> float | None:
@@ -258,6 +278,11 @@ def train_e2e(args: argparse.Namespace) -> dict:
     t_train, t_val = split_targets(train, name), split_targets(val, name)
     load_frames(train, name, np.zeros(1, np.int64))          # fail early without stereo
     pos_weight = collision_pos_weight(t_train['target']) if name == 'dronet' else None
+    class_weight = None
+    if getattr(args, 'balance_classes', False):
+        if name != 'five_action':
+            raise UsageError('--balance-classes applies to --policy five_action only')
+        class_weight = torch.from_numpy(balanced_class_weight(t_train['target']))
     net = _build(args, train)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -296,7 +321,7 @@ def train_e2e(args: argparse.Namespace) -> dict:
             x = augment_images(torch.from_numpy(frames.reshape(-1, *shape[2:])), gen)
             x = torch.from_numpy(preprocess_batch(name, x.numpy().reshape(shape)))
             loss = e2e_loss(name, net(x), torch.from_numpy(target), torch.from_numpy(command),
-                            pos_weight)
+                            pos_weight, class_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -334,6 +359,7 @@ def train_e2e(args: argparse.Namespace) -> dict:
         'seed': args.seed, 'train_seeds': train_seeds, 'val_seeds': val_seeds,
         'epoch': best_epoch, 'steps': step, 'samples': seen, 'init': args.init,
         'collision_pos_weight': pos_weight,
+        'class_weight': None if class_weight is None else class_weight.tolist(),
         'metrics': metrics})
     summary = {'policy': name, 'out': str(out_dir), 'checkpoint': str(ckpt_path),
                'steps': step, 'samples': seen, 'epochs': n_epochs, 'selected_epoch': best_epoch,
@@ -345,6 +371,8 @@ def train_e2e(args: argparse.Namespace) -> dict:
 
         summary['train_actions'] = dict(zip(ACTIONS, np.bincount(
             t_train['target'], minlength=len(ACTIONS)).tolist()))
+        if class_weight is not None:
+            summary['class_weight'] = dict(zip(ACTIONS, class_weight.tolist()))
     return _finish(args, out_dir, name, ckpt_path, summary)
 
 

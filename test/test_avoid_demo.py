@@ -87,11 +87,12 @@ def test_kinematic_loop_passes_every_kind_without_touching_it(kind, gap):
     lane = pass_lane(route, [ob])
     drv = AvoidDriver()
     x, y, yaw, v, w = 1.0, 0.0, 0.0, 0.0, 0.0
-    acts, clear = [], []
+    acts, clear, gaps = [], [], []
     h = 0.1               # a decision every 0.1 s (the recorder: every 0.05 s)
     for _ in range(int(15.0 / h)):
         a = drv.choose(np.array([x, y, yaw]), np.array([v, w]), outline, lane)
         acts.append(a)
+        gaps.append(drv.gap_ahead(np.array([x, y, yaw]), outline))
         v += float(np.clip(cmds[a, 0] - v, -A_MAX * h, A_MAX * h))
         w += float(np.clip(cmds[a, 1] - w, -ALPHA_MAX * h, ALPHA_MAX * h))
         x += v * h * math.cos(yaw + 0.5 * w * h)
@@ -104,9 +105,11 @@ def test_kinematic_loop_passes_every_kind_without_touching_it(kind, gap):
     assert min(clear) > 0.03, f'{kind} at {gap} m: clearance {min(clear):.3f}'
     assert abs(y) < 0.3 and abs(yaw) < math.radians(15)   # back in its lane
     assert FL in acts and FR in acts                     # out and back in
+    # never straight on at an obstacle less than turn_gap ahead in its corridor
+    assert all(a != FWD for a, g in zip(acts, gaps) if g < drv.turn_gap)
     if gap == 3.0:        # it drives up to the obstacle before it turns away
-        first_turn = next(i for i, a in enumerate(acts) if a != FWD)
-        assert first_turn * h * 0.6 > 0.8
+        first_left = next(i for i, a in enumerate(acts) if a in (FL, RL))
+        assert 1.5 < gaps[first_left] < gap - 0.3
 
 
 def test_avoid_demos_flag_records_labelled_demonstrations(tmp_path):

@@ -98,7 +98,7 @@ class Lane:
     s: np.ndarray
 
 
-def pass_lane(route, obstacles, ramp: float = 0.8, margin: float = 0.15) -> Lane:
+def pass_lane(route, obstacles, ramp: float = 1.6, margin: float = 0.15) -> Lane:
     """The lane centre of ``route`` (a ``world.LanePath``) shifted left past ``obstacles`` as
     the expert's label path is, with short ``ramp`` s (m): the line the driver comes back to,
     and the one it swings onto only when the obstacle is close."""
@@ -121,11 +121,13 @@ class AvoidDriver:
 
     def __init__(self, v_max: float = 1.0, max_yaw_rate: float = 1.5, margin: float = 0.12,
                  w_progress: float = 1.0, w_lateral: float = 1.5, w_heading: float = 0.4,
-                 w_offroad: float = 2.0, w_clear: float = 20.0, keep_bonus: float = 0.03):
+                 w_offroad: float = 2.0, w_clear: float = 20.0, keep_bonus: float = 0.03,
+                 turn_gap: float = 2.0, corridor_margin: float = 0.1):
         self.cmds = action_commands(v_max, max_yaw_rate)
         self.margin = float(margin)
         self.w_progress, self.w_lateral, self.w_heading = w_progress, w_lateral, w_heading
         self.w_offroad, self.w_clear, self.keep_bonus = w_offroad, w_clear, keep_bonus
+        self.turn_gap, self.corridor_margin = float(turn_gap), float(corridor_margin)
         self.seqs = np.array(list(itertools.product(range(len(ACTIONS)), repeat=3)))
         steps = [int(round(d / ROLLOUT_DT)) for d in SEGMENTS_S]
         self.plan = np.concatenate([np.full(n, k) for k, n in enumerate(steps)])
@@ -183,11 +185,23 @@ class AvoidDriver:
         return np.where(collided, 1e4 + 1e2 * (len(self.plan) - first) - clear.min(axis=0),
                         cost)
 
+    def gap_ahead(self, pose, outline: np.ndarray) -> float:
+        """Free distance (m) from the robot's front to the obstacle in the corridor straight
+        ahead (the robot's width plus ``corridor_margin`` each side); inf if none."""
+        ox = np.asarray(outline, dtype=np.float64)
+        c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
+        dx, dy = ox[:, 0] - float(pose[0]), ox[:, 1] - float(pose[1])
+        lx, ly = c * dx + s * dy, -s * dx + c * dy
+        ahead = (lx > 0) & (np.abs(ly) < EGO_HALF_W + self.corridor_margin)
+        return float(lx[ahead].min()) - EGO_HALF_L if ahead.any() else math.inf
+
     def choose(self, pose, twist, outline: np.ndarray, lane: Lane,
                on_road: Callable[[np.ndarray], np.ndarray] | None = None) -> int:
         cost = self.costs(pose, twist, outline, lane, on_road)
         best = np.full(len(ACTIONS), np.inf)
         np.minimum.at(best, self.seqs[:, 0], cost)
+        if self.gap_ahead(pose, outline) < self.turn_gap:
+            best[0] = np.inf        # an obstacle close in the corridor: turn, never straight on
         if self.last is not None and np.isfinite(best[self.last]):
             best[self.last] -= self.keep_bonus
         self.last = int(np.argmin(best))
