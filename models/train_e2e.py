@@ -6,7 +6,8 @@
 Targets come from ``multicam_drive.core.e2e.labels``; only the output branch of the frame's route
 command gets the loss (CIL): MSE for steering, speed and DAVE's two outputs, BCE for DroNet's
 collision logit (positives weighted by negatives / positives of the training labels, at most
-20: ~2 % of the frames are positives), cross-entropy for the five actions. Adam, batch 32,
+20: ~2 % of the frames are positives), cross-entropy for the five actions (each action
+weighed by ``balanced_class_weight`` with ``--balance-classes``). Adam, batch 32,
 lr 1e-4. The camera images get random brightness + salt-and-pepper noise
 (``multicam_drive.models.augment``) and, for half of the samples, the policy's mirror
 (``multicam_drive.core.e2e.mirror``: images flipped, outer cameras swapped, steering negated,

@@ -7,8 +7,8 @@ ahead with the robot turning away, and none turning on the spot: a classifier tr
 keeps predicting ``forward`` until it is too late. The seed-002 data came from a person who
 drove up to obstacles and turned away with the classifier's own actions. ``AvoidDriver`` is
 that person: it drives only the five actions of ``multicam_drive.core.e2e.ACTIONS`` (at the
-speeds ``FiveActionLaw`` gives them), keeps its lane and turns away at the last moment that
-still clears the obstacle.
+speeds ``FiveActionLaw`` gives them), keeps its lane up to the obstacle and turns away once
+it is ``turn_gap`` (2 m) ahead in its corridor.
 
 It chooses by a short search (numpy only, no simulator): every sequence of three actions
 (0.5 s, 0.7 s, 1.0 s) is rolled out on the robot's kinematics with the simulator's
@@ -16,9 +16,13 @@ acceleration limits; a sequence whose inflated footprint touches the obstacle ou
 more the sooner it touches, any other costs its lost progress along the lane, its distance
 from the lane centre and heading error at the end, and its time off the road. The first action
 of the cheapest sequence is driven (a small bonus keeps the current action, so the labels do
-not flicker between two equal choices). Driving straight at the obstacle stays the cheapest
-until every straight-on sequence touches it: then it turns left (the expert's side: the other
-lane is free), on the spot when even a forward-left arc would touch.
+not flicker between two equal choices). The lane it keeps is shifted left past the obstacle
+(``pass_lane``, the expert's side: the other lane is free) over 1.6 m ramps, and with the
+obstacle under ``turn_gap`` ahead in its corridor ``forward`` is never chosen: the frames of
+an obstacle close and straight ahead are all labelled with a turn (on the spot when even a
+forward-left arc would touch it). A driver that turned at the last feasible moment (1.3-1.7 m)
+labelled most such frames ``forward``, and a classifier trained on them drove into the
+obstacle.
 
 ``steering_label(action)`` is the steering the labelling rule (``e2e.five_action_labels``)
 reads back as the action at the driven speed: the recorded ``steering`` of a demonstration
