@@ -9,8 +9,10 @@ separate processes over DDS, and prints:
   ``triples_per_s_lockstep`` (one triple in flight: each waits for its cmd_vel);
 * ``latency_ms_p50`` / ``latency_ms_p99``: wall time from publishing a triple (restamped
   with the bench's clock) to receiving the cmd_vel it causes, in the lock-step phase (the
-  controller answers each fresh indicators message at once; the j-th cmd_vel after the
-  warm-up answers the j-th indicators message, whose stamp names the triple);
+  controller answers each fresh indicators message at once: the first cmd_vel that arrives
+  after the indicators message whose stamp names the triple answers it; commands the
+  controller's own timer sends in between answer nothing, see :func:`pair_commands`);
+  ``pipelined_latency_ms_*`` the same with ``--inflight`` triples in flight;
 * ``perception_ms_<runtime>`` / ``perception_triple_ms_<runtime>``: one frame (batch 1) and
   one triple (batch 3) of the bag's frames, 1 thread, for torch and every installed runtime
   (``onnxruntime``, ``openvino``, ``openvino_bf16``: multicam_drive.models.runtime) in
@@ -107,16 +109,32 @@ def latency_summary(latencies_s: list[float]) -> dict:
             'latency_ms_max': round(float(ms.max()), 3)}
 
 
-def pair_commands(ind_stamps: list[int], cmd_times: list[float],
-                  sent: dict[int, float]) -> dict[int, float]:
-    """Latency (s) per triple stamp: the j-th cmd_vel answers the j-th indicators message.
+REORDER_S = 0.001
 
-    Only stamps the bench published count (``sent``: stamp -> publish time).
+
+def pair_commands(inds: list[tuple[int, float]], cmd_times: list[float],
+                  sent: dict[int, float]) -> dict[int, float]:
+    """Latency (s) per triple stamp: the indicators message (stamp, arrival time) is
+    answered by the first cmd_vel that arrives after it (or at most ``REORDER_S`` before: the
+    probe's one executor may take two messages that are both waiting in either order) and
+    after the triple was published (``sent``: stamp -> publish time; other stamps are not
+    the bench's).
+
+    By arrival, not by count: an indicators message the controller skips (its reader keeps
+    the newest) or a watchdog zero would shift every later pair of a count by one; here an
+    error stays with the one triple.
     """
     out = {}
-    for stamp, t in zip(ind_stamps, cmd_times):
-        if stamp in sent and t >= sent[stamp]:
-            out[stamp] = t - sent[stamp]
+    j = 0
+    for stamp, t_ind in sorted(inds, key=lambda x: x[1]):
+        if stamp not in sent or stamp in out:
+            continue
+        t0 = max(t_ind - REORDER_S, sent[stamp])
+        while j < len(cmd_times) and cmd_times[j] < t0:
+            j += 1
+        if j == len(cmd_times):
+            break
+        out[stamp] = cmd_times[j] - sent[stamp]
     return out
 
 
@@ -326,23 +344,29 @@ class _Probe:
         from geometry_msgs.msg import Twist
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import Image, JointState
 
-        from multicam_drive.drive_nodes.qos import CAMERA_PUB_QOS, COMMAND_QOS, RESULT_QOS
+        from multicam_drive.drive_nodes.qos import CAMERA_PUB_QOS
 
         self.ctx = Context()
         rclpy.init(args=[], context=self.ctx)
         self.node = rclpy.create_node('bench_probe', context=self.ctx)
         self.pubs = [self.node.create_publisher(Image, t, CAMERA_PUB_QOS) for t in TOPICS]
         self.ind_stamps: list[int] = []
+        self.ind_times: list[float] = []
         self.cmd_times: list[float] = []
-        self.node.create_subscription(JointState, '/indicators', self._on_ind, RESULT_QOS)
-        self.node.create_subscription(Twist, '/cmd_vel', self._on_cmd, COMMAND_QOS)
+        # every message, none overwritten while the probe publishes: the pairing needs them
+        record = QoSProfile(depth=200, history=HistoryPolicy.KEEP_LAST,
+                            reliability=ReliabilityPolicy.RELIABLE)
+        self.node.create_subscription(JointState, '/indicators', self._on_ind, record)
+        self.node.create_subscription(Twist, '/cmd_vel', self._on_cmd, record)
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)
 
     def _on_ind(self, msg) -> None:
         self.ind_stamps.append(msg.header.stamp.sec * NS + msg.header.stamp.nanosec)
+        self.ind_times.append(time.perf_counter())
 
     def _on_cmd(self, msg) -> None:
         del msg
@@ -383,6 +407,7 @@ def run_phase(probe: _Probe, triples: list, count: int, inflight: int, timeout: 
 
     probe.spin(0.3)                     # quiescent: no triple in flight
     probe.ind_stamps.clear()
+    probe.ind_times.clear()
     probe.cmd_times.clear()
 
     def cpu_now() -> dict[str, float]:
@@ -409,16 +434,16 @@ def run_phase(probe: _Probe, triples: list, count: int, inflight: int, timeout: 
                 i += 1
                 continue
             probe.executor.spin_once(timeout_sec=0.002)
-            new = pair_commands(probe.ind_stamps, probe.cmd_times, sent)
+            new = pair_commands(list(zip(probe.ind_stamps, probe.ind_times)),
+                                probe.cmd_times, sent)
+            newest = max(new, default=None)
             now = time.perf_counter()
             for s in list(pending):
                 if s in new:
                     answered[s] = new[s]
                     del pending[s]
                     bar.update()
-                elif now - pending[s] > timeout or (
-                        probe.ind_stamps and s < probe.ind_stamps[-1]
-                        and len(probe.cmd_times) >= len(probe.ind_stamps)):
+                elif now - pending[s] > timeout or (newest is not None and s < newest):
                     del pending[s]       # dropped on the way (or never answered)
                     lost += 1
                     bar.update()
