@@ -3,7 +3,8 @@
 * a side camera stops -> fusion's center-only rule within side_timeout, flagged in the
   indicators and WARN in /diagnostics;
 * the center camera stops, or its perception process is SIGKILLed -> cmd_vel zero within
-  0.5 s (controller timeout 0.35 s + one 20 Hz watchdog period);
+  0.5 s (controller timeout 0.35 s + one 20 Hz watchdog period); a restarted perception
+  driving again through the old processes is test/test_restart_recovery.py;
 * the controller is SIGKILLed and restarted -> disabled until ``enable`` (the default
   start_enabled:=false), never a stale command, not even when enabled without fresh inputs;
 * a camera floods at 33x its rate -> bounded latency, flat memory, frames dropped and the
@@ -189,10 +190,6 @@ class Chain:
         self.procs: dict[str, NodeProcess] = {}
         self.starts = 0
         self.ctx = self.probe = None
-        # a process was SIGKILLed while the probe talked to it: Fast DDS's shared-memory
-        # transport can stall such a participant for good (eProsima/Fast-DDS#5469), so the
-        # next test gets a fresh probe
-        self.killed = False
         for name in self.args:
             self.start(name)
 
@@ -207,7 +204,7 @@ class Chain:
     def kill(self, name: str) -> float:
         """SIGKILL one process; returns when (monotonic)."""
         self.procs[name].proc.send_signal(signal.SIGKILL)
-        self.killed = True
+        self.procs[name].proc.wait(10)
         return time.monotonic()
 
     def new_probe(self) -> Probe:
@@ -217,7 +214,6 @@ class Chain:
             _close(self.probe, self.ctx, {})
         self.ctx, node = _context_node(f'faults_probe_{self.starts}')
         self.probe = Probe(node)
-        self.killed = False
         assert self.probe.until(self.probe.connected, 40.0), self.outputs()
         return self.probe
 
@@ -225,15 +221,16 @@ class Chain:
         return {n: p.output()[-500:] for n, p in self.procs.items()}
 
     def reset(self) -> Probe:
-        """Every process running, a probe no SIGKILL has touched, the chain driving on all
-        three cameras (the newest indicators fused without the center-only rule), and the
-        probe's logs emptied: the state each chain test starts from, whatever ran before."""
+        """Every process running (a dead one restarted), connected to the module's one
+        probe, the chain driving on all three cameras (the newest indicators fused without
+        the center-only rule), and the probe's logs emptied: the state each chain test
+        starts from, whatever ran before. The probe stays the same participant throughout,
+        as a robot's camera driver and controller do when a node restarts."""
         dead = [n for n, p in self.procs.items() if not p.alive()]
         for name in dead:
             self.start(name)
-        if dead or self.killed:
-            self.new_probe()
         probe = self.probe
+        assert probe.until(probe.connected, 40.0), self.outputs()
         probe.cmds.clear()
         probe.indicators.clear()
         probe.diags.clear()
@@ -323,26 +320,6 @@ def test_center_perception_sigkill_zero_within_half_a_second(chain):
     after = [(v, w) for t, v, w, _ in probe.cmds if t >= zero]
     assert len(after) >= 5 and set(after) == {(0.0, 0.0)}, after
     assert procs['fusion'].alive() and procs['controller'].alive()
-    # a restarted perception brings driving back, seen from a fresh participant (camera
-    # driver + observer): Fast DDS's shared-memory transport can stall a participant that
-    # was talking to a SIGKILLed process for good (eProsima/Fast-DDS#5469): the old probe
-    # then delivers nothing to any perception, left included, and receives nothing for 25 s
-    # and more, through a second restart too, while a new participant in the same process
-    # gets 55-60 of 60 frames through the restarted perception. What is under test is the
-    # graph (fusion, controller, a new perception), not that DDS bug; zero velocity
-    # meanwhile is what the part above checks.
-    chain.start('center')
-    fresh = chain.new_probe()
-    assert feed_until_driving(fresh, 30.0), procs['center'].output()[-500:]
-
-
-def feed_until_driving(probe: Probe, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        probe.feed(0.5)
-        if driving(probe):
-            return True
-    return False
 
 
 # ----------------------------------------------------------------- controller restart

@@ -22,6 +22,15 @@ def test_counter_rate_from_diagnostics_samples():
     assert soak.counter_rate(reset, 10.0, 15.0) == pytest.approx(10.0)
 
 
+def test_rates_of_two_counters_over_the_same_seconds():
+    # the sender's samples are half a second out of phase with the receiver's
+    sender = [(10.5, 0), (11.5, 20), (12.5, 40), (13.5, 60), (14.5, 80)]
+    assert soak.counter_at(sender, 12.0) == pytest.approx(30.0)
+    assert soak.counter_at(sender, 9.0) is None
+    assert soak.rate_between(sender, 11.0, 14.0) == pytest.approx(20.0)
+    assert soak.rate_between(sender, 11.0, 15.0) is None
+
+
 def test_recovery_needs_the_restarted_output_then_driving():
     kill = 100.0
     outputs = [99.0, 104.0, 104.05]           # the killed node's last output, the new one's

@@ -108,6 +108,24 @@ def counter_rate(samples: list[tuple[float, float]], t0: float, t1: float,
     return (pts[-1][1] - pts[0][1]) / (pts[-1][0] - pts[0][0])
 
 
+def counter_at(samples: list[tuple[float, float]], t: float) -> float | None:
+    """A counter's value at ``t``, linear between the (time, value) samples around it
+    (None outside them). The processes publish /diagnostics at 1 Hz each at their own
+    phase: comparing two counters over the same seconds needs one read at the other's
+    sample times."""
+    pts = sorted(samples)
+    for (ta, va), (tb, vb) in zip(pts, pts[1:]):
+        if ta <= t <= tb:
+            return va if tb == ta else va + (vb - va) * (t - ta) / (tb - ta)
+    return None
+
+
+def rate_between(samples: list[tuple[float, float]], t0: float, t1: float) -> float | None:
+    """Rate (per s) of a counter between ``t0`` and ``t1``, read with :func:`counter_at`."""
+    a, b = counter_at(samples, t0), counter_at(samples, t1)
+    return None if a is None or b is None or t1 <= t0 else (b - a) / (t1 - t0)
+
+
 def median_max(values: list[float]) -> tuple[float | None, float | None]:
     """(median, max) rounded to ms; (None, None) when empty."""
     if not values:

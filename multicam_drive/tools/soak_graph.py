@@ -301,9 +301,15 @@ class Harness:
             t0 = t_back + (rec or 0.0) + 0.5
             self.spin(SETTLE_S + 1.0)
             t1 = time.time()
-            out.rate_after = _round(soak.counter_rate(self.counter(name, t_restart), t0, t1))
-            sent = [soak.counter_rate(self.counter(p, 0.0, key), t0, t1)
-                    for p, key in soak.REFERENCES[name]]
+            refs = [self.counter(p, t0 - 2.0, key) for p, key in soak.REFERENCES[name]]
+            # the restarted node's samples inside every sender's samples: what the old
+            # senders sent is read over exactly those seconds
+            lo = max([t0, *(r[0][0] for r in refs if r)])
+            hi = min([t1, *(r[-1][0] for r in refs if r)])
+            mine = [(t, v) for t, v in self.counter(name, t_restart) if lo <= t <= hi]
+            out.rate_after = _round(soak.counter_rate(mine, lo, hi))
+            sent = [soak.rate_between(r, mine[0][0], mine[-1][0]) if len(mine) >= 2
+                    else None for r in refs]
             if sent and None not in sent:
                 out.rate_sent = _round(sum(sent))
         return out
