@@ -169,7 +169,8 @@ def evaluate_policy(args: argparse.Namespace) -> dict:
     weights = Path(args.weights) if args.weights else default_weights_dir()
     model = Path(args.model) if args.model else weights / f'e2e_{name}.onnx'
     threads = max(1, args.threads)
-    rt = PolicyRuntime(model, threads=threads, expected_policy=name)
+    rt = PolicyRuntime(model, threads=threads, expected_policy=name,
+                       runtime=getattr(args, 'runtime', 'onnxruntime'))
     data = Dataset(args.data)
     trained = set(rt.metadata.get('train_seeds') or [])
     seeds = data.seeds if args.all_seeds else [s for s in data.seeds if s not in trained]
@@ -189,9 +190,9 @@ def evaluate_policy(args: argparse.Namespace) -> dict:
     report = {'policy': name, **policy_metrics(name, np.concatenate(outs), targets['target'],
                                                targets['command'])}
     x = preprocess_batch(name, load_frames(split, name, np.zeros(1, np.int64)))
-    report['fps_onnxruntime'] = _fps(lambda: rt.run(x), args.fps_seconds)
+    report[f"fps_{rt.runtime.replace('-', '_')}"] = _fps(lambda: rt.run(x), args.fps_seconds)
     report.update({'seeds': seeds, 'excluded_train_seeds': sorted(trained & set(data.seeds)),
-                   'model': str(model), 'threads': threads})
+                   'model': str(model), 'threads': threads, 'runtime': rt.runtime})
     return report
 
 

@@ -69,9 +69,12 @@ def test_every_stage_smoke(tiny_data, tmp_path, capsys):
     # the same folder exports and evaluates on the one seed training never saw
     assert cli.main(['export', '--checkpoints', str(out), '--out', str(out / 'onnx')]) == 0
     capsys.readouterr()
+    # fp32 ONNX Runtime: the same arithmetic as training's torch validation (bf16, the
+    # default where the CPU has it, flips near-tied rows of a barely trained network)
     assert cli.main(['evaluate-offline', '--data', str(tiny_data), '--weights',
                      str(out / 'onnx'), '--checkpoints', str(out), '--fps-seconds', '0.05',
-                     '--threads', '1', '--no-progress', '--json']) == 0
+                     '--threads', '1', '--no-progress', '--json',
+                     '--runtime', 'onnxruntime']) == 0
     report = json.loads(capsys.readouterr().out)
     assert report['seeds'] == summary['val_seeds'] and report['frames'] == 4
     assert report['excluded_train_seeds'] == summary['train_seeds']
