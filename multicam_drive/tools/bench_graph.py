@@ -88,7 +88,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='frames timed per runtime for the ORT vs torch figure')
     parser.add_argument('--sim-steps', type=int, default=150,
                         help='simulator steps timed for sim_steps_per_s (0 = skip)')
-    parser.add_argument('--timeout', type=float, default=2.0,
+    # 0.5 s: drive_controller's own input timeout (params.py), the age at which a robot
+    # stops for want of fresh indicators; a longer wait lets a few triples the graph
+    # dropped (newest-only readers) hold every in-flight slot and stall the phase
+    parser.add_argument('--timeout', type=float, default=0.5,
                         help='a triple with no cmd_vel after this many seconds is lost')
     parser.add_argument('--work-dir', default=None,
                         help='bag, models and node logs (default: a new temp folder)')
