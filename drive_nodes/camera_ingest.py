@@ -166,7 +166,7 @@ class CameraIngest(Node):
 
 
 def main(args=None):
-    run_node(CameraIngest, args, help_text=help_text(__doc__, CAMERA_INGEST))
+    run_node(CameraIngest, args, help_text=help_text(__doc__, CAMERA_INGEST), driver_frames=True)
 
 
 if __name__ == '__main__':

@@ -225,7 +225,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
              on_shutdown: Callable[[Node], None] | None = None,
              help_text: str | None = None,
              fatal: tuple[type[Exception], ...] = (),
-             large_frames: bool = False) -> None:
+             large_frames: bool = False, driver_frames: bool = False) -> None:
     """init / spin / try_shutdown, as in ros2/demos.
 
     rclpy's own signal handlers would shut the context down before we could publish, so
@@ -238,10 +238,13 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None,
         print(help_text or 'usage: <node> [--ros-args -p name:=value -r from:=to ...]')
         raise SystemExit(0)
     # the shipped Fast DDS profile unless the user chose one, read when rclpy.init creates
-    # the participant: a node that publishes camera frames gets whole frames over shared
-    # memory, every other one UDP only, so it keeps delivering to a node restarted after a
-    # SIGKILL (drive_nodes.transport says why)
-    apply_profile(large_frames=large_frames)
+    # the participant (drive_nodes.transport says why): a node that publishes camera frames
+    # (large_frames) gets whole frames over shared memory; one that reads a camera driver's
+    # full-size frames (driver_frames) keeps Fast DDS's defaults, shared memory with the
+    # driver; every other one runs UDP only, so it keeps delivering to, and receiving from,
+    # a node restarted after a SIGKILL
+    if large_frames or not driver_frames:
+        apply_profile(large_frames=large_frames)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGTERM, _raise_interrupt)
     node = None

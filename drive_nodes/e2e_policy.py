@@ -179,7 +179,7 @@ class E2EPolicy(SupervisedDriver):
 
 def main(args=None):
     run_node(E2EPolicy, args, on_shutdown=_final_zero, help_text=help_text(__doc__, E2E_POLICY),
-             fatal=(ModelFileError,))
+             fatal=(ModelFileError,), driver_frames=True)
 
 
 if __name__ == '__main__':
