@@ -234,7 +234,7 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
         from multicam_drive.tools.ray_pool import cluster_cpus, map_shards
 
         workers = cluster_cpus(ray)
-        for r in map_shards(ray, jobs):
+        for r in map_shards(ray, record_shard, jobs):
             results.append(r)
             bar.update(r['frames'])
     elif workers <= 1:

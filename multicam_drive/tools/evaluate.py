@@ -506,7 +506,8 @@ def run(args: argparse.Namespace) -> int:
         from multicam_drive.tools import ray_pool
 
         try:
-            runner = ray_pool.EpisodeRunner(ray_pool.connect(args.ray), args.ray_cpus, STOPPING)
+            runner = ray_pool.EpisodeRunner(ray_pool.connect(args.ray), args.ray_cpus, STOPPING,
+                                            run_episode, EpisodeError)
         except ray_pool.RayError as exc:
             print(f'error: {exc}', file=sys.stderr)
             return 2

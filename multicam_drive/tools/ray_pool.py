@@ -66,11 +66,11 @@ def _write_files(root: Path, files: dict[str, bytes]) -> None:
 
 # ------------------------------------------------------------------ evaluate
 
-def _episode_task(cfg: dict, params_text: str | None, domain_id: int,
-                  timeout_s: float) -> dict:
-    """On a worker: one episode in a temporary folder; its metrics (or the error) and files."""
+def _episode_task(run_episode, episode_error, cfg: dict, params_text: str | None,
+                  domain_id: int, timeout_s: float) -> dict:
+    """On a worker: ``run_episode`` (tools.evaluate's, passed in: this module imports
+    neither caller) in a temporary folder; its metrics (or the error) and files."""
     from multicam_drive import graph
-    from multicam_drive.tools.evaluate import EpisodeError, run_episode
 
     with tempfile.TemporaryDirectory(prefix='multicam_drive_episode_') as tmp:
         work = Path(tmp) / 'episode'
@@ -85,36 +85,37 @@ def _episode_task(cfg: dict, params_text: str | None, domain_id: int,
         try:
             metrics = run_episode(config, work, domain_id, timeout_s)
             error = None
-        except EpisodeError as exc:
+        except episode_error as exc:
             metrics, error = None, str(exc)
         return {'metrics': metrics, 'error': error, 'host': os.uname().nodename,
                 'files': _files_under(work) if work.is_dir() else {}}
 
 
 class EpisodeRunner:
-    """``run_episode`` with the same signature, run as a Ray task (``num_cpus`` each)."""
+    """``run_episode(cfg, work, domain_id, timeout_s)`` with the same signature, run as a
+    Ray task (``num_cpus`` each); it raises ``episode_error`` as the local one does."""
 
-    def __init__(self, ray, num_cpus: float, stopping):
+    def __init__(self, ray, num_cpus: float, stopping, run_episode, episode_error):
         self.ray = ray
         self.stopping = stopping
+        self.run_episode, self.error = run_episode, episode_error
         self.task = ray.remote(num_cpus=num_cpus, max_retries=0)(_episode_task)
 
     def __call__(self, cfg, work: Path, domain_id: int, timeout_s: float) -> dict:
-        from multicam_drive.tools.evaluate import EpisodeError
-
         params_text = Path(cfg.params_file).read_text() if cfg.params_file else None
-        ref = self.task.remote(asdict(cfg), params_text, domain_id, timeout_s)
+        ref = self.task.remote(self.run_episode, self.error, asdict(cfg), params_text,
+                               domain_id, timeout_s)
         while not self.ray.wait([ref], timeout=POLL_S)[0]:
             if self.stopping.is_set():
                 self.ray.cancel(ref)          # KeyboardInterrupt in the task: its graph stops
-                raise EpisodeError('interrupted')
+                raise self.error('interrupted')
         out = self.ray.get(ref)
         work.mkdir(parents=True, exist_ok=True)
         for name in ('metrics.jsonl', 'trajectory.json', 'result.json'):
             (work / name).unlink(missing_ok=True)
         _write_files(work, out['files'])
         if out['error'] is not None:
-            raise EpisodeError(f"{out['error']} (on {out['host']})")
+            raise self.error(f"{out['error']} (on {out['host']})")
         m = out['metrics']
         # the paths the local pool writes: this machine's copy of the worker's files
         m['trajectory'] = str(work / 'trajectory.json') \
@@ -126,21 +127,20 @@ class EpisodeRunner:
 
 # ------------------------------------------------------------------ dataset
 
-def _shard_task(job: dict) -> dict:
-    """On a worker: record one shard into a temporary file; its summary and bytes."""
-    from multicam_drive.sim.dataset import record_shard
-
+def _shard_task(record_shard, job: dict) -> dict:
+    """On a worker: ``record_shard`` (sim.dataset's, passed in) into a temporary file; its
+    summary and bytes."""
     with tempfile.TemporaryDirectory(prefix='multicam_drive_shard_') as tmp:
         path = Path(tmp) / job['file']
         result = record_shard(dict(job, path=str(path)))
         return {'result': result, 'data': path.read_bytes()}
 
 
-def map_shards(ray, jobs: list[dict], num_cpus: float = 1.0):
-    """Yield ``record_shard``'s result per job as shards finish, each shard's file written
-    to its ``job['path']`` on this machine."""
+def map_shards(ray, record_shard, jobs: list[dict], num_cpus: float = 1.0):
+    """Yield ``record_shard(job)``'s result per job as shards finish, each shard's file
+    written to its ``job['path']`` on this machine."""
     task = ray.remote(num_cpus=num_cpus, max_retries=1)(_shard_task)
-    pending = {task.remote(job): job for job in jobs}
+    pending = {task.remote(record_shard, job): job for job in jobs}
     while pending:
         done, _ = ray.wait(list(pending), num_returns=1)
         for ref in done:
