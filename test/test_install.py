@@ -40,7 +40,10 @@ ROS_PACKAGES = {'rclpy', 'rcl_interfaces', 'std_msgs', 'sensor_msgs', 'geometry_
 # imported by training / export / benchmarks only, which the tests run: test_depend
 TEST_ONLY = {'torch': 'python3-torch'}
 # imported, but rosdep has no key for them: pip packages, pinned in requirements.txt
-PIP_ONLY = {'onnx': 'onnx', 'foxglove': 'foxglove-sdk'}
+PIP_ONLY = {'onnx': 'onnx', 'foxglove': 'foxglove-sdk',
+            # the faster runtime where installed (models/runtime.py falls back to ONNX
+            # Runtime without it) and --ray (tools/ray_pool.py)
+            'openvino': 'openvino', 'ray': 'ray'}
 # imported inside a try with a fallback (bags/player.py: rosidl_runtime_py where ROS has it)
 OPTIONAL = {'rosidl_runtime_py'}
 
