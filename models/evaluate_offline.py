@@ -17,6 +17,8 @@ saw the rest) unless ``--all-seeds``.
 agreement (``multicam_drive.core.e2e.three_bin``) for the steering policies, DroNet collision
 accuracy / precision / recall / F1 (logit > 0), MVE2E speed RMSE, five-action accuracy,
 confusion matrix and per-class precision / recall / F1; plus ONNX Runtime FPS (batch 1).
+``--policy alvinn|alvinn_attention``: ``evaluate_alvinn`` (episodes in order, the filter
+online; ``lane_marking_error_px``, ``steering_rmse``, the obstacle cue; docs/alvinn).
 """
 
 from __future__ import annotations
@@ -218,7 +220,8 @@ def evaluate_alvinn(args, rt, data, split, seeds, trained, model) -> dict:
     report['fps_onnxruntime'] = 1e3 / report['infer_ms']
     report.update({'seeds': seeds, 'excluded_train_seeds': sorted(trained & set(data.seeds)),
                    'distractors': bool(data.meta.get('distractors', False)),
-                   'model': str(model), 'threads': max(1, args.threads)})
+                   'model': str(model), 'threads': max(1, args.threads),
+                   'runtime': rt.runtime})
     if getattr(args, 'figure', None):
         from multicam_drive.models.alvinn_figure import write_figure
         from multicam_drive.models.data import CENTER

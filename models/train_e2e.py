@@ -3,6 +3,9 @@
 
 ``--policy`` pilotnet | dronet | mve2e | dave | five_action, on a data set folder
 (docs/DATASET.md; dave needs the optional ``stereo`` pair, ``multicam-drive dataset --stereo``).
+``alvinn`` and ``alvinn_attention`` train in their own loop
+(``multicam_drive.models.train_alvinn``: episodes in order, shifts, the expectation head;
+batch 64, lr 1e-3, 1500 steps by default) and end here with the same files.
 Targets come from ``multicam_drive.core.e2e.labels``; only the output branch of the frame's route
 command gets the loss (CIL): MSE for steering, speed and DAVE's two outputs, BCE for DroNet's
 collision logit (positives weighted by negatives / positives of the training labels, at most
