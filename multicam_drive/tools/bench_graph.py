@@ -586,7 +586,8 @@ def _rgb(msg) -> np.ndarray:
 
 
 def _print_table(r: dict) -> None:
-    print(f"pipeline ({r['perception']} perception, {r['executor']} executor, "
+    print(f"pipeline ({r['perception']} perception, camera_ingest {r['ingest']}, "
+          f"{r['executor']} executor, "
           f"{r['triples_timed']} triples): "
           f"{r['triples_per_s']} triples/s pipelined (in flight {r['inflight']}), "
           f"{r['triples_per_s_lockstep']} lock-step")
