@@ -32,3 +32,14 @@ drive_controller:
 # route_map_from_path:
 #   plan: /plan
 #   odom: /odom
+# The small-computer graph (docs/speed.md): where the drivers publish sensor_msgs/Image,
+# perception can read them itself (it converts, resizes and scales the intrinsics); a
+# camera whose perception input is remapped here starts no camera_ingest. In place of the
+# three camera_ingest entries above:
+# perception:
+#   left/image: /left_camera/image_raw
+#   left/camera_info: /left_camera/camera_info
+#   center/image: /center_camera/image_raw
+#   center/camera_info: /center_camera/camera_info
+#   right/image: /right_camera/image_raw
+#   right/camera_info: /right_camera/camera_info

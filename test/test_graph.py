@@ -135,6 +135,25 @@ def test_route_command_runs_only_with_a_route_map_source(tmp_path):
     assert 'route_command' not in specs and specs['drive_controller'].remaps == []
 
 
+def test_a_camera_remapped_straight_into_perception_has_no_camera_ingest(tmp_path):
+    """The small-computer graph: perception reading a driver's image_raw makes that camera's
+    camera_ingest pointless, so only the others start."""
+    f = tmp_path / 'remaps.yaml'
+    f.write_text('perception:\n  left/image: /left_camera/image_raw\n'
+                 '  left/camera_info: /left_camera/camera_info\n'
+                 '  right/image: /right_camera/image_raw\n'
+                 'center/camera_ingest: {image_raw: /center_camera/image_raw}\n')
+    n = by_name(graph.robot_graph(graph.load_robot_config(ROBOT_YAML, f), 'x.yaml'))
+    assert list(n) == ['center/camera_ingest', 'perception', 'indicator_fusion',
+                       'drive_controller']
+    assert n['perception'].remaps == [('left/image', '/left_camera/image_raw'),
+                                      ('left/camera_info', '/left_camera/camera_info'),
+                                      ('right/image', '/right_camera/image_raw')]
+    f.write_text('perception: {left/camera_info: /left_camera/camera_info}\n')
+    n = by_name(graph.robot_graph(graph.load_robot_config(ROBOT_YAML, f), 'x.yaml'))
+    assert 'left/camera_ingest' in n        # only an image remap replaces camera_ingest
+
+
 def test_a_plan_source_starts_route_map_from_path_and_route_command(tmp_path):
     f = tmp_path / 'remaps.yaml'
     f.write_text('route_map_from_path: {plan: /plan, odom: /odom}\n')

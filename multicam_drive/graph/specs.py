@@ -456,6 +456,12 @@ class RobotConfig:
     def plan_source(self) -> str | None:
         return self.remaps.get('route_map_from_path', {}).get('plan')
 
+    def direct_cameras(self) -> tuple[str, ...]:
+        """Cameras whose perception input (``<cam>/image``) the remaps file sends straight
+        to a driver's topic: their camera_ingest would feed nothing, so it does not start
+        (the small-computer graph, docs/speed.md)."""
+        return tuple(c for c in CAMERAS if f'{c}/image' in self.remaps.get('perception', {}))
+
     @property
     def routed(self) -> bool:
         """Whether route_command runs: a route map from the robot, or one drawn from a plan."""
@@ -482,7 +488,8 @@ def robot_graph(cfg: RobotConfig, ros_params_file: str | Path, namespace: str = 
                 publish_rig_tf: bool = False) -> list[NodeSpec]:
     """The real-robot processes of ``ROBOT_PROCESSES`` with the remaps file's remaps;
     route_map_from_path only when that file names its plan source, route_command only when
-    it names a route_map source or route_map_from_path runs. ``namespace`` goes in front
+    it names a route_map source or route_map_from_path runs, ``<cam>/camera_ingest`` only
+    when perception's ``<cam>/image`` is not remapped to a driver. ``namespace`` goes in front
     of every node's own (``robot1`` -> ``/robot1/left/camera_ingest``, ``/robot1/perception``);
     ``use_sim_time`` sets that parameter on every node. ``rig_file`` (docs/rig.md, checked
     here) goes to perception and indicator_fusion as their ``rig_file``; ``publish_rig_tf``
@@ -493,10 +500,13 @@ def robot_graph(cfg: RobotConfig, ros_params_file: str | Path, namespace: str = 
                          'between /, not starting with a digit')
     rig = _rig_path(rig_file, publish_rig_tf)
     specs = []
+    direct = cfg.direct_cameras()
     for proc, (script, own) in ROBOT_PROCESSES.items():
         if proc == 'route_map_from_path' and not cfg.plan_source:
             continue
         if proc == 'route_command' and not cfg.routed:
+            continue
+        if script == 'camera_ingest' and own in direct:
             continue
         ns = '/'.join(n for n in (push, own) if n)
         # perception (role all) subscribes <cam>/image relative to its namespace, where
