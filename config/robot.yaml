@@ -37,6 +37,7 @@
   ros__parameters:
     model: ''              # '' = the shipped weights/mapnet.onnx
     threads: 1
+    runtime: onnxruntime   # MapNet is tiny: OpenVINO would add ~30 MB and save nothing
 
 # --- route map from a nav2 plan: runs only when robot_remaps.yaml names its plan -------
 /**/route_map_from_path:
