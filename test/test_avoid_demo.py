@@ -118,9 +118,9 @@ def test_avoid_demos_flag_records_labelled_demonstrations(tmp_path):
     out = tmp_path / 'ds'
     summary = dataset.generate(out, frames=24, seed=1000, scenario='simple', workers=1,
                                per_shard=24, every=4, width=80, height=64, randomize=True,
-                               progress=False, avoid_demos=0.5)
+                               progress=False, avoid_demos=0.5, avoid_distance=(0.3, 1.0))
     meta = json.loads((out / 'meta.json').read_text())
-    assert meta['avoid_demos'] == 0.5
+    assert meta['avoid_demos'] == 0.5 and meta['avoid_distance'] == [0.3, 1.0]
     z = dataset.load_shard(out / meta['shards'][0]['file'])
     demo = z['avoid_demo'].astype(bool)
     assert demo[:12].all() and not demo[12:].any()
@@ -130,6 +130,7 @@ def test_avoid_demos_flag_records_labelled_demonstrations(tmp_path):
                                                                           -1.0}
     actions = five_action_labels(z['steering'], z['speed'])
     assert (actions[demo] != FWD).any()                   # it turned away
+    assert (actions[demo] == RL).any()                    # on the spot, that close
     assert z['images'][demo].reshape(12, -1).max(axis=1).min() > 0   # rendered frames
     # the summary's class balance counts every frame's label
     assert summary['five_action'] == dict(zip(ACTIONS, np.bincount(actions, minlength=5)

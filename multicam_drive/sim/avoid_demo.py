@@ -235,9 +235,10 @@ def record_demos(job: dict, world, arrays: dict[str, np.ndarray], frames: int) -
     world (``world``: the shard's, None = ``make_world`` of the seed) and add the
     ``avoid_demo`` key (1 on those frames). Each demonstration is the avoid course of the
     seed with an obstacle of a random kind (``world.AVOID_KINDS``) 1-3 m ahead
-    (``DISTANCE_RANGE``) and a perturbed start, driven by ``AvoidDriver`` and recorded every
-    ``job['every']``-th 0.05 s step with the driver's ``steering_label``; one that touches the
-    obstacle or runs out of time is dropped. Returns (frames written, stats)."""
+    (``DISTANCE_RANGE``, or ``job['avoid_distance']`` (lo, hi)) and a perturbed start, driven
+    by ``AvoidDriver`` and recorded every ``job['every']``-th 0.05 s step with the driver's
+    ``steering_label``; one that touches the obstacle or runs out of time is dropped. Returns
+    (frames written, stats)."""
     from multicam_drive.sim import world as W
     from multicam_drive.sim.env import SimEnv
 
@@ -252,13 +253,15 @@ def record_demos(job: dict, world, arrays: dict[str, np.ndarray], frames: int) -
     i, failed, episode = 0, 0, 0
     while i < frames and failed < MAX_FAILED:
         kind = str(rng.choice(W.AVOID_KINDS))
-        distance = float(rng.uniform(*DISTANCE_RANGE))
+        lo, hi = job.get('avoid_distance') or DISTANCE_RANGE
+        distance = float(rng.uniform(lo, hi))
         try:
             env = SimEnv(job['seed'], job['scenario'], task='avoid', width=job['width'],
                          height=job['height'], randomize=job['randomize'], perturb_start=True,
                          episode=episode, stereo=bool(job.get('stereo', False)), world=world,
                          obstacle_kind=kind, obstacle_distance=distance,
-                         obstacle_distance_range=DISTANCE_RANGE)
+                         obstacle_distance_range=(min(lo, DISTANCE_RANGE[0]),
+                                                  max(hi, DISTANCE_RANGE[1])))
         except ValueError:          # no straight stretch long enough in this world
             break
         episode += 1

@@ -61,6 +61,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--ray', metavar='ADDRESS', default=None,
                         help='record the shards as Ray tasks (multicam_drive.tools.ray_pool): '
                         'auto, local or a cluster address; --workers is then unused')
+    parser.add_argument('--avoid-distance', type=float, nargs=2, default=None,
+                        metavar=('LO', 'HI'),
+                        help='the demonstrations\' obstacle gap range in m (default 1 3); a '
+                             'closer start (e.g. 0.3) shows the classifier the states it '
+                             'reaches when it turns too late')
     parser.add_argument('--json', action='store_true', help='print the summary as JSON')
 
 
@@ -213,7 +218,8 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
              every: int, width: int, height: int, randomize: bool, progress: bool = True,
              stereo: bool = False, lateral_offsets: float = 0.0, extra_obstacles: int = 0,
              road_coloured: float = 0.0, distractors: bool = False,
-             avoid_demos: float = 0.0, ray=None) -> dict:
+             avoid_demos: float = 0.0, ray=None,
+             avoid_distance: tuple[float, float] | None = None) -> dict:
     """Generate the data set; returns a summary with frames/s (and the five-action class
     balance, ``five_action``: frames per ``core.e2e.ACTIONS`` label)."""
     from tqdm import tqdm
@@ -223,7 +229,8 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
     jobs = [dict(s, path=str(out / s['file']), width=width, height=height, every=every,
                  randomize=randomize, stereo=stereo, lateral_offsets=lateral_offsets,
                  extra_obstacles=extra_obstacles, road_coloured=road_coloured,
-                 distractors=distractors, avoid_demos=avoid_demos)
+                 distractors=distractors, avoid_demos=avoid_demos,
+                 avoid_distance=avoid_distance)
             for s in shards]
     os.environ['LP_NUM_THREADS'] = '1'
     t0 = time.perf_counter()
@@ -254,6 +261,8 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
                       road_coloured, distractors)
     if avoid_demos > 0:
         meta['avoid_demos'] = avoid_demos
+        if avoid_distance:
+            meta['avoid_distance'] = list(avoid_distance)
         (out / 'meta.json').write_text(json.dumps(meta, indent=1))
     from multicam_drive.core.e2e import ACTIONS
 
@@ -288,6 +297,9 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.avoid_demos <= 1.0:
         print('dataset: --avoid-demos must be a fraction in [0, 1]', file=sys.stderr)
         return 2
+    if args.avoid_distance and not 0.2 <= args.avoid_distance[0] <= args.avoid_distance[1]:
+        print('dataset: --avoid-distance needs 0.2 <= LO <= HI (m)', file=sys.stderr)
+        return 2
     ray = None
     if args.ray:
         from multicam_drive.tools import ray_pool
@@ -302,7 +314,8 @@ def run(args: argparse.Namespace) -> int:
                        args.width, args.height, not args.no_randomize,
                        stereo=args.stereo, lateral_offsets=args.lateral_offsets,
                        extra_obstacles=args.extra_obstacles, road_coloured=args.road_coloured,
-                       distractors=args.distractors, avoid_demos=args.avoid_demos, ray=ray)
+                       distractors=args.distractors, avoid_demos=args.avoid_demos, ray=ray,
+                       avoid_distance=tuple(args.avoid_distance) if args.avoid_distance else None)
     if args.json:
         print(json.dumps(summary))
     else:
