@@ -134,7 +134,9 @@ class Perception(Node):
         self.diagnostics = Updater(self, self.health, faults=self.faults)
         self.get_logger().info(f'role {self.role}: {self.runtime.path} '
                                f'({self.width}x{self.height}) on {self.runtime.runtime}'
-                               + (' (auto)' if p.runtime == 'auto' else ''))
+                               + (' (auto)' if p.runtime == 'auto' else '')
+                               + (f'; center steering through the attention filter of '
+                                  f'{p.attention_model}' if self.attention is not None else ''))
 
     def _attention(self, path: str) -> ImageAttention | None:
         if not path:

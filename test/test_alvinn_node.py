@@ -64,8 +64,10 @@ def _send(rig: Rig, stripe: bool, jump_ns: int = 50_000_000) -> float:
     before = len(rig.cmds)
     rig.stamp += jump_ns
     rig.img_pub.publish(_frame(rig.stamp, stripe))
-    assert spin_until(rig.node, lambda: len(rig.cmds) > before, 5.0)
-    w = rig.cmds[before][2]
+    # the answer to this frame: the first non-zero command after it (a loaded machine can
+    # let the node go stale between frames; its watchdog's zeros are not answers)
+    assert spin_until(rig.node, lambda: any(c[2] != 0.0 for c in rig.cmds[before:]), 5.0)
+    w = next(c[2] for c in rig.cmds[before:] if c[2] != 0.0)
     # the output limits step over the time between frames: give them the frame period
     spin_until(rig.node, lambda: False, 0.05)
     return w

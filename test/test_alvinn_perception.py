@@ -83,6 +83,7 @@ def test_filter_in_front_of_the_steering_head(ros_node, tmp_path):
             assert spin_until(ros_node, lambda s=stamp: s in got['steering']
                               and s in got['bottom_pixels'], 10.0), proc.output()
         spin_until(ros_node, lambda: len(got['surprise']) >= 3, 3.0)
+        assert f'attention filter of {tiny}' in proc.output()
         s = [got['steering'][t] for t in stamps]
         # the steering head never sees the unexpected stripe
         assert s == pytest.approx([102 / 255] * 4, abs=1e-4), proc.output()
