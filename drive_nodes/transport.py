@@ -24,16 +24,19 @@ side of the connection:
   segment in /dev/shm when the participant starts (33 MB a process, measured), so only the
   processes that publish camera frames load it: ``run_node(..., large_frames=True)``
   (sim_vehicle) and ``multicam-drive bag play``.
-* **Every other node** (camera_ingest, perception, route_command, indicator_fusion,
-  drive_controller, ...) runs Fast DDS on UDP only (``config/fastdds_udp_only.xml``;
-  ``config/fastdds_udp_localhost.xml`` with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, for
-  which rmw_fastrtps would put shared memory back: the node then runs with
-  ``SYSTEM_DEFAULT`` and that file, LOCALHOST's discovery without shared memory). A
-  shared-memory writer that talked to a SIGKILLed reader delivers little or nothing to the
-  reader's restarted successor (measured through the robot graph: 33 %, 8 %, 0 % of
-  perception's frames over three restarts; docs/faults.md), so a restarted node would never
-  drive again; over UDP it gets every frame. The cost is the copy through the loopback
-  socket (docs/transport.md has the measured latency and CPU).
+* **The nodes that read a camera driver's full-size frames** (camera_ingest, e2e_policy:
+  ``run_node(..., driver_frames=True)``) keep Fast DDS's defaults, shared memory with the
+  driver: over UDP alone a 1920x1080 driver at 30 Hz lost frames to them.
+* **Every other node** (perception, which reads camera_ingest's 61 KB images,
+  route_command, indicator_fusion, drive_controller, ...) runs Fast DDS on UDP only
+  (``config/fastdds_udp_only.xml``; with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, for
+  which rmw_fastrtps would put shared memory back, ``config/fastdds_udp_localhost.xml`` and
+  ``SYSTEM_DEFAULT``: LOCALHOST's discovery without shared memory). A shared-memory writer
+  that talked to a SIGKILLed reader delivers little or nothing to the reader's restarted
+  successor (through the robot graph: 33 %, 8 %, 0 % of perception's frames over three
+  restarts; docs/faults.md), so a restarted node would not drive again; a UDP-only reader
+  or writer on either side of a connection makes it UDP, and the restarted node gets every
+  message. The cost is the copy through the loopback socket (docs/transport.md).
 
 :class:`CameraSubscription` counts, for the nodes' /diagnostics, the frames that reached the
 callback (``arrived``), the frames DDS reported lost on the way (``lost``: 0 with a reliable

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from multicam_drive.drive_nodes import transport
-from multicam_drive.tools import soak
+from multicam_drive.tools import soak_rules as soak
 
 
 def test_counter_rate_from_diagnostics_samples():

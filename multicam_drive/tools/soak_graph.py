@@ -14,7 +14,7 @@ from pathlib import Path
 from multicam_drive import graph
 from multicam_drive.graph.specs import CAMERAS, NodeSpec, RobotConfig
 from multicam_drive.share import node_scripts_dir
-from multicam_drive.tools import soak
+from multicam_drive.tools import soak_rules as soak
 
 NS = 1_000_000_000
 #: the harness's view of each process's output (what its readers get), by process label

@@ -1,0 +1,295 @@
+"""The rules of ``multicam-drive soak`` (:mod:`multicam_drive.tools.soak`), ROS-free: what is
+killed and counted, rates and recovery times from the observed samples, stall detection,
+RSS growth, the fault schedule and the reports (unit-tested in test/test_soak.py);
+:mod:`multicam_drive.tools.soak_graph` runs the graph."""
+from __future__ import annotations
+
+import random
+import statistics
+from dataclasses import asdict, dataclass, field
+
+# trial target -> (graph variant, process label, output topic the harness reads to see the
+# restarted node deliver). Its input counter (COUNTERS): camera_ingest's frames from the
+# camera driver, perception's frames from camera_ingest (all three cameras for role all),
+# route_command's commands (one per route map), fusion's fused frames (one per
+# center-camera result), the controller's commands (one per indicators message while it
+# drives)
+TARGETS: dict[str, tuple[str, str, str]] = {
+    'camera_ingest': ('all', 'center/camera_ingest', '/center/image'),
+    'perception': ('all', 'perception', '/center/bottom_pixels'),
+    'perception_center': ('per-camera', 'center/perception', '/center/bottom_pixels'),
+    'route_command': ('all', 'route_command', '/command'),
+    'indicator_fusion': ('all', 'indicator_fusion', '/indicators'),
+    'drive_controller': ('all', 'drive_controller', '/cmd_vel'),
+}
+#: what the soak kills (the robot graph's processes; the simulator stands for the robot)
+SOAK_KILLS = ('left/camera_ingest', 'center/camera_ingest', 'right/camera_ingest',
+              'perception', 'route_command', 'indicator_fusion', 'drive_controller')
+#: camera dropouts: a camera_ingest stopped (SIGSTOP) for a while
+SOAK_DROPOUTS = ('left/camera_ingest', 'center/camera_ingest', 'right/camera_ingest')
+#: the counter of each soak process (its /diagnostics input count, summed over the keys) for
+#: the delivered rate: what reached the node's readers. A camera reader holds one frame, so
+#: a busy node overwrites some (frames_skipped, by design): those were delivered too
+CAMERA_IN = ('frames_arrived', 'frames_skipped')
+COUNTERS: dict[str, tuple[str, ...]] = {
+    'left/camera_ingest': CAMERA_IN, 'center/camera_ingest': CAMERA_IN,
+    'right/camera_ingest': CAMERA_IN, 'perception': CAMERA_IN,
+    'center/perception': CAMERA_IN, 'route_command': ('commands_sent',),
+    'indicator_fusion': ('frames_fused',), 'drive_controller': ('commands_sent',)}
+#: what each process's counter is compared with over the same seconds: the old processes
+#: that send it its input, counted on their side (the simulator's cameras by another
+#: camera_ingest, which reads the same writer; its route map comes with every step)
+INGEST = {c: f'{c}/camera_ingest' for c in ('left', 'center', 'right')}
+REFERENCES: dict[str, list[tuple[str, tuple[str, ...]]]] = {
+    'left/camera_ingest': [(INGEST['center'], CAMERA_IN)],
+    'center/camera_ingest': [(INGEST['left'], CAMERA_IN)],
+    'right/camera_ingest': [(INGEST['center'], CAMERA_IN)],
+    'perception': [(p, ('frames_out',)) for p in INGEST.values()],
+    'center/perception': [(INGEST['center'], ('frames_out',))],
+    'route_command': [(INGEST['left'], CAMERA_IN)],
+    'indicator_fusion': [(INGEST['center'], ('frames_out',))],
+    'drive_controller': [('indicator_fusion', ('frames_fused',))],
+}
+#: a trial passes when the graph drives again within this long after the kill ...
+RECOVERY_LIMIT_S = 30.0
+#: ... and the restarted node receives at least this share of its rate before the kill
+MIN_DELIVERED = 0.9
+#: outside a fault's recovery, no nonzero cmd_vel for this long is a stall
+STALL_GAP_S = 5.0
+
+
+def diag_name(process: str) -> str:
+    """The /diagnostics status name of a robot-graph process: its fully qualified node name
+    (process labels are ``<namespace>/<node>``)."""
+    return '/' + process
+
+
+# ------------------------------------------------------------------ statistics
+
+def counter_rate(samples: list[tuple[float, float]], t0: float, t1: float,
+                 min_span: float = 2.0) -> float | None:
+    """Rate (per s) of a monotonic counter from its (time, value) samples in [t0, t1]; None
+    with fewer than two samples spanning ``min_span`` s. A counter that went down (a new
+    process) is measured from its restart on."""
+    pts = sorted((t, v) for t, v in samples if t0 <= t <= t1)
+    for i in range(len(pts) - 1, 0, -1):
+        if pts[i][1] < pts[i - 1][1]:
+            pts = pts[i:]
+            break
+    if len(pts) < 2 or pts[-1][0] - pts[0][0] < min_span:
+        return None
+    return (pts[-1][1] - pts[0][1]) / (pts[-1][0] - pts[0][0])
+
+
+def counter_at(samples: list[tuple[float, float]], t: float) -> float | None:
+    """A counter's value at ``t``, linear between the (time, value) samples around it
+    (None outside them). The processes publish /diagnostics at 1 Hz each at their own
+    phase: comparing two counters over the same seconds needs one read at the other's
+    sample times."""
+    pts = sorted(samples)
+    for (ta, va), (tb, vb) in zip(pts, pts[1:]):
+        if ta <= t <= tb:
+            return va if tb == ta else va + (vb - va) * (t - ta) / (tb - ta)
+    return None
+
+
+def rate_between(samples: list[tuple[float, float]], t0: float, t1: float) -> float | None:
+    """Rate (per s) of a counter between ``t0`` and ``t1``, read with :func:`counter_at`."""
+    a, b = counter_at(samples, t0), counter_at(samples, t1)
+    return None if a is None or b is None or t1 <= t0 else (b - a) / (t1 - t0)
+
+
+def median_max(values: list[float]) -> tuple[float | None, float | None]:
+    """(median, max) rounded to ms; (None, None) when empty."""
+    if not values:
+        return None, None
+    return round(statistics.median(values), 3), round(max(values), 3)
+
+
+def first_after(times: list[float], t: float) -> float | None:
+    """The first of ``times`` (sorted or not) at or after ``t``."""
+    later = [x for x in times if x >= t]
+    return min(later) if later else None
+
+
+def recovery_time(t_kill: float, outputs: list[float], driving: list[float],
+                  need_output: bool = True) -> float | None:
+    """Seconds from ``t_kill`` until the restarted node's first output (``outputs``: times
+    its output was sent) and a nonzero cmd_vel sent at or after it (``driving``); None when
+    that has not happened. ``need_output=False`` (a camera dropout: nothing restarts) takes
+    the first nonzero cmd_vel after the fault alone."""
+    t_out = first_after(outputs, t_kill) if need_output else t_kill
+    if t_out is None:
+        return None
+    t_drive = first_after(driving, t_out)
+    return None if t_drive is None else t_drive - t_kill
+
+
+def stalls(driving: list[float], t_start: float, t_end: float,
+           faults: list[tuple[float, float]], gap_s: float = STALL_GAP_S
+           ) -> list[tuple[float, float]]:
+    """Intervals of more than ``gap_s`` in [t_start, t_end] without a nonzero cmd_vel
+    (``driving``: send times) that no fault explains: ``faults`` are (fault time, recovered
+    time) windows during which not driving is expected; a gap counts only for the part of
+    it outside every fault window."""
+    pts = sorted(t for t in driving if t_start <= t <= t_end)
+    edges = [t_start, *pts, t_end]
+    out = []
+    for a, b in zip(edges, edges[1:]):
+        if b - a <= gap_s:
+            continue
+        # the gap less the fault windows inside it
+        free, cursor = 0.0, a
+        for fa, fb in sorted(faults):
+            if fb <= cursor or fa >= b:
+                continue
+            free += max(0.0, fa - cursor)
+            cursor = max(cursor, min(b, fb))
+        free += max(0.0, b - cursor)
+        if free > gap_s:
+            out.append((round(a, 3), round(b, 3)))
+    return out
+
+
+def rss_growth(samples: dict[str, list[tuple[float, float]]], window_s: float = 300.0,
+               warmup_s: float = 60.0) -> dict[str, float]:
+    """Per process: median RSS (MB) of its last ``window_s`` minus that of its first
+    ``window_s`` after ``warmup_s`` (restarted processes included: a leak in the survivors
+    or in every incarnation shows; a run shorter than two windows uses its halves)."""
+    out = {}
+    for name, pts in samples.items():
+        pts = sorted(pts)
+        if len(pts) < 4:
+            continue
+        t0, t1 = pts[0][0] + min(warmup_s, (pts[-1][0] - pts[0][0]) / 4), pts[-1][0]
+        w = min(window_s, (t1 - t0) / 2)
+        first = [v for t, v in pts if t0 <= t <= t0 + w]
+        last = [v for t, v in pts if t1 - w <= t <= t1]
+        if first and last:
+            out[name] = round(statistics.median(last) - statistics.median(first), 1)
+    return out
+
+
+# ------------------------------------------------------------------ schedules
+
+@dataclass
+class Fault:
+    """One scheduled fault: ``kind`` 'kill' (SIGKILL, restart after ``hold_s``) or
+    'dropout' (SIGSTOP for ``hold_s``, then SIGCONT), ``at_s`` from the start."""
+
+    at_s: float
+    kind: str
+    process: str
+    hold_s: float
+
+
+def soak_schedule(minutes: float, seed: int = 0, every_s: tuple[float, float] = (20.0, 35.0),
+                  dropout_share: float = 0.25, start_s: float = 20.0) -> list[Fault]:
+    """The soak's faults: one every ``every_s`` (uniform), a quarter of them camera dropouts
+    (0.5-3 s), the rest kills of a random robot-graph process restarted after 0-2 s."""
+    rng = random.Random(seed)
+    out, t, end = [], start_s, minutes * 60.0
+    while t < end - every_s[0]:
+        if rng.random() < dropout_share:
+            out.append(Fault(round(t, 2), 'dropout', rng.choice(SOAK_DROPOUTS),
+                             round(rng.uniform(0.5, 3.0), 2)))
+        else:
+            out.append(Fault(round(t, 2), 'kill', rng.choice(SOAK_KILLS),
+                             round(rng.uniform(0.0, 2.0), 2)))
+        t += rng.uniform(*every_s)
+    return out
+
+
+# ------------------------------------------------------------------ reports
+
+@dataclass
+class Outcome:
+    """What one fault did: recovery (s from the fault, None = never), the restarted node's
+    delivered rate (after / before; None for a dropout or when not measurable)."""
+
+    kind: str
+    process: str
+    at_s: float
+    hold_s: float = 0.0
+    recovery_s: float | None = None
+    from_restart_s: float | None = None
+    rate_before: float | None = None
+    rate_after: float | None = None
+    rate_sent: float | None = None
+
+    enables_sent: int = 0
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def delivered(self) -> float | None:
+        """The restarted node's input rate over what its old senders sent meanwhile
+        (``rate_sent``; without it, over its own rate before the kill)."""
+        ref = self.rate_sent or self.rate_before
+        if not ref or self.rate_after is None:
+            return None
+        return round(self.rate_after / ref, 3)
+
+    def ok(self, limit_s: float = RECOVERY_LIMIT_S, min_delivered: float = MIN_DELIVERED
+           ) -> bool:
+        if self.recovery_s is None or self.recovery_s > limit_s:
+            return False
+        return self.kind != 'kill' or (self.delivered is not None
+                                        and self.delivered >= min_delivered)
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d['delivered'] = self.delivered
+        d['ok'] = self.ok()
+        return d
+
+
+def trials_report(node: str, outcomes: list[Outcome], transport: str) -> dict:
+    """The per-node table row: trials ok, recovery median / max, delivered rate."""
+    rec = [o.recovery_s for o in outcomes if o.recovery_s is not None]
+    fr = [o.from_restart_s for o in outcomes if o.from_restart_s is not None]
+    dl = [o.delivered for o in outcomes if o.delivered is not None]
+    med, mx = median_max(rec)
+    return {'node': node, 'process': TARGETS[node][1], 'transport': transport,
+            'trials': len(outcomes), 'ok': sum(o.ok() for o in outcomes),
+            'recovery_s_median': med, 'recovery_s_max': mx,
+            'from_restart_s_median': median_max(fr)[0],
+            'delivered_median': median_max(dl)[0],
+            'delivered_min': round(min(dl), 3) if dl else None,
+            'trials_detail': [o.as_dict() for o in outcomes]}
+
+
+def soak_report(minutes: float, outcomes: list[Outcome], stall_list: list, interventions: int,
+                rss: dict[str, float], rss_samples: dict, transport: str, extra: dict) -> dict:
+    kills = [o for o in outcomes if o.kind == 'kill']
+    rec = [o.recovery_s for o in outcomes if o.recovery_s is not None]
+    med, mx = median_max(rec)
+    dl = [o.delivered for o in kills if o.delivered is not None]
+    return {'minutes': minutes, 'transport': transport, 'kills': len(kills),
+            'dropouts': sum(o.kind == 'dropout' for o in outcomes),
+            'recovered': sum(o.recovery_s is not None for o in outcomes),
+            'faults_ok': sum(o.ok() for o in outcomes),
+            'stalls': len(stall_list), 'stall_intervals': stall_list,
+            'interventions': interventions,
+            'recovery_s_median': med, 'recovery_s_max': mx,
+            'recovery_s_all': [o.recovery_s for o in outcomes],
+            'delivered_min': round(min(dl), 3) if dl else None,
+            'delivered_median': median_max(dl)[0],
+            'rss_growth_mb': rss, 'rss_last_mb': {n: pts[-1][1] for n, pts in
+                                                  rss_samples.items() if pts},
+            **extra, 'faults': [o.as_dict() for o in outcomes]}
+
+
+def format_trials(r: dict) -> str:
+    return (f"{r['node']}: {r['ok']} of {r['trials']} ok, recovery median "
+            f"{r['recovery_s_median']} s, max {r['recovery_s_max']} s (from the restart "
+            f"{r['from_restart_s_median']} s), delivered median {r['delivered_median']}, "
+            f"min {r['delivered_min']} ({r['transport']})")
+
+
+def format_soak(r: dict) -> str:
+    growth = ', '.join(f'{k} {v:+.1f}' for k, v in r['rss_growth_mb'].items())
+    return (f"soak {r['minutes']} min ({r['transport']}): {r['kills']} kills, "
+            f"{r['dropouts']} dropouts, {r['recovered']} recovered, {r['stalls']} stalls, "
+            f"{r['interventions']} interventions; recovery median {r['recovery_s_median']} s, "
+            f"max {r['recovery_s_max']} s; delivered min {r['delivered_min']}; RSS growth MB: "
+            f'{growth}')
