@@ -52,12 +52,13 @@ def test_an_expert_drive_recorded_and_labelled_from_the_bag(tmp_path, capsys):
     info = {t.name: t.count for t in bag_info(bag).topics}
     # what a robot has plus the label topics, nothing else; the lock-stepped drive's 300
     # steps, none lost between the simulator and the recorder
-    assert set(info) == ROBOT_TOPICS | LABEL_TOPICS
+    assert set(info) == ROBOT_TOPICS | LABEL_TOPICS, info
     steps = info['/center/image_raw']
-    assert 295 <= steps <= 301
-    assert all(info[t] == steps for t in ROBOT_TOPICS | LABEL_TOPICS if t != '/plan')
+    assert 295 <= steps <= 301, info
+    assert all(info[t] == steps for t in ROBOT_TOPICS | LABEL_TOPICS if t != '/plan'), info
 
     q = _from_bag(capsys, bag, tmp_path / 'ds')
+    print(json.dumps({k: v for k, v in q.items() if k != 'drives'}))   # shown on a failure
     assert q['frames'] >= steps // 4 - 1
     assert q['drives'][0]['frames_without_cmd_vel'] == 0
     assert [t['command'] for t in q['drives'][0]['turns']] == ['turn_right']

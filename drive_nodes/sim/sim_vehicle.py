@@ -30,7 +30,9 @@ Parameters (multicam_drive.drive_nodes.params.SIM_VEHICLE): seed, scenario
 expert_drive:=true: after each observation the privileged expert (multicam_drive.sim.expert)
 publishes its command on cmd_vel, where a person's joystick would, and the simulator steps on
 it like on any other command: a recorded drive then holds a driver's cmd_vel on the wire
-(multicam-drive demo --driver expert --record DIR).
+(multicam-drive demo --driver expert --record DIR). The command goes out with a queue of 10,
+not the controller's 1: a lock-stepped drive can outpace a bag recorder on a loaded machine,
+and a reader one command behind would lose it from a queue of one.
 
 rig_file (docs/rig.md): the three cameras are the rig file's (FOV, yaw, pitch, position,
 mount height; ideal pinholes only, as MuJoCo renders them), so a shifted rig can be simulated;
@@ -188,7 +190,7 @@ class SimVehicle(Node):
 
             self.expert = Expert()
             self.pub_expert = self.create_publisher(TwistStamped if p.stamped else Twist,
-                                                    'cmd_vel', COMMAND_QOS)
+                                                    'cmd_vel', QUEUED_QOS)
         self.held = self.env.reset(0)     # the first observation, until subscribers match
         self.trajectory = {k: [] for k in ('t', 'x', 'y', 'yaw')}
         self.record(self.held)
