@@ -86,6 +86,15 @@ def test_outcome_passes_on_recovery_and_delivered_rate():
     assert not soak.Outcome('kill', 'perception', 0.0, recovery_s=40.0, rate_after=60.0,
                             rate_sent=60.0).ok()
     assert soak.Outcome('dropout', 'left/camera_ingest', 0.0, recovery_s=1.0).ok()
+    # a busy node that processed 80 % of the maps before the kill and 78 % after it: the
+    # restart cost it nothing
+    busy = soak.Outcome('kill', 'route_command', 0.0, recovery_s=3.0, rate_before=16.0,
+                        sent_before=20.0, rate_after=15.6, rate_sent=20.0)
+    assert busy.delivered_raw == pytest.approx(0.78) and busy.delivered == pytest.approx(0.975)
+    assert busy.ok()
+    # ... and one that gets half of what the killed one got fails
+    assert not soak.Outcome('kill', 'route_command', 0.0, recovery_s=3.0, rate_before=16.0,
+                            sent_before=20.0, rate_after=8.0, rate_sent=20.0).ok()
     row = soak.trials_report('perception', [ok, starved], 'shipped')
     assert (row['trials'], row['ok'], row['recovery_s_median']) == (2, 1, 4.0)
     assert row['delivered_min'] == pytest.approx(0.333)

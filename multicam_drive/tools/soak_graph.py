@@ -273,8 +273,16 @@ class Harness:
         since = self.started_at[name]
         t_fault = time.time()
         if f.kind == 'kill':
-            out.rate_before = _round(soak.counter_rate(self.counter(name, since),
-                                                       t_fault - SETTLE_S - 0.5, t_fault))
+            mine = [(t, v) for t, v in self.counter(name, since)
+                    if t >= t_fault - SETTLE_S - 0.5]
+            out.rate_before = _round(soak.counter_rate(mine, t_fault - SETTLE_S - 0.5,
+                                                       t_fault))
+            if len(mine) >= 2:
+                sent = [soak.rate_between(self.counter(p, mine[0][0] - 2.0, key),
+                                          mine[0][0], mine[-1][0])
+                        for p, key in soak.REFERENCES[name]]
+                if sent and None not in sent:
+                    out.sent_before = _round(sum(sent))
             t_fault = self.kill(name)
             self.spin(f.hold_s)
             t_restart = self.restart(name)

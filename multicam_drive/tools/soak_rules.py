@@ -216,18 +216,32 @@ class Outcome:
     rate_before: float | None = None
     rate_after: float | None = None
     rate_sent: float | None = None
+    sent_before: float | None = None
 
     enables_sent: int = 0
     notes: list[str] = field(default_factory=list)
 
     @property
-    def delivered(self) -> float | None:
+    def delivered_raw(self) -> float | None:
         """The restarted node's input rate over what its old senders sent meanwhile
         (``rate_sent``; without it, over its own rate before the kill)."""
         ref = self.rate_sent or self.rate_before
         if not ref or self.rate_after is None:
             return None
         return round(self.rate_after / ref, 3)
+
+    @property
+    def delivered(self) -> float | None:
+        """What the restarted node got of what its senders sent, relative to the share the
+        killed one got before the kill (``rate_before / sent_before``): a node whose counter
+        counts only what it processed (route_command, fusion, the controller: a depth-1 or
+        busy reader drops the rest by design) is judged against itself on the same loaded
+        machine, not against a rate it never had. :attr:`delivered_raw` without it."""
+        raw = self.delivered_raw
+        if raw is None or not self.rate_sent or not self.sent_before or not self.rate_before:
+            return raw
+        before = self.rate_before / self.sent_before
+        return round(raw / min(1.0, before), 3) if before > 0 else raw
 
     def ok(self, limit_s: float = RECOVERY_LIMIT_S, min_delivered: float = MIN_DELIVERED
            ) -> bool:
@@ -239,6 +253,7 @@ class Outcome:
     def as_dict(self) -> dict:
         d = asdict(self)
         d['delivered'] = self.delivered
+        d['delivered_raw'] = self.delivered_raw
         d['ok'] = self.ok()
         return d
 
