@@ -38,7 +38,8 @@ COUNTERS: dict[str, tuple[str, ...]] = {
     'indicator_fusion': ('frames_fused',), 'drive_controller': ('commands_sent',)}
 #: what each process's counter is compared with over the same seconds: the old processes
 #: that send it its input, counted on their side (the simulator's cameras by another
-#: camera_ingest, which reads the same writer; its route map comes with every step)
+#: camera_ingest, which reads the same writer; its route map comes with every step;
+#: perception's inferences, each of which publishes a center result that fusion fuses)
 INGEST = {c: f'{c}/camera_ingest' for c in ('left', 'center', 'right')}
 REFERENCES: dict[str, list[tuple[str, tuple[str, ...]]]] = {
     'left/camera_ingest': [(INGEST['center'], CAMERA_IN)],
@@ -47,7 +48,7 @@ REFERENCES: dict[str, list[tuple[str, tuple[str, ...]]]] = {
     'perception': [(p, ('frames_out',)) for p in INGEST.values()],
     'center/perception': [(INGEST['center'], ('frames_out',))],
     'route_command': [(INGEST['left'], CAMERA_IN)],
-    'indicator_fusion': [(INGEST['center'], ('frames_out',))],
+    'indicator_fusion': [('perception', ('frames',))],
     'drive_controller': [('indicator_fusion', ('frames_fused',))],
 }
 #: a trial passes when the graph drives again within this long after the kill ...
