@@ -30,6 +30,7 @@ from helpers.models_fixture import onnx_models  # noqa: F401  (pytest fixture)
 from multicam_drive.drive_nodes.qos import CAMERA_PUB_QOS, COMMAND_QOS, DIAGNOSTICS_QOS
 from multicam_drive.msg_bridges.image import numpy_to_image
 from multicam_drive.msg_bridges.results import make_header
+from multicam_drive.tools.soak_rules import rate_between
 
 pytestmark = pytest.mark.timeout(180)
 NS = 1_000_000_000
@@ -37,6 +38,7 @@ RC = '/rc'
 RESTARTS = 2
 DRIVE_AGAIN_S = 20.0      # a restart on a loaded 2-core machine: model load, discovery
 WINDOW_S = 2.5            # delivered frames are compared over at least this long
+ON_TIME_S = 1.25          # a status this soon after the one before was sent on time
 CAMS = ('left', 'center', 'right')
 
 
@@ -89,17 +91,25 @@ class Driver:
                 if n == name and t0 <= t <= t1 and all(k in v for k in keys)]
 
 
-NAMES = (f'{RC}/perception', *(f'{RC}/{c}/camera_ingest' for c in CAMS))
+def _window(driver: Driver, since: float) -> tuple | None:
+    """The first and last of the restarted perception's statuses since ``since`` that were
+    sent on time (within ON_TIME_S of the one before), at least WINDOW_S apart and inside
+    every camera_ingest's statuses (read at those times); None until there are such.
 
-
-def _spans(pts: list[tuple[float, int]]) -> bool:
-    return len(pts) >= 2 and pts[-1][0] - pts[0][0] >= WINDOW_S
-
-
-def _rate(pts: list[tuple[float, int]]) -> float:
-    """Per second, between the first and last (time, count) sample."""
-    assert len(pts) >= 2 and pts[-1][0] - pts[0][0] >= 1.5, pts
-    return (pts[-1][1] - pts[0][1]) / (pts[-1][0] - pts[0][0])
+    The 1 Hz status timer and the camera callbacks share the node's executor: a status sent
+    after the process was starved of CPU for longer than that counts only the frames taken
+    before it (the frames overwritten meanwhile count at the next take), so it would read
+    as frames not delivered."""
+    now = time.monotonic()
+    pts = driver.counter(f'{RC}/perception', ('frames_arrived', 'frames_skipped'), since, now)
+    on_time = [b for a, b in zip(pts, pts[1:]) if b[0] - a[0] <= ON_TIME_S]
+    if len(on_time) < 2 or on_time[-1][0] - on_time[0][0] < WINDOW_S:
+        return None
+    for c in CAMS:
+        ingest = driver.counter(f'{RC}/{c}/camera_ingest', ('frames_out',), since, now)
+        if not ingest or ingest[0][0] > on_time[0][0] or ingest[-1][0] < on_time[-1][0]:
+            return None
+    return on_time[0], on_time[-1]
 
 
 @pytest.fixture
@@ -152,18 +162,18 @@ def test_restarted_perception_drives_again_and_gets_every_frame(graph):
         # polled with a deadline: the new process's /diagnostics can reach the probe later
         # than its results reach fusion
         end = time.monotonic() + DRIVE_AGAIN_S
-        while time.monotonic() < end and not all(
-                _spans(driver.counter(n, ('frames_arrived',), t_back, time.monotonic()))
-                for n in NAMES):
+        while time.monotonic() < end and _window(driver, t_back) is None:
             driver.feed(0.5)
-        got = driver.counter(f'{RC}/perception', ('frames_arrived', 'frames_skipped'),
-                             t_back, time.monotonic())
-        assert _spans(got), (restart, got)
-        t0, t1 = got[0][0], got[-1][0]
-        sent = sum(_rate(driver.counter(f'{RC}/{c}/camera_ingest', ('frames_out',),
-                                        t0 - 0.5, t1 + 0.5)) for c in CAMS)
+        window = _window(driver, t_back)
+        assert window is not None, (restart, driver.counter(
+            f'{RC}/perception', ('frames_arrived',), t_back, time.monotonic()))
+        (t0, got0), (t1, got1) = window
+        got = (got1 - got0) / (t1 - t0)
+        sent = sum(rate_between(driver.counter(f'{RC}/{c}/camera_ingest', ('frames_out',),
+                                               t_back, time.monotonic()), t0, t1)
+                   for c in CAMS)
         assert sent >= 30.0, sent           # the old camera_ingest processes kept publishing
-        assert _rate(got) >= 0.9 * sent, (restart, _rate(got), sent)
+        assert got >= 0.9 * sent, (restart, got, sent, window)
         # none lost on the way once it runs (a reader that joins mid-stream may count the
         # samples before it as lost at the start)
         lost = driver.counter(f'{RC}/perception', ('lost_in_transport',), t0, t1)
