@@ -21,7 +21,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'sim': ('tools.sim_tools', 'simulator tools: snapshot | bench | expert-check'),
     'train': ('models.train', 'train the perception networks and MapNet (three stages)'),
     'train-e2e': ('models.train_e2e', 'train an end-to-end baseline policy (pilotnet, dronet, '
-                  'mve2e, dave, five_action)'),
+                  'mve2e, dave, five_action, alvinn, alvinn_attention)'),
     'export': ('models.export', 'export trained checkpoints to ONNX'),
     'evaluate-offline': ('models.evaluate_offline', 'Table I metrics on held-out data'),
     'evaluate': ('tools.evaluate', 'closed-loop benchmark: Table II, avoidance rate'),
