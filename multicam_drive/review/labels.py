@@ -112,32 +112,29 @@ def load_npz(path: Path, keys: tuple[str, ...] | None = None) -> dict[str, np.nd
         raise ReviewError('bad_shard', f'{path}: not a readable shard ({exc})') from None
 
 
-def save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    """Write ``arrays`` to ``path`` so a reader (or a crash) sees the old shard or the new one,
-    never half of one: a temporary file in the same folder, flushed, then renamed over it."""
+def _write_atomic(path: Path, mode: str, write) -> None:
+    """Call ``write(file)`` so a reader (or a crash) sees the old file or the new one, never
+    half of one: a temporary file in the same folder, flushed, then renamed over it."""
     fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=path.parent)
     try:
-        with os.fdopen(fd, 'wb') as f:
-            np.savez(f, **arrays)
+        with os.fdopen(fd, mode) as f:
+            write(f)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """A shard, written atomically (:func:`_write_atomic`)."""
+    _write_atomic(path, 'wb', lambda f: np.savez(f, **arrays))
 
 
 def write_json_atomic(path: Path, obj: dict) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f'.{path.name}.', suffix='.tmp', dir=path.parent)
-    try:
-        with os.fdopen(fd, 'w') as f:
-            f.write(json.dumps(obj, indent=1))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """meta.json, written atomically (:func:`_write_atomic`)."""
+    _write_atomic(path, 'w', lambda f: f.write(json.dumps(obj, indent=1)))
 
 
 def default_labels(arrays: dict[str, np.ndarray], code: int) -> dict[str, np.ndarray]:
