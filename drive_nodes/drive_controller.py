@@ -38,7 +38,7 @@ from std_msgs.msg import Bool
 from multicam_drive.core.controller import STOPPING_LOG, DriveSupervisor, ShaperParams
 from multicam_drive.core.diagnostics import ERROR, OK, WARN, Status
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
-from multicam_drive.drive_nodes.diagnostics import Updater
+from multicam_drive.drive_nodes.diagnostics import ReceiveCount, Updater
 from multicam_drive.drive_nodes.params import DRIVE_CONTROLLER, Table, help_text
 from multicam_drive.drive_nodes.qos import COMMAND_QOS, RESULT_QOS
 from multicam_drive.msg_bridges.control import velocity_to_msg
@@ -137,7 +137,8 @@ class SupervisedDriver(Node):
 class DriveController(SupervisedDriver):
     def __init__(self):
         super().__init__('drive_controller', DRIVE_CONTROLLER, DriveSupervisor)
-        self.create_subscription(JointState, 'indicators', self.on_indicators, RESULT_QOS)
+        self.indicators_in = ReceiveCount(self, JointState, 'indicators', self.on_indicators,
+                                          RESULT_QOS)
 
     def on_indicators(self, msg: JointState) -> None:
         got = self.faults.guard(msg_to_indicators, msg)
@@ -150,7 +151,8 @@ class DriveController(SupervisedDriver):
 
     def diagnostic_values(self) -> dict:
         d = self.sup.decision
-        return {'branch': d.branch if d and self.sup.state == 'driving' else '-'}
+        return {'branch': d.branch if d and self.sup.state == 'driving' else '-',
+                **self.indicators_in.values('indicators')}
 
 
 def _final_zero(node: SupervisedDriver) -> None:

@@ -44,7 +44,7 @@ from multicam_drive.core.diagnostics import ERROR, OK, WARN, Status, age_text
 from multicam_drive.core.fusion import NS, SIDES, FrameRejected, FusionConfig, FusionPipeline
 from multicam_drive.core.indicators import IndicatorParams
 from multicam_drive.drive_nodes.common import FaultLog, Params, declare_params, run_node
-from multicam_drive.drive_nodes.diagnostics import Updater
+from multicam_drive.drive_nodes.diagnostics import ReceiveCount, Updater
 from multicam_drive.drive_nodes.params import INDICATOR_FUSION, by_name, help_text
 from multicam_drive.drive_nodes.qos import COMMAND_QOS, QUEUED_QOS, RESULT_QOS, SENSOR_QOS
 from multicam_drive.drive_nodes.rig_source import RigSource
@@ -87,7 +87,9 @@ class IndicatorFusion(Node):
         for cam in CAMERA_NAMES:
             self.create_subscription(CameraInfo, f'{cam}/camera_info',
                                      partial(self.rig.on_camera_info, cam), SENSOR_QOS)
-        self.create_subscription(Image, 'center/bottom_pixels', self.on_center_rows, RESULT_QOS)
+        # the center results drive the frame rate: what reaches this reader is counted
+        self.center_in = ReceiveCount(self, Image, 'center/bottom_pixels', self.on_center_rows,
+                                      RESULT_QOS)
         self.create_subscription(JointState, 'center/steering', self.on_steering, RESULT_QOS)
         for side in SIDES:
             self.create_subscription(Image, f'{side}/bottom_pixels',
@@ -177,7 +179,8 @@ class IndicatorFusion(Node):
         else:
             level, text = OK, 'fusing three cameras'
         return Status(level, text, {
-            'frames_fused': p.fused, 'center_only': int(p.center_only),
+            'frames_fused': p.fused, **self.center_in.values('center_rows'),
+            'center_only': int(p.center_only),
             'last_fused_age_s': age_text(age), 'approximate_matches': p.matcher.approximate_count,
             'stamp_jumps': p.stamp_jumps})
 

@@ -24,7 +24,7 @@ from sensor_msgs.msg import Image, JointState
 
 from multicam_drive.core.diagnostics import ERROR, OK, Status, age_text, timing_values
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
-from multicam_drive.drive_nodes.diagnostics import Updater
+from multicam_drive.drive_nodes.diagnostics import ReceiveCount, Updater
 from multicam_drive.drive_nodes.params import ROUTE_COMMAND, help_text
 from multicam_drive.drive_nodes.qos import COMMAND_QOS
 from multicam_drive.models.errors import ModelFileError
@@ -47,7 +47,7 @@ class RouteCommand(Node):
         self.last_rx: int | None = None
         self.infer_ms: deque[float] = deque(maxlen=200)
         self.pub = self.create_publisher(JointState, 'command', COMMAND_QOS)
-        self.create_subscription(Image, 'route_map', self.on_map, COMMAND_QOS)
+        self.maps_in = ReceiveCount(self, Image, 'route_map', self.on_map, COMMAND_QOS)
         self.diagnostics = Updater(self, self.health, faults=self.faults)
 
     def on_map(self, msg: Image) -> None:
@@ -69,7 +69,7 @@ class RouteCommand(Node):
                        else (OK, 'publishing route commands'))
         return Status(level, text, {
             'model': str(self.runtime.path), 'runtime': self.runtime.runtime,
-            'commands_sent': self.sent,
+            'commands_sent': self.sent, **self.maps_in.values('maps'),
             **timing_values(self.infer_ms, stats=('mean',)), 'last_map_age_s': age_text(age)})
 
 

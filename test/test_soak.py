@@ -86,18 +86,57 @@ def test_outcome_passes_on_recovery_and_delivered_rate():
     assert not soak.Outcome('kill', 'perception', 0.0, recovery_s=40.0, rate_after=60.0,
                             rate_sent=60.0).ok()
     assert soak.Outcome('dropout', 'left/camera_ingest', 0.0, recovery_s=1.0).ok()
-    # a busy node that processed 80 % of the maps before the kill and 78 % after it: the
-    # restart cost it nothing
-    busy = soak.Outcome('kill', 'route_command', 0.0, recovery_s=3.0, rate_before=16.0,
-                        sent_before=20.0, rate_after=15.6, rate_sent=20.0)
-    assert busy.delivered_raw == pytest.approx(0.78) and busy.delivered == pytest.approx(0.975)
-    assert busy.ok()
-    # ... and one that gets half of what the killed one got fails
-    assert not soak.Outcome('kill', 'route_command', 0.0, recovery_s=3.0, rate_before=16.0,
-                            sent_before=20.0, rate_after=8.0, rate_sent=20.0).ok()
     row = soak.trials_report('perception', [ok, starved], 'shipped')
     assert (row['trials'], row['ok'], row['recovery_s_median']) == (2, 1, 4.0)
     assert row['delivered_min'] == pytest.approx(0.333)
+    assert row['delivered_measure'] == 'frames_arrived+frames_skipped'
+
+
+def test_delivered_is_what_reached_the_reader_and_processing_lag_is_apart():
+    # a restarted route_command that falls behind under load: 19.6 of the 20 maps a second
+    # reach its reader, it processes 15.6 of them (the rest overwritten while busy)
+    busy = soak.Outcome('kill', 'route_command', 0.0, recovery_s=3.0, rate_before=19.8,
+                        sent_before=20.0, rate_after=19.6, rate_sent=20.0,
+                        processed_after=15.6)
+    assert busy.delivered == pytest.approx(0.98) and busy.processed == pytest.approx(0.78)
+    assert busy.delivered_before == pytest.approx(0.99) and busy.ok()
+    d = busy.as_dict()
+    assert (d['delivered'], d['processed'], d['ok']) == (0.98, 0.78, True)
+    # ... and one whose old senders reach it with only 8 of 20 a second fails, however
+    # fast it processes them
+    assert not soak.Outcome('kill', 'route_command', 0.0, recovery_s=3.0, rate_after=8.0,
+                            rate_sent=20.0, processed_after=8.0).ok()
+    row = soak.trials_report('route_command', [busy], 'shipped')
+    assert row['processed_median'] == pytest.approx(0.78)
+    assert row['delivered_measure'] == 'maps_arrived+maps_skipped'
+    # every node's delivered counter is the same kind: <input>_arrived + <input>_skipped
+    assert all(len(k) == 2 and k[0].endswith('_arrived') and k[1].endswith('_skipped')
+               and k[0][:-8] == k[1][:-8] for k in soak.COUNTERS.values())
+    assert set(soak.PROCESSED) == set(soak.COUNTERS)
+
+
+def test_receive_count_counts_samples_overwritten_while_busy(ros_node):
+    """A depth-1 reader not spun while 10 maps are published takes the last one: 2 arrived
+    (the first and the last), 9 skipped, nothing lost; arrived + skipped = all 11 sent."""
+    from conftest import spin_until
+    from sensor_msgs.msg import Image
+
+    from multicam_drive.drive_nodes.diagnostics import ReceiveCount
+    from multicam_drive.drive_nodes.qos import COMMAND_QOS
+
+    seen = []
+    rc = ReceiveCount(ros_node, Image, '/soak_receive_count', lambda m: seen.append(m.height),
+                      COMMAND_QOS)
+    pub = ros_node.create_publisher(Image, '/soak_receive_count', COMMAND_QOS)
+    assert spin_until(ros_node, lambda: pub.get_subscription_count() == 1, 10.0)
+    pub.publish(Image(height=1))
+    assert spin_until(ros_node, lambda: rc.arrived == 1, 10.0)
+    for i in range(2, 12):
+        pub.publish(Image(height=i))
+        assert pub.wait_for_all_acked(__import__('rclpy').duration.Duration(seconds=5.0))
+    assert spin_until(ros_node, lambda: seen[-1] == 11, 10.0), seen
+    assert (rc.arrived, rc.skipped, rc.lost) == (2, 9, 0), seen
+    assert rc.values('maps') == {'maps_arrived': 2, 'maps_skipped': 9, 'maps_lost': 0}
 
 
 def test_every_target_and_soak_process_has_a_counter_and_senders():

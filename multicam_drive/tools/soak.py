@@ -7,9 +7,11 @@ in real time (``sim_vehicle mode:=realtime``, 20 Hz cameras, the shipped weights
 
 * ``--trials N --node NAME``: N kill-and-restart trials of one node (:data:`TARGETS`); per
   trial the recovery time (SIGKILL -> the restarted node's first output seen by the graph
-  *and* a nonzero ``cmd_vel`` after it) and the delivered rate: the restarted node's own input
-  counter in /diagnostics after the restart, over the same counter of the killed one before
-  the kill (1.0 = it receives from the old processes what the killed one did);
+  *and* a nonzero ``cmd_vel`` after it) and the delivered rate: what reached the restarted
+  node's input reader after the restart (its /diagnostics ``<input>_arrived`` +
+  ``<input>_skipped``, :func:`~multicam_drive.tools.soak_rules.received`), over what its old
+  senders sent over the same seconds (1.0 = the old processes deliver it all they send);
+  what it processed is reported beside it (``processed``);
 * ``--minutes M``: the closed loop for M minutes with random kills (every node but the
   simulator), restarts after a random delay and camera dropouts (a camera_ingest stopped
   with SIGSTOP for a while, then SIGCONT), reporting kills, recoveries, stalls,

@@ -316,6 +316,9 @@ class Harness:
             hi = min([t1, *(r[-1][0] for r in refs if r)])
             mine = [(t, v) for t, v in self.counter(name, t_restart) if lo <= t <= hi]
             out.rate_after = _round(soak.counter_rate(mine, lo, hi))
+            done = [(t, v) for t, v in self.counter(name, t_restart, soak.PROCESSED[name])
+                    if lo <= t <= hi]
+            out.processed_after = _round(soak.counter_rate(done, lo, hi))
             sent = [soak.rate_between(r, mine[0][0], mine[-1][0]) if len(mine) >= 2
                     else None for r in refs]
             if sent and None not in sent:
@@ -344,7 +347,7 @@ def run_trials(node: str, trials: int, seed: int, transport: str,
             o = h.fault(soak.Fault(0.0, 'kill', process, 0.0))
             _progress(f'{node} trial {i + 1}/{trials}: recovery {o.recovery_s} s, delivered '
                       f'{o.delivered} ({o.rate_after} per s of {o.rate_sent} sent; '
-                      f'{o.rate_before} before the kill)')
+                      f'{o.rate_before} before the kill), processed {o.processed}')
             outcomes.append(o)
             if dead := [n for n in h.dead() if n != process]:
                 o.notes.append(f'exited: {dead}')

@@ -27,19 +27,38 @@ SOAK_KILLS = ('left/camera_ingest', 'center/camera_ingest', 'right/camera_ingest
               'perception', 'route_command', 'indicator_fusion', 'drive_controller')
 #: camera dropouts: a camera_ingest stopped (SIGSTOP) for a while
 SOAK_DROPOUTS = ('left/camera_ingest', 'center/camera_ingest', 'right/camera_ingest')
-#: the counter of each soak process (its /diagnostics input count, summed over the keys) for
-#: the delivered rate: what reached the node's readers. A camera reader holds one frame, so
-#: a busy node overwrites some (frames_skipped, by design): those were delivered too
-CAMERA_IN = ('frames_arrived', 'frames_skipped')
+def received(name: str) -> tuple[str, str]:
+    """The delivered measure, one definition for every node: what reached the node's input
+    reader, ``<name>_arrived`` + ``<name>_skipped`` of its /diagnostics (counted before the
+    node does anything with a sample: drive_nodes.transport.CameraSubscription for the
+    camera readers, drive_nodes.diagnostics.ReceiveCount for the others). A depth-1 or busy
+    reader overwrites some samples by design (skipped): the transport delivered those
+    too, so a restarted node that falls behind for a while under CPU load is not counted
+    as starved; what it processed is a separate figure (:data:`PROCESSED`)."""
+    return f'{name}_arrived', f'{name}_skipped'
+
+
+CAMERA_IN = received('frames')
+#: the delivered counter of each soak process (:func:`received`): the camera frames of
+#: camera_ingest and perception, route_command's route maps, fusion's center-camera
+#: results, the controller's indicators
 COUNTERS: dict[str, tuple[str, ...]] = {
     'left/camera_ingest': CAMERA_IN, 'center/camera_ingest': CAMERA_IN,
     'right/camera_ingest': CAMERA_IN, 'perception': CAMERA_IN,
-    'center/perception': CAMERA_IN, 'route_command': ('commands_sent',),
+    'center/perception': CAMERA_IN, 'route_command': received('maps'),
+    'indicator_fusion': received('center_rows'), 'drive_controller': received('indicators')}
+#: what each process did with its input (the processing figure, reported beside the
+#: delivered one: a node that lags under load processes less than it receives)
+PROCESSED: dict[str, tuple[str, ...]] = {
+    'left/camera_ingest': ('frames_out',), 'center/camera_ingest': ('frames_out',),
+    'right/camera_ingest': ('frames_out',), 'perception': ('frames',),
+    'center/perception': ('frames',), 'route_command': ('commands_sent',),
     'indicator_fusion': ('frames_fused',), 'drive_controller': ('commands_sent',)}
 #: what each process's counter is compared with over the same seconds: the old processes
 #: that send it its input, counted on their side (the simulator's cameras by another
 #: camera_ingest, which reads the same writer; its route map comes with every step;
-#: perception's inferences, each of which publishes a center result that fusion fuses)
+#: perception's inferences, each of which publishes one center result; fusion's fused
+#: frames, each published as one indicators message)
 INGEST = {c: f'{c}/camera_ingest' for c in ('left', 'center', 'right')}
 REFERENCES: dict[str, list[tuple[str, tuple[str, ...]]]] = {
     'left/camera_ingest': [(INGEST['center'], CAMERA_IN)],
@@ -218,31 +237,36 @@ class Outcome:
     rate_after: float | None = None
     rate_sent: float | None = None
     sent_before: float | None = None
+    processed_after: float | None = None
 
     enables_sent: int = 0
     notes: list[str] = field(default_factory=list)
 
     @property
-    def delivered_raw(self) -> float | None:
-        """The restarted node's input rate over what its old senders sent meanwhile
-        (``rate_sent``; without it, over its own rate before the kill)."""
+    def delivered(self) -> float | None:
+        """What reached the restarted node (:func:`received`, per s) over what its old
+        senders sent over the same seconds (``rate_sent``; without it, over the killed
+        node's own rate before the kill): 1.0 = the old processes deliver to the new one
+        all they send."""
         ref = self.rate_sent or self.rate_before
         if not ref or self.rate_after is None:
             return None
         return round(self.rate_after / ref, 3)
 
     @property
-    def delivered(self) -> float | None:
-        """What the restarted node got of what its senders sent, relative to the share the
-        killed one got before the kill (``rate_before / sent_before``): a node whose counter
-        counts only what it processed (route_command, fusion, the controller: a depth-1 or
-        busy reader drops the rest by design) is judged against itself on the same loaded
-        machine, not against a rate it never had. :attr:`delivered_raw` without it."""
-        raw = self.delivered_raw
-        if raw is None or not self.rate_sent or not self.sent_before or not self.rate_before:
-            return raw
-        before = self.rate_before / self.sent_before
-        return round(raw / min(1.0, before), 3) if before > 0 else raw
+    def delivered_before(self) -> float | None:
+        """The same ratio for the killed node before the kill (the baseline)."""
+        if not self.sent_before or self.rate_before is None:
+            return None
+        return round(self.rate_before / self.sent_before, 3)
+
+    @property
+    def processed(self) -> float | None:
+        """What the restarted node processed (:data:`PROCESSED`) over what was sent: the
+        processing lag, not a transport figure (not part of :meth:`ok`)."""
+        if not self.rate_sent or self.processed_after is None:
+            return None
+        return round(self.processed_after / self.rate_sent, 3)
 
     def ok(self, limit_s: float = RECOVERY_LIMIT_S, min_delivered: float = MIN_DELIVERED
            ) -> bool:
@@ -254,7 +278,8 @@ class Outcome:
     def as_dict(self) -> dict:
         d = asdict(self)
         d['delivered'] = self.delivered
-        d['delivered_raw'] = self.delivered_raw
+        d['delivered_before'] = self.delivered_before
+        d['processed'] = self.processed
         d['ok'] = self.ok()
         return d
 
@@ -264,6 +289,7 @@ def trials_report(node: str, outcomes: list[Outcome], transport: str) -> dict:
     rec = [o.recovery_s for o in outcomes if o.recovery_s is not None]
     fr = [o.from_restart_s for o in outcomes if o.from_restart_s is not None]
     dl = [o.delivered for o in outcomes if o.delivered is not None]
+    pr = [o.processed for o in outcomes if o.processed is not None]
     med, mx = median_max(rec)
     return {'node': node, 'process': TARGETS[node][1], 'transport': transport,
             'trials': len(outcomes), 'ok': sum(o.ok() for o in outcomes),
@@ -271,6 +297,9 @@ def trials_report(node: str, outcomes: list[Outcome], transport: str) -> dict:
             'from_restart_s_median': median_max(fr)[0],
             'delivered_median': median_max(dl)[0],
             'delivered_min': round(min(dl), 3) if dl else None,
+            'delivered_measure': '+'.join(COUNTERS[TARGETS[node][1]]),
+            'processed_median': median_max(pr)[0],
+            'processed_min': round(min(pr), 3) if pr else None,
             'trials_detail': [o.as_dict() for o in outcomes]}
 
 
