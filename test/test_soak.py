@@ -53,6 +53,56 @@ def test_stalls_only_outside_fault_windows():
     assert soak.stalls(driving[:50], 0.0, 99.0, [], gap_s=5.0)[-1] == (59.0, 99.0)
 
 
+def _stall(**over):
+    """The context of a stall from 100 s to 106 s: the controller driving, the simulator
+    at 20 Hz, nobody waiting for a CPU, unless ``over`` says otherwise."""
+    kw = dict(cmds=[(99.0, True), (106.0, True)],
+              controller=[(t, {'state': 'driving', 'branch': 'keep'}) for t in range(100, 107)],
+              sim_steps=[100.0 + i / 20.0 for i in range(120)],
+              waits={'perception': [(100.0 + t, 0.05 * t) for t in range(7)]},
+              load=[(100.0, 3.5)], events=[], episode_ends=[])
+    kw.update(over)
+    return soak.stall_context(100.0, 106.0, **kw)
+
+
+def test_every_stall_gets_a_cause_from_what_the_graph_and_the_world_did():
+    ctx = _stall()
+    assert ctx['sim_rate_hz'] == pytest.approx(20.0)
+    assert ctx['cpu_wait_share'] == {'perception': pytest.approx(0.05)}
+    assert (ctx['controller_states'], ctx['load_avg_1min']) == (['driving'], 3.5)
+    # the controller drove, nothing sent, nothing waited, the world did nothing: a defect
+    assert soak.classify_stall(ctx) == 'unexplained'
+    # driving, sending zero commands (its decision: no free space ahead), then the
+    # simulator's stuck intervention: a stop in the world
+    stop = _stall(cmds=[(99.0, True), *((100.0 + i / 10, False) for i in range(60))])
+    assert stop['cmd_vel_zero_sent'] == 59 and soak.classify_stall(stop) == 'stop_decision'
+    assert soak.classify_stall(_stall(events=[(106.5, 'intervention:stuck')])) == \
+        'stop_decision'
+    # the controller stale (its inputs late) with perception waiting for a CPU 40 % of the
+    # time, or the simulator at 6 Hz: starvation, not a hang
+    stale = [(t, {'state': 'stale'}) for t in range(100, 107)]
+    starved = _stall(controller=stale,
+                     waits={'perception': [(100.0 + t, 0.4 * t) for t in range(7)]})
+    assert starved['most_waiting'] == 'perception'
+    assert soak.classify_stall(starved) == 'cpu_starved'
+    slow = _stall(controller=stale, sim_steps=[100.0 + i / 6.0 for i in range(36)])
+    assert slow['sim_rate_hz'] == pytest.approx(6.0) and soak.classify_stall(slow) == \
+        'cpu_starved'
+    # stale without starvation: the graph itself stopped delivering
+    assert soak.classify_stall(_stall(controller=stale)) == 'unexplained'
+    assert soak.classify_stall(_stall(controller=stale, episode_ends=[103.0])) == \
+        'episode_end'
+    assert soak.classify_stall(_stall(controller=stale,
+                                      events=[(102.0, 'intervention:off_road')])) == \
+        'intervention'
+    # the report counts them by cause
+    r = soak.soak_report(1.0, [], [(100.0, 106.0)], 0, {}, {}, 'shipped',
+                         {'stall_detail': [{**starved, 'cause': 'cpu_starved'}]})
+    assert (r['stalls'], r['stall_causes'], r['stalls_unexplained']) == \
+        (1, ['cpu_starved'], 0)
+    assert '1 stalls (cpu_starved)' in soak.format_soak(r)
+
+
 def test_rss_growth_compares_first_and_last_windows():
     flat = [(t, 100.0 + (t % 3) * 0.1) for t in range(0, 1800, 10)]
     leak = [(t, 100.0 + t / 60.0) for t in range(0, 1800, 10)]     # 1 MB a minute

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import signal
+import statistics
 import sys
 import tempfile
 import time
@@ -28,6 +29,7 @@ OUTPUT_TYPES = {'image': 'Image', 'bottom_pixels': 'Image', 'command': 'JointSta
 ENABLE_RETRY_S = 2.0
 SETTLE_S = 5.0           # steady state measured before a kill and after a recovery
 RSS_PERIOD_S = 10.0
+SCHED_PERIOD_S = 1.0     # run-queue waits and load average, for the stall causes
 
 
 def robot_specs(work_dir: Path, variant: str, seed: int) -> list[NodeSpec]:
@@ -107,6 +109,7 @@ class Harness:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import Twist
+        from nav_msgs.msg import Odometry
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import Image, JointState
         from std_msgs.msg import Bool, String
@@ -114,6 +117,7 @@ class Harness:
         from multicam_drive.drive_nodes.qos import (
             COMMAND_QOS,
             DIAGNOSTICS_QOS,
+            LATCHED_QOS,
             QUEUED_QOS,
             VIEW_QOS,
         )
@@ -127,11 +131,26 @@ class Harness:
         self.diags: dict[str, list[tuple[float, dict]]] = {}
         self.outputs: dict[str, list[float]] = {t: [] for t in set(OUTPUTS.values())}
         self.interventions = 0
+        # what a stall's cause is read from (soak_rules.stall_context)
+        self.cmd_log: list[tuple[float, bool]] = []
+        self.sim_steps: list[float] = []
+        self.events_log: list[tuple[float, str]] = []
+        self.episode_ends: list[float] = []
+        self.waits: dict[str, list[tuple[float, float]]] = {}
+        self.load: list[tuple[float, float]] = []
+        self._last_sched = 0.0
         types = {'Image': Image, 'JointState': JointState, 'Twist': Twist}
         n = self.node
         n.create_subscription(Twist, '/cmd_vel', self._on_cmd, COMMAND_QOS)
         n.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, DIAGNOSTICS_QOS)
         n.create_subscription(String, '/events', self._on_events, QUEUED_QOS)
+        # one odometry message per simulator step: its step rate
+        n.create_subscription(Odometry, '/odom',
+                              lambda _m, info: self.sim_steps.append(self._sent(info)),
+                              QUEUED_QOS, raw=True)
+        n.create_subscription(String, '/episode_metrics',
+                              lambda _m, info: self.episode_ends.append(self._sent(info)),
+                              LATCHED_QOS)
         for topic in self.outputs:
             if topic == '/cmd_vel':
                 continue
@@ -148,7 +167,9 @@ class Harness:
         t = self._sent(info)
         self.cmds += 1
         self.outputs['/cmd_vel'].append(t)
-        if msg.linear.x != 0.0 or msg.angular.z != 0.0:
+        nonzero = msg.linear.x != 0.0 or msg.angular.z != 0.0
+        self.cmd_log.append((t, nonzero))
+        if nonzero:
             self.driving.append(t)
 
     def _on_diag(self, msg, info) -> None:
@@ -156,12 +177,13 @@ class Harness:
         for s in msg.status:
             self.diags.setdefault(s.name, []).append((t, {kv.key: kv.value for kv in s.values}))
 
-    def _on_events(self, msg) -> None:
+    def _on_events(self, msg, info) -> None:
         import json
         try:
             events = json.loads(msg.data).get('events', [])
         except ValueError:
             return
+        self.events_log += [(self._sent(info), str(e)) for e in events]
         self.interventions += sum(str(e).startswith('intervention') for e in events)
 
     def _output_cb(self, topic: str):
@@ -215,6 +237,12 @@ class Harness:
     def _tick(self) -> None:
         now = time.time()
         self._enable_if_disabled(now)
+        if now - self._last_sched >= SCHED_PERIOD_S:
+            self._last_sched = now
+            self.load.append((now, os.getloadavg()[0]))
+            for name, proc in self.group.procs.items():
+                if proc.poll() is None and (w := run_queue_wait_s(proc.pid)) is not None:
+                    self.waits.setdefault(name, []).append((now, w))
         if now - self._last_rss >= RSS_PERIOD_S:
             self._last_rss = now
             for name, proc in self.group.procs.items():
@@ -326,6 +354,15 @@ class Harness:
         return out
 
 
+def run_queue_wait_s(pid: int) -> float | None:
+    """Seconds the process's main thread (its executor: every callback) has spent
+    runnable but waiting for a CPU (/proc/<pid>/schedstat, second field, ns)."""
+    try:
+        return int(Path(f'/proc/{pid}/schedstat').read_text().split()[1]) / NS
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def _round(v: float | None) -> float | None:
     return None if v is None else round(v, 2)
 
@@ -389,7 +426,26 @@ def run_soak(minutes: float, seed: int, transport: str, work_dir: str | None) ->
     finally:
         h.close()
     stall_list = soak.stalls(h.driving, t_start, t_end, windows)
+    detail = []
+    for a, b in stall_list:
+        ctx = soak.stall_context(
+            a, b, cmds=h.cmd_log, controller=h.diags.get(soak.diag_name('drive_controller'),
+                                                         []),
+            sim_steps=h.sim_steps, waits=h.waits, load=h.load, events=h.events_log,
+            episode_ends=h.episode_ends)
+        ctx['cause'] = soak.classify_stall(ctx)
+        ctx['start_s'], ctx['end_s'] = round(a - t_start, 1), round(b - t_start, 1)
+        detail.append(ctx)
     growth = soak.rss_growth(h.rss)
+    run_s = max(t_end - t_start, 1e-9)
+    loads = [v for _, v in h.load]
     return soak.soak_report(minutes, outcomes, stall_list, h.interventions, growth, h.rss,
-                            transport, {'cmd_vel_received': h.cmds, 'logs': str(h.work),
-                                        'seed': seed})
+                            transport, {
+                                'cmd_vel_received': h.cmds, 'logs': str(h.work), 'seed': seed,
+                                'stall_detail': detail,
+                                'sim_rate_hz': round(sum(t_start <= t <= t_end
+                                                         for t in h.sim_steps) / run_s, 2),
+                                'load_avg_1min_median': (round(statistics.median(loads), 2)
+                                                         if loads else None),
+                                'load_avg_1min_max': round(max(loads), 2) if loads else None,
+                                'nice': os.nice(0)})

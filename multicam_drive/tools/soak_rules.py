@@ -171,6 +171,72 @@ def stalls(driving: list[float], t_start: float, t_end: float,
     return out
 
 
+#: the simulator's step rate in the soak (soak_graph.robot_specs: real time at 20 Hz)
+SIM_RATE_HZ = 20.0
+#: a stall with a graph process waiting for a CPU this share of the time or more (its main
+#: thread's run-queue wait, /proc/<pid>/schedstat), or the simulator stepping at under
+#: this share of its rate, is CPU starvation: the processes were runnable, not stuck
+STARVED_WAIT_SHARE = 0.3
+STARVED_SIM_SHARE = 0.5
+#: what a stall's cause can be; only 'unexplained' is a defect to find in the graph
+STALL_CAUSES = ('stop_decision', 'intervention', 'episode_end', 'cpu_starved', 'unexplained')
+
+
+def stall_context(a: float, b: float, *, cmds: list[tuple[float, bool]],
+                  controller: list[tuple[float, dict]], sim_steps: list[float],
+                  waits: dict[str, list[tuple[float, float]]],
+                  load: list[tuple[float, float]], events: list[tuple[float, str]],
+                  episode_ends: list[float]) -> dict:
+    """What happened in the stall [a, b] (wall times): the cmd_vel sent in it (all zero, or
+    none), the controller's states and branches in its /diagnostics, the simulator's step
+    rate, each graph process's share of the time spent waiting for a CPU (``waits``:
+    cumulative run-queue seconds), the load average around it and the simulator's
+    events and episode ends in it (an intervention ends a stop that lasted the
+    simulator's stuck time, so one just after ``b`` counts)."""
+    span = max(b - a, 1e-9)
+    states = [v for t, v in controller if a <= t <= b]
+    share = {}
+    for name, pts in waits.items():
+        r = counter_rate(pts, a, b, min_span=min(1.0, span / 2))
+        if r is not None:
+            share[name] = round(r, 3)
+    worst = max(share, key=share.get) if share else None
+    near = [v for t, v in load if a - 10.0 <= t <= b + 10.0]
+    return {
+        'start': round(a, 3), 'end': round(b, 3), 'seconds': round(b - a, 3),
+        'cmd_vel_zero_sent': sum(1 for t, nz in cmds if a < t < b and not nz),
+        'controller_states': sorted({str(v.get('state')) for v in states}),
+        'controller_branches': sorted({str(v.get('branch')) for v in states
+                                       if 'branch' in v}),
+        'sim_rate_hz': round(sum(1 for t in sim_steps if a <= t <= b) / span, 2),
+        'cpu_wait_share': share, 'most_waiting': worst,
+        'load_avg_1min': max(near) if near else None,
+        'events': [e for t, e in events if a <= t <= b + 1.0],
+        'episode_ends': sum(1 for t in episode_ends if a <= t <= b),
+    }
+
+
+def classify_stall(ctx: dict) -> str:
+    """The cause of a stall from its :func:`stall_context` (one of :data:`STALL_CAUSES`):
+    the controller drove and its decision was to stop (zero commands while 'driving', or
+    the simulator's 'stuck' intervention ending the stop), another intervention or an
+    episode end in the world, CPU starvation (a graph process waiting for a CPU
+    :data:`STARVED_WAIT_SHARE` of the time, or the simulator under
+    :data:`STARVED_SIM_SHARE` of its rate), else unexplained."""
+    driving = ctx['controller_states'] == ['driving']
+    if driving and (ctx['cmd_vel_zero_sent'] > 0 or 'intervention:stuck' in ctx['events']):
+        return 'stop_decision'
+    if any(str(e).startswith('intervention') for e in ctx['events']):
+        return 'intervention'
+    if ctx['episode_ends']:
+        return 'episode_end'
+    waits = ctx['cpu_wait_share'].values()
+    if (waits and max(waits) >= STARVED_WAIT_SHARE) or \
+            ctx['sim_rate_hz'] < STARVED_SIM_SHARE * SIM_RATE_HZ:
+        return 'cpu_starved'
+    return 'unexplained'
+
+
 def rss_growth(samples: dict[str, list[tuple[float, float]]], window_s: float = 300.0,
                warmup_s: float = 60.0) -> dict[str, float]:
     """Per process: median RSS (MB) of its last ``window_s`` minus that of its first
@@ -314,6 +380,9 @@ def soak_report(minutes: float, outcomes: list[Outcome], stall_list: list, inter
             'recovered': sum(o.recovery_s is not None for o in outcomes),
             'faults_ok': sum(o.ok() for o in outcomes),
             'stalls': len(stall_list), 'stall_intervals': stall_list,
+            'stall_causes': [c.get('cause') for c in extra.get('stall_detail', [])],
+            'stalls_unexplained': sum(c.get('cause') == 'unexplained'
+                                      for c in extra.get('stall_detail', [])),
             'interventions': interventions,
             'recovery_s_median': med, 'recovery_s_max': mx,
             'recovery_s_all': [o.recovery_s for o in outcomes],
@@ -334,7 +403,8 @@ def format_trials(r: dict) -> str:
 def format_soak(r: dict) -> str:
     growth = ', '.join(f'{k} {v:+.1f}' for k, v in r['rss_growth_mb'].items())
     return (f"soak {r['minutes']} min ({r['transport']}): {r['kills']} kills, "
-            f"{r['dropouts']} dropouts, {r['recovered']} recovered, {r['stalls']} stalls, "
+            f"{r['dropouts']} dropouts, {r['recovered']} recovered, {r['stalls']} stalls "
+            f"({', '.join(r['stall_causes']) or 'none'}), "
             f"{r['interventions']} interventions; recovery median {r['recovery_s_median']} s, "
             f"max {r['recovery_s_max']} s; delivered min {r['delivered_min']}; RSS growth MB: "
             f'{growth}')
