@@ -271,6 +271,9 @@ E2E_POLICY = table(
 SIM_SCENARIOS = ('simple', 'complex')
 SIM_TASKS = ('no_map', 'with_map', 'avoid')
 SIM_OBSTACLE_KINDS = ('box', 'cone', 'barricade', 'parked_car', 'pedestrian')
+# multicam_drive.sim.domain.DOMAIN_NAMES (that module imports the simulator; a test keeps
+# the two equal)
+SIM_DOMAINS = ('default', 'shifted')
 SIM_OBSTACLE_DISTANCE = (1.0, 2.0)
 
 SIM_VEHICLE = table(
@@ -314,6 +317,9 @@ SIM_VEHICLE = table(
     Param('distractors', False, 'draw the lane-keeping distractors (extra lane-like lines, '
           'bright road edges, shadows, patches, passing cars, a reflection on the vehicle: '
           'multicam_drive.sim.world.distract_world)'),
+    Param('domain', 'default', "the world's look (multicam_drive.sim.domain): default, or "
+          'shifted (other road textures, a solid centre line, other light, camera blur and '
+          'noise)', choices=SIM_DOMAINS),
     Param('expert_drive', False, "publish the privileged expert's command on cmd_vel each "
           "step (a person's joystick in a recorded drive: multicam-drive demo --driver "
           'expert); the simulator steps on it as on any cmd_vel'),

@@ -24,7 +24,8 @@ Parameters (multicam_drive.drive_nodes.params.SIM_VEHICLE): seed, scenario
   mode (lockstep|realtime), rate_hz, lockstep_timeout, cmd_timeout (these two may change
   while running), duration, episodes, exit_on_done, metrics_path, trajectory_path, stamped,
   wait_subscribers, wait_topics, publish_clock, publish_top_down, stereo, obstacle_kind,
-  obstacle_distance, rig_file, distractors (the lane-keeping distractor worlds),
+  obstacle_distance, rig_file, distractors (the lane-keeping distractor worlds), domain
+  (the world's look, multicam_drive.sim.domain),
   expert_drive.
 
 expert_drive:=true: after each observation the privileged expert (multicam_drive.sim.expert)
@@ -139,7 +140,7 @@ class SimVehicle(Node):
                               gps_noise_m=p.gps_noise_m, stereo=p.stereo,
                               obstacle_kind=p.obstacle_kind,
                               obstacle_distance=p.obstacle_distance, cameras=rig,
-                              distractors=p.distractors)
+                              distractors=p.distractors, domain=p.domain)
         except ValueError as exc:
             if rig is None:
                 raise
@@ -274,6 +275,8 @@ class SimVehicle(Node):
     def finish_episode(self) -> None:
         m = self.env.metrics()
         m['episode'] = self.episode
+        if self.p.rig_file:
+            m['rig_file'] = self.p.rig_file
         self.pub_metrics.publish(json_msg(m))
         if self.metrics_path:
             with open(Path(self.metrics_path), 'a') as f:

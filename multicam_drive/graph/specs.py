@@ -13,7 +13,7 @@ from pathlib import Path
 import yaml
 
 from multicam_drive.core import e2e
-from multicam_drive.drive_nodes.params import TABLES
+from multicam_drive.drive_nodes.params import SIM_DOMAINS, TABLES
 from multicam_drive.graph.wait import wait_params
 
 CAMERAS = ('left', 'center', 'right')
@@ -134,6 +134,9 @@ class DemoConfig:
     view_port: int = 8765
     view_mcap: bool = True              # the live view records <out_dir>/view.mcap
     driver: str = 'networks'            # DRIVERS: who publishes cmd_vel
+    domain: str = 'default'             # the simulator's look (multicam_drive.sim.domain)
+    rig_file: str = ''                  # rig file: the simulator renders it, perception and
+    #                                     indicator_fusion are given it (as `up --rig`)
 
 
 # Who drives the demo: the node graph (perception ... drive_controller), or the simulator's
@@ -201,11 +204,17 @@ def sim_graph(cfg: DemoConfig) -> list[NodeSpec]:
                                     gt_remaps=gt_remaps if oracle else None,
                                     mcap=str(Path(cfg.out_dir) / 'view.mcap')
                                     if cfg.view_mcap else ''))
+    # the rig the simulator renders is the one perception and fusion measure with, given
+    # as on a robot (robot_graph's rig_file)
+    rig = _rig_path(cfg.rig_file, False)
+    for s in specs:
+        if rig and s.script in RIG_NODES:
+            s.params['rig_file'] = rig
     # the simulator is the clock source: its own timers run on wall time
     specs.append(NodeSpec('sim_vehicle', 'sim_vehicle', '', {
         'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
         'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
-        'metrics_path': str(cfg.metrics_path),
+        'metrics_path': str(cfg.metrics_path), **sim_look(cfg.domain, cfg.rig_file),
         # the map view is rendered only while someone subscribes to it (the live view)
         **({'publish_top_down': True} if cfg.view else {}),
         **wait_params(sim_watch('ours', oracle, cfg.task, recorder=True,
@@ -228,8 +237,19 @@ def _expert_graph(cfg: DemoConfig) -> list[NodeSpec]:
         'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
         'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
         'metrics_path': str(cfg.metrics_path), 'expert_drive': True,
-        **wait_params(watch, sim_time_nodes(specs))}))
+        **sim_look(cfg.domain, cfg.rig_file), **wait_params(watch, sim_time_nodes(specs))}))
     return _finish(specs, cfg.params_file, cfg.extra_params)
+
+
+def sim_look(domain: str = 'default', rig_file: str = '') -> dict:
+    """sim_vehicle's ``domain`` and ``rig_file`` parameters (only where not the default):
+    the world's look and the cameras it renders. The rig file is checked here and given
+    as an absolute path (:func:`_rig_path`)."""
+    if domain not in SIM_DOMAINS:
+        raise ValueError(f'domain must be one of {", ".join(SIM_DOMAINS)}, got {domain!r}')
+    rig = _rig_path(rig_file, False)
+    return {**({'domain': domain} if domain != 'default' else {}),
+            **({'rig_file': rig} if rig else {})}
 
 
 # The live view's topics a robot graph's remaps file may move (camera_ingest's image output
@@ -363,6 +383,8 @@ class EvalConfig:
     obstacle_distance: float = 0.0
     route_source: str = 'sim'           # sim | path (DemoConfig.route_source)
     distractors: bool = False           # the lane-keeping distractor worlds (sim_vehicle)
+    domain: str = 'default'             # DemoConfig.domain, DemoConfig.rig_file
+    rig_file: str = ''
     extra_params: dict[str, dict] = field(default_factory=dict)
 
 
@@ -375,7 +397,8 @@ def _sim_params(cfg: EvalConfig, specs: list[NodeSpec]) -> dict:
                       route_source=cfg.route_source)
     p = {'seed': int(cfg.seed), 'scenario': cfg.scenario, 'task': cfg.task,
          'duration': float(cfg.duration), 'mode': cfg.mode, 'exit_on_done': True,
-         'metrics_path': str(cfg.metrics_path), **wait_params(watch, sim_time_nodes(specs))}
+         'metrics_path': str(cfg.metrics_path), **sim_look(cfg.domain, cfg.rig_file),
+         **wait_params(watch, sim_time_nodes(specs))}
     if cfg.trajectory_path:
         p['trajectory_path'] = str(cfg.trajectory_path)
     if stereo:
@@ -406,7 +429,8 @@ def eval_graph(cfg: EvalConfig) -> list[NodeSpec]:
                           per_camera=cfg.policy == 'sv',
                           perception_model=cfg.perception_model, mapnet_model=cfg.mapnet_model,
                           threads=cfg.threads, metrics_path=cfg.metrics_path,
-                          route_source=cfg.route_source)
+                          route_source=cfg.route_source, domain=cfg.domain,
+                          rig_file=cfg.rig_file)
         specs = [s for s in sim_graph(demo)[:-1] if s.script != 'demo_recorder']
         if cfg.policy == 'sv':
             specs = [s for s in specs if s.name not in ('left/perception', 'right/perception')]

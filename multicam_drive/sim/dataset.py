@@ -66,6 +66,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='the demonstrations\' obstacle gap range in m (default 1 3); a '
                              'closer start (e.g. 0.3) shows the classifier the states it '
                              'reaches when it turns too late')
+    from multicam_drive.sim.domain import add_domain_arguments
+
+    add_domain_arguments(parser)
     parser.add_argument('--json', action='store_true', help='print the summary as JSON')
 
 
@@ -113,13 +116,21 @@ def record_shard(job: dict) -> dict:
     if stereo:
         arrays['stereo'] = np.zeros((n, 2, h, w, 3), np.uint8)
     world = None
+    domain = job.get('domain', 'default')
     extra, coloured = int(job.get('extra_obstacles', 0)), float(job.get('road_coloured', 0.0))
     if extra or coloured:
-        world = W.harden_world(W.make_world(job['seed'], job['scenario'], job['randomize']),
+        world = W.harden_world(W.make_world(job['seed'], job['scenario'], job['randomize'],
+                                            domain),
                                np.random.default_rng([job['seed'], 97]), extra, coloured)
+    cameras = None
+    if job.get('rig'):
+        from multicam_drive.core.rig import load_rig
+
+        cameras = load_rig(job['rig'])
     env = SimEnv(job['seed'], job['scenario'], task='with_map', width=w, height=h,
                  randomize=job['randomize'], perturb_start=True, episode=0, stereo=stereo,
-                 world=world, distractors=bool(job.get('distractors', False)))
+                 world=world, distractors=bool(job.get('distractors', False)),
+                 domain=domain, cameras=cameras)
     arrays['lane_u'] = np.full((n, len(env.lane_rows)), np.nan, np.float32)
     rng = np.random.default_rng([job['seed'], 99])
     expert = Expert(v_max=float(rng.uniform(0.7, 1.0)))
@@ -177,14 +188,26 @@ def record_shard(job: dict) -> dict:
 
 def write_meta(out: Path, shards: list[dict], width: int, height: int,
                stereo: bool = False, lateral_offsets: float = 0.0, extra_obstacles: int = 0,
-               road_coloured: float = 0.0, distractors: bool = False) -> dict:
+               road_coloured: float = 0.0, distractors: bool = False,
+               domain: str = 'default', rig: str = '') -> dict:
     """Write ``meta.json`` (DATASET.md) for ``shards`` and return it."""
     from multicam_drive.core.camera import STEREO_BASELINE_M
     from multicam_drive.sim.env import MAP_EGO_ROW, MAP_SIZE
 
+    look = {}
+    yaws, hfov = [60, 0, -60], 60
+    if rig:
+        from multicam_drive.core.rig import load_rig
+
+        cams = load_rig(rig).models(width, height)
+        yaws = [round(cams[c].yaw_deg, 3) for c in ('left', 'center', 'right')]
+        hfov = round(cams['center'].hfov_deg, 3)
+        look['rig'] = {'file': str(rig), 'mount_height_m': cams['center'].mount_height_m}
+    if domain != 'default':
+        look['domain'] = domain
     meta = {'format': FORMAT, 'width': width, 'height': height,
-            'cameras': ['left', 'center', 'right'], 'camera_yaws_deg': [60, 0, -60],
-            'hfov_deg': 60, 'route_map_size': MAP_SIZE, 'route_map_ego_row': MAP_EGO_ROW,
+            'cameras': ['left', 'center', 'right'], 'camera_yaws_deg': yaws,
+            'hfov_deg': hfov, 'route_map_size': MAP_SIZE, 'route_map_ego_row': MAP_EGO_ROW,
             'stereo': bool(stereo),
             'commands': ['turn_left', 'go_forward', 'turn_right'],
             'frames': int(sum(s['frames'] for s in shards)),
@@ -194,7 +217,7 @@ def write_meta(out: Path, shards: list[dict], width: int, height: int,
             **({'lateral_offsets': lateral_offsets} if lateral_offsets > 0 else {}),
             **({'extra_obstacles': extra_obstacles} if extra_obstacles > 0 else {}),
             **({'road_coloured': road_coloured} if road_coloured > 0 else {}),
-            **({'distractors': True} if distractors else {}),
+            **({'distractors': True} if distractors else {}), **look,
             'shards': [{k: s[k] for k in ('file', 'seed', 'scenario', 'frames')} for s in shards]}
     (out / 'meta.json').write_text(json.dumps(meta, indent=1))
     return meta
@@ -219,7 +242,8 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
              stereo: bool = False, lateral_offsets: float = 0.0, extra_obstacles: int = 0,
              road_coloured: float = 0.0, distractors: bool = False,
              avoid_demos: float = 0.0, ray=None,
-             avoid_distance: tuple[float, float] | None = None) -> dict:
+             avoid_distance: tuple[float, float] | None = None, domain: str = 'default',
+             rig: str = '') -> dict:
     """Generate the data set; returns a summary with frames/s (and the five-action class
     balance, ``five_action``: frames per ``core.e2e.ACTIONS`` label)."""
     from tqdm import tqdm
@@ -230,7 +254,7 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
                  randomize=randomize, stereo=stereo, lateral_offsets=lateral_offsets,
                  extra_obstacles=extra_obstacles, road_coloured=road_coloured,
                  distractors=distractors, avoid_demos=avoid_demos,
-                 avoid_distance=avoid_distance)
+                 avoid_distance=avoid_distance, domain=domain, rig=rig)
             for s in shards]
     os.environ['LP_NUM_THREADS'] = '1'
     t0 = time.perf_counter()
@@ -258,7 +282,7 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
     bar.close()
     elapsed = time.perf_counter() - t0
     meta = write_meta(out, shards, width, height, stereo, lateral_offsets, extra_obstacles,
-                      road_coloured, distractors)
+                      road_coloured, distractors, domain, rig)
     if avoid_demos > 0:
         meta['avoid_demos'] = avoid_demos
         if avoid_distance:
@@ -297,6 +321,10 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.avoid_demos <= 1.0:
         print('dataset: --avoid-demos must be a fraction in [0, 1]', file=sys.stderr)
         return 2
+    if args.rig and args.avoid_demos > 0:
+        print('dataset: --avoid-demos renders the simulated rig only; leave out --rig',
+              file=sys.stderr)
+        return 2
     if args.avoid_distance and not 0.2 <= args.avoid_distance[0] <= args.avoid_distance[1]:
         print('dataset: --avoid-distance needs 0.2 <= LO <= HI (m)', file=sys.stderr)
         return 2
@@ -315,7 +343,8 @@ def run(args: argparse.Namespace) -> int:
                        stereo=args.stereo, lateral_offsets=args.lateral_offsets,
                        extra_obstacles=args.extra_obstacles, road_coloured=args.road_coloured,
                        distractors=args.distractors, avoid_demos=args.avoid_demos, ray=ray,
-                       avoid_distance=tuple(args.avoid_distance) if args.avoid_distance else None)
+                       avoid_distance=tuple(args.avoid_distance) if args.avoid_distance else None,
+                       domain=args.domain, rig=str(Path(args.rig).resolve()) if args.rig else '')
     if args.json:
         print(json.dumps(summary))
     else:

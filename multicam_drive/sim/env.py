@@ -36,6 +36,7 @@ from multicam_drive.core.route_map import (  # noqa: E402, F401 - the sim's rout
     window,
 )
 from multicam_drive.sim import world as W  # noqa: E402
+from multicam_drive.sim.domain import camera_effects  # noqa: E402
 
 COMMANDS = ('turn_left', 'go_forward', 'turn_right')
 TASKS = ('no_map', 'with_map', 'avoid')
@@ -133,7 +134,8 @@ class SimEnv:
                  render: bool = True, world: W.World | None = None, stereo: bool = False,
                  obstacle_kind: str = 'box', obstacle_distance: float = 1.5,
                  cameras: Rig | None = None, distractors: bool = False,
-                 obstacle_distance_range: tuple[float, float] = W.AVOID_DISTANCE_RANGE):
+                 obstacle_distance_range: tuple[float, float] = W.AVOID_DISTANCE_RANGE,
+                 domain: str = 'default'):
         if task not in TASKS:
             raise ValueError(f'task must be one of {TASKS}, got {task!r}')
         self.seed, self.scenario, self.task = int(seed), scenario, task
@@ -143,7 +145,11 @@ class SimEnv:
         self.perturb_start = perturb_start
         self.episode = episode
         self.do_render = render
-        self.world = world if world is not None else W.make_world(self.seed, scenario, randomize)
+        self.world = world if world is not None else W.make_world(self.seed, scenario, randomize,
+                                                                   domain)
+        if world is not None and world.domain != domain and domain != 'default':
+            raise ValueError(f'domain {domain!r}: the given world is drawn in domain '
+                             f'{world.domain!r} (make_world(..., domain=))')
         self.distractors = bool(distractors)
         if self.distractors and self.world.reflection is None:
             # a given world gets the seed's distractors too (in place), once
@@ -760,6 +766,9 @@ class SimEnv:
             'goal_reached': bool(m['goal']),
             'seed': self.seed, 'scenario': self.scenario, 'task': self.task,
             'distractors': self.distractors,
+            # a look other than the default one (sim.domain) is named; the rig is
+            # sim_vehicle's to name (it knows the file)
+            **({'domain': self.world.domain} if self.world.domain != 'default' else {}),
         }
         if self.course is not None:
             out.update(avoided=bool(m['passed'] and ncol == 0),
@@ -787,9 +796,18 @@ class SimEnv:
         rgb, ids = self.renderer.render(self.data)
         images = {}
         app = self.world.appearance
+        own_camera = app.blur_px > 0 or app.tint != (1.0, 1.0, 1.0)
         for k, name in enumerate(self.camera_names):
             img = rgb[:, k * self.width:(k + 1) * self.width]
-            if self.randomize and (app.gain != 1.0 or self._noise_bank is not None):
+            if own_camera:
+                # a domain's camera (sim.domain): blur, colour cast and gain, noise; the
+                # stereo pair draws from its own stream, as below
+                g = self._img_rng if name in CAMERA_NAMES else self._stereo_rng
+                noise = None if self._noise_bank is None else \
+                    self._noise_bank[int(g.integers(4))]
+                img = camera_effects(img, app.blur_px, tuple(t * app.gain for t in app.tint),
+                                     noise)
+            elif self.randomize and (app.gain != 1.0 or self._noise_bank is not None):
                 f = img.astype(np.int16)
                 if app.gain != 1.0:
                     f = (f * app.gain).astype(np.int16)

@@ -106,6 +106,9 @@ class Appearance:
     headlight: float = 0.15
     gain: float = 1.0
     noise_sigma: float = 0.0
+    # the camera of a domain other than the default (sim.domain.camera_effects)
+    tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    blur_px: float = 0.0
 
 
 @dataclass
@@ -166,6 +169,7 @@ class World:
     res: float = RES
     # distract_world's: the per-frame reflection band over the lower image (SimEnv draws it)
     reflection: Reflection | None = None
+    domain: str = 'default'            # its look (sim.domain.DOMAINS)
 
     # ---- graph ------------------------------------------------------------------------
     def degree(self, n: int) -> int:
@@ -452,10 +456,16 @@ def _rand_color(rng, lo=0.1, hi=0.9):
     return (float(c[0]), float(c[1]), float(c[2]), 1.0)
 
 
-def make_world(seed: int, scenario: str = 'simple', randomize: bool = True) -> World:
-    """Generate the world of ``seed``: the same seed always gives the same world."""
+def make_world(seed: int, scenario: str = 'simple', randomize: bool = True,
+               domain: str = 'default') -> World:
+    """Generate the world of ``seed``: the same seed always gives the same world.
+    ``domain`` (sim.domain.DOMAINS) other than default repaints the same world's look
+    (``apply_domain``): its geometry, obstacles and routes stay the seed's."""
     if scenario not in SCENARIOS:
         raise ValueError(f'scenario must be one of {SCENARIOS}, got {scenario!r}')
+    from multicam_drive.sim.domain import get_domain
+
+    look = get_domain(domain)
     rng = np.random.default_rng([int(seed), 0 if scenario == 'simple' else 1])
     size = 2 * MARGIN + (GRID - 1) * SPACING
     jx = rng.uniform(-1.5, 1.5, GRID) if randomize else np.zeros(GRID)
@@ -479,6 +489,8 @@ def make_world(seed: int, scenario: str = 'simple', randomize: bool = True) -> W
             light_diffuse=float(rng.uniform(0.35, 0.7)), ambient=float(rng.uniform(0.2, 0.45)),
             headlight=float(rng.uniform(0.05, 0.25)), gain=float(rng.uniform(0.8, 1.2)),
             noise_sigma=float(rng.uniform(0.0, 6.0)))
+    if look.name != 'default':
+        apply_domain(world, look, randomize)
     return world
 
 
@@ -561,9 +573,25 @@ def _draw_rasters(world: World, rng: np.random.Generator, randomize: bool) -> No
     tex[kerb.astype(bool)] = kerbc
     tex[world.road_mask] = asphalt
     # lane markings: dashed centre lines on the straight parts, solid on curves
+    marks = _centre_marks(world, 0.1, 0.8, 1.6)
+    tex[marks.astype(bool) & world.road_mask] = mark
+    if randomize:
+        amp = rng.uniform(4, 14)
+        small = rng.normal(0, amp, (n // 8, n // 8, 1))
+        big = cv2.resize(small, (n, n), interpolation=cv2.INTER_LINEAR)[..., None]
+        tex = tex + big + rng.normal(0, amp * 0.5, (n, n, 1))
+    world.texture = np.clip(tex, 0, 255).astype(np.uint8)
+
+
+def _centre_marks(world: World, width_m: float, dash_m: float | None, step_m: float
+                  ) -> np.ndarray:
+    """(R, R) uint8 mask of the centre-line marking: along each edge dashes of ``dash_m``
+    every ``step_m`` (None: one solid line), solid arcs round the corners; not inside a
+    junction box."""
+    n = int(round(world.size / world.res))
     marks = np.zeros((n, n), np.uint8)
     P = world.nodes
-    w_px = max(int(round(0.1 / world.res)), 1)
+    w_px = max(int(round(width_m / world.res)), 1)
     for a, b in world.edges:
         d = world.direction(a, b)
         ta = world.trim(a) + (0.3 if world.kind(a) == 'junction' else 0.0)
@@ -575,23 +603,73 @@ def _draw_rasters(world: World, rng: np.random.Generator, randomize: bool) -> No
         length = float(np.linalg.norm(P[b] - P[a])) - ta - tb
         s = 0.0
         while s < length:
-            e = min(s + 0.8, length)
+            e = length if dash_m is None else min(s + dash_m, length)
             p0 = P[a] + d * (ta + s)
             p1 = P[a] + d * (ta + e)
             cv2.line(marks, _px(world, p0), _px(world, p1), 1, w_px)
-            s += 1.6
+            s = length if dash_m is None else s + step_m
     for cen, base_rad in _corner_arcs(world, P):
         base = math.degrees(base_rad)
         c = _px(world, cen)
         rr = int(round(CORNER_RADIUS / world.res))
         cv2.ellipse(marks, c, (rr, rr), 0, base - 45, base + 45, 1, w_px)
-    tex[marks.astype(bool) & world.road_mask] = mark
+    return marks
+
+
+def apply_domain(world: World, look, randomize: bool = True) -> World:
+    """Repaint ``world`` in place with the look ``look`` (a sim.domain.Domain) and return
+    it: the ground texture from the domain's palette (alternating kerb stones, its centre
+    line, its grain) and the lighting and camera drawn from its ranges, on the world's own
+    stream ``[seed, scenario, 195]`` (make_world's draws, and so the geometry, obstacles and
+    routes, are the seed's). ``randomize=False``: the ranges' middles, no jitter or grain."""
+    rng = np.random.default_rng([int(world.seed), 0 if world.scenario == 'simple' else 1,
+                                 195])
+    n = world.texture.shape[0]
+    kerb = np.zeros((n, n), np.uint8)
+    _road_shape(world, kerb, ROAD_HALF + KERB_W, 1)
+    walk = np.zeros((n, n), np.uint8)
+    _road_shape(world, walk, ROAD_HALF + KERB_W + SIDEWALK_W, 1)
+    road = world.road_mask
+
+    def col(base):
+        c = np.array(base, dtype=np.float64)
+        if randomize:
+            c = c + rng.uniform(-look.jitter, look.jitter) \
+                + rng.uniform(-0.25, 0.25, 3) * look.jitter
+        return np.clip(c, 0, 255)
+
+    def draw(lo_hi):
+        return float(rng.uniform(*lo_hi)) if randomize else 0.5 * (lo_hi[0] + lo_hi[1])
+
+    tex = np.empty((n, n, 3), np.float64)
+    tex[:] = col(look.grass)
+    tex[walk.astype(bool)] = col(look.sidewalk)
+    stones = kerb.astype(bool) & ~road
+    tex[stones] = col(look.kerb)
+    if look.kerb_alt is not None:
+        iy, ix = np.nonzero(stones)
+        k = max(int(round(look.kerb_stone_m / world.res)), 1)
+        alt = ((ix + iy) // k) % 2 == 1
+        tex[iy[alt], ix[alt]] = col(look.kerb_alt)
+    tex[road] = col(look.asphalt)
+    marks = _centre_marks(world, look.marking_w_m, look.dash_m,
+                          (look.dash_m or 0.0) + look.gap_m)
+    tex[marks.astype(bool) & road] = col(look.marking)
     if randomize:
-        amp = rng.uniform(4, 14)
+        amp = draw(look.grain)
         small = rng.normal(0, amp, (n // 8, n // 8, 1))
         big = cv2.resize(small, (n, n), interpolation=cv2.INTER_LINEAR)[..., None]
-        tex = tex + big + rng.normal(0, amp * 0.5, (n, n, 1))
+        tex = tex + big + rng.normal(0, amp * look.grain_fine, (n, n, 1))
     world.texture = np.clip(tex, 0, 255).astype(np.uint8)
+    az = float(rng.uniform(0, 2 * math.pi)) if randomize else 0.7
+    el = draw(look.elevation)
+    world.appearance = Appearance(
+        light_dir=(math.cos(az) * math.cos(el), math.sin(az) * math.cos(el), -math.sin(el)),
+        light_diffuse=draw(look.diffuse), ambient=draw(look.ambient),
+        headlight=draw(look.headlight), gain=draw(look.gain), noise_sigma=draw(look.noise),
+        tint=tuple(draw(t) for t in look.tint), blur_px=draw(look.blur_px))
+    world.domain = look.name
+    return world
 
 
 def _place_buildings(world: World, rng: np.random.Generator, randomize: bool) -> None:

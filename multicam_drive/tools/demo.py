@@ -26,6 +26,7 @@ import yaml
 
 from multicam_drive import graph
 from multicam_drive.graph.specs import ROUTE_SOURCES
+from multicam_drive.sim.domain import add_domain_arguments
 from multicam_drive.tools import demo_report as report
 from multicam_drive.tools.view import add_view_arguments
 
@@ -84,6 +85,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='also record the drive to this rosbag2 directory (must not '
                         'exist): cameras, camera_info, tf, odom, cmd_vel, plan, route_map and '
                         "the simulator's exact labels (gt topics, for scoring only)")
+    add_domain_arguments(parser)
     parser.add_argument('--no-video', action='store_true', help='skip run.mp4')
     parser.add_argument('--fps', type=float, default=10.0, help='video frame rate')
     parser.add_argument('--frame-stride', type=int, default=2,
@@ -279,7 +281,8 @@ def _run(args: argparse.Namespace, recorder: _BagRecording) -> int:
                            params_file=params_file, extra_params=extra,
                            route_source=args.route_source, view=args.view,
                            view_host=args.view_host, view_port=args.view_port,
-                           view_mcap=not args.no_view_mcap, driver=args.driver)
+                           view_mcap=not args.no_view_mcap, driver=args.driver,
+                           domain=args.domain, rig_file=args.rig)
     try:
         specs = graph.sim_graph(cfg)
     except ValueError as exc:
@@ -372,6 +375,7 @@ def _run(args: argparse.Namespace, recorder: _BagRecording) -> int:
     rec = report.load_recording(out)
     meta = {'perception_mode': perception, 'seed': args.seed, 'scenario': args.scenario,
             'task': args.task, 'mode': args.mode, 'duration_s': args.duration,
+            'domain': args.domain, 'rig_file': str(Path(args.rig).resolve()) if args.rig else '',
             'ros_domain_id': int(env['ROS_DOMAIN_ID']),
             'command_line': shlex.join(['multicam-drive', 'demo', *sys.argv[2:]])
             if Path(sys.argv[0]).name == 'multicam-drive' else shlex.join(sys.argv),

@@ -35,6 +35,7 @@ import numpy as np
 
 from multicam_drive import graph
 from multicam_drive.core.controller import STOPPING_LOG
+from multicam_drive.sim.domain import add_domain_arguments
 from multicam_drive.tools.demo import STOP_TIMEOUT_S, parse_params, ros_params_file
 
 TASKS = ('no_map', 'with_map')
@@ -75,6 +76,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='every episode on its seed\'s distractor world: extra lane-like '
                         'lines, bright road edges, shadows, patches, passing cars, a '
                         'reflection on the vehicle (sim.world.distract_world)')
+    add_domain_arguments(parser)
     parser.add_argument('--avoid-policies', default=None, metavar='LIST',
                         help='policies of the avoidance test (default: --policies)')
     parser.add_argument('--avoid-runs', type=int, default=10,
@@ -135,6 +137,8 @@ class Episode:
     obstacle_distance: float = 0.0
     distractors: bool = False
     label: str = ''              # the name it is reported under (default: the policy)
+    domain: str = 'default'      # the world's look (sim.domain)
+    rig: str = ''                # the rig file's absolute path ('' = the simulated rig)
 
     @property
     def name(self) -> str:
@@ -242,9 +246,10 @@ def run_episode(cfg: graph.EvalConfig, work: Path, domain_id: int, timeout_s: fl
 
 def same_world(ep: Episode, m: dict) -> bool:
     """Do the metrics ``m`` come from ``ep``'s world (seed, scenario, task, distractors or
-    not; avoid: obstacle kind and distance)?"""
-    same = (m.get('seed'), m.get('scenario'), m.get('task'), bool(m.get('distractors'))) == \
-        (ep.seed, ep.scenario, ep.task, ep.distractors)
+    not, look and rig; avoid: obstacle kind and distance)?"""
+    same = (m.get('seed'), m.get('scenario'), m.get('task'), bool(m.get('distractors')),
+            m.get('domain', 'default'), m.get('rig_file', '')) == \
+        (ep.seed, ep.scenario, ep.task, ep.distractors, ep.domain, ep.rig)
     if ep.task == 'avoid':
         same = same and m.get('obstacle_kind') == ep.obstacle_kind and \
             abs(float(m.get('obstacle_distance_m') or 0.0) - ep.obstacle_distance) < 1e-6
@@ -464,7 +469,9 @@ def run(args: argparse.Namespace) -> int:
     if args.avoidance:
         episodes += [replace(ep, distractors=args.distractors) for ep in
                      plan_avoidance(avoid_policies, args.avoid_runs, args.seed_base)]
-    episodes = [replace(ep, label=labels.get(ep.policy, '')) for ep in episodes]
+    rig = str(Path(args.rig).resolve()) if args.rig else ''
+    episodes = [replace(ep, label=labels.get(ep.policy, ''), domain=args.domain, rig=rig)
+                for ep in episodes]
     timeout_s = args.episode_timeout or 60.0 + 20.0 * args.duration
     if args.reuse:
         try:
@@ -484,7 +491,7 @@ def run(args: argparse.Namespace) -> int:
             metrics_path=str(work / 'metrics.jsonl'),
             trajectory_path=str(work / 'trajectory.json'), params_file=params_file,
             obstacle_kind=ep.obstacle_kind, obstacle_distance=ep.obstacle_distance,
-            distractors=ep.distractors)
+            distractors=ep.distractors, domain=ep.domain, rig_file=ep.rig)
         names = {s.name for s in graph.eval_graph(cfg)}
         # --param PROC.NAME=VALUE applies to the graphs that have PROC
         cfg.extra_params = {p: dict(v) for p, v in extra.items() if p in names}
@@ -576,6 +583,7 @@ def run(args: argparse.Namespace) -> int:
                    'workers': args.workers, 'ray': args.ray, 'perception': args.perception,
                    'avoidance': bool(args.avoidance), 'avoid_runs': args.avoid_runs,
                    'distractors': bool(args.distractors),
+                   'domain': args.domain, 'rig_file': rig,
                    'avoid_policies': avoid_policies if args.avoidance else [],
                    'reused_from': args.reuse, 'rerun': sorted(rerun),
                    'mode': 'lockstep', 'models': models,

@@ -35,6 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument('--height', type=int, default=128)
     p.add_argument('--distractors', action='store_true',
                    help="the seed's distractor world (sim.world.distract_world)")
+    from multicam_drive.sim.domain import add_domain_arguments
+
+    add_domain_arguments(p)
     p.set_defaults(_sim=_snapshot)
     p = sub.add_parser('bench', help='lock-stepped simulator steps per second')
     p.add_argument('--steps', type=int, default=400)
@@ -68,18 +71,21 @@ def run(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------- snapshot
 def snapshot_image(seed: int, scenario: str, steps: int = 60, width: int = 160,
-                   height: int = 128, distractors: bool = False) -> np.ndarray:
+                   height: int = 128, distractors: bool = False, domain: str = 'default',
+                   rig: str = '') -> np.ndarray:
     """The snapshot picture (RGB uint8) of ``seed``'s world after ``steps`` expert steps:
     bottom-pixel labels in red (magenta where an obstacle ends the free space), the center
     camera's lane-marking label (``lane_u``) as green dots."""
     import cv2
 
     from multicam_drive.core.camera import CAMERA_NAMES
+    from multicam_drive.core.rig import load_rig
     from multicam_drive.sim.env import COMMANDS, SimEnv
     from multicam_drive.sim.expert import Expert
 
     env = SimEnv(seed, scenario, task='with_map', width=width, height=height,
-                 distractors=distractors)
+                 distractors=distractors, domain=domain,
+                 cameras=load_rig(rig) if rig else None)
     try:
         ex = Expert()
         obs = env.reset()
@@ -117,7 +123,10 @@ def snapshot_image(seed: int, scenario: str, steps: int = 60, width: int = 160,
         rm = np.stack([rm] * 3, -1)
         panel = np.full((hmap, wtot - hmap, 3), 30, np.uint8)
         panel[10:260, 10:260] = rm
-        lines = [f'seed {seed}  scenario {scenario}  t={obs.time:.1f}s',
+        cam = env.cams['center']
+        lines = [f'seed {seed}  scenario {scenario}  t={obs.time:.1f}s  domain {domain}',
+                 f'cameras {cam.mount_height_m:g} m high, {cam.hfov_deg:.0f} deg FOV, yaws '
+                 f"+-{env.cams['left'].yaw_deg:g} deg",
                  f'command: {COMMANDS[obs.command]}',
                  f'steering label: {obs.steering:+.3f}',
                  f'speed {obs.twist[0]:.2f} m/s  yaw rate {obs.twist[1]:+.2f} rad/s',
@@ -138,7 +147,7 @@ def _snapshot(args: argparse.Namespace) -> int:
     import cv2
 
     img = snapshot_image(args.seed, args.scenario, args.steps, args.width, args.height,
-                         args.distractors)
+                         args.distractors, args.domain, args.rig)
     if not cv2.imwrite(args.out, cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
         print(f'sim snapshot: could not write {args.out}', file=sys.stderr)
         return 1
