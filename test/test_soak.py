@@ -103,6 +103,37 @@ def test_every_stall_gets_a_cause_from_what_the_graph_and_the_world_did():
     assert '1 stalls (cpu_starved)' in soak.format_soak(r)
 
 
+def test_the_soak_page_reads_its_own_run(tmp_path):
+    """The harness's records -> the stall table, and the page's Read from the figures."""
+    import os
+    from types import SimpleNamespace
+
+    from multicam_drive.tools.soak_graph import run_queue_wait_s, stall_details
+
+    assert run_queue_wait_s(os.getpid()) >= 0.0 and run_queue_wait_s(2 ** 30) is None
+    h = SimpleNamespace(cmd_log=[(99.0, True), (103.0, False), (106.0, True)],
+                        diags={'/drive_controller': [(101.0, {'state': 'driving',
+                                                              'branch': 'keep'})]},
+                        sim_steps=[100.0 + i / 20 for i in range(120)], waits={}, load=[],
+                        events_log=[(106.2, 'intervention:stuck')], episode_ends=[])
+    detail = stall_details(h, [(99.0, 106.0)], t_start=90.0)
+    assert (detail[0]['cause'], detail[0]['start_s'], detail[0]['seconds']) == \
+        ('stop_decision', 9.0, 7.0)
+    fault = soak.Outcome('kill', 'route_command', 30.0, recovery_s=3.0, rate_after=19.0,
+                         rate_sent=20.0, processed_after=15.0)
+    r = soak.soak_report(30.0, [fault], [(99.0, 106.0)], 1, {'route_command': 0.1,
+                         'sim_vehicle': 2.0}, {'route_command': [(0.0, 116.0)]}, 'shipped',
+                         {'stall_detail': detail, 'cmd_vel_received': 10, 'nice': -10,
+                          'sim_rate_hz': 19.5, 'load_avg_1min_median': 4.0,
+                          'load_avg_1min_max': 9.0})
+    page = soak.soak_markdown(r, 'nice -n -10 multicam-drive soak --minutes 30')
+    assert '1 stall(s) by the 5 s rule (stop_decision: 1); 0 unexplained' in page
+    assert '| 9.0 | 7.0 | stop_decision | driving | keep | 1 | 17.14 |' in page
+    assert 'median 0.95, min 0.95; 0 of 1 kills under 0.9' in page
+    assert '| 30.0 | kill | route_command | 0.0 | 3.0 | 0.95 | 0.75 |' in page
+    assert 'nice -10' in page and 'load average median 4.0 (max 9.0)' in page
+
+
 def test_rss_growth_compares_first_and_last_windows():
     flat = [(t, 100.0 + (t % 3) * 0.1) for t in range(0, 1800, 10)]
     leak = [(t, 100.0 + t / 60.0) for t in range(0, 1800, 10)]     # 1 MB a minute

@@ -31,10 +31,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
-from multicam_drive.tools.soak_rules import TARGETS, format_soak, format_trials
+from multicam_drive.tools.soak_rules import TARGETS, format_soak, format_trials, soak_markdown
 
 # ------------------------------------------------------------------ command line
 
@@ -55,7 +56,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         'profile in every process, for comparison')
     parser.add_argument('--work-dir', default=None, help='node logs (default: a temp folder)')
     parser.add_argument('--out', default=None, help='also write the JSON report here')
+    parser.add_argument('--md', default=None,
+                        help='soak: also write the report page (figures, Read, stalls, RSS, '
+                        'every fault) here, e.g. docs/soak/report.md')
     parser.add_argument('--json', action='store_true', help='print the JSON report')
+
+
+def soak_command(args: argparse.Namespace) -> str:
+    """The command line that made a soak report, for its page."""
+    nice = os.nice(0)
+    parts = [*(['nice', '-n', str(nice)] if nice else []), 'multicam-drive', 'soak',
+             '--minutes', f'{args.minutes:g}', '--seed', str(args.seed)]
+    if args.transport != 'shipped':
+        parts += ['--transport', args.transport]
+    for flag, v in (('--out', args.out), ('--md', args.md)):
+        if v:
+            parts += [flag, v]
+    return ' '.join(parts)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -76,5 +93,8 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(report, indent=1) + '\n')
+    if args.md and args.minutes is not None:
+        Path(args.md).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.md).write_text(soak_markdown(report, soak_command(args)))
     print(json.dumps(report, indent=1) if args.json else text)
     return 0 if ok else 1

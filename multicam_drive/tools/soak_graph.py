@@ -306,11 +306,15 @@ class Harness:
             out.rate_before = _round(soak.counter_rate(mine, t_fault - SETTLE_S - 0.5,
                                                        t_fault))
             if len(mine) >= 2:
-                sent = [soak.rate_between(self.counter(p, mine[0][0] - 2.0, key),
-                                          mine[0][0], mine[-1][0])
+                # the baseline over the seconds both sides sampled (as after the restart)
+                refs = [self.counter(p, mine[0][0] - 2.0, key)
                         for p, key in soak.REFERENCES[name]]
-                if sent and None not in sent:
+                lo = max([mine[0][0], *(r[0][0] for r in refs if r)])
+                hi = min([mine[-1][0], *(r[-1][0] for r in refs if r)])
+                sent = [soak.rate_between(r, lo, hi) for r in refs]
+                if hi - lo >= 2.0 and sent and None not in sent:
                     out.sent_before = _round(sum(sent))
+                    out.rate_before = _round(soak.rate_between(mine, lo, hi))
             t_fault = self.kill(name)
             self.spin(f.hold_s)
             t_restart = self.restart(name)
@@ -352,6 +356,22 @@ class Harness:
             if sent and None not in sent:
                 out.rate_sent = _round(sum(sent))
         return out
+
+
+def stall_details(h, stall_list: list[tuple[float, float]], t_start: float) -> list[dict]:
+    """Each stall's :func:`~soak_rules.stall_context` from what the harness ``h``
+    recorded, with its cause and its times from the start of the run."""
+    out = []
+    for a, b in stall_list:
+        ctx = soak.stall_context(
+            a, b, cmds=h.cmd_log, controller=h.diags.get(soak.diag_name('drive_controller'),
+                                                         []),
+            sim_steps=h.sim_steps, waits=h.waits, load=h.load, events=h.events_log,
+            episode_ends=h.episode_ends)
+        ctx['cause'] = soak.classify_stall(ctx)
+        ctx['start_s'], ctx['end_s'] = round(a - t_start, 1), round(b - t_start, 1)
+        out.append(ctx)
+    return out
 
 
 def run_queue_wait_s(pid: int) -> float | None:
@@ -426,16 +446,7 @@ def run_soak(minutes: float, seed: int, transport: str, work_dir: str | None) ->
     finally:
         h.close()
     stall_list = soak.stalls(h.driving, t_start, t_end, windows)
-    detail = []
-    for a, b in stall_list:
-        ctx = soak.stall_context(
-            a, b, cmds=h.cmd_log, controller=h.diags.get(soak.diag_name('drive_controller'),
-                                                         []),
-            sim_steps=h.sim_steps, waits=h.waits, load=h.load, events=h.events_log,
-            episode_ends=h.episode_ends)
-        ctx['cause'] = soak.classify_stall(ctx)
-        ctx['start_s'], ctx['end_s'] = round(a - t_start, 1), round(b - t_start, 1)
-        detail.append(ctx)
+    detail = stall_details(h, stall_list, t_start)
     growth = soak.rss_growth(h.rss)
     run_s = max(t_end - t_start, 1e-9)
     loads = [v for _, v in h.load]

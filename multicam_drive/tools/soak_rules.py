@@ -408,3 +408,118 @@ def format_soak(r: dict) -> str:
             f"{r['interventions']} interventions; recovery median {r['recovery_s_median']} s, "
             f"max {r['recovery_s_max']} s; delivered min {r['delivered_min']}; RSS growth MB: "
             f'{growth}')
+
+
+def _fmt(v, none: str = '-') -> str:
+    return none if v is None else str(v)
+
+
+def soak_read(r: dict) -> list[str]:
+    """The "Read" bullets of the soak's page, from the report's own figures (so the prose
+    always describes the run it stands beside)."""
+    n = len(r['faults'])
+    out = [f"The graph drove again after {r['recovered']} of {n} faults (recovery median "
+           f"{r['recovery_s_median']} s, max {r['recovery_s_max']} s); {r['faults_ok']} of "
+           f"{n} passed (drove again within {RECOVERY_LIMIT_S:.0f} s and, after a kill, "
+           f"delivered >= {MIN_DELIVERED})."]
+    if r['stalls']:
+        causes = ', '.join(f'{c}: {r["stall_causes"].count(c)}' for c in STALL_CAUSES
+                           if c in r['stall_causes'])
+        out.append(f"{r['stalls']} stall(s) by the {STALL_GAP_S:.0f} s rule ({causes}); "
+                   f"{r['stalls_unexplained']} unexplained. Each is in the stall table "
+                   "with what the controller, the simulator and the CPU did in it.")
+    else:
+        out.append(f'0 stalls: no gap of more than {STALL_GAP_S:.0f} s without a nonzero '
+                   "cmd_vel outside a fault's recovery.")
+    kills = [f for f in r['faults'] if f['kind'] == 'kill']
+    low = [f for f in kills if f.get('delivered') is not None
+           and f['delivered'] < MIN_DELIVERED]
+    out.append(f"Delivered to the restarted node (what reached its input reader over what "
+               f"its old senders sent): median {r['delivered_median']}, min "
+               f"{r['delivered_min']}; {len(low)} of {len(kills)} kills under "
+               f"{MIN_DELIVERED}" + (': ' + ', '.join(
+                   f"{f['process']} at {f['at_s']} s ({f['delivered']})" for f in low)
+                   if low else '') + '.')
+    graph = {k: v for k, v in r['rss_growth_mb'].items() if k != 'sim_vehicle'}
+    if graph:
+        out.append(f"RSS: the robot-graph processes grew {min(graph.values()):+.1f} to "
+                   f"{max(graph.values()):+.1f} MB (median of the last 5 minutes minus the "
+                   "first 5, restarted incarnations included), the simulator "
+                   f"{r['rss_growth_mb'].get('sim_vehicle', 0.0):+.1f} MB.")
+    if r.get('load_avg_1min_median') is not None:
+        out.append(f"The machine: load average median {r['load_avg_1min_median']} (max "
+                   f"{r['load_avg_1min_max']}) on its 2 cores, other work beside the soak; "
+                   f"the graph ran at nice {r.get('nice')}; the simulator stepped at "
+                   f"{r.get('sim_rate_hz')} Hz of its {SIM_RATE_HZ:.0f}.")
+    return out
+
+
+def soak_markdown(r: dict, command: str) -> str:
+    """docs/soak/report.md: the figures, the Read, the stalls, RSS and every fault."""
+    rows = [('minutes', r['minutes']), ('kills (SIGKILL + restart)', r['kills']),
+            ('camera dropouts', r['dropouts']),
+            ('faults after which the graph drove again', f"{r['recovered']} of "
+             f"{len(r['faults'])}"),
+            (f'faults passed (drove again within {RECOVERY_LIMIT_S:.0f} s; after a kill, '
+             f'delivered >= {MIN_DELIVERED})', f"{r['faults_ok']} of {len(r['faults'])}"),
+            (f'stalls (> {STALL_GAP_S:.0f} s without a nonzero cmd_vel outside a '
+             "fault's recovery)", r['stalls']),
+            ('stalls unexplained', r['stalls_unexplained']),
+            ('interventions (the simulator put the robot back on its lane)',
+             r['interventions']),
+            ('recovery median / max (s, fault -> driving again)',
+             f"{r['recovery_s_median']} / {r['recovery_s_max']}"),
+            ('delivered to the restarted node, median (min)',
+             f"{r['delivered_median']} ({r['delivered_min']})"),
+            ('cmd_vel messages received', r['cmd_vel_received']),
+            ('simulator step rate (Hz, of 20)', _fmt(r.get('sim_rate_hz'))),
+            ('load average, median (max)', f"{_fmt(r.get('load_avg_1min_median'))} "
+             f"({_fmt(r.get('load_avg_1min_max'))})"),
+            ('nice of the graph', _fmt(r.get('nice')))]
+    lines = ['# Soak: kills, restarts and camera dropouts', '', '```bash', command, '```', '',
+             'The robot graph (`config/robot.yaml`: camera_ingest x3, perception role all, '
+             'route_command, indicator_fusion, drive_controller) on the simulator in real '
+             'time (20 Hz cameras, the shipped weights, the complex world, episodes back to '
+             'back), on the 2 shared CPU cores of this machine while other work ran. A fault '
+             'every 20-35 s (seeded): a camera dropout (a camera_ingest stopped with SIGSTOP '
+             'for 0.5-3 s, then SIGCONT) or a SIGKILL of a random robot-graph node, restarted '
+             'after 0-2 s; the controller, restarted, is enabled again as a user would once '
+             'its /diagnostics say disabled. Observed only through processes that were '
+             'running before the first fault (docs/faults.md says how).'
+             + (f" The graph ran at a raised priority (nice {r['nice']}), as a robot runs "
+                'its driving processes above background work.' if r.get('nice') else ''),
+             '', '| | |', '|---|---|',
+             *(f'| {k} | {v} |' for k, v in rows), '', '**Read.**', '',
+             *(f'* {b}' for b in soak_read(r)), '']
+    if r.get('stall_detail'):
+        lines += ['Stalls (s from the start; what the controller reported in them, the zero '
+                  'commands it sent, the simulator\'s step rate, the process that waited '
+                  'longest for a CPU and its share of the time, the load average, the '
+                  "simulator's events):", '',
+                  '| start | s | cause | controller | branches | zeros sent | sim Hz | '
+                  'waiting most | load | events |', '|---|---|---|---|---|---|---|---|---|---|']
+        for c in r['stall_detail']:
+            w = c['most_waiting']
+            waiting = f"{w} {c['cpu_wait_share'][w]}" if w else '-'
+            lines.append(
+                f"| {c['start_s']} | {c['seconds']} | {c['cause']} | "
+                f"{', '.join(c['controller_states']) or '-'} | "
+                f"{', '.join(c['controller_branches']) or '-'} | {c['cmd_vel_zero_sent']} | "
+                f"{c['sim_rate_hz']} | {waiting} | "
+                f"{_fmt(c['load_avg_1min'])} | {', '.join(c['events']) or '-'} |")
+        lines.append('')
+    lines += ['RSS per process (MB): last sample, and growth = median of the last 5 minutes '
+              'minus median of the first 5 minutes after a 1-minute warm-up (restarted '
+              'processes included):', '', '| process | RSS at the end | growth |',
+              '|---|---|---|']
+    lines += [f"| {k} | {_fmt(r['rss_last_mb'].get(k))} | {v:+.1f} |"
+              for k, v in r['rss_growth_mb'].items()]
+    lines += ['', 'Every fault (time from the start, what, recovery in s, delivered = what '
+              "reached the restarted node's reader over what its senders sent, processed = "
+              'what it processed over the same):', '',
+              '| t (s) | fault | process | hold (s) | recovery (s) | delivered | processed |',
+              '|---|---|---|---|---|---|---|']
+    lines += [f"| {f['at_s']} | {f['kind']} | {f['process']} | {f['hold_s']} | "
+              f"{_fmt(f['recovery_s'])} | {_fmt(f.get('delivered'))} | "
+              f"{_fmt(f.get('processed'))} |" for f in r['faults']]
+    return '\n'.join(lines) + '\n'
