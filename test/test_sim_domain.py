@@ -153,3 +153,8 @@ def test_flags_reach_the_simulator_perception_and_fusion(tmp_path):
     assert meta['domain'] == 'shifted' and meta['camera_yaws_deg'] == [55.0, 0.0, -55.0]
     assert meta['hfov_deg'] == 70.0 and meta['rig']['mount_height_m'] == pytest.approx(0.30)
     assert json.loads((tmp_path / 'meta.json').read_text())['rig']['file'] == rig
+    from multicam_drive.tools import benchmark_report
+
+    md = benchmark_report.markdown({'config': {'domain': 'shifted', 'rig_file': rig}})
+    assert f'Simulator domain **shifted** (multicam_drive.sim.domain), rig {rig}.' in md
+    assert 'Simulator domain' not in benchmark_report.markdown({'config': {}})

@@ -115,6 +115,9 @@ def markdown(rep: dict) -> str:
     if cfg.get('perception') == 'oracle':
         out += ['**Oracle run** (exact labels / the simulator\'s route command): a test of '
                 'the harness, not a result.', '']
+    if cfg.get('domain', 'default') != 'default' or cfg.get('rig_file'):
+        out += [f'Simulator domain **{cfg.get("domain", "default")}** (multicam_drive.sim.'
+                f'domain), rig {cfg.get("rig_file") or "the simulated one"}.', '']
     if rep.get('results'):
         for sc in _scenarios(rep):
             out += [f'## {sc} scenario', '', table2(rep, sc), '']
