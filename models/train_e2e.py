@@ -74,10 +74,11 @@ class UsageError(ValueError):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `multicam-drive train-e2e`."""
-    from multicam_drive.core.e2e import POLICIES
+    from multicam_drive.core.e2e import SUPERVISED_POLICIES
     from multicam_drive.models.baselines import FREEZE
 
-    parser.add_argument('--policy', required=True, choices=POLICIES)
+    # the RL policies train in the lane gym (train-rl)
+    parser.add_argument('--policy', required=True, choices=SUPERVISED_POLICIES)
     parser.add_argument('--data', required=True, help='data set folder (docs/DATASET.md)')
     parser.add_argument('--out', required=True, help='output folder')
     parser.add_argument('--images', type=int, default=None,

@@ -11,7 +11,9 @@ def test_specs_match_the_table_and_sim_commands():
     from multicam_drive.core.indicators import COMMANDS
     assert e2e.COMMANDS == COMMANDS
     assert tuple(e2e.SPECS) == e2e.POLICIES
-    assert [e2e.SPECS[n].k for n in e2e.POLICIES] == [1, 2, 2, 2, 5, 30, 30]
+    assert [e2e.SPECS[n].k for n in e2e.POLICIES] == [1, 2, 2, 2, 5, 30, 30, 2, 2, 2, 2]
+    assert e2e.POLICIES == e2e.SUPERVISED_POLICIES + e2e.RL_POLICIES
+    assert [len(e2e.SPECS[n].state) for n in e2e.RL_POLICIES] == [0, 1, 2, 2]
     assert e2e.SPECS['mve2e'].cameras == ('left', 'center', 'right')
     assert e2e.SPECS['dave'].input_shape == (6, 58, 149)
     with pytest.raises(ValueError, match='unknown e2e policy'):

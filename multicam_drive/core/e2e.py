@@ -42,7 +42,11 @@ from multicam_drive.core import alvinn
 from multicam_drive.core.camera import PinholeCamera
 from multicam_drive.core.indicators import COMMANDS
 
-POLICIES = ('pilotnet', 'dronet', 'mve2e', 'dave', 'five_action', 'alvinn', 'alvinn_attention')
+SUPERVISED_POLICIES = ('pilotnet', 'dronet', 'mve2e', 'dave', 'five_action', 'alvinn',
+                       'alvinn_attention')
+# trained by PPO in the lane-following gym (multicam_drive.sim.lane_gym, models.train_rl)
+RL_POLICIES = ('cnn_ppo', 'stack_ppo', 'lstm_ppo', 'gtrxl_ppo')
+POLICIES = SUPERVISED_POLICIES + RL_POLICIES
 ALVINN_POLICIES = ('alvinn', 'alvinn_attention')
 TURN_LEFT, GO_FORWARD, TURN_RIGHT = 0, 1, 2
 ACTIONS = ('forward', 'forward_left', 'forward_right', 'rotate_left', 'rotate_right')
@@ -65,6 +69,18 @@ YUV_BT601 = np.array([[0.299, 0.587, 0.114],
                       [0.615, -0.51499, -0.10001]], dtype=np.float32)
 
 
+# The RL policies' observation (the seed's wrappers): the center image without its top third
+# (sky and far buildings), resized to RL_SIDE x RL_SIDE, rounded to uint8 (the gym stores
+# it so), then RGB / 255 in [0, 1], NCHW.
+RL_SIDE = 84
+RL_CROP_TOP = 1 / 3
+STACK_FRAMES = 5              # stack_ppo: this frame and the 4 before, on the channel axis
+LSTM_HIDDEN = 308             # lstm_ppo: chosen so its parameters match gtrxl_ppo's
+GTRXL_LAYERS = 2              # gtrxl_ppo: gated transformer-XL blocks
+GTRXL_DIM = 128               # attention dimension
+GTRXL_MEMORY = 64             # past embeddings each block attends to
+
+
 @dataclass(frozen=True)
 class PolicySpec:
     name: str
@@ -73,6 +89,9 @@ class PolicySpec:
     input_shape: tuple[int, ...]     # per frame, without the batch axis
     extra_outputs: tuple[str, ...] = ()   # ONNX outputs besides ``outputs``
     attention: bool = False          # filter the input with the last frame's ``expected``
+    # recurrent state: (ONNX input name, shape without the batch axis); the model returns the
+    # next state as output ``<name>_out``; all zeros = no past (a new episode)
+    state: tuple[tuple[str, tuple[int, ...]], ...] = ()
 
 
 SPECS: dict[str, PolicySpec] = {
@@ -85,6 +104,14 @@ SPECS: dict[str, PolicySpec] = {
                          ('lane_units', 'expected')),
     'alvinn_attention': PolicySpec('alvinn_attention', ('center',), alvinn.UNITS,
                                    (1, *alvinn.RETINA), ('lane_units', 'expected'), True),
+    'cnn_ppo': PolicySpec('cnn_ppo', ('center',), 2, (3, RL_SIDE, RL_SIDE)),
+    'stack_ppo': PolicySpec('stack_ppo', ('center',), 2, (3, RL_SIDE, RL_SIDE),
+                            state=(('frames', (3 * (STACK_FRAMES - 1), RL_SIDE, RL_SIDE)),)),
+    'lstm_ppo': PolicySpec('lstm_ppo', ('center',), 2, (3, RL_SIDE, RL_SIDE),
+                           state=(('h', (LSTM_HIDDEN,)), ('c', (LSTM_HIDDEN,)))),
+    'gtrxl_ppo': PolicySpec('gtrxl_ppo', ('center',), 2, (3, RL_SIDE, RL_SIDE),
+                            state=(('memory', (GTRXL_LAYERS, GTRXL_MEMORY, GTRXL_DIM)),
+                                   ('memory_mask', (GTRXL_MEMORY,)))),
 }
 
 # camera name in ``SPECS`` -> the simulator's (and e2e_policy's input) image topic
@@ -141,6 +168,20 @@ def _chw(x: np.ndarray) -> np.ndarray:
     return np.moveaxis(x, -1, -3)
 
 
+def rl_observation(rgb: np.ndarray) -> np.ndarray:
+    """(..., H, W, 3) RGB -> uint8 (..., RL_SIDE, RL_SIDE, 3): the RL policies' crop and
+    resize (the gym's observation; ``preprocess`` makes it the ONNX input)."""
+    x = np.asarray(rgb)
+    top = int(round(x.shape[-3] * RL_CROP_TOP))
+    small = resize_bilinear(x[..., top:, :, :], RL_SIDE, RL_SIDE)
+    return np.clip(np.rint(small), 0, 255).astype(np.uint8)
+
+
+def rl_normalise(obs: np.ndarray) -> np.ndarray:
+    """uint8 (..., RL_SIDE, RL_SIDE, 3) -> float32 (..., 3, RL_SIDE, RL_SIDE) in [0, 1]."""
+    return np.ascontiguousarray(_chw(np.asarray(obs, np.float32) * (1.0 / 255.0)))
+
+
 def preprocess_batch(name: str, frames: np.ndarray) -> np.ndarray:
     """(N, ncam, H, W, 3) RGB (uint8, or float in [0, 255]) in ``spec.cameras`` order ->
     float32 (N, *spec.input_shape), the ONNX input ``image``."""
@@ -161,6 +202,8 @@ def preprocess_batch(name: str, frames: np.ndarray) -> np.ndarray:
         out = (gray @ (YUV_BT601[0] / 255.0))[:, None]
     elif name in ALVINN_POLICIES:
         out = alvinn.retina(frames[:, 0])[:, None]
+    elif name in RL_POLICIES:
+        out = rl_normalise(rl_observation(frames[:, 0]))
     elif name == 'dave':
         yuv = _chw(rgb_to_yuv(resize_bilinear(frames, *sp.input_shape[1:])))  # N,2,3,h,w
         out = yuv.reshape(n, 6, *sp.input_shape[1:])
@@ -437,8 +480,29 @@ class AlvinnLaw(Law):
         return self.v_const, self._w(float(alvinn.steering_from_units(o)))
 
 
+def wheels_to_twist(action, v_max: float, max_yaw_rate: float) -> tuple[float, float]:
+    """The RL policies' action (2,) -> (v, w): the seed drives the two wheels, so each
+    component (clipped to [-1, 1]) is one wheel's speed, (a + 1) / 2 of its top speed
+    (left, right; never backwards); v = v_max (l + r) / 2, w = max_yaw_rate (r - l)."""
+    a = np.asarray(action, dtype=np.float64).reshape(-1)
+    if a.shape != (2,) or not np.all(np.isfinite(a)):
+        raise ValueError(f'wheel action {a.tolist()}: expected 2 finite values')
+    left, right = (np.clip(a, -1.0, 1.0) + 1.0) / 2.0
+    return float(v_max * (left + right) / 2.0), float(max_yaw_rate * (right - left))
+
+
+class WheelLaw(Law):
+    """The RL policies: the action's mean -> ``wheels_to_twist``."""
+
+    k = 2
+
+    def step(self, outputs, dt=None):
+        return wheels_to_twist(self._check(outputs), self.v_max, self.max_yaw_rate)
+
+
 LAWS = {'pilotnet': PilotNetLaw, 'dronet': DroNetLaw, 'mve2e': MVE2ELaw, 'dave': DaveLaw,
-        'five_action': FiveActionLaw, 'alvinn': AlvinnLaw, 'alvinn_attention': AlvinnLaw}
+        'five_action': FiveActionLaw, 'alvinn': AlvinnLaw, 'alvinn_attention': AlvinnLaw,
+        **{name: WheelLaw for name in RL_POLICIES}}
 
 
 def make_law(name: str, v_max: float = 1.0, max_yaw_rate: float = 1.5, dt: float = 0.05,
