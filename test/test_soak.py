@@ -193,7 +193,8 @@ def test_delivered_is_what_reached_the_reader_and_processing_lag_is_apart():
     # every node's delivered counter is the same kind: <input>_arrived + <input>_skipped
     assert all(len(k) == 2 and k[0].endswith('_arrived') and k[1].endswith('_skipped')
                and k[0][:-8] == k[1][:-8] for k in soak.COUNTERS.values())
-    assert set(soak.PROCESSED) == set(soak.COUNTERS)
+    assert soak.PROCESSED['drive_controller'] == ('indicators_arrived',)
+    assert all(soak.PROCESSED[p] == k[:1] for p, k in soak.COUNTERS.items())
 
 
 def test_receive_count_counts_samples_overwritten_while_busy(ros_node):

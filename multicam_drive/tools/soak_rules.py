@@ -47,13 +47,11 @@ COUNTERS: dict[str, tuple[str, ...]] = {
     'right/camera_ingest': CAMERA_IN, 'perception': CAMERA_IN,
     'center/perception': CAMERA_IN, 'route_command': received('maps'),
     'indicator_fusion': received('center_rows'), 'drive_controller': received('indicators')}
-#: what each process did with its input (the processing figure, reported beside the
-#: delivered one: a node that lags under load processes less than it receives)
-PROCESSED: dict[str, tuple[str, ...]] = {
-    'left/camera_ingest': ('frames_out',), 'center/camera_ingest': ('frames_out',),
-    'right/camera_ingest': ('frames_out',), 'perception': ('frames',),
-    'center/perception': ('frames',), 'route_command': ('commands_sent',),
-    'indicator_fusion': ('frames_fused',), 'drive_controller': ('commands_sent',)}
+#: what each process took from its reader and handled (``<input>_arrived``: the callback
+#: ran): the processing figure reported beside the delivered one; a node that lags under
+#: load takes less than it receives, the rest is overwritten (skipped). Output counts are
+#: not this figure: the controller also sends zeros on its own timer
+PROCESSED: dict[str, tuple[str, ...]] = {p: keys[:1] for p, keys in COUNTERS.items()}
 #: what each process's counter is compared with over the same seconds: the old processes
 #: that send it its input, counted on their side (the simulator's cameras by another
 #: camera_ingest, which reads the same writer; its route map comes with every step;
