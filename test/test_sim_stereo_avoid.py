@@ -232,12 +232,18 @@ def test_sim_vehicle_stereo_avoid_and_trajectory_over_dds(ros_node_62, start_nod
     m = json.loads(metrics.read_text().splitlines()[-1])
     assert m['task'] == 'avoid' and m['obstacle_kind'] == 'cone' and m['avoided'] is False, m
     assert m['collisions'] == {'static': 1}, m
+    # straight on at 0.8 m/s, never steering: the failure is "seen late"
+    assert m['avoid_failure'] == 'seen_late' and m['avoid_swerve_gap_m'] is None, m
     lines = traj.read_text().splitlines()
     assert len(lines) == 1
     tr = json.loads(lines[0])
-    assert tr['episode'] == 0 and set(tr) == {'episode', 't', 'x', 'y', 'yaw'}
+    assert tr['episode'] == 0 and \
+        set(tr) == {'episode', 't', 'x', 'y', 'yaw', 'lat', 'wl', 'blk', 'cmd'}
     n = len(tr['t'])
-    assert all(len(tr[k]) == n for k in ('x', 'y', 'yaw'))
+    assert all(len(tr[k]) == n for k in ('x', 'y', 'yaw', 'lat', 'wl', 'blk', 'cmd'))
+    # on the lane centre all the way: never in the wrong lane, so no blocker is looked up
+    assert max(map(abs, tr['lat'])) < 0.01 and set(tr['wl']) == {0}
+    assert set(tr['blk']) == {None}
     assert tr['t'][0] == 0.0 and np.allclose(np.diff(tr['t']), 0.05, atol=1e-4)
     assert tr['t'][-1] == pytest.approx(m['driving_time_s'], abs=1e-3)
     xy = np.stack([tr['x'], tr['y']], 1)

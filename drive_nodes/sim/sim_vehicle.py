@@ -45,8 +45,12 @@ person standing still) on the lane centre of a straight stretch, obstacle_distan
 of the robot's front; the episode ends at the first collision, 2 m past the obstacle or after
 15 s; the metrics gain avoided, obstacle_kind, obstacle_distance_m (multicam_drive.sim).
 
-trajectory_path: at each episode end one JSON line {"episode", "t", "x", "y", "yaw"} (every
-step of the episode, t in episode sim seconds) is appended there, for trajectory plots.
+trajectory_path: at each episode end one JSON line {"episode", "t", "x", "y", "yaw", "lat",
+"wl", "blk", "cmd"} (every step of the episode, t in episode sim seconds; lat the lateral
+offset from the lane centre, wl the wrong-lane cause code 0 none, 1 passing, 2 junction,
+3 drift, blk the gap to an obstacle blocking the lane or null: multicam_drive.sim.drive_metrics;
+cmd the route command label, an index into COMMANDS) is appended there, for trajectory plots
+and the wrong-lane split.
 
 wait_subscribers:=N holds the first observation (and every step) until each camera image
 (the stereo pair's too with stereo:=true), odom and /clock publisher has N matched
@@ -193,7 +197,7 @@ class SimVehicle(Node):
             self.pub_expert = self.create_publisher(TwistStamped if p.stamped else Twist,
                                                     'cmd_vel', QUEUED_QOS)
         self.held = self.env.reset(0)     # the first observation, until subscribers match
-        self.trajectory = {k: [] for k in ('t', 'x', 'y', 'yaw')}
+        self.trajectory = {k: [] for k in ('t', 'x', 'y', 'yaw', 'lat', 'wl', 'blk', 'cmd')}
         self.record(self.held)
         self.watched = self.watched_publishers()
         self.hold_timer = self.create_timer(0.02, self.release_when_matched)
@@ -268,9 +272,16 @@ class SimVehicle(Node):
         self.publish_observation(obs)
 
     def record(self, obs) -> None:
-        """One trajectory sample (episode sim time, pose) for trajectory_path."""
+        """One trajectory sample (episode sim time, pose; the lane state SimEnv.lane_state:
+        lateral offset, wrong-lane cause code, gap to a lane blocker; the route command
+        label) for trajectory_path."""
         for k, v in zip(('t', 'x', 'y', 'yaw'), (obs.time, *obs.pose)):
             self.trajectory[k].append(round(float(v), 5))
+        lat, code, gap = self.env.lane_state
+        self.trajectory['lat'].append(round(lat, 4))
+        self.trajectory['wl'].append(code)
+        self.trajectory['blk'].append(None if gap is None else round(gap, 3))
+        self.trajectory['cmd'].append(int(obs.command))
 
     def finish_episode(self) -> None:
         m = self.env.metrics()

@@ -35,6 +35,7 @@ from multicam_drive.core.route_map import (  # noqa: E402, F401 - the sim's rout
     draw_route_map,
     window,
 )
+from multicam_drive.sim import drive_metrics as DM  # noqa: E402
 from multicam_drive.sim import world as W  # noqa: E402
 from multicam_drive.sim.domain import camera_effects  # noqa: E402
 
@@ -397,7 +398,14 @@ class SimEnv:
         # metrics
         self.m = dict(length=0.0, time=0.0, interventions=0, missed=0, collisions={},
                       dev_sum=0.0, head_sum=0.0, n=0, wrong_lane=0.0, min_clear=math.inf,
-                      goal=False, passed=False)
+                      goal=False, passed=False,
+                      wrong_by={c: 0.0 for c in DM.WRONG_LANE_CAUSES})
+        self._static_footprints = [(W.obstacle_corners(ob), 0.0) for ob in w.obstacles]
+        self._junction_xy = np.array([w.nodes[j] for j in w.junctions()]).reshape(-1, 2)
+        # the trajectory's per-step lane state: lateral offset (m, + left of the lane
+        # centre), wrong-lane cause code (DM.CAUSE_CODES), gap to a lane blocker (m) or None
+        self.lane_state = (0.0, 0, None)
+        self._avoid_log: list[tuple[float, float, float, bool]] = []
         self._offroad_t = 0.0
         self._stuck_t = 0.0
         self._in_contact = False
@@ -592,14 +600,25 @@ class SimEnv:
         m['dev_sum'] += abs(lat)
         m['head_sum'] += abs((self.yaw - hd + math.pi) % (2 * math.pi) - math.pi)
         m['n'] += 1
-        if self.route.edge_of[k] >= 0 and lat > W.LANE_W / 2:
+        wrong = bool(self.route.edge_of[k] >= 0 and lat > W.LANE_W / 2)
+        gap = cause = None
+        if wrong:
             m['wrong_lane'] += dt
+            gap = DM.lane_blocked(self.route.pts, self.route.heading, self.route.s, k,
+                                  self._lane_obstacles())
+            cause = DM.wrong_lane_cause(True, gap is not None, DM.in_junction(
+                np.array([self.x, self.y]), self._junction_xy, W.ROAD_HALF + 0.3))
+            m['wrong_by'][cause] += dt
+        self.lane_state = (float(lat), DM.CAUSE_CODES[cause], gap)
         m['min_clear'] = min(m['min_clear'], self.clearance())
         if self.task != 'avoid':
             self._track_junctions()
         # interventions
         reason = None
         contact_cls = self._contact_class()
+        if self.course is not None:
+            self._avoid_log.append((float(self.route.s[k]) + W.EGO_HALF_L, float(lat),
+                                    DM.heading_error(self.yaw, hd), contact_cls is not None))
         if contact_cls is not None:
             if not self._in_contact:
                 name = CLASS_NAMES.get(contact_cls, 'static')
@@ -760,6 +779,7 @@ class SimEnv:
             'centerline_deviation_m': round(float(m['dev_sum']) / n, 4),
             'heading_deviation_deg': round(math.degrees(float(m['head_sum']) / n), 3),
             'wrong_lane_s': round(m['wrong_lane'], 3),
+            **DM.rounded_split(m['wrong_by']),
             'min_clearance_m': round(m['min_clear'], 4) if math.isfinite(m['min_clear'])
             else None,
             'collisions': dict(m['collisions']),
@@ -771,10 +791,38 @@ class SimEnv:
             **({'domain': self.world.domain} if self.world.domain != 'default' else {}),
         }
         if self.course is not None:
-            out.update(avoided=bool(m['passed'] and ncol == 0),
-                       obstacle_kind=self.course.obstacle.kind,
+            avoided = bool(m['passed'] and ncol == 0)
+            out.update(avoided=avoided, obstacle_kind=self.course.obstacle.kind,
                        obstacle_distance_m=round(self.course.distance, 4))
+            why = self.avoid_failure(avoided)
+            out.update(avoid_failure=why['cause'], avoid_swerve_gap_m=why['swerve_gap_m'],
+                       avoid_swerve_side=why['swerve_side'])
         return out
+
+    def _lane_obstacles(self) -> list[tuple[np.ndarray, float]]:
+        """Every obstacle now, for DM.lane_blocked: static footprints' corners, pedestrians
+        as discs, cars' footprint corners."""
+        out = list(self._static_footprints)
+        for i, p in enumerate(self.world.pedestrians):
+            out.append((self._ped_xy[i], p.radius))
+        for i, c in enumerate(self.world.cars):
+            ob = W.Obstacle('car', float(self._car_xy[i][0]), float(self._car_xy[i][1]),
+                            float(self._car_yaw[i]), c.half, c.height, c.rgba)
+            out.append((W.obstacle_corners(ob), 0.0))
+        return out
+
+    def avoid_failure(self, avoided: bool) -> dict:
+        """The avoid task's failure cause from this episode's per-step log (DM.avoid_failure)."""
+        log = self._avoid_log or [(float(self.route.s[self._prog]) + W.EGO_HALF_L, 0.0, 0.0,
+                                   False)]
+        s_front, lat, yaw_rel, hit = (np.array(v) for v in zip(*log))
+        c = self.course
+        k = self.route.index_at(c.near_s)
+        left = np.array([-math.sin(self.route.heading[k]), math.cos(self.route.heading[k])])
+        lats = (W.obstacle_corners(c.obstacle) - self.route.pts[k]) @ left
+        room_l, room_r = DM.room_beside(float(lats.min()), float(lats.max()),
+                                        W.LANE_W / 2 + W.ROAD_HALF, W.LANE_W / 2 - W.ROAD_HALF)
+        return DM.avoid_failure(s_front, lat, yaw_rel, hit, c.near_s, room_l, room_r, avoided)
 
     # ------------------------------------------------------------------ observation
     def _observe(self, events: list[str], render: bool | None = None) -> Observation:

@@ -43,7 +43,8 @@ SCENARIOS = ('simple', 'complex')
 # the metrics aggregated per cell (sim_vehicle's episode metrics keys)
 METRICS = ('driving_length_m', 'driving_time_s', 'interventions', 'missed_intersections',
            'route_completion', 'collisions_per_km', 'centerline_deviation_m',
-           'heading_deviation_deg', 'wrong_lane_s')
+           'heading_deviation_deg', 'wrong_lane_s', 'wrong_lane_passing_s',
+           'wrong_lane_junction_s', 'wrong_lane_drift_s')
 
 
 def _avoid_constants() -> tuple[tuple[str, ...], tuple[float, float]]:
@@ -319,9 +320,16 @@ def aggregate(runs: list[dict], keys=METRICS) -> dict:
 
 
 def avoidance_summary(runs: list[dict]) -> dict:
-    """Avoidance rate (share of runs with ``avoided``) and the runs."""
+    """Avoidance rate (share of runs with ``avoided``), the failures by cause
+    (``avoid_failure``, multicam_drive.sim.drive_metrics; runs recorded before the split
+    count as ``unknown``) and the runs."""
     ok = [bool(r.get('avoided')) for r in runs]
-    return {'n': len(runs), 'avoided': int(sum(ok)),
+    causes: dict[str, int] = {}
+    for r in runs:
+        if not r.get('avoided'):
+            c = r.get('avoid_failure') or 'unknown'
+            causes[c] = causes.get(c, 0) + 1
+    return {'n': len(runs), 'avoided': int(sum(ok)), 'failures': causes,
             'rate': float(np.mean(ok)) if ok else None, 'runs': runs}
 
 
