@@ -194,6 +194,8 @@ def test_delivered_is_what_reached_the_reader_and_processing_lag_is_apart():
     assert all(len(k) == 2 and k[0].endswith('_arrived') and k[1].endswith('_skipped')
                and k[0][:-8] == k[1][:-8] for k in soak.COUNTERS.values())
     assert soak.PROCESSED['drive_controller'] == ('indicators_arrived',)
+    assert (soak.LOST['drive_controller'], soak.LOST['perception']) == \
+        ('indicators_lost', 'lost_in_transport')
     assert all(soak.PROCESSED[p] == k[:1] for p, k in soak.COUNTERS.items())
 
 

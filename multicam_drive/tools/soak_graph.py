@@ -355,6 +355,8 @@ class Harness:
                     else None for r in refs]
             if sent and None not in sent:
                 out.rate_sent = _round(sum(sent))
+            lost = self.counter(name, t_restart, (soak.LOST[name],))
+            out.lost_after = int(lost[-1][1]) if lost else None
         return out
 
 

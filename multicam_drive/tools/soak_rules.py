@@ -52,6 +52,12 @@ COUNTERS: dict[str, tuple[str, ...]] = {
 #: load takes less than it receives, the rest is overwritten (skipped). Output counts are
 #: not this figure: the controller also sends zeros on its own timer
 PROCESSED: dict[str, tuple[str, ...]] = {p: keys[:1] for p, keys in COUNTERS.items()}
+#: what DDS reported lost to each process's input reader (message-lost events): the
+#: restarted node's count says whether a delivered rate under 1 lost samples or only
+#: measured them in flight at a window's edge
+LOST: dict[str, str] = {p: ('lost_in_transport' if keys == CAMERA_IN
+                            else keys[0].replace('_arrived', '_lost'))
+                        for p, keys in COUNTERS.items()}
 #: what each process's counter is compared with over the same seconds: the old processes
 #: that send it its input, counted on their side (the simulator's cameras by another
 #: camera_ingest, which reads the same writer; its route map comes with every step;
@@ -302,6 +308,7 @@ class Outcome:
     rate_sent: float | None = None
     sent_before: float | None = None
     processed_after: float | None = None
+    lost_after: int | None = None
 
     enables_sent: int = 0
     notes: list[str] = field(default_factory=list)
@@ -364,6 +371,8 @@ def trials_report(node: str, outcomes: list[Outcome], transport: str) -> dict:
             'delivered_measure': '+'.join(COUNTERS[TARGETS[node][1]]),
             'processed_median': median_max(pr)[0],
             'processed_min': round(min(pr), 3) if pr else None,
+            'lost_after_max': max((o.lost_after for o in outcomes
+                                   if o.lost_after is not None), default=None),
             'trials_detail': [o.as_dict() for o in outcomes]}
 
 
