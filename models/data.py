@@ -123,7 +123,7 @@ class Dataset:
         """The frames of every shard whose world seed is in ``seeds``."""
         wanted = set(int(s) for s in seeds)
         return Split([s for s in self.shards if s.seed in wanted], self.width, self.height,
-                     self.map_ego_row)
+                     self.map_ego_row, self.meta.get('label_sources'))
 
 
 def split_seeds(seeds: list[int], val_fraction: float = 0.2,
@@ -142,7 +142,10 @@ def split_seeds(seeds: list[int], val_fraction: float = 0.2,
 class Split:
     """Frames of a set of shards: labels concatenated in memory, images fetched on demand."""
 
-    def __init__(self, shards: list[Shard], width: int, height: int, map_ego_row: float):
+    def __init__(self, shards: list[Shard], width: int, height: int, map_ego_row: float,
+                 label_sources: list[str] | None = None):
+        from multicam_drive.models.label_weights import label_weights
+
         self.shards = shards
         self.width, self.height = width, height
         self.map_ego_row = map_ego_row
@@ -157,7 +160,12 @@ class Split:
             self._shard_of = np.concatenate(
                 [np.full(s.frames, i, np.int32) for i, s in enumerate(shards)])
             self._local = np.concatenate([np.arange(s.frames, dtype=np.int64) for s in shards])
+            # per label kind, how much each label counts in training (models/label_weights.py)
+            per = [label_weights(s.arrays, s.frames, width, label_sources, str(s.file))
+                   for s in shards]
+            self.weights = {k: np.concatenate([p[k] for p in per]) for k in per[0]}
         else:
+            self.weights = {}
             self.labels = {}
             self._shard_of = np.zeros(0, np.int32)
             self._local = np.zeros(0, np.int64)

@@ -1,5 +1,5 @@
-"""Fine-tune from shipped weights: a trainable ``PerceptionNet`` rebuilt from a
-``perception.onnx`` (``multicam-drive train --init models/weights/perception.onnx``).
+"""Fine-tune from shipped weights: a trainable ``PerceptionNet`` or ``MapNet`` rebuilt from a
+``perception.onnx`` / ``mapnet.onnx`` (``multicam-drive train --init models/weights``).
 
 The exporter folds every encoder BatchNorm into the convolution before it (the ONNX graph
 holds one weight and one bias per conv), so the BatchNorm parameters are gone. They are
@@ -26,38 +26,36 @@ import numpy as np
 from multicam_drive.models.errors import ModelFileError
 
 
-def perception_from_onnx(path: str | Path, calibration: np.ndarray):
-    """(PerceptionNet in eval mode, report) from ``path``; ``calibration``: uint8
-    (N, H, W, 3) RGB images at the file's input size (a few hundred training images).
-    ``report``: {'config', 'calibration_images', 'max_abs_diff' (steering, P(intersection),
-    confidence), 'bottom_rows_equal' (share of columns whose row is the same)}."""
+def _load_onnx(path: Path, kind: str):
     import onnx
-    import torch
-    from onnx import numpy_helper
-    from torch import nn
 
-    from multicam_drive.models.networks import normalize_images
-    from multicam_drive.models.registry import build_from_config
-    from multicam_drive.models.runtime import PerceptionRuntime
-
-    path = Path(path)
     if not path.is_file():
-        raise ModelFileError(f'{path}: no such file (expected a perception.onnx)')
+        raise ModelFileError(f'{path}: no such file (expected a {kind}.onnx)')
     try:
         model = onnx.load(str(path))
     except Exception as exc:  # truncated protobuf, not an ONNX file ...
         raise ModelFileError(f'{path}: not a readable ONNX model: {exc}') from None
     meta = {p.key: p.value for p in model.metadata_props}
-    if meta.get('kind') != 'perception':
-        raise ModelFileError(f'{path}: kind {meta.get("kind")!r}, expected \'perception\' '
-                             '(a perception.onnx written by multicam-drive export)')
-    config = json.loads(meta.get('config', '{}'))
-    net = build_from_config(config)
+    if meta.get('kind') != kind:
+        raise ModelFileError(f'{path}: kind {meta.get("kind")!r}, expected {kind!r} '
+                             f'(a {kind}.onnx written by multicam-drive export)')
+    return model, json.loads(meta.get('config', '{}'))
+
+
+def _rebuild_folded(path: Path, model, net, encoder, x) -> None:
+    """Copy the ONNX file's weights into ``net`` (in eval mode afterwards): the named layers
+    as they are, each conv + BatchNorm pair of ``encoder`` from its folded conv, the
+    BatchNorm statistics from ``x`` (the encoder's input, a calibration batch)."""
+    import torch
+    from onnx import numpy_helper
+    from torch import nn
+
     inits = {t.name: numpy_helper.to_array(t) for t in model.graph.initializer}
     state = net.state_dict()
     named = {k: inits[f'net.{k}'] for k in state if f'net.{k}' in inits}
+    prefix = next(k for k, m in net.named_modules() if m is encoder) + '.'
     encoder_pairs = []          # (conv, batchnorm) in forward order
-    modules = list(net.encoder.modules())
+    modules = list(encoder.modules())
     for i, m in enumerate(modules):
         if isinstance(m, nn.Conv2d):
             bn = modules[i + 1]
@@ -67,12 +65,12 @@ def perception_from_onnx(path: str | Path, calibration: np.ndarray):
     folded = [(np.array(inits[n.input[1]]), np.array(inits[n.input[2]])) for n in model.graph.node
               if n.op_type == 'Conv' and len(n.input) == 3 and n.input[1] in inits
               and not n.input[1].startswith('net.')]
-    head_keys = [k for k in state if not k.startswith('encoder.')
+    head_keys = [k for k in state if not k.startswith(prefix)
                  and not k.endswith('num_batches_tracked')]
     missing = [k for k in head_keys if k not in named]
     if missing or len(folded) != len(encoder_pairs):
-        raise ModelFileError(f'{path}: does not match {config}: {len(folded)} folded encoder '
-                             f'convs for {len(encoder_pairs)}, missing {missing[:3]}')
+        raise ModelFileError(f'{path}: does not match {net.config()}: {len(folded)} folded '
+                             f'encoder convs for {len(encoder_pairs)}, missing {missing[:3]}')
     with torch.no_grad():
         for k, v in named.items():
             state[k].copy_(torch.from_numpy(np.array(v)))
@@ -94,8 +92,7 @@ def perception_from_onnx(path: str | Path, calibration: np.ndarray):
                                                          inp[0].var((0, 2, 3)))))
             for j, (_, bn) in enumerate(encoder_pairs)]
         net.eval()
-        x = normalize_images(torch.from_numpy(np.ascontiguousarray(calibration)))
-        net.encoder(x)
+        encoder(x)
         for h in hooks:
             h.remove()
         for j, (_, bn) in enumerate(encoder_pairs):
@@ -104,6 +101,25 @@ def perception_from_onnx(path: str | Path, calibration: np.ndarray):
             bn.running_var.copy_(var)
             bn.weight.copy_(torch.sqrt(var + bn.eps))
             bn.bias.copy_(m + biases[j])
+
+
+def perception_from_onnx(path: str | Path, calibration: np.ndarray):
+    """(PerceptionNet in eval mode, report) from ``path``; ``calibration``: uint8
+    (N, H, W, 3) RGB images at the file's input size (a few hundred training images).
+    ``report``: {'config', 'calibration_images', 'max_abs_diff' (steering, P(intersection),
+    confidence), 'bottom_rows_equal' (share of columns whose row is the same)}."""
+    import torch
+
+    from multicam_drive.models.networks import normalize_images
+    from multicam_drive.models.registry import build_from_config
+    from multicam_drive.models.runtime import PerceptionRuntime
+
+    path = Path(path)
+    model, config = _load_onnx(path, 'perception')
+    net = build_from_config(config)
+    x = normalize_images(torch.from_numpy(np.ascontiguousarray(calibration)))
+    _rebuild_folded(path, model, net, net.encoder, x)
+    with torch.no_grad():
         bottom, steer, inter = net(x)
         prob = torch.softmax(bottom, dim=1)
         conf, rows = prob.max(dim=1)
@@ -114,3 +130,27 @@ def perception_from_onnx(path: str | Path, calibration: np.ndarray):
     same = float((rows.numpy() == ref.bottom_rows.reshape(rows.shape)).mean())
     return net, {'config': config, 'calibration_images': int(len(calibration)),
                  'max_abs_diff': diff, 'bottom_rows_equal': same}
+
+
+def mapnet_from_onnx(path: str | Path, calibration: np.ndarray):
+    """(MapNet in eval mode, report) from a ``mapnet.onnx``; ``calibration``: uint8
+    (N, S, S) 0/1 route maps (a few hundred training maps). ``report``: {'config',
+    'calibration_maps', 'max_abs_diff' (command probabilities against ONNX Runtime),
+    'commands_equal' (share of maps whose most likely command is the same)}."""
+    import torch
+
+    from multicam_drive.models.registry import build_from_config
+    from multicam_drive.models.runtime import CommandRuntime
+
+    path = Path(path)
+    model, config = _load_onnx(path, 'mapnet')
+    net = build_from_config(config)
+    maps = np.ascontiguousarray(calibration, np.uint8)
+    x = torch.from_numpy(maps).float()[:, None]
+    _rebuild_folded(path, model, net, net.encoder, x)
+    with torch.no_grad():
+        prob = torch.softmax(net(x), dim=1).numpy()
+    ref = CommandRuntime(path).infer(maps)
+    return net, {'config': config, 'calibration_maps': int(len(maps)),
+                 'max_abs_diff': float(np.abs(prob - ref).max()),
+                 'commands_equal': float((prob.argmax(1) == ref.argmax(1)).mean())}

@@ -38,6 +38,13 @@ MAP_SHIFT = 3
 MAP_ROTATE_DEG = 20.0
 EPOCH_RANGE = (2, 30)
 STAGE_NAMES = {1: 'bottom_pixel', 2: 'steering_intersection', 3: 'mapnet'}
+LR = 1e-4
+# With --init (fine-tuning shipped or earlier weights on a few minutes of a robot's own
+# drive): a lower learning rate and few epochs, so that the network moves towards the new
+# data without forgetting what it learned on many more frames, and the ONNX files the nodes
+# load are written into --out. Each applies only where its option is not given.
+FINETUNE_LR = 5e-5
+FINETUNE_EPOCHS = {1: 3, 2: 3, 3: 10}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -71,15 +78,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'the center image shows as a straight road or a side opening, so '
                              'the net learned to turn into side roads it should pass)')
     parser.add_argument('--batch-size', type=int, default=32)
-    parser.add_argument('--lr', type=float, default=1e-4)
+    parser.add_argument('--lr', type=float, default=None,
+                        help=f'Adam learning rate (default {LR:g}; {FINETUNE_LR:g} with --init)')
     parser.add_argument('--seed', type=int, default=0, help='one seed makes the run repeatable')
     parser.add_argument('--val-fraction', type=float, default=0.2,
                         help='fraction of world seeds held out for validation')
-    parser.add_argument('--init', default=None, metavar='PERCEPTION_PT_OR_ONNX',
-                        help='start the perception net from this checkpoint (a perception.pt '
-                             'of an earlier run, or a perception.onnx such as the shipped '
-                             'models/weights/perception.onnx) instead of random weights: '
-                             'fine-tune stage 1 on new data')
+    parser.add_argument('--init', action='append', default=[], metavar='FILE_OR_DIR',
+                        help='fine-tune: start from these weights instead of random ones '
+                             '(repeatable): a perception or MapNet .onnx (such as the shipped '
+                             'models/weights/perception.onnx, mapnet.onnx) or .pt of an earlier '
+                             'run, or a folder holding perception.* and mapnet.* (e.g. '
+                             'models/weights). The kind is read from the file. Changes the '
+                             f'defaults to lr {FINETUNE_LR:g}, epochs '
+                             f'{", ".join(f"{k}: {v}" for k, v in FINETUNE_EPOCHS.items())} '
+                             '(stage: epochs) and --export; each validation stage also reports '
+                             'the initial weights\' figures (init_val_*) before any step')
+    parser.add_argument('--export', action=argparse.BooleanOptionalAction, default=None,
+                        help='write perception.onnx / mapnet.onnx (what the nodes and evaluate '
+                             'load: --param perception.model=..., route_command.model=...) of '
+                             'the trained networks into --out (default: on with --init)')
     parser.add_argument('--resume', action='store_true',
                         help='continue from the stage checkpoints in --out')
     parser.add_argument('--max-steps', type=int, default=None,
@@ -97,6 +114,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='torch.compile the stage-1 model (about 90 s of compiling; '
                              'measured 1.2-2x faster steps on 2 CPU cores)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bars')
+    parser.add_argument('--curves', action=argparse.BooleanOptionalAction, default=True,
+                        help='redraw curves.png after every epoch (default on; drawing it takes '
+                             'about a second, more than a smoke run\'s steps)')
     parser.add_argument('--json', action='store_true', help='print the summary as JSON')
 
 
@@ -135,6 +155,10 @@ class _Trainer:
             raise UsageError(f'--batch-size {args.batch_size}: must be >= 1')
         self.out = Path(args.out)
         self.calibration: dict = {}
+        self.init = resolve_init(args.init)     # kind -> file
+        self.finetune = bool(self.init)
+        self.lr = args.lr if args.lr is not None else (FINETUNE_LR if self.finetune else LR)
+        self.export = args.export if args.export is not None else self.finetune
 
     # ------------------------------------------------------------------ setup
     def _setup(self) -> None:
@@ -168,6 +192,8 @@ class _Trainer:
             given = getattr(self.args, f'epochs_{s}') or self.args.epochs
             if given:
                 self.epochs[s] = given
+            elif self.finetune:
+                self.epochs[s] = FINETUNE_EPOCHS[s]
             elif s == 3:
                 self.epochs[s] = DEFAULT_EPOCHS_3
             else:
@@ -208,7 +234,7 @@ class _Trainer:
                 net = PerceptionNet(self.data.width, self.data.height)
             except ValueError as exc:
                 raise DatasetError(f'{self.data.root / "meta.json"}: {exc}') from None
-            if self.args.init:
+            if 'perception' in self.init:
                 summary['init'] = self._init_perception(net)
         if 1 in self.stages:
             summary['stages']['1'] = self._run_stage(1, net)
@@ -219,9 +245,14 @@ class _Trainer:
         if 3 in self.stages:
             torch.manual_seed(self.args.seed + 3)
             mapnet = MapNet(self.data.map_size)
+            if 'mapnet' in self.init:
+                summary['init_mapnet'] = self._init_mapnet(mapnet)
             summary['stages']['3'] = self._run_stage(3, mapnet)
         if '1' in summary['stages']:
             summary['stage1_images_per_s'] = summary['stages']['1']['images_per_s']
+        summary['lr'] = self.lr
+        if self.export and self.rank == 0:
+            summary['onnx'] = self._export(summary['stages'])
         if self.rank == 0:
             (self.out / 'train_summary.json').write_text(json.dumps(summary, indent=1))
             if self.args.json:
@@ -239,7 +270,7 @@ class _Trainer:
         images)."""
         from multicam_drive.models.checkpoint import load_checkpoint, load_state
 
-        path = Path(self.args.init)
+        path = self.init['perception']
         if path.suffix != '.onnx':
             load_state(net, load_checkpoint(path, 'perception')['state_dict'], path)
             self._log(f'perception net initialised from {path}')
@@ -260,6 +291,43 @@ class _Trainer:
                   f'{report["bottom_rows_equal"]:.4f})')
         return {'path': str(path), **report}
 
+    def _init_mapnet(self, net) -> dict | str:
+        """Load the MapNet ``--init``: a mapnet.pt, or a mapnet.onnx (its folded BatchNorms
+        rebuilt from training route maps, as for perception)."""
+        from multicam_drive.models.checkpoint import load_checkpoint, load_state
+
+        path = self.init['mapnet']
+        if path.suffix != '.onnx':
+            load_state(net, load_checkpoint(path, 'mapnet')['state_dict'], path)
+            self._log(f'MapNet initialised from {path}')
+            return str(path)
+        from multicam_drive.models.onnx_import import mapnet_from_onnx
+
+        rng = np.random.default_rng(self.args.seed + 3)
+        n = min(ONNX_CALIBRATION_IMAGES, len(self.train_split))
+        frames = np.sort(rng.choice(len(self.train_split), n, replace=False))
+        rebuilt, report = mapnet_from_onnx(path, self.train_split.labels['route_map'][frames])
+        if report['config'] != net.config():
+            raise ModelFileError(f'{path}: holds {report["config"]}, the data set needs '
+                                 f'{net.config()}')
+        load_state(net, rebuilt.state_dict(), path)
+        self._log(f'MapNet initialised from {path} (BatchNorm rebuilt on {n} training route '
+                  f'maps; max |torch - onnx| {report["max_abs_diff"]:.1e})')
+        return {'path': str(path), **report}
+
+    def _export(self, stages: dict) -> dict:
+        """perception.onnx / mapnet.onnx in --out of what this run trained."""
+        from multicam_drive.models.export import export_checkpoint
+
+        done = {}
+        for kind, trained in (('perception', '1' in stages or '2' in stages),
+                              ('mapnet', '3' in stages)):
+            if trained:
+                r = export_checkpoint(self.out / f'{kind}.pt', self.out / f'{kind}.onnx', kind)
+                done[kind] = r['onnx']
+                self._log(f'exported {r["onnx"]} (max |onnx - torch| {r["max_abs_diff"]:.1e})')
+        return done
+
     def _load_prerequisite(self, net) -> None:
         from multicam_drive.models.checkpoint import load_checkpoint, load_state
 
@@ -272,7 +340,7 @@ class _Trainer:
                 ckpt = load_checkpoint(path, 'perception')
                 load_state(net, ckpt['state_dict'], path)
                 return
-        if self.args.init:      # the --init checkpoint's encoder is the frozen one
+        if 'perception' in self.init:     # the --init weights' encoder is the frozen one
             return
         raise ModelFileError(f'{self.out / "stage1.pt"}: no such file (stage 2 trains on the '
                              'frozen stage-1 encoder; run --stages 1 first, or --init)')
@@ -284,7 +352,7 @@ class _Trainer:
         from multicam_drive.models.checkpoint import load_checkpoint, load_state
 
         params = self._trainable(stage, net)
-        opt = torch.optim.Adam(params, lr=self.args.lr)
+        opt = torch.optim.Adam(params, lr=self.lr)
         path = self.out / f'stage{stage}.pt'
         start_epoch, step, done, ips = 0, 0, False, None
         if self.args.resume and path.is_file():
@@ -303,6 +371,14 @@ class _Trainer:
                       + (' (done)' if done else ''))
         self.history = [h for h in self.history
                         if h['stage'] != stage or h['epoch'] <= start_epoch]
+        init_val = {}
+        if (start_epoch == 0 and self.rank == 0
+                and ('mapnet' if stage == 3 else 'perception') in self.init):
+            # the initial weights on the validation frames, before any step: what the
+            # fine-tune is measured against
+            init_val = {f'init_{k}': v for k, v in self._validate(stage, net).items()}
+            vals = ' '.join(f'{k}={v:.4g}' for k, v in init_val.items())
+            self._log(f'stage {stage} before fine-tuning: {vals}')
         model = self._wrap(stage, net)
         epochs = self.epochs[stage]
         samples_seen, train_time = 0, 0.0
@@ -353,7 +429,7 @@ class _Trainer:
             last = next(h for h in self.history if h['stage'] == stage and h['epoch'] == best)
         return {'name': STAGE_NAMES[stage], 'epochs': epoch, 'steps': step,
                 'selected_epoch': best if self.args.select == 'best' and best else epoch,
-                'images_per_s': ips, 'checkpoint': str(path),
+                'images_per_s': ips, 'checkpoint': str(path), **init_val,
                 **{k: v for k, v in last.items() if k.startswith('val_')}}
 
     def _calibrate_intersection(self, net) -> bool:
@@ -380,8 +456,9 @@ class _Trainer:
                 f = np.arange(i, min(i + 32, len(split)))
                 for cam in (0, 2):
                     x = normalize_images(torch.from_numpy(split.images(f, np.full(len(f), cam))))
-                    logits.append(net.intersection(net.encoder(x))[:, 0].numpy())
-                    labels.append(split.labels['intersection'][f, cam] > 0)
+                    keep = split.weights['intersection'][f, cam] > 0
+                    logits.append(net.intersection(net.encoder(x))[:, 0].numpy()[keep])
+                    labels.append(split.labels['intersection'][f, cam][keep] > 0)
         z, y = np.concatenate(logits), np.concatenate(labels)
         shift, acc0, acc = best_threshold(z, y)
         with torch.no_grad():
@@ -441,25 +518,39 @@ class _Trainer:
 
     # ------------------------------------------------------------------ one epoch
     def _samples(self, stage: int, split) -> dict:
+        """The training samples of ``stage``; a sample whose labels all weigh 0 (source
+        ``none``, models/label_weights.py) is left out, as it could teach nothing."""
         n = len(split)
         frames = np.arange(n)
+        w = split.weights
         if stage == 1:
-            return {'frames': np.repeat(frames, 3), 'cams': np.tile(np.arange(3), n)}
+            f, c = np.repeat(frames, 3), np.tile(np.arange(3), n)
+            keep = w['bottom'][f, c].max(axis=1, initial=0.0) > 0 if n else np.zeros(0, bool)
+            return {'frames': f[keep], 'cams': c[keep]}
         if stage == 2:
             inter = split.labels['intersection']
-            pos_center = frames[inter[:, 1] > 0]
+            pos_center = frames[(inter[:, 1] > 0) & (w['intersection'][:, 1] > 0)]
             f_i = np.concatenate([frames, frames, pos_center])
             c_i = np.concatenate([np.zeros(n, int), np.full(n, 2), np.ones(len(pos_center),
                                                                            int)])
-            return {'frames': frames, 'inter_frames': f_i, 'inter_cams': c_i,
-                    'inter_labels': inter[f_i, c_i].astype(np.float32)}
-        return {'frames': frames}
+            keep = w['intersection'][f_i, c_i] > 0
+            f_i, c_i = f_i[keep], c_i[keep]
+            return {'frames': frames[w['steering'] > 0],
+                    'inter_frames': f_i, 'inter_cams': c_i,
+                    'inter_labels': inter[f_i, c_i].astype(np.float32),
+                    'inter_weights': w['intersection'][f_i, c_i]}
+        return {'frames': frames[w['command'] > 0]}
 
     def _steer_weight(self, split, frames: np.ndarray) -> np.ndarray:
-        """Per-frame weight of the steering loss: 0 for turn_ahead frames when masked."""
+        """Per-frame weight of the steering loss: the label's weight, and 0 for turn_ahead
+        frames when masked (also where turn_ahead is unknown, its command unlabelled: the
+        frame may be one)."""
+        w = split.weights['steering'][frames]
         if not self.args.mask_turn_ahead:
-            return np.ones(len(frames), np.float32)
-        return (1 - split.labels['turn_ahead'][frames]).astype(np.float32)
+            return w
+        ahead = (split.labels['turn_ahead'][frames] > 0) | (split.weights['command'][frames]
+                                                            <= 0)
+        return np.where(ahead, 0.0, w).astype(np.float32)
 
     def _batch_plan(self, n: int, rng: np.random.Generator) -> list[np.ndarray]:
         b = self.args.batch_size
@@ -486,6 +577,10 @@ class _Trainer:
                                                 .integers(2**62)))
         split = self.train_split
         s = self._samples(stage, split)
+        if len(s['frames']) == 0:
+            raise DatasetError(f'{self.data.root}: stage {stage} ({STAGE_NAMES[stage]}) has no '
+                               'labelled training frame (every label of its kind has source '
+                               'none or confidence 0)')
         plan = self._batch_plan(len(s['frames']), rng)
         if stage == 2:
             n_i = len(s['inter_frames'])
@@ -512,13 +607,15 @@ class _Trainer:
                 frames, cams = s['frames'][idx], s['cams'][idx]
                 x = torch.from_numpy(split.images(frames, cams))
                 y = torch.from_numpy(split.labels['bottom'][frames, cams].astype(np.int64))
+                wb = torch.from_numpy(split.weights['bottom'][frames, cams])
                 flip = torch.rand(len(idx), generator=gen) < 0.5
                 x = augment_images(x, gen, flip)
                 y = flip_bottom(y, flip).clamp_(0, split.height - 1)
+                wb = flip_bottom(wb, flip)
                 x = normalize_images(x)
                 if self.args.channels_last:
                     x = x.contiguous(memory_format=torch.channels_last)
-                loss = F.cross_entropy(model(x), y)
+                loss = weighted_loss(F.cross_entropy(model(x), y, reduction='none'), wb)
             elif stage == 2:
                 frames = s['frames'][idx]
                 ii = inter_plan[k]
@@ -527,6 +624,7 @@ class _Trainer:
                 ws = torch.from_numpy(self._steer_weight(split, frames))
                 xi = torch.from_numpy(split.images(s['inter_frames'][ii], s['inter_cams'][ii]))
                 yi = torch.from_numpy(s['inter_labels'][ii])
+                wi = torch.from_numpy(s['inter_weights'][ii])
                 flip = (torch.rand(len(frames), generator=gen) < 0.5) & self.args.flip_steering
                 xs = augment_images(xs, gen, flip)
                 ys = torch.where(flip, -ys, ys)
@@ -534,19 +632,21 @@ class _Trainer:
                 with torch.no_grad():
                     f = net.encoder(normalize_images(torch.cat([xs, xi])))
                 ps, pi = model(f[:len(frames)], f[len(frames):])
-                sq = (torch.tanh(ps) - ys) ** 2
-                loss = ((sq * ws).sum() / ws.sum().clamp(min=1.0)
-                        + F.binary_cross_entropy_with_logits(pi, yi))
+                loss = (weighted_loss((torch.tanh(ps) - ys) ** 2, ws)
+                        + weighted_loss(F.binary_cross_entropy_with_logits(
+                            pi, yi, reduction='none'), wi))
             else:
                 frames = s['frames'][idx]
                 m = torch.from_numpy(split.labels['route_map'][frames].astype(np.float32))
                 y = torch.from_numpy(split.labels['command'][frames].astype(np.int64))
+                wc = torch.from_numpy(split.weights['command'][frames])
                 flip = torch.rand(len(idx), generator=gen) < 0.5
                 m = torch.where(flip[:, None, None], m.flip(2), m)
                 m = rotate_maps(m, gen, self.args.map_rotate, split.map_ego_row)
                 m = shift_maps(m, gen, self.args.map_shift)
                 y = torch.where(flip, 2 - y, y)
-                loss = F.cross_entropy(model(m[:, None]), y)
+                loss = weighted_loss(F.cross_entropy(model(m[:, None]), y, reduction='none'),
+                                     wc)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -577,18 +677,22 @@ class _Trainer:
         out: dict = {}
         with torch.no_grad():
             if stage == 1:
-                losses, errs = [], []
+                losses, errs, wts = [], [], []
                 for i in range(0, len(s['frames']), 64):
                     f, c = s['frames'][i:i + 64], s['cams'][i:i + 64]
                     x = normalize_images(torch.from_numpy(split.images(f, c)))
                     y = torch.from_numpy(split.labels['bottom'][f, c].astype(np.int64))
                     logits = net.bottom(net.encoder(x))
-                    losses.append(float(F.cross_entropy(logits, y, reduction='sum')) / y.shape[1])
-                    errs.append((logits.argmax(1) - y).abs().float().mean(1))
-                out['val_loss'] = sum(losses) / len(s['frames'])
-                out['val_bottom_mae_px'] = float(torch.cat(errs).mean())
+                    losses.append(F.cross_entropy(logits, y, reduction='none'))
+                    errs.append((logits.argmax(1) - y).abs().float())
+                    wts.append(torch.from_numpy(split.weights['bottom'][f, c]))
+                if not wts:
+                    return {}
+                wts = torch.cat(wts)
+                out['val_loss'] = float(weighted_loss(torch.cat(losses), wts))
+                out['val_bottom_mae_px'] = float(weighted_loss(torch.cat(errs), wts))
             elif stage == 2:
-                sq, wts, correct, total = [], [], 0, 0
+                sq, wts, wall, wint, correct = [], [], [], [], []
                 for i in range(0, len(split), 32):
                     f = np.arange(i, min(i + 32, len(split)))
                     imgs = np.concatenate([split.images(f, np.full(len(f), c)) for c in range(3)])
@@ -597,24 +701,29 @@ class _Trainer:
                     sq.append((torch.tanh(st[n:2 * n]) - torch.from_numpy(
                         split.labels['steering'][f].astype(np.float32))) ** 2)
                     wts.append(torch.from_numpy(self._steer_weight(split, f)))
+                    wall.append(torch.from_numpy(split.weights['steering'][f]))
                     lab = split.labels['intersection'][f][:, [0, 2]].T.reshape(-1)
+                    wint.append(torch.from_numpy(
+                        split.weights['intersection'][f][:, [0, 2]].T.reshape(-1)))
                     pred = torch.cat([it[:n], it[2 * n:]]) > 0
-                    correct += int((pred.numpy() == (lab > 0)).sum())
-                    total += len(lab)
+                    correct.append(torch.from_numpy(pred.numpy() == (lab > 0)).float())
                 sq, wts = torch.cat(sq), torch.cat(wts)
                 # the loss's frames (turn_ahead left out with --mask-turn-ahead), and all
-                out['val_steering_rmse'] = float(((sq * wts).sum() / wts.sum().clamp(min=1.0))
-                                                 .sqrt())
-                out['val_steering_rmse_all'] = float(sq.mean().sqrt())
-                out['val_intersection_accuracy'] = correct / max(total, 1)
+                out['val_steering_rmse'] = float(weighted_loss(sq, wts).sqrt())
+                out['val_steering_rmse_all'] = float(weighted_loss(sq, torch.cat(wall)).sqrt())
+                out['val_intersection_accuracy'] = float(weighted_loss(torch.cat(correct),
+                                                                       torch.cat(wint)))
                 out['val_loss'] = out['val_steering_rmse'] ** 2 + (1 - out[
                     'val_intersection_accuracy'])
             else:
                 m = torch.from_numpy(split.labels['route_map'].astype(np.float32))[:, None]
                 y = torch.from_numpy(split.labels['command'].astype(np.int64))
+                w = torch.from_numpy(split.weights['command'])
                 logits = net(m)
-                out['val_loss'] = float(F.cross_entropy(logits, y))
-                out['val_command_accuracy'] = float((logits.argmax(1) == y).float().mean())
+                out['val_loss'] = float(weighted_loss(F.cross_entropy(logits, y,
+                                                                      reduction='none'), w))
+                out['val_command_accuracy'] = float(weighted_loss(
+                    (logits.argmax(1) == y).float(), w))
         return out
 
     # ------------------------------------------------------------------ files
@@ -658,12 +767,78 @@ class _Trainer:
                         **(self.calibration if stage == 2 else {})}})
 
     def _write_curves(self) -> None:
+        if not self.args.curves:
+            return
         # a panel for each stage this run trains or has history of (not empty ones)
         shown = [st for st in (1, 2, 3)
                  if st in self.stages or any(h['stage'] == st for h in self.history)]
         write_curves(self.out / 'curves.png',
                      [(f'stage {stage}: {STAGE_NAMES[stage]}',
                        [h for h in self.history if h['stage'] == stage]) for stage in shown])
+
+
+def weighted_loss(values, weights):
+    """``sum(w * v) / max(sum(w), WEIGHT_FLOOR)`` on tensors: every loss's reduction, the
+    rule of multicam_drive.models.label_weights.weighted_mean (with every weight 1, the mean)."""
+    from multicam_drive.models.label_weights import WEIGHT_FLOOR
+
+    w = weights.to(values.dtype)
+    return (values * w).sum() / w.sum().clamp(min=WEIGHT_FLOOR)
+
+
+INIT_KINDS = ('perception', 'mapnet')
+
+
+def resolve_init(paths: list[str]) -> dict[str, Path]:
+    """``--init`` values -> {kind: file}: a file's kind from its ONNX metadata or checkpoint,
+    a folder's ``perception`` / ``mapnet`` files (``.pt`` where both are there: the trained
+    state itself). ModelFileError for a missing or unknown file, UsageError for one kind
+    given twice."""
+    out: dict[str, Path] = {}
+
+    def add(kind: str, path: Path) -> None:
+        if kind in out:
+            raise UsageError(f'--init: two {kind} files ({out[kind]}, {path})')
+        out[kind] = path
+
+    for text in paths or []:
+        path = Path(text)
+        if path.is_dir():
+            found = [(k, next((path / f'{k}{ext}' for ext in ('.pt', '.onnx')
+                               if (path / f'{k}{ext}').is_file()), None)) for k in INIT_KINDS]
+            if not any(f for _, f in found):
+                raise ModelFileError(f'{path}: holds no perception or mapnet .onnx / .pt')
+            for kind, f in found:
+                if f is not None:
+                    add(kind, f)
+        elif not path.is_file():
+            raise ModelFileError(f'{path}: no such file (expected a perception or mapnet '
+                                 '.onnx / .pt, or a folder of them)')
+        elif path.suffix == '.onnx':
+            add(_onnx_kind(path), path)
+        else:
+            from multicam_drive.models.checkpoint import load_checkpoint
+
+            kind = load_checkpoint(path)['kind']
+            if kind not in INIT_KINDS:
+                raise ModelFileError(f'{path}: holds a {kind!r} model, expected perception or '
+                                     'mapnet')
+            add(kind, path)
+    return out
+
+
+def _onnx_kind(path: Path) -> str:
+    import onnx
+
+    try:
+        model = onnx.load(str(path), load_external_data=False)
+    except Exception as exc:  # truncated protobuf, not an ONNX file ...
+        raise ModelFileError(f'{path}: not a readable ONNX model: {exc}') from None
+    kind = {p.key: p.value for p in model.metadata_props}.get('kind')
+    if kind not in INIT_KINDS:
+        raise ModelFileError(f'{path}: kind {kind!r}, expected perception or mapnet (an ONNX '
+                             'file written by multicam-drive export or train)')
+    return kind
 
 
 def best_threshold(logits: np.ndarray, labels: np.ndarray) -> tuple[float, float, float]:

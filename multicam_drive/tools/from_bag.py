@@ -11,6 +11,9 @@ route_map_from_path, the simulator's), else drawn from the driven path itself, t
 robot took. The simulator's exact label topics (``gt``) are never read for the labels: with
 ``--json`` they only score them (``label_bottom_mae_px``, ``label_steering_rmse``,
 ``label_intersection_accuracy``, ``label_command_accuracy``, ``labelled_fraction``).
+``--exact-labels`` is for that comparison too: it writes the same frames with the gt labels in
+place of the self-supervised ones, so that a fine-tune on each shows what self-supervision
+costs; a robot's bag has no gt topics.
 """
 from __future__ import annotations
 
@@ -60,6 +63,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--json', action='store_true', help='print the summary (and the '
                         "label quality, where the bag has the simulator's exact labels) "
                         'as JSON')
+    parser.add_argument('--exact-labels', action='store_true',
+                        help="for comparison only (a simulated drive's bag): write the "
+                             "simulator's exact labels (the gt topics) in place of the "
+                             'self-supervised ones, on the same frames with the same images, '
+                             'route maps and turn_ahead; source sim, confidence 1, or none '
+                             'where the bag has no exact label for it (the center camera\'s '
+                             'intersection)')
 
 
 def driven_route_maps(frame_t: np.ndarray, odom_t: np.ndarray, odom_pose: np.ndarray
@@ -128,6 +138,32 @@ def write_dataset(out: Path, drives: list[tuple[np.ndarray, dict[str, np.ndarray
     return shards
 
 
+def exact_label_arrays(arrays: dict[str, np.ndarray], exact: dict[str, np.ndarray]
+                       ) -> dict[str, np.ndarray]:
+    """``arrays`` (a drive's shard arrays) with bottom, intersection, steering and command
+    replaced by the simulator's exact labels ``exact`` (DriveRecording.exact: -1 / NaN where a
+    frame has none): source sim, confidence 1 where there is one, else source none,
+    confidence 0 and the self-supervised value kept as the placeholder."""
+    from multicam_drive.core import self_labels as sl
+
+    missing = [k for k in sl.LABEL_KINDS if k not in exact]
+    if missing:
+        raise ValueError(f'--exact-labels: the bag has no exact {", ".join(missing)} labels '
+                         '(gt topics; only a simulated drive recorded with multicam-drive demo '
+                         '--record has them)')
+    out = dict(arrays)
+    for kind in sl.LABEL_KINDS:
+        e = np.asarray(exact[kind])
+        have = np.isfinite(e) & (e >= 0) if kind != 'steering' else np.isfinite(e)
+        value = np.where(have, np.rint(e) if kind != 'steering' else e,
+                         arrays[kind]).astype(arrays[kind].dtype)
+        out[kind] = value
+        out[f'label_source_{kind}'] = np.where(have, sl.SOURCE['sim'],
+                                               sl.SOURCE['none']).astype(np.uint8)
+        out[f'label_confidence_{kind}'] = have.astype(np.float32)
+    return out
+
+
 def label_bag(bag: str, args: argparse.Namespace, rig) -> dict:
     """One drive: read, run the network, label; raises BagError / ValueError."""
     from multicam_drive.bags.drive import Topics, read_drive
@@ -189,6 +225,9 @@ def run(args: argparse.Namespace) -> int:
     for bag in args.bag:
         try:
             done.append(label_bag(bag, args, rig))
+            if args.exact_labels:
+                done[-1]['arrays'] = exact_label_arrays(done[-1]['arrays'],
+                                                        done[-1]['drive'].exact)
         except BagError as exc:
             print(f'error: {exc}', file=sys.stderr)
             return 1
@@ -201,7 +240,8 @@ def run(args: argparse.Namespace) -> int:
             'camera_yaws_deg': [round(cams[c].yaw_deg, 3) for c in CAMERA_NAMES],
             'hfov_deg': round(cams['center'].hfov_deg, 3), 'route_map_size': MAP_SIZE,
             'route_map_ego_row': MAP_EGO_ROW, 'stereo': False,
-            'commands': list(sl.COMMANDS), 'labels': 'from_bag',
+            'commands': list(sl.COMMANDS),
+            'labels': 'from_bag_exact' if args.exact_labels else 'from_bag',
             'label_sources': list(sl.SOURCES),
             'bags': [str(Path(b).resolve()) for b in args.bag],
             'route_map_source': sorted({d['summary']['route_map_source'] for d in done}),
