@@ -253,3 +253,29 @@ def test_the_labels_use_the_simulators_definitions():
     assert (sl.EGO_HALF_W, sl.EGO_HALF_L, sl.ROAD_HALF_M) == \
         (world.EGO_HALF_W, world.EGO_HALF_L, world.ROAD_HALF)
     assert sl.COMMANDS == env.COMMANDS
+
+
+def test_a_network_the_drive_contradicts_is_not_trusted():
+    """Out of its domain the shipped network is confidently wrong (every column at the image
+    bottom, where the robot then drove): past NET_MAX_CONTRADICTION of its checked confident
+    predictions, the bounds decide and the rest stays unlabelled."""
+    w = 200
+    hi = np.full((1, 3, w), 60, np.int16)
+    hi[..., w // 2:] = -1                        # half the columns without a bound
+    lo = np.full((1, 3, w), -1, np.int16)
+    net = np.full((1, 3, w), float(H - 1))
+    q = np.full((1, 3, w), 0.95)
+    share = sl.network_contradiction(net, q, hi, lo, H)
+    assert share == 1.0
+    b, src, conf = sl.combine_bottom(net, q, hi, lo, H, trusted=share <= sl.NET_MAX_CONTRADICTION)
+    S = sl.SOURCE
+    assert (b[..., :w // 2] == 60).all() and (src[..., :w // 2] == S['driven']).all()
+    assert (conf[..., :w // 2] == 0.5).all()
+    assert (src[..., w // 2:] == S['none']).all() and (conf[..., w // 2:] == 0).all()
+    # the same network agreeing with the drive on all but 5 % of the columns stays trusted
+    good = np.full((1, 3, w), 50.0)
+    good[..., :w // 40] = H - 1
+    share = sl.network_contradiction(good, q, hi, lo, H)
+    assert share == pytest.approx(0.05)
+    assert share <= sl.NET_MAX_CONTRADICTION
+    assert sl.network_contradiction(net, np.full_like(q, 0.2), hi, lo, H) is None

@@ -82,6 +82,13 @@ GRID_M = 0.05               # raster of the driven corridor
 NET_MIN_CONFIDENCE = 0.5    # a network bottom pixel is a pseudo-label from this confidence
 AGREE_PX = 2                # a prediction within this of a bound agrees with it
 DISAGREE_CONFIDENCE = 0.3   # a confident prediction against a bound: kept, to be reviewed
+# A network whose confident bottom pixels the drive contradicts this often (share of the
+# confident predictions that a bound checks) is out of the domain it was trained on: its
+# confidence says nothing there, so none of its predictions counts as confident on that drive
+# (the bounds decide, and an unbounded column stays unlabelled). Measured: about 0.2 % of the
+# checked columns on the simulator's own worlds, 69 % in the shifted domain (docs/own_robot.md).
+NET_MAX_CONTRADICTION = 0.10
+UNTRUSTED_CONFIDENCE = 0.3  # an out-of-domain prediction inside the drive's interval: doubtful
 SWERVE_CHORD_M = 3.0        # swerves: offset from the chord s - L .. s + L of a straight road
 SWERVE_MIN_M = 0.2          # lateral offset that is a swerve
 SWERVE_STRAIGHT_DEG = 10.0  # chord ends' headings agree this well: a straight road
@@ -545,11 +552,35 @@ def obstacle_lower_bounds(frame_t: np.ndarray, frame_pose: np.ndarray,
     return lo, np.where(lo >= 0, SOURCE['stopped'], SOURCE['none']).astype(np.uint8)
 
 
+def _net_against_bounds(net_rows, hi, lo, height):
+    """(network rows, the rows the drive's interval allows, the prediction moved by more
+    than AGREE_PX, the column has a bound) for combine_bottom and network_contradiction."""
+    top = height // 4
+    has_hi, has_lo = hi >= 0, lo >= 0
+    b_hi = np.where(has_hi, hi, height - 1).astype(np.int64)
+    b_lo = np.minimum(np.where(has_lo, lo, top).astype(np.int64), b_hi)
+    n = np.clip(np.rint(net_rows), top, height - 1).astype(np.int64)
+    val = np.clip(n, b_lo, b_hi)
+    return n, val, np.abs(val - n) > AGREE_PX, has_hi | has_lo
+
+
+def network_contradiction(net_rows: np.ndarray, net_conf: np.ndarray, hi: np.ndarray,
+                          lo: np.ndarray, height: int) -> float | None:
+    """Share of the network's confident bottom pixels with a bound that the bound
+    contradicts (None where no confident prediction has one): above NET_MAX_CONTRADICTION
+    the network is not trusted on the drive (combine_bottom's ``trusted``)."""
+    _, _, moved, bound = _net_against_bounds(net_rows, hi, lo, height)
+    checked = bound & (np.asarray(net_conf) >= NET_MIN_CONFIDENCE)
+    return float(moved[checked].mean()) if checked.any() else None
+
+
 def combine_bottom(net_rows: np.ndarray | None, net_conf: np.ndarray | None, hi: np.ndarray,
-                   lo: np.ndarray, height: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   lo: np.ndarray, height: int, trusted: bool = True
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(bottom, source, confidence) (N, 3, W) from the network's rows and the interval
     [lo, hi] the drive allows (-1 = no bound; where the robot drove over a marked obstacle,
-    the driven ground wins).
+    the driven ground wins). ``trusted`` False (network_contradiction): every prediction is
+    taken as unconfident, its confidence at most UNTRUSTED_CONFIDENCE.
 
     * a confident prediction (NET_MIN_CONFIDENCE) within AGREE_PX of the interval: the
       network's, confidence at least 0.9 where a bound confirms it;
@@ -581,11 +612,11 @@ def combine_bottom(net_rows: np.ndarray | None, net_conf: np.ndarray | None, hi:
         src[only_lo] = SOURCE['stopped']
         conf[bound] = 0.5
         return bottom, src, conf
-    n = np.clip(np.rint(net_rows), top, height - 1).astype(np.int64)
+    n, val, moved, _ = _net_against_bounds(net_rows, hi, lo, height)
     q = np.asarray(net_conf, np.float32)
+    if not trusted:
+        q = np.minimum(q, UNTRUSTED_CONFIDENCE)
     sure = q >= NET_MIN_CONFIDENCE
-    val = np.clip(n, b_lo, b_hi)
-    moved = np.abs(val - n) > AGREE_PX
     bottom[:] = n
     src[sure] = SOURCE['network']
     conf[sure] = np.where(moved, DISAGREE_CONFIDENCE,
@@ -720,9 +751,12 @@ def label_drive(frame_t: np.ndarray, odom_t: np.ndarray, odom_pose: np.ndarray,
     hi = driven_upper_bounds(pose, frame_odom, xy, ends, grids, height)
     marks = obstacle_marks(odom_t, xy, yaw, odom_s, speed, turns)
     lo, _ = obstacle_lower_bounds(frame_t, pose, marks, grids, height)
+    contradiction = None if net is None else network_contradiction(
+        net['bottom_rows'], net['bottom_confidence'], hi, lo, height)
+    trusted = contradiction is None or contradiction <= NET_MAX_CONTRADICTION
     b, b_src, b_conf = combine_bottom(None if net is None else net['bottom_rows'],
                                       None if net is None else net['bottom_confidence'],
-                                      hi, lo, height)
+                                      hi, lo, height, trusted)
     labels = Labels(b, b_src, b_conf, i_lab, i_src, i_conf,
                     np.asarray(st[0], np.float32), np.asarray(st[1], np.uint8),
                     np.asarray(st[2], np.float32), command, ahead, c_src, c_conf)
@@ -730,5 +764,7 @@ def label_drive(frame_t: np.ndarray, odom_t: np.ndarray, odom_pose: np.ndarray,
             'turns': [{'s_m': round(t.s, 2), 'command': COMMANDS[t.command]} for t in turns],
             'obstacle_marks': {k: sum(m.kind == k for m in marks) for k in ('swerve', 'stop')},
             'columns_with_driven_bound': round(float((hi >= 0).mean()), 4),
-            'columns_with_obstacle_bound': round(float((lo >= 0).mean()), 4)}
+            'columns_with_obstacle_bound': round(float((lo >= 0).mean()), 4),
+            'network_contradiction': None if contradiction is None else round(contradiction, 4),
+            'network_trusted': None if net is None else trusted}
     return labels, info
