@@ -223,11 +223,18 @@ def _runtime_name(session) -> str:
 
 
 def _check_io(session, path, in_name: str, in_rank: int, in_type: str,
-              outputs: tuple[str, ...]) -> list:
+              outputs: tuple[str, ...], state: tuple = ()) -> list:
+    """Checks the inputs (``in_name``, then the recurrent ``state`` inputs (name, shape
+    without the batch axis), float) and the outputs; returns ``in_name``'s shape."""
     ins = session.get_inputs()
     outs = [o.name for o in session.get_outputs()]
-    expected = (f"input {in_name!r} {in_type} rank {in_rank}, outputs {list(outputs)}")
-    if (len(ins) != 1 or ins[0].name != in_name or ins[0].type != in_type
+    expected = (f"input {in_name!r} {in_type} rank {in_rank}"
+                + ''.join(f', {n!r} float [batch, {", ".join(map(str, sh))}]'
+                          for n, sh in state) + f", outputs {list(outputs)}")
+    state_ok = len(ins) == 1 + len(state) and all(
+        i.name == n and i.type == 'tensor(float)' and list(i.shape[1:]) == list(sh)
+        for i, (n, sh) in zip(ins[1:], state))
+    if (not state_ok or ins[0].name != in_name or ins[0].type != in_type
             or len(ins[0].shape) != in_rank or sorted(outs) != sorted(outputs)):
         got = ', '.join(f'{i.name!r} {i.type} {i.shape}' for i in ins)
         raise ModelFileError(f'{path}: inputs/outputs do not match: expected {expected}; '
@@ -339,9 +346,11 @@ class PolicyRuntime:
             raise ModelFileError(f'{self.path}: holds policy {policy!r}, expected '
                                  f'{expected_policy!r}')
         spec = SPECS[policy]
-        self.output_names = POLICY_OUTPUTS + spec.extra_outputs
+        self.state_names = tuple(n for n, _ in spec.state)
+        self.output_names = POLICY_OUTPUTS + spec.extra_outputs + tuple(
+            f'{n}_out' for n in self.state_names)
         shape = _check_io(self.session, self.path, 'image', len(spec.input_shape) + 1,
-                          'tensor(float)', self.output_names)
+                          'tensor(float)', self.output_names, spec.state)
         k = self.metadata.get('k')
         if list(shape[1:]) != list(spec.input_shape) or str(k) != str(spec.k):
             raise ModelFileError(f'{self.path}: input "image" {shape}, k {k!r}: expected '
@@ -356,7 +365,8 @@ class PolicyRuntime:
         if x.shape[1:] != self.input_shape:
             raise ValueError(f'image: expected float32 (N, *{self.input_shape}), '
                              f'got {x.shape}')
-        (out,) = self.session.run(list(POLICY_OUTPUTS), {'image': np.ascontiguousarray(x)})
+        feeds = {'image': np.ascontiguousarray(x), **self.zero_state(x.shape[0])}
+        (out,) = self.session.run(list(POLICY_OUTPUTS), feeds)
         return np.asarray(out, dtype=np.float32)
 
     def run_all(self, x: np.ndarray) -> dict[str, np.ndarray]:
@@ -368,8 +378,35 @@ class PolicyRuntime:
         if x.shape[1:] != self.input_shape:
             raise ValueError(f'image: expected float32 (N, *{self.input_shape}), '
                              f'got {x.shape}')
-        res = self.session.run(list(self.output_names), {'image': np.ascontiguousarray(x)})
+        feeds = {'image': np.ascontiguousarray(x), **self.zero_state(x.shape[0])}
+        res = self.session.run(list(self.output_names), feeds)
         return {n: np.asarray(r, dtype=np.float32) for n, r in zip(self.output_names, res)}
+
+    def zero_state(self, batch: int = 1) -> dict[str, np.ndarray]:
+        """The recurrent policies' state with no past (a new episode): zeros."""
+        return {n: np.zeros((batch, *shape), np.float32) for n, shape in self.spec.state}
+
+    def run_state(self, x: np.ndarray, state: dict[str, np.ndarray]
+                  ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """A recurrent policy's step: float32 (N, *input_shape) and its state (by input
+        name, ``zero_state``) -> ((N, 3, K) outputs, the next state)."""
+        x = np.asarray(x, dtype=np.float32)
+        if x.shape == self.input_shape:
+            x = x[None]
+        if x.shape[1:] != self.input_shape:
+            raise ValueError(f'image: expected float32 (N, *{self.input_shape}), '
+                             f'got {x.shape}')
+        feeds = {'image': np.ascontiguousarray(x)}
+        for n, shape in self.spec.state:
+            s = np.asarray(state[n], dtype=np.float32)
+            if s.shape != (x.shape[0], *shape):
+                raise ValueError(f'{n}: expected float32 ({x.shape[0]}, *{shape}), '
+                                 f'got {s.shape}')
+            feeds[n] = np.ascontiguousarray(s)
+        names = ['outputs'] + [f'{n}_out' for n in self.state_names]
+        res = self.session.run(names, feeds)
+        return (np.asarray(res[0], dtype=np.float32),
+                {n: np.asarray(r, dtype=np.float32) for n, r in zip(self.state_names, res[1:])})
 
     def run(self, x: np.ndarray) -> np.ndarray:
         """One frame (*input_shape) or (1, *input_shape) -> (3, K)."""

@@ -22,6 +22,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     'train': ('models.train', 'train the perception networks and MapNet (three stages)'),
     'train-e2e': ('models.train_e2e', 'train an end-to-end baseline policy (pilotnet, dronet, '
                   'mve2e, dave, five_action, alvinn, alvinn_attention)'),
+    'train-rl': ('models.train_rl', 'train a lane-following policy by PPO in the lane gym '
+                 '(cnn, stack, lstm, gtrxl; seed 004)'),
+    'evaluate-rl': ('tools.evaluate_rl', "seed 004's evaluation of the PPO policies in the "
+                    'lane gym (Tables 6.1-6.3)'),
     'export': ('models.export', 'export trained checkpoints to ONNX'),
     'evaluate-offline': ('models.evaluate_offline', 'Table I metrics on held-out data'),
     'evaluate': ('tools.evaluate', 'closed-loop benchmark: Table II, avoidance rate'),
