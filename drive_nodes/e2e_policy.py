@@ -10,7 +10,8 @@ Subscribes (relative names; which cameras depends on the policy):
   estop, enable  std_msgs/Bool, as drive_controller
 Publishes: cmd_vel (geometry_msgs/Twist, or TwistStamped with stamped:=true), /diagnostics.
 Parameters (multicam_drive.drive_nodes.params.E2E_POLICY): policy (pilotnet | dronet |
-  mve2e | dave | five_action | alvinn | alvinn_attention), model (default
+  mve2e | dave | five_action | alvinn | alvinn_attention | cnn_ppo | stack_ppo | lstm_ppo |
+  gtrxl_ppo), model (default
   models/weights/e2e_<policy>.onnx), threads,
   runtime, stamp_tolerance, command_timeout, dt, and the controller's v_max, max_yaw_rate,
   max_accel, max_decel, max_yaw_accel, timeout, max_stamp_age, rate_hz, stamped, frame_id,
@@ -28,6 +29,10 @@ A missing or wrong model file: one error line naming it, exit status 2.
 alvinn_attention filters each retina with the expectation the network formed from the
 previous frame (multicam_drive.core.alvinn.AttentionFilter: forgotten after a 0.5 s stamp gap,
 stamps running backwards or a rejected frame, so a new scene is never filtered by an old one).
+The PPO lane policies (cnn_ppo, stack_ppo, lstm_ppo, gtrxl_ppo: center/image_raw, two wheel
+speeds -> core.e2e.wheels_to_twist) carry their recurrent state (the frame stack, the LSTM's
+h and c, the GTrXL memory) from frame to frame as the ONNX model's state inputs and outputs
+(core.e2e.PolicyState: zeros again on the same events).
 """
 from __future__ import annotations
 
@@ -70,6 +75,9 @@ class E2EPolicy(SupervisedDriver):
         self.law = self.make_law()
         # alvinn_attention: the previous frame's expected retina filters the next one
         self.attention = AttentionFilter() if self.spec.attention else None
+        # the PPO lane policies: the state the model returned for the previous frame
+        self.recurrent = (e2e.PolicyState(self.runtime.zero_state())
+                          if self.runtime.state_names else None)
         self.command = (GO_FORWARD, None)     # (index, receive time)
         self.last_stamp: int | None = None
         self.frames = 0
@@ -128,6 +136,8 @@ class E2EPolicy(SupervisedDriver):
         self.law.reset()
         if self.attention is not None:
             self.attention.reset()
+        if self.recurrent is not None:
+            self.recurrent.reset()
         if self.sup.zeros_allowed():
             self.send(0.0, 0.0)
 
@@ -136,6 +146,8 @@ class E2EPolicy(SupervisedDriver):
         dt, restart = e2e.frame_dt(self.last_stamp, stamp, self.default_dt)
         if restart:
             self.law.reset()
+            if self.recurrent is not None:
+                self.recurrent.reset()
         self.last_stamp = stamp
         t0 = time.perf_counter()
         x = self.faults.guard(e2e.preprocess, self.policy, images, also=(ValueError,),
@@ -144,6 +156,10 @@ class E2EPolicy(SupervisedDriver):
             return
         if self.attention is not None:
             out = self.attend_and_run(x, stamp)
+            if out is None:
+                return
+        elif self.recurrent is not None:
+            out = self.run_recurrent(x, stamp)
             if out is None:
                 return
         else:
@@ -169,6 +185,14 @@ class E2EPolicy(SupervisedDriver):
                                or True, also=(ValueError,), kind='model',
                                on_reject=self.reject)
         return None if ok is None else res['outputs'][0]
+
+    def run_recurrent(self, x: np.ndarray, stamp: int) -> np.ndarray | None:
+        """One step of a recurrent policy on its state; a non-finite next state is rejected
+        like a bad output (and the state starts again from zeros)."""
+        out, nxt = self.runtime.run_state(x, self.recurrent.current(stamp))
+        ok = self.faults.guard(lambda: self.recurrent.update(nxt, stamp) or True,
+                               also=(ValueError,), kind='model', on_reject=self.reject)
+        return None if ok is None else out[0]
 
     def diagnostic_values(self) -> dict:
         return {'policy': self.policy, 'frames': self.frames,

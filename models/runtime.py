@@ -167,10 +167,11 @@ class _OpenVINOSession:
         return self._meta
 
     def run(self, names, feeds: dict):
-        (x,) = feeds.values()
         # share_inputs: the array is read in place (no copy); outputs are copied out of the
-        # request's buffers, which the next call overwrites
-        res = self._request.infer([x], share_inputs=True)
+        # request's buffers, which the next call overwrites. Several inputs (a recurrent
+        # policy's state) go by name.
+        arg = list(feeds.values()) if len(feeds) == 1 else dict(feeds)
+        res = self._request.infer(arg, share_inputs=True)
         return [res[self._ports[n]] for n in names]
 
 

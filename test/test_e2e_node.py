@@ -164,3 +164,68 @@ def test_estop_wins_and_wrong_model_exits_2(ros_node, tiny_pilotnet, tmp_path):
     assert wrong.proc.returncode == 2
     assert str(tiny_pilotnet) in wrong.output() and "expected 'dronet'" in wrong.output()
     wrong.stop()
+
+
+@pytest.fixture(scope='module')
+def counting_lstm(tmp_path_factory):
+    """An lstm_ppo file whose state counts frames: h_out = h + 1, and the right wheel's
+    action -1 + 0.2 h (w = 0.15 rad/s per frame already seen), so cmd_vel shows the state."""
+    import warnings
+
+    import onnx
+    import torch
+
+    from multicam_drive.core import e2e
+
+    class Count(torch.nn.Module):
+        def forward(self, image, h, c):
+            right = -1.0 + 0.2 * h[:, :1] + 0.0 * image.mean()
+            row = torch.cat([torch.full_like(right, -1.0), right], dim=1)
+            return row[:, None, :].expand(-1, 3, -1), h + 1.0, c
+
+    path = tmp_path_factory.mktemp('rl') / 'e2e_lstm_ppo.onnx'
+    z = torch.zeros(1, e2e.LSTM_HIDDEN)
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore')
+        torch.onnx.export(Count(), (torch.zeros(1, 3, 84, 84), z, z), str(path),
+                          input_names=['image', 'h', 'c'],
+                          output_names=['outputs', 'h_out', 'c_out'], dynamo=False,
+                          dynamic_axes={n: {0: 'batch'} for n in
+                                        ('image', 'h', 'c', 'outputs', 'h_out', 'c_out')})
+    model = onnx.load(str(path))
+    for k, v in (('policy', 'lstm_ppo'), ('k', '2')):
+        entry = model.metadata_props.add()
+        entry.key, entry.value = k, v
+    onnx.save(model, str(path))
+    return path
+
+
+def test_recurrent_state_carried_and_reset_on_gap_backwards_and_bad_frame(
+        ros_node, counting_lstm):
+    rig = Rig(ros_node)
+    # a long stale timeout: no zero between two frames of a loaded machine muddles the count
+    proc = _start(counting_lstm, '-p', 'policy:=lstm_ppo', '-p', 'timeout:=3.0')
+
+    def yaw_rates(n):
+        """The yaw rate answering each of n frames."""
+        out = []
+        for _ in range(n):
+            rig.frames(1)
+            out.append(round(rig.cmds[-1][2], 3))
+        return out
+
+    try:
+        rig.wait_matched(proc)
+        assert yaw_rates(3) == [0.0, 0.15, 0.3], proc.output()      # the state counts
+        rig.stamp += 1_000_000_000                                   # a 1 s gap: forgotten
+        assert yaw_rates(2) == [0.0, 0.15]
+        rig.stamp -= 2_000_000_000                                   # stamps backwards
+        assert yaw_rates(2) == [0.0, 0.15]
+        bad = _gray(102, rig.stamp + 50_000_000)
+        bad.step = 7
+        rig.frames(1, msg=bad)                                       # rejected: forgotten
+        assert rig.cmds[-1][1:] == (0.0, 0.0)
+        assert yaw_rates(2) == [0.0, 0.15]
+        assert proc.alive()
+    finally:
+        proc.stop()

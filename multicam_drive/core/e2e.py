@@ -338,6 +338,46 @@ def frame_dt(last_stamp: int | None, stamp: int, default_dt: float) -> tuple[flo
     return min((stamp - last_stamp) / 1e9, MAX_FRAME_DT), False
 
 
+STATE_MAX_GAP_S = 0.5   # s: a longer gap between frames forgets a recurrent policy's state
+
+
+class PolicyState:
+    """A recurrent policy's state between frames (the ONNX state inputs by name): zeros
+    (no past) at the start, after ``reset`` (a rejected frame), when the stamps run backwards
+    (a sim reset, a bag loop) or jump by more than ``max_gap_s`` (a new scene: an LSTM state
+    or a frame stack of another place would steer this one). ``zeros`` is
+    ``PolicyRuntime.zero_state()``."""
+
+    def __init__(self, zeros: dict[str, np.ndarray], max_gap_s: float = STATE_MAX_GAP_S):
+        self.zeros = {k: np.array(v, np.float32) for k, v in zeros.items()}
+        self.max_gap_ns = int(max_gap_s * 1e9)
+        self.resets = 0
+        self.reset()
+
+    def reset(self) -> None:
+        self.state = {k: v.copy() for k, v in self.zeros.items()}
+        self.stamp: int | None = None
+
+    def current(self, stamp: int) -> dict[str, np.ndarray]:
+        """The state to run the frame stamped ``stamp`` (ns) with."""
+        if self.stamp is not None and not 0 <= stamp - self.stamp <= self.max_gap_ns:
+            self.resets += 1
+            self.reset()
+        return self.state
+
+    def update(self, state: dict[str, np.ndarray], stamp: int) -> None:
+        """Keep the network's next state; ValueError (and no past kept) for a missing,
+        misshaped or non-finite one, which must never steer the next frame."""
+        for k, z in self.zeros.items():
+            v = np.asarray(state.get(k), dtype=np.float32) if k in state else None
+            if v is None or v.shape != z.shape or not np.all(np.isfinite(v)):
+                self.reset()
+                raise ValueError(f'recurrent state {k!r}: expected finite {z.shape}, got '
+                                 f'{None if v is None else v.shape}')
+        self.state = {k: np.asarray(state[k], np.float32) for k in self.zeros}
+        self.stamp = int(stamp)
+
+
 def branch(outputs: np.ndarray, command: int | None) -> np.ndarray:
     """The (K,) row of (3, K) ``outputs`` for ``command`` (go_forward when None)."""
     out = np.asarray(outputs)
