@@ -44,7 +44,7 @@ LR = 1e-4
 # data without forgetting what it learned on many more frames, and the ONNX files the nodes
 # load are written into --out. Each applies only where its option is not given.
 FINETUNE_LR = 5e-5
-FINETUNE_EPOCHS = {1: 3, 2: 3, 3: 10}
+FINETUNE_EPOCHS = {1: 2, 2: 3, 3: 10}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

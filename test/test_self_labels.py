@@ -212,6 +212,10 @@ def test_a_turns_branch_is_an_intersection_unless_the_network_denies_it():
     assert lab[1, 2] == 1 and src[1, 2] == sl.SOURCE['network']
     lab, src, _ = sl.intersection_labels(np.array([[0.1, 0.1, 0.1]]), ev[:1])
     assert lab[0, 0] == 0                       # the network denies the branch: a corner
+    # a network the drive does not trust vetoes nothing, and its own labels are doubtful
+    lab, src, conf = sl.intersection_labels(np.array([[0.1, 0.1, 0.1]]), ev[:1], trusted=False)
+    assert lab[0, 0] == 1 and src[0, 0] == sl.SOURCE['path'] and conf[0, 0] == 0.8
+    assert src[0, 2] == sl.SOURCE['network'] and conf[0, 2] == pytest.approx(0.3)
     _, src, _ = sl.intersection_labels(None, ev)
     assert (src == sl.SOURCE['none']).all()
 

@@ -86,7 +86,8 @@ DISAGREE_CONFIDENCE = 0.3   # a confident prediction against a bound: kept, to b
 # confident predictions that a bound checks) is out of the domain it was trained on: its
 # confidence says nothing there, so none of its predictions counts as confident on that drive
 # (the bounds decide, and an unbounded column stays unlabelled). Measured: about 0.2 % of the
-# checked columns on the simulator's own worlds, 69 % in the shifted domain (docs/own_robot.md).
+# checked columns on the simulator's own worlds, over 99 % in the shifted domain
+# (docs/own_robot.md).
 NET_MAX_CONTRADICTION = 0.10
 UNTRUSTED_CONFIDENCE = 0.3  # an out-of-domain prediction inside the drive's interval: doubtful
 SWERVE_CHORD_M = 3.0        # swerves: offset from the chord s - L .. s + L of a straight road
@@ -326,12 +327,14 @@ def intersection_from_path(frame_pose: np.ndarray, frame_s: np.ndarray, turns: l
     return out
 
 
-def intersection_labels(p_net: np.ndarray | None, path: np.ndarray
+def intersection_labels(p_net: np.ndarray | None, path: np.ndarray, trusted: bool = True
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(label, source, confidence) (N, 3): a turn's branch where the network gives it at least
     PATH_INTERSECTION_MIN_P; else the network where |2p - 1| >= NET_INTERSECTION_CONF; else
     unlabelled. Without a network nothing: a turn at a corner of two roads has no branch,
-    and the path alone cannot tell a corner from a junction."""
+    and the path alone cannot tell a corner from a junction. A network the drive does not
+    trust (network_contradiction; out of its domain it denies every junction) vetoes no
+    branch, and its own labels keep at most UNTRUSTED_CONFIDENCE."""
     n = path.shape[0]
     label = np.zeros((n, 3), np.uint8)
     src = np.full((n, 3), SOURCE['none'], np.uint8)
@@ -343,8 +346,8 @@ def intersection_labels(p_net: np.ndarray | None, path: np.ndarray
     sure = c >= NET_INTERSECTION_CONF
     label[sure] = (p[sure] >= 0.5)
     src[sure] = SOURCE['network']
-    conf[sure] = c[sure]
-    by_path = path & (p >= PATH_INTERSECTION_MIN_P)
+    conf[sure] = c[sure] if trusted else np.minimum(c[sure], UNTRUSTED_CONFIDENCE)
+    by_path = path & (p >= PATH_INTERSECTION_MIN_P) if trusted else path
     label[by_path] = 1
     src[by_path] = SOURCE['path']
     conf[by_path] = 0.8
@@ -743,8 +746,6 @@ def label_drive(frame_t: np.ndarray, odom_t: np.ndarray, odom_pose: np.ndarray,
     turns = turn_events(xy, yaw, odom_s)
     command, ahead, c_src, c_conf = command_labels(frame_s, turns, float(odom_s[-1]))
     path_int = intersection_from_path(pose, frame_s, turns, cams)
-    i_lab, i_src, i_conf = intersection_labels(
-        None if net is None else net['p_intersection'], path_int)
 
     grids = [ground_grid(c) for c in order]
     ends = driven_ends(odom_t, odom_s, speed)
@@ -754,6 +755,8 @@ def label_drive(frame_t: np.ndarray, odom_t: np.ndarray, odom_pose: np.ndarray,
     contradiction = None if net is None else network_contradiction(
         net['bottom_rows'], net['bottom_confidence'], hi, lo, height)
     trusted = contradiction is None or contradiction <= NET_MAX_CONTRADICTION
+    i_lab, i_src, i_conf = intersection_labels(
+        None if net is None else net['p_intersection'], path_int, trusted)
     b, b_src, b_conf = combine_bottom(None if net is None else net['bottom_rows'],
                                       None if net is None else net['bottom_confidence'],
                                       hi, lo, height, trusted)
