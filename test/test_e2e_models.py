@@ -10,7 +10,9 @@ import pytest
 import torch
 from test_models_export import _perturb_bn
 
-from multicam_drive.core.e2e import POLICIES, SPECS, preprocess
+# the supervised networks (models.baselines); the PPO lane policies: test_rl_policies.py
+from multicam_drive.core.e2e import SPECS, preprocess
+from multicam_drive.core.e2e import SUPERVISED_POLICIES as POLICIES
 from multicam_drive.models.baselines import FREEZE_LAYERS, build_policy
 from multicam_drive.models.checkpoint import save_checkpoint
 from multicam_drive.models.export import export_policy
