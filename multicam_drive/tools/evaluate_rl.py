@@ -52,6 +52,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='the held-out world of each family')
     parser.add_argument('--threads', type=int, default=1, help='ONNX Runtime threads')
     parser.add_argument('--out', required=True, help='output folder')
+    parser.add_argument('--runs', default='', help='comma list of train-rl output folders: '
+                        'their learning curves in one figure (OUT/learning_curves.png) and '
+                        'budgets (OUT/budget.md)')
+    parser.add_argument('--curves-only', action='store_true',
+                        help='only the --runs figure and budgets, no episodes')
 
 
 class _Onnx:
@@ -195,6 +200,40 @@ def table_md(summary: dict, params: dict, meta: dict) -> str:
     return '\n'.join(lines) + '\n'
 
 
+def learning_curves(runs: list[Path], out: Path) -> str:
+    """The runs' mean episode reward against env steps in one figure; returns the budget
+    table (markdown): env steps, wall and process CPU time, best mean episode reward."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.4))
+    lines = ['| policy | env steps | wall (s) | CPU (s) | best mean episode reward (last 20) |',
+             '|---|---|---|---|---|']
+    for run_dir in runs:
+        hist = json.loads((run_dir / 'history.json').read_text())
+        name = run_dir.name
+        s = [h['steps'] for h in hist]
+        for a, key in zip(ax, ('mean_reward', 'mean_length')):
+            a.plot(s, [h[key] if h[key] is not None else np.nan for h in hist], label=name)
+        best = max((h['mean_reward'] for h in hist if h['mean_reward'] is not None),
+                   default=float('nan'))
+        lines.append(f'| {name} | {hist[-1]["steps"]} | {hist[-1]["wall_s"]:.0f} | '
+                     f'{sum(h["cpu_s"] for h in hist):.0f} | {best:.1f} |')
+    ax[0].set_ylabel('mean episode reward (last 20)')
+    ax[1].set_ylabel('mean episode length (steps)')
+    for a in ax:
+        a.set_xlabel('env steps')
+        a.legend()
+    fig.tight_layout()
+    fig.savefig(out / 'learning_curves.png', dpi=90)
+    plt.close(fig)
+    md = '\n'.join(lines) + '\n'
+    (out / 'budget.md').write_text(md)
+    return md
+
+
 def run(args) -> int:
     from multicam_drive.core import e2e
     from multicam_drive.models.runtime import default_policy_path
@@ -214,6 +253,10 @@ def run(args) -> int:
     fams = [f for f in args.families.split(',') if f]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.runs:
+        print(learning_curves([Path(r) for r in args.runs.split(',') if r], out))
+    if args.curves_only:
+        return 0
     steps = int(round(args.seconds * G.FPS))
     params = {}
     try:
