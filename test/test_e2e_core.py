@@ -170,3 +170,24 @@ def test_branch():
     np.testing.assert_array_equal(e2e.branch(out, 2), [4.0, 5.0])
     with pytest.raises(ValueError):
         e2e.branch(out, 3)
+
+
+def test_policy_state_forgets_on_gap_backwards_reset_and_bad_state():
+    zeros = {'h': np.zeros((1, 2), np.float32)}
+    ps = e2e.PolicyState(zeros, max_gap_s=0.5)
+    assert ps.current(1_000_000_000)['h'].sum() == 0
+    ps.update({'h': np.ones((1, 2))}, 1_000_000_000)
+    assert ps.current(1_400_000_000)['h'].sum() == 2          # 0.4 s later: kept
+    ps.update({'h': np.full((1, 2), 2.0)}, 1_400_000_000)
+    assert ps.current(2_000_000_000)['h'].sum() == 0          # 0.6 s gap: forgotten
+    ps.update({'h': np.ones((1, 2))}, 2_000_000_000)
+    assert ps.current(1_900_000_000)['h'].sum() == 0          # stamps backwards
+    assert ps.resets == 2
+    ps.update({'h': np.ones((1, 2))}, 2_000_000_000)
+    ps.reset()
+    assert ps.current(2_050_000_000)['h'].sum() == 0
+    for bad in ({'h': np.full((1, 2), np.nan)}, {'h': np.ones((2, 2))}, {}):
+        ps.update({'h': np.ones((1, 2))}, 3_000_000_000)
+        with pytest.raises(ValueError, match="'h'"):
+            ps.update(bad, 3_050_000_000)
+        assert ps.current(3_050_000_000)['h'].sum() == 0      # a bad state steers nothing
