@@ -67,6 +67,8 @@
     sigma: 0.5             # Lc below this -> obstacle avoidance
     m_eps: 0.1             # M_l or M_r above this -> the navigation branch
     avoid_hold: 0.1        # avoid keeps its side unless the other's mean(W2) leads by more
+    nav_bearing: 60.0      # a turn begins once the turn side's best window is this many deg
+                           # off the heading (the side road beside, not the lane ahead)
 
 # --- controller: output limits + safety on fusion's decision ------------------------------
 /**/drive_controller:

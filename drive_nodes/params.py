@@ -185,6 +185,9 @@ _DECISION = (
           dynamic=True),
     Param('avoid_hold', _CTRL.avoid_hold, 'Algorithm 1: the avoid branch keeps its side '
           'unless the other mean(W2) is larger by more than this', 0.0, 1.0, dynamic=True),
+    Param('nav_bearing', _CTRL.nav_bearing, 'Algorithm 1: a turn (navigate branch) begins '
+          "once the turn side's best window lies this many degrees off the heading, then "
+          'goes on while M_i > m_eps (0 = wherever M_i > m_eps)', 0.0, 90.0, dynamic=True),
 )
 
 # Every fusion constant applies live through FusionPipeline.configure (the free-space memory

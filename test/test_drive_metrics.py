@@ -81,6 +81,9 @@ def test_split_of_a_constructed_trajectory_sums_to_the_total():
     # rounding keeps the parts summing to the rounded total
     r = DM.rounded_split({'passing': 0.1004, 'junction': 0.1004, 'drift': 0.1004})
     assert sum(r.values()) == pytest.approx(round(0.3012, 3), abs=1e-12)
+    # a remainder that rounds to -0.0 reads as 0.0
+    r = DM.rounded_split({'passing': 3.85, 'junction': 2.5, 'drift': 0.0})
+    assert math.copysign(1.0, r['wrong_lane_drift_s']) == 1.0
 
 
 def avoid_trace(swerve_at_gap=None, side=1, lat_amp=0.9, collide_at=None, near=2.0):

@@ -47,12 +47,15 @@ FREE = 32.0
 # docs/method.md's worked cases are for the paper's Wc, the middle half of the center camera; the
 # package's default is the whole camera (test_center_window_spans_the_robots_path)
 METHOD = IndicatorParams(center_window=0.5)
+# and the paper's navigate branch, entered wherever M_i > m_eps (test_navigate_gate.py has
+# the default's start of a turn)
+PAPER_CONTROLLER = ControllerParams(nav_bearing=0.0)
 
 
 def step(center, left, right, command='go_forward', p_left=0.0, p_right=0.0, speed=1.0,
          s_p=0.0, params=METHOD):
     ind = compute_indicators(center, left, right, H, command, p_left, p_right, speed, params)
-    return ind, decide(ind, s_p)
+    return ind, decide(ind, s_p, PAPER_CONTROLLER)
 
 
 def test_free_space_normalisation():

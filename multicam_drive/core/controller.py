@@ -11,6 +11,9 @@ from dataclasses import dataclass
 from multicam_drive.core.indicators import Indicators
 
 BRANCHES = ('keep', 'avoid', 'navigate')
+# compute_indicators takes M_i from the route command (G_i) at Lc >= 0.5 and from the
+# obstacle ahead (1 - Lc) below: only the former is a turn (ControllerParams.nav_bearing)
+TURN_LC = 0.5
 
 
 @dataclass(frozen=True)
@@ -19,6 +22,10 @@ class ControllerParams:
     m_eps: float = 0.1   # M_i above this takes the navigation branch (docs/method.md, "Why m_eps")
     avoid_hold: float = 0.1  # avoid branch: keep the held side unless the other's mean(W2)
     #                          is larger by more than this (0 = the paper's per-frame argmax)
+    # navigate branch: entered only once the turn side's best window W3 lies at least this
+    # far off the heading (deg; 0 = the paper, entered wherever M_i > m_eps), then kept
+    # while M_i > m_eps (docs/method.md, Departures)
+    nav_bearing: float = 60.0
 
 
 @dataclass(frozen=True)
@@ -62,8 +69,14 @@ def hold_of(decision: Decision | None) -> str | None:
     return decision.side if decision is not None and decision.branch == 'avoid' else None
 
 
+def turning_of(decision: Decision | None) -> str | None:
+    """The side a navigate decision turns to, for the next frame's :func:`decide` (else
+    None): a turn once begun is not held back by ``nav_bearing``."""
+    return decision.side if decision is not None and decision.branch == 'navigate' else None
+
+
 def decide(ind: Indicators, s_p: float, params: ControllerParams = ControllerParams(),
-           hold: str | None = None) -> Decision:
+           hold: str | None = None, turning: str | None = None) -> Decision:
     """Algorithm 1: pick the branch and the steering from the indicators and the center
     camera's predicted steering ``s_p`` (in [-1, 1], positive = left).
 
@@ -71,9 +84,24 @@ def decide(ind: Indicators, s_p: float, params: ControllerParams = ControllerPar
     freer side makes that side less free, so the per-frame argmax of mean(W2) flips side
     every frame or two when the sides are close, and a robot turning on the spot in front
     of an obstacle rocks left-right and never clears it (the simulator's "stuck"). The held
-    side is kept unless the other one is freer by more than ``params.avoid_hold``."""
+    side is kept unless the other one is freer by more than ``params.avoid_hold``.
+
+    ``turning``: the side the previous frame navigated to (:func:`turning_of`). Before a
+    junction the turn side's camera sees the other lane running ahead, its freest window
+    the one at the camera's front edge (the smallest bearing): the paper's navigate branch
+    steers there from the moment P(intersection) rises, metres early, and cuts the corner
+    across the other lane. Here a turn begins (the keep branch until then) once that best
+    window lies ``params.nav_bearing`` degrees or more off the heading, where the side road
+    is beside the robot, and goes on while M_i > m_eps whatever the bearing as the robot
+    turns."""
     s_p = max(-1.0, min(1.0, float(s_p)))
-    if ind.M_l > params.m_eps or ind.M_r > params.m_eps:
+    act = ind.M_l > params.m_eps or ind.M_r > params.m_eps
+    if act and ind.Lc >= max(params.sigma, TURN_LC) and params.nav_bearing > 0.0:
+        # the navigate branch's side (as below): has its turn begun, or may it begin?
+        side = _pick(ind.M_l - ind.M_r, s_p=s_p)
+        theta_i = ind.theta_l if side == 'left' else ind.theta_r
+        act = side == turning or abs(theta_i) >= math.radians(params.nav_bearing)
+    if act:
         # exact ties fall through to the next criterion, then to the network's steering,
         # so mirrored inputs always give mirrored outputs
         if ind.Lc < params.sigma:

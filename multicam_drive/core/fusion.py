@@ -25,7 +25,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from multicam_drive.core.camera import PinholeCamera
-from multicam_drive.core.controller import ControllerParams, Decision, decide, hold_of
+from multicam_drive.core.controller import (
+    ControllerParams,
+    Decision,
+    decide,
+    hold_of,
+    turning_of,
+)
 from multicam_drive.core.indicators import (
     FreeSpaceMemory,
     IndicatorParams,
@@ -286,7 +292,8 @@ class FusionPipeline:
         self.config: FusionConfig | None = None
         self.configure(config)
         self._command: tuple[str, int | None] = ('go_forward', None)
-        self.decision: Decision | None = None   # the last frame's: its avoid side holds
+        self.decision: Decision | None = None   # the last frame's: its avoid side holds,
+        #                                         its turn goes on
         self.fused = 0
         self.stamp_jumps = 0
         self.center_only = False
@@ -382,7 +389,8 @@ class FusionPipeline:
         except ValueError as exc:
             raise FrameRejected('width', str(exc)) from None
         self.memory.update(stamp_s, ind.min_Wc)
-        decision = decide(ind, frame.steering, cfg.controller, hold_of(self.decision))
+        decision = decide(ind, frame.steering, cfg.controller, hold_of(self.decision),
+                          turning_of(self.decision))
         self.decision = decision
         changed = frame.center_only != self.center_only
         self.center_only = frame.center_only

@@ -128,8 +128,9 @@ def rounded_split(by_cause: dict[str, float], digits: int = 3) -> dict[str, floa
     total = round(sum(by_cause.get(c, 0.0) for c in WRONG_LANE_CAUSES), digits)
     p = round(by_cause.get('passing', 0.0), digits)
     j = round(by_cause.get('junction', 0.0), digits)
+    # + 0.0: a remainder of -0.0 reads 0.0
     return {'wrong_lane_passing_s': p, 'wrong_lane_junction_s': j,
-            'wrong_lane_drift_s': round(total - p - j, digits)}
+            'wrong_lane_drift_s': round(total - p - j, digits) + 0.0}
 
 
 def swerve_onset(lat: np.ndarray, yaw_rel: np.ndarray) -> int | None:

@@ -1,0 +1,95 @@
+"""The navigate branch's start (ControllerParams.nav_bearing): a turn begins once the turn
+side's best window lies that far off the heading and goes on while M_i > m_eps; 0 is the
+paper's rule. Decide on constructed indicators, and the held turn through FusionPipeline."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from multicam_drive.core.controller import ControllerParams, decide, turning_of
+from multicam_drive.core.fusion import NS, FusionPipeline
+from multicam_drive.core.indicators import compute_indicators
+
+W, H = 160, 128
+FREE = 32.0
+MS = 1_000_000
+PAPER = ControllerParams(nav_bearing=0.0)
+
+
+def rows(value: float) -> np.ndarray:
+    return np.full(W, float(value), dtype=np.float32)
+
+
+def side_road() -> np.ndarray:
+    """A side camera blocked at row 110 except its outer 40 columns: the side road beside
+    the robot, best window centre u 19.5 -> 83.4 deg."""
+    r = rows(110.0)
+    r[:40] = FREE
+    return r
+
+
+def ind(left, right, command='turn_left', p_left=0.9, p_right=0.0):
+    return compute_indicators(rows(FREE), left, right, H, command, p_left, p_right, 1.0)
+
+
+def test_approach_keeps_the_lane_until_the_side_road_is_beside():
+    # all of the left camera free (the other lane ahead): best window at the front edge,
+    # 36.6 deg < 60 -> keep, steering s_p * L_l; the paper's rule navigates at 0.1921
+    i = ind(rows(FREE), rows(90.0))
+    assert math.degrees(i.theta_l) == pytest.approx(36.59, abs=0.01) and i.M_l > 0.1
+    d = decide(i, -0.2)
+    assert d.branch == 'keep' and d.side == 'right'
+    assert d.steering == pytest.approx(-0.2 * i.L_r, abs=1e-9)
+    p = decide(i, -0.2, PAPER)
+    assert p.branch == 'navigate' and p.steering == pytest.approx(0.1921, abs=1e-3)
+    # the side road beside: 83.4 deg >= 60 -> the turn begins, the paper's steering
+    i = ind(side_road(), rows(90.0))
+    d = decide(i, -0.2)
+    assert d.branch == 'navigate' and d.side == 'left'
+    assert d == decide(i, -0.2, PAPER)
+    assert turning_of(d) == 'left' and turning_of(decide(ind(rows(FREE), rows(90.0)), 0.0)) \
+        is None
+
+
+def test_a_begun_turn_goes_on_at_any_bearing_and_mirrors():
+    i = ind(rows(FREE), rows(90.0))
+    d = decide(i, -0.2, turning='left')
+    assert d.branch == 'navigate' and d == decide(i, -0.2, PAPER)
+    # a turn held to the other side does not open this one
+    assert decide(i, -0.2, turning='right').branch == 'keep'
+    # mirrored: turn_right with the right camera all free, s_p mirrored
+    m = ind(rows(90.0), rows(FREE), 'turn_right', 0.0, 0.9)
+    dm = decide(m, 0.2)
+    assert dm.branch == 'keep' and dm.steering == pytest.approx(-decide(i, -0.2).steering)
+    dm = decide(m, 0.2, turning='right')
+    assert dm.branch == 'navigate' and dm.steering == pytest.approx(-d.steering, abs=1e-12)
+    # the avoid branch (Lc < sigma) is never held back
+    blocked = rows(FREE)
+    blocked[40:120] = 115.0
+    a = compute_indicators(blocked, rows(FREE), rows(100.0), H, 'go_forward', 0, 0, 1.0)
+    assert a.Lc < 0.5 and decide(a, 0.0).branch == 'avoid'
+
+
+def feed(p: FusionPipeline, stamp: int, left, p_left: float, s_p: float = 0.0):
+    for side, r, pr in (('left', left, p_left), ('right', rows(90.0), 0.0)):
+        p.add_side_rows(side, stamp, r, stamp)
+        p.add_side_probability(side, stamp, pr, stamp)
+    p.add_center_steering(stamp, s_p, stamp)
+    p.add_center_rows(stamp, 'center_camera', rows(FREE), stamp)
+    return p.step(stamp)
+
+
+def test_fusion_holds_a_begun_turn_from_frame_to_frame():
+    """turn_left: the other lane ahead (keep), the side road beside (the turn begins), the
+    robot turning so the best window moves to the front (the turn goes on), P(intersection)
+    gone (keep), and a new approach is held back again."""
+    p = FusionPipeline()
+    t = 10 * NS
+    p.set_command('turn_left', t)
+    branches = [feed(p, t + k * 50 * MS, left, pl, -0.1).decision.branch
+                for k, (left, pl) in enumerate([(rows(FREE), 0.9), (side_road(), 0.9),
+                                                (rows(FREE), 0.9), (rows(FREE), 0.9),
+                                                (rows(FREE), 0.05), (rows(FREE), 0.9)])]
+    assert branches == ['keep', 'navigate', 'navigate', 'navigate', 'keep', 'keep']
