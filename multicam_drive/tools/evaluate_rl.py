@@ -269,6 +269,8 @@ def run(args) -> int:
                           max_steps=steps)
     log = (out / 'episodes.jsonl').open('a')
     episodes: dict[str, list[dict]] = {}
+    meta = {'starts': args.starts, 'seconds': args.seconds, 'world_seed': args.world_seed,
+            'families': fams, 'steps_per_s': G.FPS}
     try:
         for name in names + baselines:
             pol = _Expert() if name == 'expert' else _Onnx(
@@ -283,19 +285,22 @@ def run(args) -> int:
                     log.flush()
                     print(f'{name} {fam} {ep}: reward {r["reward"]:.1f}, {r["steps"]} steps, '
                           f'{r["infer_ms"]:.2f} ms', flush=True)
+            # after each policy: a long run cut short keeps the tables of those it finished
+            md = _write(out, episodes, params, meta)
     finally:
         log.close()
         env.close()
-    summary = {n: summarise(e) for n, e in episodes.items()}
-    meta = {'starts': args.starts, 'seconds': args.seconds, 'world_seed': args.world_seed,
-            'families': fams, 'steps_per_s': G.FPS}
-    for eps in episodes.values():
-        for e in eps:
-            e.pop('infer_ms_all', None)
-    (out / 'eval.json').write_text(json.dumps({'config': meta, 'parameters': params,
-                                               'summary': summary, 'episodes': episodes},
-                                              indent=1))
-    md = table_md(summary, params, meta)
-    (out / 'table.md').write_text(md)
     print(md)
     return 0
+
+
+def _write(out: Path, episodes: dict, params: dict, meta: dict) -> str:
+    summary = {n: summarise(e) for n, e in episodes.items()}
+    slim = {n: [{k: v for k, v in e.items() if k != 'infer_ms_all'} for e in eps]
+            for n, eps in episodes.items()}
+    (out / 'eval.json').write_text(json.dumps({'config': meta, 'parameters': params,
+                                               'summary': summary, 'episodes': slim},
+                                              indent=1))
+    md = table_md(summary, {n: v for n, v in params.items() if n in summary}, meta)
+    (out / 'table.md').write_text(md)
+    return md
