@@ -142,6 +142,16 @@ def test_rss_growth_compares_first_and_last_windows():
     assert 20.0 < g['leak'] < 30.0      # 30 min less warm-up and windows: ~24 MB
 
 
+def test_rss_of_the_longest_run_tells_a_leak_from_restarts():
+    # three incarnations, each flat at 90 MB after a smaller start: no leak inside any
+    runs = {f'cam#{i}': [(600.0 * (i - 1) + t, 84.0 if t < 20 else 90.0)
+                         for t in range(0, 590, 10)] for i in (1, 2, 3)}
+    runs['sim#1'] = [(t, 200.0 + t / 60.0) for t in range(0, 1800, 10)]   # 1 MB a minute
+    g = soak.rss_longest_run(runs)
+    assert g['cam']['growth_mb'] == 0.0 and g['cam']['minutes'] == pytest.approx(9.7)
+    assert g['sim']['run'] == 'sim#1' and 20.0 < g['sim']['growth_mb'] < 30.0
+
+
 def test_soak_schedule_is_seeded_spaced_and_covers_every_node():
     a, b = soak.soak_schedule(30, seed=3), soak.soak_schedule(30, seed=3)
     assert a == b and a != soak.soak_schedule(30, seed=4)

@@ -100,6 +100,9 @@ class Harness:
         self.started_at: dict[str, float] = {}
         self.killed: set[str] = set()
         self.rss: dict[str, list[tuple[float, float]]] = {n: [] for n in self.specs}
+        # the same samples per incarnation ("<process>#<n>"): a leak inside one process
+        # shows apart from a restarted process's smaller start
+        self.rss_by_run: dict[str, list[tuple[float, float]]] = {}
         self._last_rss = 0.0
         for spec in self.specs.values():
             self._start(spec.name)
@@ -250,6 +253,8 @@ class Harness:
                     v = graph.rss_mb(proc.pid)
                     if v is not None:
                         self.rss[name].append((now, round(v, 1)))
+                        self.rss_by_run.setdefault(f'{name}#{self.incarnation[name]}',
+                                                   []).append((now, round(v, 1)))
 
     def _enable_if_disabled(self, now: float) -> None:
         """As a user would: ``enable`` once the (re)started controller reports itself
@@ -456,6 +461,10 @@ def run_soak(minutes: float, seed: int, transport: str, work_dir: str | None) ->
                             transport, {
                                 'cmd_vel_received': h.cmds, 'logs': str(h.work), 'seed': seed,
                                 'stall_detail': detail,
+                                'rss_longest_run': soak.rss_longest_run(h.rss_by_run),
+                                'rss_mb_samples': {k: [(round(t - t_start, 1), v)
+                                                       for t, v in pts]
+                                                   for k, pts in h.rss_by_run.items()},
                                 'sim_rate_hz': round(sum(t_start <= t <= t_end
                                                          for t in h.sim_steps) / run_s, 2),
                                 'load_avg_1min_median': (round(statistics.median(loads), 2)

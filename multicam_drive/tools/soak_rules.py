@@ -260,6 +260,24 @@ def rss_growth(samples: dict[str, list[tuple[float, float]]], window_s: float = 
     return out
 
 
+def rss_longest_run(by_run: dict[str, list[tuple[float, float]]]) -> dict[str, dict]:
+    """Per process: its longest-lived incarnation (``by_run`` keys "<process>#<n>"), how
+    long it ran (minutes) and its :func:`rss_growth`: growth inside one process, which a
+    leak shows and a restart's smaller start does not."""
+    best: dict[str, tuple[float, str]] = {}
+    for key, pts in by_run.items():
+        name = key.rsplit('#', 1)[0]
+        life = (max(t for t, _ in pts) - min(t for t, _ in pts)) if pts else 0.0
+        if name not in best or life > best[name][0]:
+            best[name] = (life, key)
+    out = {}
+    for name, (life, key) in best.items():
+        g = rss_growth({key: by_run[key]})
+        if key in g:
+            out[name] = {'run': key, 'minutes': round(life / 60.0, 1), 'growth_mb': g[key]}
+    return out
+
+
 # ------------------------------------------------------------------ schedules
 
 @dataclass
@@ -519,8 +537,16 @@ def soak_markdown(r: dict, command: str) -> str:
               'minus median of the first 5 minutes after a 1-minute warm-up (restarted '
               'processes included):', '', '| process | RSS at the end | growth |',
               '|---|---|---|']
-    lines += [f"| {k} | {_fmt(r['rss_last_mb'].get(k))} | {v:+.1f} |"
-              for k, v in r['rss_growth_mb'].items()]
+    longest = r.get('rss_longest_run', {})
+    if longest:
+        lines[-2:] = ['| process | RSS at the end | growth | its longest-lived incarnation: '
+                      'minutes, growth |', '|---|---|---|---|']
+        lines += [f"| {k} | {_fmt(r['rss_last_mb'].get(k))} | {v:+.1f} | "
+                  + (f"{longest[k]['minutes']}, {longest[k]['growth_mb']:+.1f} |"
+                     if k in longest else '- |') for k, v in r['rss_growth_mb'].items()]
+    else:
+        lines += [f"| {k} | {_fmt(r['rss_last_mb'].get(k))} | {v:+.1f} |"
+                  for k, v in r['rss_growth_mb'].items()]
     lines += ['', 'Every fault (time from the start, what, recovery in s, delivered = what '
               "reached the restarted node's reader over what its senders sent, processed = "
               'what it processed over the same):', '',
