@@ -27,7 +27,10 @@ OUTPUTS = {**{f'{c}/camera_ingest': f'/{c}/image' for c in CAMERAS},
 OUTPUT_TYPES = {'image': 'Image', 'bottom_pixels': 'Image', 'command': 'JointState',
                 'indicators': 'JointState', 'cmd_vel': 'Twist'}
 ENABLE_RETRY_S = 2.0
-SETTLE_S = 5.0           # steady state measured before a kill and after a recovery
+# steady state measured before a kill and after a recovery: the senders' counters are read
+# between their 1 Hz /diagnostics samples, and over 5 s a rate made bursty by CPU load (the
+# simulator slowed) comes out up to 30 % off with no sample lost
+SETTLE_S = 10.0
 RSS_PERIOD_S = 10.0
 SCHED_PERIOD_S = 1.0     # run-queue waits and load average, for the stall causes
 
