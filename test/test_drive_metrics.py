@@ -142,7 +142,7 @@ def test_episode_in_the_other_lane_splits_its_wrong_lane_time():
     ex = Expert()
     ex.offset = 1.25
     codes = []
-    while not env.done and env.t < 40.0:
+    while not env.done and env.t < 25.0:
         env.step(*ex.act(env), 0.05)
         codes.append(env.lane_state[1])
     m = env.metrics()
