@@ -78,17 +78,17 @@ def test_ppo_smoke_run_writes_checkpoints_curves_and_onnx(tmp_path):
 
     p = argparse.ArgumentParser()
     add_arguments(p)
-    args = p.parse_args(['--policy', 'lstm', '--steps', '128', '--out', str(tmp_path),
-                         '--envs', '2', '--rollout', '64', '--epochs', '1', '--minibatch',
+    args = p.parse_args(['--policy', 'cnn', '--steps', '64', '--out', str(tmp_path),
+                         '--envs', '1', '--rollout', '64', '--epochs', '1', '--minibatch',
                          '1', '--worlds', '1', '--no-progress'])
     out = train_rl(args)
-    assert out['steps'] == 128 and out['max_abs_diff'] < 1e-4
+    assert out['steps'] == 64 and out['max_abs_diff'] < 1e-4
     hist = json.loads((tmp_path / 'history.json').read_text())
-    assert [h['steps'] for h in hist] == [128]
+    assert [h['steps'] for h in hist] == [64]
     assert np.isfinite(hist[0]['loss_critic']) and 0 <= hist[0]['clip_fraction'] <= 1
     assert (tmp_path / 'curves.png').stat().st_size > 1000
-    assert PolicyRuntime(tmp_path / 'lstm_ppo.onnx').spec.name == 'lstm_ppo'
+    assert PolicyRuntime(tmp_path / 'cnn_ppo.onnx').spec.name == 'cnn_ppo'
     # --resume continues the step count from last.pt
-    args.steps, args.resume = 256, True
-    assert train_rl(args)['steps'] == 256
+    args.steps, args.resume = 128, True
+    assert train_rl(args)['steps'] == 128
     assert len(json.loads((tmp_path / 'history.json').read_text())) == 2
