@@ -43,7 +43,9 @@ TEST_ONLY = {'torch': 'python3-torch'}
 PIP_ONLY = {'onnx': 'onnx', 'foxglove': 'foxglove-sdk',
             # the faster runtime where installed (models/runtime.py falls back to ONNX
             # Runtime without it) and --ray (tools/ray_pool.py)
-            'openvino': 'openvino', 'ray': 'ray'}
+            'openvino': 'openvino', 'ray': 'ray',
+            # train-rl / evaluate-rl: the lane gym and TorchRL's PPO
+            'gymnasium': 'gymnasium', 'torchrl': 'torchrl', 'tensordict': 'tensordict'}
 # imported inside a try with a fallback (bags/player.py: rosidl_runtime_py where ROS has it)
 OPTIONAL = {'rosidl_runtime_py'}
 
