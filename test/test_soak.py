@@ -132,6 +132,10 @@ def test_the_soak_page_reads_its_own_run(tmp_path):
     assert 'median 0.95, min 0.95; 0 of 1 kills under 0.9' in page
     assert '| 30.0 | kill | route_command | 0.0 | 3.0 | 0.95 | 0.75 |' in page
     assert 'nice -10' in page and 'load average median 4.0 (max 9.0)' in page
+    r['rss_longest_run'] = {'route_command': {'run': 'route_command#2', 'minutes': 19.5,
+                                              'growth_mb': 17.8}}
+    assert 'largest growth was +17.8 MB (route_command#2, 19.5 minutes)' in \
+        soak.soak_markdown(r, 'x')
 
 
 def test_rss_growth_compares_first_and_last_windows():

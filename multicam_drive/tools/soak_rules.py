@@ -439,6 +439,17 @@ def _fmt(v, none: str = '-') -> str:
     return none if v is None else str(v)
 
 
+def _longest_text(longest: dict) -> str:
+    """The largest growth inside one incarnation (:func:`rss_longest_run`), for the Read."""
+    graph = {k: v for k, v in longest.items() if k != 'sim_vehicle'}
+    if not graph:
+        return ''
+    name = max(graph, key=lambda k: graph[k]['growth_mb'])
+    g = graph[name]
+    return (f" Inside one incarnation the largest growth was {g['growth_mb']:+.1f} MB "
+            f"({g['run']}, {g['minutes']} minutes).")
+
+
 def soak_read(r: dict) -> list[str]:
     """The "Read" bullets of the soak's page, from the report's own figures (so the prose
     always describes the run it stands beside)."""
@@ -470,7 +481,8 @@ def soak_read(r: dict) -> list[str]:
         out.append(f"RSS: the robot-graph processes grew {min(graph.values()):+.1f} to "
                    f"{max(graph.values()):+.1f} MB (median of the last 5 minutes minus the "
                    "first 5, restarted incarnations included), the simulator "
-                   f"{r['rss_growth_mb'].get('sim_vehicle', 0.0):+.1f} MB.")
+                   f"{r['rss_growth_mb'].get('sim_vehicle', 0.0):+.1f} MB."
+                   + _longest_text(r.get('rss_longest_run', {})))
     if r.get('load_avg_1min_median') is not None:
         out.append(f"The machine: load average median {r['load_avg_1min_median']} (max "
                    f"{r['load_avg_1min_max']}) on its 2 cores, other work beside the soak; "
