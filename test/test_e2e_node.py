@@ -214,8 +214,24 @@ def test_recurrent_state_carried_and_reset_on_gap_backwards_and_bad_frame(
             out.append(round(rig.cmds[-1][2], 3))
         return out
 
+    def settle(quiet: float = 0.5, limit: float = 15.0) -> None:
+        """Wait until cmd_vel has been quiet for `quiet` s: the answer to the last frame is in."""
+        end = time.monotonic() + limit
+        while time.monotonic() < end:
+            n = len(rig.cmds)
+            spin_until(ros_node, lambda: False, quiet)
+            if len(rig.cmds) == n:
+                return
+        raise AssertionError(f'cmd_vel never went quiet: {rig.cmds[-5:]}')
+
     try:
         rig.wait_matched(proc)
+        # one frame first: until it is answered the node is stale and its watchdog sends
+        # zeros, which a frame's wait would take for the frame's answer (and a loaded
+        # machine's first inference is slow); fresh inputs silence the watchdog
+        rig.frames(1)
+        settle()
+        rig.stamp += 1_000_000_000                                   # a 1 s gap: forgotten
         assert yaw_rates(3) == [0.0, 0.15, 0.3], proc.output()      # the state counts
         rig.stamp += 1_000_000_000                                   # a 1 s gap: forgotten
         assert yaw_rates(2) == [0.0, 0.15]
