@@ -250,10 +250,12 @@ def _demo(out: Path, *extra: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
 
 
-# The live view's share of the demo's CPU seconds with a client on every stream and the
-# run's view.mcap recording (docs/live_view.md: 0.11 to 0.17 in 8 s runs on the 2-core
-# development machine)
-VIEW_CPU_SHARE = 0.20
+# The live view's CPU seconds per wall second (of one core) with a client on every stream
+# and the run's view.mcap recording: its work is per wall second (max_rate_hz), so this
+# does not move with how fast the lock-stepped graph gets through its steps
+# (docs/live_view.md: 0.17 of a core on the 2-core development machine at load 3-4, about
+# 0.26 in a fresh-clone CI run whose graph ran at half its wall rate)
+VIEW_CPU_CORES = 0.35
 STREAMS = ['/left/image', '/center/image', '/right/image', '/center/annotations',
            '/left/scan', '/center/scan', '/right/scan', '/indicators', '/decision',
            '/cmd_vel', '/command', '/odom', '/tf', '/path', '/top_down']
@@ -272,9 +274,12 @@ def test_demo_view_streams_to_a_foxglove_client_without_slowing_the_loop(tmp_pat
     cpu = TreeCpu(proc.pid)
     marked: list[bool] = []
 
+    window: list[float] = []
+
     def mark() -> bool:             # the CPU window opens once the client is subscribed
         if not marked:
             cpu.mark()
+            window.append(time.monotonic())
             marked.append(True)
         return False
 
@@ -285,6 +290,7 @@ def test_demo_view_streams_to_a_foxglove_client_without_slowing_the_loop(tmp_pat
     finally:
         out, err = proc.communicate(timeout=200)
         cpu.stop()
+        window.append(time.monotonic())
     assert proc.returncode == 0, err[-3000:]
     rep = json.loads(out)
     assert 'live_view' in rep['processes']
@@ -323,20 +329,21 @@ def test_demo_view_streams_to_a_foxglove_client_without_slowing_the_loop(tmp_pat
     # a client watching everything costs the lock-stepped loop no step
     assert rep['control_rate_sim_hz'] >= 0.95 * rep_base['control_rate_sim_hz'], \
         (rep['control_rate_sim_hz'], rep_base['control_rate_sim_hz'])
-    # The wall rate of a lock-stepped run on a busy machine follows the CPU share it gets, so
-    # the view's cost is measured as CPU seconds: its share of the whole graph's over the
-    # same run with the client on every stream. The graph's work is per step and the view's
-    # per wall second (max_rate_hz), so a slower machine raises the share: the bound holds
-    # the measured share (docs/live_view.md) with that margin.
+    # The wall rate of a lock-stepped run on a busy machine follows the CPU it gets, while the
+    # view's work is per wall second (max_rate_hz): its cost is its CPU seconds per wall
+    # second over the run with the client on every stream, a share of one core that does
+    # not grow when the graph is slowed (its share of the graph's CPU seconds does).
     used = cpu.since_mark()
     view = sum(t for name, t in used.values() if '/live_view ' in name)
     graph = sum(t for name, t in used.values() if '/live_view ' not in name)
     assert view > 0 and graph > 0, used
-    share = view / (view + graph)
+    wall = window[-1] - window[0]
+    cores = view / wall
     print(f"\nsim Hz {rep_base['control_rate_sim_hz']} -> {rep['control_rate_sim_hz']} "
           f"with a client; wall Hz {rep_base['control_rate_hz']} -> {rep['control_rate_hz']}; "
-          f"view CPU {view:.2f} s of {view + graph:.2f} s ({100 * share:.1f} %)")
-    assert share <= VIEW_CPU_SHARE, (view, graph, {n[:60]: t for n, t in used.values()})
+          f"view CPU {view:.2f} s in {wall:.2f} s ({cores:.2f} of a core; "
+          f"{100 * view / (view + graph):.1f} % of the run's)")
+    assert cores <= VIEW_CPU_CORES, (view, wall, graph, {n[:60]: t for n, t in used.values()})
 
 
 # ------------------------------------------------------------------ a recorded bag
