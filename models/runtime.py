@@ -373,15 +373,21 @@ class PolicyRuntime:
     def run_all(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """float32 (N, *input_shape) -> every output (``outputs`` and the spec's
         ``extra_outputs``, e.g. ALVINN's ``expected``) by name."""
+        x = self._batch(x)
+        feeds = {'image': np.ascontiguousarray(x), **self.zero_state(x.shape[0])}
+        res = self.session.run(list(self.output_names), feeds)
+        return {n: np.asarray(r, dtype=np.float32) for n, r in zip(self.output_names, res)}
+
+    def _batch(self, x: np.ndarray) -> np.ndarray:
+        """float32 (N, *input_shape), one image given alone made a batch of one; ValueError
+        naming the expected shape otherwise."""
         x = np.asarray(x, dtype=np.float32)
         if x.shape == self.input_shape:
             x = x[None]
         if x.shape[1:] != self.input_shape:
             raise ValueError(f'image: expected float32 (N, *{self.input_shape}), '
                              f'got {x.shape}')
-        feeds = {'image': np.ascontiguousarray(x), **self.zero_state(x.shape[0])}
-        res = self.session.run(list(self.output_names), feeds)
-        return {n: np.asarray(r, dtype=np.float32) for n, r in zip(self.output_names, res)}
+        return x
 
     def zero_state(self, batch: int = 1) -> dict[str, np.ndarray]:
         """The recurrent policies' state with no past (a new episode): zeros."""
@@ -391,12 +397,7 @@ class PolicyRuntime:
                   ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """A recurrent policy's step: float32 (N, *input_shape) and its state (by input
         name, ``zero_state``) -> ((N, 3, K) outputs, the next state)."""
-        x = np.asarray(x, dtype=np.float32)
-        if x.shape == self.input_shape:
-            x = x[None]
-        if x.shape[1:] != self.input_shape:
-            raise ValueError(f'image: expected float32 (N, *{self.input_shape}), '
-                             f'got {x.shape}')
+        x = self._batch(x)
         feeds = {'image': np.ascontiguousarray(x)}
         for n, shape in self.spec.state:
             s = np.asarray(state[n], dtype=np.float32)
