@@ -38,9 +38,10 @@ from std_msgs.msg import Bool
 from multicam_drive.core.controller import STOPPING_LOG, DriveSupervisor, ShaperParams
 from multicam_drive.core.diagnostics import ERROR, OK, WARN, Status
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
-from multicam_drive.drive_nodes.diagnostics import ReceiveCount, Updater
+from multicam_drive.drive_nodes.diagnostics import Updater
 from multicam_drive.drive_nodes.params import DRIVE_CONTROLLER, Table, help_text
 from multicam_drive.drive_nodes.qos import COMMAND_QOS, RESULT_QOS
+from multicam_drive.drive_nodes.transport import ReceiveCount
 from multicam_drive.msg_bridges.control import velocity_to_msg
 from multicam_drive.msg_bridges.results import make_header, msg_to_indicators
 

@@ -44,10 +44,11 @@ from multicam_drive.core.diagnostics import ERROR, OK, WARN, Status, age_text
 from multicam_drive.core.fusion import NS, SIDES, FrameRejected, FusionConfig, FusionPipeline
 from multicam_drive.core.indicators import IndicatorParams
 from multicam_drive.drive_nodes.common import FaultLog, Params, declare_params, run_node
-from multicam_drive.drive_nodes.diagnostics import ReceiveCount, Updater
+from multicam_drive.drive_nodes.diagnostics import Updater
 from multicam_drive.drive_nodes.params import INDICATOR_FUSION, by_name, help_text
 from multicam_drive.drive_nodes.qos import COMMAND_QOS, QUEUED_QOS, RESULT_QOS, SENSOR_QOS
 from multicam_drive.drive_nodes.rig_source import RigSource
+from multicam_drive.drive_nodes.transport import ReceiveCount
 from multicam_drive.msg_bridges.control import odom_to_speed
 from multicam_drive.msg_bridges.results import (
     indicators_to_msg,

@@ -24,9 +24,10 @@ from sensor_msgs.msg import Image, JointState
 
 from multicam_drive.core.diagnostics import ERROR, OK, Status, age_text, timing_values
 from multicam_drive.drive_nodes.common import FaultLog, declare_params, run_node
-from multicam_drive.drive_nodes.diagnostics import ReceiveCount, Updater
+from multicam_drive.drive_nodes.diagnostics import Updater
 from multicam_drive.drive_nodes.params import ROUTE_COMMAND, help_text
 from multicam_drive.drive_nodes.qos import COMMAND_QOS
+from multicam_drive.drive_nodes.transport import ReceiveCount
 from multicam_drive.models.errors import ModelFileError
 from multicam_drive.models.runtime import COMMANDS, CommandRuntime
 from multicam_drive.msg_bridges.results import command_to_msg

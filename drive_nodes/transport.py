@@ -123,38 +123,39 @@ def _takes_info(callback: Callable) -> bool:
     return True
 
 
-class CameraSubscription:
-    """One camera subscription (``CAMERA_SUB_QOS``, overridable with ``qos_overrides``) that
-    counts the frames DDS reports lost and falls back to best effort, once, for a publisher
-    that only offers best effort.
-
-    ``callback(msg)``, or ``callback(msg, info)`` to get rclpy's message info too. Under
-    the EventsExecutor (``MULTICAM_DRIVE_EXECUTOR=events``), which cannot deliver message
+class ReceiveCount:
+    """One input subscription of a node and the count of what reached it: ``arrived``
+    (the callback ran), ``skipped`` (samples overwritten in the reader's history while the
+    node was busy: the gaps in the writer's sequence numbers less what DDS reported lost)
+    and ``lost`` (DDS's message-lost count). arrived + skipped is what the transport
+    delivered, whatever the node then did with it: a node that falls behind under load
+    skips, a transport that drops loses, and the two are told apart (soak's delivered
+    rate is this figure; docs/faults.md). Under the EventsExecutor, which gives no message
     info, ``skipped`` is None.
-    """
+
+    ``callback(msg)``, or ``callback(msg, info)`` to get rclpy's message info too;
+    ``options`` go to ``create_subscription`` (the camera readers' QoS overrides)."""
 
     def __init__(self, node: Node, msg_type, topic: str, callback: Callable,
-                 qos: QoSProfile = CAMERA_SUB_QOS):
+                 qos: QoSProfile, **options):
         self.node = node
         self.msg_type = msg_type
         self.topic = topic
         self.callback = callback
-        #: frames that reached the callback
+        #: samples that reached the callback
         self.arrived = 0
-        #: frames DDS reported lost (fragments missing, or dropped by the writer first)
+        #: samples DDS reported lost (fragments missing, or dropped by the writer first)
         self.lost = 0
         self._gaps = SequenceGaps()
         self._with_info = os.environ.get('MULTICAM_DRIVE_EXECUTOR', '') != 'events'
         self._pass_info = _takes_info(callback)
-        self._switch_timer = None
         self.subscription = node.create_subscription(
-            msg_type, topic, self._deliver, qos, event_callbacks=self._events(),
-            qos_overriding_options=QoSOverridingOptions.with_default_policies())
+            msg_type, topic, self._deliver, qos, event_callbacks=self._events(), **options)
         self.qos = self.subscription.qos_profile
 
     @property
     def skipped(self) -> int | None:
-        """Frames overwritten in the depth-1 reader while the node was busy (None when the
+        """Samples overwritten in the reader while the node was busy (None when the
         executor gives no sequence numbers)."""
         return max(0, self._gaps.missed - self.lost) if self._with_info else None
 
@@ -176,14 +177,41 @@ class CameraSubscription:
             self.callback(msg)
 
     def _events(self) -> SubscriptionEventCallbacks:
+        return SubscriptionEventCallbacks(message_lost=self._on_lost)
+
+    def _on_lost(self, info) -> None:
+        self.lost += int(info.total_count_change)
+
+    def values(self, name: str) -> dict[str, int | str]:
+        """``<name>_arrived``, ``<name>_skipped`` and ``<name>_lost`` for /diagnostics."""
+        skipped = self.skipped
+        return {f'{name}_arrived': self.arrived,
+                f'{name}_skipped': 'n/a (events executor)' if skipped is None else skipped,
+                f'{name}_lost': self.lost}
+
+
+class CameraSubscription(ReceiveCount):
+    """One camera subscription (``CAMERA_SUB_QOS``, overridable with ``qos_overrides``),
+    counted as every input reader is (:class:`ReceiveCount`: arrived, skipped, lost), that
+    falls back to best effort, once, for a publisher that only offers best effort.
+
+    ``callback(msg)``, or ``callback(msg, info)`` to get rclpy's message info too. Under
+    the EventsExecutor (``MULTICAM_DRIVE_EXECUTOR=events``), which cannot deliver message
+    info, ``skipped`` is None.
+    """
+
+    def __init__(self, node: Node, msg_type, topic: str, callback: Callable,
+                 qos: QoSProfile = CAMERA_SUB_QOS):
+        self._switch_timer = None
+        super().__init__(node, msg_type, topic, callback, qos,
+                         qos_overriding_options=QoSOverridingOptions.with_default_policies())
+
+    def _events(self) -> SubscriptionEventCallbacks:
         # use_default_callbacks=False: rclpy's own incompatible-QoS warning would repeat
         # ours, without what to do about it
         return SubscriptionEventCallbacks(message_lost=self._on_lost,
                                           incompatible_qos=self._on_incompatible,
                                           use_default_callbacks=False)
-
-    def _on_lost(self, info) -> None:
-        self.lost += int(info.total_count_change)
 
     def _on_incompatible(self, info) -> None:
         if (info.last_policy_kind != QoSPolicyKind.RELIABILITY

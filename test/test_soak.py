@@ -219,8 +219,8 @@ def test_receive_count_counts_samples_overwritten_while_busy(ros_node):
     from conftest import spin_until
     from sensor_msgs.msg import Image
 
-    from multicam_drive.drive_nodes.diagnostics import ReceiveCount
     from multicam_drive.drive_nodes.qos import COMMAND_QOS
+    from multicam_drive.drive_nodes.transport import ReceiveCount
 
     seen = []
     rc = ReceiveCount(ros_node, Image, '/soak_receive_count', lambda m: seen.append(m.height),

@@ -30,8 +30,8 @@ SOAK_DROPOUTS = ('left/camera_ingest', 'center/camera_ingest', 'right/camera_ing
 def received(name: str) -> tuple[str, str]:
     """The delivered measure, one definition for every node: what reached the node's input
     reader, ``<name>_arrived`` + ``<name>_skipped`` of its /diagnostics (counted before the
-    node does anything with a sample: drive_nodes.transport.CameraSubscription for the
-    camera readers, drive_nodes.diagnostics.ReceiveCount for the others). A depth-1 or busy
+    node does anything with a sample: drive_nodes.transport.ReceiveCount, which the camera
+    readers' CameraSubscription extends). A depth-1 or busy
     reader overwrites some samples by design (skipped): the transport delivered those
     too, so a restarted node that falls behind for a while under CPU load is not counted
     as starved; what it processed is a separate figure (:data:`PROCESSED`)."""
