@@ -136,3 +136,47 @@ def test_avoid_demos_flag_records_labelled_demonstrations(tmp_path):
     assert summary['five_action'] == dict(zip(ACTIONS, np.bincount(actions, minlength=5)
                                               .tolist()))
     assert sum(summary['avoid_demo_actions'].values()) == 12
+
+
+def test_approach_command_pursues_the_offset_line_blind_to_obstacles():
+    from multicam_drive.sim.avoid_demo import approach_command
+
+    route = straight_route()
+    # on the line, heading along it: straight on at the asked speed
+    assert approach_command((2.0, 0.0, 0.0), route, 0.7, 0.0) == pytest.approx((0.7, 0.0))
+    # a line 0.25 m left: it turns left toward it; right of the centre line: back left too
+    v, om = approach_command((2.0, 0.0, 0.0), route, 0.7, 0.25)
+    assert v == 0.7 and om > 0.3
+    assert approach_command((2.0, -0.2, 0.0), route, 0.7, 0.0)[1] > 0.2
+    # already 0.25 m left, on that line: straight on
+    assert abs(approach_command((2.0, 0.25, 0.0), route, 0.7, 0.25)[1]) < 1e-9
+    # the yaw rate is capped
+    assert approach_command((2.0, 0.0, -1.2), route, 1.0, 0.0)[1] == pytest.approx(1.5)
+
+
+def test_close_approaches_flag_records_an_obstacle_coming_close(tmp_path):
+    from multicam_drive.sim import dataset
+
+    out = tmp_path / 'ds'
+    summary = dataset.generate(out, frames=40, seed=7000, scenario='simple', workers=1,
+                               per_shard=40, every=4, width=80, height=64, randomize=True,
+                               progress=False, close_approaches=0.5)
+    meta = json.loads((out / 'meta.json').read_text())
+    assert meta['close_approaches'] == 0.5 and 'avoid_demos' not in meta
+    z = dataset.load_shard(out / meta['shards'][0]['file'])
+    close = z['close_approach'].astype(bool)
+    assert close[:20].all() and not close[20:].any() and 'avoid_demo' not in z
+    assert summary['close_approach_frames'] == 20 and summary['close_approach_failed'] == 0
+    # the center camera's free space in the obstacle's columns ends ever lower in the image
+    # as the robot closes in: down to the bottom rows (the obstacle ~0.3 m ahead)
+    cols = z['obstacle_cols'][:20, 1].astype(bool)
+    rows = np.array([z['bottom'][i, 1][cols[i]].max() if cols[i].any() else -1
+                     for i in range(20)])
+    assert rows.max() >= 64 - 8, rows
+    assert rows.min() < 64 * 0.55, rows          # and from further back (1-3 m)
+    # the robot drove (no frame is a standstill after the first of an approach) ...
+    assert (z['speed'][close] > 0.2).mean() > 0.7
+    # ... and the label is what the avoidance driver would do there: turn away once close
+    actions = five_action_labels(z['steering'][close], z['speed'][close])
+    near = rows > 64 * 0.7
+    assert near.any() and (actions[near] != FWD).all()

@@ -230,7 +230,40 @@ def _frame_value(obs, key: str):
     return getattr(obs, key)
 
 
-def record_demos(job: dict, world, arrays: dict[str, np.ndarray], frames: int) -> tuple[int, dict]:
+APPROACH_STOP_M = 0.3      # m: a close approach ends once the obstacle is this close ahead
+APPROACH_SPEED = (0.4, 1.0)   # m/s, one speed per approach
+APPROACH_OFFSET_M = 0.25   # m: the approach aims up to this far left / right of the lane centre
+APPROACH_LOOKAHEAD_M = 0.8
+APPROACH_TIMEOUT_S = 8.0
+
+
+def route_s(route, pose) -> float:
+    """Arc length (m) of ``route``'s point nearest ``pose``."""
+    d = np.linalg.norm(np.asarray(route.pts, dtype=np.float64)
+                       - np.asarray(pose[:2], dtype=np.float64), axis=1)
+    return float(route.s[int(d.argmin())])
+
+
+def approach_command(pose, route, v: float, offset: float,
+                     lookahead: float = APPROACH_LOOKAHEAD_M,
+                     max_yaw_rate: float = 1.5) -> tuple[float, float]:
+    """(v, omega) of a pure-pursuit driver that follows ``route`` (a ``world.LanePath``)
+    ``offset`` m left of its centre at speed ``v``, blind to obstacles: the straight or slightly
+    off-centre run at an obstacle that a policy which has lost it drives."""
+    pts = np.asarray(route.pts, dtype=np.float64)
+    k = int(np.linalg.norm(pts - np.asarray(pose[:2], dtype=np.float64), axis=1).argmin())
+    j = min(int(np.searchsorted(route.s, route.s[k] + lookahead)), len(pts) - 1)
+    h = float(route.heading[j])
+    tx = pts[j, 0] - math.sin(h) * offset
+    ty = pts[j, 1] + math.cos(h) * offset
+    alpha = math.atan2(ty - float(pose[1]), tx - float(pose[0])) - float(pose[2])
+    alpha = (alpha + math.pi) % (2 * math.pi) - math.pi
+    omega = 2.0 * v * math.sin(alpha) / lookahead
+    return float(v), float(np.clip(omega, -max_yaw_rate, max_yaw_rate))
+
+
+def record_demos(job: dict, world, arrays: dict[str, np.ndarray], frames: int,
+                 start: int = 0, approach: bool = False) -> tuple[int, dict]:
     """Fill ``arrays``' first ``frames`` frames with avoidance demonstrations on ``job``'s
     world (``world``: the shard's, None = ``make_world`` of the seed) and add the
     ``avoid_demo`` key (1 on those frames). Each demonstration is the avoid course of the
@@ -238,19 +271,31 @@ def record_demos(job: dict, world, arrays: dict[str, np.ndarray], frames: int) -
     (``DISTANCE_RANGE``, or ``job['avoid_distance']`` (lo, hi)) and a perturbed start, driven
     by ``AvoidDriver`` and recorded every ``job['every']``-th 0.05 s step with the driver's
     ``steering_label``; one that touches the obstacle or runs out of time is dropped. Returns
-    (frames written, stats)."""
+    (frames written, stats).
+
+    ``approach``: close approaches instead (``dataset --close-approaches``, key
+    ``close_approach``): ``approach_command`` drives at the obstacle at one speed
+    (APPROACH_SPEED) aiming up to APPROACH_OFFSET_M off the lane centre, and the approach ends
+    once the obstacle is APPROACH_STOP_M ahead in the corridor (or passed beside it): the
+    frames of an obstacle 0.3-1.2 m ahead that the expert, which swerves metres early, and the
+    avoidance driver, which turns away at once, rarely record. ``steering`` is the command
+    ``AvoidDriver`` would give there (``steering_label``), not the driven one; one that
+    touches the obstacle is dropped. Frames ``start`` .. ``start + frames`` are written;
+    returns the index after the last one written and the stats."""
     from multicam_drive.sim import world as W
     from multicam_drive.sim.env import SimEnv
 
     n = len(arrays['steering'])
-    arrays['avoid_demo'] = np.zeros(n, np.uint8)
-    frames = min(int(frames), n)
+    mark = 'close_approach' if approach else 'avoid_demo'
+    prefix = 'close_approach' if approach else 'avoid_demo'
+    arrays[mark] = np.zeros(n, np.uint8)
+    frames = min(int(start) + int(frames), n)
     if world is None:
         world = W.make_world(job['seed'], job['scenario'], job['randomize'])
-    rng = np.random.default_rng([job['seed'], 95])
+    rng = np.random.default_rng([job['seed'], 96 if approach else 95])
     cmds = action_commands()
-    stats = {'avoid_demo_episodes': 0, 'avoid_demo_failed': 0}
-    i, failed, episode = 0, 0, 0
+    stats = {f'{prefix}_episodes': 0, f'{prefix}_failed': 0}
+    i, failed, episode = int(start), 0, 0
     while i < frames and failed < MAX_FAILED:
         kind = str(rng.choice(W.AVOID_KINDS))
         lo, hi = job.get('avoid_distance') or DISTANCE_RANGE
@@ -265,39 +310,56 @@ def record_demos(job: dict, world, arrays: dict[str, np.ndarray], frames: int) -
         except ValueError:          # no straight stretch long enough in this world
             break
         episode += 1
-        start = i
+        first = i
         try:
             outline = outline_points(W.obstacle_corners(env.course.obstacle))
             lane = pass_lane(env.route, [env.course.obstacle])
             driver = AvoidDriver()
+            v_run = float(rng.uniform(*APPROACH_SPEED))
+            off = float(rng.uniform(-APPROACH_OFFSET_M, APPROACH_OFFSET_M))
             obs = env.reset()
             step = 0
             while not obs.done and i < frames:
-                a = driver.choose(obs.pose, obs.twist, outline, lane, env.world.on_road)
-                if step % job['every'] == 0:
+                if approach:
+                    if (driver.gap_ahead(obs.pose, outline) <= APPROACH_STOP_M
+                            or step * 0.05 > APPROACH_TIMEOUT_S
+                            or route_s(env.route, obs.pose) > env.course.far_s):
+                        break
+                    record = step % job['every'] == 0
+                    a = driver.choose(obs.pose, obs.twist, outline, lane,
+                                      env.world.on_road) if record else 0
+                    cmd = approach_command(obs.pose, env.route, v_run, off)
+                else:
+                    a = driver.choose(obs.pose, obs.twist, outline, lane, env.world.on_road)
+                    record = step % job['every'] == 0
+                    cmd = cmds[a]
+                if record:
                     for key in arrays:
-                        if key not in ('steering', 'avoid_demo'):
+                        if key not in ('steering', 'avoid_demo', 'close_approach'):
                             arrays[key][i] = _frame_value(obs, key)
                     arrays['steering'][i] = steering_label(a)
-                    arrays['avoid_demo'][i] = 1
+                    arrays[mark][i] = 1
                     i += 1
                 step += 1
-                obs = env.step(*cmds[a], 0.05, render=step % job['every'] == 0)
-            ok = i >= frames or bool(env.metrics().get('avoided'))
+                obs = env.step(*cmd, 0.05, render=step % job['every'] == 0)
+            if approach:
+                ok = not sum(env.metrics()['collisions'].values())
+            else:
+                ok = i >= frames or bool(env.metrics().get('avoided'))
         finally:
             env.close()
-        stats['avoid_demo_episodes'] += 1
+        stats[f'{prefix}_episodes'] += 1
         if ok:
             failed = 0
         else:
-            stats['avoid_demo_failed'] += 1
+            stats[f'{prefix}_failed'] += 1
             failed += 1
-            arrays['avoid_demo'][start:i] = 0
-            i = start
+            arrays[mark][first:i] = 0
+            i = first
     from multicam_drive.core.e2e import five_action_labels
 
-    stats['avoid_demo_frames'] = i
-    stats['avoid_demo_actions'] = np.bincount(
-        five_action_labels(arrays['steering'][:i], arrays['speed'][:i]),
+    stats[f'{prefix}_frames'] = i - int(start)
+    stats[f'{prefix}_actions'] = np.bincount(
+        five_action_labels(arrays['steering'][start:i], arrays['speed'][start:i]),
         minlength=len(ACTIONS)).tolist()
     return i, stats

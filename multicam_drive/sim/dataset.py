@@ -58,6 +58,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='record about this fraction of each shard as avoidance '
                              'demonstrations: an obstacle 1-3 m ahead, approached and avoided '
                              'with the five actions (sim.avoid_demo; default 0: off)')
+    parser.add_argument('--close-approaches', type=float, default=0.0, metavar='FRACTION',
+                        help='record about this fraction of each shard as close approaches: '
+                             'a driver blind to the obstacle runs at it (straight or up to '
+                             '0.25 m off-centre) from --avoid-distance (default 1-3 m) down '
+                             'to 0.3 m, so perception sees obstacles 0.3-1.2 m ahead '
+                             '(sim.avoid_demo; default 0: off)')
     parser.add_argument('--ray', metavar='ADDRESS', default=None,
                         help='record the shards as Ray tasks (multicam_drive.tools.ray_pool): '
                         'auto, local or a cluster address; --workers is then unused')
@@ -147,6 +153,12 @@ def record_shard(job: dict) -> dict:
 
         i, demo_stats = record_demos(job, env.world, arrays,
                                      int(round(n * job['avoid_demos'])))
+    if job.get('close_approaches', 0.0) > 0:     # then the close approaches
+        from multicam_drive.sim.avoid_demo import record_demos
+
+        i, more = record_demos(job, env.world, arrays, int(round(n * job['close_approaches'])),
+                               start=i, approach=True)
+        demo_stats.update(more)
     try:
         while i < n:
             if obs.done:
@@ -243,7 +255,7 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
              road_coloured: float = 0.0, distractors: bool = False,
              avoid_demos: float = 0.0, ray=None,
              avoid_distance: tuple[float, float] | None = None, domain: str = 'default',
-             rig: str = '') -> dict:
+             rig: str = '', close_approaches: float = 0.0) -> dict:
     """Generate the data set; returns a summary with frames/s (and the five-action class
     balance, ``five_action``: frames per ``core.e2e.ACTIONS`` label)."""
     from tqdm import tqdm
@@ -254,7 +266,8 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
                  randomize=randomize, stereo=stereo, lateral_offsets=lateral_offsets,
                  extra_obstacles=extra_obstacles, road_coloured=road_coloured,
                  distractors=distractors, avoid_demos=avoid_demos,
-                 avoid_distance=avoid_distance, domain=domain, rig=rig)
+                 avoid_distance=avoid_distance, domain=domain, rig=rig,
+                 close_approaches=close_approaches)
             for s in shards]
     os.environ['LP_NUM_THREADS'] = '1'
     t0 = time.perf_counter()
@@ -283,8 +296,11 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
     elapsed = time.perf_counter() - t0
     meta = write_meta(out, shards, width, height, stereo, lateral_offsets, extra_obstacles,
                       road_coloured, distractors, domain, rig)
-    if avoid_demos > 0:
-        meta['avoid_demos'] = avoid_demos
+    if avoid_demos > 0 or close_approaches > 0:
+        if avoid_demos > 0:
+            meta['avoid_demos'] = avoid_demos
+        if close_approaches > 0:
+            meta['close_approaches'] = close_approaches
         if avoid_distance:
             meta['avoid_distance'] = list(avoid_distance)
         (out / 'meta.json').write_text(json.dumps(meta, indent=1))
@@ -295,7 +311,11 @@ def generate(out: Path, frames: int, seed: int, scenario: str, workers: int, per
     if avoid_demos > 0:
         demo['avoid_demo_actions'] = dict(zip(ACTIONS, np.sum(
             [r.get('avoid_demo_actions', [0] * len(ACTIONS)) for r in results], axis=0).tolist()))
-    return {**(demo if avoid_demos > 0 else {}),
+    if close_approaches > 0:
+        demo.update({k: int(sum(r.get(k, 0) for r in results))
+                     for k in ('close_approach_frames', 'close_approach_episodes',
+                               'close_approach_failed')})
+    return {**(demo if avoid_demos > 0 or close_approaches > 0 else {}),
             'five_action': dict(zip(ACTIONS, np.sum([r['five_action'] for r in results],
                                                     axis=0).tolist())),
             'out': str(out), 'frames': frames, 'shards': len(shards),
@@ -321,9 +341,13 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.avoid_demos <= 1.0:
         print('dataset: --avoid-demos must be a fraction in [0, 1]', file=sys.stderr)
         return 2
-    if args.rig and args.avoid_demos > 0:
-        print('dataset: --avoid-demos renders the simulated rig only; leave out --rig',
+    if not 0.0 <= args.close_approaches <= 1.0 - args.avoid_demos:
+        print('dataset: --close-approaches must be a fraction in [0, 1 - --avoid-demos]',
               file=sys.stderr)
+        return 2
+    if args.rig and (args.avoid_demos > 0 or args.close_approaches > 0):
+        print('dataset: --avoid-demos and --close-approaches render the simulated rig only; '
+              'leave out --rig', file=sys.stderr)
         return 2
     if args.avoid_distance and not 0.2 <= args.avoid_distance[0] <= args.avoid_distance[1]:
         print('dataset: --avoid-distance needs 0.2 <= LO <= HI (m)', file=sys.stderr)
@@ -344,7 +368,8 @@ def run(args: argparse.Namespace) -> int:
                        extra_obstacles=args.extra_obstacles, road_coloured=args.road_coloured,
                        distractors=args.distractors, avoid_demos=args.avoid_demos, ray=ray,
                        avoid_distance=tuple(args.avoid_distance) if args.avoid_distance else None,
-                       domain=args.domain, rig=str(Path(args.rig).resolve()) if args.rig else '')
+                       domain=args.domain, rig=str(Path(args.rig).resolve()) if args.rig else '',
+                       close_approaches=args.close_approaches)
     if args.json:
         print(json.dumps(summary))
     else:
