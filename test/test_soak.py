@@ -156,6 +156,102 @@ def test_rss_of_the_longest_run_tells_a_leak_from_restarts():
     assert g['sim']['run'] == 'sim#1' and 20.0 < g['sim']['growth_mb'] < 30.0
 
 
+def test_memory_sample_counts_shared_pages_apart(tmp_path):
+    """Touching pages of a mapped /dev/shm file raises VmRSS and RssShmem, not own memory
+    (what a Fast DDS reader does with its writer's segment)."""
+    import mmap
+    import os
+
+    from multicam_drive.tools.soak_graph import memory_sample
+
+    status = 'Name:\tx\nVmRSS:\t   97280 kB\nRssAnon:\t 30000 kB\nRssShmem:\t    7168 kB\n'
+    maps = ('7f00000000-7f02000000 rw-s 00000000 00:1a 12 /dev/shm/fastrtps_aa55\n'
+            '7f02000000-7f02080000 rw-s 00000000 00:1a 13 /dev/shm/fastrtps_port7001\n'
+            '7f03000000-7f03100000 r-xp 00000000 08:01 14 /usr/lib/libc.so.6\n')
+    assert soak.memory_mb(status, maps) == {'rss': 95.0, 'shmem': 7.0, 'own': 88.0,
+                                            'shm_mapped': 32.5}
+    assert soak.memory_mb('Name:\tx\n') is None
+    path = Path('/dev/shm') / f'multicam_drive_test_{os.getpid()}'
+    size = 16 << 20
+    try:
+        with open(path, 'w+b') as f:
+            f.truncate(size)
+            before = memory_sample(os.getpid())
+            m = mmap.mmap(f.fileno(), size)
+            for off in range(0, 8 << 20, mmap.PAGESIZE):
+                m[off] = 1
+            after = memory_sample(os.getpid())
+            m.close()
+    finally:
+        path.unlink()
+    assert after['shmem'] - before['shmem'] >= 7.9
+    assert after['shm_mapped'] - before['shm_mapped'] == 16.0
+    assert abs(after['own'] - before['own']) < 2.0
+    assert after['rss'] - before['rss'] >= 7.9
+    assert memory_sample(2 ** 30) is None
+
+
+def _series(minutes: float, mb, t0: float = 0.0) -> list[tuple[float, float]]:
+    return [(t0 + t, round(mb(t), 1)) for t in range(0, int(minutes * 60) + 1, 10)]
+
+
+def test_rss_flat_passes_a_flat_process_and_fails_camera_ingests_growth():
+    flat = _series(30, lambda t: 170.5 + (t // 10 % 3) * 0.1)              # perception
+    step = _series(30, lambda t: 88.0 + (1.7 if t > 400 else 0.0))         # pools, once
+    leak = _series(19.5, lambda t: 88.0 + 17.8 * t / 1170.0, t0=140.0)     # 0.9 MB/min
+    slow = _series(30, lambda t: 88.0 + 0.3 * t / 60.0)                    # 0.3 MB/min
+    short = {f'cam#{i}': _series(4, lambda t: 84.0 if t < 20 else 90.0, t0=300.0 * i)
+             for i in range(1, 6)}                                         # killed often
+    runs = {'flat#1': flat, 'step#1': step, 'leak#2': leak, 'slow#1': slow, **short}
+    by_process = {'flat': flat, 'step': step, 'leak': leak, 'slow': slow,
+                  'cam': [p for k in short for p in short[k]]}
+    f = soak.rss_flat(runs, soak.rss_growth(by_process))
+    assert f['flat']['flat'] and abs(f['flat']['slope_mb_per_min']) < 0.01
+    assert f['step']['flat'] and f['step']['growth_mb'] == 1.7
+    assert not f['leak']['flat'] and f['leak']['slope_mb_per_min'] == pytest.approx(0.91,
+                                                                                   abs=0.01)
+    assert (f['leak']['run'], f['leak']['minutes']) == ('leak#2', 18.5)
+    assert not f['slow']['flat'] and f['slow']['slope_mb_per_min'] == pytest.approx(0.3)
+    assert f['cam']['slope_mb_per_min'] is None and f['cam']['flat']
+    # shared memory mapped that piles up (a dead peer's segment left mapped each restart)
+    piling = soak.rss_flat({'flat#1': flat}, {'flat': 0.0},
+                           soak.rss_growth({'flat': _series(30, lambda t: 34.9 + 0.53 *
+                                                            (t // 120))}))
+    assert not piling['flat']['flat'] and piling['flat']['shm_mapped_growth_mb'] > 3.0
+
+
+def test_memory_report_judges_the_robot_graph_and_the_page_says_it():
+    flat = _series(30, lambda t: 85.6)
+    shm = [(t, 85.6 + min(t / 60.0, 30.0), min(t / 60.0, 30.0), 34.9) for t, _ in flat]
+    runs = {'drive_controller#1': flat, 'right/camera_ingest#1': flat,
+            'sim_vehicle#1': _series(30, lambda t: 270.0 + t / 360.0)}
+    per_process = {k.split('#')[0]: v for k, v in runs.items()}
+    growth = soak.rss_growth(per_process)
+    m = soak.memory_report(runs, growth, {'right/camera_ingest#1': shm,
+                                          'drive_controller#1': [(t, v, 0.0, 0.0)
+                                                                 for t, v in flat]})
+    assert m['rss_flat'] and not m['rss_flat_by_process']['sim_vehicle']['flat']
+    assert m['rss_shm_mb']['right/camera_ingest'] == {'rss_last': 115.6, 'shmem_last': 30.0,
+                                                      'shmem_max': 30.0, 'mapped_max': 34.9}
+    r = soak.soak_report(30.0, [], [], 0, growth, per_process, 'shipped',
+                         {**m, 'cmd_vel_received': 1})
+    page = soak.soak_markdown(r, 'x')
+    assert 'RSS flat: yes, by the rule' in page and 'not flat: ' not in page
+    assert 'The simulator (not a robot process, not judged): +4.0 MB, 0.167 MB/min' in page
+    assert 'up to 30.0 MB (right/camera_ingest, of 34.9 MB' in page
+    assert ('| right/camera_ingest | 115.6 | 30.0 (30.0) | 34.9 | 85.6 | +0.0 | 0.0 '
+            '(right/camera_ingest#1, 29.0) | yes |') in page
+    assert 'RSS flat: yes' in soak.format_soak(r)
+    runs['drive_controller#1'] = _series(30, lambda t: 85.6 + t / 60.0)
+    per_process = {k.split('#')[0]: v for k, v in runs.items()}
+    growth = soak.rss_growth(per_process)
+    m = soak.memory_report(runs, growth, {})
+    assert not m['rss_flat']
+    page = soak.soak_markdown(soak.soak_report(30.0, [], [], 0, growth, per_process, 'shipped',
+                                               {**m, 'cmd_vel_received': 1}), 'x')
+    assert 'RSS flat: no' in page and 'not flat: drive_controller' in page
+
+
 def test_soak_schedule_is_seeded_spaced_and_covers_every_node():
     a, b = soak.soak_schedule(30, seed=3), soak.soak_schedule(30, seed=3)
     assert a == b and a != soak.soak_schedule(30, seed=4)

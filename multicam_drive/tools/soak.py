@@ -89,7 +89,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         report = soak_graph.run_soak(args.minutes, args.seed, args.transport, args.work_dir)
         text = format_soak(report)
-        ok = report['stalls'] == 0 and report['recovered'] == len(report['faults'])
+        ok = (report['stalls'] == 0 and report['recovered'] == len(report['faults'])
+              and report['rss_flat'])
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(report, indent=1) + '\n')

@@ -102,10 +102,14 @@ class Harness:
         self.incarnation = {n: 0 for n in self.specs}
         self.started_at: dict[str, float] = {}
         self.killed: set[str] = set()
+        # each process's own memory (soak_rules.memory_mb: RSS less the shared-memory pages
+        # it maps, which the "RSS flat" rule leaves out)
         self.rss: dict[str, list[tuple[float, float]]] = {n: [] for n in self.specs}
         # the same samples per incarnation ("<process>#<n>"): a leak inside one process
         # shows apart from a restarted process's smaller start
         self.rss_by_run: dict[str, list[tuple[float, float]]] = {}
+        # per incarnation: (t, VmRSS, RssShmem, size of the /dev/shm files mapped)
+        self.shm_by_run: dict[str, list[tuple[float, float, float, float]]] = {}
         self._last_rss = 0.0
         for spec in self.specs.values():
             self._start(spec.name)
@@ -252,12 +256,12 @@ class Harness:
         if now - self._last_rss >= RSS_PERIOD_S:
             self._last_rss = now
             for name, proc in self.group.procs.items():
-                if proc.poll() is None:
-                    v = graph.rss_mb(proc.pid)
-                    if v is not None:
-                        self.rss[name].append((now, round(v, 1)))
-                        self.rss_by_run.setdefault(f'{name}#{self.incarnation[name]}',
-                                                   []).append((now, round(v, 1)))
+                if proc.poll() is None and (m := memory_sample(proc.pid)) is not None:
+                    run = f'{name}#{self.incarnation[name]}'
+                    self.rss[name].append((now, m['own']))
+                    self.rss_by_run.setdefault(run, []).append((now, m['own']))
+                    self.shm_by_run.setdefault(run, []).append(
+                        (now, m['rss'], m['shmem'], m['shm_mapped']))
 
     def _enable_if_disabled(self, now: float) -> None:
         """As a user would: ``enable`` once the (re)started controller reports itself
@@ -384,6 +388,17 @@ def stall_details(h, stall_list: list[tuple[float, float]], t_start: float) -> l
     return out
 
 
+def memory_sample(pid: int) -> dict[str, float] | None:
+    """A live process's memory now (:func:`~multicam_drive.tools.soak_rules.memory_mb`, from
+    /proc/<pid>/status and /proc/<pid>/maps); None once it has ended."""
+    try:
+        status = Path(f'/proc/{pid}/status').read_text()
+        maps = Path(f'/proc/{pid}/maps').read_text()
+    except OSError:
+        return None
+    return soak.memory_mb(status, maps)
+
+
 def run_queue_wait_s(pid: int) -> float | None:
     """Seconds the process's main thread (its executor: every callback) has spent
     runnable but waiting for a CPU (/proc/<pid>/schedstat, second field, ns)."""
@@ -465,9 +480,13 @@ def run_soak(minutes: float, seed: int, transport: str, work_dir: str | None) ->
                                 'cmd_vel_received': h.cmds, 'logs': str(h.work), 'seed': seed,
                                 'stall_detail': detail,
                                 'rss_longest_run': soak.rss_longest_run(h.rss_by_run),
+                                **soak.memory_report(h.rss_by_run, growth, h.shm_by_run),
                                 'rss_mb_samples': {k: [(round(t - t_start, 1), v)
                                                        for t, v in pts]
                                                    for k, pts in h.rss_by_run.items()},
+                                'shm_mb_samples': {k: [(round(t - t_start, 1), *v)
+                                                       for t, *v in pts]
+                                                   for k, pts in h.shm_by_run.items()},
                                 'sim_rate_hz': round(sum(t_start <= t <= t_end
                                                          for t in h.sim_steps) / run_s, 2),
                                 'load_avg_1min_median': (round(statistics.median(loads), 2)

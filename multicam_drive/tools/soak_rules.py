@@ -278,6 +278,134 @@ def rss_longest_run(by_run: dict[str, list[tuple[float, float]]]) -> dict[str, d
     return out
 
 
+# ------------------------------------------------------------------ memory
+
+#: "RSS flat" (docs/faults.md, "Memory over a soak"), judged on a process's own memory
+#: (:func:`memory_mb`: RSS less the shared-memory pages it maps): every incarnation that
+#: lived RSS_MIN_LIFE_S after an RSS_WARMUP_S warm-up has a least-squares slope of at most
+#: RSS_SLOPE_MAX_MB_PER_MIN, and the process (restarted incarnations included) grew at
+#: most RSS_GROWTH_MAX_MB over the soak (:func:`rss_growth`). A flat process measured on
+#: this machine under the soak's load (perception, fusion, the controller) stays under
+#: 0.05 MB/min and +0.3 MB; the bounds are five and ten times that, and a process that
+#: grows 17.8 MB in 19.5 minutes (0.9 MB/min) fails both
+RSS_WARMUP_S = 60.0
+RSS_MIN_LIFE_S = 300.0
+RSS_SLOPE_MAX_MB_PER_MIN = 0.25
+RSS_GROWTH_MAX_MB = 3.0
+MIB = 1024.0
+
+
+def memory_mb(status: str, maps: str = '') -> dict[str, float] | None:
+    """One memory sample of a process (MiB) from the text of its /proc/<pid>/status and
+    /proc/<pid>/maps: ``rss`` (VmRSS), ``shmem`` (RssShmem: the resident pages of the
+    shared-memory files it maps), ``own`` = rss - shmem (its anonymous memory and mapped
+    files) and ``shm_mapped`` (the size of the /dev/shm files it maps). A Fast DDS reader
+    maps its writer's whole segment (the simulator's is 32 MB) and RSS counts each page of
+    it once the reader has read a sample there: as the writer's allocator moves through
+    the segment, a camera_ingest's RSS climbs towards the segment's size with no memory
+    added to the machine (the pages are the writer's, resident in it from its start), so
+    "flat" is judged on ``own``, and ``shm_mapped`` shows whether segments pile up. None
+    when ``status`` has no VmRSS (the process ended)."""
+    kb = {}
+    for line in status.splitlines():
+        key, _, rest = line.partition(':')
+        if key in ('VmRSS', 'RssShmem'):
+            try:
+                kb[key] = int(rest.split()[0])
+            except (IndexError, ValueError):
+                return None
+    if 'VmRSS' not in kb:
+        return None
+    mapped = 0
+    for line in maps.splitlines():
+        fields = line.split()
+        if len(fields) >= 6 and fields[5].startswith('/dev/shm/'):
+            lo, _, hi = fields[0].partition('-')
+            mapped += int(hi, 16) - int(lo, 16)
+    rss, shmem = kb['VmRSS'] / MIB, kb.get('RssShmem', 0) / MIB
+    return {'rss': round(rss, 1), 'shmem': round(shmem, 1), 'own': round(rss - shmem, 1),
+            'shm_mapped': round(mapped / MIB / MIB, 1)}
+
+
+def rss_slope(pts: list[tuple[float, float]], warmup_s: float = RSS_WARMUP_S
+              ) -> tuple[float, float] | None:
+    """(least-squares slope in MB per minute, minutes covered) of one incarnation's samples
+    (t in s, MB) after its first ``warmup_s``; None with fewer than 3 samples left."""
+    pts = sorted(pts)
+    if not pts:
+        return None
+    pts = [(t, v) for t, v in pts if t >= pts[0][0] + warmup_s]
+    if len(pts) < 3:
+        return None
+    n = len(pts)
+    mt = sum(t for t, _ in pts) / n
+    mv = sum(v for _, v in pts) / n
+    var = sum((t - mt) ** 2 for t, _ in pts)
+    if var <= 0.0:
+        return None
+    slope = sum((t - mt) * (v - mv) for t, v in pts) / var * 60.0
+    return slope, (pts[-1][0] - pts[0][0]) / 60.0
+
+
+def rss_flat(by_run: dict[str, list[tuple[float, float]]], growth: dict[str, float],
+             mapped_growth: dict[str, float] | None = None,
+             min_life_s: float = RSS_MIN_LIFE_S,
+             slope_max: float = RSS_SLOPE_MAX_MB_PER_MIN,
+             growth_max: float = RSS_GROWTH_MAX_MB) -> dict[str, dict]:
+    """The RSS-flat rule per process (see RSS_SLOPE_MAX_MB_PER_MIN): ``by_run`` the own-memory
+    samples per incarnation ("<process>#<n>": (t, MB)), ``growth`` each process's
+    :func:`rss_growth` of them, ``mapped_growth`` the same of the shared memory it maps
+    (segments of dead peers left mapped would pile up there; held to the same bound).
+    Per process: ``slope_mb_per_min`` the steepest slope among its incarnations that lived
+    ``min_life_s`` after the warm-up, ``run`` which one and ``minutes`` the span fitted
+    (None: none lived that long, so the growths decide), ``growth_mb``,
+    ``shm_mapped_growth_mb`` and ``flat``."""
+    mapped_growth = mapped_growth or {}
+    slopes: dict[str, tuple[float, str]] = {}
+    for key, pts in by_run.items():
+        name = key.rsplit('#', 1)[0]
+        fit = rss_slope(pts)
+        if fit is None or fit[1] * 60.0 < min_life_s:
+            continue
+        if name not in slopes or fit[0] > slopes[name][0]:
+            slopes[name] = (fit[0], key, fit[1])
+    out = {}
+    for name in sorted({k.rsplit('#', 1)[0] for k in by_run} | set(growth)):
+        slope, run, minutes = slopes.get(name, (None, None, None))
+        g, mg = growth.get(name), mapped_growth.get(name)
+        out[name] = {'slope_mb_per_min': None if slope is None else round(slope, 3),
+                     'run': run, 'minutes': None if minutes is None else round(minutes, 1),
+                     'growth_mb': g, 'shm_mapped_growth_mb': mg,
+                     'flat': (slope is None or slope <= slope_max)
+                     and (g is None or g <= growth_max) and (mg is None or mg <= growth_max)}
+    return out
+
+
+def memory_report(by_run: dict[str, list[tuple[float, float]]], growth: dict[str, float],
+                  shm_by_run: dict[str, list[tuple]]) -> dict:
+    """The soak report's memory keys: ``rss_flat`` (:func:`rss_flat` holds for every
+    robot-graph process; the simulator, which stands for the robot and its world, is
+    judged in ``rss_flat_by_process`` but not in it), ``rss_flat_by_process``,
+    ``rss_slope_mb_per_min`` and ``rss_shm_mb``: per process its last VmRSS, the shared
+    pages in it (last, max) and the size of the shared memory it maps (max); ``shm_by_run``
+    holds (t, VmRSS, RssShmem, mapped) per incarnation."""
+    by_process: dict[str, list[tuple]] = {}
+    for key, pts in shm_by_run.items():
+        by_process.setdefault(key.rsplit('#', 1)[0], []).extend(pts)
+    mapped = rss_growth({n: [(p[0], p[3]) for p in pts] for n, pts in by_process.items()})
+    flat = rss_flat(by_run, growth, mapped)
+    shm = {}
+    for name, pts in by_process.items():
+        pts = sorted(pts)
+        shm[name] = {'rss_last': pts[-1][1], 'shmem_last': pts[-1][2],
+                     'shmem_max': max(p[2] for p in pts),
+                     'mapped_max': max(p[3] for p in pts)}
+    robot = [flat[n]['flat'] for n in SOAK_KILLS if n in flat]
+    return {'rss_flat': bool(robot) and all(robot), 'rss_flat_by_process': flat,
+            'rss_slope_mb_per_min': {n: f['slope_mb_per_min'] for n, f in flat.items()},
+            'rss_shm_mb': shm}
+
+
 # ------------------------------------------------------------------ schedules
 
 @dataclass
@@ -432,7 +560,8 @@ def format_soak(r: dict) -> str:
             f"({', '.join(r['stall_causes']) or 'none'}), "
             f"{r['interventions']} interventions; recovery median {r['recovery_s_median']} s, "
             f"max {r['recovery_s_max']} s; delivered min {r['delivered_min']}; RSS growth MB: "
-            f'{growth}')
+            f'{growth}' + (f"; RSS flat: {'yes' if r['rss_flat'] else 'no'}"
+                           if 'rss_flat' in r else ''))
 
 
 def _fmt(v, none: str = '-') -> str:
@@ -448,6 +577,40 @@ def _longest_text(longest: dict) -> str:
     g = graph[name]
     return (f" Inside one incarnation the largest growth was {g['growth_mb']:+.1f} MB "
             f"({g['run']}, {g['minutes']} minutes).")
+
+
+def _memory_read(r: dict, graph: dict[str, float]) -> str:
+    """The Read's memory bullet: the RSS-flat verdict (:func:`memory_report`) and why."""
+    flat = r['rss_flat_by_process']
+    fitted = {k: f for k, f in flat.items() if k != 'sim_vehicle'
+              and f['slope_mb_per_min'] is not None}
+    steep = max(fitted, key=lambda k: fitted[k]['slope_mb_per_min']) if fitted else None
+    shm = {k: v for k, v in r.get('rss_shm_mb', {}).items() if k != 'sim_vehicle'}
+    most = max(shm, key=lambda k: shm[k]['shmem_max']) if shm else None
+    sim = flat.get('sim_vehicle')
+    text = (f"RSS flat: {'yes' if r['rss_flat'] else 'no'}, by the rule (own memory = RSS "
+            f"less the shared-memory pages it maps; every incarnation alive "
+            f"{RSS_MIN_LIFE_S / 60:.0f} minutes after a {RSS_WARMUP_S / 60:.0f}-minute "
+            f"warm-up at most {RSS_SLOPE_MAX_MB_PER_MIN} MB/min, each process and the "
+            f"shared memory it maps grown at most {RSS_GROWTH_MAX_MB:.0f} MB over the soak): "
+            f"the robot-graph processes' own memory grew {min(graph.values()):+.1f} to "
+            f"{max(graph.values()):+.1f} MB")
+    if steep is not None:
+        f = fitted[steep]
+        text += (f", the steepest slope {f['slope_mb_per_min']} MB/min ({f['run']}, "
+                 f"{f['minutes']} minutes)")
+    not_flat = [k for k, f in flat.items() if k != 'sim_vehicle' and not f['flat']]
+    if not_flat:
+        text += f"; not flat: {', '.join(not_flat)}"
+    if sim is not None:
+        text += (f". The simulator (not a robot process, not judged): {sim['growth_mb']:+.1f}"
+                 f" MB, {sim['slope_mb_per_min']} MB/min, "
+                 f"{'flat' if sim['flat'] else 'not flat'} by the same rule")
+    if most is not None and shm[most]['shmem_max'] > 0:
+        text += (f". Shared pages counted in RSS: up to {shm[most]['shmem_max']} MB "
+                 f"({most}, of {shm[most]['mapped_max']} MB of shared memory it maps: the "
+                 "simulator's frame segment, resident in the simulator from its start)")
+    return text + '.'
 
 
 def soak_read(r: dict) -> list[str]:
@@ -477,7 +640,9 @@ def soak_read(r: dict) -> list[str]:
                    f"{f['process']} at {f['at_s']} s ({f['delivered']})" for f in low)
                    if low else '') + '.')
     graph = {k: v for k, v in r['rss_growth_mb'].items() if k != 'sim_vehicle'}
-    if graph:
+    if graph and 'rss_flat' in r:
+        out.append(_memory_read(r, graph))
+    elif graph:
         out.append(f"RSS: the robot-graph processes grew {min(graph.values()):+.1f} to "
                    f"{max(graph.values()):+.1f} MB (median of the last 5 minutes minus the "
                    "first 5, restarted incarnations included), the simulator "
@@ -489,6 +654,48 @@ def soak_read(r: dict) -> list[str]:
                    f"the graph ran at nice {r.get('nice')}; the simulator stepped at "
                    f"{r.get('sim_rate_hz')} Hz of its {SIM_RATE_HZ:.0f}.")
     return out
+
+
+def _rss_table(r: dict) -> list[str]:
+    """The page's RSS table of a report without the memory keys (VmRSS only)."""
+    lines = ['RSS per process (MB): last sample, and growth = median of the last 5 minutes '
+             'minus median of the first 5 minutes after a 1-minute warm-up (restarted '
+             'processes included):', '']
+    longest = r.get('rss_longest_run', {})
+    if not longest:
+        return lines + ['| process | RSS at the end | growth |', '|---|---|---|'] + [
+            f"| {k} | {_fmt(r['rss_last_mb'].get(k))} | {v:+.1f} |"
+            for k, v in r['rss_growth_mb'].items()]
+    return lines + ['| process | RSS at the end | growth | its longest-lived incarnation: '
+                    'minutes, growth |', '|---|---|---|---|'] + [
+        f"| {k} | {_fmt(r['rss_last_mb'].get(k))} | {v:+.1f} | "
+        + (f"{longest[k]['minutes']}, {longest[k]['growth_mb']:+.1f} |"
+           if k in longest else '- |') for k, v in r['rss_growth_mb'].items()]
+
+
+def _memory_table(r: dict) -> list[str]:
+    """The page's memory table (:func:`memory_report`)."""
+    flat, shm = r['rss_flat_by_process'], r.get('rss_shm_mb', {})
+    lines = [f"Memory per process (MB). RSS = VmRSS; shared = the shared-memory pages in "
+             "it (Fast DDS segments, the simulator's frame segment for the camera_ingests); "
+             "own = RSS less shared; growth = median of the last 5 minutes minus the first "
+             f"5 after a {RSS_WARMUP_S / 60:.0f}-minute warm-up (restarted incarnations "
+             "included); slope = the steepest least-squares slope of own memory among the "
+             f"incarnations alive {RSS_MIN_LIFE_S / 60:.0f} minutes after their warm-up "
+             f"(bound {RSS_SLOPE_MAX_MB_PER_MIN} MB/min; growth bound "
+             f"{RSS_GROWTH_MAX_MB:.0f} MB, also for the shared memory mapped):", '',
+             '| process | RSS at the end | shared in it: end (max) | shared memory mapped '
+             '(max) | own at the end | own growth | slope MB/min (incarnation, minutes) | '
+             'flat |', '|---|---|---|---|---|---|---|---|']
+    for k, g in r['rss_growth_mb'].items():
+        f, m = flat.get(k, {}), shm.get(k, {})
+        slope = (f"{f['slope_mb_per_min']} ({f['run']}, {f['minutes']})"
+                 if f.get('slope_mb_per_min') is not None else '- (none alive that long)')
+        lines.append(f"| {k} | {_fmt(m.get('rss_last'))} | {_fmt(m.get('shmem_last'))} "
+                     f"({_fmt(m.get('shmem_max'))}) | {_fmt(m.get('mapped_max'))} | "
+                     f"{_fmt(r['rss_last_mb'].get(k))} | {g:+.1f} | {slope} | "
+                     f"{'yes' if f.get('flat') else 'no'} |")
+    return lines
 
 
 def soak_markdown(r: dict, command: str) -> str:
@@ -545,20 +752,7 @@ def soak_markdown(r: dict, command: str) -> str:
                 f"{c['sim_rate_hz']} | {waiting} | "
                 f"{_fmt(c['load_avg_1min'])} | {', '.join(c['events']) or '-'} |")
         lines.append('')
-    lines += ['RSS per process (MB): last sample, and growth = median of the last 5 minutes '
-              'minus median of the first 5 minutes after a 1-minute warm-up (restarted '
-              'processes included):', '', '| process | RSS at the end | growth |',
-              '|---|---|---|']
-    longest = r.get('rss_longest_run', {})
-    if longest:
-        lines[-2:] = ['| process | RSS at the end | growth | its longest-lived incarnation: '
-                      'minutes, growth |', '|---|---|---|---|']
-        lines += [f"| {k} | {_fmt(r['rss_last_mb'].get(k))} | {v:+.1f} | "
-                  + (f"{longest[k]['minutes']}, {longest[k]['growth_mb']:+.1f} |"
-                     if k in longest else '- |') for k, v in r['rss_growth_mb'].items()]
-    else:
-        lines += [f"| {k} | {_fmt(r['rss_last_mb'].get(k))} | {v:+.1f} |"
-                  for k, v in r['rss_growth_mb'].items()]
+    lines += _memory_table(r) if 'rss_flat' in r else _rss_table(r)
     lines += ['', 'Every fault (time from the start, what, recovery in s, delivered = what '
               "reached the restarted node's reader over what its senders sent, processed = "
               'what it processed over the same):', '',
