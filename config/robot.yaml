@@ -69,6 +69,8 @@
     avoid_hold: 0.1        # avoid keeps its side unless the other's mean(W2) leads by more
     nav_bearing: 60.0      # a turn begins once the turn side's best window is this many deg
                            # off the heading (the side road beside, not the lane ahead)
+    nav_follow_net: 1.0    # a turn steers at least this much of the network's steering when
+                           # it points to the turn side (the lane bending into the side road)
 
 # --- controller: output limits + safety on fusion's decision ------------------------------
 /**/drive_controller:

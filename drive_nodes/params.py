@@ -188,6 +188,9 @@ _DECISION = (
     Param('nav_bearing', _CTRL.nav_bearing, 'Algorithm 1: a turn (navigate branch) begins '
           "once the turn side's best window lies this many degrees off the heading, then "
           'goes on while M_i > m_eps (0 = wherever M_i > m_eps)', 0.0, 90.0, dynamic=True),
+    Param('nav_follow_net', _CTRL.nav_follow_net, 'Algorithm 1: a turn steers at least this '
+          "fraction of the network's steering when that points to the turn side (0 = the "
+          'paper: theta_t alone)', 0.0, 1.0, dynamic=True),
 )
 
 # Every fusion constant applies live through FusionPipeline.configure (the free-space memory

@@ -93,9 +93,10 @@ def test_route_command_steers_at_an_intersection_and_expires():
     """turn_left with P(left) 0.9: navigate left, M_l = 0.9, Mc = 1,
     theta_t = atan2(0.9 sin 36.587, 1 + 0.9 cos 36.587) = 17.29 deg -> steering 0.1921.
     Older than command_timeout (2 s) the command is go_forward again: keep, steering 0.
-    The paper's navigate branch (nav_bearing 0): the default's start of a turn is
-    test_navigate_gate.py's."""
-    p = FusionPipeline(FusionConfig(controller=ControllerParams(nav_bearing=0.0)))
+    The paper's navigate branch (nav_bearing 0, nav_follow_net 0): the default's start
+    of a turn and its steering are test_navigate_gate.py's."""
+    p = FusionPipeline(FusionConfig(controller=ControllerParams(nav_bearing=0.0,
+                                                             nav_follow_net=0.0)))
     p.set_command('turn_left', 1 * NS)
     s = feed(p, 1 * NS, rows(FREE), right=rows(90.0), p_left=0.9)
     assert s.command == 'turn_left' and s.indicators.G_l == pytest.approx(0.9)

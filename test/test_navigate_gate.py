@@ -1,6 +1,8 @@
 """The navigate branch's start (ControllerParams.nav_bearing): a turn begins once the turn
 side's best window lies that far off the heading and goes on while M_i > m_eps; 0 is the
-paper's rule. Decide on constructed indicators, and the held turn through FusionPipeline."""
+paper's rule. Its steering (ControllerParams.nav_follow_net): at least the network's when
+that points to the turn side. Decide on constructed indicators, and the held turn through
+FusionPipeline."""
 from __future__ import annotations
 
 import math
@@ -15,7 +17,7 @@ from multicam_drive.core.indicators import compute_indicators
 W, H = 160, 128
 FREE = 32.0
 MS = 1_000_000
-PAPER = ControllerParams(nav_bearing=0.0)
+PAPER = ControllerParams(nav_bearing=0.0, nav_follow_net=0.0)
 
 
 def rows(value: float) -> np.ndarray:
@@ -70,6 +72,34 @@ def test_a_begun_turn_goes_on_at_any_bearing_and_mirrors():
     blocked[40:120] = 115.0
     a = compute_indicators(blocked, rows(FREE), rows(100.0), H, 'go_forward', 0, 0, 1.0)
     assert a.Lc < 0.5 and decide(a, 0.0).branch == 'avoid'
+
+
+
+def test_a_turn_steers_at_least_as_hard_as_the_network_toward_its_side():
+    # the side road beside: theta_t alone gives the paper's steering (~+0.19..0.4)
+    i = ind(side_road(), rows(90.0))
+    paper = decide(i, 0.0, PAPER).steering
+    assert 0.1 < paper < 0.6
+    # the network steers harder toward the turn side: its steering is taken
+    assert decide(i, 0.8).steering == pytest.approx(0.8, abs=1e-12)
+    assert decide(i, 0.8, ControllerParams(nav_follow_net=0.5)).steering == \
+        pytest.approx(max(paper, 0.4), abs=1e-12)
+    # weaker toward the side, or away from it (the lane runs on across a left turn): theta_t
+    for s_p in (paper / 2.0, -0.9):
+        assert decide(i, s_p).steering == pytest.approx(paper, abs=1e-12)
+    # the paper's rule ignores the network in the navigate branch
+    assert decide(i, 0.8, PAPER).steering == pytest.approx(paper, abs=1e-12)
+    # mirrored: turn_right, the right side road beside
+    m = ind(rows(90.0), side_road()[::-1].copy(), 'turn_right', 0.0, 0.9)
+    dm = decide(m, -0.8)
+    assert dm.branch == 'navigate' and dm.side == 'right'
+    assert dm.steering == pytest.approx(-0.8, abs=1e-12)
+    assert decide(m, 0.9).steering == pytest.approx(-paper, abs=1e-12)
+    # the avoid branch is unchanged: the network's steering does not enter it
+    blocked = rows(FREE)
+    blocked[40:120] = 115.0
+    a = compute_indicators(blocked, rows(FREE), rows(100.0), H, 'go_forward', 0, 0, 1.0)
+    assert decide(a, 0.9) == decide(a, 0.9, PAPER)
 
 
 def feed(p: FusionPipeline, stamp: int, left, p_left: float, s_p: float = 0.0):

@@ -115,11 +115,12 @@ def graph(tmp_path_factory):
 
     logs = tmp_path_factory.mktemp('nodes')
     # docs/method.md's worked cases: the paper's Wc (the middle half) and its navigate branch,
-    # entered wherever M_i > m_eps (nav_bearing 0; test_navigate_gate.py has the default's)
+    # entered wherever M_i > m_eps, theta_t alone (nav_bearing 0, nav_follow_net 0;
+    # test_navigate_gate.py has the defaults')
     fusion = NodeProcess('indicator_fusion', [
         '--ros-args', '-p', 'side_timeout:=0.4', '-p', 'odom_timeout:=5.0',
         '-p', 'assumed_speed:=1.0', '-p', 'center_window:=0.5', '-p', 'min_wc_rise:=0.0',
-        '-p', 'nav_bearing:=0.0'],
+        '-p', 'nav_bearing:=0.0', '-p', 'nav_follow_net:=0.0'],
         logs / 'fusion.log')
     controller = NodeProcess('drive_controller', [
         '--ros-args', '-p', 'start_enabled:=true', '-p', 'v_max:=1.0',

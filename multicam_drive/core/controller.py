@@ -26,6 +26,12 @@ class ControllerParams:
     # far off the heading (deg; 0 = the paper, entered wherever M_i > m_eps), then kept
     # while M_i > m_eps (docs/method.md, Departures)
     nav_bearing: float = 60.0
+    # navigate branch: steer at least this fraction of the network's steering s_p toward the
+    # turn side when s_p points there (0 = the paper: theta_t alone). Into a turn to the
+    # traffic side the lane itself bends into the side road and the lane-keeping network
+    # steers it (|s_p| ~0.8), while theta_t falls to ~0.2 as the robot turns: the turn ran
+    # wide into the other lane (docs/method.md, Departures)
+    nav_follow_net: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -118,6 +124,9 @@ def decide(ind: Indicators, s_p: float, params: ControllerParams = ControllerPar
         # vector Mc at 0 deg plus vector M_i at theta_i; steering = its angle / 90 deg
         theta_t = math.atan2(m_i * math.sin(theta_i), ind.Mc + m_i * math.cos(theta_i))
         steering = max(-1.0, min(1.0, theta_t / (math.pi / 2.0)))
+        if branch == 'navigate':
+            toward = 1.0 if side == 'left' else -1.0
+            steering = toward * max(toward * steering, params.nav_follow_net * toward * s_p)
         ratios = _shares(m_i if side == 'left' else 0.0, ind.Mc,
                          m_i if side == 'right' else 0.0)
     else:
