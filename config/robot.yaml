@@ -71,6 +71,7 @@
                            # off the heading (the side road beside, not the lane ahead)
     nav_follow_net: 1.0    # a turn steers at least this much of the network's steering when
                            # it points to the turn side (the lane bending into the side road)
+    nav_slow: 0.5          # a turn drives at Lc * (1 - nav_slow * |steering|): sharp turns slower
 
 # --- controller: output limits + safety on fusion's decision ------------------------------
 /**/drive_controller:

@@ -191,6 +191,8 @@ _DECISION = (
     Param('nav_follow_net', _CTRL.nav_follow_net, 'Algorithm 1: a turn steers at least this '
           "fraction of the network's steering when that points to the turn side (0 = the "
           'paper: theta_t alone)', 0.0, 1.0, dynamic=True),
+    Param('nav_slow', _CTRL.nav_slow, 'Algorithm 1: a turn drives at Lc * (1 - nav_slow * '
+          '|steering|) (0 = the paper: Lc)', 0.0, 1.0, dynamic=True),
 )
 
 # Every fusion constant applies live through FusionPipeline.configure (the free-space memory

@@ -96,7 +96,8 @@ def test_route_command_steers_at_an_intersection_and_expires():
     The paper's navigate branch (nav_bearing 0, nav_follow_net 0): the default's start
     of a turn and its steering are test_navigate_gate.py's."""
     p = FusionPipeline(FusionConfig(controller=ControllerParams(nav_bearing=0.0,
-                                                             nav_follow_net=0.0)))
+                                                             nav_follow_net=0.0,
+                                                             nav_slow=0.0)))
     p.set_command('turn_left', 1 * NS)
     s = feed(p, 1 * NS, rows(FREE), right=rows(90.0), p_left=0.9)
     assert s.command == 'turn_left' and s.indicators.G_l == pytest.approx(0.9)

@@ -49,7 +49,8 @@ FREE = 32.0
 METHOD = IndicatorParams(center_window=0.5)
 # and the paper's navigate branch, entered wherever M_i > m_eps (test_navigate_gate.py has
 # the default's start of a turn)
-PAPER_CONTROLLER = ControllerParams(nav_bearing=0.0, nav_follow_net=0.0)
+PAPER_CONTROLLER = ControllerParams(nav_bearing=0.0, nav_follow_net=0.0,
+                                    nav_slow=0.0)
 
 
 def step(center, left, right, command='go_forward', p_left=0.0, p_right=0.0, speed=1.0,

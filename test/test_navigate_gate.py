@@ -17,7 +17,9 @@ from multicam_drive.core.indicators import compute_indicators
 W, H = 160, 128
 FREE = 32.0
 MS = 1_000_000
-PAPER = ControllerParams(nav_bearing=0.0, nav_follow_net=0.0)
+PAPER = ControllerParams(nav_bearing=0.0, nav_follow_net=0.0, nav_slow=0.0)
+# the paper's start of a turn, the defaults' steering and speed in it
+PAPER_START = ControllerParams(nav_bearing=0.0)
 
 
 def rows(value: float) -> np.ndarray:
@@ -50,7 +52,7 @@ def test_approach_keeps_the_lane_until_the_side_road_is_beside():
     i = ind(side_road(), rows(90.0))
     d = decide(i, -0.2)
     assert d.branch == 'navigate' and d.side == 'left'
-    assert d == decide(i, -0.2, PAPER)
+    assert d == decide(i, -0.2, PAPER_START)
     assert turning_of(d) == 'left' and turning_of(decide(ind(rows(FREE), rows(90.0)), 0.0)) \
         is None
 
@@ -58,7 +60,7 @@ def test_approach_keeps_the_lane_until_the_side_road_is_beside():
 def test_a_begun_turn_goes_on_at_any_bearing_and_mirrors():
     i = ind(rows(FREE), rows(90.0))
     d = decide(i, -0.2, turning='left')
-    assert d.branch == 'navigate' and d == decide(i, -0.2, PAPER)
+    assert d.branch == 'navigate' and d == decide(i, -0.2, PAPER_START)
     # a turn held to the other side does not open this one
     assert decide(i, -0.2, turning='right').branch == 'keep'
     # mirrored: turn_right with the right camera all free, s_p mirrored
@@ -100,6 +102,30 @@ def test_a_turn_steers_at_least_as_hard_as_the_network_toward_its_side():
     blocked[40:120] = 115.0
     a = compute_indicators(blocked, rows(FREE), rows(100.0), H, 'go_forward', 0, 0, 1.0)
     assert decide(a, 0.9) == decide(a, 0.9, PAPER)
+
+
+
+def test_a_turn_slows_with_its_steering_and_nothing_else_does():
+    i = ind(side_road(), rows(90.0))
+    assert i.Lc == pytest.approx(1.0, abs=1e-6)
+    for s_p in (0.0, 0.8):
+        d = decide(i, s_p)
+        assert d.branch == 'navigate'
+        assert d.velocity_scale == pytest.approx(i.Lc * (1.0 - 0.5 * abs(d.steering)), abs=1e-12)
+    # the network's 0.8 into the turn: 0.6 of full speed; the paper's: Lc
+    assert decide(i, 0.8).velocity_scale == pytest.approx(0.6, abs=1e-6)
+    assert decide(i, 0.8, PAPER).velocity_scale == pytest.approx(i.Lc, abs=1e-12)
+    assert decide(i, 0.8, ControllerParams(nav_slow=1.0)).velocity_scale == \
+        pytest.approx(0.2, abs=1e-6)
+    # keep (the approach) and avoid drive at Lc whatever they steer
+    k = decide(ind(rows(FREE), rows(90.0)), -0.9)
+    assert k.branch == 'keep' and k.velocity_scale == pytest.approx(1.0, abs=1e-6)
+    blocked = rows(FREE)
+    blocked[40:120] = 115.0
+    a = compute_indicators(blocked, rows(FREE), rows(100.0), H, 'go_forward', 0, 0, 1.0)
+    da = decide(a, 0.0)
+    assert da.branch == 'avoid' and abs(da.steering) > 0.1
+    assert da.velocity_scale == pytest.approx(a.Lc, abs=1e-12)
 
 
 def feed(p: FusionPipeline, stamp: int, left, p_left: float, s_p: float = 0.0):

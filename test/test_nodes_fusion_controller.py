@@ -120,7 +120,8 @@ def graph(tmp_path_factory):
     fusion = NodeProcess('indicator_fusion', [
         '--ros-args', '-p', 'side_timeout:=0.4', '-p', 'odom_timeout:=5.0',
         '-p', 'assumed_speed:=1.0', '-p', 'center_window:=0.5', '-p', 'min_wc_rise:=0.0',
-        '-p', 'nav_bearing:=0.0', '-p', 'nav_follow_net:=0.0'],
+        '-p', 'nav_bearing:=0.0', '-p', 'nav_follow_net:=0.0',
+        '-p', 'nav_slow:=0.0'],
         logs / 'fusion.log')
     controller = NodeProcess('drive_controller', [
         '--ros-args', '-p', 'start_enabled:=true', '-p', 'v_max:=1.0',

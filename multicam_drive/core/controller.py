@@ -32,13 +32,19 @@ class ControllerParams:
     # steers it (|s_p| ~0.8), while theta_t falls to ~0.2 as the robot turns: the turn ran
     # wide into the other lane (docs/method.md, Departures)
     nav_follow_net: float = 1.0
+    # navigate branch: velocity scale Lc * (1 - nav_slow * |steering|) (0 = the paper: Lc).
+    # At 1 m/s and the yaw-rate limit a turn cannot be tighter than ~0.67 m, and a turn to
+    # the traffic side follows its lane on 0.625 m: slowing with the steering tightens the
+    # sharp turn and leaves the wide one (|steering| ~0.3) near full speed
+    nav_slow: float = 0.5
 
 
 @dataclass(frozen=True)
 class Decision:
     """The outcome of Algorithm 1 for one step.
 
-    ``steering`` is in [-1, 1]; ``velocity_scale`` = Lc, so linear.x = Lc * v_max.
+    ``steering`` is in [-1, 1]; ``velocity_scale`` = Lc (the navigate branch: Lc * (1 -
+    nav_slow * |steering|)), so linear.x = velocity_scale * v_max.
     ``ratios`` = (left, center, right): each camera's share of the indicators that decided
     the step (the paper's Fig. 5), summing to 1. Navigation branches: center = Mc, the chosen
     side = M_i. Keep branch: center = 1 (its steering and Lc decide), the damping side =
@@ -137,8 +143,11 @@ def decide(ind: Indicators, s_p: float, params: ControllerParams = ControllerPar
         damp = (1.0 - l_i) if s_p != 0.0 else 0.0
         ratios = _shares(damp if side == 'left' else 0.0, 1.0,
                          damp if side == 'right' else 0.0)
-    return Decision(branch=branch, side=side, steering=steering,
-                    velocity_scale=max(0.0, min(1.0, ind.Lc)), ratios=ratios)
+    scale = max(0.0, min(1.0, ind.Lc))
+    if branch == 'navigate':
+        scale *= max(0.0, 1.0 - params.nav_slow * abs(steering))
+    return Decision(branch=branch, side=side, steering=steering, velocity_scale=scale,
+                    ratios=ratios)
 
 
 @dataclass(frozen=True)
