@@ -57,8 +57,8 @@ def test_weight_rule_with_numbers():
       'label_confidence_command': np.ones(3, np.float32)}, "shape (3,), expected (2,)"),
     ({'label_source_command': np.zeros(2, np.uint8),
       'label_confidence_command': np.array([0.5, 1.5], np.float32)}, 'holds 1.5'),
-    ({'label_source_command': np.array([0, 9], np.uint8),
-      'label_confidence_command': np.ones(2, np.float32)}, 'holds code 9'),
+    ({'label_source_command': np.array([0, len(SOURCES)], np.uint8),
+      'label_confidence_command': np.ones(2, np.float32)}, f'holds code {len(SOURCES)}'),
 ])
 def test_bad_label_arrays_name_the_shard(bad, message):
     with pytest.raises(DatasetError, match='shard_x.npz') as err:

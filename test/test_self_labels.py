@@ -283,3 +283,154 @@ def test_a_network_the_drive_contradicts_is_not_trusted():
     assert share == pytest.approx(0.05)
     assert share <= sl.NET_MAX_CONTRADICTION
     assert sl.network_contradiction(net, np.full_like(q, 0.2), hi, lo, H) is None
+
+
+def _road_scene(n: int = 8, seed: int = 0):
+    """n center-camera frames of the simulated rig: textured brown asphalt from the bottom row
+    up to row 60, a flat grey sidewalk above it to the horizon, a yellow centre line across
+    rows 96-99 (under 0.15 m of ground, 1 m ahead) and, in frame 1, a dark blue box standing
+    on the road over columns 20-40, rows 66-100. The robot drove columns 50-130 up to row
+    110."""
+    rng = np.random.default_rng(seed)
+    img = np.empty((n, 3, H, W, 3), np.uint8)
+    road = np.array([120.0, 100.0, 70.0])
+    for i in range(n):
+        for c in range(3):
+            im = np.empty((H, W, 3))
+            im[:] = [150.0, 150.0, 155.0] + rng.normal(0, 2, (H, W, 1))      # sidewalk, sky
+            grain = rng.normal(0, 14, (H - 60, W, 1))
+            im[60:] = road + grain
+            im[96:100] = [220.0, 180.0, 30.0] + rng.normal(0, 3, (4, W, 1))  # paint
+            if i == 1:
+                im[66:101, 20:41] = [30.0, 40.0, 110.0] + rng.normal(0, 3, (35, 21, 1))
+            img[i, c] = np.clip(im, 0, 255).astype(np.uint8)
+    hi = np.full((n, 3, W), -1, np.int16)
+    hi[:, :, 50:131] = 110
+    return img, hi
+
+
+def test_the_driven_grounds_look_finds_the_road_edge_past_the_corridor():
+    img, hi = _road_scene()
+    cam = rig(W, H)['center']
+    g = sl.ground_grid(cam)
+    ranges = [np.hypot(g[..., 0], g[..., 1])] * 3
+    # the painted line is less deep than a paint run may be, the box more
+    assert ranges[0][96, 80] - ranges[0][100, 80] < sl.PAINT_MAX_M
+    assert ranges[0][65, 30] - ranges[0][100, 30] > sl.PAINT_MAX_M
+    bottom, conf, info = sl.appearance_bottom(img, hi, ranges)
+    assert info['road_samples'][1] == 8 * 81 * (H - 1 - 110 - sl.APPEARANCE_MARGIN_ROWS)
+    assert info['pooled_model'] == []
+    # the corridor ends at row 110; the road's edge (the sidewalk's first row, 59) is the
+    # bottom pixel in the columns, across the painted line, driven or not (up to 3 rows
+    # nearer: the texture window sees the flat sidewalk from the road's last 3 rows), but
+    # for a speck of grain the median left
+    plain = np.ones(W, bool)
+    plain[14:47] = False             # the box and the texture window's reach beside it
+    for i in range(8):
+        cols = plain if i == 1 else np.ones(W, bool)
+        near = np.abs(bottom[i, 1, cols].astype(int) - 60) <= 2
+        assert near.mean() >= 0.97, bottom[i, 1]
+    # the box ends the free space at its foot (row 100, and the window's reach below it)
+    assert (np.abs(bottom[1, 1, 22:39].astype(int) - 101) <= 2).all(), bottom[1, 1, 20:41]
+    # confidence: high where the robot drove and the model agrees, lower where it did not
+    assert conf[0, 1, 50:131].min() >= 0.8
+    assert 0.5 <= conf[0, 1, :50].min() <= sl.APPEARANCE_UNBOUNDED
+    # the driven ground is free whatever it looks like: a dark patch the robot drove over
+    img2 = img.copy()
+    img2[:, :, 115:120, 50:131] = [30, 40, 110]
+    b2, _, _ = sl.appearance_bottom(img2, hi, ranges)
+    assert (np.abs(b2[0, 1, 50:131].astype(int) - 60) <= 2).mean() >= 0.97
+    # no driven ground on the whole drive: no model, no label
+    b3, c3, _ = sl.appearance_bottom(img, np.full_like(hi, -1), ranges)
+    assert (c3 == 0).all() and (b3 == H // 4).all()
+
+
+def test_paint_is_skipped_only_with_road_beyond_it():
+    top = H // 4
+    ground = np.linspace(30.0, 0.5, H)           # a column's ground range, far to near
+    ground[:top + 1] = np.nan
+    road = np.ones(H, bool)
+    road[90:94] = False                          # a thin non-road band with road beyond
+    assert sl.scan_column(road, ground, H - 1, top) == top
+    road[40:90] = False                          # ... with none beyond: the road's edge
+    assert sl.scan_column(road, ground, H - 1, top) == 93
+    road = np.ones(H, bool)
+    road[100] = False                            # one noisy row does not end the free space
+    road[60:70] = False                          # a deep non-road run does
+    deep = ground[60] - ground[69]
+    assert deep > sl.PAINT_MAX_M
+    assert sl.scan_column(road, ground, H - 1, top) == 69
+    assert sl.scan_column(road, ground, 99, top) == 69   # scanned from a driven bound
+
+
+def test_the_road_model_classifies_by_the_share_of_driven_samples():
+    road = np.array([0.0, 90.0, 10.0, 0.0])
+    every = np.array([100.0, 100.0, 10.0, 100.0])
+    ratio, thr = sl.road_model(road, every)
+    # bins 1 and 2 are road-coloured (their driven share over their overall share > 1),
+    # bins 0 and 3 common off the road and never driven: below the threshold
+    assert ratio[1] > 1 and ratio[2] > ratio[1]
+    assert ratio[0] < thr and ratio[3] < thr and ratio[1] >= thr and ratio[2] >= thr
+
+
+def test_the_road_model_labels_where_the_network_is_not_trusted():
+    hi = np.array([[[60, 60, -1, 60]]], np.int16)
+    lo = np.array([[[-1, -1, -1, 50]]], np.int16)
+    net = np.array([[[58.0, 100.0, 80.0, 100.0]]])
+    q = np.array([[[0.9, 0.2, 0.2, 0.2]]])
+    app = (np.array([[[40, 45, 70, 30]]]), np.array([[[0.9, 0.8, 0.6, 0.7]]]))
+    S = sl.SOURCE
+    # an untrusted network: the road model's row on the drive's interval, with its confidence
+    b, src, conf = sl.combine_bottom(net, q, hi, lo, H, False, app)
+    assert list(b[0, 0]) == [40, 45, 70, 50] and (src == S['appearance']).all()
+    np.testing.assert_allclose(conf[0, 0], [0.9, 0.8, 0.6, 0.7])
+    # a trusted one keeps what it labels without the road model, unsure columns too
+    with_app = sl.combine_bottom(net, q, hi, lo, H, True, app)
+    without = sl.combine_bottom(net, q, hi, lo, H, True)
+    for a, b_ in zip(with_app, without):
+        np.testing.assert_array_equal(a, b_)
+    assert list(with_app[0][0, 0]) == [58, 60, 80, 60]
+    # without a network, the same
+    b, src, _ = sl.combine_bottom(None, None, hi, lo, H, True, app)
+    assert list(b[0, 0]) == [40, 45, 70, 50] and (src == S['appearance']).all()
+
+
+def test_a_side_road_is_free_ground_further_out_than_a_road_reaches():
+    cams = rig(W, H)
+    order = [cams[c] for c in ('left', 'center', 'right')]
+    grids = [sl.ground_grid(c) for c in order]
+    top = H // 4
+    # free ground to 2 m beside the robot in every column (a road's far edge), on both sides
+    bottom = np.full((3, 3, W), H - 1, np.int16)
+    for c, sign in ((0, 1), (2, -1)):
+        with np.errstate(invalid='ignore'):
+            out = sign * grids[c][..., 1] > 2.0
+        bottom[:, c] = np.where(out.any(axis=0), H - 1 - np.argmax(out[::-1], axis=0), top)
+    # frame 1: an eighth of the left camera's columns open to the horizon (a side road);
+    # frame 2: fewer than BRANCH_MIN_COLUMNS of them
+    bottom[1, 0, 70:90] = top
+    bottom[2, 0, 70:80] = top
+    got = sl.intersection_from_appearance(bottom, grids, order)
+    assert got.tolist() == [[False, False, False], [True, False, False], [False, False, False]]
+    # nothing free at all: no side road
+    assert not sl.intersection_from_appearance(np.full((1, 3, W), H - 1, np.int16), grids,
+                                               order).any()
+    # the labels: out of the network's domain the appearance decides the side cameras, a
+    # turn's branch the center camera
+    path = np.array([[False, True, True]] * 3)
+    p = np.full((3, 3), 0.02)
+    lab, src, conf = sl.intersection_labels(p, path, False, got)
+    S = sl.SOURCE
+    assert lab[:, [0, 2]].tolist() == [[0, 0], [1, 0], [0, 0]]
+    assert (src[:, [0, 2]] == S['appearance']).all()
+    assert (conf[:, [0, 2]] == np.float32(sl.APPEARANCE_INTERSECTION_CONF)).all()
+    assert (lab[:, 1] == 1).all() and (src[:, 1] == S['path']).all()
+    # a trusted network's labels stay as they are
+    for q in (p, np.full((3, 3), 0.5)):
+        for a, b in zip(sl.intersection_labels(q, path, True, got),
+                        sl.intersection_labels(q, path, True)):
+            np.testing.assert_array_equal(a, b)
+    # without a network: the appearance on the side cameras, nothing on the center one
+    lab, src, _ = sl.intersection_labels(None, path, True, got)
+    assert lab[:, 0].tolist() == [0, 1, 0] and (src[:, [0, 2]] == S['appearance']).all()
+    assert (src[:, 1] == S['none']).all()

@@ -26,9 +26,17 @@ training):
   prediction is projected onto ``[lo, hi]``: kept where it agrees (source network), moved
   to the bound it broke (source driven / stopped); without a confident prediction a driven
   bound alone is the label.
+  Without a network, or with one the drive does not trust, the road's look decides (source
+  appearance): the driven ground of the drive is a sample of what the road looks like, a
+  colour / texture model of it classifies the rest of each column from the bottom up, and
+  the first run of non-road pixels (not a painted line) is the bottom pixel: the road's edge
+  or an obstacle, past where the corridor ended (the classic self-supervised free-space
+  method of Dahlkamp et al. 2006).
 * **intersections**: the network's confident predictions, and a turn's branch inside a side
   camera's ground footprint (the simulator's definition) where the network does not deny it
-  (without a network: none, a corner's turn has no branch).
+  (without a network: none, a corner's turn has no branch). With the road's look, a side
+  camera's free ground reaching further out than a road does is a side road (source
+  appearance), in place of the turn's branch where the network is not trusted.
 
 Every threshold is a named constant here, so the rules are in one place.
 """
@@ -44,7 +52,7 @@ from multicam_drive.core.camera import PinholeCamera
 from multicam_drive.core.route_map import arc_length
 
 SOURCES = ('none', 'manual', 'cmd_vel', 'odometry', 'path', 'driven', 'stopped', 'network',
-           'sim')
+           'sim', 'appearance')
 SOURCE = {name: code for code, name in enumerate(SOURCES)}
 LABEL_KINDS = ('bottom', 'intersection', 'steering', 'command')
 COMMANDS = ('turn_left', 'go_forward', 'turn_right')
@@ -99,6 +107,37 @@ OBSTACLE_RADIUS_M = 0.15    # the ground an obstacle event marks
 STOP_MIN_S = 0.5            # standing still this long after moving ...
 STOP_AHEAD_M = (0.2, 1.0)   # ... marks an obstacle this far in front of the robot's front
 STOP_BEFORE_S = 1.0         # for frames from this long before the stop to its end
+# bottom pixels from the road's appearance (appearance_bottom): the driven ground is a sample
+# of what the road looks like on this drive; a colour / texture histogram of it against that of
+# all ground pixels classifies the rest of each column (Dahlkamp et al. 2006's self-supervised
+# road model, as a histogram ratio so that it needs no negative samples)
+APPEARANCE_BINS = (8, 16, 16, 8)   # CIE Lab L (coarse: lighting), a, b, local texture
+APPEARANCE_RANGES = ((0.0, 256.0), (96.0, 160.0), (96.0, 176.0), (0.0, 24.0))
+APPEARANCE_TEXTURE_PX = 7     # window of the texture feature (std of L)
+APPEARANCE_MARGIN_ROWS = 2    # road samples: the driven run less its top rows (edge blur)
+APPEARANCE_MIN_SAMPLES = 2000  # pixels a camera's own model needs, else the drive's pooled one
+APPEARANCE_ROAD_QUANTILE = 0.02  # a pixel is road where its ratio reaches that of 98 % of the
+#                                 driven samples (0.05: bag 601's MAE 11.0 -> 15.1 px)
+PAINT_MAX_M = 0.8             # a non-road run at most this deep on the ground, with road
+PAINT_BEYOND_M = 1.0          # beyond it for this much ground (PAINT_BEYOND_FRAC of its rows),
+PAINT_BEYOND_FRAC = 0.8       # is paint on the road (a centre line), not its edge (0.5 m:
+#                               bag 600's left camera 11.8 px, 0.8 m 9.2 px)
+NON_ROAD_MIN_ROWS = 3         # a shorter non-road run (noise) does not end the free space
+APPEARANCE_CHECK_ROWS = 4     # the rows above a boundary its confidence looks at
+APPEARANCE_CONFIDENCE = 0.9   # most an appearance label gets in a column the robot drove
+APPEARANCE_UNBOUNDED = 0.6    # ... and in one it did not (the model is untested there)
+APPEARANCE_FLOOR = 0.05       # least: a column the model cannot confirm keeps its scan's row
+#                               (there the driven bound), barely weighted (bags 600-601: such
+#                               columns' bounds were 42-56 px off, at the bound's 0.5)
+# intersections from the road's appearance (intersection_from_appearance): a side road is free
+# ground further to that side than the road the robot is on can reach
+BRANCH_LATERAL_M = 2 * ROAD_HALF_M + 2.0   # a whole road's width and 2 m to the side
+BRANCH_MIN_COLUMNS = 0.1      # share of a side camera's columns free out there. Measured on the
+#                               12 shifted drives 600-611 (docs/own_robot.md): 3.5 m and 0.05
+#                               found 0.75 of the side roads at precision 0.39 (left) / 0.49
+#                               (right), 4.5 m and 0.1 0.53 at 0.54 / 0.61 (the turn's branch
+#                               alone: 0.40 at 0.50 / 0.31)
+APPEARANCE_INTERSECTION_CONF = 0.6  # about its precision
 # intersections
 NET_INTERSECTION_CONF = 0.6  # |2p - 1| from which the network's intersection is a label
 PATH_INTERSECTION_MIN_P = 0.25  # a turn's branch is labelled unless the network says below
@@ -327,19 +366,57 @@ def intersection_from_path(frame_pose: np.ndarray, frame_s: np.ndarray, turns: l
     return out
 
 
-def intersection_labels(p_net: np.ndarray | None, path: np.ndarray, trusted: bool = True
+def intersection_from_appearance(bottom: np.ndarray, grids: list[np.ndarray],
+                                 cams: list[PinholeCamera]) -> np.ndarray:
+    """(N, 3) bool from bottom pixels (N, 3, W) (appearance_bottom's): a side camera sees a
+    branch where at least BRANCH_MIN_COLUMNS of its columns are free down to ground inside its
+    footprint (the simulator's definition) more than BRANCH_LATERAL_M to its side, past where
+    the far edge of the robot's own road can be. The center camera: False (the side roads
+    are what the turn needs; the data set's exact labels have none for it)."""
+    out = np.zeros(bottom.shape[:2], bool)
+    height = grids[0].shape[0]
+    for c, sign in ((0, 1.0), (2, -1.0)):
+        g = grids[c]
+        with np.errstate(invalid='ignore'):
+            far = (sign * g[..., 1] > BRANCH_LATERAL_M) & _in_footprint(g, cams[c])
+        # the lowest such row of each column: free ground reaches out there if the bottom
+        # pixel lies above it
+        last = np.where(far.any(axis=0), height - 1 - np.argmax(far[::-1], axis=0), -1)
+        out[:, c] = (bottom[:, c] < last[None]).mean(axis=1) >= BRANCH_MIN_COLUMNS
+    return out
+
+
+def intersection_labels(p_net: np.ndarray | None, path: np.ndarray, trusted: bool = True,
+                        appearance: np.ndarray | None = None
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(label, source, confidence) (N, 3): a turn's branch where the network gives it at least
     PATH_INTERSECTION_MIN_P; else the network where |2p - 1| >= NET_INTERSECTION_CONF; else
     unlabelled. Without a network nothing: a turn at a corner of two roads has no branch,
     and the path alone cannot tell a corner from a junction. A network the drive does not
     trust (network_contradiction; out of its domain it denies every junction) vetoes no
-    branch, and its own labels keep at most UNTRUSTED_CONFIDENCE."""
+    branch, and its own labels keep at most UNTRUSTED_CONFIDENCE.
+
+    ``appearance`` (N, 3) bool (:func:`intersection_from_appearance`): the side cameras'
+    labels, 1 or 0 (source appearance, APPEARANCE_INTERSECTION_CONF), where the network is
+    not trusted or absent, in place of the turn's branch (which marks a corner's turn too:
+    on drives 600-611 accuracy 0.74 -> 0.81, positives found 0.40 -> 0.53). A trusted
+    network's labels stay as they are (one normal-domain drive: accuracy 0.965 without the
+    appearance labels, 0.952 with them where the network was unsure)."""
     n = path.shape[0]
     label = np.zeros((n, 3), np.uint8)
     src = np.full((n, 3), SOURCE['none'], np.uint8)
     conf = np.zeros((n, 3), np.float32)
+    side = np.zeros((n, 3), bool)
+    side[:, [0, 2]] = appearance is not None
+
+    def by_appearance(where):
+        label[where] = appearance[where]
+        src[where] = SOURCE['appearance']
+        conf[where] = APPEARANCE_INTERSECTION_CONF
+
     if p_net is None:
+        if appearance is not None:
+            by_appearance(side)
         return label, src, conf
     p = np.asarray(p_net, np.float64)
     c = np.abs(2 * p - 1)
@@ -348,6 +425,9 @@ def intersection_labels(p_net: np.ndarray | None, path: np.ndarray, trusted: boo
     src[sure] = SOURCE['network']
     conf[sure] = c[sure] if trusted else np.minimum(c[sure], UNTRUSTED_CONFIDENCE)
     by_path = path & (p >= PATH_INTERSECTION_MIN_P) if trusted else path
+    if appearance is not None and not trusted:
+        by_appearance(side)
+        by_path &= ~side
     label[by_path] = 1
     src[by_path] = SOURCE['path']
     conf[by_path] = 0.8
@@ -453,6 +533,131 @@ def driven_upper_bounds(frame_pose: np.ndarray, frame_odom: np.ndarray, odom_xy:
             hi = np.clip(height - run - 1, top, height - 1)
             out[i, c, ok] = hi[ok]
     return out
+
+
+def appearance_codes(image: np.ndarray) -> np.ndarray:
+    """(H, W) int64 histogram bin of every pixel of an RGB uint8 image: CIE Lab of the
+    slightly blurred image (L coarse, so that light and shade move a pixel little) and the
+    local standard deviation of L (asphalt's grain against a flat sidewalk or wall)."""
+    lab = cv2.cvtColor(cv2.GaussianBlur(image, (3, 3), 0), cv2.COLOR_RGB2LAB).astype(np.float32)
+    lum = cv2.cvtColor(image, cv2.COLOR_RGB2LAB)[..., 0].astype(np.float32)
+    k = (APPEARANCE_TEXTURE_PX, APPEARANCE_TEXTURE_PX)
+    mu, sq = cv2.blur(lum, k), cv2.blur(lum * lum, k)
+    tex = np.sqrt(np.maximum(sq - mu * mu, 0.0))
+    code = np.zeros(image.shape[:2], np.int64)
+    for x, nb, (a, b) in zip((lab[..., 0], lab[..., 1], lab[..., 2], tex), APPEARANCE_BINS,
+                             APPEARANCE_RANGES):
+        code = code * nb + np.clip(((x - a) / (b - a) * nb).astype(np.int64), 0, nb - 1)
+    return code
+
+
+def _road_samples(codes: np.ndarray, hi: np.ndarray, top: int) -> tuple[np.ndarray, np.ndarray]:
+    """(road, all) bin counts of one camera over a drive: codes (N, H, W), hi (N, W) the
+    driven bounds; road = the driven run below each bound less APPEARANCE_MARGIN_ROWS, all =
+    every pixel below the horizon row ``top``."""
+    nb = int(np.prod(APPEARANCE_BINS))
+    rows = np.arange(codes.shape[1])[None, :, None]
+    h = hi.astype(np.int64)[:, None, :]
+    road = np.bincount(codes[(h >= 0) & (rows > h + APPEARANCE_MARGIN_ROWS)], minlength=nb)
+    return road.astype(np.float64), np.bincount(codes[:, top:].ravel(),
+                                                minlength=nb).astype(np.float64)
+
+
+def road_model(road: np.ndarray, every: np.ndarray) -> tuple[np.ndarray, float]:
+    """(ratio per bin, threshold): p(bin | driven road) / p(bin | any ground pixel), each with
+    half a count of prior per bin; a bin is road where its ratio reaches the
+    APPEARANCE_ROAD_QUANTILE quantile of the road samples' own ratios (so 98 % of the driven
+    ground classifies as road, and a colour as common off the road as on it does not)."""
+    nb = len(road)
+    ratio = ((road + 0.5) / (road.sum() + 0.5 * nb)) / ((every + 0.5) / (every.sum() + 0.5 * nb))
+    order = np.argsort(ratio)
+    cum = np.cumsum(road[order])
+    k = int(np.searchsorted(cum, APPEARANCE_ROAD_QUANTILE * cum[-1], 'left'))
+    return ratio, float(ratio[order[min(k, nb - 1)]])
+
+
+def scan_column(road: np.ndarray, ground_m: np.ndarray, start: int, top: int) -> int:
+    """The bottom pixel of one column: from row ``start`` up, the first row of a non-road run
+    that ends the free space; ``top`` where none does. ``road`` (H,) bool, ``ground_m`` (H,)
+    each row's ground range (inf at and above the horizon). A run shorter than
+    NON_ROAD_MIN_ROWS is noise; one at most PAINT_MAX_M deep on the ground with road-coloured
+    ground over most (PAINT_BEYOND_FRAC) of the PAINT_BEYOND_M beyond it is paint on the road."""
+    r = start
+    while r >= top:
+        if road[r]:
+            r -= 1
+            continue
+        k = r
+        while k >= top and not road[k]:
+            k -= 1
+        if k < top:                         # non-road up to the horizon
+            return r
+        if r - k < NON_ROAD_MIN_ROWS:       # noise
+            r = k
+            continue
+        if ground_m[k + 1] - ground_m[r] <= PAINT_MAX_M:
+            j = k
+            while j >= top and ground_m[j] <= ground_m[k] + PAINT_BEYOND_M:
+                j -= 1
+            beyond = road[j + 1:k + 1]
+            if len(beyond) >= 2 and beyond.mean() >= PAINT_BEYOND_FRAC:
+                r = k
+                continue
+        return r
+    return top
+
+
+def appearance_bottom(images: np.ndarray, hi: np.ndarray, ranges: list[np.ndarray]
+                      ) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(bottom (N, 3, W) int16, confidence (N, 3, W) float32, info) from the road's look on
+    one drive: images (N, 3, H, W, 3) RGB, hi (N, 3, W) the driven bounds
+    (:func:`driven_upper_bounds`), ranges (H, W) the ground range of every pixel per camera
+    (inf above the horizon). Each camera's road model (:func:`road_model`) is fitted on its
+    own driven ground, or on the drive's pooled one where it saw less than
+    APPEARANCE_MIN_SAMPLES pixels of it (a side camera of a rig that never sees the
+    corridor); each column is scanned from its driven bound up (:func:`scan_column`: the
+    driven ground is free whatever it looks like), or from the image's bottom row.
+
+    Confidence: how well the model and the corridor agree in the column (the share of its
+    driven rows the model calls road) times how clearly the APPEARANCE_CHECK_ROWS above the
+    boundary are not road, at most APPEARANCE_CONFIDENCE, APPEARANCE_UNBOUNDED where the
+    robot did not drive in the column, at least APPEARANCE_FLOOR; 0 where no model could be
+    fitted (no driven ground on the whole drive)."""
+    n, _, height, width, _ = images.shape
+    top = height // 4
+    bottom = np.full((n, 3, width), top, np.int16)
+    conf = np.zeros((n, 3, width), np.float32)
+    codes = [np.stack([appearance_codes(images[i, c]) for i in range(n)]) for c in range(3)]
+    counts = [_road_samples(codes[c], hi[:, c], top) for c in range(3)]
+    pooled = (sum(r for r, _ in counts), sum(a for _, a in counts))
+    info = {'road_samples': [int(r.sum()) for r, _ in counts], 'pooled_model': []}
+    if pooled[0].sum() < APPEARANCE_MIN_SAMPLES:
+        return bottom, conf, info
+    for c in range(3):
+        own = counts[c][0].sum() >= APPEARANCE_MIN_SAMPLES
+        if not own:
+            info['pooled_model'].append(c)
+        ratio, thr = road_model(*(counts[c] if own else pooled))
+        for i in range(n):
+            # a 5 x 5 median removes specks of either class (a grain of asphalt in a rare bin)
+            road = cv2.medianBlur((ratio[codes[c][i]] >= thr).astype(np.uint8), 5) > 0
+            road[:top] = False
+            for u in range(width):
+                h = int(hi[i, c, u])
+                start = height - 1 if h < 0 else h
+                b = scan_column(road[:, u], ranges[c][:, u], start, top)
+                bottom[i, c, u] = b
+                above = road[max(top, b - APPEARANCE_CHECK_ROWS):b, u]
+                clear = 1.0 - float(above.mean()) if len(above) else 1.0
+                if h >= 0:
+                    agree = float(road[h + 1:, u].mean()) if h + 1 < height else 1.0
+                    conf[i, c, u] = APPEARANCE_CONFIDENCE * agree * clear
+                else:
+                    below = road[b + 1:, u] if b + 1 < height else road[height - 1:, u]
+                    conf[i, c, u] = APPEARANCE_UNBOUNDED * float(below.mean()) * clear \
+                        if b < height - 1 else APPEARANCE_UNBOUNDED * clear
+        conf[:, c] = np.maximum(conf[:, c], APPEARANCE_FLOOR)
+    return bottom, conf, info
 
 
 @dataclass
@@ -578,7 +783,8 @@ def network_contradiction(net_rows: np.ndarray, net_conf: np.ndarray, hi: np.nda
 
 
 def combine_bottom(net_rows: np.ndarray | None, net_conf: np.ndarray | None, hi: np.ndarray,
-                   lo: np.ndarray, height: int, trusted: bool = True
+                   lo: np.ndarray, height: int, trusted: bool = True,
+                   appearance: tuple[np.ndarray, np.ndarray] | None = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(bottom, source, confidence) (N, 3, W) from the network's rows and the interval
     [lo, hi] the drive allows (-1 = no bound; where the robot drove over a marked obstacle,
@@ -596,7 +802,15 @@ def combine_bottom(net_rows: np.ndarray | None, net_conf: np.ndarray | None, hi:
 
     Without a network a bound alone is the label (confidence 0.5: the driven bound is where
     free ground was seen to end, not where it ends). Unlabelled entries hold a valid row
-    (the prediction, or H/4) with confidence 0."""
+    (the prediction, or H/4) with confidence 0.
+
+    ``appearance`` (rows, confidence) of :func:`appearance_bottom`: without a network, or
+    with one the drive does not trust, the road model's row on the interval is the label
+    wherever it gave one (source appearance, its own confidence): it finds the road's edge
+    past the driven corridor's end, which a bound alone cannot (shifted drives: 41.8 -> 8.7
+    px, docs/own_robot.md). A trusted network keeps every column it labels, unsure ones too:
+    in its own domain it is the better judge (one normal-domain drive: the unsure columns
+    1.2 px from the exact label, the road model's rows for them 10.2 px)."""
     top = height // 4
     shape = hi.shape
     has_hi, has_lo = hi >= 0, lo >= 0
@@ -614,6 +828,7 @@ def combine_bottom(net_rows: np.ndarray | None, net_conf: np.ndarray | None, hi:
         bottom[only_lo] = b_lo[only_lo]
         src[only_lo] = SOURCE['stopped']
         conf[bound] = 0.5
+        _apply_appearance(appearance, np.ones(shape, bool), b_lo, b_hi, bottom, src, conf)
         return bottom, src, conf
     n, val, moved, _ = _net_against_bounds(net_rows, hi, lo, height)
     q = np.asarray(net_conf, np.float32)
@@ -631,7 +846,21 @@ def combine_bottom(net_rows: np.ndarray | None, net_conf: np.ndarray | None, hi:
     src[fix & moved & (val == b_hi) & has_hi] = SOURCE['driven']
     src[fix & moved & ~((val == b_hi) & has_hi)] = SOURCE['stopped']
     conf[fix & moved] = 0.5
+    if not trusted:
+        _apply_appearance(appearance, np.ones(shape, bool), b_lo, b_hi, bottom, src, conf)
     return bottom, src, conf
+
+
+def _apply_appearance(appearance, where, b_lo, b_hi, bottom, src, conf) -> None:
+    """combine_bottom's appearance rule, in place: inside ``where``, the road model's row
+    clipped to the drive's interval, where it has a confidence."""
+    if appearance is None:
+        return
+    rows, q = appearance
+    use = where & (np.asarray(q) > 0)
+    bottom[use] = np.clip(np.asarray(rows, np.int64), b_lo, b_hi)[use]
+    src[use] = SOURCE['appearance']
+    conf[use] = np.asarray(q, np.float32)[use]
 
 
 # ------------------------------------------------------------------ quality
@@ -663,7 +892,7 @@ def label_quality(labels: Labels, exact: dict[str, np.ndarray],
             allm = eb >= 0
             out['network_bottom_mae_px_all'] = round(float(ne[allm].mean()), 3)
         by = {}
-        for name in ('driven', 'stopped', 'network'):
+        for name in ('driven', 'stopped', 'network', 'appearance'):
             mm = m & (labels.bottom_source == SOURCE[name])
             if mm.any():
                 by[name] = {'columns': int(mm.sum()), 'mae_px': round(float(err[mm].mean()), 3)}
@@ -709,15 +938,17 @@ STEERING_SOURCES = ('cmd_vel', 'odometry')
 
 def label_drive(frame_t: np.ndarray, odom_t: np.ndarray, odom_pose: np.ndarray,
                 odom_twist: np.ndarray, cmd: np.ndarray, cams: dict[str, PinholeCamera],
-                net: dict[str, np.ndarray] | None = None, steering: str = 'cmd_vel'
-                ) -> tuple[Labels, dict]:
+                net: dict[str, np.ndarray] | None = None, steering: str = 'cmd_vel',
+                images: np.ndarray | None = None) -> tuple[Labels, dict]:
     """Every label of N frames (stamps ``frame_t``) from the drive: odometry at full rate
     (``odom_t`` (K,), ``odom_pose`` (K, 3), ``odom_twist`` (K, 2) v, omega), the command
     after each frame (``cmd`` (N, 2), NaN where none), the rig (``cams`` left, center,
     right at the frames' size) and optionally the network's outputs on the frames (``net``:
     ``bottom_rows``, ``bottom_confidence`` (N, 3, W), ``p_intersection`` (N, 3)).
     ``steering``: from ``cmd_vel`` (falling back to the odometry path where a frame has no
-    command) or from the ``odometry`` path. Returns the labels and what the drive showed
+    command) or from the ``odometry`` path. ``images`` (N, 3, H, W, 3) RGB: the frames, for
+    the road's appearance (:func:`appearance_bottom`); without them the bottom pixels come
+    from the bounds and the network alone. Returns the labels and what the drive showed
     (turns, obstacle marks)."""
     if steering not in STEERING_SOURCES:
         raise ValueError(f'steering must be one of {STEERING_SOURCES}, got {steering!r}')
@@ -755,11 +986,18 @@ def label_drive(frame_t: np.ndarray, odom_t: np.ndarray, odom_pose: np.ndarray,
     contradiction = None if net is None else network_contradiction(
         net['bottom_rows'], net['bottom_confidence'], hi, lo, height)
     trusted = contradiction is None or contradiction <= NET_MAX_CONTRADICTION
+    app, app_info, app_int = None, None, None
+    if images is not None:
+        ranges = [np.hypot(g[..., 0], g[..., 1]) for g in grids]
+        rows, q, app_info = appearance_bottom(images, hi, ranges)
+        app = (rows, q)
+        if (q > 0).any():
+            app_int = intersection_from_appearance(rows, grids, order)
     i_lab, i_src, i_conf = intersection_labels(
-        None if net is None else net['p_intersection'], path_int, trusted)
+        None if net is None else net['p_intersection'], path_int, trusted, app_int)
     b, b_src, b_conf = combine_bottom(None if net is None else net['bottom_rows'],
                                       None if net is None else net['bottom_confidence'],
-                                      hi, lo, height, trusted)
+                                      hi, lo, height, trusted, app)
     labels = Labels(b, b_src, b_conf, i_lab, i_src, i_conf,
                     np.asarray(st[0], np.float32), np.asarray(st[1], np.uint8),
                     np.asarray(st[2], np.float32), command, ahead, c_src, c_conf)
@@ -769,5 +1007,6 @@ def label_drive(frame_t: np.ndarray, odom_t: np.ndarray, odom_pose: np.ndarray,
             'columns_with_driven_bound': round(float((hi >= 0).mean()), 4),
             'columns_with_obstacle_bound': round(float((lo >= 0).mean()), 4),
             'network_contradiction': None if contradiction is None else round(contradiction, 4),
-            'network_trusted': None if net is None else trusted}
+            'network_trusted': None if net is None else trusted,
+            'appearance': app_info}
     return labels, info

@@ -48,6 +48,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         'models/weights/perception.onnx)')
     parser.add_argument('--no-network', action='store_true',
                         help="the drive's evidence alone, no pseudo-labels")
+    parser.add_argument('--no-appearance', action='store_true',
+                        help="no road-appearance model: the bottom pixels from the drive's "
+                        'bounds and the network alone (the driven corridor\'s end where the '
+                        'network is not trusted)')
     parser.add_argument('--steering', choices=('cmd_vel', 'odometry'), default='cmd_vel',
                         help='steering from the commands (default) or from the odometry '
                         'path (pure pursuit on the driven path)')
@@ -178,7 +182,8 @@ def label_bag(bag: str, args: argparse.Namespace, rig) -> dict:
             for c in CAMERA_NAMES}
     net = None if args.no_network else network_outputs(drive.images, args.model, args.threads)
     labels, info = sl.label_drive(drive.frame_t, drive.odom_t, drive.odom_pose,
-                                  drive.odom_twist, drive.cmd, cams, net, args.steering)
+                                  drive.odom_twist, drive.cmd, cams, net, args.steering,
+                                  None if args.no_appearance else drive.images)
     route = drive.route_map
     route_source = 'bag' if route is not None else 'driven_path'
     if route is None:
@@ -246,7 +251,8 @@ def run(args: argparse.Namespace) -> int:
             'bags': [str(Path(b).resolve()) for b in args.bag],
             'route_map_source': sorted({d['summary']['route_map_source'] for d in done}),
             'steering_source': args.steering,
-            'network': None if args.no_network else str(args.model or 'shipped')}
+            'network': None if args.no_network else str(args.model or 'shipped'),
+            'appearance': not args.no_appearance}
     shards = write_dataset(out, [(d['drive'].images, d['arrays']) for d in done], meta,
                            args.frames_per_shard)
     labels = _concat([d['labels'] for d in done], sl.Labels)
