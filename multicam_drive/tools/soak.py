@@ -15,7 +15,10 @@ in real time (``sim_vehicle mode:=realtime``, 20 Hz cameras, the shipped weights
 * ``--minutes M``: the closed loop for M minutes with random kills (every node but the
   simulator), restarts after a random delay and camera dropouts (a camera_ingest stopped
   with SIGSTOP for a while, then SIGCONT), reporting kills, recoveries, stalls,
-  interventions and the RSS growth of every node.
+  interventions, the RSS growth of every node and whether RSS stayed flat
+  (:func:`~multicam_drive.tools.soak_rules.rss_flat`, on each process's own memory: RSS
+  less the Fast DDS shared-memory pages it maps; docs/faults.md says why); it exits 1 on a
+  stall, an unrecovered fault or RSS not flat.
 
 Nothing is watched from a participant created after a kill: the harness's one node (the
 "user": it sends ``enable`` and reads ``cmd_vel``, /diagnostics, the simulator's events and

@@ -284,10 +284,12 @@ def rss_longest_run(by_run: dict[str, list[tuple[float, float]]]) -> dict[str, d
 #: (:func:`memory_mb`: RSS less the shared-memory pages it maps): every incarnation that
 #: lived RSS_MIN_LIFE_S after an RSS_WARMUP_S warm-up has a least-squares slope of at most
 #: RSS_SLOPE_MAX_MB_PER_MIN, and the process (restarted incarnations included) grew at
-#: most RSS_GROWTH_MAX_MB over the soak (:func:`rss_growth`). A flat process measured on
-#: this machine under the soak's load (perception, fusion, the controller) stays under
-#: 0.05 MB/min and +0.3 MB; the bounds are five and ten times that, and a process that
-#: grows 17.8 MB in 19.5 minutes (0.9 MB/min) fails both
+#: most RSS_GROWTH_MAX_MB over the soak (:func:`rss_growth`). The processes that map no
+#: shared memory (perception, route_command, fusion, the controller: RSS is their own
+#: memory) had slopes of 0.01-0.072 MB/min and grew +0.0 to +0.2 MB in each incarnation
+#: that lived 4.5 minutes after its warm-up, over a 30-minute soak under a load average of
+#: 19; the bounds are 3.5 and 15 times that, and a process that grows 17.8 MB in 19.5
+#: minutes (0.9 MB/min) fails both
 RSS_WARMUP_S = 60.0
 RSS_MIN_LIFE_S = 300.0
 RSS_SLOPE_MAX_MB_PER_MIN = 0.25
