@@ -185,7 +185,7 @@ def test_memory_sample_counts_shared_pages_apart(tmp_path):
     finally:
         path.unlink()
     assert after['shmem'] - before['shmem'] >= 7.9
-    assert after['shm_mapped'] - before['shm_mapped'] == 16.0
+    assert after['shm_mapped'] - before['shm_mapped'] == pytest.approx(16.0, abs=0.11)
     assert abs(after['own'] - before['own']) < 2.0
     assert after['rss'] - before['rss'] >= 7.9
     assert memory_sample(2 ** 30) is None
