@@ -8,9 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
+from multicam_drive.core.self_labels import SOURCES as LABEL_SOURCES
+
 W, H = 64, 48
-SOURCES = ['none', 'manual', 'cmd_vel', 'odometry', 'path', 'driven', 'stopped', 'network',
-           'sim']
+# the list `dataset from-bag` writes into meta.json, and the review page's default for a
+# data set whose meta has none
+SOURCES = list(LABEL_SOURCES)
 BAG_FRAMES, SIM_FRAMES = 4, 3
 # frame (of the from-bag shard) -> its confidence: 0.9 everywhere except one kind lowered
 LOW = {1: ('bottom', 0.2), 3: ('intersection', 0.3)}
