@@ -102,13 +102,18 @@ def _window(driver: Driver, since: float) -> tuple | None:
     as frames not delivered."""
     now = time.monotonic()
     pts = driver.counter(f'{RC}/perception', ('frames_arrived', 'frames_skipped'), since, now)
-    on_time = [b for a, b in zip(pts, pts[1:]) if b[0] - a[0] <= ON_TIME_S]
-    if len(on_time) < 2 or on_time[-1][0] - on_time[0][0] < WINDOW_S:
-        return None
+    lo, hi = since, now
     for c in CAMS:
         ingest = driver.counter(f'{RC}/{c}/camera_ingest', ('frames_out',), since, now)
-        if not ingest or ingest[0][0] > on_time[0][0] or ingest[-1][0] < on_time[-1][0]:
+        if not ingest:
             return None
+        lo, hi = max(lo, ingest[0][0]), min(hi, ingest[-1][0])
+    # the statuses inside the seconds every camera_ingest's statuses cover, so the frames
+    # sent are read over the same window (a status before the first of a camera_ingest's
+    # would keep the window from ever starting)
+    on_time = [b for a, b in zip(pts, pts[1:]) if b[0] - a[0] <= ON_TIME_S and lo <= b[0] <= hi]
+    if len(on_time) < 2 or on_time[-1][0] - on_time[0][0] < WINDOW_S:
+        return None
     return on_time[0], on_time[-1]
 
 
