@@ -107,6 +107,7 @@ def decide(ind: Indicators, s_p: float, params: ControllerParams = ControllerPar
     is beside the robot, and goes on while M_i > m_eps whatever the bearing as the robot
     turns."""
     s_p = max(-1.0, min(1.0, float(s_p)))
+    scale = max(0.0, min(1.0, ind.Lc))
     act = ind.M_l > params.m_eps or ind.M_r > params.m_eps
     if act and ind.Lc >= max(params.sigma, TURN_LC) and params.nav_bearing > 0.0:
         # the navigate branch's side (as below): has its turn begun, or may it begin?
@@ -133,6 +134,7 @@ def decide(ind: Indicators, s_p: float, params: ControllerParams = ControllerPar
         if branch == 'navigate':
             toward = 1.0 if side == 'left' else -1.0
             steering = toward * max(toward * steering, params.nav_follow_net * toward * s_p)
+            scale *= max(0.0, 1.0 - params.nav_slow * abs(steering))
         ratios = _shares(m_i if side == 'left' else 0.0, ind.Mc,
                          m_i if side == 'right' else 0.0)
     else:
@@ -143,9 +145,6 @@ def decide(ind: Indicators, s_p: float, params: ControllerParams = ControllerPar
         damp = (1.0 - l_i) if s_p != 0.0 else 0.0
         ratios = _shares(damp if side == 'left' else 0.0, 1.0,
                          damp if side == 'right' else 0.0)
-    scale = max(0.0, min(1.0, ind.Lc))
-    if branch == 'navigate':
-        scale *= max(0.0, 1.0 - params.nav_slow * abs(steering))
     return Decision(branch=branch, side=side, steering=steering, velocity_scale=scale,
                     ratios=ratios)
 
