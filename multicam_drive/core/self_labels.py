@@ -828,7 +828,7 @@ def combine_bottom(net_rows: np.ndarray | None, net_conf: np.ndarray | None, hi:
         bottom[only_lo] = b_lo[only_lo]
         src[only_lo] = SOURCE['stopped']
         conf[bound] = 0.5
-        _apply_appearance(appearance, np.ones(shape, bool), b_lo, b_hi, bottom, src, conf)
+        _apply_appearance(appearance, b_lo, b_hi, bottom, src, conf)
         return bottom, src, conf
     n, val, moved, _ = _net_against_bounds(net_rows, hi, lo, height)
     q = np.asarray(net_conf, np.float32)
@@ -847,17 +847,17 @@ def combine_bottom(net_rows: np.ndarray | None, net_conf: np.ndarray | None, hi:
     src[fix & moved & ~((val == b_hi) & has_hi)] = SOURCE['stopped']
     conf[fix & moved] = 0.5
     if not trusted:
-        _apply_appearance(appearance, np.ones(shape, bool), b_lo, b_hi, bottom, src, conf)
+        _apply_appearance(appearance, b_lo, b_hi, bottom, src, conf)
     return bottom, src, conf
 
 
-def _apply_appearance(appearance, where, b_lo, b_hi, bottom, src, conf) -> None:
-    """combine_bottom's appearance rule, in place: inside ``where``, the road model's row
-    clipped to the drive's interval, where it has a confidence."""
+def _apply_appearance(appearance, b_lo, b_hi, bottom, src, conf) -> None:
+    """combine_bottom's appearance rule, in place: the road model's row clipped to the
+    drive's interval, where it has a confidence."""
     if appearance is None:
         return
     rows, q = appearance
-    use = where & (np.asarray(q) > 0)
+    use = np.asarray(q) > 0
     bottom[use] = np.clip(np.asarray(rows, np.int64), b_lo, b_hi)[use]
     src[use] = SOURCE['appearance']
     conf[use] = np.asarray(q, np.float32)[use]
@@ -947,9 +947,10 @@ def label_drive(frame_t: np.ndarray, odom_t: np.ndarray, odom_pose: np.ndarray,
     ``bottom_rows``, ``bottom_confidence`` (N, 3, W), ``p_intersection`` (N, 3)).
     ``steering``: from ``cmd_vel`` (falling back to the odometry path where a frame has no
     command) or from the ``odometry`` path. ``images`` (N, 3, H, W, 3) RGB: the frames, for
-    the road's appearance (:func:`appearance_bottom`); without them the bottom pixels come
-    from the bounds and the network alone. Returns the labels and what the drive showed
-    (turns, obstacle marks)."""
+    the road's appearance (:func:`appearance_bottom`, without a network or with one the
+    drive does not trust; info ``appearance`` None where it was not fitted); without them
+    the bottom pixels come from the bounds and the network alone. Returns the labels and
+    what the drive showed (turns, obstacle marks)."""
     if steering not in STEERING_SOURCES:
         raise ValueError(f'steering must be one of {STEERING_SOURCES}, got {steering!r}')
     o = np.argsort(odom_t, kind='stable')
@@ -987,7 +988,9 @@ def label_drive(frame_t: np.ndarray, odom_t: np.ndarray, odom_pose: np.ndarray,
         net['bottom_rows'], net['bottom_confidence'], hi, lo, height)
     trusted = contradiction is None or contradiction <= NET_MAX_CONTRADICTION
     app, app_info, app_int = None, None, None
-    if images is not None:
+    # the road model is fitted only where its labels are used (combine_bottom and
+    # intersection_labels keep a trusted network's): its per-column scan is the slow part
+    if images is not None and not (net is not None and trusted):
         ranges = [np.hypot(g[..., 0], g[..., 1]) for g in grids]
         rows, q, app_info = appearance_bottom(images, hi, ranges)
         app = (rows, q)
