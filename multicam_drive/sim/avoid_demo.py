@@ -237,11 +237,15 @@ APPROACH_LOOKAHEAD_M = 0.8
 APPROACH_TIMEOUT_S = 8.0
 
 
+def _nearest(route, pose) -> int:
+    """Index of ``route``'s point nearest ``pose``."""
+    return int(np.linalg.norm(np.asarray(route.pts, dtype=np.float64)
+                              - np.asarray(pose[:2], dtype=np.float64), axis=1).argmin())
+
+
 def route_s(route, pose) -> float:
     """Arc length (m) of ``route``'s point nearest ``pose``."""
-    d = np.linalg.norm(np.asarray(route.pts, dtype=np.float64)
-                       - np.asarray(pose[:2], dtype=np.float64), axis=1)
-    return float(route.s[int(d.argmin())])
+    return float(route.s[_nearest(route, pose)])
 
 
 def approach_command(pose, route, v: float, offset: float,
@@ -251,7 +255,7 @@ def approach_command(pose, route, v: float, offset: float,
     ``offset`` m left of its centre at speed ``v``, blind to obstacles: the straight or slightly
     off-centre run at an obstacle that a policy which has lost it drives."""
     pts = np.asarray(route.pts, dtype=np.float64)
-    k = int(np.linalg.norm(pts - np.asarray(pose[:2], dtype=np.float64), axis=1).argmin())
+    k = _nearest(route, pose)
     j = min(int(np.searchsorted(route.s, route.s[k] + lookahead)), len(pts) - 1)
     h = float(route.heading[j])
     tx = pts[j, 0] - math.sin(h) * offset
@@ -286,15 +290,14 @@ def record_demos(job: dict, world, arrays: dict[str, np.ndarray], frames: int,
     from multicam_drive.sim.env import SimEnv
 
     n = len(arrays['steering'])
-    mark = 'close_approach' if approach else 'avoid_demo'
-    prefix = 'close_approach' if approach else 'avoid_demo'
+    mark = 'close_approach' if approach else 'avoid_demo'      # the frames' key, the stats' prefix
     arrays[mark] = np.zeros(n, np.uint8)
     frames = min(int(start) + int(frames), n)
     if world is None:
         world = W.make_world(job['seed'], job['scenario'], job['randomize'])
     rng = np.random.default_rng([job['seed'], 96 if approach else 95])
     cmds = action_commands()
-    stats = {f'{prefix}_episodes': 0, f'{prefix}_failed': 0}
+    stats = {f'{mark}_episodes': 0, f'{mark}_failed': 0}
     i, failed, episode = int(start), 0, 0
     while i < frames and failed < MAX_FAILED:
         kind = str(rng.choice(W.AVOID_KINDS))
@@ -315,8 +318,9 @@ def record_demos(job: dict, world, arrays: dict[str, np.ndarray], frames: int,
             outline = outline_points(W.obstacle_corners(env.course.obstacle))
             lane = pass_lane(env.route, [env.course.obstacle])
             driver = AvoidDriver()
-            v_run = float(rng.uniform(*APPROACH_SPEED))
-            off = float(rng.uniform(-APPROACH_OFFSET_M, APPROACH_OFFSET_M))
+            if approach:        # drawn for approaches only: the demonstrations' draws stay
+                v_run = float(rng.uniform(*APPROACH_SPEED))
+                off = float(rng.uniform(-APPROACH_OFFSET_M, APPROACH_OFFSET_M))
             obs = env.reset()
             step = 0
             while not obs.done and i < frames:
@@ -348,18 +352,18 @@ def record_demos(job: dict, world, arrays: dict[str, np.ndarray], frames: int,
                 ok = i >= frames or bool(env.metrics().get('avoided'))
         finally:
             env.close()
-        stats[f'{prefix}_episodes'] += 1
+        stats[f'{mark}_episodes'] += 1
         if ok:
             failed = 0
         else:
-            stats[f'{prefix}_failed'] += 1
+            stats[f'{mark}_failed'] += 1
             failed += 1
             arrays[mark][first:i] = 0
             i = first
     from multicam_drive.core.e2e import five_action_labels
 
-    stats[f'{prefix}_frames'] = i - int(start)
-    stats[f'{prefix}_actions'] = np.bincount(
+    stats[f'{mark}_frames'] = i - int(start)
+    stats[f'{mark}_actions'] = np.bincount(
         five_action_labels(arrays['steering'][start:i], arrays['speed'][start:i]),
         minlength=len(ACTIONS)).tolist()
     return i, stats
