@@ -363,7 +363,7 @@ def rss_flat(by_run: dict[str, list[tuple[float, float]]], growth: dict[str, flo
     (None: none lived that long, so the growths decide), ``growth_mb``,
     ``shm_mapped_growth_mb`` and ``flat``."""
     mapped_growth = mapped_growth or {}
-    slopes: dict[str, tuple[float, str]] = {}
+    slopes: dict[str, tuple[float, str, float]] = {}   # slope, incarnation, minutes
     for key, pts in by_run.items():
         name = key.rsplit('#', 1)[0]
         fit = rss_slope(pts)
