@@ -21,6 +21,8 @@ from multicam_drive.core.self_labels import LABEL_KINDS, SOURCES
 from multicam_drive.models.errors import DatasetError
 
 WEIGHT_FLOOR = 1.0      # the weighted mean's denominator is at least this
+# per-frame flags (docs/DATASET.md) of frames whose steering is not a lane-keeping label
+NOT_LANE_KEEPING = ('avoid_demo', 'close_approach')
 
 
 def kind_shape(kind: str, n: int, width: int) -> tuple[int, ...]:
@@ -72,6 +74,17 @@ def label_weights(arrays: dict[str, np.ndarray], n: int, width: int,
         if none_code is not None:
             w[src == none_code] = 0.0
         out[kind] = w
+    # an avoidance demonstration's or a close approach's steering is the avoidance driver's
+    # command at that pose, not a lane-keeping label (docs/DATASET.md): it trains no
+    # steering head, while the frame's other labels count as usual
+    for key in NOT_LANE_KEEPING:
+        flag = arrays.get(key)
+        if flag is None:
+            continue
+        flag = np.asarray(flag)
+        if flag.shape != (n,):
+            raise DatasetError(f'{where}: array {key!r} has shape {flag.shape}, expected {(n,)}')
+        out['steering'] = np.where(flag > 0, 0.0, out['steering']).astype(np.float32)
     return out
 
 

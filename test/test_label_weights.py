@@ -51,6 +51,23 @@ def test_weight_rule_with_numbers():
     assert float(weighted_loss(v, wt)) == pytest.approx(4.0 / 1.5)
 
 
+def test_avoidance_frames_train_no_steering():
+    """A close approach's or an avoidance demonstration's steering is the avoidance driver's
+    turn away: it must not teach lane keeping, while its bottom pixels still count."""
+    n = 4
+    sim = {'close_approach': np.array([0, 1, 0, 0], np.uint8),
+           'avoid_demo': np.array([0, 0, 1, 0], np.uint8)}
+    w = label_weights(sim, n, W, SOURCES)
+    assert w['steering'].tolist() == [1.0, 0.0, 0.0, 1.0]
+    assert float(w['bottom'].min()) == 1.0 and float(w['intersection'].min()) == 1.0
+    # with confidences: the flag wins over a sure label, a plain frame keeps its confidence
+    conf = {**sim, 'label_source_steering': np.full(n, SOURCE['cmd_vel'], np.uint8),
+            'label_confidence_steering': np.array([0.5, 1.0, 1.0, 0.25], np.float32)}
+    assert label_weights(conf, n, W, SOURCES)['steering'].tolist() == [0.5, 0.0, 0.0, 0.25]
+    with pytest.raises(DatasetError, match=r"shard: array 'close_approach' has shape \(3,\)"):
+        label_weights({'close_approach': np.zeros(3, np.uint8)}, n, W, SOURCES)
+
+
 @pytest.mark.parametrize('bad, message', [
     ({'label_source_command': np.zeros(2, np.uint8)}, 'no label_confidence_command'),
     ({'label_source_command': np.zeros(3, np.uint8),
