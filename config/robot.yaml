@@ -63,6 +63,8 @@
     command_timeout: 2.0   # s, route command older than this -> go_forward
     odom_timeout: 0.5      # s, odometry older than this -> assumed_speed
     assumed_speed: 0.5     # m/s used without odometry (high = cautious)
+    reference_rig: true    # rows read at the simulated rig's distances, whatever the mount
+                           # height, FOV and pitch: the thresholds below keep their metres
     # Algorithm 1 runs here, once a frame; drive_controller acts on the published decision
     sigma: 0.5             # Lc below this -> obstacle avoidance
     m_eps: 0.1             # M_l or M_r above this -> the navigation branch

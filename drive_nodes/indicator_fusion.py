@@ -16,8 +16,8 @@ Publishes:
                                         and its ratios (multicam_drive.msg_bridges.results)
   /diagnostics  diagnostic_msgs/DiagnosticArray
 Parameters (multicam_drive.drive_nodes.params.INDICATOR_FUSION): image_height, alpha, beta,
-  gamma, center_window, min_wc_rise, min_wc_window, column_spike, sigma, m_eps, avoid_hold,
-  nav_bearing, nav_follow_net, nav_slow, stamp_tolerance, side_timeout, sync_wait,
+  gamma, center_window, min_wc_rise, min_wc_window, column_spike, reference_rig, sigma, m_eps,
+  avoid_hold, nav_bearing, nav_follow_net, nav_slow, stamp_tolerance, side_timeout, sync_wait,
   command_timeout, odom_timeout, assumed_speed, rig_file and use_tf (the rig, as for
   perception: drive_nodes.rig_source). All but image_height and the rig may change while
   running (the next frame uses them).

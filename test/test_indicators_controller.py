@@ -591,3 +591,43 @@ def test_one_column_spike_at_the_bumper_is_dropped_two_columns_are_kept():
     assert on.min_Wc == pytest.approx(free) and off.min_Wc == 0.0
     side = compute_indicators(rows, one, rows, 128)   # a side camera's spike as well
     assert side.min_W1_l == pytest.approx(compute_indicators(rows, rows, rows, 128).min_W1_l)
+
+
+def test_another_rig_reads_free_space_at_the_simulated_rigs_distances():
+    """to_reference_rows: ground 1.2 m ahead lies on row 87.5 of the simulated camera (0.5 m,
+    60 deg) and on row 60.8 of one at 0.30 m and 70 deg (config/rig_shifted.yaml), where w
+    would read 0.70 instead of 0.42. Read at the reference's distances, Lc and the branch are
+    the simulated rig's; the rig's own rows (reference_rig False, the paper) are not."""
+    from multicam_drive.core.camera import PinholeCamera
+    from multicam_drive.core.indicators import to_reference_rows
+    from multicam_drive.core.rig import load_rig
+
+    ref = PinholeCamera()
+    cams = load_rig('config/rig_shifted.yaml').models(W, H)
+    low = cams['center']
+    assert (low.mount_height_m, round(low.hfov_deg, 6)) == (0.30, 70.0)
+    assert low.row_of_ground_distance(1.2) == pytest.approx(60.75, abs=0.01)
+    assert ref.row_of_ground_distance(1.2) == pytest.approx(87.47, abs=0.01)
+    for d in (0.8, 1.2, 2.0, 4.0, 10.0):
+        assert to_reference_rows(np.array([low.row_of_ground_distance(d)]), low)[0] == \
+            pytest.approx(ref.row_of_ground_distance(d), abs=1e-3), d
+    # the horizon stays the horizon; ground nearer than the reference's last row is its last
+    np.testing.assert_allclose(to_reference_rows(np.array([32.0, 20.0, 110.0, 127.0]), low),
+                               [32.0, 32.0, 127.0, 127.0], atol=1e-4)
+    # the simulated camera maps onto itself, bit for bit
+    r = np.arange(32, 128, dtype=np.float32)
+    np.testing.assert_array_equal(to_reference_rows(r, ref), r)
+
+    # an obstacle 0.8 m ahead across the center camera (row 111.7 / 73.8), sides free: the
+    # low rig's Lc is the simulated rig's 0.14, the avoid branch; with its own rows (w 0.56)
+    # Lc is 0.998 and the robot drives on at full speed
+    near_low, near_ref = low.row_of_ground_distance(0.8), ref.row_of_ground_distance(0.8)
+    free = np.full(W, 32.0)
+    sim = compute_indicators(np.full(W, near_ref), free, free, H, speed=0.5)
+    rig = compute_indicators(np.full(W, near_low), free, free, H, speed=0.5, cameras=cams)
+    own = compute_indicators(np.full(W, near_low), free, free, H, speed=0.5, cameras=cams,
+                             params=IndicatorParams(reference_rig=False))
+    assert rig.Lc == pytest.approx(sim.Lc, abs=1e-4) and sim.Lc == pytest.approx(0.143, abs=1e-3)
+    assert own.Lc > 0.99
+    assert decide(rig, 0.0, ControllerParams()).branch == 'avoid'
+    assert decide(own, 0.0, ControllerParams()).branch == 'keep'

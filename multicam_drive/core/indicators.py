@@ -56,6 +56,11 @@ class IndicatorParams:
     # below both neighbours' is read as its higher neighbour's (drop_column_spikes); 0 =
     # off, the paper. 20 here (docs/method.md, Departures)
     column_spike: int = 20
+    # rows of a rig other than the simulated one are read as the simulated rig's rows of the
+    # same ground distance (to_reference_rows) before w, so beta, gamma and sigma mean the
+    # same distances on every rig; False = the rig's own rows, the paper's formula
+    # (docs/method.md, Departures)
+    reference_rig: bool = True
 
 
 def drop_column_spikes(rows: np.ndarray, height: int, rise: float) -> np.ndarray:
@@ -72,6 +77,31 @@ def drop_column_spikes(rows: np.ndarray, height: int, rise: float) -> np.ndarray
     right = np.concatenate([r[..., 1:], r[..., -2:-1]], axis=-1)
     spike = (r >= 0.75 * height) & (left < r - rise) & (right < r - rise)
     return np.where(spike, np.maximum(left, right), r)
+
+
+def to_reference_rows(rows: np.ndarray, camera: PinholeCamera) -> np.ndarray:
+    """``camera``'s bottom-pixel rows as the rows the simulated rig's camera of the same
+    image size (mount 0.5 m, 60 deg HFOV, horizon at H/4) sees the same ground at.
+
+    w = free_space(row) and with it every threshold on w (beta, gamma, sigma) is a distance
+    only through the rig: the same obstacle 1.2 m ahead lies on row 87 of the simulated
+    camera, on row 61 of one at 0.30 m and 70 deg, where w reads 0.70 instead of 0.42 and the
+    robot would brake and swerve at half the distance. A row of a pinhole pitched about its
+    x axis is one distance along the camera's heading (mount height / tan(depression)), the
+    same for every column; the reference camera's row of that distance replaces it. Rows at
+    or above the horizon map to the reference's horizon row, ground nearer than its last row
+    to the last row. The simulated camera maps onto itself, bit for bit."""
+    r = np.asarray(rows, dtype=np.float32)
+    ref = PinholeCamera(width=camera.width, height=camera.height)
+    if (camera.mount_height_m, camera.fy, camera.cy, camera.horizon_row) == (
+            ref.mount_height_m, ref.fy, ref.cy, ref.horizon_row):
+        return r
+    dep = np.asarray(camera.depression_rad(r), dtype=np.float64)
+    with np.errstate(divide='ignore'):
+        dist = np.where(dep > 1e-9, camera.mount_height_m / np.tan(np.maximum(dep, 1e-9)),
+                        np.inf)
+    out = ref.cy + ref.fy * np.tan(np.arctan2(ref.mount_height_m, dist) - ref.pitch_rad)
+    return np.clip(out, ref.horizon_row, camera.height - 1).astype(np.float32)
 
 
 class FreeSpaceMemory:
@@ -239,8 +269,15 @@ def compute_indicators(center: np.ndarray, left: np.ndarray | None, right: np.nd
     """All indicators of one step. ``left``/``right`` None -> the center-only rule.
     ``min_wc_cap``: the most min(Wc) may be this frame (FreeSpaceMemory.cap); None = none.
     ``cameras``: the rig at the rows' size (``rig.Rig.models``), whose yaws and intrinsics
-    give theta_l / theta_r; None = the simulated rig."""
-    center = drop_column_spikes(center, height, params.column_spike)
+    give theta_l / theta_r and whose geometry turns rows into the simulated rig's
+    (``to_reference_rows``, with ``params.reference_rig``); None = the simulated rig."""
+    def own_rows(rows, name):
+        rows = drop_column_spikes(rows, height, params.column_spike)
+        if cameras is None or not params.reference_rig:
+            return rows
+        return to_reference_rows(rows, cameras[name])
+
+    center = own_rows(center, 'center')
     width = center.shape[-1]
     geo = _CameraGeometry.get(width, height, None if cameras is None else tuple(
         cameras[n] for n in CAMERA_NAMES))
@@ -258,8 +295,8 @@ def compute_indicators(center: np.ndarray, left: np.ndarray | None, right: np.nd
         if command not in COMMANDS:
             global_indicators(command, 0.0, 0.0)  # raises the same error
     else:
-        wl = free_space(drop_column_spikes(left, height, params.column_spike), height)
-        wr = free_space(drop_column_spikes(right, height, params.column_spike), height)
+        wl = free_space(own_rows(left, 'left'), height)
+        wr = free_space(own_rows(right, 'right'), height)
         if wl.shape != wc_all.shape or wr.shape != wc_all.shape:
             raise ValueError(f'camera widths differ: left {wl.shape}, center {wc_all.shape}, '
                              f'right {wr.shape}')
