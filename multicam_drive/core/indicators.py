@@ -23,6 +23,7 @@ G_l = G_r = 0 (no side intersection detector); mirrored on the right.
 """
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
@@ -92,16 +93,22 @@ def to_reference_rows(rows: np.ndarray, camera: PinholeCamera) -> np.ndarray:
     or above the horizon map to the reference's horizon row, ground nearer than its last row
     to the last row. The simulated camera maps onto itself, bit for bit."""
     r = np.asarray(rows, dtype=np.float32)
-    ref = PinholeCamera(width=camera.width, height=camera.height)
+    ref = _reference_camera(camera.width, camera.height)
     if (camera.mount_height_m, camera.fy, camera.cy, camera.horizon_row) == (
             ref.mount_height_m, ref.fy, ref.cy, ref.horizon_row):
         return r
-    dep = np.asarray(camera.depression_rad(r), dtype=np.float64)
-    with np.errstate(divide='ignore'):
-        dist = np.where(dep > 1e-9, camera.mount_height_m / np.tan(np.maximum(dep, 1e-9)),
-                        np.inf)
-    out = ref.cy + ref.fy * np.tan(np.arctan2(ref.mount_height_m, dist) - ref.pitch_rad)
+    # the same distance d: tan(depression) = mount height / d in both cameras; a row at or
+    # above the horizon (depression <= 0) lands at or above the reference's, clipped onto it
+    dep = np.arctan(ref.mount_height_m / camera.mount_height_m
+                    * np.tan(np.asarray(camera.depression_rad(r), dtype=np.float64)))
+    out = ref.cy + ref.fy * np.tan(dep - ref.pitch_rad)
     return np.clip(out, ref.horizon_row, camera.height - 1).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=8)
+def _reference_camera(width: int, height: int) -> PinholeCamera:
+    """The simulated rig's camera at this image size (every frame asks for it)."""
+    return PinholeCamera(width=width, height=height)
 
 
 class FreeSpaceMemory:
