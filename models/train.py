@@ -77,6 +77,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'of the steering loss (default on: the label turns for a junction '
                              'the center image shows as a straight road or a side opening, so '
                              'the net learned to turn into side roads it should pass)')
+    parser.add_argument('--heads', default='steering,intersection',
+                        help='stage 2: comma list of the heads it trains (default both). '
+                             '"steering" refits the steering head alone on a changed encoder '
+                             'and keeps the intersection head and its calibration as they '
+                             'were; the batches and their augmentation are those of a '
+                             'two-head run of the same seed, so that head comes out the same')
     parser.add_argument('--batch-size', type=int, default=32)
     parser.add_argument('--lr', type=float, default=None,
                         help=f'Adam learning rate (default {LR:g}; {FINETUNE_LR:g} with --init)')
@@ -146,10 +152,23 @@ def _parse_stages(text: str) -> list[int]:
     return stages
 
 
+STAGE2_HEADS = ('steering', 'intersection')
+
+
+def _parse_heads(text: str) -> tuple[str, ...]:
+    heads = tuple(h for h in STAGE2_HEADS if h in {t.strip() for t in text.split(',')})
+    unknown = {t.strip() for t in text.split(',') if t.strip()} - set(STAGE2_HEADS)
+    if unknown or not heads:
+        raise UsageError(f'--heads {text!r}: expected a comma list of '
+                         f'{", ".join(STAGE2_HEADS)}')
+    return heads
+
+
 class _Trainer:
     def __init__(self, args: argparse.Namespace):
         self.args = args
         self.stages = _parse_stages(args.stages)
+        self.heads = _parse_heads(getattr(args, 'heads', ','.join(STAGE2_HEADS)))
         self.epochs: dict[int, int] = {}
         if args.batch_size < 1:
             raise UsageError(f'--batch-size {args.batch_size}: must be >= 1')
@@ -420,7 +439,8 @@ class _Trainer:
             ckpt = load_checkpoint(best_path, 'mapnet' if stage == 3 else 'perception')
             load_state(net, ckpt['state_dict'], best_path)
             self._log(f'stage {stage}: handing on epoch {best} (lowest validation loss)')
-        calibrated = stage == 2 and self._calibrate_intersection(net)
+        calibrated = (stage == 2 and 'intersection' in self.heads
+                      and self._calibrate_intersection(net))
         if self.rank == 0 and (calibrated or not (self.out / ('mapnet.pt' if stage == 3 else
                                                                'perception.pt')).is_file()):
             self._save_final(stage, net)
@@ -474,9 +494,12 @@ class _Trainer:
         if stage == 1:
             return list(net.encoder.parameters()) + list(net.bottom.parameters())
         if stage == 2:
-            for p in net.encoder.parameters():
-                p.requires_grad_(False)
-            return list(net.steering.parameters()) + list(net.intersection.parameters())
+            heads = [getattr(net, h) for h in self.heads]
+            for module in (net.encoder, net.steering, net.intersection):
+                if not any(module is h for h in heads):
+                    for p in module.parameters():
+                        p.requires_grad_(False)
+            return [p for h in heads for p in h.parameters()]
         return list(net.parameters())
 
     def _wrap(self, stage: int, net):
@@ -632,9 +655,12 @@ class _Trainer:
                 with torch.no_grad():
                     f = net.encoder(normalize_images(torch.cat([xs, xi])))
                 ps, pi = model(f[:len(frames)], f[len(frames):])
-                loss = (weighted_loss((torch.tanh(ps) - ys) ** 2, ws)
-                        + weighted_loss(F.binary_cross_entropy_with_logits(
-                            pi, yi, reduction='none'), wi))
+                loss = 0.0
+                if 'steering' in self.heads:
+                    loss = loss + weighted_loss((torch.tanh(ps) - ys) ** 2, ws)
+                if 'intersection' in self.heads:
+                    loss = loss + weighted_loss(F.binary_cross_entropy_with_logits(
+                        pi, yi, reduction='none'), wi)
             else:
                 frames = s['frames'][idx]
                 m = torch.from_numpy(split.labels['route_map'][frames].astype(np.float32))

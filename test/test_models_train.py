@@ -231,6 +231,37 @@ def test_init_starts_from_an_earlier_checkpoint(tiny_data, tmp_path):
     assert all(torch.equal(init[k], s2[k]) for k in learned if k.startswith('encoder.'))
 
 
+def test_steering_head_refit_keeps_the_intersection_head(tiny_data, tmp_path, capsys):
+    """--heads steering trains the steering head alone: the intersection head and its
+    calibration stay the --init's, and the steering head comes out exactly as in a
+    two-head run of the same seed (its loss and Adam state are its own)."""
+    first = tmp_path / 'first'
+    assert _train(tiny_data, first, '--stages', '1,2', '--max-steps', '2') == 0
+    init = torch.load(first / 'perception.pt', weights_only=True)['state_dict']
+    both, steer = tmp_path / 'both', tmp_path / 'steer'
+    common = ['--stages', '2', '--max-steps', '3', '--seed', '5', '--init',
+              str(first / 'perception.pt')]
+    assert _train(tiny_data, both, *common) == 0
+    assert _train(tiny_data, steer, *common, '--heads', 'steering') == 0
+    a = torch.load(both / 'perception.pt', weights_only=True)
+    b = torch.load(steer / 'perception.pt', weights_only=True)
+    inter = [k for k in init if k.startswith('intersection.')]
+    steering = [k for k in init if k.startswith('steering.') and 'running_' not in k
+                and 'num_batches' not in k]
+    assert all(torch.equal(init[k], b['state_dict'][k]) for k in inter)
+    assert not all(torch.equal(init[k], a['state_dict'][k]) for k in inter)
+    assert 'val_intersection_logit_shift' in a['metrics']
+    assert 'val_intersection_logit_shift' not in b['metrics']
+    assert not all(torch.equal(init[k], b['state_dict'][k]) for k in steering)
+    for k in steering:
+        assert torch.allclose(a['state_dict'][k], b['state_dict'][k], atol=1e-6), k
+    capsys.readouterr()
+    assert _train(tiny_data, tmp_path / 'bad', *common, '--heads', 'steering,bottom') == 2
+    assert capsys.readouterr().err.strip() == (
+        "multicam-drive train: error: --heads 'steering,bottom': expected a comma list of "
+        'steering, intersection')
+
+
 def test_init_from_an_exported_onnx(tiny_data, tmp_path, capsys):
     """--init perception.onnx fine-tunes exported (shipped) weights: the heads start as the
     exported ones (lr 0), the summary reports the rebuilt net against ONNX Runtime."""
