@@ -74,6 +74,8 @@
     nav_follow_net: 1.0    # a turn steers at least this much of the network's steering when
                            # it points to the turn side (the lane bending into the side road)
     nav_slow: 0.5          # a turn drives at Lc * (1 - nav_slow * |steering|): sharp turns slower
+    nav_turn_hold: 0.5     # s: a turn navigated this recently may resume past nav_bearing,
+                           # and an avoid branch entered from it keeps the turn's side
 
 # --- controller: output limits + safety on fusion's decision ------------------------------
 /**/drive_controller:

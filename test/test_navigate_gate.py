@@ -140,12 +140,68 @@ def feed(p: FusionPipeline, stamp: int, left, p_left: float, s_p: float = 0.0):
 def test_fusion_holds_a_begun_turn_from_frame_to_frame():
     """turn_left: the other lane ahead (keep), the side road beside (the turn begins), the
     robot turning so the best window moves to the front (the turn goes on), P(intersection)
-    gone (keep), and a new approach is held back again."""
+    gone (keep), and a new approach, more than nav_turn_hold after the turn's last navigate
+    frame, is held back again."""
     p = FusionPipeline()
     t = 10 * NS
     p.set_command('turn_left', t)
+    hold = ControllerParams().nav_turn_hold
+    later = int((hold + 0.1) * NS) // (50 * MS)     # frames of 50 ms past the hold
     branches = [feed(p, t + k * 50 * MS, left, pl, -0.1).decision.branch
-                for k, (left, pl) in enumerate([(rows(FREE), 0.9), (side_road(), 0.9),
-                                                (rows(FREE), 0.9), (rows(FREE), 0.9),
-                                                (rows(FREE), 0.05), (rows(FREE), 0.9)])]
+                for k, (left, pl) in zip([0, 1, 2, 3, 4, 4 + later],
+                                         [(rows(FREE), 0.9), (side_road(), 0.9),
+                                          (rows(FREE), 0.9), (rows(FREE), 0.9),
+                                          (rows(FREE), 0.05), (rows(FREE), 0.9)])]
     assert branches == ['keep', 'navigate', 'navigate', 'navigate', 'keep', 'keep']
+
+
+def test_fusion_resumes_a_turn_after_a_dip_within_nav_turn_hold():
+    """P(intersection) dips for a frame mid-turn (the keep branch takes it); within
+    nav_turn_hold of the last navigate frame the turn resumes at a bearing under
+    nav_bearing, later it does not (a new approach), and 0 keeps the frame-to-frame rule."""
+    from multicam_drive.core.fusion import FusionConfig
+
+    def run(hold: float, gap_frames: int) -> list[str]:
+        p = FusionPipeline(FusionConfig(controller=ControllerParams(nav_turn_hold=hold)))
+        t = 10 * NS
+        p.set_command('turn_left', t)
+        seq = [(side_road(), 0.9)] + [(rows(FREE), 0.05)] * gap_frames + [(rows(FREE), 0.9)]
+        return [feed(p, t + k * 50 * MS, left, pl, -0.1).decision.branch
+                for k, (left, pl) in enumerate(seq)]
+
+    # a 0.1 s dip (two frames at 20 Hz), then the side camera's P back at 0.9
+    assert run(0.5, 2) == ['navigate', 'keep', 'keep', 'navigate']
+    assert run(0.0, 2) == ['navigate', 'keep', 'keep', 'keep']
+    # a dip longer than the hold: the next frame is a new approach, held back by nav_bearing
+    assert run(0.5, 12) == ['navigate'] + ['keep'] * 13
+    # the stamps, not the frame count, measure the hold: 0.5 s is 10 frames of 50 ms
+    assert run(0.5, 9)[-1] == 'navigate' and run(0.5, 10)[-1] == 'keep'
+
+
+def test_an_avoid_entered_from_a_recent_turn_holds_the_turns_side():
+    """Mid-turn the corner ahead drops Lc under sigma: the avoid branch's sides tie within
+    avoid_hold, and within nav_turn_hold it keeps the turn's side instead of the argmax."""
+    from multicam_drive.core.fusion import FusionConfig
+
+    corner = rows(FREE)
+    corner[20:140] = 112.0         # the kerb across the middle of the center camera
+
+    def avoid_side(hold: float) -> tuple[str, str]:
+        p = FusionPipeline(FusionConfig(controller=ControllerParams(nav_turn_hold=hold)))
+        t = 10 * NS
+        p.set_command('turn_left', t)
+        first = feed(p, t, side_road(), 0.9, 0.0).decision
+        stamp = t + 50 * MS
+        # the right camera a little freer than the left: mean(W2) favours the right
+        for side, r in (('left', rows(70.0)), ('right', rows(66.0))):
+            p.add_side_rows(side, stamp, r, stamp)
+            p.add_side_probability(side, stamp, 0.9 if side == 'left' else 0.0, stamp)
+        p.add_center_steering(stamp, 0.0, stamp)
+        p.add_center_rows(stamp, 'center_camera', corner, stamp)
+        d = p.step(stamp)
+        i = d.indicators
+        assert i.Lc < 0.5 and 0 < i.mean_W2_r - i.mean_W2_l <= 0.1, i
+        return first.branch, (d.decision.branch, d.decision.side)
+
+    assert avoid_side(0.5) == ('navigate', ('avoid', 'left'))
+    assert avoid_side(0.0) == ('navigate', ('avoid', 'right'))

@@ -37,6 +37,14 @@ class ControllerParams:
     # the traffic side follows its lane on 0.625 m: slowing with the steering tightens the
     # sharp turn and leaves the wide one (|steering| ~0.3) near full speed
     nav_slow: float = 0.5
+    # a turn navigated within this many seconds (fusion keeps the time; 0 = only the frame
+    # just before) may resume without the nav_bearing test, and an avoid branch entered
+    # from it holds the turn's side as avoid_hold holds its own. P(intersection) on the
+    # turn side dips as the robot rotates into the side road, each dip a keep frame whose
+    # lane-keeping steering points back along the road being left; a turn so weakened ends
+    # facing the corner (Lc < sigma), where the two sides' mean(W2) tie and the per-frame
+    # argmax sent the robot back onto the road it was leaving: a missed turn
+    nav_turn_hold: float = 0.5
 
 
 @dataclass(frozen=True)

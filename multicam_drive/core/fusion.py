@@ -294,6 +294,7 @@ class FusionPipeline:
         self._command: tuple[str, int | None] = ('go_forward', None)
         self.decision: Decision | None = None   # the last frame's: its avoid side holds,
         #                                         its turn goes on
+        self._turn: tuple[str, float] | None = None    # side, stamp (s) of its last navigate
         self.fused = 0
         self.stamp_jumps = 0
         self.center_only = False
@@ -320,6 +321,7 @@ class FusionPipeline:
         self.matcher.reset()
         self.memory.reset()
         self.decision = None
+        self._turn = None
         self.newest_center = None
 
     def _clock(self, now: int) -> None:
@@ -389,9 +391,16 @@ class FusionPipeline:
         except ValueError as exc:
             raise FrameRejected('width', str(exc)) from None
         self.memory.update(stamp_s, ind.min_Wc)
-        decision = decide(ind, frame.steering, cfg.controller, hold_of(self.decision),
-                          turning_of(self.decision))
+        # a turn navigated within nav_turn_hold: it may resume past nav_bearing, and an
+        # avoid branch entered from it (the corner ahead mid-turn) holds the turn's side
+        recent = self._turn[0] if self._turn is not None and \
+            0.0 <= stamp_s - self._turn[1] <= cfg.controller.nav_turn_hold else None
+        decision = decide(ind, frame.steering, cfg.controller,
+                          hold_of(self.decision) or recent,
+                          turning_of(self.decision) or recent)
         self.decision = decision
+        if decision.branch == 'navigate':
+            self._turn = (decision.side, stamp_s)
         changed = frame.center_only != self.center_only
         self.center_only = frame.center_only
         self.fused += 1
