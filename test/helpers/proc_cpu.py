@@ -57,8 +57,10 @@ class TreeCpu:
             tree |= more
             grew = bool(more)
         for pid in tree & set(times):
-            if pid not in self.names:
-                self.names[pid] = _cmdline(pid)
+            # read again every sample: a child caught between fork and exec still shows its
+            # parent's command line (the live view's node once read as the demo itself)
+            if name := _cmdline(pid):
+                self.names[pid] = name
             self.last[pid] = times[pid]
 
     def _run(self) -> None:
