@@ -193,9 +193,10 @@ _DECISION = (
           'paper: theta_t alone)', 0.0, 1.0, dynamic=True),
     Param('nav_slow', _CTRL.nav_slow, 'Algorithm 1: a turn drives at Lc * (1 - nav_slow * '
           '|steering|) (0 = the paper: Lc)', 0.0, 1.0, dynamic=True),
-    Param('nav_turn_hold', _CTRL.nav_turn_hold, 'Algorithm 1: a turn once begun may resume '
-          'without the nav_bearing test within this many seconds of its last navigate frame '
-          '(0 = only from the frame just before)', 0.0, 5.0, dynamic=True),
+    Param('nav_turn_hold', _CTRL.nav_turn_hold, 'Algorithm 1: a turn navigated within this '
+          'many seconds may resume without the nav_bearing test, and an avoid branch entered '
+          "from it keeps the turn's side (0 = only the frame just before)", 0.0, 5.0,
+          dynamic=True),
 )
 
 # Every fusion constant applies live through FusionPipeline.configure (the free-space memory

@@ -156,9 +156,9 @@ STAGE2_HEADS = ('steering', 'intersection')
 
 
 def _parse_heads(text: str) -> tuple[str, ...]:
-    heads = tuple(h for h in STAGE2_HEADS if h in {t.strip() for t in text.split(',')})
-    unknown = {t.strip() for t in text.split(',') if t.strip()} - set(STAGE2_HEADS)
-    if unknown or not heads:
+    names = {t.strip() for t in text.split(',') if t.strip()}
+    heads = tuple(h for h in STAGE2_HEADS if h in names)
+    if names - set(STAGE2_HEADS) or not heads:
         raise UsageError(f'--heads {text!r}: expected a comma list of '
                          f'{", ".join(STAGE2_HEADS)}')
     return heads
@@ -168,7 +168,7 @@ class _Trainer:
     def __init__(self, args: argparse.Namespace):
         self.args = args
         self.stages = _parse_stages(args.stages)
-        self.heads = _parse_heads(getattr(args, 'heads', ','.join(STAGE2_HEADS)))
+        self.heads = _parse_heads(args.heads)
         self.epochs: dict[int, int] = {}
         if args.batch_size < 1:
             raise UsageError(f'--batch-size {args.batch_size}: must be >= 1')
@@ -494,12 +494,10 @@ class _Trainer:
         if stage == 1:
             return list(net.encoder.parameters()) + list(net.bottom.parameters())
         if stage == 2:
-            heads = [getattr(net, h) for h in self.heads]
-            for module in (net.encoder, net.steering, net.intersection):
-                if not any(module is h for h in heads):
-                    for p in module.parameters():
-                        p.requires_grad_(False)
-            return [p for h in heads for p in h.parameters()]
+            for name in ('encoder', *STAGE2_HEADS):
+                if name not in self.heads:
+                    getattr(net, name).requires_grad_(False)
+            return [p for h in self.heads for p in getattr(net, h).parameters()]
         return list(net.parameters())
 
     def _wrap(self, stage: int, net):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from multicam_drive.core.controller import ControllerParams, decide, turning_of
-from multicam_drive.core.fusion import NS, FusionPipeline
+from multicam_drive.core.fusion import NS, FusionConfig, FusionPipeline
 from multicam_drive.core.indicators import compute_indicators
 
 W, H = 160, 128
@@ -159,8 +159,6 @@ def test_fusion_resumes_a_turn_after_a_dip_within_nav_turn_hold():
     """P(intersection) dips for a frame mid-turn (the keep branch takes it); within
     nav_turn_hold of the last navigate frame the turn resumes at a bearing under
     nav_bearing, later it does not (a new approach), and 0 keeps the frame-to-frame rule."""
-    from multicam_drive.core.fusion import FusionConfig
-
     def run(hold: float, gap_frames: int) -> list[str]:
         p = FusionPipeline(FusionConfig(controller=ControllerParams(nav_turn_hold=hold)))
         t = 10 * NS
@@ -181,8 +179,6 @@ def test_fusion_resumes_a_turn_after_a_dip_within_nav_turn_hold():
 def test_an_avoid_entered_from_a_recent_turn_holds_the_turns_side():
     """Mid-turn the corner ahead drops Lc under sigma: the avoid branch's sides tie within
     avoid_hold, and within nav_turn_hold it keeps the turn's side instead of the argmax."""
-    from multicam_drive.core.fusion import FusionConfig
-
     corner = rows(FREE)
     corner[20:140] = 112.0         # the kerb across the middle of the center camera
 

@@ -100,13 +100,15 @@ def decide(ind: Indicators, s_p: float, params: ControllerParams = ControllerPar
     """Algorithm 1: pick the branch and the steering from the indicators and the center
     camera's predicted steering ``s_p`` (in [-1, 1], positive = left).
 
-    ``hold``: the side the previous frame avoided to (:func:`hold_of`). Turning toward the
+    ``hold``: the side the previous frame avoided to (:func:`hold_of`; fusion also passes
+    a turn navigated within ``params.nav_turn_hold``). Turning toward the
     freer side makes that side less free, so the per-frame argmax of mean(W2) flips side
     every frame or two when the sides are close, and a robot turning on the spot in front
     of an obstacle rocks left-right and never clears it (the simulator's "stuck"). The held
     side is kept unless the other one is freer by more than ``params.avoid_hold``.
 
-    ``turning``: the side the previous frame navigated to (:func:`turning_of`). Before a
+    ``turning``: the side the previous frame navigated to (:func:`turning_of`; fusion
+    also passes one navigated within ``params.nav_turn_hold``). Before a
     junction the turn side's camera sees the other lane running ahead, its freest window
     the one at the camera's front edge (the smallest bearing): the paper's navigate branch
     steers there from the moment P(intersection) rises, metres early, and cuts the corner
