@@ -76,6 +76,8 @@
     nav_slow: 0.5          # a turn drives at Lc * (1 - nav_slow * |steering|): sharp turns slower
     nav_turn_hold: 0.5     # s: a turn navigated this recently may resume past nav_bearing,
                            # and an avoid branch entered from it keeps the turn's side
+    avoid_after: 0.3       # s: avoid only once Lc stays under sigma this long (a car ahead
+                           # at the robot's speed flickers across sigma: follow it)
 
 # --- controller: output limits + safety on fusion's decision ------------------------------
 /**/drive_controller:

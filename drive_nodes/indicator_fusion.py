@@ -17,10 +17,10 @@ Publishes:
   /diagnostics  diagnostic_msgs/DiagnosticArray
 Parameters (multicam_drive.drive_nodes.params.INDICATOR_FUSION): image_height, alpha, beta,
   gamma, center_window, min_wc_rise, min_wc_window, column_spike, reference_rig, sigma, m_eps,
-  avoid_hold, nav_bearing, nav_follow_net, nav_slow, nav_turn_hold, stamp_tolerance,
-  side_timeout, sync_wait, command_timeout, odom_timeout, assumed_speed, rig_file and use_tf
-  (the rig, as for perception: drive_nodes.rig_source). All but image_height and the rig
-  may change while running (the next frame uses them).
+  avoid_hold, nav_bearing, nav_follow_net, nav_slow, nav_turn_hold, avoid_after,
+  stamp_tolerance, side_timeout, sync_wait, command_timeout, odom_timeout, assumed_speed,
+  rig_file and use_tf (the rig, as for perception: drive_nodes.rig_source). All but
+  image_height and the rig may change while running (the next frame uses them).
 
 The per-frame logic is multicam_drive.core.fusion.FusionPipeline; this node feeds it and
 publishes its steps. A side camera silent for longer than side_timeout makes fusion fall

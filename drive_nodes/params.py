@@ -197,6 +197,10 @@ _DECISION = (
           'many seconds may resume without the nav_bearing test, and an avoid branch entered '
           "from it keeps the turn's side (0 = only the frame just before)", 0.0, 5.0,
           dynamic=True),
+    Param('avoid_after', _CTRL.avoid_after, 'Algorithm 1: the avoid branch begins once Lc '
+          'has stayed under sigma this many seconds, and goes on while one of the last '
+          'avoid_after seconds avoided (0 = the first frame under sigma)', 0.0, 5.0,
+          dynamic=True),
 )
 
 # Every fusion constant applies live through FusionPipeline.configure (the free-space memory

@@ -29,6 +29,9 @@ MS = 1_000_000
 LC_OBSTACLE = 1.0 / (1.0 + math.exp(-20.0 * (17 / 95 - 0.25)))          # 0.19447
 LC_CAPPED = 1.0 / (1.0 + math.exp(-20.0 * (17 / 95 + 0.05 - 0.25)))     # 0.39627
 LC_FREE = 1.0 / (1.0 + math.exp(-20.0 * 0.75))                          # sigmoid(15)
+# the avoid branch from the first frame under sigma, for the tests of what it does once
+# begun (its side, restarts); the dwell before it (avoid_after) is tested on its own
+AT_ONCE = FusionConfig(controller=ControllerParams(avoid_after=0.0))
 
 
 def rows(value: float) -> np.ndarray:
@@ -188,7 +191,7 @@ def test_avoid_side_is_held_from_frame_to_frame_and_cleared_by_a_stamp_jump():
     avoid_hold: left is held. A stamp 5 s back (a bag loop): the pipeline restarts (the
     frame is fused, not dropped as older than the last one), the hold is gone and the
     argmax side (right) is taken; the memory is fresh too (no cap: Lc of the frame)."""
-    p = FusionPipeline()
+    p = FusionPipeline(AT_ONCE)
     t = 10 * NS
     assert feed(p, t, obstacle(), right=rows(100.0)).decision.side == 'left'
     s = feed(p, t + 50 * MS, **_avoid_scene(12))
@@ -217,7 +220,7 @@ def test_a_small_stamp_step_back_is_not_a_restart():
 
 def test_a_node_clock_that_runs_back_restarts_the_pipeline():
     """A reset simulator: its clock and stamps start again; the held side is cleared."""
-    p = FusionPipeline()
+    p = FusionPipeline(AT_ONCE)
     feed(p, 20 * NS, obstacle(), right=rows(100.0))
     assert feed(p, 20 * NS + 50 * MS, **_avoid_scene(12)).decision.side == 'left'
     s = feed(p, 50 * MS, **_avoid_scene(12))
@@ -239,12 +242,62 @@ def test_camera_widths_that_differ_reject_the_frame_only():
 def test_configure_applies_new_thresholds_and_restarts_a_changed_memory():
     """sigma 0.1 (below Lc 0.19447): the obstacle frame is no longer the avoid branch but
     navigate (M_l > m_eps); a new min_wc_rise starts the memory afresh (no cap)."""
-    p = FusionPipeline()
+    p = FusionPipeline(AT_ONCE)
     assert feed(p, NS, obstacle(), right=rows(100.0)).decision.branch == 'avoid'
     cfg = p.config
-    p.configure(replace(cfg, controller=ControllerParams(sigma=0.1)))
+    p.configure(replace(cfg, controller=replace(cfg.controller, sigma=0.1)))
     s = feed(p, NS + 50 * MS, obstacle(), right=rows(100.0))
     assert s.decision.branch == 'navigate'
     p.configure(replace(p.config, indicators=IndicatorParams(min_wc_rise=2.0)))
     s = feed(p, NS + 100 * MS, rows(FREE), right=rows(100.0))
     assert s.indicators.Lc == pytest.approx(LC_FREE, abs=1e-9)
+
+
+# rows 104 and 100: w = 23/95 and 27/95, Lc = sigmoid(20 (w - 0.25)) 
+# (0.46060 / 0.66468), a rise of 4/95 < the 0.05 the memory allows in 50 ms: Lc crosses
+# sigma 0.5 frame to frame as it does behind a car that drives about as fast as the robot
+LC_UNDER = 1.0 / (1.0 + math.exp(-20.0 * (23 / 95 - 0.25)))
+LC_OVER = 1.0 / (1.0 + math.exp(-20.0 * (27 / 95 - 0.25)))
+
+
+def _branches(p: FusionPipeline, center_rows: list[float], t0: int = 10 * NS) -> list[str]:
+    return [feed(p, t0 + k * 50 * MS, rows(r), right=rows(100.0)).decision.branch
+            for k, r in enumerate(center_rows)]
+
+
+def test_avoid_begins_once_lc_has_stayed_under_sigma_for_avoid_after():
+    """Lc 0.46 from the first frame: avoid_after 0.3 s keeps the lane (at speed Lc) for the
+    frames at 0 .. 0.25 s and avoids from 0.30 s; 0 avoids at once (the paper)."""
+    assert LC_UNDER == pytest.approx(0.46060, abs=1e-5)
+    p = FusionPipeline()
+    assert ControllerParams().avoid_after == 0.3
+    steps = [feed(p, 10 * NS + k * 50 * MS, rows(104.0), right=rows(100.0)) for k in range(8)]
+    assert [s.decision.branch for s in steps] == ['keep'] * 6 + ['avoid'] * 2
+    assert steps[0].indicators.Lc == pytest.approx(LC_UNDER, abs=1e-6)
+    assert steps[0].decision.velocity_scale == pytest.approx(LC_UNDER, abs=1e-6)
+    assert steps[6].decision.side == 'left'        # the right camera is the blocked one
+    assert _branches(FusionPipeline(AT_ONCE), [104.0] * 3) == ['avoid'] * 3
+
+
+def test_lc_that_crosses_sigma_frame_to_frame_follows_instead_of_avoiding():
+    """Two seconds of Lc 0.46 / 0.66 alternating: never avoid (the paper: every other
+    frame); a pass once begun is not broken by one frame over sigma; a dwell broken by a
+    frame over sigma starts again."""
+    flicker = [104.0, 100.0] * 20
+    assert LC_OVER == pytest.approx(0.66468, abs=1e-5)
+    assert set(_branches(FusionPipeline(), flicker)) == {'keep'}
+    assert _branches(FusionPipeline(AT_ONCE), flicker) == ['avoid', 'keep'] * 20
+    # begun (7 frames under sigma), one frame over, under again: avoid at once
+    assert _branches(FusionPipeline(), [104.0] * 7 + [100.0, 104.0]) == \
+        ['keep'] * 6 + ['avoid', 'keep', 'avoid']
+    # 5 frames under (0.25 s), one over, then the dwell counts from its next frame
+    assert _branches(FusionPipeline(), [104.0] * 5 + [100.0] + [104.0] * 7) == \
+        ['keep'] * 12 + ['avoid']
+
+
+def test_the_dwell_starts_afresh_after_a_restart():
+    """A reset simulator (clock and stamps start again) restarts the pipeline: an avoid
+    begun before it does not carry over, and the dwell counts from the first frame after."""
+    p = FusionPipeline()
+    assert _branches(p, [104.0] * 7)[-1] == 'avoid'
+    assert _branches(p, [104.0] * 7, t0=2 * NS) == ['keep'] * 6 + ['avoid']

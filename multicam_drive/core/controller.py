@@ -45,6 +45,14 @@ class ControllerParams:
     # facing the corner (Lc < sigma), where the two sides' mean(W2) tie and the per-frame
     # argmax sent the robot back onto the road it was leaving: a missed turn
     nav_turn_hold: float = 0.5
+    # the avoid branch begins only once Lc has stayed under sigma for this many seconds
+    # (fusion keeps the time; 0 = the paper: the first frame under sigma), and goes on while
+    # one of the last avoid_after seconds avoided. Following a car that drives about as fast
+    # as the robot, Lc hovers at sigma frame to frame (0.46 / 0.66): each frame under it
+    # swerved toward the other lane by ~0.2 and each keep frame steered back by less, so
+    # the robot drifted out and drove beside the car, never passing it. An obstacle that
+    # truly blocks the lane keeps Lc under sigma, and is avoided avoid_after later
+    avoid_after: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -96,7 +104,8 @@ def turning_of(decision: Decision | None) -> str | None:
 
 
 def decide(ind: Indicators, s_p: float, params: ControllerParams = ControllerParams(),
-           hold: str | None = None, turning: str | None = None) -> Decision:
+           hold: str | None = None, turning: str | None = None,
+           may_avoid: bool = True) -> Decision:
     """Algorithm 1: pick the branch and the steering from the indicators and the center
     camera's predicted steering ``s_p`` (in [-1, 1], positive = left).
 
@@ -115,10 +124,15 @@ def decide(ind: Indicators, s_p: float, params: ControllerParams = ControllerPar
     across the other lane. Here a turn begins (the keep branch until then) once that best
     window lies ``params.nav_bearing`` degrees or more off the heading, where the side road
     is beside the robot, and goes on while M_i > m_eps whatever the bearing as the robot
-    turns."""
+    turns.
+
+    ``may_avoid``: False keeps the keep branch where Lc < sigma would avoid (fusion: Lc has
+    not yet stayed under sigma for ``params.avoid_after``); its speed is still Lc."""
     s_p = max(-1.0, min(1.0, float(s_p)))
     scale = max(0.0, min(1.0, ind.Lc))
     act = ind.M_l > params.m_eps or ind.M_r > params.m_eps
+    if act and ind.Lc < params.sigma and not may_avoid:
+        act = False
     if act and ind.Lc >= max(params.sigma, TURN_LC) and params.nav_bearing > 0.0:
         # the navigate branch's side (as below): has its turn begun, or may it begin?
         side = _pick(ind.M_l - ind.M_r, s_p=s_p)

@@ -295,6 +295,8 @@ class FusionPipeline:
         self.decision: Decision | None = None   # the last frame's: its avoid side holds,
         #                                         its turn goes on
         self._turn: tuple[str, float] | None = None    # side, stamp (s) of its last navigate
+        self._low_since: int | None = None   # stamp (ns) Lc went under sigma, while it is
+        self._avoided: int | None = None     # stamp (ns) of the last avoid decision
         self.fused = 0
         self.stamp_jumps = 0
         self.center_only = False
@@ -322,6 +324,7 @@ class FusionPipeline:
         self.memory.reset()
         self.decision = None
         self._turn = None
+        self._low_since = self._avoided = None
         self.newest_center = None
 
     def _clock(self, now: int) -> None:
@@ -371,6 +374,22 @@ class FusionPipeline:
     def add_odom(self, stamp: int, speed: float, now: int) -> None:
         self.odom.add(stamp, speed, now)
 
+    def _may_avoid(self, lc: float, stamp: int) -> bool:
+        """ControllerParams.avoid_after: has Lc stayed under sigma that long (by frame
+        stamps, in integer ns so that six 50 ms frames make 0.3 s), or did one of the last
+        avoid_after seconds avoid?"""
+        ctrl = self.config.controller
+        if lc >= ctrl.sigma:
+            self._low_since = None
+        elif self._low_since is None or stamp < self._low_since:
+            self._low_since = stamp
+        after = int(round(ctrl.avoid_after * NS))
+        if after <= 0:
+            return True
+        if self._avoided is not None and 0 <= stamp - self._avoided <= after:
+            return True
+        return self._low_since is not None and stamp - self._low_since >= after
+
     def step(self, now: int) -> FusionStep | None:
         """The next fused frame, if one is ready at ``now``. Raises :class:`FrameRejected`
         for a matched frame that cannot be fused (the frame is dropped, nothing else)."""
@@ -395,12 +414,16 @@ class FusionPipeline:
         # avoid branch entered from it (the corner ahead mid-turn) holds the turn's side
         recent = self._turn[0] if self._turn is not None and \
             0.0 <= stamp_s - self._turn[1] <= cfg.controller.nav_turn_hold else None
+        turning = turning_of(self.decision) or recent
+        # mid-turn the corner ahead is no car to follow: avoid at once, to the turn's side
+        may_avoid = self._may_avoid(ind.Lc, frame.stamp) or turning is not None
         decision = decide(ind, frame.steering, cfg.controller,
-                          hold_of(self.decision) or recent,
-                          turning_of(self.decision) or recent)
+                          hold_of(self.decision) or recent, turning, may_avoid)
         self.decision = decision
         if decision.branch == 'navigate':
             self._turn = (decision.side, stamp_s)
+        elif decision.branch == 'avoid':
+            self._avoided = frame.stamp
         changed = frame.center_only != self.center_only
         self.center_only = frame.center_only
         self.fused += 1
