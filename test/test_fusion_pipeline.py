@@ -253,7 +253,7 @@ def test_configure_applies_new_thresholds_and_restarts_a_changed_memory():
     assert s.indicators.Lc == pytest.approx(LC_FREE, abs=1e-9)
 
 
-# rows 104 and 100: w = 23/95 and 27/95, Lc = sigmoid(20 (w - 0.25)) 
+# rows 104 and 100: w = 23/95 and 27/95, Lc = sigmoid(20 (w - 0.25))
 # (0.46060 / 0.66468), a rise of 4/95 < the 0.05 the memory allows in 50 ms: Lc crosses
 # sigma 0.5 frame to frame as it does behind a car that drives about as fast as the robot
 LC_UNDER = 1.0 / (1.0 + math.exp(-20.0 * (23 / 95 - 0.25)))
