@@ -225,6 +225,16 @@ NS = 1_000_000_000
 STAMP_JUMP_NS = NS   # center stamps this far behind the newest one: the source restarted
 
 
+def _ns(seconds: float) -> int:
+    """A time window in integer ns, as stamps are: ten 50 ms frames make exactly 0.5 s."""
+    return int(round(seconds * NS))
+
+
+def _within(since: int | None, stamp: int, window: int) -> bool:
+    """``stamp`` is at most ``window`` ns after ``since`` (None: never)."""
+    return since is not None and 0 <= stamp - since <= window
+
+
 @dataclass(frozen=True)
 class FusionConfig:
     """indicator_fusion's parameters (times in seconds, as declared on the node)."""
@@ -294,9 +304,10 @@ class FusionPipeline:
         self._command: tuple[str, int | None] = ('go_forward', None)
         self.decision: Decision | None = None   # the last frame's: its avoid side holds,
         #                                         its turn goes on
-        self._turn: tuple[str, float] | None = None    # side, stamp (s) of its last navigate
-        self._low_since: int | None = None   # stamp (ns) Lc went under sigma, while it is
-        self._avoided: int | None = None     # stamp (ns) of the last avoid decision
+        # stamps (ns) for the controller's time windows (nav_turn_hold, avoid_after)
+        self._turn: tuple[str, int] | None = None   # side and stamp of the last navigate
+        self._low_since: int | None = None   # the first of the frames now under sigma
+        self._avoided: int | None = None     # the last avoid decision
         self.fused = 0
         self.stamp_jumps = 0
         self.center_only = False
@@ -311,9 +322,9 @@ class FusionPipeline:
         """Apply new parameters; the free-space memory starts afresh if its own changed."""
         old, self.config = self.config, config
         m = self.matcher
-        m.tolerance = int(round(config.stamp_tolerance * NS))
-        m.side_timeout = int(round(config.side_timeout * NS))
-        m.sync_wait = int(round(config.sync_wait * NS))
+        m.tolerance = _ns(config.stamp_tolerance)
+        m.side_timeout = _ns(config.side_timeout)
+        m.sync_wait = _ns(config.sync_wait)
         ip = config.indicators
         if old is None or (old.indicators.min_wc_rise, old.indicators.min_wc_window) != \
                 (ip.min_wc_rise, ip.min_wc_window):
@@ -376,19 +387,15 @@ class FusionPipeline:
 
     def _may_avoid(self, lc: float, stamp: int) -> bool:
         """ControllerParams.avoid_after: has Lc stayed under sigma that long (by frame
-        stamps, in integer ns so that six 50 ms frames make 0.3 s), or did one of the last
-        avoid_after seconds avoid?"""
+        stamps), or did one of the last avoid_after seconds avoid?"""
         ctrl = self.config.controller
         if lc >= ctrl.sigma:
             self._low_since = None
-        elif self._low_since is None or stamp < self._low_since:
+        elif self._low_since is None:
             self._low_since = stamp
-        after = int(round(ctrl.avoid_after * NS))
-        if after <= 0:
-            return True
-        if self._avoided is not None and 0 <= stamp - self._avoided <= after:
-            return True
-        return self._low_since is not None and stamp - self._low_since >= after
+        after = _ns(ctrl.avoid_after)
+        return after <= 0 or _within(self._avoided, stamp, after) or (
+            self._low_since is not None and stamp - self._low_since >= after)
 
     def step(self, now: int) -> FusionStep | None:
         """The next fused frame, if one is ready at ``now``. Raises :class:`FrameRejected`
@@ -412,8 +419,8 @@ class FusionPipeline:
         self.memory.update(stamp_s, ind.min_Wc)
         # a turn navigated within nav_turn_hold: it may resume past nav_bearing, and an
         # avoid branch entered from it (the corner ahead mid-turn) holds the turn's side
-        recent = self._turn[0] if self._turn is not None and \
-            0.0 <= stamp_s - self._turn[1] <= cfg.controller.nav_turn_hold else None
+        recent = self._turn[0] if self._turn is not None and _within(
+            self._turn[1], frame.stamp, _ns(cfg.controller.nav_turn_hold)) else None
         turning = turning_of(self.decision) or recent
         # mid-turn the corner ahead is no car to follow: avoid at once, to the turn's side
         may_avoid = self._may_avoid(ind.Lc, frame.stamp) or turning is not None
@@ -421,7 +428,7 @@ class FusionPipeline:
                           hold_of(self.decision) or recent, turning, may_avoid)
         self.decision = decision
         if decision.branch == 'navigate':
-            self._turn = (decision.side, stamp_s)
+            self._turn = (decision.side, frame.stamp)
         elif decision.branch == 'avoid':
             self._avoided = frame.stamp
         changed = frame.center_only != self.center_only
