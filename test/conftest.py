@@ -120,11 +120,16 @@ def spin_until(node, predicate: Callable[[], bool], timeout: float) -> bool:
 class NodeProcess:
     """A node (console script) running as a real process; output captured to a log file."""
 
-    def __init__(self, script: str, args: list[str], log_path: Path):
+    def __init__(self, script: str, args: list[str], log_path: Path,
+                 cpus: set[int] | None = None):
+        """``cpus``: run the process on these CPUs only (set in the child before exec, so
+        every thread it starts, DDS's included, inherits it)."""
         self.log_path = log_path
         self._log = open(log_path, 'wb')  # noqa: SIM115 - closed in stop()
+        pin = None if cpus is None else (lambda: os.sched_setaffinity(0, cpus))
         self.proc = subprocess.Popen([str(BIN / script), *args], stdout=self._log,
-                                     stderr=subprocess.STDOUT, env=os.environ.copy())
+                                     stderr=subprocess.STDOUT, env=os.environ.copy(),
+                                     preexec_fn=pin)
 
     def alive(self) -> bool:
         return self.proc.poll() is None

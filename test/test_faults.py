@@ -23,6 +23,7 @@ in namespaces of their own.
 """
 from __future__ import annotations
 
+import os
 import signal
 import time
 from contextlib import contextmanager
@@ -633,12 +634,16 @@ def test_camera_flood_bounded_latency_flat_memory_drops_reported(onnx_models, tm
     # its own namespace: the module's chain (perception x3, fusion, controller) is still up,
     # and its /center perception would run inference on every flooded frame too, starving
     # this one of CPU on a small machine
+    # both nodes share one CPU, so that the flood outruns them on any machine: on two fast
+    # idle cores of their own they kept up with 80 % of it and had nothing to drop, and
+    # the drops and their count would go untested
+    one_cpu = {max(os.sched_getaffinity(0))}
     ingest = NodeProcess('camera_ingest', ['--ros-args', '-r', '__ns:=/flood'],
-                         tmp_path / 'ingest.log')
+                         tmp_path / 'ingest.log', cpus=one_cpu)
     perc = NodeProcess('perception', ['--ros-args', '-r', '__ns:=/flood', '-p',
                                       'role:=center', '-p',
                                       f'model:={onnx_models.perception}'],
-                       tmp_path / 'perception.log')
+                       tmp_path / 'perception.log', cpus=one_cpu)
     ctx, node = _context_node('flood_probe')
     ex = None
     try:
