@@ -363,6 +363,41 @@ def test_paint_is_skipped_only_with_road_beyond_it():
     assert sl.scan_column(road, ground, 99, top) == 69   # scanned from a driven bound
 
 
+def test_a_centre_line_seen_along_its_length_is_paint_only_on_its_side():
+    # a column beside the center camera's middle, at bearing atan(0.4) left: its ground
+    # points lie on a ray, x ahead and 0.4 x to the side
+    top = H // 4
+    x = np.linspace(30.0, 0.5, H)
+    x[:top + 1] = np.nan
+    ground, toward_line = np.hypot(x, 0.4 * x), 0.4 * x
+    road = np.ones(H, bool)
+    run = (toward_line >= 0.45) & (toward_line <= 0.95)     # a line and its blur, 0.5 m wide
+    road[run] = False
+    rows = np.nonzero(run)[0]
+    depth = ground[rows[0]] - ground[rows[-1]]
+    assert sl.PAINT_MAX_M < depth < sl.PAINT_ALONG_M          # too deep for the plain rule
+    assert sl.scan_column(road, ground, H - 1, top) == rows[-1]   # without lateral: the edge
+    assert sl.scan_column(road, ground, H - 1, top, toward_line) == top   # paint
+    # the same strip on the kerb's side (away from the centre line) is the road's edge
+    assert sl.scan_column(road, ground, H - 1, top, -toward_line) == rows[-1]
+    # ... and so is one reaching in front of the robot, where a low obstacle looks the same
+    ahead = np.ones(H, bool)
+    near = (toward_line >= 0.1) & (toward_line <= 0.6)
+    ahead[near] = False
+    assert sl.scan_column(ahead, ground, H - 1, top, toward_line) == np.nonzero(near)[0][-1]
+    # ... and one wider than a line
+    wide = np.ones(H, bool)
+    broad = (toward_line >= 0.45) & (toward_line <= 0.45 + sl.PAINT_LATERAL_M + 0.2)
+    wide[broad] = False
+    assert sl.scan_column(wide, ground, H - 1, top, toward_line) == np.nonzero(broad)[0][-1]
+
+
+def test_label_drive_rejects_an_unknown_traffic_side():
+    with pytest.raises(ValueError, match='traffic must be one of'):
+        sl.label_drive(np.zeros(1), np.zeros(2), np.zeros((2, 3)), np.zeros((2, 2)),
+                       np.zeros((1, 2)), {}, traffic='middle')
+
+
 def test_the_road_model_classifies_by_the_share_of_driven_samples():
     road = np.array([0.0, 90.0, 10.0, 0.0])
     every = np.array([100.0, 100.0, 10.0, 100.0])

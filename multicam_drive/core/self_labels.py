@@ -122,6 +122,21 @@ PAINT_MAX_M = 0.8             # a non-road run at most this deep on the ground, 
 PAINT_BEYOND_M = 1.0          # beyond it for this much ground (PAINT_BEYOND_FRAC of its rows),
 PAINT_BEYOND_FRAC = 0.8       # is paint on the road (a centre line), not its edge (0.5 m:
 #                               bag 600's left camera 11.8 px, 0.8 m 9.2 px)
+# A line seen along its length (the center camera's columns beside its middle cross a centre
+# line at a shallow angle) covers far more ground along the column than PAINT_MAX_M while it
+# stays narrow across the road: a run at most PAINT_LATERAL_M wide sideways and PAINT_ALONG_M
+# deep, all of it at least PAINT_OFF_PATH_M to the side of the robot where its lane's centre
+# line lies (the left in right-hand traffic), with road beyond, is paint too. On shifted drives
+# 600-603 the center camera's columns 20-59 were labelled over 10 px too near in 45 % of
+# frames: the solid centre line and its blur, a run 0.5-0.6 m wide and 1.4-2.4 m deep along
+# the column, taken for the road's edge. Never in front of the robot (its half width 0.25 m
+# and 0.1 m): there a low obstacle seen along the column looks the same. Never on the kerb's
+# side: there the same rule took the kerb for paint wherever the pavement beyond it passed
+# for road (center camera columns 120-159 labelled over 10 px too far: 27 % -> 36 %).
+PAINT_LATERAL_M = 0.6
+TRAFFIC_SIDES = {'right': 1.0, 'left': -1.0}   # the centre line's side: +y (left), -y (right)
+PAINT_ALONG_M = 3.0
+PAINT_OFF_PATH_M = 0.35
 NON_ROAD_MIN_ROWS = 3         # a shorter non-road run (noise) does not end the free space
 APPEARANCE_CHECK_ROWS = 4     # the rows above a boundary its confidence looks at
 APPEARANCE_CONFIDENCE = 0.9   # most an appearance label gets in a column the robot drove
@@ -576,12 +591,30 @@ def road_model(road: np.ndarray, every: np.ndarray) -> tuple[np.ndarray, float]:
     return ratio, float(ratio[order[min(k, nb - 1)]])
 
 
-def scan_column(road: np.ndarray, ground_m: np.ndarray, start: int, top: int) -> int:
+def _paint_sized(ground_m: np.ndarray, lateral_m: np.ndarray | None, near: int, far: int
+                 ) -> bool:
+    """Whether the non-road run of rows ``far`` .. ``near`` (far < near) is small enough to
+    be paint: at most PAINT_MAX_M deep, or (with each row's ground offset ``lateral_m``
+    towards the centre line's side) a narrow strip on that side (PAINT_LATERAL_M,
+    PAINT_ALONG_M, PAINT_OFF_PATH_M)."""
+    depth = ground_m[far] - ground_m[near]
+    if depth <= PAINT_MAX_M:
+        return True
+    if lateral_m is None or depth > PAINT_ALONG_M:
+        return False
+    y = lateral_m[far:near + 1]
+    return bool(np.ptp(y) <= PAINT_LATERAL_M and y.min() >= PAINT_OFF_PATH_M)
+
+
+def scan_column(road: np.ndarray, ground_m: np.ndarray, start: int, top: int,
+                lateral_m: np.ndarray | None = None) -> int:
     """The bottom pixel of one column: from row ``start`` up, the first row of a non-road run
     that ends the free space; ``top`` where none does. ``road`` (H,) bool, ``ground_m`` (H,)
-    each row's ground range (inf at and above the horizon). A run shorter than
-    NON_ROAD_MIN_ROWS is noise; one at most PAINT_MAX_M deep on the ground with road-coloured
-    ground over most (PAINT_BEYOND_FRAC) of the PAINT_BEYOND_M beyond it is paint on the road."""
+    each row's ground range (inf at and above the horizon), ``lateral_m`` (H,) its ground
+    point's offset from the robot towards its lane's centre line (optional). A run shorter
+    than NON_ROAD_MIN_ROWS is noise; one of paint's size (:func:`_paint_sized`) with
+    road-coloured ground over most (PAINT_BEYOND_FRAC) of the PAINT_BEYOND_M beyond it is
+    paint on the road."""
     r = start
     while r >= top:
         if road[r]:
@@ -595,7 +628,7 @@ def scan_column(road: np.ndarray, ground_m: np.ndarray, start: int, top: int) ->
         if r - k < NON_ROAD_MIN_ROWS:       # noise
             r = k
             continue
-        if ground_m[k + 1] - ground_m[r] <= PAINT_MAX_M:
+        if _paint_sized(ground_m, lateral_m, r, k + 1):
             j = k
             while j >= top and ground_m[j] <= ground_m[k] + PAINT_BEYOND_M:
                 j -= 1
@@ -607,16 +640,19 @@ def scan_column(road: np.ndarray, ground_m: np.ndarray, start: int, top: int) ->
     return top
 
 
-def appearance_bottom(images: np.ndarray, hi: np.ndarray, ranges: list[np.ndarray]
+def appearance_bottom(images: np.ndarray, hi: np.ndarray, ranges: list[np.ndarray],
+                      lateral: list[np.ndarray] | None = None
                       ) -> tuple[np.ndarray, np.ndarray, dict]:
     """(bottom (N, 3, W) int16, confidence (N, 3, W) float32, info) from the road's look on
     one drive: images (N, 3, H, W, 3) RGB, hi (N, 3, W) the driven bounds
     (:func:`driven_upper_bounds`), ranges (H, W) the ground range of every pixel per camera
-    (inf above the horizon). Each camera's road model (:func:`road_model`) is fitted on its
-    own driven ground, or on the drive's pooled one where it saw less than
-    APPEARANCE_MIN_SAMPLES pixels of it (a side camera of a rig that never sees the
-    corridor); each column is scanned from its driven bound up (:func:`scan_column`: the
-    driven ground is free whatever it looks like), or from the image's bottom row.
+    (inf above the horizon), ``lateral`` (H, W) per camera its ground point's offset from the
+    robot towards its lane's centre line (optional, for :func:`scan_column`). Each camera's
+    road model (:func:`road_model`) is fitted on its own driven ground, or on the drive's
+    pooled one where it saw less than APPEARANCE_MIN_SAMPLES pixels of it (a side camera of a
+    rig that never sees the corridor); each column is scanned from its driven bound up
+    (:func:`scan_column`: the driven ground is free whatever it looks like), or from the
+    image's bottom row.
 
     Confidence: how well the model and the corridor agree in the column (the share of its
     driven rows the model calls road) times how clearly the APPEARANCE_CHECK_ROWS above the
@@ -645,7 +681,8 @@ def appearance_bottom(images: np.ndarray, hi: np.ndarray, ranges: list[np.ndarra
             for u in range(width):
                 h = int(hi[i, c, u])
                 start = height - 1 if h < 0 else h
-                b = scan_column(road[:, u], ranges[c][:, u], start, top)
+                b = scan_column(road[:, u], ranges[c][:, u], start, top,
+                                None if lateral is None else lateral[c][:, u])
                 bottom[i, c, u] = b
                 above = road[max(top, b - APPEARANCE_CHECK_ROWS):b, u]
                 clear = 1.0 - float(above.mean()) if len(above) else 1.0
@@ -939,7 +976,8 @@ STEERING_SOURCES = ('cmd_vel', 'odometry')
 def label_drive(frame_t: np.ndarray, odom_t: np.ndarray, odom_pose: np.ndarray,
                 odom_twist: np.ndarray, cmd: np.ndarray, cams: dict[str, PinholeCamera],
                 net: dict[str, np.ndarray] | None = None, steering: str = 'cmd_vel',
-                images: np.ndarray | None = None) -> tuple[Labels, dict]:
+                images: np.ndarray | None = None, traffic: str = 'right'
+                ) -> tuple[Labels, dict]:
     """Every label of N frames (stamps ``frame_t``) from the drive: odometry at full rate
     (``odom_t`` (K,), ``odom_pose`` (K, 3), ``odom_twist`` (K, 2) v, omega), the command
     after each frame (``cmd`` (N, 2), NaN where none), the rig (``cams`` left, center,
@@ -949,10 +987,14 @@ def label_drive(frame_t: np.ndarray, odom_t: np.ndarray, odom_pose: np.ndarray,
     command) or from the ``odometry`` path. ``images`` (N, 3, H, W, 3) RGB: the frames, for
     the road's appearance (:func:`appearance_bottom`, without a network or with one the
     drive does not trust; info ``appearance`` None where it was not fitted); without them
-    the bottom pixels come from the bounds and the network alone. Returns the labels and
-    what the drive showed (turns, obstacle marks)."""
+    the bottom pixels come from the bounds and the network alone. ``traffic``: ``right``
+    (the robot's lane has its centre line on its left) or ``left``, the side the road model
+    reads a long strip of paint on (:data:`PAINT_ALONG_M`). Returns the labels and what the
+    drive showed (turns, obstacle marks)."""
     if steering not in STEERING_SOURCES:
         raise ValueError(f'steering must be one of {STEERING_SOURCES}, got {steering!r}')
+    if traffic not in TRAFFIC_SIDES:
+        raise ValueError(f'traffic must be one of {tuple(TRAFFIC_SIDES)}, got {traffic!r}')
     o = np.argsort(odom_t, kind='stable')
     odom_t, odom_pose, odom_twist = odom_t[o], odom_pose[o], odom_twist[o]
     xy = odom_pose[:, :2]
@@ -992,7 +1034,9 @@ def label_drive(frame_t: np.ndarray, odom_t: np.ndarray, odom_pose: np.ndarray,
     # intersection_labels keep a trusted network's): its per-column scan is the slow part
     if images is not None and not (net is not None and trusted):
         ranges = [np.hypot(g[..., 0], g[..., 1]) for g in grids]
-        rows, q, app_info = appearance_bottom(images, hi, ranges)
+        toward_line = TRAFFIC_SIDES[traffic]
+        rows, q, app_info = appearance_bottom(images, hi, ranges,
+                                              [toward_line * g[..., 1] for g in grids])
         app = (rows, q)
         if (q > 0).any():
             app_int = intersection_from_appearance(rows, grids, order)

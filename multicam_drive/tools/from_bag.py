@@ -52,6 +52,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="no road-appearance model: the bottom pixels from the drive's "
                         'bounds and the network alone (the driven corridor\'s end where the '
                         'network is not trusted)')
+    parser.add_argument('--traffic', choices=('right', 'left'), default='right',
+                        help="the road model's side of the lane's centre line: right-hand "
+                        'traffic (default) has it on the left of the robot, left-hand on the '
+                        'right; a long narrow strip of paint there is not the road\'s edge')
     parser.add_argument('--steering', choices=('cmd_vel', 'odometry'), default='cmd_vel',
                         help='steering from the commands (default) or from the odometry '
                         'path (pure pursuit on the driven path)')
@@ -183,7 +187,8 @@ def label_bag(bag: str, args: argparse.Namespace, rig) -> dict:
     net = None if args.no_network else network_outputs(drive.images, args.model, args.threads)
     labels, info = sl.label_drive(drive.frame_t, drive.odom_t, drive.odom_pose,
                                   drive.odom_twist, drive.cmd, cams, net, args.steering,
-                                  None if args.no_appearance else drive.images)
+                                  None if args.no_appearance else drive.images,
+                                  args.traffic)
     route = drive.route_map
     route_source = 'bag' if route is not None else 'driven_path'
     if route is None:
@@ -252,7 +257,7 @@ def run(args: argparse.Namespace) -> int:
             'route_map_source': sorted({d['summary']['route_map_source'] for d in done}),
             'steering_source': args.steering,
             'network': None if args.no_network else str(args.model or 'shipped'),
-            'appearance': not args.no_appearance}
+            'appearance': not args.no_appearance, 'traffic': args.traffic}
     shards = write_dataset(out, [(d['drive'].images, d['arrays']) for d in done], meta,
                            args.frames_per_shard)
     labels = _concat([d['labels'] for d in done], sl.Labels)
