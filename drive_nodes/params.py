@@ -226,7 +226,9 @@ INDICATOR_FUSION = table(
           'obstacle is one column wide at the bumper; 0 = off)', 0, 4096, dynamic=True),
     Param('reference_rig', _IND.reference_rig, "read a rig's bottom-pixel rows as the "
           "simulated rig's rows of the same ground distance, so beta, gamma and sigma mean "
-          "the same distances on every rig (false = the rig's own rows)", dynamic=True),
+          "the same distances on every rig, and take Lc over the center camera's columns "
+          "inside the simulated camera's bearings (false = the rig's own rows and columns)",
+          dynamic=True),
     *_DECISION,
     Param('stamp_tolerance', _FUS.stamp_tolerance, 'max stamp difference (s) between '
           'matched camera results', 0.0, 1.0, dynamic=True),

@@ -631,3 +631,42 @@ def test_another_rig_reads_free_space_at_the_simulated_rigs_distances():
     assert own.Lc > 0.99
     assert decide(rig, 0.0, ControllerParams()).branch == 'avoid'
     assert decide(own, 0.0, ControllerParams()).branch == 'keep'
+
+
+def test_a_wider_lens_takes_lc_over_the_simulated_cameras_bearings_only():
+    """reference_columns: the 70 deg center camera of config/rig_shifted.yaml sees beyond the
+    simulated 60 deg one's +-30 deg. Ground near the robot out there (its own lane's kerb) is
+    not in Lc when rows are read on the simulated rig; with the rig's own rows and columns
+    (reference_rig False) it is, and holds the robot in the avoid branch on a free road."""
+    import math
+
+    from multicam_drive.core.camera import PinholeCamera
+    from multicam_drive.core.indicators import reference_columns
+    from multicam_drive.core.rig import load_rig
+
+    cams = load_rig('config/rig_shifted.yaml').models(W, H)
+    low, ref = cams['center'], PinholeCamera()
+    cols = reference_columns(low, 0)
+    bearing = np.degrees(np.abs(np.arctan((low.cx - np.arange(W)) / low.fx)))
+    edge = math.degrees(abs(ref.bearing_rad(-0.5)))
+    assert edge == pytest.approx(30.0, abs=1e-6)
+    assert (bearing[cols] <= edge + 1e-9).all() and (bearing[~cols] > edge).all()
+    assert 0 < (~cols).sum() < W // 4 and cols[W // 2]
+    # the simulated camera keeps its own window, whatever center_window takes
+    for c0 in (0, W // 4):
+        want = np.zeros(W, bool)
+        want[c0:W - c0] = True
+        np.testing.assert_array_equal(reference_columns(ref, c0), want)
+    # a free road 4 m ahead, the kerb 0.4 m away in the outer columns only
+    rows = np.full(W, low.row_of_ground_distance(4.0))
+    rows[~cols] = low.row_of_ground_distance(0.4)
+    free = np.full(W, 32.0)
+    on_ref = compute_indicators(rows, free, free, H, speed=0.5, cameras=cams)
+    own = compute_indicators(rows, free, free, H, speed=0.5, cameras=cams,
+                             params=IndicatorParams(reference_rig=False))
+    clear = compute_indicators(np.full(W, low.row_of_ground_distance(4.0)), free, free, H,
+                               speed=0.5, cameras=cams)
+    assert on_ref.Lc == pytest.approx(clear.Lc) and on_ref.Lc > 0.99
+    assert own.Lc < 0.5
+    assert decide(on_ref, 0.0, ControllerParams()).branch == 'keep'
+    assert decide(own, 0.0, ControllerParams()).branch == 'avoid'

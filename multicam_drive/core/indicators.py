@@ -59,8 +59,9 @@ class IndicatorParams:
     column_spike: int = 20
     # rows of a rig other than the simulated one are read as the simulated rig's rows of the
     # same ground distance (to_reference_rows) before w, so beta, gamma and sigma mean the
-    # same distances on every rig; False = the rig's own rows, the paper's formula
-    # (docs/method.md, Departures)
+    # same distances on every rig, and Wc is the center columns inside the simulated
+    # camera's bearings (reference_columns); False = the rig's own rows and columns, the
+    # paper's formula (docs/method.md, Departures)
     reference_rig: bool = True
 
 
@@ -103,6 +104,28 @@ def to_reference_rows(rows: np.ndarray, camera: PinholeCamera) -> np.ndarray:
                     * np.tan(np.asarray(camera.depression_rad(r), dtype=np.float64)))
     out = ref.cy + ref.fy * np.tan(dep - ref.pitch_rad)
     return np.clip(out, ref.horizon_row, camera.height - 1).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=32)
+def reference_columns(camera: PinholeCamera, c0: int) -> np.ndarray:
+    """(W,) bool: the center ``camera``'s columns that Wc takes, read on the simulated rig.
+
+    Wc is the simulated camera's columns c0 .. W - 1 - c0 (``center_window``); another rig's
+    are those whose bearing lies inside the same bearings. A wider lens would otherwise put
+    ground beside the robot's path into Lc: a center camera of 70 deg sees the kerb of the
+    robot's own lane in its outer columns, and with exact bottom pixels Lc stays at 0.33
+    on a free straight road (shifted domain, seed 700 complex), below sigma, so the robot
+    never leaves the avoid branch. A narrower lens keeps every column. The simulated camera
+    maps onto itself."""
+    ref = _reference_camera(camera.width, camera.height)
+    cols = np.zeros(camera.width, bool)
+    if (camera.fx, camera.cx) == (ref.fx, ref.cx):
+        cols[c0:camera.width - c0] = True
+        return cols
+    lim = abs(ref.bearing_rad(c0 - 0.5))            # the window's outer edge
+    u = np.arange(camera.width, dtype=np.float64)
+    cols[np.abs(np.arctan((camera.cx - u) / camera.fx)) <= lim] = True
+    return cols
 
 
 @functools.lru_cache(maxsize=8)
@@ -314,7 +337,10 @@ def compute_indicators(center: np.ndarray, left: np.ndarray | None, right: np.nd
         w3_r, th_r = sliding_window(wr, k, geo.theta_side['right'], params.tie_eps)
         g_l, g_r = global_indicators(command, p_left, p_right)
     c0 = int(round(width * (1.0 - params.center_window) / 2.0))
-    wc = wc_all[c0:width - c0]
+    if cameras is not None and params.reference_rig:
+        wc = wc_all[reference_columns(cameras['center'], c0)]
+    else:
+        wc = wc_all[c0:width - c0]
     min_wc, mean_wc = float(wc.min()), float(wc.mean())
     if min_wc_cap is not None:
         min_wc = min(min_wc, float(min_wc_cap))
