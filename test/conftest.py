@@ -122,14 +122,18 @@ class NodeProcess:
 
     def __init__(self, script: str, args: list[str], log_path: Path,
                  cpus: set[int] | None = None):
-        """``cpus``: run the process on these CPUs only (set in the child before exec, so
-        every thread it starts, DDS's included, inherits it)."""
+        """``cpus``: run the process on these CPUs only. A small Python launcher sets the
+        affinity and then execs the node, so every thread the node starts (DDS's included)
+        inherits it; preexec_fn would do the same inside this test process, whose DDS
+        threads make a fork-then-call unsafe."""
         self.log_path = log_path
         self._log = open(log_path, 'wb')  # noqa: SIM115 - closed in stop()
-        pin = None if cpus is None else (lambda: os.sched_setaffinity(0, cpus))
-        self.proc = subprocess.Popen([str(BIN / script), *args], stdout=self._log,
-                                     stderr=subprocess.STDOUT, env=os.environ.copy(),
-                                     preexec_fn=pin)
+        cmd = [str(BIN / script), *args]
+        if cpus is not None:
+            cmd = [sys.executable, '-c', 'import os, sys; os.sched_setaffinity(0, '
+                   f'{sorted(cpus)!r}); os.execv(sys.argv[1], sys.argv[1:])', *cmd]
+        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
+                                     env=os.environ.copy())
 
     def alive(self) -> bool:
         return self.proc.poll() is None

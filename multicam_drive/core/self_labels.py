@@ -134,9 +134,9 @@ PAINT_BEYOND_FRAC = 0.8       # is paint on the road (a centre line), not its ed
 # side: there the same rule took the kerb for paint wherever the pavement beyond it passed
 # for road (center camera columns 120-159 labelled over 10 px too far: 27 % -> 36 %).
 PAINT_LATERAL_M = 0.6
-TRAFFIC_SIDES = {'right': 1.0, 'left': -1.0}   # the centre line's side: +y (left), -y (right)
 PAINT_ALONG_M = 3.0
 PAINT_OFF_PATH_M = 0.35
+TRAFFIC_SIDES = {'right': 1.0, 'left': -1.0}   # the centre line's side: +y (left), -y (right)
 NON_ROAD_MIN_ROWS = 3         # a shorter non-road run (noise) does not end the free space
 APPEARANCE_CHECK_ROWS = 4     # the rows above a boundary its confidence looks at
 APPEARANCE_CONFIDENCE = 0.9   # most an appearance label gets in a column the robot drove
